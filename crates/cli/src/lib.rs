@@ -1,0 +1,1 @@
+//! The `sampar-cli` front end.

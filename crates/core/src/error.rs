@@ -1,0 +1,88 @@
+//! The library's one error type. Every message names the problem and, where there is one, the fix.
+
+use std::path::PathBuf;
+
+/// Everything that can go wrong in `sampar-core`.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    /// An operating-system error on a named file.
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// Volume dimensions that describe no volume (zero, or a product that overflows).
+    #[error("invalid volume dimensions {dims:?}: {reason}")]
+    InvalidDims { dims: Vec<u64>, reason: String },
+    /// A volume larger than the library will allocate.
+    #[error(
+        "volume of {dims:?} {dtype} voxels needs {bytes} bytes, more than the limit of {limit} bytes; \
+         crop or downsample the data first"
+    )]
+    TooLarge {
+        dims: [usize; 3],
+        dtype: &'static str,
+        bytes: u128,
+        limit: u128,
+    },
+    /// A data file whose length disagrees with its header or flags.
+    #[error(
+        "{path}: holds {actual} bytes of voxel data but {expected} were expected ({what}); \
+         check --dims and --dtype, or the header"
+    )]
+    SizeMismatch {
+        path: PathBuf,
+        expected: u64,
+        actual: u64,
+        what: String,
+    },
+    /// A voxel type name that is not one of u8, u16, i16, f32.
+    #[error("unknown voxel type '{0}': use one of u8, u16, i16, f32")]
+    UnknownDtype(String),
+    /// A volume file whose header cannot be read.
+    #[error("{path}: {reason}")]
+    BadHeader { path: PathBuf, reason: String },
+    /// A file format or feature the readers do not support.
+    #[error("{path}: {reason}")]
+    Unsupported { path: PathBuf, reason: String },
+    /// A non-finite value in a float volume.
+    #[error(
+        "the volume holds a non-finite value ({value}) at voxel ({i}, {j}, {k}); \
+         replace NaN and infinities before rendering"
+    )]
+    NonFinite {
+        i: usize,
+        j: usize,
+        k: usize,
+        value: f32,
+    },
+    /// A bad spacing.
+    #[error("invalid spacing {0:?}: every spacing must be finite and > 0")]
+    InvalidSpacing([f64; 3]),
+    /// A transfer function that cannot be used.
+    #[error("transfer function: {0}")]
+    TransferFunction(String),
+    /// A camera that defines no view.
+    #[error("camera: {0}")]
+    Camera(String),
+    /// A render setting that is out of range.
+    #[error("{0}")]
+    InvalidSetting(String),
+    /// Writing an output file failed; nothing was left at `path`.
+    #[error("cannot write {path}: {reason}")]
+    Output { path: PathBuf, reason: String },
+}
+
+/// The library's result type.
+pub type Result<T, E = Error> = std::result::Result<T, E>;
+
+impl Error {
+    /// Wraps an I/O error with the path it concerns.
+    pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
+        Error::Io {
+            path: path.into(),
+            source,
+        }
+    }
+}

@@ -1,0 +1,2 @@
+//! sampar: re-exports [`sampar_core`].
+pub use sampar_core::*;
