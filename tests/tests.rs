@@ -1,1 +1,4 @@
-fn main() {}
+//! The one integration-test binary; each module covers one part of the project.
+
+mod raycast;
+mod transfer;

@@ -1,1 +1,455 @@
-//! The `sampar-cli` front end.
+//! The `sampar-cli` front end: argument parsing, progress, and the calls into `sampar-core`.
+//!
+//! [`run`] does the work and returns a typed error; [`main_with_args`] prints that error and
+//! turns it into the exit status (2 for every failure), which is all `main` does.
+
+use std::ffi::OsString;
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use clap::{Args, Parser, Subcommand};
+use glam::DVec3;
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+
+use sampar_core::camera::{Camera, Projection};
+use sampar_core::io::{self, RawOptions};
+use sampar_core::procedural::Scene;
+use sampar_core::raycast::RaycastSettings;
+use sampar_core::render::{self, Engine, RenderSettings};
+use sampar_core::transfer::TransferFunction;
+use sampar_core::{Volume, VoxelType};
+
+/// What can end a run early.
+#[derive(Debug)]
+pub enum CliError {
+    /// Bad arguments (or `--help`/`--version`, which are not failures).
+    Usage(clap::Error),
+    /// A library error: bad input, bad settings, a failed write.
+    Core(sampar_core::Error),
+}
+
+impl From<sampar_core::Error> for CliError {
+    fn from(e: sampar_core::Error) -> Self {
+        CliError::Core(e)
+    }
+}
+
+impl std::fmt::Display for CliError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            CliError::Usage(e) => write!(f, "{e}"),
+            CliError::Core(e) => write!(f, "error: {e}"),
+        }
+    }
+}
+
+impl CliError {
+    /// The process exit status: 0 for `--help` and `--version`, 2 for every failure.
+    pub fn exit_code(&self) -> i32 {
+        match self {
+            CliError::Usage(e) if e.exit_code() == 0 => 0,
+            _ => 2,
+        }
+    }
+}
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "sampar-cli",
+    version,
+    about = "Volume rendering by shear-warp with a parallel pipeline convolution (Ogata et al. 2000)"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Render a volume file (or a built-in scene) to OpenEXR.
+    Render(RenderArgs),
+    /// Print a volume's dims, type, spacing, value range and histogram.
+    Info(InfoArgs),
+}
+
+/// How to get the volume: a file (raw, NRRD, NIfTI) or a built-in scene.
+#[derive(Args, Debug)]
+struct VolumeArgs {
+    /// Volume file: .raw (with --dims/--dtype or a name like ct_256x256x128_uint8.raw),
+    /// .nrrd/.nhdr, .nii/.nii.gz. Without it, the built-in scene is rendered.
+    volume: Option<PathBuf>,
+    /// Built-in scene when no file is given: blobs, constant[:V], ramp, checker[:CELL], phantom.
+    #[arg(long, default_value = "blobs")]
+    scene: String,
+    /// Voxels per axis of the built-in scene.
+    #[arg(long, default_value_t = 128)]
+    scene_size: usize,
+    /// Raw files: dimensions NX,NY,NZ.
+    #[arg(long, value_parser = parse_dims)]
+    dims: Option<[usize; 3]>,
+    /// Raw files: voxel type u8, u16, i16 or f32.
+    #[arg(long)]
+    dtype: Option<String>,
+    /// Voxel spacing SX,SY,SZ (overrides the file's).
+    #[arg(long, value_parser = parse_vec3, allow_hyphen_values = true)]
+    spacing: Option<DVec3>,
+    /// Raw files: big-endian data.
+    #[arg(long)]
+    big_endian: bool,
+}
+
+#[derive(Args, Debug)]
+struct RenderArgs {
+    #[command(flatten)]
+    input: VolumeArgs,
+    /// Output OpenEXR file (RGBA f32, premultiplied, ZIP).
+    #[arg(short, long, default_value = "out.exr")]
+    output: PathBuf,
+    /// Eye position X,Y,Z in world units (default: framing the whole volume).
+    #[arg(long, value_parser = parse_vec3, allow_hyphen_values = true)]
+    eye: Option<DVec3>,
+    /// Point looked at (default: the centre of the volume).
+    #[arg(long, value_parser = parse_vec3, allow_hyphen_values = true)]
+    target: Option<DVec3>,
+    /// Up vector.
+    #[arg(long, value_parser = parse_vec3, allow_hyphen_values = true, default_value = "0,1,0")]
+    up: DVec3,
+    /// Vertical field of view in degrees (perspective).
+    #[arg(long, allow_hyphen_values = true)]
+    fov: Option<f64>,
+    /// Parallel projection with this half view height in world units.
+    #[arg(long, allow_hyphen_values = true, conflicts_with = "fov")]
+    parallel_scale: Option<f64>,
+    /// Parallel projection with the scale that frames the volume.
+    #[arg(long, conflicts_with = "fov")]
+    parallel: bool,
+    /// Image size W,H in pixels.
+    #[arg(long, value_parser = parse_size, default_value = "512,512")]
+    size: [usize; 2],
+    /// Transfer function: a JSON file or a preset (blobs, ct-bone, ct-skin, grey-ramp, mri).
+    /// Default: the scene's preset, or one derived from the data's histogram.
+    #[arg(long)]
+    tf: Option<String>,
+    /// Rendering engine: raycast.
+    #[arg(long, default_value = "raycast")]
+    engine: String,
+    /// Ray caster step in units of the smallest spacing.
+    #[arg(long, default_value_t = 0.5, allow_hyphen_values = true)]
+    step: f64,
+    /// Ray caster: N x N rays per pixel.
+    #[arg(long, default_value_t = 1)]
+    spp: usize,
+    /// Worker threads (default: one per core). The image is the same for any count.
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Also write a PNG preview over the background.
+    #[arg(long)]
+    png: Option<PathBuf>,
+    /// Background of the PNG preview, linear R,G,B.
+    #[arg(long, value_parser = parse_vec3, default_value = "0.1,0.1,0.12")]
+    background: DVec3,
+    /// Write timings and counters as JSON.
+    #[arg(long)]
+    stats: Option<PathBuf>,
+    /// No progress bar and no summary line.
+    #[arg(short, long)]
+    quiet: bool,
+}
+
+#[derive(Args, Debug)]
+struct InfoArgs {
+    #[command(flatten)]
+    input: VolumeArgs,
+}
+
+fn parse_numbers<const N: usize>(text: &str, what: &str) -> Result<[f64; N], String> {
+    let parts: Vec<&str> = text.split(',').map(str::trim).collect();
+    if parts.len() != N {
+        return Err(format!("expected {N} comma-separated {what}, got '{text}'"));
+    }
+    let mut out = [0.0; N];
+    for (o, p) in out.iter_mut().zip(&parts) {
+        *o = p
+            .parse::<f64>()
+            .ok()
+            .filter(|v| v.is_finite())
+            .ok_or_else(|| format!("'{p}' is not a finite number (in '{text}')"))?;
+    }
+    Ok(out)
+}
+
+fn parse_vec3(text: &str) -> Result<DVec3, String> {
+    parse_numbers::<3>(text, "numbers X,Y,Z").map(DVec3::from_array)
+}
+
+fn parse_whole<const N: usize>(text: &str, what: &str) -> Result<[usize; N], String> {
+    let v = parse_numbers::<N>(text, what)?;
+    let mut out = [0usize; N];
+    for (o, x) in out.iter_mut().zip(v) {
+        if x < 0.0 || x.fract() != 0.0 || x > u32::MAX as f64 {
+            return Err(format!("'{text}': {what} must be whole numbers >= 0"));
+        }
+        *o = x as usize;
+    }
+    Ok(out)
+}
+
+fn parse_dims(text: &str) -> Result<[usize; 3], String> {
+    parse_whole::<3>(text, "dimensions NX,NY,NZ")
+}
+
+fn parse_size(text: &str) -> Result<[usize; 2], String> {
+    parse_whole::<2>(text, "sizes W,H")
+}
+
+/// Runs `sampar-cli` with `args` (the first is the program name).
+pub fn run<I, T>(args: I) -> Result<(), CliError>
+where
+    I: IntoIterator<Item = T>,
+    T: Into<OsString> + Clone,
+{
+    let cli = Cli::try_parse_from(args).map_err(CliError::Usage)?;
+    match cli.command {
+        Command::Render(a) => render_command(&a),
+        Command::Info(a) => info_command(&a),
+    }
+}
+
+/// Runs and reports: prints the error (if any) to stderr and returns the exit status.
+pub fn main_with_args<I, T>(args: I) -> i32
+where
+    I: IntoIterator<Item = T>,
+    T: Into<OsString> + Clone,
+{
+    match run(args) {
+        Ok(()) => 0,
+        Err(CliError::Usage(e)) => {
+            let code = if e.exit_code() == 0 { 0 } else { 2 };
+            let _ = e.print();
+            code
+        }
+        Err(e) => {
+            eprintln!("{e}");
+            e.exit_code()
+        }
+    }
+}
+
+/// The loaded volume and where it came from.
+struct Input {
+    volume: Volume,
+    scene: Option<Scene>,
+    load_seconds: f64,
+}
+
+fn load_input(a: &VolumeArgs) -> Result<Input, CliError> {
+    let start = Instant::now();
+    let (volume, scene) = match &a.volume {
+        Some(path) => {
+            let dtype = a
+                .dtype
+                .as_deref()
+                .map(str::parse::<VoxelType>)
+                .transpose()?;
+            let raw = RawOptions {
+                dims: a.dims,
+                dtype,
+                spacing: a.spacing.map(|s| s.to_array()),
+                big_endian: a.big_endian,
+            };
+            let mut volume = io::load(path, &raw)?;
+            if let Some(s) = a.spacing {
+                volume = Volume::new(volume.dims(), s.to_array(), volume.into_data())?;
+            }
+            (volume, None)
+        }
+        None => {
+            let scene = Scene::parse(&a.scene)?;
+            let n = a.scene_size;
+            let spacing = a.spacing.map_or([1.0; 3], |s| s.to_array());
+            let volume = scene.generate_as([n, n, n], spacing, scene.voxel_type())?;
+            (volume, Some(scene))
+        }
+    };
+    Ok(Input {
+        volume,
+        scene,
+        load_seconds: start.elapsed().as_secs_f64(),
+    })
+}
+
+fn camera_for(a: &RenderArgs, volume: &Volume) -> Result<Camera, CliError> {
+    let [w, h] = a.size;
+    let fov = a.fov.unwrap_or(30.0);
+    let parallel = a.parallel || a.parallel_scale.is_some();
+    let target = a.target.unwrap_or(DVec3::from_array(volume.centre()));
+    // Frame the volume along the requested (or default) direction, then apply the overrides.
+    let direction = a.eye.map(|e| e - target);
+    let framed = match direction {
+        Some(d) if d.length() == 0.0 => None,
+        _ => Some(Camera::framing(
+            volume,
+            direction,
+            parallel,
+            fov,
+            w.max(1),
+            h.max(1),
+        )?),
+    };
+    let eye = a
+        .eye
+        .unwrap_or_else(|| framed.as_ref().map_or(target, |c| c.eye()));
+    let projection = match (a.parallel_scale, framed.map(|c| c.projection())) {
+        (Some(scale), _) => Projection::Parallel { scale },
+        (None, Some(Projection::Parallel { scale })) if parallel => Projection::Parallel { scale },
+        _ => Projection::Perspective { fov_deg: fov },
+    };
+    Ok(Camera::new(eye, target, a.up, projection, w, h)?)
+}
+
+fn transfer_for(a: &RenderArgs, input: &Input) -> Result<TransferFunction, CliError> {
+    Ok(match (&a.tf, input.scene) {
+        (Some(name), _) => TransferFunction::load(name)?,
+        (None, Some(scene)) => TransferFunction::preset(scene.preset())?,
+        (None, None) => TransferFunction::from_histogram(&input.volume),
+    })
+}
+
+/// A progress bar that starts hidden; [`render_command`] shows it once the work has lasted a
+/// second, and only when stderr is a terminal and `--quiet` is off.
+fn progress_bar(rows: u64) -> ProgressBar {
+    let bar = ProgressBar::with_draw_target(Some(rows), ProgressDrawTarget::hidden());
+    bar.set_style(
+        ProgressStyle::with_template("{spinner} rendering [{bar:40}] {pos}/{len} rows, {eta} left")
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
+    bar
+}
+
+fn render_command(a: &RenderArgs) -> Result<(), CliError> {
+    // Step 1: check every output location before doing any work.
+    sampar_core::output::check_writable(&a.output)?;
+    for p in [&a.png, &a.stats].into_iter().flatten() {
+        sampar_core::output::check_writable(p)?;
+    }
+    // Step 2: the scene.
+    let input = load_input(&a.input)?;
+    let camera = camera_for(a, &input.volume)?;
+    let tf = transfer_for(a, &input)?;
+    let engine: Engine = a.engine.parse()?;
+    let settings = RenderSettings {
+        engine,
+        raycast: RaycastSettings {
+            step: a.step,
+            spp: a.spp,
+        },
+        threads: a.threads,
+    };
+    // Step 3: render, with a progress bar for anything that lasts over a second.
+    let bar = progress_bar(camera.height() as u64);
+    let show = !a.quiet && std::io::stderr().is_terminal();
+    let started = Instant::now();
+    let shown = std::sync::atomic::AtomicBool::new(false);
+    let progress = |rows: u64| {
+        bar.inc(rows);
+        if show
+            && started.elapsed().as_secs_f64() > 1.0
+            && !shown.swap(true, std::sync::atomic::Ordering::Relaxed)
+        {
+            bar.set_draw_target(ProgressDrawTarget::stderr());
+        }
+    };
+    let (image, stats) = render::render(&input.volume, &camera, &tf, &settings, &progress)?;
+    bar.finish_and_clear();
+    // Step 4: outputs, each whole or not at all.
+    let write_start = Instant::now();
+    image.write_exr(&a.output)?;
+    if let Some(png) = &a.png {
+        image.write_png(png, a.background.as_vec3().to_array())?;
+    }
+    let write_seconds = write_start.elapsed().as_secs_f64();
+    if let Some(path) = &a.stats {
+        let mut json = serde_json::to_value(&stats).expect("stats serialise");
+        json["timings"] = serde_json::json!({
+            "load_seconds": input.load_seconds,
+            "render_seconds": stats.render_seconds,
+            "write_seconds": write_seconds,
+        });
+        json["settings"] = serde_json::json!({
+            "step": a.step, "spp": a.spp, "transfer_function_unit": tf.unit(),
+        });
+        let text = serde_json::to_string_pretty(&json).expect("json");
+        sampar_core::output::write_atomically(path, |f| {
+            use std::io::Write;
+            f.write_all(text.as_bytes()).map_err(|e| e.to_string())
+        })?;
+    }
+    if !a.quiet {
+        eprintln!(
+            "{}: {}x{} {} {} in {:.2} s ({} samples, {:.1} M samples/s, {} threads)",
+            display(&a.output),
+            camera.width(),
+            camera.height(),
+            stats.engine,
+            stats.camera.projection,
+            stats.render_seconds,
+            stats.samples,
+            stats.samples_per_second / 1e6,
+            stats.threads
+        );
+    }
+    Ok(())
+}
+
+fn display(p: &Path) -> String {
+    p.display().to_string()
+}
+
+fn info_command(a: &InfoArgs) -> Result<(), CliError> {
+    let input = load_input(&a.input)?;
+    print!("{}", describe(&input.volume));
+    Ok(())
+}
+
+/// The text `sampar-cli info` prints.
+pub fn describe(v: &Volume) -> String {
+    use std::fmt::Write;
+    let mut s = String::new();
+    let [nx, ny, nz] = v.dims();
+    let [sx, sy, sz] = v.spacing();
+    let (lo, hi) = v.value_range();
+    let hist = v.histogram(16);
+    let _ = writeln!(s, "dims      {nx} x {ny} x {nz} ({} voxels)", v.len());
+    let _ = writeln!(s, "type      {}", v.voxel_type());
+    let _ = writeln!(s, "spacing   {sx} x {sy} x {sz}");
+    let _ = writeln!(s, "extent    {:?} (world box of voxel centres)", v.extent());
+    let _ = writeln!(s, "range     {lo} .. {hi}");
+    let full = v.histogram(256);
+    let _ = writeln!(
+        s,
+        "quantiles 1%: {:.6}  50%: {:.6}  99%: {:.6}; Otsu threshold {:.6}",
+        full.quantile(0.01),
+        full.quantile(0.5),
+        full.quantile(0.99),
+        full.otsu_threshold()
+    );
+    let _ = writeln!(s, "histogram (16 bins, log scale):");
+    let max = hist.counts.iter().cloned().max().unwrap_or(1).max(1) as f64;
+    for (b, &c) in hist.counts.iter().enumerate() {
+        let bar = if c == 0 {
+            0
+        } else {
+            (1.0 + 39.0 * (c as f64).ln_1p() / max.ln_1p()) as usize
+        };
+        let _ = writeln!(
+            s,
+            "  {:>14.4} {:>12} {}",
+            hist.bin_start(b),
+            c,
+            "#".repeat(bar)
+        );
+    }
+    s
+}

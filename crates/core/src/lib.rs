@@ -1,10 +1,43 @@
 //! # sampar-core
 //!
-//! Volumes, the sample-order reference ray caster, and (in later modules) the shear-warp
-//! renderer, mip pyramid, separable kernels, skewed memory and the cycle-level emulator of the
-//! pipeline architecture of Ogata, Ohkami, Pfister, Lauer and Dohi (J. ITE 54(9), 2000).
+//! Volume rendering by the shear-warp method with the parallel pipeline convolution of Ogata,
+//! Ohkami, Pfister, Lauer and Dohi ("A Parallel Pipeline Convolution for Perspective Projection
+//! in Real-Time Volume Rendering", J. ITE 54(9), 2000), and the sample-order ray caster that is
+//! the project's ground truth.
+//!
+//! ```
+//! use sampar_core::{camera::Camera, procedural::Scene, render, transfer::TransferFunction};
+//!
+//! let volume = Scene::Blobs.generate([32, 32, 32])?;
+//! let camera = Camera::framing(&volume, None, false, 30.0, 64, 48)?;
+//! let tf = TransferFunction::preset("blobs")?;
+//! let (image, stats) = render::render(&volume, &camera, &tf, &Default::default(), &|_| {})?;
+//! assert_eq!((image.width(), image.height()), (64, 48));
+//! assert!(stats.samples > 0);
+//! # Ok::<(), sampar_core::Error>(())
+//! ```
+//!
+//! ## Conventions, stated once
+//!
+//! - A volume is `nx x ny x nz` scalars, `x` fastest; voxel `(i, j, k)` has its centre at world
+//!   `(i sx, j sy, k sz)`. The field is the trilinear interpolant on the box of voxel centres
+//!   and nothing outside it.
+//! - Camera: `f = normalize(target - eye)`, `r = normalize(f x up)`, `u = r x f`; pixel row 0 is
+//!   the top. Perspective uses a vertical fov; parallel a scale = half the view height.
+//! - A transfer function maps raw values to RGBA piecewise linearly; `a` is the opacity per
+//!   `unit` world length: `alpha = 1 - (1 - a)^(d / unit)` for a step of length `d`.
+//! - Front-to-back emission-absorption: `C += T alpha rgb`, `T *= 1 - alpha`; images are
+//!   premultiplied linear RGBA with `A = 1 - T`.
+//!
+//! The full statement is `docs/conventions.md`.
 
+pub mod camera;
 pub mod error;
+pub mod output;
+pub mod procedural;
+pub mod raycast;
+pub mod render;
+pub mod transfer;
 pub mod volume;
 
 pub use error::{Error, Result};

@@ -1,0 +1,184 @@
+//! Procedural test volumes with closed-form values, generated in code (no download).
+//!
+//! Each scene is a function of the voxel index, so tests know the answer for every voxel and
+//! every voxel type. [`Scene::Blobs`] is the built-in default scene of `sampar-cli render`.
+
+use crate::volume::{Volume, VoxelData, VoxelType};
+use crate::{Error, Result};
+
+/// A built-in scene.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Scene {
+    /// Off-centre Gaussian blobs and a tilted ring (asymmetric on purpose: sign errors in a
+    /// shear, a flipped axis or a transposed permutation show), u8. The default scene.
+    Blobs,
+    /// Every voxel `value`: the closed-form transmittance scene.
+    Constant { value: f32 },
+    /// `value = i + 2 j + 3 k`, linear, so trilinear interpolation reproduces it exactly.
+    Ramp,
+    /// An opaque checkerboard of cubic cells `cell` voxels wide: 200 and 100 alternating, u8.
+    Checker { cell: usize },
+    /// A CT-like engine-block phantom in Hounsfield units, i16: metal block (1500 HU) with
+    /// bores and a cavity of air (-1000 HU) in water (0 HU), off-centre.
+    Phantom,
+}
+
+impl Scene {
+    /// Names accepted by [`Scene::parse`].
+    pub const NAMES: &'static [&'static str] = &["blobs", "constant", "ramp", "checker", "phantom"];
+
+    /// Parses `blobs`, `constant[:VALUE]`, `ramp`, `checker[:CELL]`, `phantom`.
+    pub fn parse(text: &str) -> Result<Scene> {
+        let (name, arg) = match text.split_once(':') {
+            Some((n, a)) => (n, Some(a)),
+            None => (text, None),
+        };
+        let bad = |what: &str| {
+            Error::InvalidSetting(format!(
+                "scene '{text}': {what}; scenes are {}",
+                Scene::NAMES.join(", ")
+            ))
+        };
+        let scene = match name {
+            "blobs" => Scene::Blobs,
+            "ramp" => Scene::Ramp,
+            "phantom" => Scene::Phantom,
+            "constant" => Scene::Constant {
+                value: match arg {
+                    Some(a) => a
+                        .parse::<f32>()
+                        .ok()
+                        .filter(|v| v.is_finite())
+                        .ok_or_else(|| bad("the value is not a finite number"))?,
+                    None => 100.0,
+                },
+            },
+            "checker" => Scene::Checker {
+                cell: match arg {
+                    Some(a) => a
+                        .parse::<usize>()
+                        .ok()
+                        .filter(|&c| c > 0)
+                        .ok_or_else(|| bad("the cell size must be a whole number > 0"))?,
+                    None => 2,
+                },
+            },
+            _ => return Err(bad("unknown scene")),
+        };
+        if arg.is_some() && matches!(scene, Scene::Blobs | Scene::Ramp | Scene::Phantom) {
+            return Err(bad("this scene takes no argument"));
+        }
+        Ok(scene)
+    }
+
+    /// The scene's natural voxel type.
+    pub fn voxel_type(self) -> VoxelType {
+        match self {
+            Scene::Blobs | Scene::Checker { .. } => VoxelType::U8,
+            Scene::Phantom => VoxelType::I16,
+            Scene::Constant { .. } | Scene::Ramp => VoxelType::F32,
+        }
+    }
+
+    /// The transfer-function preset that suits the scene.
+    pub fn preset(self) -> &'static str {
+        match self {
+            Scene::Blobs => "blobs",
+            Scene::Phantom => "ct-bone",
+            _ => "grey-ramp",
+        }
+    }
+
+    /// The closed-form value of voxel `(i, j, k)` of an `n`-voxel-per-axis scene.
+    pub fn value(self, dims: [usize; 3], i: usize, j: usize, k: usize) -> f32 {
+        let unit = |x: usize, n: usize| {
+            if n > 1 {
+                x as f64 / (n - 1) as f64
+            } else {
+                0.5
+            }
+        };
+        let p = [unit(i, dims[0]), unit(j, dims[1]), unit(k, dims[2])];
+        match self {
+            Scene::Blobs => blobs_value(p),
+            Scene::Constant { value } => value,
+            Scene::Ramp => (i + 2 * j + 3 * k) as f32,
+            Scene::Checker { cell } => {
+                if (i / cell + j / cell + k / cell) % 2 == 0 {
+                    200.0
+                } else {
+                    100.0
+                }
+            }
+            Scene::Phantom => phantom_value(p),
+        }
+    }
+
+    /// Generates the scene at `dims` with unit spacing, in its natural voxel type.
+    pub fn generate(self, dims: [usize; 3]) -> Result<Volume> {
+        self.generate_as(dims, [1.0; 3], self.voxel_type())
+    }
+
+    /// Generates the scene at `dims` and `spacing` as voxels of type `ty` (values rounded and
+    /// saturated into the type's range).
+    pub fn generate_as(self, dims: [usize; 3], spacing: [f64; 3], ty: VoxelType) -> Result<Volume> {
+        let count = crate::volume::checked_voxel_count(dims.map(|d| d as u64), ty)?;
+        let mut values = Vec::with_capacity(count);
+        for k in 0..dims[2] {
+            for j in 0..dims[1] {
+                for i in 0..dims[0] {
+                    values.push(self.value(dims, i, j, k));
+                }
+            }
+        }
+        let data = match ty {
+            VoxelType::U8 => VoxelData::U8(values.iter().map(|&v| v.round() as u8).collect()),
+            VoxelType::U16 => VoxelData::U16(values.iter().map(|&v| v.round() as u16).collect()),
+            VoxelType::I16 => VoxelData::I16(values.iter().map(|&v| v.round() as i16).collect()),
+            VoxelType::F32 => VoxelData::F32(values),
+        };
+        Volume::new(dims, spacing, data)
+    }
+}
+
+/// The blobs field at unit-cube position `p`, in `[0, 255]`.
+fn blobs_value(p: [f64; 3]) -> f32 {
+    let gauss = |c: [f64; 3], r: f64, amp: f64| {
+        let d2 = (p[0] - c[0]).powi(2) + (p[1] - c[1]).powi(2) + (p[2] - c[2]).powi(2);
+        amp * (-d2 / (2.0 * r * r)).exp()
+    };
+    let blobs = [
+        gauss([0.34, 0.42, 0.58], 0.13, 1.0),
+        gauss([0.68, 0.63, 0.38], 0.10, 0.92),
+        gauss([0.58, 0.26, 0.30], 0.07, 0.85),
+        gauss([0.25, 0.75, 0.30], 0.06, 0.75),
+    ];
+    // A ring of radius 0.3 about (0.5, 0.5, 0.5), tilted about the x axis by ~30 degrees.
+    let (q0, q1, q2) = (p[0] - 0.5, p[1] - 0.5, p[2] - 0.5);
+    let (c, s) = (0.866_f64, 0.5_f64);
+    let (y, z) = (c * q1 - s * q2, s * q1 + c * q2);
+    let ring_d = (((q0 * q0 + z * z).sqrt() - 0.33).powi(2) + y * y).sqrt();
+    let ring = 0.55 * (-(ring_d * ring_d) / (2.0 * 0.03 * 0.03)).exp();
+    let v = blobs.iter().cloned().fold(ring, f64::max);
+    (255.0 * v).clamp(0.0, 255.0) as f32
+}
+
+/// The engine-block phantom at unit-cube position `p`, in HU.
+fn phantom_value(p: [f64; 3]) -> f32 {
+    let inside_box = |lo: [f64; 3], hi: [f64; 3]| (0..3).all(|a| p[a] >= lo[a] && p[a] <= hi[a]);
+    let bore = |cx: f64, cy: f64, r: f64| (p[0] - cx).powi(2) + (p[1] - cy).powi(2) <= r * r;
+    if !inside_box([0.12, 0.18, 0.1], [0.86, 0.78, 0.9]) {
+        return -1000.0;
+    }
+    // Three cylinder bores along z, one cavity, one dense insert.
+    if bore(0.3, 0.45, 0.09) || bore(0.52, 0.45, 0.09) || bore(0.74, 0.45, 0.07) {
+        return -1000.0;
+    }
+    if inside_box([0.2, 0.62, 0.2], [0.7, 0.72, 0.55]) {
+        return 40.0;
+    }
+    if (p[0] - 0.7).powi(2) + (p[1] - 0.28).powi(2) + (p[2] - 0.7).powi(2) <= 0.06 * 0.06 {
+        return 3000.0;
+    }
+    1500.0
+}

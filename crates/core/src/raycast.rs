@@ -1,0 +1,206 @@
+//! The sample-order ray caster (§6 of the paper: its comparison renderer), the project's ground
+//! truth.
+//!
+//! Each ray is clipped to the box of voxel centres, the clipped segment of length `L` is cut
+//! into `n = ceil(L / step)` equal steps of length `d = L / n`, and the trilinearly interpolated
+//! field is sampled at the middle of each step (the midpoint rule: for a constant field the
+//! accumulated transmittance is exactly `(1 - a)^(L / unit)`). Classification and compositing
+//! follow `docs/conventions.md`, accumulated in `f64`. Rays are independent, so the image is
+//! the same bits on any number of threads.
+
+use glam::DVec3;
+use rayon::prelude::*;
+
+use crate::camera::{Camera, Ray};
+use crate::output::Image;
+use crate::transfer::{opacity_for_length, TransferFunction};
+use crate::volume::Volume;
+use crate::{Error, Result};
+
+/// Compositing stops once the transmittance falls below this: what is left could change no
+/// channel by more than about one `f32` ulp of 1.
+pub const TERMINATION_TRANSMITTANCE: f64 = 1.0 / (1u64 << 24) as f64;
+
+/// Settings of the ray caster.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RaycastSettings {
+    /// Step length in units of the smallest spacing (default 0.5).
+    pub step: f64,
+    /// `spp x spp` rays per pixel, on a regular sub-pixel grid, averaged.
+    pub spp: usize,
+}
+
+impl Default for RaycastSettings {
+    fn default() -> Self {
+        RaycastSettings { step: 0.5, spp: 1 }
+    }
+}
+
+/// What a ray-cast render counted.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct RaycastCounts {
+    pub rays: u64,
+    pub samples: u64,
+}
+
+/// The scalar field: the volume as `f32`, trilinear on the box of voxel centres.
+pub struct Field {
+    dims: [usize; 3],
+    spacing: DVec3,
+    values: Vec<f32>,
+}
+
+impl Field {
+    /// The field of a volume.
+    pub fn new(volume: &Volume) -> Field {
+        Field {
+            dims: volume.dims(),
+            spacing: DVec3::from_array(volume.spacing()),
+            values: volume.data().to_f32(),
+        }
+    }
+
+    /// The box of voxel centres, `[0, (n - 1) s]`.
+    pub fn bounds(&self) -> (DVec3, DVec3) {
+        let hi = DVec3::new(
+            (self.dims[0] - 1) as f64,
+            (self.dims[1] - 1) as f64,
+            (self.dims[2] - 1) as f64,
+        ) * self.spacing;
+        (DVec3::ZERO, hi)
+    }
+
+    /// Trilinear interpolation at world position `p` (clamped into the box).
+    #[inline]
+    pub fn sample(&self, p: DVec3) -> f64 {
+        let q = p / self.spacing;
+        let mut base = [0usize; 3];
+        let mut frac = [0f64; 3];
+        for a in 0..3 {
+            let n = self.dims[a];
+            let x = q[a].clamp(0.0, (n - 1) as f64);
+            let i = (x.floor() as usize).min(n.saturating_sub(2));
+            base[a] = i;
+            frac[a] = x - i as f64;
+        }
+        let (nx, nxy) = (self.dims[0], self.dims[0] * self.dims[1]);
+        let step = [
+            usize::from(self.dims[0] > 1),
+            if self.dims[1] > 1 { nx } else { 0 },
+            if self.dims[2] > 1 { nxy } else { 0 },
+        ];
+        let o = base[0] + nx * base[1] + nxy * base[2];
+        let v = |di: usize, dj: usize, dk: usize| {
+            self.values[o + di * step[0] + dj * step[1] + dk * step[2]] as f64
+        };
+        let lerp = |a: f64, b: f64, t: f64| a + (b - a) * t;
+        let (fx, fy, fz) = (frac[0], frac[1], frac[2]);
+        let c00 = lerp(v(0, 0, 0), v(1, 0, 0), fx);
+        let c10 = lerp(v(0, 1, 0), v(1, 1, 0), fx);
+        let c01 = lerp(v(0, 0, 1), v(1, 0, 1), fx);
+        let c11 = lerp(v(0, 1, 1), v(1, 1, 1), fx);
+        lerp(lerp(c00, c10, fy), lerp(c01, c11, fy), fz)
+    }
+}
+
+/// Composites one ray front to back; returns premultiplied RGBA and the number of samples.
+pub fn cast_ray(field: &Field, tf: &TransferFunction, ray: &Ray, step: f64) -> ([f64; 4], u64) {
+    let (lo, hi) = field.bounds();
+    let Some((t0, t1)) = ray.clip_to_box(lo, hi) else {
+        return ([0.0; 4], 0);
+    };
+    let length = t1 - t0;
+    if length <= 0.0 {
+        // A single point (or a flat box seen edge-on) has no length: nothing accumulates.
+        return ([0.0; 4], 0);
+    }
+    // Step 1: cut the segment into equal steps no longer than `step`.
+    let n = (length / step).ceil().max(1.0) as u64;
+    let d = length / n as f64;
+    let unit = tf.unit();
+    let (mut c, mut t) = ([0.0f64; 3], 1.0f64);
+    let mut taken = 0;
+    // Step 2: classify and composite the midpoint of every step, front to back.
+    for s in 0..n {
+        let p = ray.origin + ray.dir * (t0 + (s as f64 + 0.5) * d);
+        let rgba = tf.evaluate(field.sample(p));
+        taken += 1;
+        let alpha = opacity_for_length(rgba[3], d, unit);
+        if alpha > 0.0 {
+            for ch in 0..3 {
+                c[ch] += t * alpha * rgba[ch];
+            }
+            t *= 1.0 - alpha;
+            if t < TERMINATION_TRANSMITTANCE {
+                break;
+            }
+        }
+    }
+    ([c[0], c[1], c[2], 1.0 - t], taken)
+}
+
+/// Renders `volume` with the ray caster. `progress` is called with the number of rows finished.
+pub fn render(
+    volume: &Volume,
+    camera: &Camera,
+    tf: &TransferFunction,
+    settings: &RaycastSettings,
+    progress: &(dyn Fn(u64) + Sync),
+) -> Result<(Image, RaycastCounts)> {
+    if !(settings.step.is_finite() && settings.step > 0.0) {
+        return Err(Error::InvalidSetting(format!(
+            "--step {} must be a finite number > 0 (in units of the smallest spacing)",
+            settings.step
+        )));
+    }
+    if settings.spp == 0 || settings.spp > 64 {
+        return Err(Error::InvalidSetting(format!(
+            "--spp {} must be between 1 and 64",
+            settings.spp
+        )));
+    }
+    let field = Field::new(volume);
+    let min_spacing = volume
+        .spacing()
+        .iter()
+        .cloned()
+        .fold(f64::INFINITY, f64::min);
+    let step = settings.step * min_spacing;
+    let (w, h) = (camera.width(), camera.height());
+    let spp = settings.spp;
+    let mut image = Image::new(w, h);
+    let counts: Vec<RaycastCounts> = image
+        .pixels_mut()
+        .par_chunks_mut(w)
+        .enumerate()
+        .map(|(py, row)| {
+            let mut counts = RaycastCounts::default();
+            for (px, out) in row.iter_mut().enumerate() {
+                let mut acc = [0.0f64; 4];
+                for b in 0..spp {
+                    for a in 0..spp {
+                        let x = px as f64 + (a as f64 + 0.5) / spp as f64;
+                        let y = py as f64 + (b as f64 + 0.5) / spp as f64;
+                        let (rgba, n) = cast_ray(&field, tf, &camera.ray_at(x, y), step);
+                        counts.samples += n;
+                        counts.rays += 1;
+                        for ch in 0..4 {
+                            acc[ch] += rgba[ch];
+                        }
+                    }
+                }
+                let norm = 1.0 / (spp * spp) as f64;
+                *out = acc.map(|v| (v * norm) as f32);
+            }
+            progress(1);
+            counts
+        })
+        .collect();
+    let total = counts
+        .iter()
+        .fold(RaycastCounts::default(), |a, c| RaycastCounts {
+            rays: a.rays + c.rays,
+            samples: a.samples + c.samples,
+        });
+    Ok((image, total))
+}

@@ -1,0 +1,300 @@
+//! The reference ray caster against closed forms.
+
+use glam::DVec3;
+use sampar::camera::{Camera, Projection};
+use sampar::procedural::Scene;
+use sampar::raycast::{self, Field, RaycastSettings};
+use sampar::render::{self, RenderSettings};
+use sampar::transfer::TransferFunction;
+use sampar::Volume;
+
+/// A transfer function of constant colour and opacity `a` per unit length.
+fn constant_tf(a: f64, unit: f64) -> TransferFunction {
+    TransferFunction::new(vec![[0.0, 1.0, 0.5, 0.25, a]], unit).unwrap()
+}
+
+/// The chord length of a line through an axis-aligned box, computed independently of the
+/// library (slab method over parametric interval, with `t >= t_min`).
+fn chord(origin: DVec3, dir: DVec3, hi: DVec3, t_min: f64) -> f64 {
+    let dir = dir.normalize();
+    let (mut t0, mut t1) = (t_min, f64::INFINITY);
+    for a in 0..3 {
+        if dir[a].abs() < 1e-300 {
+            if origin[a] < 0.0 || origin[a] > hi[a] {
+                return 0.0;
+            }
+            continue;
+        }
+        let ta = (0.0 - origin[a]) / dir[a];
+        let tb = (hi[a] - origin[a]) / dir[a];
+        t0 = t0.max(ta.min(tb));
+        t1 = t1.min(ta.max(tb));
+    }
+    (t1 - t0).max(0.0)
+}
+
+fn check_constant_box(camera: &Camera, spacing: [f64; 3], a: f64, unit: f64) {
+    let volume = Scene::Constant { value: 7.0 }
+        .generate_as([9, 7, 5], spacing, sampar::VoxelType::F32)
+        .unwrap();
+    let tf = constant_tf(a, unit);
+    let (image, _) =
+        raycast::render(&volume, camera, &tf, &RaycastSettings::default(), &|_| {}).unwrap();
+    let hi = DVec3::from_array(volume.extent());
+    let mut hits = 0;
+    for py in 0..camera.height() {
+        for px in 0..camera.width() {
+            let ray = camera.pixel_ray(px, py);
+            let l = chord(ray.origin, ray.dir, hi, ray.t_min);
+            let t = (1.0 - a).powf(l / unit);
+            let p = image.get(px, py);
+            if l > 0.0 {
+                hits += 1;
+            }
+            let expect = [1.0 - t, 0.5 * (1.0 - t), 0.25 * (1.0 - t), 1.0 - t];
+            for c in 0..4 {
+                assert!(
+                    (p[c] as f64 - expect[c]).abs() < 2e-6,
+                    "pixel ({px},{py}) channel {c}: {} vs {} (chord {l})",
+                    p[c],
+                    expect[c]
+                );
+            }
+        }
+    }
+    assert!(
+        hits > camera.width() * camera.height() / 8,
+        "too few pixels hit the box: {hits}"
+    );
+}
+
+#[test]
+fn constant_box_transmittance_parallel_axis_aligned() {
+    let volume = Scene::Constant { value: 1.0 }.generate([9, 7, 5]).unwrap();
+    let c = DVec3::from_array(volume.centre());
+    let camera = Camera::new(
+        c + DVec3::new(0.0, 0.0, 50.0),
+        c,
+        DVec3::Y,
+        Projection::Parallel { scale: 5.0 },
+        24,
+        20,
+    )
+    .unwrap();
+    check_constant_box(&camera, [1.0; 3], 0.1, 1.0);
+}
+
+#[test]
+fn constant_box_transmittance_parallel_oblique_anisotropic() {
+    let spacing = [0.96, 0.96, 1.5];
+    let volume = Scene::Constant { value: 1.0 }
+        .generate_as([9, 7, 5], spacing, sampar::VoxelType::F32)
+        .unwrap();
+    let c = DVec3::from_array(volume.centre());
+    let camera = Camera::new(
+        c + DVec3::new(30.0, -20.0, 40.0),
+        c,
+        DVec3::Y,
+        Projection::Parallel { scale: 7.0 },
+        31,
+        27,
+    )
+    .unwrap();
+    check_constant_box(&camera, spacing, 0.2, 2.5);
+}
+
+#[test]
+fn constant_box_transmittance_perspective_axis_aligned_and_oblique() {
+    let volume = Scene::Constant { value: 1.0 }.generate([9, 7, 5]).unwrap();
+    let c = DVec3::from_array(volume.centre());
+    for offset in [DVec3::new(0.0, 0.0, -30.0), DVec3::new(-17.0, 11.0, 23.0)] {
+        let camera = Camera::new(
+            c + offset,
+            c,
+            DVec3::Y,
+            Projection::Perspective { fov_deg: 30.0 },
+            33,
+            25,
+        )
+        .unwrap();
+        check_constant_box(&camera, [1.0; 3], 0.05, 1.0);
+    }
+}
+
+#[test]
+fn perspective_sees_only_what_lies_in_front_of_the_eye() {
+    // Eye inside the box, looking along +x: the chord starts at the eye.
+    let spacing = [1.0; 3];
+    let volume = Scene::Constant { value: 1.0 }.generate([9, 7, 5]).unwrap();
+    let eye = DVec3::new(2.0, 3.0, 2.0);
+    let camera = Camera::new(
+        eye,
+        eye + DVec3::X,
+        DVec3::Y,
+        Projection::Perspective { fov_deg: 40.0 },
+        9,
+        9,
+    )
+    .unwrap();
+    check_constant_box(&camera, spacing, 0.1, 1.0);
+    let _ = volume;
+}
+
+#[test]
+fn opacity_one_gives_exactly_opaque_pixels() {
+    let volume = Scene::Constant { value: 1.0 }.generate([5, 5, 5]).unwrap();
+    let camera = Camera::framing(&volume, Some(DVec3::Z), true, 30.0, 8, 8).unwrap();
+    let tf = constant_tf(1.0, 1.0);
+    let (image, _) =
+        raycast::render(&volume, &camera, &tf, &RaycastSettings::default(), &|_| {}).unwrap();
+    // The centre pixels look straight through the box: fully opaque, colour exactly rgb.
+    assert_eq!(image.get(4, 4), [1.0, 0.5, 0.25, 1.0]);
+}
+
+#[test]
+fn centre_pixel_ray_hits_the_target() {
+    let target = DVec3::new(3.0, -2.0, 7.5);
+    for projection in [
+        Projection::Perspective { fov_deg: 50.0 },
+        Projection::Parallel { scale: 3.0 },
+    ] {
+        let camera = Camera::new(
+            DVec3::new(-40.0, 25.0, 90.0),
+            target,
+            DVec3::new(0.1, 1.0, 0.0),
+            projection,
+            65,
+            33,
+        )
+        .unwrap();
+        let ray = camera.pixel_ray(32, 16);
+        let to_target = target - ray.origin;
+        let off_axis = to_target - ray.dir * to_target.dot(ray.dir);
+        assert!(
+            off_axis.length() < 1e-9,
+            "{projection:?}: misses by {}",
+            off_axis.length()
+        );
+        assert!(to_target.dot(ray.dir) > 0.0);
+    }
+}
+
+#[test]
+fn image_orientation_follows_the_camera_basis() {
+    // Pixel (0, 0) is the top-left: its ray leans along -r and +u.
+    let camera = Camera::new(
+        DVec3::new(0.0, 0.0, 10.0),
+        DVec3::ZERO,
+        DVec3::Y,
+        Projection::Perspective { fov_deg: 60.0 },
+        40,
+        20,
+    )
+    .unwrap();
+    let ray = camera.pixel_ray(0, 0);
+    // f = -z, r = f x up = +x... (-z) x y = +x.
+    assert!(camera.right().abs_diff_eq(DVec3::X, 1e-12));
+    assert!(ray.dir.x < 0.0 && ray.dir.y > 0.0);
+    // Horizontal extent uses the aspect: tan(30) * 2 * (1 - 1/40) at the left edge centre.
+    let expect_x = -(30f64.to_radians().tan() * 2.0 * (1.0 - 1.0 / 40.0));
+    let d = ray.dir / -ray.dir.z;
+    assert!((d.x - expect_x).abs() < 1e-12);
+}
+
+#[test]
+fn trilinear_reproduces_a_linear_field() {
+    let volume = Scene::Ramp
+        .generate_as([6, 5, 4], [0.5, 2.0, 1.25], sampar::VoxelType::F32)
+        .unwrap();
+    let field = Field::new(&volume);
+    let mut seed = 12345u64;
+    let mut next = || {
+        seed = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (seed >> 11) as f64 / (1u64 << 53) as f64
+    };
+    for _ in 0..1000 {
+        let idx = DVec3::new(next() * 5.0, next() * 4.0, next() * 3.0);
+        let world = idx * DVec3::new(0.5, 2.0, 1.25);
+        let expect = idx.x + 2.0 * idx.y + 3.0 * idx.z;
+        assert!((field.sample(world) - expect).abs() < 1e-9);
+    }
+}
+
+#[test]
+fn missing_rays_are_transparent() {
+    let volume = Scene::Constant { value: 1.0 }.generate([5, 5, 5]).unwrap();
+    let camera = Camera::new(
+        DVec3::new(100.0, 100.0, 100.0),
+        DVec3::new(200.0, 100.0, 100.0),
+        DVec3::Y,
+        Projection::Perspective { fov_deg: 10.0 },
+        8,
+        8,
+    )
+    .unwrap();
+    let (image, counts) = raycast::render(
+        &volume,
+        &camera,
+        &constant_tf(0.5, 1.0),
+        &Default::default(),
+        &|_| {},
+    )
+    .unwrap();
+    assert!(image.pixels().iter().all(|p| *p == [0.0; 4]));
+    assert_eq!(counts.samples, 0);
+}
+
+#[test]
+fn same_bits_on_any_thread_count() {
+    let volume = Scene::Blobs.generate([40, 40, 40]).unwrap();
+    let camera = Camera::framing(&volume, None, false, 30.0, 48, 40).unwrap();
+    let tf = TransferFunction::preset("blobs").unwrap();
+    let run = |threads| {
+        let settings = RenderSettings {
+            threads: Some(threads),
+            raycast: RaycastSettings { step: 0.5, spp: 2 },
+            ..Default::default()
+        };
+        render::render(&volume, &camera, &tf, &settings, &|_| {}).unwrap()
+    };
+    let (one, s1) = run(1);
+    for threads in [2, 3, 4] {
+        let (other, s) = run(threads);
+        assert_eq!(s.samples, s1.samples);
+        let same = one
+            .pixels()
+            .iter()
+            .zip(other.pixels())
+            .all(|(a, b)| a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits()));
+        assert!(same, "{threads} threads changed the image");
+    }
+    assert!(
+        one.pixels().iter().any(|p| p[3] > 0.1),
+        "the scene is visible"
+    );
+}
+
+#[test]
+fn supersampling_averages_sub_rays() {
+    // spp 2 over a constant box equals the mean of the four sub-ray closed forms.
+    let volume: Volume = Scene::Constant { value: 1.0 }.generate([9, 9, 9]).unwrap();
+    let camera =
+        Camera::framing(&volume, Some(DVec3::new(0.3, 0.2, 1.0)), false, 40.0, 6, 6).unwrap();
+    let a = 0.15;
+    let tf = constant_tf(a, 1.0);
+    let settings = RaycastSettings { step: 0.5, spp: 2 };
+    let (image, _) = raycast::render(&volume, &camera, &tf, &settings, &|_| {}).unwrap();
+    let hi = DVec3::from_array(volume.extent());
+    for py in 0..6 {
+        for px in 0..6 {
+            let mut alpha = 0.0;
+            for (dx, dy) in [(0.25, 0.25), (0.75, 0.25), (0.25, 0.75), (0.75, 0.75)] {
+                let ray = camera.ray_at(px as f64 + dx, py as f64 + dy);
+                alpha += 0.25 * (1.0 - (1.0 - a).powf(chord(ray.origin, ray.dir, hi, 0.0)));
+            }
+            assert!((image.get(px, py)[3] as f64 - alpha).abs() < 2e-6);
+        }
+    }
+}
