@@ -1,0 +1,330 @@
+//! The shear-warp factorization (§3, Fig. 1, Fig. 4): principal axis, permutation, shear (and
+//! for perspective, per-slice scale), and the four coordinate systems of §4.2.
+//!
+//! The coordinate systems, as this module names them:
+//!
+//! - **object**: voxel-index space of the volume, `p = world / spacing` per axis.
+//! - **normalized** (§4.2): object axes permuted cyclically so that the principal viewing axis
+//!   becomes `k`, and `k` flipped when the eye is on the far side, so that slice `k = 0` is the
+//!   one nearest the eye (the base plane) and rays cross slices `k = 0, 1, ...` front to back.
+//! - **shear-shrink** (§4.2, the matrix `H`): slice `k` sheared, and for perspective scaled by
+//!   `1 / M_k` with `M_k = 1 + k / k0` (Eq. 2) about the eye's foot point, onto the base plane.
+//!   Its inverse gives the sample position in slice `k` of a base-plane pixel `(u, v)`:
+//!   `i = u + k (delta u + g_i)`, `j = v + k (delta v + g_j)`, with `delta = 1/k0`,
+//!   `g = -e / k0` for perspective and `delta = 0`, `g = d_ij / d_k` for parallel
+//!   ([`Factorization::sample_position`]).
+//! - **scale-up** (§4.2, §4.5): the grid of mip level `L = floor(log2 M_k)` (Eq. 6),
+//!   `D = 2^L`; a normalized position `x` is level position `(x - (D - 1)/2) / D`.
+//! - **compositing** (§4.2): the floor of the scale-up position: the grid of taps, and for
+//!   `k = 0` the base-plane pixel grid (one pixel per voxel of slice 0).
+//!
+//! Positions are computed in fixed point with [`POS_FRAC_BITS`] fraction bits (`docs/datapath.md`):
+//! the shear parameters are rounded once, here, and every sample position is then an exact
+//! integer expression, so the hardware's incremental walk (DDA) and this closed form give the
+//! same bits. The warp uses the same rounded parameters.
+
+use glam::DVec3;
+
+use crate::camera::{Camera, Projection};
+use crate::{Error, Result};
+
+/// Fraction bits of a sample position (a voxel is `1 << POS_FRAC_BITS` position units).
+pub const POS_FRAC_BITS: u32 = 24;
+/// One voxel in position units.
+pub const POS_ONE: i64 = 1 << POS_FRAC_BITS;
+/// The largest position magnitude the factorization allows, so that no sum overflows `i64`.
+const POS_LIMIT: f64 = (1u64 << 61) as f64;
+/// The largest base plane the factorization will allocate, in pixels.
+pub const MAX_BASE_PIXELS: usize = 1 << 28;
+
+/// Parallel or perspective, as the factorization sees it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ProjectionKind {
+    Parallel,
+    Perspective,
+}
+
+/// The permutation (and flip) taking object axes to normalized axes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Permutation {
+    /// Normalized axis `a` is object axis `axes[a]`; `axes[2]` is the principal axis.
+    pub axes: [usize; 3],
+    /// Whether `k` runs against the object axis.
+    pub flip: bool,
+    /// Voxels along the principal axis (for the flip).
+    n_k: usize,
+}
+
+impl Permutation {
+    /// The cyclic permutation that makes object axis `principal` the `k` axis.
+    pub fn new(principal: usize, flip: bool, dims: [usize; 3]) -> Permutation {
+        Permutation {
+            axes: [(principal + 1) % 3, (principal + 2) % 3, principal],
+            flip,
+            n_k: dims[principal],
+        }
+    }
+
+    /// A point: normalized from object.
+    pub fn normalized_from_object(&self, p: DVec3) -> DVec3 {
+        let k = p[self.axes[2]];
+        DVec3::new(
+            p[self.axes[0]],
+            p[self.axes[1]],
+            if self.flip {
+                (self.n_k - 1) as f64 - k
+            } else {
+                k
+            },
+        )
+    }
+
+    /// A direction: normalized from object.
+    pub fn normalized_from_object_dir(&self, d: DVec3) -> DVec3 {
+        let k = d[self.axes[2]];
+        DVec3::new(d[self.axes[0]], d[self.axes[1]], if self.flip { -k } else { k })
+    }
+
+    /// A point: object from normalized.
+    pub fn object_from_normalized(&self, q: DVec3) -> DVec3 {
+        let mut p = DVec3::ZERO;
+        p[self.axes[0]] = q.x;
+        p[self.axes[1]] = q.y;
+        p[self.axes[2]] = if self.flip {
+            (self.n_k - 1) as f64 - q.z
+        } else {
+            q.z
+        };
+        p
+    }
+
+    /// Any per-axis triple (dims, spacing), permuted to normalized order.
+    pub fn permute<T: Copy>(&self, v: [T; 3]) -> [T; 3] {
+        [v[self.axes[0]], v[self.axes[1]], v[self.axes[2]]]
+    }
+}
+
+/// A view factored into shear (and scale) plus warp: everything the base-plane compositing
+/// and the warp need, with the shear parameters rounded to fixed point.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Factorization {
+    pub kind: ProjectionKind,
+    pub permutation: Permutation,
+    /// Volume dims in normalized order `(n_i, n_j, n_k)`.
+    pub dims: [usize; 3],
+    /// Spacing in normalized order.
+    pub spacing: [f64; 3],
+    /// `delta = 1/k0` in position units (0 for parallel): the growth of `M_k` per slice.
+    pub delta_q: i64,
+    /// `g_i, g_j` in position units: the per-slice shear of the ray through `u = v = 0`.
+    pub g_q: [i64; 2],
+    /// The base plane's pixel `(0, 0)` is at base-plane position `(origin[0], origin[1])`.
+    pub base_origin: [i64; 2],
+    /// Base-plane image size in pixels.
+    pub base_size: [usize; 2],
+}
+
+impl Factorization {
+    /// Factors the view of a volume of `dims` voxels with `spacing` seen by `camera`.
+    /// Refuses an eye inside the volume's box (or in the plane of a face it would need), which
+    /// no single shear can render: the ray caster can.
+    pub fn new(dims: [usize; 3], spacing: [f64; 3], camera: &Camera) -> Result<Factorization> {
+        let sp = DVec3::from_array(spacing);
+        let (kind, principal, flip, eye_obj, dir_obj) = match camera.projection() {
+            Projection::Parallel { .. } => {
+                // Step 1 (parallel): the axis of the largest index-space view component.
+                let d = camera.forward() / sp;
+                let c = largest_axis(d, [true; 3]);
+                (ProjectionKind::Parallel, c, d[c] < 0.0, None, d)
+            }
+            Projection::Perspective { .. } => {
+                // Step 1 (perspective): among the axes whose slab the eye lies outside of,
+                // the one of the largest component of the direction from eye to the centre.
+                let e = camera.eye() / sp;
+                let outside = [0, 1, 2].map(|a| e[a] < 0.0 || e[a] > (dims[a] - 1) as f64);
+                if !outside.contains(&true) {
+                    return Err(Error::InvalidSetting(format!(
+                        "the eye {} lies inside the volume's box (or on its surface), which the \
+                         shear-warp factorization cannot render; move the eye outside or use \
+                         --engine raycast",
+                        camera.eye()
+                    )));
+                }
+                let centre = DVec3::new(
+                    (dims[0] - 1) as f64 * 0.5,
+                    (dims[1] - 1) as f64 * 0.5,
+                    (dims[2] - 1) as f64 * 0.5,
+                );
+                let d = centre - e;
+                let c = largest_axis(d, outside);
+                (ProjectionKind::Perspective, c, e[c] > (dims[c] - 1) as f64, Some(e), d)
+            }
+        };
+        let permutation = Permutation::new(principal, flip, dims);
+        let ndims = permutation.permute(dims);
+        let nspacing = permutation.permute(spacing);
+        let scale = POS_ONE as f64;
+        // Step 2: the shear (and scale) parameters, rounded once to fixed point.
+        let (delta_q, g_q) = match eye_obj {
+            None => {
+                let d = permutation.normalized_from_object_dir(dir_obj);
+                let g = [d.x / d.z, d.y / d.z];
+                (0, g.map(|x| round_position(x * scale)))
+            }
+            Some(e_obj) => {
+                let e = permutation.normalized_from_object(e_obj);
+                let k0 = -e.z;
+                debug_assert!(k0 > 0.0);
+                let delta = 1.0 / k0;
+                (
+                    round_position(delta * scale),
+                    [round_position(-e.x * delta * scale), round_position(-e.y * delta * scale)],
+                )
+            }
+        };
+        let mut f = Factorization {
+            kind,
+            permutation,
+            dims: ndims,
+            spacing: nspacing,
+            delta_q,
+            g_q,
+            base_origin: [0, 0],
+            base_size: [0, 0],
+        };
+        // Step 3: the base plane: the union of the projected first and last slices, rounded
+        // out to whole pixels with one pixel of margin.
+        let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+        for k in [0, ndims[2] - 1] {
+            for (i, j) in [(0, 0), (ndims[0] - 1, 0), (0, ndims[1] - 1), (ndims[0] - 1, ndims[1] - 1)]
+            {
+                let uv = f.base_from_normalized(DVec3::new(i as f64, j as f64, k as f64));
+                for a in 0..2 {
+                    lo[a] = lo[a].min(uv[a]);
+                    hi[a] = hi[a].max(uv[a]);
+                }
+            }
+        }
+        let origin = lo.map(|x| x.floor() as i64 - 1);
+        let size = [0, 1].map(|a| (hi[a].ceil() as i64 + 1 - origin[a] + 1) as usize);
+        if size[0].saturating_mul(size[1]) > MAX_BASE_PIXELS {
+            return Err(Error::InvalidSetting(format!(
+                "the base plane would be {}x{} pixels, more than the limit of {MAX_BASE_PIXELS}",
+                size[0], size[1]
+            )));
+        }
+        f.base_origin = origin;
+        f.base_size = size;
+        // Step 4: check that no position can overflow the fixed-point arithmetic.
+        let umax = origin
+            .iter()
+            .zip(size)
+            .map(|(&o, s)| (o.abs() + s as i64) as f64)
+            .fold(0.0, f64::max);
+        let kmax = ndims[2] as f64;
+        let bound = umax * scale + kmax * (umax * delta_q.abs() as f64 + g_q[0].abs().max(g_q[1].abs()) as f64);
+        if !(bound < POS_LIMIT) {
+            return Err(Error::InvalidSetting(
+                "the eye is too close to the volume's face for the fixed-point shear (k0 below \
+                 about 1e-5 slices); move it back a little or use --engine raycast"
+                    .into(),
+            ));
+        }
+        Ok(f)
+    }
+
+    /// `k0`, the eye's distance from the base plane in slices (as rounded): infinite for parallel.
+    pub fn k0(&self) -> f64 {
+        if self.delta_q == 0 {
+            f64::INFINITY
+        } else {
+            POS_ONE as f64 / self.delta_q as f64
+        }
+    }
+
+    /// `M_k = 1 + k / k0` (Eq. 2) in position units: how many slice-`k` voxels one base-plane
+    /// pixel spans per axis.
+    #[inline]
+    pub fn magnification_q(&self, k: i64) -> i64 {
+        POS_ONE + k * self.delta_q
+    }
+
+    /// The mip level of slice `k` (Eq. 6): `L = floor(log2 M_k)`, capped at `top`. Exact on
+    /// the fixed-point `M_k`.
+    #[inline]
+    pub fn level_of_slice(&self, k: i64, top: u32) -> u32 {
+        let m = self.magnification_q(k) as u64;
+        let log2 = 63 - m.leading_zeros() as i64 - POS_FRAC_BITS as i64;
+        (log2.max(0) as u32).min(top)
+    }
+
+    /// The normalized (level-0) position, in position units, of the sample that base-plane
+    /// position `(u, v)` (integers) takes in slice `k`: the inverse of the shear-shrink `H`.
+    /// `i = u + k (delta u + g_i)`: exact integer arithmetic (`docs/datapath.md`).
+    #[inline]
+    pub fn sample_position(&self, u: i64, v: i64, k: i64) -> [i64; 2] {
+        [
+            (u << POS_FRAC_BITS) + k * (self.delta_q * u + self.g_q[0]),
+            (v << POS_FRAC_BITS) + k * (self.delta_q * v + self.g_q[1]),
+        ]
+    }
+
+    /// Base-plane pixel `(a, b)` as base-plane position `(u, v)`.
+    #[inline]
+    pub fn base_position(&self, a: usize, b: usize) -> (i64, i64) {
+        (a as i64 + self.base_origin[0], b as i64 + self.base_origin[1])
+    }
+
+    /// The shear-shrink `H`: the base-plane position `(u, v)` onto which the normalized point
+    /// `q` projects (with the rounded parameters).
+    pub fn base_from_normalized(&self, q: DVec3) -> [f64; 2] {
+        let s = POS_ONE as f64;
+        let (delta, g) = (self.delta_q as f64 / s, self.g_q.map(|x| x as f64 / s));
+        let m = 1.0 + q.z * delta;
+        [(q.x - q.z * g[0]) / m, (q.y - q.z * g[1]) / m]
+    }
+
+    /// The normalized direction, per slice, of the ray through base-plane position `(u, v)`.
+    pub fn ray_step(&self, u: f64, v: f64) -> DVec3 {
+        let s = POS_ONE as f64;
+        let delta = self.delta_q as f64 / s;
+        DVec3::new(delta * u + self.g_q[0] as f64 / s, delta * v + self.g_q[1] as f64 / s, 1.0)
+    }
+
+    /// World length of one slice step of the ray through `(u, v)`; opacity is corrected by it.
+    pub fn step_length(&self, u: f64, v: f64) -> f64 {
+        (self.ray_step(u, v) * DVec3::from_array(self.spacing)).length()
+    }
+
+    /// The world-space point of normalized point `q`.
+    pub fn world_from_normalized(&self, q: DVec3) -> DVec3 {
+        self.permutation.object_from_normalized(q) * DVec3::from_array(self.permutation.inverse_permute(self.spacing))
+    }
+}
+
+impl Permutation {
+    /// The inverse of [`Permutation::permute`]: normalized order back to object order.
+    pub fn inverse_permute<T: Copy + Default>(&self, v: [T; 3]) -> [T; 3] {
+        let mut out = [T::default(); 3];
+        for a in 0..3 {
+            out[self.axes[a]] = v[a];
+        }
+        out
+    }
+}
+
+fn largest_axis(d: DVec3, allowed: [bool; 3]) -> usize {
+    // Ties go to the lower axis, the same on every machine.
+    let mut best = usize::MAX;
+    for a in 0..3 {
+        if allowed[a] && (best == usize::MAX || d[a].abs() > d[best].abs()) {
+            best = a;
+        }
+    }
+    best
+}
+
+fn round_position(x: f64) -> i64 {
+    // Saturate: an out-of-range parameter is caught by the overflow check.
+    x.round().clamp(-POS_LIMIT, POS_LIMIT) as i64
+}

@@ -1,0 +1,279 @@
+//! The shear-warp renderer as a direct computation (§3, §4.1-4.5): what the pipelines compute,
+//! written plainly. The emulator (`pipeline`) must reproduce its base-plane image bit for bit.
+//!
+//! For every base-plane pixel `(u, v)` and every slice `k` front to back:
+//!
+//! 1. the sample position in slice `k`, `i = u + k (delta u + g_i)` (inverse shear-shrink,
+//!    Eq. 2), in fixed point ([`Factorization::sample_position`]);
+//! 2. the mip level `L = floor(log2 M_k)` (Eq. 6) and the scale-up position
+//!    `(x - (D - 1)/2) / D` on all three axes;
+//! 3. the taps and phases of the kernel on each axis, the weights from the phase table;
+//! 4. the separable convolution, i then j then k (Eq. 4, [`convolve_separable`]);
+//! 5. classification and compositing with the step length of the pixel's ray.
+//!
+//! `docs/datapath.md` fixes every number of this: position bits, rounding, order of sums,
+//! edge rule.
+
+use std::sync::OnceLock;
+
+use rayon::prelude::*;
+
+use crate::camera::Camera;
+use crate::classify::{Classifier, Composite};
+use crate::kernel::{convolve_separable, Kernel, Weights};
+use crate::output::Image;
+use crate::pyramid::Pyramid;
+use crate::shear::{Factorization, POS_FRAC_BITS, POS_ONE};
+use crate::transfer::TransferFunction;
+use crate::warp::{BaseImage, Warp};
+use crate::Result;
+
+/// Bits of the kernel phase that index the weight table: phases are rounded to the nearest
+/// `1 / 2^PHASE_BITS` of a voxel.
+pub const PHASE_BITS: u32 = 10;
+
+/// Settings of the shear-warp engine.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ShearWarpSettings {
+    pub kernel: Kernel,
+    /// Sample deep slices from coarser mip levels (Eq. 2, 6).
+    pub mip: bool,
+}
+
+impl Default for ShearWarpSettings {
+    fn default() -> Self {
+        ShearWarpSettings {
+            kernel: Kernel::Lagrange2,
+            mip: true,
+        }
+    }
+}
+
+/// What a shear-warp render counted.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct ShearWarpCounts {
+    pub samples: u64,
+    pub voxel_reads: u64,
+    pub base_size: [usize; 2],
+    pub base_rows_composited: u64,
+    pub principal_axis: usize,
+    pub levels_used: Vec<u32>,
+    pub levels_built: Vec<u32>,
+    pub pyramid_overhead_bytes: u64,
+}
+
+/// The kernel's weights at every phase step `0, 1/2^P, ..., 1` (the last entry serves phases
+/// that round up to a whole voxel).
+#[derive(Clone, Debug)]
+pub struct WeightTable {
+    taps: usize,
+    rows: Vec<Weights>,
+}
+
+impl WeightTable {
+    pub fn new(kernel: Kernel) -> WeightTable {
+        let steps = 1usize << PHASE_BITS;
+        WeightTable {
+            taps: kernel.taps(),
+            rows: (0..=steps)
+                .map(|n| kernel.weights(n as f64 / steps as f64))
+                .collect(),
+        }
+    }
+
+    /// The taps per axis, `M`.
+    pub fn taps(&self) -> usize {
+        self.taps
+    }
+
+    /// The first tap and the weights for a level position `x` (position units): with
+    /// `t = x - M/2`, the first tap is `floor(t) + 1` and the phase `t - floor(t)`, rounded
+    /// to the table's step.
+    #[inline]
+    pub fn footprint(&self, x: i64) -> (i64, &Weights) {
+        let t = x - ((self.taps as i64) << (POS_FRAC_BITS - 1));
+        let first = (t >> POS_FRAC_BITS) + 1;
+        let frac = t & (POS_ONE - 1);
+        let shift = POS_FRAC_BITS - PHASE_BITS;
+        let index = (frac + (1 << (shift - 1))) >> shift;
+        (first, &self.rows[index as usize])
+    }
+}
+
+/// A mip level's voxels as `f32`, made on first use in a render.
+pub struct LevelFields<'a> {
+    pyramid: &'a Pyramid,
+    fields: Vec<OnceLock<LevelField>>,
+}
+
+/// One level's voxels in normalized order: `values[i + n_i (j + n_j k)]`.
+pub struct LevelField {
+    pub dims: [usize; 3],
+    pub values: Vec<f32>,
+}
+
+impl<'a> LevelFields<'a> {
+    pub fn new(pyramid: &'a Pyramid) -> LevelFields<'a> {
+        LevelFields {
+            pyramid,
+            fields: (0..=pyramid.top_level()).map(|_| OnceLock::new()).collect(),
+        }
+    }
+
+    /// Level `l` permuted into the normalized axes of `f`.
+    pub fn get(&self, l: u32, f: &Factorization) -> &LevelField {
+        self.fields[l as usize].get_or_init(|| {
+            let vol = self.pyramid.level(l);
+            let odims = vol.dims();
+            let ndims = f.permutation.permute(odims);
+            let data = vol.data();
+            let mut values = Vec::with_capacity(vol.len());
+            let axes = f.permutation.axes;
+            let mut p = [0usize; 3];
+            for k in 0..ndims[2] {
+                let kk = if f.permutation.flip { ndims[2] - 1 - k } else { k };
+                for j in 0..ndims[1] {
+                    for i in 0..ndims[0] {
+                        p[axes[0]] = i;
+                        p[axes[1]] = j;
+                        p[axes[2]] = kk;
+                        values.push(data.get_f32(p[0] + odims[0] * (p[1] + odims[1] * p[2])));
+                    }
+                }
+            }
+            LevelField {
+                dims: ndims,
+                values,
+            }
+        })
+    }
+}
+
+/// The sample of base-plane position `(u, v)` in slice `k`, or `None` when the ray is outside
+/// the box of voxel centres there. Steps 1-4 of the module's algorithm.
+#[inline]
+pub fn sample_at(
+    f: &Factorization,
+    table: &WeightTable,
+    field: &LevelField,
+    level: u32,
+    u: i64,
+    v: i64,
+    k: i64,
+) -> Option<f32> {
+    // Step 1: the normalized position of the sample, and the edge rule.
+    let [x, y] = f.sample_position(u, v, k);
+    let last = [(f.dims[0] as i64 - 1) << POS_FRAC_BITS, (f.dims[1] as i64 - 1) << POS_FRAC_BITS];
+    if x < 0 || y < 0 || x > last[0] || y > last[1] {
+        return None;
+    }
+    // Step 2: scale-up coordinates of level L: (x - (D-1)/2) / D, floor in position units.
+    let half = ((1i64 << level) - 1) << (POS_FRAC_BITS - 1);
+    let to_level = |p: i64| (p - half) >> level;
+    let (xl, yl, zl) = (to_level(x), to_level(y), to_level(k << POS_FRAC_BITS));
+    // Step 3: taps and weights on each axis.
+    let (fi, wi) = table.footprint(xl);
+    let (fj, wj) = table.footprint(yl);
+    let (fk, wk) = table.footprint(zl);
+    let [ni, nj, nk] = field.dims.map(|n| n as i64);
+    let clamp = |t: i64, n: i64| t.clamp(0, n - 1) as usize;
+    // Step 4: the separable convolution, clamping taps to the edge.
+    let values = &field.values;
+    Some(convolve_separable(wi, wj, wk, |l, m, n| {
+        let i = clamp(fi + l as i64, ni);
+        let j = clamp(fj + m as i64, nj);
+        let kk = clamp(fk + n as i64, nk);
+        values[i + field.dims[0] * (j + field.dims[1] * kk)]
+    }))
+}
+
+/// The base-plane image of a view: every needed pixel composited over every slice, front to
+/// back. `needed[b]` gives the columns of base row `b` that the warp reads.
+pub fn composite_base_plane(
+    f: &Factorization,
+    pyramid: &Pyramid,
+    tf: &TransferFunction,
+    settings: &ShearWarpSettings,
+    needed: &[Option<(usize, usize)>],
+    progress: &(dyn Fn(u64, u64) + Sync),
+) -> (BaseImage, ShearWarpCounts) {
+    let [bw, bh] = f.base_size;
+    let table = WeightTable::new(settings.kernel);
+    let classifier = Classifier::new(tf);
+    let fields = LevelFields::new(pyramid);
+    let top = if settings.mip { pyramid.top_level() } else { 0 };
+    let nk = f.dims[2] as i64;
+    let levels: Vec<u32> = (0..nk).map(|k| f.level_of_slice(k, top)).collect();
+    let mut levels_used = levels.clone();
+    levels_used.dedup();
+    // Build the levels the view needs up front, so that rendering threads only read them.
+    for &l in &levels_used {
+        fields.get(l, f);
+    }
+    let mut base = BaseImage::new(bw, bh);
+    let taps3 = (table.taps() as u64).pow(3);
+    let rows: Vec<u64> = base
+        .pixels
+        .par_chunks_mut(bw)
+        .enumerate()
+        .map(|(b, row)| {
+            let Some((lo, hi)) = needed[b] else {
+                progress(1, bh as u64);
+                return 0;
+            };
+            let mut samples = 0u64;
+            for a in lo..=hi {
+                let (u, v) = f.base_position(a, b);
+                let r_full = classifier.exponent(f.step_length(u as f64, v as f64));
+                let r_half = classifier.exponent(0.5 * f.step_length(u as f64, v as f64));
+                let mut pixel = Composite::default();
+                for k in 0..nk {
+                    let level = levels[k as usize];
+                    let field = fields.get(level, f);
+                    let Some(s) = sample_at(f, &table, field, level, u, v, k) else {
+                        continue;
+                    };
+                    samples += 1;
+                    // The first and last slices stand for half a step each (trapezoid rule), so
+                    // that a ray through the whole box accumulates exactly its length.
+                    let r = if k == 0 || k == nk - 1 { r_half } else { r_full };
+                    pixel.add(classifier.classify(s), r);
+                    if pixel.is_opaque() {
+                        break;
+                    }
+                }
+                row[a] = pixel.rgba();
+            }
+            progress(1, bh as u64);
+            samples
+        })
+        .collect();
+    let samples: u64 = rows.iter().sum();
+    let counts = ShearWarpCounts {
+        samples,
+        voxel_reads: samples * taps3,
+        base_size: f.base_size,
+        base_rows_composited: needed.iter().filter(|r| r.is_some()).count() as u64,
+        principal_axis: f.permutation.axes[2],
+        levels_used,
+        levels_built: pyramid.levels_built(),
+        pyramid_overhead_bytes: pyramid.overhead_bytes(),
+    };
+    (base, counts)
+}
+
+/// Renders with the shear-warp engine: factor, composite the base plane, warp.
+pub fn render(
+    pyramid: &Pyramid,
+    camera: &Camera,
+    tf: &TransferFunction,
+    settings: &ShearWarpSettings,
+    progress: &(dyn Fn(u64, u64) + Sync),
+) -> Result<(Image, ShearWarpCounts)> {
+    let volume = pyramid.base();
+    let f = Factorization::new(volume.dims(), volume.spacing(), camera)?;
+    let warp = Warp::new(&f, camera);
+    let needed = warp.needed_columns(f.base_size[0], f.base_size[1]);
+    let (base, counts) = composite_base_plane(&f, pyramid, tf, settings, &needed, progress);
+    Ok((warp.warp(&base), counts))
+}

@@ -1,0 +1,201 @@
+//! The warp (§3): the base-plane image to the final image, by a 2D projective map (affine for
+//! parallel projection), sampled bilinearly.
+//!
+//! For an output pixel, take its ray (`docs/conventions.md`), carry it into normalized
+//! coordinates and intersect it with the base plane `k = 0`. Numerator and denominator of the
+//! hit are linear in the pixel position, so the map is a 3x3 homography `base_from_image`,
+//! computed once per view ([`Warp::new`]); [`Warp::base_from_image_by_ray`] intersects per
+//! pixel instead, and the two agree to rounding.
+
+use glam::{DMat3, DVec3};
+use rayon::prelude::*;
+
+use crate::camera::{Camera, Projection};
+use crate::output::Image;
+use crate::shear::Factorization;
+
+/// The base-plane image: premultiplied RGBA, one pixel per voxel of slice 0.
+#[derive(Clone, Debug, PartialEq)]
+pub struct BaseImage {
+    pub width: usize,
+    pub height: usize,
+    pub pixels: Vec<[f32; 4]>,
+}
+
+impl BaseImage {
+    /// A transparent base plane.
+    pub fn new(width: usize, height: usize) -> BaseImage {
+        BaseImage {
+            width,
+            height,
+            pixels: vec![[0.0; 4]; width * height],
+        }
+    }
+
+    /// Bilinear sample at base-pixel coordinates `(a, b)` (pixel centres at integers);
+    /// transparent outside.
+    pub fn sample(&self, a: f64, b: f64) -> [f32; 4] {
+        let (a0, b0) = (a.floor(), b.floor());
+        let (fa, fb) = ((a - a0) as f32, (b - b0) as f32);
+        let (a0, b0) = (a0 as i64, b0 as i64);
+        let get = |x: i64, y: i64| -> [f32; 4] {
+            if x < 0 || y < 0 || x >= self.width as i64 || y >= self.height as i64 {
+                [0.0; 4]
+            } else {
+                self.pixels[y as usize * self.width + x as usize]
+            }
+        };
+        let (p00, p10, p01, p11) = (get(a0, b0), get(a0 + 1, b0), get(a0, b0 + 1), get(a0 + 1, b0 + 1));
+        let mut out = [0.0f32; 4];
+        for c in 0..4 {
+            let top = p00[c] + (p10[c] - p00[c]) * fa;
+            let bottom = p01[c] + (p11[c] - p01[c]) * fa;
+            out[c] = top + (bottom - top) * fb;
+        }
+        out
+    }
+}
+
+/// The warp of one view: the homography from continuous image position `(x, y, 1)` to
+/// base-plane pixel coordinates.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Warp {
+    /// `base_from_image`: rows give `a * w`, `b * w`, `w`.
+    pub base_from_image: DMat3,
+    perspective: bool,
+    width: usize,
+    height: usize,
+}
+
+/// Normalized coordinates (as directions) from world: divide by spacing, permute, flip.
+fn normalized_dir(f: &Factorization, world: DVec3) -> DVec3 {
+    let sp = DVec3::from_array(f.permutation.inverse_permute(f.spacing));
+    f.permutation.normalized_from_object_dir(world / sp)
+}
+
+fn normalized_point(f: &Factorization, world: DVec3) -> DVec3 {
+    let sp = DVec3::from_array(f.permutation.inverse_permute(f.spacing));
+    f.permutation.normalized_from_object(world / sp)
+}
+
+impl Warp {
+    /// The homography of `camera`'s view factored as `f`.
+    pub fn new(f: &Factorization, camera: &Camera) -> Warp {
+        let (w, h) = (camera.width() as f64, camera.height() as f64);
+        let aspect = w / h;
+        let (r, u, fw) = (camera.right(), camera.true_up(), camera.forward());
+        let shift = DMat3::from_cols(
+            DVec3::new(1.0, 0.0, 0.0),
+            DVec3::new(0.0, 1.0, 0.0),
+            DVec3::new(-(f.base_origin[0] as f64), -(f.base_origin[1] as f64), 1.0),
+        );
+        let perspective = matches!(camera.projection(), Projection::Perspective { .. });
+        let uv_from_image = match camera.projection() {
+            Projection::Perspective { fov_deg } => {
+                // Ray direction = B (x, y, 1): screen position, then into normalized space.
+                let t = (fov_deg.to_radians() * 0.5).tan();
+                let ta = t * aspect;
+                let b = DMat3::from_cols(
+                    normalized_dir(f, r * (2.0 * ta / w)),
+                    normalized_dir(f, u * (-2.0 * t / h)),
+                    normalized_dir(f, fw - r * ta + u * t),
+                );
+                let o = normalized_point(f, camera.eye());
+                let (bi, bj, bk) = (b.row(0), b.row(1), b.row(2));
+                // u = (o_i d_k - o_k d_i) / d_k, and likewise v.
+                DMat3::from_cols(o.x * bk - o.z * bi, o.y * bk - o.z * bj, bk).transpose()
+            }
+            Projection::Parallel { scale } => {
+                // Ray origin = C (x, y, 1); direction constant.
+                let c = DMat3::from_cols(
+                    normalized_dir(f, r * (2.0 * scale * aspect / w)),
+                    normalized_dir(f, u * (-2.0 * scale / h)),
+                    normalized_point(f, camera.eye() - r * (scale * aspect) + u * scale),
+                );
+                let d = normalized_dir(f, fw);
+                let (ci, cj, ck) = (c.row(0), c.row(1), c.row(2));
+                DMat3::from_cols(ci - ck * (d.x / d.z), cj - ck * (d.y / d.z), DVec3::Z).transpose()
+            }
+        };
+        Warp {
+            base_from_image: shift * uv_from_image,
+            perspective,
+            width: camera.width(),
+            height: camera.height(),
+        }
+    }
+
+    /// Base-pixel coordinates seen at continuous image position `(x, y)`, or `None` when the
+    /// ray does not reach the base plane in front of the eye.
+    #[inline]
+    pub fn base_from_image(&self, x: f64, y: f64) -> Option<[f64; 2]> {
+        let p = self.base_from_image * DVec3::new(x, y, 1.0);
+        if self.perspective && !(p.z > 0.0) {
+            return None;
+        }
+        Some([p.x / p.z, p.y / p.z])
+    }
+
+    /// The same map, by intersecting the pixel's ray with the base plane (for tests).
+    pub fn base_from_image_by_ray(f: &Factorization, camera: &Camera, x: f64, y: f64) -> Option<[f64; 2]> {
+        let ray = camera.ray_at(x, y);
+        let o = normalized_point(f, ray.origin);
+        let d = normalized_dir(f, ray.dir);
+        if d.z == 0.0 {
+            return None;
+        }
+        let t = -o.z / d.z;
+        if t < ray.t_min {
+            return None;
+        }
+        let hit = o + d * t;
+        Some([hit.x - f.base_origin[0] as f64, hit.y - f.base_origin[1] as f64])
+    }
+
+    /// For every base-plane row, the range of columns that some image pixel's bilinear
+    /// footprint reads (`None` for rows nobody sees): the renderer composites nothing else.
+    pub fn needed_columns(&self, base_width: usize, base_height: usize) -> Vec<Option<(usize, usize)>> {
+        let mut rows: Vec<Option<(usize, usize)>> = vec![None; base_height];
+        for py in 0..self.height {
+            for px in 0..self.width {
+                let Some([a, b]) = self.base_from_image(px as f64 + 0.5, py as f64 + 0.5) else {
+                    continue;
+                };
+                if !(a.is_finite() && b.is_finite()) {
+                    continue;
+                }
+                let (a0, b0) = (a.floor(), b.floor());
+                if a0 + 1.0 < 0.0 || b0 + 1.0 < 0.0 || a0 >= base_width as f64 || b0 >= base_height as f64 {
+                    continue;
+                }
+                let lo_a = a0.max(0.0) as usize;
+                let hi_a = ((a0 + 1.0) as usize).min(base_width - 1);
+                for bb in [b0, b0 + 1.0] {
+                    if bb < 0.0 || bb >= base_height as f64 {
+                        continue;
+                    }
+                    let row = &mut rows[bb as usize];
+                    *row = Some(match *row {
+                        None => (lo_a, hi_a),
+                        Some((l, h)) => (l.min(lo_a), h.max(hi_a)),
+                    });
+                }
+            }
+        }
+        rows
+    }
+
+    /// The final image: every pixel samples the base plane where its ray crosses it.
+    pub fn warp(&self, base: &BaseImage) -> Image {
+        let mut image = Image::new(self.width, self.height);
+        let w = self.width;
+        image.pixels_mut().par_chunks_mut(w).enumerate().for_each(|(py, row)| {
+            for (px, out) in row.iter_mut().enumerate() {
+                if let Some([a, b]) = self.base_from_image(px as f64 + 0.5, py as f64 + 0.5) {
+                    *out = base.sample(a, b);
+                }
+            }
+        });
+        image
+    }
+}
