@@ -5,7 +5,11 @@
 //! pipeline architecture of Ogata, Ohkami, Pfister, Lauer and Dohi (J. ITE 54(9), 2000).
 
 pub mod error;
+pub mod kernel;
+pub mod pyramid;
 pub mod volume;
 
 pub use error::{Error, Result};
+pub use kernel::{Kernel, Weights, MAX_TAPS};
+pub use pyramid::Pyramid;
 pub use volume::{Volume, VoxelData, VoxelType};
