@@ -1,1 +1,2 @@
-fn main() {}
+mod kernel;
+mod pyramid;
