@@ -32,13 +32,19 @@
 //! The full statement is `docs/conventions.md`.
 
 pub mod camera;
+pub mod classify;
 pub mod error;
+pub mod kernel;
 pub mod output;
 pub mod procedural;
+pub mod pyramid;
 pub mod raycast;
 pub mod render;
+pub mod shear;
+pub mod shearwarp;
 pub mod transfer;
 pub mod volume;
+pub mod warp;
 
 pub use error::{Error, Result};
 pub use volume::{Volume, VoxelData, VoxelType};
