@@ -6,12 +6,15 @@
 //! the project's ground truth.
 //!
 //! ```
-//! use sampar_core::{camera::Camera, procedural::Scene, render, transfer::TransferFunction};
+//! use std::sync::Arc;
+//! use sampar_core::{camera::Camera, procedural::Scene, pyramid::Pyramid, render};
+//! use sampar_core::transfer::TransferFunction;
 //!
 //! let volume = Scene::Blobs.generate([32, 32, 32])?;
 //! let camera = Camera::framing(&volume, None, false, 30.0, 64, 48)?;
 //! let tf = TransferFunction::preset("blobs")?;
-//! let (image, stats) = render::render(&volume, &camera, &tf, &Default::default(), &|_| {})?;
+//! let pyramid = Pyramid::new(Arc::new(volume));
+//! let (image, stats) = render::render(&pyramid, &camera, &tf, &Default::default(), &|_, _| {})?;
 //! assert_eq!((image.width(), image.height()), (64, 48));
 //! assert!(stats.samples > 0);
 //! # Ok::<(), sampar_core::Error>(())

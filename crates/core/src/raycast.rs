@@ -145,7 +145,7 @@ pub fn render(
     camera: &Camera,
     tf: &TransferFunction,
     settings: &RaycastSettings,
-    progress: &(dyn Fn(u64) + Sync),
+    progress: &(dyn Fn(u64, u64) + Sync),
 ) -> Result<(Image, RaycastCounts)> {
     if !(settings.step.is_finite() && settings.step > 0.0) {
         return Err(Error::InvalidSetting(format!(
@@ -192,7 +192,7 @@ pub fn render(
                 let norm = 1.0 / (spp * spp) as f64;
                 *out = acc.map(|v| (v * norm) as f32);
             }
-            progress(1);
+            progress(1, h as u64);
             counts
         })
         .collect();

@@ -6,7 +6,9 @@ use serde::Serialize;
 
 use crate::camera::{Camera, Projection};
 use crate::output::Image;
+use crate::pyramid::Pyramid;
 use crate::raycast::{self, RaycastSettings};
+use crate::shearwarp::{self, ShearWarpCounts, ShearWarpSettings};
 use crate::transfer::TransferFunction;
 use crate::volume::Volume;
 use crate::{Error, Result};
@@ -16,6 +18,8 @@ use crate::{Error, Result};
 pub enum Engine {
     /// The sample-order ray caster (the reference).
     Raycast,
+    /// The shear-warp renderer as a direct computation (the default).
+    ShearWarp,
 }
 
 impl Engine {
@@ -23,6 +27,7 @@ impl Engine {
     pub fn name(self) -> &'static str {
         match self {
             Engine::Raycast => "raycast",
+            Engine::ShearWarp => "shearwarp",
         }
     }
 }
@@ -32,8 +37,9 @@ impl std::str::FromStr for Engine {
     fn from_str(s: &str) -> Result<Engine> {
         match s {
             "raycast" => Ok(Engine::Raycast),
+            "shearwarp" | "shear-warp" => Ok(Engine::ShearWarp),
             _ => Err(Error::InvalidSetting(format!(
-                "unknown engine '{s}'; engines: raycast"
+                "unknown engine '{s}'; engines: shearwarp, raycast"
             ))),
         }
     }
@@ -45,6 +51,7 @@ impl std::str::FromStr for Engine {
 pub struct RenderSettings {
     pub engine: Engine,
     pub raycast: RaycastSettings,
+    pub shearwarp: ShearWarpSettings,
     /// Worker threads; `None` uses rayon's default (one per core).
     pub threads: Option<usize>,
 }
@@ -52,8 +59,9 @@ pub struct RenderSettings {
 impl Default for RenderSettings {
     fn default() -> Self {
         RenderSettings {
-            engine: Engine::Raycast,
+            engine: Engine::ShearWarp,
             raycast: RaycastSettings::default(),
+            shearwarp: ShearWarpSettings::default(),
             threads: None,
         }
     }
@@ -72,6 +80,8 @@ pub struct RenderStats {
     pub spacing: [f64; 3],
     pub voxel_type: &'static str,
     pub camera: CameraStats,
+    /// Engine-specific counters (kernel, levels, base plane, ...).
+    pub engine_counters: serde_json::Value,
 }
 
 /// The camera as the stats file records it.
@@ -107,14 +117,15 @@ impl CameraStats {
 }
 
 /// Renders with the chosen engine on a pool of `settings.threads` threads.
-/// `progress` is called with the number of image rows finished since the last call.
+/// `progress(done, total)` is called as work units (rows) finish.
 pub fn render(
-    volume: &Volume,
+    pyramid: &Pyramid,
     camera: &Camera,
     tf: &TransferFunction,
     settings: &RenderSettings,
-    progress: &(dyn Fn(u64) + Sync),
+    progress: &(dyn Fn(u64, u64) + Sync),
 ) -> Result<(Image, RenderStats)> {
+    let volume: &Volume = pyramid.base();
     if settings.threads == Some(0) {
         return Err(Error::InvalidSetting(
             "--threads 0: give at least one thread".into(),
@@ -128,9 +139,24 @@ pub fn render(
         .build()
         .map_err(|e| Error::InvalidSetting(format!("cannot start worker threads: {e}")))?;
     let start = Instant::now();
-    let (image, rays, samples) = pool.install(|| match settings.engine {
-        Engine::Raycast => raycast::render(volume, camera, tf, &settings.raycast, progress)
-            .map(|(image, c)| (image, c.rays, c.samples)),
+    let (image, rays, samples, counters) = pool.install(|| match settings.engine {
+        Engine::Raycast => raycast::render(volume, camera, tf, &settings.raycast, progress).map(
+            |(image, c)| {
+                let counters = serde_json::json!({
+                    "step": settings.raycast.step, "spp": settings.raycast.spp,
+                });
+                (image, c.rays, c.samples, counters)
+            },
+        ),
+        Engine::ShearWarp => {
+            shearwarp::render(pyramid, camera, tf, &settings.shearwarp, progress).map(
+                |(image, c)| {
+                    let rays = c.base_size[0] as u64 * c.base_size[1] as u64;
+                    let counters = shearwarp_counters(&settings.shearwarp, &c);
+                    (image, rays, c.samples, counters)
+                },
+            )
+        }
     })?;
     let seconds = start.elapsed().as_secs_f64();
     let stats = RenderStats {
@@ -144,6 +170,22 @@ pub fn render(
         spacing: volume.spacing(),
         voxel_type: volume.voxel_type().name(),
         camera: CameraStats::of(camera),
+        engine_counters: counters,
     };
     Ok((image, stats))
+}
+
+fn shearwarp_counters(s: &ShearWarpSettings, c: &ShearWarpCounts) -> serde_json::Value {
+    let axis = ["x", "y", "z"][c.principal_axis];
+    serde_json::json!({
+        "kernel": s.kernel.name(),
+        "mip": s.mip,
+        "principal_axis": axis,
+        "base_plane": c.base_size,
+        "base_rows_composited": c.base_rows_composited,
+        "voxel_reads": c.voxel_reads,
+        "levels_used": c.levels_used,
+        "levels_built": c.levels_built,
+        "pyramid_overhead_bytes": c.pyramid_overhead_bytes,
+    })
 }
