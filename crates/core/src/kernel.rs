@@ -322,9 +322,10 @@ impl std::str::FromStr for Kernel {
 
 /// One 1D pass of Eq. 4: `sum_{l=0}^{M-1} w_l v_l`, the project's order of sums.
 ///
-/// Accumulated in `f32` in ascending `l`, starting from `0.0`, as plain `acc = acc + w_l * v_l`
-/// (product rounded, then sum rounded: no fused multiply-add), the order a pipeline of
-/// multiply-add stages produces. `w` and `v` must have the same length.
+/// Accumulated in `f32` in ascending `l`, starting from `0.0`, as plain `acc = acc + w_l * v_l`:
+/// the product rounded, then the sum rounded, no fused multiply-add (Rust never contracts
+/// `acc += w * v` into one). That is the order a chain of multiply-add stages produces. `w` and
+/// `v` must have the same length.
 #[inline]
 pub fn dot1(w: &[f32], v: &[f32]) -> f32 {
     debug_assert_eq!(
@@ -336,7 +337,7 @@ pub fn dot1(w: &[f32], v: &[f32]) -> f32 {
     );
     let mut acc = 0.0f32;
     for (&wl, &vl) in w.iter().zip(v) {
-        acc = acc + wl * vl;
+        acc += wl * vl;
     }
     acc
 }
