@@ -127,7 +127,8 @@ fn f32_power_of_two_dyadic_mean_is_exact() {
 #[test]
 fn integer_levels_are_the_rounded_block_means() {
     for ty in [VoxelType::U8, VoxelType::U16, VoxelType::I16] {
-        for dims in [[16, 16, 16], [7, 5, 3]] {
+        // [64, 64, 66] is large enough for the level to be built on several threads.
+        for dims in [[16, 16, 16], [7, 5, 3], [64, 64, 66]] {
             let v = noise(dims, ty, 11);
             let p = pyramid(v.clone());
             let l1 = p.level(1);
