@@ -4,6 +4,7 @@
 //! renderer, mip pyramid, separable kernels, skewed memory and the cycle-level emulator of the
 //! pipeline architecture of Ogata, Ohkami, Pfister, Lauer and Dohi (J. ITE 54(9), 2000).
 
+pub mod delay;
 pub mod error;
 pub mod skew;
 pub mod volume;
