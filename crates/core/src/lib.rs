@@ -7,6 +7,7 @@
 pub mod delay;
 pub mod error;
 pub mod skew;
+pub mod timing;
 pub mod volume;
 
 pub use error::{Error, Result};
