@@ -1,6 +1,9 @@
 //! The one integration-test binary; each module covers one part of the project.
 
+mod delay;
 mod kernel;
 mod pyramid;
 mod raycast;
+mod skew;
+mod timing;
 mod transfer;

@@ -36,6 +36,7 @@
 
 pub mod camera;
 pub mod classify;
+pub mod delay;
 pub mod error;
 pub mod kernel;
 pub mod output;
@@ -45,9 +46,13 @@ pub mod raycast;
 pub mod render;
 pub mod shear;
 pub mod shearwarp;
+pub mod skew;
+pub mod timing;
 pub mod transfer;
 pub mod volume;
 pub mod warp;
 
 pub use error::{Error, Result};
+pub use kernel::{Kernel, Weights, MAX_TAPS};
+pub use pyramid::Pyramid;
 pub use volume::{Volume, VoxelData, VoxelType};
