@@ -38,8 +38,14 @@ fn check_constant_box(camera: &Camera, spacing: [f64; 3], a: f64, unit: f64) {
         .generate_as([9, 7, 5], spacing, sampar::VoxelType::F32)
         .unwrap();
     let tf = constant_tf(a, unit);
-    let (image, _) =
-        raycast::render(&volume, camera, &tf, &RaycastSettings::default(), &|_| {}).unwrap();
+    let (image, _) = raycast::render(
+        &volume,
+        camera,
+        &tf,
+        &RaycastSettings::default(),
+        &|_, _| {},
+    )
+    .unwrap();
     let hi = DVec3::from_array(volume.extent());
     let mut hits = 0;
     for py in 0..camera.height() {
@@ -145,8 +151,14 @@ fn opacity_one_gives_exactly_opaque_pixels() {
     let volume = Scene::Constant { value: 1.0 }.generate([5, 5, 5]).unwrap();
     let camera = Camera::framing(&volume, Some(DVec3::Z), true, 30.0, 8, 8).unwrap();
     let tf = constant_tf(1.0, 1.0);
-    let (image, _) =
-        raycast::render(&volume, &camera, &tf, &RaycastSettings::default(), &|_| {}).unwrap();
+    let (image, _) = raycast::render(
+        &volume,
+        &camera,
+        &tf,
+        &RaycastSettings::default(),
+        &|_, _| {},
+    )
+    .unwrap();
     // The centre pixels look straight through the box: fully opaque, colour exactly rgb.
     assert_eq!(image.get(4, 4), [1.0, 0.5, 0.25, 1.0]);
 }
@@ -239,7 +251,7 @@ fn missing_rays_are_transparent() {
         &camera,
         &constant_tf(0.5, 1.0),
         &Default::default(),
-        &|_| {},
+        &|_, _| {},
     )
     .unwrap();
     assert!(image.pixels().iter().all(|p| *p == [0.0; 4]));
@@ -253,11 +265,19 @@ fn same_bits_on_any_thread_count() {
     let tf = TransferFunction::preset("blobs").unwrap();
     let run = |threads| {
         let settings = RenderSettings {
+            engine: sampar::render::Engine::Raycast,
             threads: Some(threads),
             raycast: RaycastSettings { step: 0.5, spp: 2 },
             ..Default::default()
         };
-        render::render(&volume, &camera, &tf, &settings, &|_| {}).unwrap()
+        render::render(
+            &sampar::Pyramid::new(std::sync::Arc::new(volume.clone())),
+            &camera,
+            &tf,
+            &settings,
+            &|_, _| {},
+        )
+        .unwrap()
     };
     let (one, s1) = run(1);
     for threads in [2, 3, 4] {
@@ -285,7 +305,7 @@ fn supersampling_averages_sub_rays() {
     let a = 0.15;
     let tf = constant_tf(a, 1.0);
     let settings = RaycastSettings { step: 0.5, spp: 2 };
-    let (image, _) = raycast::render(&volume, &camera, &tf, &settings, &|_| {}).unwrap();
+    let (image, _) = raycast::render(&volume, &camera, &tf, &settings, &|_, _| {}).unwrap();
     let hi = DVec3::from_array(volume.extent());
     for py in 0..6 {
         for px in 0..6 {

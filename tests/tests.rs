@@ -1,9 +1,11 @@
 //! The one integration-test binary; each module covers one part of the project.
 
+mod common;
 mod delay;
 mod kernel;
 mod pyramid;
 mod raycast;
+mod shearwarp;
 mod skew;
 mod timing;
 mod transfer;

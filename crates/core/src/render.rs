@@ -140,23 +140,20 @@ pub fn render(
         .map_err(|e| Error::InvalidSetting(format!("cannot start worker threads: {e}")))?;
     let start = Instant::now();
     let (image, rays, samples, counters) = pool.install(|| match settings.engine {
-        Engine::Raycast => raycast::render(volume, camera, tf, &settings.raycast, progress).map(
-            |(image, c)| {
+        Engine::Raycast => {
+            raycast::render(volume, camera, tf, &settings.raycast, progress).map(|(image, c)| {
                 let counters = serde_json::json!({
                     "step": settings.raycast.step, "spp": settings.raycast.spp,
                 });
                 (image, c.rays, c.samples, counters)
-            },
-        ),
-        Engine::ShearWarp => {
-            shearwarp::render(pyramid, camera, tf, &settings.shearwarp, progress).map(
-                |(image, c)| {
-                    let rays = c.base_size[0] as u64 * c.base_size[1] as u64;
-                    let counters = shearwarp_counters(&settings.shearwarp, &c);
-                    (image, rays, c.samples, counters)
-                },
-            )
+            })
         }
+        Engine::ShearWarp => shearwarp::render(pyramid, camera, tf, &settings.shearwarp, progress)
+            .map(|(image, c)| {
+                let rays = c.base_size[0] as u64 * c.base_size[1] as u64;
+                let counters = shearwarp_counters(&settings.shearwarp, &c);
+                (image, rays, c.samples, counters)
+            }),
     })?;
     let seconds = start.elapsed().as_secs_f64();
     let stats = RenderStats {

@@ -82,7 +82,11 @@ impl Permutation {
     /// A direction: normalized from object.
     pub fn normalized_from_object_dir(&self, d: DVec3) -> DVec3 {
         let k = d[self.axes[2]];
-        DVec3::new(d[self.axes[0]], d[self.axes[1]], if self.flip { -k } else { k })
+        DVec3::new(
+            d[self.axes[0]],
+            d[self.axes[1]],
+            if self.flip { -k } else { k },
+        )
     }
 
     /// A point: object from normalized.
@@ -157,7 +161,13 @@ impl Factorization {
                 );
                 let d = centre - e;
                 let c = largest_axis(d, outside);
-                (ProjectionKind::Perspective, c, e[c] > (dims[c] - 1) as f64, Some(e), d)
+                (
+                    ProjectionKind::Perspective,
+                    c,
+                    e[c] > (dims[c] - 1) as f64,
+                    Some(e),
+                    d,
+                )
             }
         };
         let permutation = Permutation::new(principal, flip, dims);
@@ -178,7 +188,10 @@ impl Factorization {
                 let delta = 1.0 / k0;
                 (
                     round_position(delta * scale),
-                    [round_position(-e.x * delta * scale), round_position(-e.y * delta * scale)],
+                    [
+                        round_position(-e.x * delta * scale),
+                        round_position(-e.y * delta * scale),
+                    ],
                 )
             }
         };
@@ -196,8 +209,12 @@ impl Factorization {
         // out to whole pixels with one pixel of margin.
         let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
         for k in [0, ndims[2] - 1] {
-            for (i, j) in [(0, 0), (ndims[0] - 1, 0), (0, ndims[1] - 1), (ndims[0] - 1, ndims[1] - 1)]
-            {
+            for (i, j) in [
+                (0, 0),
+                (ndims[0] - 1, 0),
+                (0, ndims[1] - 1),
+                (ndims[0] - 1, ndims[1] - 1),
+            ] {
                 let uv = f.base_from_normalized(DVec3::new(i as f64, j as f64, k as f64));
                 for a in 0..2 {
                     lo[a] = lo[a].min(uv[a]);
@@ -222,7 +239,8 @@ impl Factorization {
             .map(|(&o, s)| (o.abs() + s as i64) as f64)
             .fold(0.0, f64::max);
         let kmax = ndims[2] as f64;
-        let bound = umax * scale + kmax * (umax * delta_q.abs() as f64 + g_q[0].abs().max(g_q[1].abs()) as f64);
+        let bound = umax * scale
+            + kmax * (umax * delta_q.abs() as f64 + g_q[0].abs().max(g_q[1].abs()) as f64);
         if !(bound < POS_LIMIT) {
             return Err(Error::InvalidSetting(
                 "the eye is too close to the volume's face for the fixed-point shear (k0 below \
@@ -272,7 +290,10 @@ impl Factorization {
     /// Base-plane pixel `(a, b)` as base-plane position `(u, v)`.
     #[inline]
     pub fn base_position(&self, a: usize, b: usize) -> (i64, i64) {
-        (a as i64 + self.base_origin[0], b as i64 + self.base_origin[1])
+        (
+            a as i64 + self.base_origin[0],
+            b as i64 + self.base_origin[1],
+        )
     }
 
     /// The shear-shrink `H`: the base-plane position `(u, v)` onto which the normalized point
@@ -288,7 +309,11 @@ impl Factorization {
     pub fn ray_step(&self, u: f64, v: f64) -> DVec3 {
         let s = POS_ONE as f64;
         let delta = self.delta_q as f64 / s;
-        DVec3::new(delta * u + self.g_q[0] as f64 / s, delta * v + self.g_q[1] as f64 / s, 1.0)
+        DVec3::new(
+            delta * u + self.g_q[0] as f64 / s,
+            delta * v + self.g_q[1] as f64 / s,
+            1.0,
+        )
     }
 
     /// World length of one slice step of the ray through `(u, v)`; opacity is corrected by it.
@@ -298,7 +323,8 @@ impl Factorization {
 
     /// The world-space point of normalized point `q`.
     pub fn world_from_normalized(&self, q: DVec3) -> DVec3 {
-        self.permutation.object_from_normalized(q) * DVec3::from_array(self.permutation.inverse_permute(self.spacing))
+        self.permutation.object_from_normalized(q)
+            * DVec3::from_array(self.permutation.inverse_permute(self.spacing))
     }
 }
 

@@ -131,7 +131,11 @@ impl<'a> LevelFields<'a> {
             let axes = f.permutation.axes;
             let mut p = [0usize; 3];
             for k in 0..ndims[2] {
-                let kk = if f.permutation.flip { ndims[2] - 1 - k } else { k };
+                let kk = if f.permutation.flip {
+                    ndims[2] - 1 - k
+                } else {
+                    k
+                };
                 for j in 0..ndims[1] {
                     for i in 0..ndims[0] {
                         p[axes[0]] = i;
@@ -163,7 +167,10 @@ pub fn sample_at(
 ) -> Option<f32> {
     // Step 1: the normalized position of the sample, and the edge rule.
     let [x, y] = f.sample_position(u, v, k);
-    let last = [(f.dims[0] as i64 - 1) << POS_FRAC_BITS, (f.dims[1] as i64 - 1) << POS_FRAC_BITS];
+    let last = [
+        (f.dims[0] as i64 - 1) << POS_FRAC_BITS,
+        (f.dims[1] as i64 - 1) << POS_FRAC_BITS,
+    ];
     if x < 0 || y < 0 || x > last[0] || y > last[1] {
         return None;
     }
@@ -236,7 +243,11 @@ pub fn composite_base_plane(
                     samples += 1;
                     // The first and last slices stand for half a step each (trapezoid rule), so
                     // that a ray through the whole box accumulates exactly its length.
-                    let r = if k == 0 || k == nk - 1 { r_half } else { r_full };
+                    let r = if k == 0 || k == nk - 1 {
+                        r_half
+                    } else {
+                        r_full
+                    };
                     pixel.add(classifier.classify(s), r);
                     if pixel.is_opaque() {
                         break;

@@ -45,7 +45,12 @@ impl BaseImage {
                 self.pixels[y as usize * self.width + x as usize]
             }
         };
-        let (p00, p10, p01, p11) = (get(a0, b0), get(a0 + 1, b0), get(a0, b0 + 1), get(a0 + 1, b0 + 1));
+        let (p00, p10, p01, p11) = (
+            get(a0, b0),
+            get(a0 + 1, b0),
+            get(a0, b0 + 1),
+            get(a0 + 1, b0 + 1),
+        );
         let mut out = [0.0f32; 4];
         for c in 0..4 {
             let top = p00[c] + (p10[c] - p00[c]) * fa;
@@ -137,7 +142,12 @@ impl Warp {
     }
 
     /// The same map, by intersecting the pixel's ray with the base plane (for tests).
-    pub fn base_from_image_by_ray(f: &Factorization, camera: &Camera, x: f64, y: f64) -> Option<[f64; 2]> {
+    pub fn base_from_image_by_ray(
+        f: &Factorization,
+        camera: &Camera,
+        x: f64,
+        y: f64,
+    ) -> Option<[f64; 2]> {
         let ray = camera.ray_at(x, y);
         let o = normalized_point(f, ray.origin);
         let d = normalized_dir(f, ray.dir);
@@ -149,12 +159,19 @@ impl Warp {
             return None;
         }
         let hit = o + d * t;
-        Some([hit.x - f.base_origin[0] as f64, hit.y - f.base_origin[1] as f64])
+        Some([
+            hit.x - f.base_origin[0] as f64,
+            hit.y - f.base_origin[1] as f64,
+        ])
     }
 
     /// For every base-plane row, the range of columns that some image pixel's bilinear
     /// footprint reads (`None` for rows nobody sees): the renderer composites nothing else.
-    pub fn needed_columns(&self, base_width: usize, base_height: usize) -> Vec<Option<(usize, usize)>> {
+    pub fn needed_columns(
+        &self,
+        base_width: usize,
+        base_height: usize,
+    ) -> Vec<Option<(usize, usize)>> {
         let mut rows: Vec<Option<(usize, usize)>> = vec![None; base_height];
         for py in 0..self.height {
             for px in 0..self.width {
@@ -165,7 +182,11 @@ impl Warp {
                     continue;
                 }
                 let (a0, b0) = (a.floor(), b.floor());
-                if a0 + 1.0 < 0.0 || b0 + 1.0 < 0.0 || a0 >= base_width as f64 || b0 >= base_height as f64 {
+                if a0 + 1.0 < 0.0
+                    || b0 + 1.0 < 0.0
+                    || a0 >= base_width as f64
+                    || b0 >= base_height as f64
+                {
                     continue;
                 }
                 let lo_a = a0.max(0.0) as usize;
@@ -189,13 +210,17 @@ impl Warp {
     pub fn warp(&self, base: &BaseImage) -> Image {
         let mut image = Image::new(self.width, self.height);
         let w = self.width;
-        image.pixels_mut().par_chunks_mut(w).enumerate().for_each(|(py, row)| {
-            for (px, out) in row.iter_mut().enumerate() {
-                if let Some([a, b]) = self.base_from_image(px as f64 + 0.5, py as f64 + 0.5) {
-                    *out = base.sample(a, b);
+        image
+            .pixels_mut()
+            .par_chunks_mut(w)
+            .enumerate()
+            .for_each(|(py, row)| {
+                for (px, out) in row.iter_mut().enumerate() {
+                    if let Some([a, b]) = self.base_from_image(px as f64 + 0.5, py as f64 + 0.5) {
+                        *out = base.sample(a, b);
+                    }
                 }
-            }
-        });
+            });
         image
     }
 }

@@ -1,0 +1,111 @@
+//! Helpers shared by the test modules.
+
+use std::sync::Arc;
+
+use glam::DVec3;
+use sampar::camera::{Camera, Projection};
+use sampar::output::Image;
+use sampar::render::{self, Engine, RenderSettings};
+use sampar::transfer::TransferFunction;
+use sampar::{Pyramid, Volume};
+
+/// PSNR in dB of `a` against reference `b` over all four channels, peak 1.
+pub fn psnr(a: &Image, b: &Image) -> f64 {
+    let mse = rmse(a, b).powi(2);
+    if mse == 0.0 {
+        f64::INFINITY
+    } else {
+        10.0 * (1.0 / mse).log10()
+    }
+}
+
+/// Root-mean-square difference over all four channels.
+pub fn rmse(a: &Image, b: &Image) -> f64 {
+    assert_eq!((a.width(), a.height()), (b.width(), b.height()));
+    let mut sum = 0.0;
+    for (p, q) in a.pixels().iter().zip(b.pixels()) {
+        for c in 0..4 {
+            sum += (p[c] as f64 - q[c] as f64).powi(2);
+        }
+    }
+    (sum / (4 * a.pixels().len()) as f64).sqrt()
+}
+
+/// True when both images hold the same bits.
+pub fn same_bits(a: &Image, b: &Image) -> bool {
+    a.pixels()
+        .iter()
+        .zip(b.pixels())
+        .all(|(p, q)| p.iter().zip(q).all(|(x, y)| x.to_bits() == y.to_bits()))
+}
+
+/// A smooth asymmetric test volume: off-centre Gaussian blobs as f32 in [0, 1].
+pub fn smooth_blobs(dims: [usize; 3], spacing: [f64; 3]) -> Volume {
+    let n = dims.map(|d| (d - 1).max(1) as f64);
+    Volume::from_fn_f32(dims, spacing, |i, j, k| {
+        let p = [i as f64 / n[0], j as f64 / n[1], k as f64 / n[2]];
+        let g = |c: [f64; 3], r: f64| {
+            let d2: f64 = (0..3).map(|a| (p[a] - c[a]).powi(2)).sum();
+            (-d2 / (2.0 * r * r)).exp()
+        };
+        (g([0.35, 0.4, 0.6], 0.16)
+            + 0.8 * g([0.7, 0.65, 0.3], 0.11)
+            + 0.6 * g([0.6, 0.25, 0.25], 0.08)) as f32
+    })
+    .unwrap()
+}
+
+/// A transfer function for [`smooth_blobs`]: translucent, colour varying with value.
+pub fn smooth_tf() -> TransferFunction {
+    TransferFunction::new(
+        vec![
+            [0.05, 0.0, 0.0, 0.0, 0.0],
+            [0.3, 0.2, 0.4, 0.9, 0.05],
+            [0.6, 0.9, 0.6, 0.2, 0.2],
+            [1.0, 1.0, 1.0, 0.8, 0.5],
+        ],
+        1.0,
+    )
+    .unwrap()
+}
+
+/// A camera looking at the volume's centre from `direction`, framing it.
+pub fn view(volume: &Volume, direction: DVec3, parallel: bool, size: usize) -> Camera {
+    Camera::framing(volume, Some(direction), parallel, 30.0, size, size).unwrap()
+}
+
+/// A camera at an explicit eye with the given projection.
+pub fn camera_at(eye: DVec3, target: DVec3, projection: Projection, size: usize) -> Camera {
+    let up = if (target - eye).normalize().cross(DVec3::Y).length() < 1e-3 {
+        DVec3::Z
+    } else {
+        DVec3::Y
+    };
+    Camera::new(eye, target, up, projection, size, size).unwrap()
+}
+
+/// Renders with `settings` (engine and knobs), returning the image.
+pub fn render_with(
+    pyramid: &Pyramid,
+    camera: &Camera,
+    tf: &TransferFunction,
+    settings: &RenderSettings,
+) -> Image {
+    render::render(pyramid, camera, tf, settings, &|_, _| {})
+        .unwrap()
+        .0
+}
+
+/// The ray-cast reference with a fine step.
+pub fn reference(pyramid: &Pyramid, camera: &Camera, tf: &TransferFunction) -> Image {
+    let mut s = RenderSettings {
+        engine: Engine::Raycast,
+        ..Default::default()
+    };
+    s.raycast.step = 0.25;
+    render_with(pyramid, camera, tf, &s)
+}
+
+pub fn pyramid(volume: Volume) -> Pyramid {
+    Pyramid::new(Arc::new(volume))
+}

@@ -1,0 +1,217 @@
+//! The shear-warp engine against the ray caster, and the geometry checks of SHEAR-WARP.md.
+
+use glam::DVec3;
+use sampar::camera::Projection;
+use sampar::render::{Engine, RenderSettings};
+use sampar::shear::Factorization;
+use sampar::warp::Warp;
+use sampar::Kernel;
+
+use crate::common::*;
+
+fn sw(kernel: Kernel, mip: bool) -> RenderSettings {
+    let mut s = RenderSettings {
+        engine: Engine::ShearWarp,
+        ..Default::default()
+    };
+    s.shearwarp.kernel = kernel;
+    s.shearwarp.mip = mip;
+    s
+}
+
+/// The six principal directions, each a little off-axis so the shear is non-trivial.
+const DIRECTIONS: [[f64; 3]; 6] = [
+    [1.0, 0.3, -0.2],
+    [-1.0, -0.2, 0.35],
+    [0.25, 1.0, 0.3],
+    [-0.3, -1.0, -0.2],
+    [0.3, -0.25, 1.0],
+    [-0.2, 0.3, -1.0],
+];
+
+#[test]
+fn agrees_with_the_ray_caster_on_every_principal_axis() {
+    let volume = smooth_blobs([40, 36, 32], [1.0; 3]);
+    let tf = smooth_tf();
+    let p = pyramid(volume);
+    for parallel in [true, false] {
+        for (n, d) in DIRECTIONS.iter().enumerate() {
+            let camera = view(p.base(), DVec3::from_array(*d), parallel, 96);
+            let f = Factorization::new(p.base().dims(), p.base().spacing(), &camera).unwrap();
+            let expect_axis = (0..3)
+                .max_by(|&a, &b| d[a].abs().total_cmp(&d[b].abs()))
+                .unwrap();
+            assert_eq!(f.permutation.axes[2], expect_axis, "direction {n}");
+            let reference = reference(&p, &camera, &tf);
+            let image = render_with(&p, &camera, &tf, &sw(Kernel::Lagrange2, false));
+            let db = psnr(&image, &reference);
+            assert!(
+                db > 45.0,
+                "parallel={parallel} direction {n}: PSNR {db:.1} dB"
+            );
+        }
+    }
+}
+
+#[test]
+fn agrees_with_the_ray_caster_with_anisotropic_spacing() {
+    for spacing in [[0.96, 0.96, 1.5], [2.0, 0.5, 1.0]] {
+        let volume = smooth_blobs([32, 40, 24], spacing);
+        let tf = smooth_tf();
+        let p = pyramid(volume);
+        for parallel in [true, false] {
+            for d in [[0.4, 0.3, 1.0], [1.0, -0.4, 0.2]] {
+                let camera = view(p.base(), DVec3::from_array(d), parallel, 96);
+                let reference = reference(&p, &camera, &tf);
+                let image = render_with(&p, &camera, &tf, &sw(Kernel::Lagrange2, false));
+                let db = psnr(&image, &reference);
+                assert!(
+                    db > 45.0,
+                    "spacing {spacing:?} parallel={parallel} {d:?}: {db:.1} dB"
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn a_one_pixel_shift_breaks_the_psnr_floor() {
+    // The floor used above must be able to fail: shift the reference by one pixel.
+    let volume = smooth_blobs([40, 36, 32], [1.0; 3]);
+    let tf = smooth_tf();
+    let p = pyramid(volume);
+    let camera = view(p.base(), DVec3::new(0.3, -0.25, 1.0), false, 96);
+    let reference = reference(&p, &camera, &tf);
+    let image = render_with(&p, &camera, &tf, &sw(Kernel::Lagrange2, false));
+    let mut shifted = image.clone();
+    let w = image.width();
+    for y in 0..image.height() {
+        for x in 1..w {
+            shifted.pixels_mut()[y * w + x] = image.get(x - 1, y);
+        }
+    }
+    assert!(
+        psnr(&shifted, &reference) < 45.0,
+        "{}",
+        psnr(&shifted, &reference)
+    );
+}
+
+#[test]
+fn homography_equals_per_pixel_intersection() {
+    let volume = smooth_blobs([20, 24, 16], [0.9, 1.1, 1.6]);
+    for parallel in [true, false] {
+        for d in DIRECTIONS {
+            let camera = view(&volume, DVec3::from_array(d), parallel, 31);
+            let f = Factorization::new(volume.dims(), volume.spacing(), &camera).unwrap();
+            let warp = Warp::new(&f, &camera);
+            for (x, y) in [(0.5, 0.5), (15.5, 15.5), (30.5, 3.5), (7.25, 29.75)] {
+                let a = warp.base_from_image(x, y).unwrap();
+                let b = Warp::base_from_image_by_ray(&f, &camera, x, y).unwrap();
+                assert!(
+                    (a[0] - b[0]).abs() < 1e-7 && (a[1] - b[1]).abs() < 1e-7,
+                    "{a:?} {b:?}"
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn views_either_side_of_45_degrees_match() {
+    let volume = smooth_blobs([32, 32, 32], [1.0; 3]);
+    let tf = smooth_tf();
+    let p = pyramid(volume);
+    for parallel in [true, false] {
+        let at = |deg: f64| {
+            let r = deg.to_radians();
+            let camera = view(p.base(), DVec3::new(r.sin(), 0.2, r.cos()), parallel, 80);
+            let f = Factorization::new(p.base().dims(), p.base().spacing(), &camera).unwrap();
+            (
+                render_with(&p, &camera, &tf, &sw(Kernel::Lagrange2, false)),
+                f.permutation.axes[2],
+            )
+        };
+        let (a, axis_a) = at(45.0 - 0.01);
+        let (b, axis_b) = at(45.0 + 0.01);
+        assert_ne!(axis_a, axis_b, "the views must straddle the axis change");
+        let db = psnr(&a, &b);
+        assert!(
+            db > 45.0,
+            "parallel={parallel}: {db:.1} dB across 45 degrees"
+        );
+    }
+}
+
+#[test]
+fn perspective_converges_to_parallel_as_the_eye_recedes() {
+    let volume = smooth_blobs([32, 28, 24], [1.0; 3]);
+    let tf = smooth_tf();
+    let p = pyramid(volume);
+    let centre = DVec3::from_array(p.base().centre());
+    let dir = DVec3::new(0.3, 0.2, 1.0).normalize();
+    let scale = 24.0;
+    let parallel = camera_at(
+        centre + dir * 100.0,
+        centre,
+        Projection::Parallel { scale },
+        64,
+    );
+    let flat = render_with(&p, &parallel, &tf, &sw(Kernel::Lagrange2, false));
+    let mut previous = 0.0;
+    for distance in [200.0, 2000.0, 20000.0] {
+        // Hold the framing: the half view height at the target stays `scale`.
+        let fov = 2.0 * (scale / distance).atan().to_degrees();
+        let camera = camera_at(
+            centre + dir * distance,
+            centre,
+            Projection::Perspective { fov_deg: fov },
+            64,
+        );
+        let image = render_with(&p, &camera, &tf, &sw(Kernel::Lagrange2, false));
+        let db = psnr(&image, &flat);
+        assert!(
+            db > previous,
+            "distance {distance}: {db:.1} dB did not improve on {previous:.1}"
+        );
+        previous = db;
+    }
+    assert!(
+        previous > 50.0,
+        "far perspective differs from parallel: {previous:.1} dB"
+    );
+}
+
+#[test]
+fn eye_inside_the_volume_is_refused_naming_the_ray_caster() {
+    let volume = smooth_blobs([16, 16, 16], [1.0; 3]);
+    let tf = smooth_tf();
+    let p = pyramid(volume);
+    let camera = camera_at(
+        DVec3::new(8.0, 8.0, 8.0),
+        DVec3::new(8.0, 8.0, 30.0),
+        Projection::Perspective { fov_deg: 60.0 },
+        16,
+    );
+    let err = sampar::render::render(&p, &camera, &tf, &sw(Kernel::Lagrange2, true), &|_, _| {})
+        .unwrap_err();
+    assert!(err.to_string().contains("--engine raycast"), "{err}");
+}
+
+#[test]
+fn same_bits_on_any_thread_count() {
+    let volume = smooth_blobs([24, 24, 24], [1.0; 3]);
+    let tf = smooth_tf();
+    let p = pyramid(volume);
+    let camera = view(p.base(), DVec3::new(0.4, 0.3, 1.0), false, 48);
+    let mut s = sw(Kernel::Lagrange3, true);
+    s.threads = Some(1);
+    let one = render_with(&p, &camera, &tf, &s);
+    for t in [2, 3, 4] {
+        s.threads = Some(t);
+        assert!(
+            same_bits(&one, &render_with(&p, &camera, &tf, &s)),
+            "{t} threads"
+        );
+    }
+}
