@@ -37,6 +37,23 @@ pub enum Error {
         actual: u64,
         what: String,
     },
+    /// A raw file whose dimensions or voxel type are given neither by options nor by its name.
+    #[error(
+        "{path}: the {missing} of this raw file are unknown; pass --dims NX,NY,NZ --dtype \
+         u8|u16|i16|f32, or name the file like name_256x256x128_uint8.raw"
+    )]
+    RawShapeUnknown { path: PathBuf, missing: String },
+    /// A detached NRRD header whose data file cannot be opened.
+    #[error(
+        "{header}: its data file {data} cannot be opened ({source}); put the data file beside \
+         the header or correct the header's `data file:` line"
+    )]
+    DataFile {
+        header: PathBuf,
+        data: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
     /// A voxel type name that is not one of u8, u16, i16, f32.
     #[error("unknown voxel type '{0}': use one of u8, u16, i16, f32")]
     UnknownDtype(String),

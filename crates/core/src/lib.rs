@@ -5,6 +5,7 @@
 //! pipeline architecture of Ogata, Ohkami, Pfister, Lauer and Dohi (J. ITE 54(9), 2000).
 
 pub mod error;
+pub mod io;
 pub mod volume;
 
 pub use error::{Error, Result};

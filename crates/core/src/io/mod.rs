@@ -1,0 +1,239 @@
+//! Volume readers and writers: raw, NRRD (attached or detached, raw or gzip) and NIfTI-1.
+//!
+//! Every reader checks the dimensions (with [`checked_voxel_count`]) and the amount of data
+//! against the header *before* allocating the voxels, reads compressed data through a
+//! `take(expected + 1)` so that a decompression bomb cannot allocate more than the header
+//! announces, and never panics on file contents. What each reader accepts and refuses is
+//! described in `docs/formats.md`.
+
+mod nifti;
+mod nrrd;
+mod raw;
+
+use std::fs::File;
+use std::io::{BufWriter, Read, Write};
+use std::path::{Path, PathBuf};
+
+use crate::volume::checked_voxel_count;
+use crate::{Error, Result, Volume, VoxelData, VoxelType};
+
+pub use self::nifti::{read_nifti, write_nifti};
+pub use self::nrrd::{read_nrrd, write_nrrd};
+pub use self::raw::{read_raw, write_raw};
+
+/// Options for raw files (and overrides). All optional; dims/dtype can come from the file name.
+///
+/// `spacing`, when given, also overrides the spacing read from a NRRD or NIfTI header in
+/// [`load`]; `dims`, `dtype` and `big_endian` only concern raw files.
+#[derive(Clone, Debug, Default)]
+pub struct RawOptions {
+    pub dims: Option<[usize; 3]>,
+    pub dtype: Option<VoxelType>,
+    pub spacing: Option<[f64; 3]>,
+    pub big_endian: bool,
+}
+
+/// The file extensions [`load`] understands, for messages.
+const SUPPORTED: &str =
+    ".raw, .bin, .dat, .vol (raw), .nrrd, .nhdr (NRRD), .nii, .nii.gz (NIfTI-1)";
+
+/// The kind of file a name denotes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Kind {
+    Raw,
+    Nrrd,
+    Nifti,
+}
+
+fn kind_of(path: &Path) -> Option<Kind> {
+    let name = path.file_name()?.to_string_lossy().to_ascii_lowercase();
+    if name.ends_with(".nii") || name.ends_with(".nii.gz") {
+        Some(Kind::Nifti)
+    } else if name.ends_with(".nrrd") || name.ends_with(".nhdr") {
+        Some(Kind::Nrrd)
+    } else if [".raw", ".bin", ".dat", ".vol"]
+        .iter()
+        .any(|e| name.ends_with(e))
+    {
+        Some(Kind::Raw)
+    } else {
+        None
+    }
+}
+
+/// Loads any supported file, dispatching on the extension: .raw/.bin/.dat/.vol (raw), .nrrd/.nhdr, .nii/.nii.gz.
+/// Unknown extension: error naming the supported ones.
+pub fn load(path: &Path, raw: &RawOptions) -> Result<Volume> {
+    let vol = match kind_of(path) {
+        Some(Kind::Raw) => return read_raw(path, raw),
+        Some(Kind::Nrrd) => read_nrrd(path)?,
+        Some(Kind::Nifti) => read_nifti(path)?,
+        None => {
+            return Err(Error::Unsupported {
+                path: path.to_path_buf(),
+                reason: format!(
+                    "unknown volume file extension; supported are {SUPPORTED} \
+                     (rename the file or convert it to one of these)"
+                ),
+            })
+        }
+    };
+    match raw.spacing {
+        Some(spacing) => {
+            let dims = vol.dims();
+            Volume::new(dims, spacing, vol.into_data())
+        }
+        None => Ok(vol),
+    }
+}
+
+/// Parses names of the common form `name_256x256x128_uint8.raw` (also `_u8`, `uint16`, `int16`, `float32`, `float`, case-insensitive; dims and type in either order) into (dims, dtype).
+///
+/// The name is split at `_`, `-`, `.` and spaces; the last token of the form `NxNxN` gives the
+/// dims and the last token naming a voxel type (see [`VoxelType`]'s `FromStr`) gives the type.
+pub fn parse_raw_file_name(name: &str) -> (Option<[usize; 3]>, Option<VoxelType>) {
+    // Only the file name counts, not the directories above it.
+    let name = name.rsplit(['/', '\\']).next().unwrap_or(name);
+    let mut dims = None;
+    let mut dtype = None;
+    for token in name.split(['_', '-', '.', ' ']) {
+        if token.is_empty() {
+            continue;
+        }
+        if let Some(d) = parse_dims_token(token) {
+            dims = Some(d);
+        } else if let Ok(t) = token.parse::<VoxelType>() {
+            dtype = Some(t);
+        }
+    }
+    (dims, dtype)
+}
+
+/// `256x256x128` (any case of `x`) -> `[256, 256, 128]`.
+fn parse_dims_token(token: &str) -> Option<[usize; 3]> {
+    let lower = token.to_ascii_lowercase();
+    let parts: Vec<&str> = lower.split('x').collect();
+    if parts.len() != 3 {
+        return None;
+    }
+    let mut dims = [0usize; 3];
+    for (d, p) in dims.iter_mut().zip(&parts) {
+        if p.is_empty() || !p.bytes().all(|b| b.is_ascii_digit()) {
+            return None;
+        }
+        *d = p.parse().ok()?;
+    }
+    Some(dims)
+}
+
+/// Checks `dims` for type `ty` and returns `(voxel count, bytes of voxel data)`.
+pub(crate) fn checked_sizes(dims: [u64; 3], ty: VoxelType) -> Result<(usize, u64)> {
+    let count = checked_voxel_count(dims, ty)?;
+    // checked_voxel_count bounds the byte size by MAX_VOLUME_BYTES, so this cannot overflow.
+    Ok((count, count as u64 * ty.size() as u64))
+}
+
+/// A description of the expected data for [`Error::SizeMismatch`].
+pub(crate) fn describe(dims: [usize; 3], ty: VoxelType) -> String {
+    format!(
+        "{}x{}x{} {} voxels of {} byte(s)",
+        dims[0],
+        dims[1],
+        dims[2],
+        ty,
+        ty.size()
+    )
+}
+
+/// Reads exactly `expected` bytes from `r`, reading at most `expected + 1` so that a stream that
+/// is too long (a decompression bomb, say) costs no more memory than the data announced.
+pub(crate) fn read_exactly(
+    r: impl Read,
+    expected: u64,
+    path: &Path,
+    what: &str,
+) -> Result<Vec<u8>> {
+    let cap = usize::try_from(expected).map_err(|_| Error::TooLarge {
+        dims: [0; 3],
+        dtype: "byte",
+        bytes: expected as u128,
+        limit: usize::MAX as u128,
+    })?;
+    let mut buf = Vec::with_capacity(cap);
+    r.take(expected.saturating_add(1))
+        .read_to_end(&mut buf)
+        .map_err(|e| Error::io(path, e))?;
+    let actual = buf.len() as u64;
+    if actual != expected {
+        let what = if actual > expected {
+            format!("{what}; the data goes on past the expected end")
+        } else {
+            what.to_string()
+        };
+        return Err(Error::SizeMismatch {
+            path: path.to_path_buf(),
+            expected,
+            actual,
+            what,
+        });
+    }
+    Ok(buf)
+}
+
+/// Makes a volume from decoded bytes (`dims` already checked against `bytes.len()`).
+pub(crate) fn volume_from_bytes(
+    dims: [usize; 3],
+    spacing: [f64; 3],
+    ty: VoxelType,
+    bytes: Vec<u8>,
+    big_endian: bool,
+) -> Result<Volume> {
+    let data = match ty {
+        VoxelType::U8 => VoxelData::U8(bytes),
+        _ => VoxelData::from_bytes(ty, &bytes, big_endian),
+    };
+    Volume::new(dims, spacing, data)
+}
+
+/// Writes a file whole or not at all: `write` fills a temporary file beside `path`, which is then
+/// renamed over `path`. On failure the temporary file is removed and nothing is left at `path`.
+pub(crate) fn write_atomic(
+    path: &Path,
+    write: impl FnOnce(&mut BufWriter<File>) -> std::io::Result<()>,
+) -> Result<()> {
+    let fail = |e: std::io::Error| Error::Output {
+        path: path.to_path_buf(),
+        reason: format!("{e}; check that the directory exists and is writable"),
+    };
+    let name = path
+        .file_name()
+        .ok_or_else(|| Error::Output {
+            path: path.to_path_buf(),
+            reason: "the path names no file; give a file name".into(),
+        })?
+        .to_string_lossy()
+        .into_owned();
+    let tmp: PathBuf = path.with_file_name(format!(".{name}.tmp{}", std::process::id()));
+    let result = (|| {
+        let file = File::create(&tmp)?;
+        let mut w = BufWriter::new(file);
+        write(&mut w)?;
+        let file = w.into_inner().map_err(|e| e.into_error())?;
+        file.sync_all()?;
+        drop(file);
+        std::fs::rename(&tmp, path)
+    })();
+    if let Err(e) = result {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(fail(e));
+    }
+    Ok(())
+}
+
+/// Writes `bytes` gzip-compressed to `w`.
+pub(crate) fn write_gzip(w: &mut impl Write, bytes: &[u8]) -> std::io::Result<()> {
+    let mut enc = flate2::write::GzEncoder::new(w, flate2::Compression::default());
+    enc.write_all(bytes)?;
+    enc.finish()?;
+    Ok(())
+}

@@ -1,0 +1,262 @@
+//! NIfTI-1 single files (`.nii`, `.nii.gz`). The header is parsed by the `nifti` crate; the voxel
+//! data are read here so that their size is checked before anything is allocated.
+
+use std::fs::File;
+use std::io::{BufReader, Read, Write};
+use std::path::Path;
+
+use ::nifti::{Endianness, NiftiHeader};
+use flate2::read::MultiGzDecoder;
+
+use super::{checked_sizes, describe, read_exactly, volume_from_bytes, write_atomic, write_gzip};
+use crate::{Error, Result, Volume, VoxelType};
+
+const SUPPORTED_TYPES: &str = "uint8 (2), int16 (4), uint16 (512) and float32 (16)";
+
+/// The size of a NIfTI-1 header and of the extension flag that follows it in a `.nii` file.
+const HEADER_BYTES: u64 = 348;
+const DATA_OFFSET: u64 = 352;
+
+fn is_gz(path: &Path) -> bool {
+    path.extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("gz"))
+}
+
+fn datatype_name(code: i16) -> &'static str {
+    match code {
+        1 => "binary",
+        2 => "uint8",
+        4 => "int16",
+        8 => "int32",
+        16 => "float32",
+        32 => "complex64",
+        64 => "float64",
+        128 => "rgb24",
+        256 => "int8",
+        512 => "uint16",
+        768 => "uint32",
+        1024 => "int64",
+        1280 => "uint64",
+        1536 => "float128",
+        1792 => "complex128",
+        2048 => "complex256",
+        2304 => "rgba32",
+        _ => "unknown",
+    }
+}
+
+fn unsupported(path: &Path, reason: impl Into<String>) -> Error {
+    Error::Unsupported {
+        path: path.to_path_buf(),
+        reason: reason.into(),
+    }
+}
+
+/// Reads a NIfTI-1 volume (`.nii`, or `.nii.gz` gzip-compressed).
+///
+/// Types uint8, int16, uint16 and float32; 3D (or 4D and up with every extra size 1). The spacing
+/// is `|pixdim[1..4]|`, with 0 or non-finite values replaced by 1. `scl_slope`/`scl_inter` are
+/// NOT applied: the voxels keep their stored (raw data) units, which is what transfer functions
+/// are written in. The orientation (qform/sform) is ignored: voxel `(i, j, k)` is at
+/// `(i*sx, j*sy, k*sz)`.
+pub fn read_nifti(path: &Path) -> Result<Volume> {
+    let file = File::open(path).map_err(|e| Error::io(path, e))?;
+    let file_len = file.metadata().map_err(|e| Error::io(path, e))?.len();
+    let gz = is_gz(path);
+    let mut stream: Box<dyn Read> = if gz {
+        Box::new(MultiGzDecoder::new(BufReader::new(file)))
+    } else {
+        Box::new(BufReader::new(file))
+    };
+
+    // Peek at sizeof_hdr first to tell NIfTI-2 (540) from NIfTI-1 (348) in either byte order.
+    let mut head = [0u8; 4];
+    stream.read_exact(&mut head).map_err(|e| Error::BadHeader {
+        path: path.to_path_buf(),
+        reason: format!("cannot read the NIfTI header ({e}); the file is empty or truncated"),
+    })?;
+    let sizeof_hdr = i32::from_le_bytes(head);
+    if sizeof_hdr == 540 || sizeof_hdr.swap_bytes() == 540 {
+        return Err(unsupported(
+            path,
+            "NIfTI-2 files are not supported; convert to NIfTI-1 (e.g. with nibabel or `fslchfiletype NIFTI`)",
+        ));
+    }
+    if sizeof_hdr != 348 && sizeof_hdr.swap_bytes() != 348 {
+        return Err(Error::BadHeader {
+            path: path.to_path_buf(),
+            reason: format!(
+                "not a NIfTI-1 file: the header size field is {sizeof_hdr}, not 348; check the file \
+                 or its extension"
+            ),
+        });
+    }
+    let header = NiftiHeader::from_reader(head.as_slice().chain(&mut stream)).map_err(|e| {
+        Error::BadHeader {
+            path: path.to_path_buf(),
+            reason: format!("cannot read the NIfTI-1 header: {e}; check that the file is complete"),
+        }
+    })?;
+
+    if header.magic != *b"n+1\0" {
+        return Err(unsupported(
+            path,
+            "only single-file NIfTI-1 (.nii, magic n+1) is supported, this is a header/image pair \
+             (.hdr + .img, magic ni1); convert it to a single .nii file",
+        ));
+    }
+
+    let ty = match header.datatype {
+        2 => VoxelType::U8,
+        4 => VoxelType::I16,
+        512 => VoxelType::U16,
+        16 => VoxelType::F32,
+        code => {
+            return Err(unsupported(
+                path,
+                format!(
+                    "NIfTI datatype {code} ({}) is not supported; the supported datatypes are \
+                     {SUPPORTED_TYPES} (convert the data to one of these)",
+                    datatype_name(code)
+                ),
+            ))
+        }
+    };
+
+    let rank = header.dim[0] as usize;
+    let extra = header.dim.get(4..=rank.min(7)).unwrap_or(&[]);
+    if !(3..=7).contains(&rank) || extra.iter().any(|&d| d != 1) {
+        let shown = header.dim.get(1..=rank.min(7)).unwrap_or(&[]);
+        return Err(unsupported(
+            path,
+            format!(
+                "only 3D NIfTI volumes are supported (4D and up only with every extra size 1), \
+                 this one has {rank} dimension(s) with sizes {shown:?}; extract a 3D volume first"
+            ),
+        ));
+    }
+    let dims64 = [1, 2, 3].map(|a| header.dim[a] as u64);
+    let (_, expected) = checked_sizes(dims64, ty)?;
+    let dims = dims64.map(|d| d as usize);
+    let what = describe(dims, ty);
+
+    let offset = header.vox_offset;
+    if !offset.is_finite() || offset < HEADER_BYTES as f32 || offset.fract() != 0.0 {
+        return Err(Error::BadHeader {
+            path: path.to_path_buf(),
+            reason: format!(
+                "vox_offset is {offset}, it must be a whole number >= 348 (352 for a .nii); the \
+                 header is corrupt"
+            ),
+        });
+    }
+    let offset = offset as u64;
+    if !gz {
+        let actual = file_len.saturating_sub(offset);
+        if actual != expected {
+            return Err(Error::SizeMismatch {
+                path: path.to_path_buf(),
+                expected,
+                actual,
+                what,
+            });
+        }
+    }
+    let skip = offset - HEADER_BYTES;
+    let skipped = std::io::copy(&mut (&mut stream).take(skip), &mut std::io::sink())
+        .map_err(|e| Error::io(path, e))?;
+    if skipped != skip {
+        return Err(Error::SizeMismatch {
+            path: path.to_path_buf(),
+            expected,
+            actual: 0,
+            what: format!("{what}; the file ends before vox_offset {offset}"),
+        });
+    }
+    let bytes = read_exactly(stream, expected, path, &what)?;
+
+    let spacing = [1, 2, 3].map(|a| {
+        let s = (header.pixdim[a] as f64).abs();
+        if s.is_finite() && s > 0.0 {
+            s
+        } else {
+            1.0
+        }
+    });
+    let big_endian = header.endianness == Endianness::Big;
+    volume_from_bytes(dims, spacing, ty, bytes, big_endian)
+}
+
+/// The 348-byte NIfTI-1 header (little-endian) of `vol`, plus the 4-byte extension flag.
+fn header_bytes(path: &Path, vol: &Volume) -> Result<Vec<u8>> {
+    let dims = vol.dims();
+    if dims.iter().any(|&d| d > i16::MAX as usize) {
+        return Err(Error::Output {
+            path: path.to_path_buf(),
+            reason: format!(
+                "NIfTI-1 stores sizes up to {}, the volume is {dims:?}; write NRRD or raw instead",
+                i16::MAX
+            ),
+        });
+    }
+    let (datatype, bitpix): (i16, i16) = match vol.voxel_type() {
+        VoxelType::U8 => (2, 8),
+        VoxelType::I16 => (4, 16),
+        VoxelType::U16 => (512, 16),
+        VoxelType::F32 => (16, 32),
+    };
+    let sp = vol.spacing().map(|s| s as f32);
+    let mut h = vec![0u8; DATA_OFFSET as usize];
+    let mut put = |at: usize, b: &[u8]| h[at..at + b.len()].copy_from_slice(b);
+    put(0, &348i32.to_le_bytes());
+    put(38, b"r");
+    let dim: [i16; 8] = [
+        3,
+        dims[0] as i16,
+        dims[1] as i16,
+        dims[2] as i16,
+        1,
+        1,
+        1,
+        1,
+    ];
+    for (n, d) in dim.iter().enumerate() {
+        put(40 + 2 * n, &d.to_le_bytes());
+    }
+    put(70, &datatype.to_le_bytes());
+    put(72, &bitpix.to_le_bytes());
+    let pixdim: [f32; 8] = [1.0, sp[0], sp[1], sp[2], 1.0, 1.0, 1.0, 1.0];
+    for (n, p) in pixdim.iter().enumerate() {
+        put(76 + 4 * n, &p.to_le_bytes());
+    }
+    put(108, &(DATA_OFFSET as f32).to_le_bytes()); // vox_offset
+    put(112, &1.0f32.to_le_bytes()); // scl_slope
+    put(148, b"sampar");
+    put(254, &1i16.to_le_bytes()); // sform_code: scanner
+    let srow: [[f32; 4]; 3] = [
+        [sp[0], 0.0, 0.0, 0.0],
+        [0.0, sp[1], 0.0, 0.0],
+        [0.0, 0.0, sp[2], 0.0],
+    ];
+    for (r, row) in srow.iter().enumerate() {
+        for (c, v) in row.iter().enumerate() {
+            put(280 + 16 * r + 4 * c, &v.to_le_bytes());
+        }
+    }
+    put(344, b"n+1\0");
+    // Bytes 348..352: the extension flag, all zero (no extensions).
+    Ok(h)
+}
+
+/// Writes a single-file NIfTI-1 (`.nii`, or gzip-compressed when the name ends in `.gz`),
+/// little-endian, with `pixdim` and an sform holding the spacing (stored as f32), `scl_slope` 1.
+/// The file is written whole or not at all.
+pub fn write_nifti(path: &Path, vol: &Volume) -> Result<()> {
+    let mut bytes = header_bytes(path, vol)?;
+    bytes.extend_from_slice(&vol.data().to_bytes(false));
+    if is_gz(path) {
+        write_atomic(path, |w| write_gzip(w, &bytes))
+    } else {
+        write_atomic(path, |w| w.write_all(&bytes))
+    }
+}

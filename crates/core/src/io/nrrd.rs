@@ -1,0 +1,685 @@
+//! NRRD (`NRRD0001`..`NRRD0005`): attached (`.nrrd`) or detached (`.nhdr` + data file) headers,
+//! encodings raw, gzip and ascii. Parser written from the format's description.
+
+use std::fs::File;
+use std::io::{BufRead, BufReader, Read, Seek, SeekFrom, Write};
+use std::path::{Path, PathBuf};
+
+use flate2::read::MultiGzDecoder;
+
+use super::{checked_sizes, describe, read_exactly, volume_from_bytes, write_atomic, write_gzip};
+use crate::{Error, Result, Volume, VoxelData, VoxelType};
+
+/// The longest header the reader accepts (a real one is a few hundred bytes).
+const MAX_HEADER_BYTES: u64 = 1 << 20;
+
+const SUPPORTED_TYPES: &str =
+    "uchar/uint8, short/int16, ushort/uint16 and float (convert other types to one of these)";
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Encoding {
+    Raw,
+    Gzip,
+    Ascii,
+}
+
+/// The fields of a header that the reader uses.
+#[derive(Debug)]
+struct Header {
+    ty: VoxelType,
+    dims: [usize; 3],
+    spacing: [f64; 3],
+    big_endian: bool,
+    encoding: Encoding,
+    data_file: Option<PathBuf>,
+    byte_skip: i64,
+    line_skip: u64,
+    /// Length in bytes of the header, including the blank line that ends it.
+    header_len: u64,
+}
+
+fn bad(path: &Path, reason: impl Into<String>) -> Error {
+    Error::BadHeader {
+        path: path.to_path_buf(),
+        reason: reason.into(),
+    }
+}
+
+fn bad_line(path: &Path, n: usize, line: &str, problem: &str) -> Error {
+    bad(path, format!("line {n} `{line}`: {problem}"))
+}
+
+fn unsupported(path: &Path, reason: impl Into<String>) -> Error {
+    Error::Unsupported {
+        path: path.to_path_buf(),
+        reason: reason.into(),
+    }
+}
+
+fn parse_type(path: &Path, n: usize, line: &str, value: &str) -> Result<VoxelType> {
+    let v = value.split_whitespace().collect::<Vec<_>>().join(" ");
+    let ty = match v.to_ascii_lowercase().as_str() {
+        "uchar" | "unsigned char" | "uint8" | "uint8_t" => VoxelType::U8,
+        "short" | "short int" | "signed short" | "signed short int" | "int16" | "int16_t" => {
+            VoxelType::I16
+        }
+        "ushort" | "unsigned short" | "unsigned short int" | "uint16" | "uint16_t" => {
+            VoxelType::U16
+        }
+        "float" => VoxelType::F32,
+        _ => {
+            return Err(unsupported(
+                path,
+                format!("line {n} `{line}`: NRRD type `{v}` is not supported; the supported types are {SUPPORTED_TYPES}"),
+            ))
+        }
+    };
+    Ok(ty)
+}
+
+/// Reads the header lines (up to the first blank line or the end of the file) and parses them.
+fn read_header(path: &Path) -> Result<Header> {
+    let file = File::open(path).map_err(|e| Error::io(path, e))?;
+    let mut reader = BufReader::new(file);
+    let mut consumed = 0u64;
+    let mut lines: Vec<String> = Vec::new();
+    loop {
+        let mut raw = Vec::new();
+        let n = (&mut reader)
+            .take(MAX_HEADER_BYTES + 1 - consumed)
+            .read_until(b'\n', &mut raw)
+            .map_err(|e| Error::io(path, e))? as u64;
+        if n == 0 {
+            break;
+        }
+        consumed += n;
+        if consumed > MAX_HEADER_BYTES {
+            return Err(bad(
+                path,
+                format!("the header is longer than {MAX_HEADER_BYTES} bytes or has no blank line ending it; check that this is a NRRD file"),
+            ));
+        }
+        if raw.last() == Some(&b'\n') {
+            raw.pop();
+        }
+        if raw.last() == Some(&b'\r') {
+            raw.pop();
+        }
+        if lines.is_empty() {
+            let ok = raw.len() == 8
+                && raw.starts_with(b"NRRD000")
+                && raw.get(7).is_some_and(|c| (b'1'..=b'9').contains(c));
+            if !ok {
+                return Err(bad(
+                    path,
+                    "not a NRRD file: the first line must be the magic NRRD000X (X a digit); \
+                     check the file or its extension",
+                ));
+            }
+        } else if raw.is_empty() {
+            break;
+        }
+        match String::from_utf8(raw) {
+            Ok(s) => lines.push(s),
+            Err(_) => {
+                return Err(bad(
+                    path,
+                    format!(
+                        "line {} is not text (not UTF-8); a header ends at the first blank line, \
+                         check that one separates it from the data",
+                        lines.len() + 1
+                    ),
+                ))
+            }
+        }
+    }
+    parse_header(path, &lines, consumed)
+}
+
+fn parse_header(path: &Path, lines: &[String], header_len: u64) -> Result<Header> {
+    let mut ty = None;
+    let mut dimension: Option<usize> = None;
+    let mut sizes: Option<(usize, String, Vec<u64>)> = None;
+    let mut spacings: Option<(usize, String, Vec<f64>)> = None;
+    let mut directions: Option<(usize, String, Vec<f64>)> = None;
+    let mut big_endian = false;
+    let mut encoding = Encoding::Raw;
+    let mut data_file = None;
+    let mut byte_skip = 0i64;
+    let mut line_skip = 0u64;
+
+    for (idx, line) in lines.iter().enumerate().skip(1) {
+        let n = idx + 1;
+        let trimmed = line.trim();
+        if trimmed.starts_with('#') || trimmed.is_empty() {
+            continue;
+        }
+        let Some(colon) = line.find(':') else {
+            return Err(bad_line(
+                path,
+                n,
+                line,
+                "expected `field: value`, `key:=value` or a `#` comment",
+            ));
+        };
+        let (key, rest) = line.split_at(colon);
+        // `rest` starts with the ':'.
+        let rest = &rest[1..];
+        if rest.starts_with('=') {
+            continue; // key/value pair: not used
+        }
+        let key = key.trim().to_ascii_lowercase();
+        let value = rest.trim();
+        match key.as_str() {
+            "type" => ty = Some(parse_type(path, n, line, value)?),
+            "dimension" => {
+                let d: usize = value
+                    .parse()
+                    .map_err(|_| bad_line(path, n, line, "the dimension must be a whole number"))?;
+                dimension = Some(d);
+            }
+            "sizes" => {
+                let v = value
+                    .split_whitespace()
+                    .map(|s| s.parse::<u64>())
+                    .collect::<std::result::Result<Vec<_>, _>>()
+                    .map_err(|_| {
+                        bad_line(
+                            path,
+                            n,
+                            line,
+                            "sizes must be whole numbers separated by spaces",
+                        )
+                    })?;
+                sizes = Some((n, line.clone(), v));
+            }
+            "spacings" => {
+                let v = value
+                    .split_whitespace()
+                    .map(|s| {
+                        if s.eq_ignore_ascii_case("nan") {
+                            Ok(f64::NAN)
+                        } else {
+                            s.parse::<f64>()
+                        }
+                    })
+                    .collect::<std::result::Result<Vec<_>, _>>()
+                    .map_err(|_| {
+                        bad_line(
+                            path,
+                            n,
+                            line,
+                            "spacings must be numbers (or nan) separated by spaces",
+                        )
+                    })?;
+                spacings = Some((n, line.clone(), v));
+            }
+            "space directions" => {
+                let v = parse_directions(value).ok_or_else(|| {
+                    bad_line(
+                        path,
+                        n,
+                        line,
+                        "space directions must be vectors like (1,0,0) or `none`, separated by spaces",
+                    )
+                })?;
+                directions = Some((n, line.clone(), v));
+            }
+            "endian" => {
+                big_endian = match value.to_ascii_lowercase().as_str() {
+                    "little" => false,
+                    "big" => true,
+                    _ => return Err(bad_line(path, n, line, "endian must be `little` or `big`")),
+                }
+            }
+            "encoding" => {
+                encoding = match value.to_ascii_lowercase().as_str() {
+                    "raw" => Encoding::Raw,
+                    "gzip" | "gz" => Encoding::Gzip,
+                    "ascii" | "text" | "txt" => Encoding::Ascii,
+                    other => {
+                        return Err(unsupported(
+                            path,
+                            format!(
+                                "line {n} `{line}`: NRRD encoding `{other}` is not supported; \
+                                 the supported encodings are raw, gzip and ascii (re-save the file \
+                                 with one of these, e.g. `unu save -e gzip`)"
+                            ),
+                        ))
+                    }
+                }
+            }
+            "data file" | "datafile" => {
+                let tokens: Vec<&str> = value.split_whitespace().collect();
+                let is_list = tokens
+                    .first()
+                    .is_some_and(|t| t.eq_ignore_ascii_case("list"));
+                let is_pattern = value.contains('%')
+                    && tokens.len() >= 4
+                    && tokens[tokens.len() - 3..]
+                        .iter()
+                        .all(|t| t.parse::<i64>().is_ok());
+                if is_list || is_pattern {
+                    return Err(unsupported(
+                        path,
+                        format!(
+                            "line {n} `{line}`: data split over several files (LIST or a \
+                             numbered pattern) is not supported; join the data into one file"
+                        ),
+                    ));
+                }
+                if value.is_empty() {
+                    return Err(bad_line(path, n, line, "the data file name is empty"));
+                }
+                data_file = Some(PathBuf::from(value));
+            }
+            "byte skip" | "byteskip" => {
+                byte_skip = value
+                    .parse::<i64>()
+                    .ok()
+                    .filter(|&b| b >= -1)
+                    .ok_or_else(|| {
+                        bad_line(path, n, line, "byte skip must be a whole number >= -1")
+                    })?;
+            }
+            "line skip" | "lineskip" => {
+                line_skip = value.parse::<u64>().map_err(|_| {
+                    bad_line(path, n, line, "line skip must be a whole number >= 0")
+                })?;
+            }
+            _ => {} // other fields (space, kinds, centers, ...) do not change the voxels
+        }
+    }
+
+    let ty = ty.ok_or_else(|| {
+        bad(
+            path,
+            format!("the header has no `type:` field; add one naming the voxel type ({SUPPORTED_TYPES})"),
+        )
+    })?;
+    let dimension = dimension.ok_or_else(|| {
+        bad(
+            path,
+            "the header has no `dimension:` field; add `dimension: 3`",
+        )
+    })?;
+    let (sn, sline, sizes) = sizes.ok_or_else(|| {
+        bad(
+            path,
+            "the header has no `sizes:` field; add one giving the three sizes, x first (e.g. `sizes: 256 256 128`)",
+        )
+    })?;
+    if sizes.len() != dimension {
+        return Err(bad_line(
+            path,
+            sn,
+            &sline,
+            &format!(
+                "{} sizes are given but the dimension is {dimension}; give one size per axis",
+                sizes.len()
+            ),
+        ));
+    }
+    // Which axes are the volume's: all three, or the last three behind a size-1 axis.
+    let first = match dimension {
+        3 => 0,
+        4 if sizes.first() == Some(&1) => 1,
+        _ => {
+            return Err(unsupported(
+                path,
+                format!(
+                    "only 3D NRRD volumes are supported (dimension 3, or 4 with a leading size-1 \
+                     axis), this one has dimension {dimension} with sizes {sizes:?}; extract a 3D volume first"
+                ),
+            ))
+        }
+    };
+    let d = |a: usize| sizes.get(first + a).copied().unwrap_or(0);
+    let dims64 = [d(0), d(1), d(2)];
+    // Check before converting to usize, so huge values are reported rather than truncated.
+    checked_sizes(dims64, ty)?;
+    let dims = dims64.map(|x| x as usize);
+
+    let mut spacing = [1.0f64; 3];
+    if let Some((n, line, v)) = &directions {
+        if v.len() != dimension {
+            return Err(bad_line(
+                path,
+                *n,
+                line,
+                &format!(
+                    "{} space directions are given but the dimension is {dimension}; give one per axis",
+                    v.len()
+                ),
+            ));
+        }
+        for (a, s) in spacing.iter_mut().enumerate() {
+            *s = v.get(first + a).copied().unwrap_or(f64::NAN);
+        }
+    } else if let Some((n, line, v)) = &spacings {
+        if v.len() != dimension {
+            return Err(bad_line(
+                path,
+                *n,
+                line,
+                &format!(
+                    "{} spacings are given but the dimension is {dimension}; give one per axis",
+                    v.len()
+                ),
+            ));
+        }
+        for (a, s) in spacing.iter_mut().enumerate() {
+            *s = v.get(first + a).copied().unwrap_or(f64::NAN);
+        }
+    }
+    // Unknown (nan, none), zero or infinite spacings fall back to 1; signs are dropped.
+    for s in &mut spacing {
+        *s = s.abs();
+        if !s.is_finite() || *s == 0.0 {
+            *s = 1.0;
+        }
+    }
+
+    if byte_skip == -1 && encoding != Encoding::Raw {
+        return Err(bad(
+            path,
+            "`byte skip: -1` (data at the end of the file) is only allowed with `encoding: raw`; \
+             give the number of bytes to skip instead",
+        ));
+    }
+
+    Ok(Header {
+        ty,
+        dims,
+        spacing,
+        big_endian,
+        encoding,
+        data_file,
+        byte_skip,
+        line_skip,
+        header_len,
+    })
+}
+
+/// `(1,0,0) (0,2,0) none` -> the lengths of the vectors, `NaN` for `none`.
+fn parse_directions(value: &str) -> Option<Vec<f64>> {
+    let mut out = Vec::new();
+    let mut rest = value.trim();
+    while !rest.is_empty() {
+        if let Some(after) = rest.strip_prefix('(') {
+            let close = after.find(')')?;
+            let inner = after.get(..close)?;
+            let mut sum = 0.0f64;
+            let mut count = 0;
+            for c in inner.split(',') {
+                let x: f64 = c.trim().parse().ok()?;
+                sum += x * x;
+                count += 1;
+            }
+            if count == 0 {
+                return None;
+            }
+            out.push(sum.sqrt());
+            rest = after.get(close + 1..)?.trim_start();
+        } else if rest.len() >= 4 && rest.get(..4)?.eq_ignore_ascii_case("none") {
+            out.push(f64::NAN);
+            rest = rest.get(4..)?.trim_start();
+        } else {
+            return None;
+        }
+    }
+    Some(out)
+}
+
+/// Skips `n` lines of `r`, returning the bytes skipped.
+fn skip_lines(r: &mut impl BufRead, n: u64, path: &Path) -> Result<u64> {
+    let mut skipped = 0u64;
+    for _ in 0..n {
+        let mut sink = Vec::new();
+        // Bound each line so that a file without newlines cannot fill memory.
+        let got = r
+            .take(MAX_HEADER_BYTES)
+            .read_until(b'\n', &mut sink)
+            .map_err(|e| Error::io(path, e))?;
+        if got == 0 {
+            return Err(bad(
+                path,
+                format!(
+                    "`line skip: {n}` skips past the end of the data file; correct the line skip"
+                ),
+            ));
+        }
+        skipped += got as u64;
+    }
+    Ok(skipped)
+}
+
+/// Reads a NRRD volume (`.nrrd` with attached data, or `.nhdr` with a `data file:`).
+pub fn read_nrrd(path: &Path) -> Result<Volume> {
+    let h = read_header(path)?;
+    let (count, expected) = checked_sizes(h.dims.map(|d| d as u64), h.ty)?;
+    let what = format!("{}, {:?} encoding", describe(h.dims, h.ty), h.encoding).to_lowercase();
+
+    // Where the data lives.
+    let (data_path, start) = match &h.data_file {
+        Some(f) => {
+            let dir = path.parent().unwrap_or(Path::new(""));
+            (dir.join(f), 0u64)
+        }
+        None => (path.to_path_buf(), h.header_len),
+    };
+    let mut file = File::open(&data_path).map_err(|e| {
+        if h.data_file.is_some() {
+            Error::DataFile {
+                header: path.to_path_buf(),
+                data: data_path.clone(),
+                source: e,
+            }
+        } else {
+            Error::io(path, e)
+        }
+    })?;
+    let file_len = file.metadata().map_err(|e| Error::io(&data_path, e))?.len();
+    file.seek(SeekFrom::Start(start))
+        .map_err(|e| Error::io(&data_path, e))?;
+    let mut reader = BufReader::new(file);
+    let skipped = skip_lines(&mut reader, h.line_skip, &data_path)?;
+    let pos = start + skipped;
+
+    let bytes = match h.encoding {
+        Encoding::Raw => {
+            let begin = if h.byte_skip == -1 {
+                // The data are the last `expected` bytes of the file.
+                file_len.checked_sub(expected).filter(|&b| b >= pos)
+            } else {
+                pos.checked_add(h.byte_skip as u64)
+            };
+            let available = file_len.saturating_sub(begin.unwrap_or(file_len));
+            let Some(begin) = begin.filter(|_| available == expected) else {
+                let actual = if h.byte_skip == -1 {
+                    file_len.saturating_sub(pos)
+                } else {
+                    available
+                };
+                return Err(Error::SizeMismatch {
+                    path: data_path,
+                    expected,
+                    actual,
+                    what,
+                });
+            };
+            let mut file = reader.into_inner();
+            file.seek(SeekFrom::Start(begin))
+                .map_err(|e| Error::io(&data_path, e))?;
+            read_exactly(BufReader::new(file), expected, &data_path, &what)?
+        }
+        Encoding::Gzip => {
+            let mut dec = MultiGzDecoder::new(reader);
+            let skip = h.byte_skip as u64;
+            let got = std::io::copy(&mut (&mut dec).take(skip), &mut std::io::sink())
+                .map_err(|e| Error::io(&data_path, e))?;
+            if got != skip {
+                return Err(Error::SizeMismatch {
+                    path: data_path,
+                    expected,
+                    actual: 0,
+                    what: format!(
+                        "{what}; the decompressed data end within the byte skip of {skip}"
+                    ),
+                });
+            }
+            read_exactly(dec, expected, &data_path, &what)?
+        }
+        Encoding::Ascii => {
+            let skip = h.byte_skip as u64;
+            let got = std::io::copy(&mut (&mut reader).take(skip), &mut std::io::sink())
+                .map_err(|e| Error::io(&data_path, e))?;
+            if got != skip {
+                return Err(Error::SizeMismatch {
+                    path: data_path,
+                    expected,
+                    actual: 0,
+                    what: format!("{what}; the file ends within the byte skip of {skip}"),
+                });
+            }
+            let data = read_ascii(reader, h.ty, count, &data_path, &what)?;
+            return Volume::new(h.dims, h.spacing, data);
+        }
+    };
+    volume_from_bytes(h.dims, h.spacing, h.ty, bytes, h.big_endian)
+}
+
+/// Reads `count` whitespace-separated numbers of type `ty`.
+fn read_ascii(
+    r: impl BufRead,
+    ty: VoxelType,
+    count: usize,
+    path: &Path,
+    what: &str,
+) -> Result<VoxelData> {
+    let mut data = match ty {
+        VoxelType::U8 => VoxelData::U8(Vec::with_capacity(count)),
+        VoxelType::U16 => VoxelData::U16(Vec::with_capacity(count)),
+        VoxelType::I16 => VoxelData::I16(Vec::with_capacity(count)),
+        VoxelType::F32 => VoxelData::F32(Vec::with_capacity(count)),
+    };
+    let size = ty.size() as u64;
+    let mismatch = |found: u64| Error::SizeMismatch {
+        path: path.to_path_buf(),
+        expected: count as u64 * size,
+        actual: found * size,
+        what: format!("{what}; {found} values found, {count} needed"),
+    };
+    let mut token = Vec::new();
+    let push = |token: &[u8], data: &mut VoxelData| -> Result<()> {
+        if data.len() >= count {
+            return Err(mismatch(count as u64 + 1));
+        }
+        let index = data.len();
+        let bad_value = || {
+            bad(
+                path,
+                format!(
+                    "ascii value `{}` of voxel {index} is not a valid {ty}; correct the data",
+                    String::from_utf8_lossy(token)
+                ),
+            )
+        };
+        let s = std::str::from_utf8(token).map_err(|_| bad_value())?;
+        match data {
+            VoxelData::U8(v) => v.push(s.parse().map_err(|_| bad_value())?),
+            VoxelData::U16(v) => v.push(s.parse().map_err(|_| bad_value())?),
+            VoxelData::I16(v) => v.push(s.parse().map_err(|_| bad_value())?),
+            VoxelData::F32(v) => v.push(s.parse().map_err(|_| bad_value())?),
+        }
+        Ok(())
+    };
+    for byte in r.bytes() {
+        let b = byte.map_err(|e| Error::io(path, e))?;
+        if b.is_ascii_whitespace() || b == b',' {
+            if !token.is_empty() {
+                push(&token, &mut data)?;
+                token.clear();
+            }
+        } else {
+            if token.len() > 64 {
+                return Err(bad(
+                    path,
+                    format!(
+                        "ascii value of voxel {} is longer than 64 characters; correct the data",
+                        data.len()
+                    ),
+                ));
+            }
+            token.push(b);
+        }
+    }
+    if !token.is_empty() {
+        push(&token, &mut data)?;
+    }
+    if data.len() != count {
+        return Err(mismatch(data.len() as u64));
+    }
+    Ok(data)
+}
+
+fn nrrd_type(ty: VoxelType) -> &'static str {
+    match ty {
+        VoxelType::U8 => "uint8",
+        VoxelType::U16 => "uint16",
+        VoxelType::I16 => "int16",
+        VoxelType::F32 => "float",
+    }
+}
+
+/// Writes a NRRD; `detached` writes `X.nhdr` + `X.raw` (or .raw.gz) beside it; `gzip` uses encoding gzip.
+///
+/// The header goes to `path` as given (name it `X.nhdr` when detached, `X.nrrd` otherwise); a
+/// detached header names its data file relative to itself. Data are little-endian. Each file is
+/// written whole or not at all.
+pub fn write_nrrd(path: &Path, vol: &Volume, detached: bool, gzip: bool) -> Result<()> {
+    let [nx, ny, nz] = vol.dims();
+    let [sx, sy, sz] = vol.spacing();
+    let mut header = format!(
+        "NRRD0004\n# written by sampar\ntype: {}\ndimension: 3\nsizes: {nx} {ny} {nz}\n\
+         spacings: {sx:?} {sy:?} {sz:?}\nendian: little\nencoding: {}\n",
+        nrrd_type(vol.voxel_type()),
+        if gzip { "gzip" } else { "raw" },
+    );
+    let bytes = vol.data().to_bytes(false);
+    let write_data = |w: &mut std::io::BufWriter<File>| {
+        if gzip {
+            write_gzip(w, &bytes)
+        } else {
+            w.write_all(&bytes)
+        }
+    };
+    if detached {
+        let stem = path
+            .file_stem()
+            .ok_or_else(|| Error::Output {
+                path: path.to_path_buf(),
+                reason: "the path names no file; give a file name like X.nhdr".into(),
+            })?
+            .to_string_lossy()
+            .into_owned();
+        let data_name = format!("{stem}{}", if gzip { ".raw.gz" } else { ".raw" });
+        let data_path = path.with_file_name(&data_name);
+        if data_path == path {
+            return Err(Error::Output {
+                path: path.to_path_buf(),
+                reason: "a detached header cannot have the name of its data file; name it X.nhdr"
+                    .into(),
+            });
+        }
+        header.push_str(&format!("data file: {data_name}\n"));
+        write_atomic(&data_path, write_data)?;
+        write_atomic(path, |w| w.write_all(header.as_bytes()))
+    } else {
+        header.push('\n');
+        write_atomic(path, |w| {
+            w.write_all(header.as_bytes())?;
+            write_data(w)
+        })
+    }
+}

@@ -1,0 +1,57 @@
+//! Headerless raw files: voxels in file order z, y, x (x fastest), little-endian unless told big.
+
+use std::fs::File;
+use std::io::Write;
+use std::path::Path;
+
+use super::{checked_sizes, describe, parse_raw_file_name, read_exactly, volume_from_bytes};
+use super::{write_atomic, RawOptions};
+use crate::{Error, Result, Volume};
+
+/// Reads a raw volume. Dims and type come from `opts`, else from the file name (see
+/// [`parse_raw_file_name`]); options override the name. Spacing defaults to `(1, 1, 1)`. The
+/// file's length must be exactly dims product x type size, checked before anything is read.
+pub fn read_raw(path: &Path, opts: &RawOptions) -> Result<Volume> {
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let (name_dims, name_type) = parse_raw_file_name(&name);
+    let (dims, ty) = match (opts.dims.or(name_dims), opts.dtype.or(name_type)) {
+        (Some(d), Some(t)) => (d, t),
+        (d, t) => {
+            let missing = match (d, t) {
+                (None, None) => "dimensions and voxel type",
+                (None, Some(_)) => "dimensions",
+                _ => "voxel type",
+            };
+            return Err(Error::RawShapeUnknown {
+                path: path.to_path_buf(),
+                missing: missing.into(),
+            });
+        }
+    };
+    let (_, expected) = checked_sizes(dims.map(|d| d as u64), ty)?;
+    let what = describe(dims, ty);
+    let file = File::open(path).map_err(|e| Error::io(path, e))?;
+    let actual = file.metadata().map_err(|e| Error::io(path, e))?.len();
+    if actual != expected {
+        return Err(Error::SizeMismatch {
+            path: path.to_path_buf(),
+            expected,
+            actual,
+            what,
+        });
+    }
+    let bytes = read_exactly(std::io::BufReader::new(file), expected, path, &what)?;
+    let spacing = opts.spacing.unwrap_or([1.0; 3]);
+    volume_from_bytes(dims, spacing, ty, bytes, opts.big_endian)
+}
+
+/// Writes the voxels of `vol` as a raw file (file order z, y, x), little- or big-endian. The
+/// dims, type and spacing are not stored: name the file like `name_256x256x128_uint8.raw` to keep
+/// the first two. The file is written whole or not at all.
+pub fn write_raw(path: &Path, vol: &Volume, big_endian: bool) -> Result<()> {
+    let bytes = vol.data().to_bytes(big_endian);
+    write_atomic(path, |w| w.write_all(&bytes))
+}
