@@ -109,7 +109,8 @@ fn raw_dims_and_type_from_file_name() {
 #[test]
 fn file_name_parsing() {
     use VoxelType::*;
-    let cases: &[(&str, Option<[usize; 3]>, Option<VoxelType>)] = &[
+    type Case = (&'static str, Option<[usize; 3]>, Option<VoxelType>);
+    let cases: &[Case] = &[
         (
             "name_256x256x128_uint8.raw",
             Some([256, 256, 128]),
