@@ -777,3 +777,45 @@ fn writers_leave_no_temporary_files() {
     let e = write_raw(Path::new("/nonexistent-sampar-dir/x.raw"), &vol, false).unwrap_err();
     assert!(matches!(e, Error::Output { .. }), "{e}");
 }
+
+#[test]
+fn nrrd_huge_sizes_and_bad_skips() {
+    let dir = TempDir::new("nrrd-huge");
+    let p = nrrd_file(
+        &dir,
+        "v.nrrd",
+        &[
+            "type: float",
+            "dimension: 3",
+            "sizes: 1099511627776 1099511627776 1099511627776",
+        ],
+        &[],
+    );
+    let e = read_nrrd(&p).unwrap_err();
+    assert!(matches!(e, Error::InvalidDims { .. }), "{e}");
+    let p = nrrd_file(
+        &dir,
+        "w.nrrd",
+        &[
+            "type: uchar",
+            "dimension: 3",
+            "sizes: 5 4 3",
+            "encoding: gzip",
+            "byte skip: -1",
+        ],
+        &[],
+    );
+    bad_header(&read_nrrd(&p).unwrap_err(), "byte skip");
+    let p = nrrd_file(
+        &dir,
+        "x.nrrd",
+        &[
+            "type: uchar",
+            "dimension: 3",
+            "sizes: 5 4 3",
+            "byte skip: -2",
+        ],
+        &[],
+    );
+    bad_header(&read_nrrd(&p).unwrap_err(), "byte skip");
+}
