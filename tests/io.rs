@@ -819,3 +819,38 @@ fn nrrd_huge_sizes_and_bad_skips() {
     );
     bad_header(&read_nrrd(&p).unwrap_err(), "byte skip");
 }
+
+#[test]
+fn truncated_and_corrupted_files_never_panic() {
+    let dir = TempDir::new("fuzz");
+    let vol = sample(VoxelType::F32);
+    let cases = [
+        ("a.nrrd", false),
+        ("g.nrrd", true),
+        ("n.nii", false),
+        ("z.nii.gz", false),
+    ];
+    for (name, gz) in cases {
+        let p = dir.path(name);
+        if name.ends_with(".nrrd") {
+            write_nrrd(&p, &vol, false, gz).unwrap();
+        } else {
+            write_nifti(&p, &vol).unwrap();
+        }
+        let good = std::fs::read(&p).unwrap();
+        let q = dir.path(&format!("t{name}"));
+        for len in 0..good.len() {
+            std::fs::write(&q, &good[..len]).unwrap();
+            assert!(
+                load(&q, &RawOptions::default()).is_err(),
+                "{name} cut at {len}"
+            );
+        }
+        for at in (0..good.len()).step_by(7) {
+            let mut bad = good.clone();
+            bad[at] ^= 0xa5;
+            std::fs::write(&q, &bad).unwrap();
+            let _ = load(&q, &RawOptions::default());
+        }
+    }
+}
