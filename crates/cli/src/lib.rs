@@ -6,6 +6,7 @@
 use std::ffi::OsString;
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 use std::time::Instant;
 
 use clap::{Args, Parser, Subcommand};
@@ -16,6 +17,8 @@ use sampar_core::camera::{Camera, Projection};
 use sampar_core::io::{self, RawOptions};
 use sampar_core::procedural::Scene;
 use sampar_core::raycast::RaycastSettings;
+use sampar_core::shearwarp::ShearWarpSettings;
+use sampar_core::{Kernel, Pyramid};
 use sampar_core::render::{self, Engine, RenderSettings};
 use sampar_core::transfer::TransferFunction;
 use sampar_core::{Volume, VoxelType};
@@ -131,9 +134,21 @@ struct RenderArgs {
     /// Default: the scene's preset, or one derived from the data's histogram.
     #[arg(long)]
     tf: Option<String>,
-    /// Rendering engine: raycast.
-    #[arg(long, default_value = "raycast")]
+    /// Rendering engine: shearwarp (the paper's algorithm, direct computation) or raycast
+    /// (the sample-order reference).
+    #[arg(long, default_value = "shearwarp")]
     engine: String,
+    /// Resampling kernel: nearest, lagrange2 (trilinear), lagrange3, box3, sinc (with
+    /// --kernel-size).
+    #[arg(long, default_value = "lagrange2")]
+    kernel: String,
+    /// Taps per axis of the sinc kernel.
+    #[arg(long)]
+    kernel_size: Option<usize>,
+    /// Sample deep slices from the mip pyramid: on or off (default on; parallel views need no
+    /// level above 0).
+    #[arg(long, value_parser = parse_on_off)]
+    mip: Option<bool>,
     /// Ray caster step in units of the smallest spacing.
     #[arg(long, default_value_t = 0.5, allow_hyphen_values = true)]
     step: f64,
@@ -193,6 +208,14 @@ fn parse_whole<const N: usize>(text: &str, what: &str) -> Result<[usize; N], Str
         *o = x as usize;
     }
     Ok(out)
+}
+
+fn parse_on_off(text: &str) -> Result<bool, String> {
+    match text {
+        "on" | "true" | "yes" => Ok(true),
+        "off" | "false" | "no" => Ok(false),
+        _ => Err(format!("'{text}': say on or off")),
+    }
 }
 
 fn parse_dims(text: &str) -> Result<[usize; 3], String> {
@@ -338,12 +361,18 @@ fn render_command(a: &RenderArgs) -> Result<(), CliError> {
     let input = load_input(&a.input)?;
     let camera = camera_for(a, &input.volume)?;
     let tf = transfer_for(a, &input)?;
+    let scene = input.scene;
+    let load_seconds = input.load_seconds;
     let engine: Engine = a.engine.parse()?;
     let settings = RenderSettings {
         engine,
         raycast: RaycastSettings {
             step: a.step,
             spp: a.spp,
+        },
+        shearwarp: ShearWarpSettings {
+            kernel: Kernel::parse(&a.kernel, a.kernel_size)?,
+            mip: a.mip.unwrap_or(true),
         },
         threads: a.threads,
     };
@@ -352,7 +381,10 @@ fn render_command(a: &RenderArgs) -> Result<(), CliError> {
     let show = !a.quiet && std::io::stderr().is_terminal();
     let started = Instant::now();
     let shown = std::sync::atomic::AtomicBool::new(false);
-    let progress = |rows: u64| {
+    let progress = |rows: u64, total: u64| {
+        if bar.length() != Some(total) {
+            bar.set_length(total);
+        }
         bar.inc(rows);
         if show
             && started.elapsed().as_secs_f64() > 1.0
@@ -361,7 +393,8 @@ fn render_command(a: &RenderArgs) -> Result<(), CliError> {
             bar.set_draw_target(ProgressDrawTarget::stderr());
         }
     };
-    let (image, stats) = render::render(&input.volume, &camera, &tf, &settings, &progress)?;
+    let pyramid = Pyramid::new(Arc::new(input.volume));
+    let (image, stats) = render::render(&pyramid, &camera, &tf, &settings, &progress)?;
     bar.finish_and_clear();
     // Step 4: outputs, each whole or not at all.
     let write_start = Instant::now();
@@ -373,12 +406,14 @@ fn render_command(a: &RenderArgs) -> Result<(), CliError> {
     if let Some(path) = &a.stats {
         let mut json = serde_json::to_value(&stats).expect("stats serialise");
         json["timings"] = serde_json::json!({
-            "load_seconds": input.load_seconds,
+            "load_seconds": load_seconds,
             "render_seconds": stats.render_seconds,
             "write_seconds": write_seconds,
         });
         json["settings"] = serde_json::json!({
-            "step": a.step, "spp": a.spp, "transfer_function_unit": tf.unit(),
+            "step": a.step, "spp": a.spp, "kernel": a.kernel, "mip": settings.shearwarp.mip,
+            "transfer_function_unit": tf.unit(),
+            "scene": scene.map(|_| a.input.scene.clone()),
         });
         let text = serde_json::to_string_pretty(&json).expect("json");
         sampar_core::output::write_atomically(path, |f| {

@@ -148,17 +148,17 @@ fn blobs_value(p: [f64; 3]) -> f32 {
         amp * (-d2 / (2.0 * r * r)).exp()
     };
     let blobs = [
-        gauss([0.34, 0.42, 0.58], 0.13, 1.0),
-        gauss([0.68, 0.63, 0.38], 0.10, 0.92),
-        gauss([0.58, 0.26, 0.30], 0.07, 0.85),
-        gauss([0.25, 0.75, 0.30], 0.06, 0.75),
+        gauss([0.34, 0.40, 0.60], 0.17, 1.0),
+        gauss([0.74, 0.68, 0.34], 0.13, 0.92),
+        gauss([0.68, 0.20, 0.26], 0.09, 0.85),
+        gauss([0.20, 0.80, 0.28], 0.08, 0.8),
     ];
-    // A ring of radius 0.3 about (0.5, 0.5, 0.5), tilted about the x axis by ~30 degrees.
+    // A ring of radius 0.4 about (0.5, 0.5, 0.5), tilted about the x axis by ~30 degrees.
     let (q0, q1, q2) = (p[0] - 0.5, p[1] - 0.5, p[2] - 0.5);
     let (c, s) = (0.866_f64, 0.5_f64);
     let (y, z) = (c * q1 - s * q2, s * q1 + c * q2);
-    let ring_d = (((q0 * q0 + z * z).sqrt() - 0.33).powi(2) + y * y).sqrt();
-    let ring = 0.55 * (-(ring_d * ring_d) / (2.0 * 0.03 * 0.03)).exp();
+    let ring_d = (((q0 * q0 + z * z).sqrt() - 0.40).powi(2) + y * y).sqrt();
+    let ring = 0.6 * (-(ring_d * ring_d) / (2.0 * 0.04 * 0.04)).exp();
     let v = blobs.iter().cloned().fold(ring, f64::max);
     (255.0 * v).clamp(0.0, 255.0) as f32
 }
