@@ -6,7 +6,11 @@ use sampar::procedural::Scene;
 use sampar::raycast::{self, Field, RaycastSettings};
 use sampar::render::{self, RenderSettings};
 use sampar::transfer::TransferFunction;
-use sampar::Volume;
+use sampar::{Pyramid, Volume};
+
+fn pyr(v: &Volume) -> Pyramid {
+    Pyramid::new(std::sync::Arc::new(v.clone()))
+}
 
 /// A transfer function of constant colour and opacity `a` per unit length.
 fn constant_tf(a: f64, unit: f64) -> TransferFunction {
@@ -39,7 +43,7 @@ fn check_constant_box(camera: &Camera, spacing: [f64; 3], a: f64, unit: f64) {
         .unwrap();
     let tf = constant_tf(a, unit);
     let (image, _) = raycast::render(
-        &volume,
+        &pyr(&volume),
         camera,
         &tf,
         &RaycastSettings::default(),
@@ -152,7 +156,7 @@ fn opacity_one_gives_exactly_opaque_pixels() {
     let camera = Camera::framing(&volume, Some(DVec3::Z), true, 30.0, 8, 8).unwrap();
     let tf = constant_tf(1.0, 1.0);
     let (image, _) = raycast::render(
-        &volume,
+        &pyr(&volume),
         &camera,
         &tf,
         &RaycastSettings::default(),
@@ -247,7 +251,7 @@ fn missing_rays_are_transparent() {
     )
     .unwrap();
     let (image, counts) = raycast::render(
-        &volume,
+        &pyr(&volume),
         &camera,
         &constant_tf(0.5, 1.0),
         &Default::default(),
@@ -267,7 +271,11 @@ fn same_bits_on_any_thread_count() {
         let settings = RenderSettings {
             engine: sampar::render::Engine::Raycast,
             threads: Some(threads),
-            raycast: RaycastSettings { step: 0.5, spp: 2 },
+            raycast: RaycastSettings {
+                step: 0.5,
+                spp: 2,
+                mip: false,
+            },
             ..Default::default()
         };
         render::render(
@@ -304,8 +312,12 @@ fn supersampling_averages_sub_rays() {
         Camera::framing(&volume, Some(DVec3::new(0.3, 0.2, 1.0)), false, 40.0, 6, 6).unwrap();
     let a = 0.15;
     let tf = constant_tf(a, 1.0);
-    let settings = RaycastSettings { step: 0.5, spp: 2 };
-    let (image, _) = raycast::render(&volume, &camera, &tf, &settings, &|_, _| {}).unwrap();
+    let settings = RaycastSettings {
+        step: 0.5,
+        spp: 2,
+        mip: false,
+    };
+    let (image, _) = raycast::render(&pyr(&volume), &camera, &tf, &settings, &|_, _| {}).unwrap();
     let hi = DVec3::from_array(volume.extent());
     for py in 0..6 {
         for px in 0..6 {

@@ -17,10 +17,10 @@ use sampar_core::camera::{Camera, Projection};
 use sampar_core::io::{self, RawOptions};
 use sampar_core::procedural::Scene;
 use sampar_core::raycast::RaycastSettings;
-use sampar_core::shearwarp::ShearWarpSettings;
-use sampar_core::{Kernel, Pyramid};
 use sampar_core::render::{self, Engine, RenderSettings};
+use sampar_core::shearwarp::ShearWarpSettings;
 use sampar_core::transfer::TransferFunction;
+use sampar_core::{Kernel, Pyramid};
 use sampar_core::{Volume, VoxelType};
 
 /// What can end a run early.
@@ -145,8 +145,9 @@ struct RenderArgs {
     /// Taps per axis of the sinc kernel.
     #[arg(long)]
     kernel_size: Option<usize>,
-    /// Sample deep slices from the mip pyramid: on or off (default on; parallel views need no
-    /// level above 0).
+    /// Sample from the mip pyramid: on or off. Shear-warp (default on) picks the level per
+    /// slice (Eq. 2, 6; parallel views need none above 0); the ray caster (default off) per
+    /// sample from the pixel footprint.
     #[arg(long, value_parser = parse_on_off)]
     mip: Option<bool>,
     /// Ray caster step in units of the smallest spacing.
@@ -369,6 +370,7 @@ fn render_command(a: &RenderArgs) -> Result<(), CliError> {
         raycast: RaycastSettings {
             step: a.step,
             spp: a.spp,
+            mip: a.mip.unwrap_or(false),
         },
         shearwarp: ShearWarpSettings {
             kernel: Kernel::parse(&a.kernel, a.kernel_size)?,

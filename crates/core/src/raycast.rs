@@ -11,8 +11,9 @@
 use glam::DVec3;
 use rayon::prelude::*;
 
-use crate::camera::{Camera, Ray};
+use crate::camera::{Camera, Projection, Ray};
 use crate::output::Image;
+use crate::pyramid::Pyramid;
 use crate::transfer::{opacity_for_length, TransferFunction};
 use crate::volume::Volume;
 use crate::{Error, Result};
@@ -28,11 +29,18 @@ pub struct RaycastSettings {
     pub step: f64,
     /// `spp x spp` rays per pixel, on a regular sub-pixel grid, averaged.
     pub spp: usize,
+    /// The paper's comparison renderer with mip levels (§6, Fig. 10f): each sample reads the
+    /// level `floor(log2 M)` of its pixel footprint `M` (in voxels), trilinearly.
+    pub mip: bool,
 }
 
 impl Default for RaycastSettings {
     fn default() -> Self {
-        RaycastSettings { step: 0.5, spp: 1 }
+        RaycastSettings {
+            step: 0.5,
+            spp: 1,
+            mip: false,
+        }
     }
 }
 
@@ -47,6 +55,9 @@ pub struct RaycastCounts {
 pub struct Field {
     dims: [usize; 3],
     spacing: DVec3,
+    /// World position of voxel (0, 0, 0): 0 for a volume, `(D - 1)/2` level-0 voxels for mip
+    /// level `L` (`D = 2^L`), whose voxels average blocks of `D` voxels.
+    origin: DVec3,
     values: Vec<f32>,
 }
 
@@ -56,8 +67,19 @@ impl Field {
         Field {
             dims: volume.dims(),
             spacing: DVec3::from_array(volume.spacing()),
+            origin: DVec3::ZERO,
             values: volume.data().to_f32(),
         }
+    }
+
+    /// The field of mip level `level` of `pyramid`, placed in the level-0 world.
+    pub fn of_level(pyramid: &Pyramid, level: u32) -> Field {
+        let base = DVec3::from_array(pyramid.base().spacing());
+        let d = (1u64 << level) as f64;
+        let mut field = Field::new(pyramid.level(level));
+        field.spacing = base * d;
+        field.origin = base * ((d - 1.0) * 0.5);
+        field
     }
 
     /// The box of voxel centres, `[0, (n - 1) s]`.
@@ -73,7 +95,7 @@ impl Field {
     /// Trilinear interpolation at world position `p` (clamped into the box).
     #[inline]
     pub fn sample(&self, p: DVec3) -> f64 {
-        let q = p / self.spacing;
+        let q = (p - self.origin) / self.spacing;
         let mut base = [0usize; 3];
         let mut frac = [0f64; 3];
         for a in 0..3 {
@@ -103,9 +125,48 @@ impl Field {
     }
 }
 
+/// Where a ray's samples come from: one field, or the mip level of each sample's footprint.
+pub enum Fields<'a> {
+    Single(&'a Field),
+    Mip {
+        levels: &'a [Field],
+        /// The pixel footprint in level-0 voxels at ray parameter `t`: `a + b |t - t_eye|`.
+        footprint: (f64, f64),
+    },
+}
+
+impl Fields<'_> {
+    #[inline]
+    fn at(&self, t: f64) -> &Field {
+        match self {
+            Fields::Single(f) => f,
+            Fields::Mip { levels, footprint } => {
+                let m = footprint.0 + footprint.1 * t.abs();
+                let level = if m >= 2.0 {
+                    m.log2().floor() as usize
+                } else {
+                    0
+                };
+                &levels[level.min(levels.len() - 1)]
+            }
+        }
+    }
+}
+
 /// Composites one ray front to back; returns premultiplied RGBA and the number of samples.
 pub fn cast_ray(field: &Field, tf: &TransferFunction, ray: &Ray, step: f64) -> ([f64; 4], u64) {
-    let (lo, hi) = field.bounds();
+    cast_ray_in(&Fields::Single(field), field.bounds(), tf, ray, step)
+}
+
+/// [`cast_ray`] over the box `bounds` with the samples taken from `fields`.
+pub fn cast_ray_in(
+    fields: &Fields,
+    bounds: (DVec3, DVec3),
+    tf: &TransferFunction,
+    ray: &Ray,
+    step: f64,
+) -> ([f64; 4], u64) {
+    let (lo, hi) = bounds;
     let Some((t0, t1)) = ray.clip_to_box(lo, hi) else {
         return ([0.0; 4], 0);
     };
@@ -122,8 +183,9 @@ pub fn cast_ray(field: &Field, tf: &TransferFunction, ray: &Ray, step: f64) -> (
     let mut taken = 0;
     // Step 2: classify and composite the midpoint of every step, front to back.
     for s in 0..n {
-        let p = ray.origin + ray.dir * (t0 + (s as f64 + 0.5) * d);
-        let rgba = tf.evaluate(field.sample(p));
+        let t_s = t0 + (s as f64 + 0.5) * d;
+        let p = ray.origin + ray.dir * t_s;
+        let rgba = tf.evaluate(fields.at(t_s).sample(p));
         taken += 1;
         let alpha = opacity_for_length(rgba[3], d, unit);
         if alpha > 0.0 {
@@ -139,9 +201,10 @@ pub fn cast_ray(field: &Field, tf: &TransferFunction, ray: &Ray, step: f64) -> (
     ([c[0], c[1], c[2], 1.0 - t], taken)
 }
 
-/// Renders `volume` with the ray caster. `progress` is called with the number of rows finished.
+/// Renders the base of `pyramid` with the ray caster (and its levels, with `settings.mip`).
+/// `progress(done, total)` is called as rows finish.
 pub fn render(
-    volume: &Volume,
+    pyramid: &Pyramid,
     camera: &Camera,
     tf: &TransferFunction,
     settings: &RaycastSettings,
@@ -159,7 +222,40 @@ pub fn render(
             settings.spp
         )));
     }
+    let volume: &Volume = pyramid.base();
     let field = Field::new(volume);
+    let levels: Vec<Field> = if settings.mip {
+        // Step 0: the levels the footprints can reach (built once, before the rays).
+        (0..=pyramid.top_level())
+            .map(|l| Field::of_level(pyramid, l))
+            .collect()
+    } else {
+        Vec::new()
+    };
+    // The footprint of one pixel, in level-0 voxels (of the smallest spacing), at distance t.
+    let min_spacing_all = volume
+        .spacing()
+        .iter()
+        .cloned()
+        .fold(f64::INFINITY, f64::min);
+    let footprint = match camera.projection() {
+        Projection::Perspective { fov_deg } => (
+            0.0,
+            2.0 * (fov_deg.to_radians() * 0.5).tan() / camera.height() as f64 / min_spacing_all,
+        ),
+        Projection::Parallel { scale } => {
+            (2.0 * scale / camera.height() as f64 / min_spacing_all, 0.0)
+        }
+    };
+    let fields = if settings.mip {
+        Fields::Mip {
+            levels: &levels,
+            footprint,
+        }
+    } else {
+        Fields::Single(&field)
+    };
+    let bounds = field.bounds();
     let min_spacing = volume
         .spacing()
         .iter()
@@ -181,7 +277,8 @@ pub fn render(
                     for a in 0..spp {
                         let x = px as f64 + (a as f64 + 0.5) / spp as f64;
                         let y = py as f64 + (b as f64 + 0.5) / spp as f64;
-                        let (rgba, n) = cast_ray(&field, tf, &camera.ray_at(x, y), step);
+                        let (rgba, n) =
+                            cast_ray_in(&fields, bounds, tf, &camera.ray_at(x, y), step);
                         counts.samples += n;
                         counts.rays += 1;
                         for ch in 0..4 {

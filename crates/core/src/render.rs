@@ -141,9 +141,10 @@ pub fn render(
     let start = Instant::now();
     let (image, rays, samples, counters) = pool.install(|| match settings.engine {
         Engine::Raycast => {
-            raycast::render(volume, camera, tf, &settings.raycast, progress).map(|(image, c)| {
+            raycast::render(pyramid, camera, tf, &settings.raycast, progress).map(|(image, c)| {
                 let counters = serde_json::json!({
                     "step": settings.raycast.step, "spp": settings.raycast.spp,
+                    "mip": settings.raycast.mip, "levels_built": pyramid.levels_built(),
                 });
                 (image, c.rays, c.samples, counters)
             })
