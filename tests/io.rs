@@ -4,32 +4,13 @@
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
+use crate::common::TempDir;
+
 use sampar_core::io::{
     load, parse_raw_file_name, read_nifti, read_nrrd, read_raw, write_nifti, write_nrrd, write_raw,
     RawOptions,
 };
 use sampar_core::{Error, Volume, VoxelData, VoxelType};
-
-/// A temporary directory removed on drop.
-struct TempDir(PathBuf);
-
-impl TempDir {
-    fn new(name: &str) -> TempDir {
-        let dir = std::env::temp_dir().join(format!("sampar-io-{name}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).expect("create temp dir");
-        TempDir(dir)
-    }
-    fn path(&self, file: &str) -> PathBuf {
-        self.0.join(file)
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
 
 const DIMS: [usize; 3] = [5, 4, 3];
 const SPACING: [f64; 3] = [0.5, 1.25, 2.0];

@@ -203,7 +203,7 @@ fn parse_whole<const N: usize>(text: &str, what: &str) -> Result<[usize; N], Str
     let v = parse_numbers::<N>(text, what)?;
     let mut out = [0usize; N];
     for (o, x) in out.iter_mut().zip(v) {
-        if x < 0.0 || x.fract() != 0.0 || x > u32::MAX as f64 {
+        if x < 0.0 || x.fract() != 0.0 || x > (1u64 << 53) as f64 {
             return Err(format!("'{text}': {what} must be whole numbers >= 0"));
         }
         *o = x as usize;

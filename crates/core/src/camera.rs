@@ -83,22 +83,7 @@ impl Camera {
                 "up {up} is parallel to the view direction {f}; choose another --up"
             )));
         }
-        match projection {
-            Projection::Perspective { fov_deg } => {
-                if !(fov_deg > 0.0 && fov_deg < 180.0) {
-                    return Err(Error::Camera(format!(
-                        "fov {fov_deg} is outside (0, 180) degrees; pass --fov between them"
-                    )));
-                }
-            }
-            Projection::Parallel { scale } => {
-                if !(scale > 0.0 && scale.is_finite()) {
-                    return Err(Error::Camera(format!(
-                        "parallel scale {scale} must be a finite length > 0"
-                    )));
-                }
-            }
-        }
+        check_projection(projection)?;
         if width == 0 || height == 0 {
             return Err(Error::Camera(format!(
                 "image size {width}x{height} has a zero side; pass --size W,H with both > 0"
@@ -138,6 +123,9 @@ impl Camera {
         width: usize,
         height: usize,
     ) -> Result<Camera> {
+        if !parallel {
+            check_projection(Projection::Perspective { fov_deg })?;
+        }
         let target = DVec3::from_array(volume.centre());
         let radius = (0.5 * DVec3::from_array(volume.extent()).length()).max(0.5);
         // The default view sits clearly inside the +z principal region (away from the 45 degree
@@ -243,6 +231,27 @@ impl Camera {
     pub fn pixel_ray(&self, px: usize, py: usize) -> Ray {
         self.ray_at(px as f64 + 0.5, py as f64 + 0.5)
     }
+}
+
+/// Refuses a field of view outside `(0, 180)` degrees or a parallel scale that is not `> 0`.
+fn check_projection(projection: Projection) -> Result<()> {
+    match projection {
+        Projection::Perspective { fov_deg } => {
+            if !(fov_deg > 0.0 && fov_deg < 180.0) {
+                return Err(Error::Camera(format!(
+                    "fov {fov_deg} is outside (0, 180) degrees; pass --fov between them"
+                )));
+            }
+        }
+        Projection::Parallel { scale } => {
+            if !(scale > 0.0 && scale.is_finite()) {
+                return Err(Error::Camera(format!(
+                    "parallel scale {scale} must be a finite length > 0"
+                )));
+            }
+        }
+    }
+    Ok(())
 }
 
 impl Ray {

@@ -1,0 +1,334 @@
+//! `sampar-cli` end to end, in process: successful renders, and every kind of bad input giving
+//! one clear message, exit status 2, no panic and no output file.
+
+use std::path::Path;
+
+use sampar::io::write_raw;
+use sampar::output::Image;
+use sampar::{Volume, VoxelData};
+use sampar_cli::{main_with_args, run, CliError};
+
+use crate::common::TempDir;
+
+fn args(list: &[&str]) -> Vec<String> {
+    std::iter::once("sampar-cli")
+        .chain(list.iter().copied())
+        .map(String::from)
+        .collect()
+}
+
+/// Runs and expects failure with status 2 and a message containing every `needles`.
+fn fails(list: &[&str], needles: &[&str]) -> String {
+    let err = match run(args(list)) {
+        Ok(()) => panic!("{list:?} succeeded"),
+        Err(e) => e,
+    };
+    assert_eq!(err.exit_code(), 2, "{list:?}: {err}");
+    let message = err.to_string();
+    for n in needles {
+        assert!(
+            message.contains(n),
+            "{list:?}: message '{message}' lacks '{n}'"
+        );
+    }
+    assert_eq!(main_with_args(args(list)), 2);
+    message
+}
+
+fn small_raw(dir: &TempDir) -> String {
+    let v = Volume::new(
+        [4, 4, 4],
+        [1.0; 3],
+        VoxelData::U8((0..64).map(|x| x as u8 * 4).collect()),
+    )
+    .unwrap();
+    let path = dir.path("small_4x4x4_uint8.raw");
+    write_raw(&path, &v, false).unwrap();
+    path.to_string_lossy().into_owned()
+}
+
+fn out(dir: &TempDir, name: &str) -> String {
+    dir.path(name).to_string_lossy().into_owned()
+}
+
+#[test]
+fn renders_the_default_scene_with_png_and_stats() {
+    let dir = TempDir::new("cli-default");
+    let (exr, png, stats) = (out(&dir, "a.exr"), out(&dir, "a.png"), out(&dir, "a.json"));
+    run(args(&[
+        "render",
+        "--scene-size",
+        "24",
+        "--size",
+        "40,30",
+        "-o",
+        &exr,
+        "--png",
+        &png,
+        "--stats",
+        &stats,
+        "--quiet",
+    ]))
+    .unwrap();
+    let image = Image::read_exr(Path::new(&exr)).unwrap();
+    assert_eq!((image.width(), image.height()), (40, 30));
+    assert!(
+        image.pixels().iter().any(|p| p[3] > 0.05),
+        "the scene is visible"
+    );
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&stats).unwrap()).unwrap();
+    assert_eq!(json["engine"], "shearwarp");
+    assert_eq!(json["dims"], serde_json::json!([24, 24, 24]));
+    assert!(json["samples"].as_u64().unwrap() > 0);
+    assert!(json["timings"]["render_seconds"].as_f64().is_some());
+    assert_eq!(json["camera"]["projection"], "perspective");
+    assert!(std::fs::metadata(&png).unwrap().len() > 0);
+    assert_eq!(
+        dir.files(),
+        vec!["a.exr", "a.json", "a.png"],
+        "no temporary file left"
+    );
+}
+
+#[test]
+fn negative_vectors_parse_in_both_forms() {
+    let dir = TempDir::new("cli-negative");
+    let raw = small_raw(&dir);
+    for form in [vec!["--eye=-20,5,-30"], vec!["--eye", "-20,5,-30"]] {
+        let exr = out(&dir, "n.exr");
+        let mut list = vec![
+            "render",
+            raw.as_str(),
+            "--size",
+            "8,8",
+            "-o",
+            exr.as_str(),
+            "--quiet",
+        ];
+        list.extend(form.iter().copied());
+        run(args(&list)).unwrap();
+        std::fs::remove_file(&exr).unwrap();
+    }
+}
+
+#[test]
+fn renders_a_raw_file_with_each_engine() {
+    let dir = TempDir::new("cli-engines");
+    let raw = small_raw(&dir);
+    for engine in ["raycast", "shearwarp"] {
+        let exr = out(&dir, &format!("{engine}.exr"));
+        run(args(&[
+            "render",
+            &raw,
+            "--engine",
+            engine,
+            "--size",
+            "16,16",
+            "-o",
+            &exr,
+            "--quiet",
+            "--parallel",
+        ]))
+        .unwrap();
+        assert!(Path::new(&exr).exists());
+    }
+}
+
+#[test]
+fn bad_inputs_fail_cleanly_without_output() {
+    let dir = TempDir::new("cli-bad");
+    let raw = small_raw(&dir);
+    let exr = out(&dir, "bad.exr");
+    // Files with problems.
+    let truncated = dir.path("t_4x4x4_uint8.raw");
+    std::fs::write(&truncated, [0u8; 63]).unwrap();
+    let oversized = dir.path("o_4x4x4_uint8.raw");
+    std::fs::write(&oversized, [0u8; 65]).unwrap();
+    let nan = dir.path("nan_2x1x1_float32.raw");
+    std::fs::write(&nan, [1f32.to_le_bytes(), f32::NAN.to_le_bytes()].concat()).unwrap();
+    let nrrd = dir.path("bad.nrrd");
+    std::fs::write(
+        &nrrd,
+        b"NRRD0004\ntype: uchar\ndimension: 3\nencoding: raw\n\n\0\0",
+    )
+    .unwrap();
+    let nifti = dir.path("bad.nii");
+    let mut header = vec![0u8; 352];
+    header[0..4].copy_from_slice(&348i32.to_le_bytes());
+    for (n, d) in [3i16, 2, 2, 2, 1, 1, 1, 1].iter().enumerate() {
+        header[40 + 2 * n..42 + 2 * n].copy_from_slice(&d.to_le_bytes());
+    }
+    header[70..72].copy_from_slice(&64i16.to_le_bytes()); // float64: unsupported
+    header[72..74].copy_from_slice(&64i16.to_le_bytes());
+    for n in 0..8 {
+        header[76 + 4 * n..80 + 4 * n].copy_from_slice(&1f32.to_le_bytes());
+    }
+    header[108..112].copy_from_slice(&352f32.to_le_bytes());
+    header[344..348].copy_from_slice(b"n+1\0");
+    header.extend_from_slice(&[0u8; 64]);
+    std::fs::write(&nifti, &header).unwrap();
+    let empty_tf = dir.path("empty.json");
+    std::fs::write(&empty_tf, r#"{"points": []}"#).unwrap();
+    let unsorted_tf = dir.path("unsorted.json");
+    std::fs::write(&unsorted_tf, r#"{"points": [[9,0,0,0,0],[1,0,0,0,0]]}"#).unwrap();
+    let p = |x: &Path| x.to_string_lossy().into_owned();
+    let (truncated, oversized, nan, nrrd, nifti) =
+        (p(&truncated), p(&oversized), p(&nan), p(&nrrd), p(&nifti));
+    let (empty_tf, unsorted_tf) = (p(&empty_tf), p(&unsorted_tf));
+    let missing_dir = out(&dir, "no/such/dir/x.exr");
+    let cases: Vec<(Vec<&str>, Vec<&str>)> = vec![
+        (
+            vec!["render", &truncated, "-o", &exr],
+            vec!["63 bytes", "64 were expected"],
+        ),
+        (
+            vec!["render", &oversized, "-o", &exr],
+            vec!["65 bytes", "64 were expected"],
+        ),
+        (
+            vec![
+                "render",
+                &raw,
+                "--dims",
+                "1099511627776,1099511627776,1099511627776",
+                "-o",
+                &exr,
+            ],
+            vec!["overflow"],
+        ),
+        (
+            vec!["render", &raw, "--dims", "0,4,4", "-o", &exr],
+            vec!["at least 1"],
+        ),
+        (
+            vec!["render", &raw, "--dtype", "u12", "-o", &exr],
+            vec!["unknown voxel type 'u12'"],
+        ),
+        (vec!["render", &nrrd, "-o", &exr], vec!["sizes"]),
+        (vec!["render", &nifti, "-o", &exr], vec!["datatype"]),
+        (vec!["render", &nan, "-o", &exr], vec!["non-finite"]),
+        (
+            vec!["render", &raw, "--tf", &empty_tf, "-o", &exr],
+            vec!["no control points"],
+        ),
+        (
+            vec!["render", &raw, "--tf", &unsorted_tf, "-o", &exr],
+            vec!["not sorted"],
+        ),
+        (
+            vec!["render", &raw, "--eye", "1.5,1.5,1.5", "-o", &exr],
+            vec!["equals target"],
+        ),
+        (
+            vec!["render", &raw, "--eye", "1.5,30,1.5", "-o", &exr],
+            vec!["parallel to the view"],
+        ),
+        (
+            vec!["render", &raw, "--fov", "0", "-o", &exr],
+            vec!["outside (0, 180)"],
+        ),
+        (
+            vec!["render", &raw, "--fov", "180", "-o", &exr],
+            vec!["outside (0, 180)"],
+        ),
+        (
+            vec!["render", &raw, "--fov", "-10", "-o", &exr],
+            vec!["outside (0, 180)"],
+        ),
+        (
+            vec!["render", &raw, "--size", "0,10", "-o", &exr],
+            vec!["zero side"],
+        ),
+        (
+            vec!["render", &raw, "-o", &missing_dir],
+            vec!["does not exist"],
+        ),
+        (
+            vec!["render", &raw, "--engine", "magic", "-o", &exr],
+            vec!["unknown engine"],
+        ),
+        (
+            vec!["render", &raw, "--kernel", "cubic", "-o", &exr],
+            vec!["cubic"],
+        ),
+        (
+            vec!["render", "--scene", "teapot", "-o", &exr],
+            vec!["unknown scene"],
+        ),
+        (
+            vec![
+                "render",
+                &raw,
+                "--eye",
+                "1.5,1.5,1.6",
+                "--target",
+                "1.5,1.5,9",
+                "-o",
+                &exr,
+            ],
+            vec!["--engine raycast"],
+        ),
+        (
+            vec![
+                "render",
+                "/no/such/file.raw",
+                "--dims",
+                "4,4,4",
+                "--dtype",
+                "u8",
+                "-o",
+                &exr,
+            ],
+            vec!["/no/such/file.raw"],
+        ),
+        (
+            vec!["render", &raw, "--threads", "0", "-o", &exr],
+            vec!["--threads"],
+        ),
+        (
+            vec![
+                "render", &raw, "--step", "0", "--engine", "raycast", "-o", &exr,
+            ],
+            vec!["--step"],
+        ),
+    ];
+    for (list, needles) in &cases {
+        fails(list, needles);
+        assert!(!Path::new(&exr).exists(), "{list:?} left an output file");
+    }
+    // Nothing but the inputs remains: no partial or temporary files.
+    assert_eq!(
+        dir.files()
+            .iter()
+            .filter(|f| f.contains("bad.exr") || f.contains(".tmp"))
+            .count(),
+        0
+    );
+}
+
+#[test]
+fn usage_errors_exit_2_and_help_exits_0() {
+    match run(args(&["render", "--size", "12"])) {
+        Err(e @ CliError::Usage(_)) => assert_eq!(e.exit_code(), 2),
+        other => panic!("expected a usage error, got {other:?}"),
+    }
+    match run(args(&["--help"])) {
+        Err(e) => assert_eq!(e.exit_code(), 0),
+        Ok(()) => panic!("--help returns its text as an error value"),
+    }
+}
+
+#[test]
+fn info_describes_a_volume() {
+    let v = Volume::new(
+        [4, 3, 2],
+        [0.5, 1.0, 2.0],
+        VoxelData::I16((0..24).map(|x| x * 10 - 100).collect()),
+    )
+    .unwrap();
+    let text = sampar_cli::describe(&v);
+    assert!(text.contains("4 x 3 x 2"), "{text}");
+    assert!(text.contains("i16"));
+    assert!(text.contains("-100 .. 130"), "{text}");
+}
