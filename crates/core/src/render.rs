@@ -181,6 +181,7 @@ fn shearwarp_counters(s: &ShearWarpSettings, c: &ShearWarpCounts) -> serde_json:
         "principal_axis": axis,
         "base_plane": c.base_size,
         "base_rows_composited": c.base_rows_composited,
+        "slice_partials": c.slice_partials,
         "voxel_reads": c.voxel_reads,
         "levels_used": c.levels_used,
         "levels_built": c.levels_built,

@@ -287,6 +287,19 @@ impl Factorization {
         ]
     }
 
+    /// The normalized (level-0) position, in position units, of the ray through base-plane
+    /// position `(u, v)` at depth `depth2 / 2` slices: `i = u + (depth2 / 2) (delta u + g_i)`,
+    /// floored to a position unit. Depths are given doubled so that the centre of a level-`L`
+    /// slice `s`, at level-0 depth `D s + (D - 1)/2`, is an integer `depth2 = 2 D s + D - 1`.
+    /// For whole depths it equals [`Factorization::sample_position`] exactly.
+    #[inline]
+    pub fn ray_position(&self, u: i64, v: i64, depth2: i64) -> [i64; 2] {
+        [
+            ((u << (POS_FRAC_BITS + 1)) + depth2 * (self.delta_q * u + self.g_q[0])) >> 1,
+            ((v << (POS_FRAC_BITS + 1)) + depth2 * (self.delta_q * v + self.g_q[1])) >> 1,
+        ]
+    }
+
     /// Base-plane pixel `(a, b)` as base-plane position `(u, v)`.
     #[inline]
     pub fn base_position(&self, a: usize, b: usize) -> (i64, i64) {

@@ -53,6 +53,9 @@ impl Default for ShearWarpSettings {
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct ShearWarpCounts {
     pub samples: u64,
+    /// In-slice partial sums (i and j passes) computed: each reused by the k passes of the
+    /// sample slices that share it.
+    pub slice_partials: u64,
     pub voxel_reads: u64,
     pub base_size: [usize; 2],
     pub base_rows_composited: u64,
@@ -153,19 +156,101 @@ impl<'a> LevelFields<'a> {
     }
 }
 
-/// The sample of base-plane position `(u, v)` in slice `k`, or `None` when the ray is outside
-/// the box of voxel centres there. Steps 1-4 of the module's algorithm.
+/// The geometry of mip level `L` in normalized axes: `D = 2^L`, its dims, and the scale-up
+/// map from level-0 positions.
+#[derive(Clone, Copy, Debug)]
+pub struct LevelGeometry {
+    pub level: u32,
+    pub dims: [usize; 3],
+    /// `(D - 1)/2` in position units: the level-0 position of level voxel 0's centre.
+    half: i64,
+}
+
+impl LevelGeometry {
+    pub fn new(level: u32, dims: [usize; 3]) -> LevelGeometry {
+        LevelGeometry {
+            level,
+            dims,
+            half: ((1i64 << level) - 1) << (POS_FRAC_BITS - 1),
+        }
+    }
+
+    /// Scale-up (§4.2): the level position of level-0 position `p` on `axis`,
+    /// `(p - (D - 1)/2) / D` floored to a position unit, clamped to the level's box of voxel
+    /// centres (the edge rule: `docs/datapath.md`).
+    #[inline]
+    pub fn scale_up(&self, p: i64, axis: usize) -> i64 {
+        ((p - self.half) >> self.level).clamp(0, (self.dims[axis] as i64 - 1) << POS_FRAC_BITS)
+    }
+
+    /// `2 x` the level-0 depth of the centre of level slice `s`: `2 D s + D - 1`.
+    #[inline]
+    pub fn slice_depth2(&self, s: i64) -> i64 {
+        let d = 1i64 << self.level;
+        2 * d * s + d - 1
+    }
+}
+
+/// The in-slice part of the convolution (Eq. 4, the i and j passes) for the ray through
+/// base-plane position `(u, v)` in level slice `s`: `b = sum_m w_m sum_l w_l v(fi+l, fj+m, s)`
+/// with the weights of the ray's own position in that slice.
+#[inline]
+pub fn slice_partial(
+    f: &Factorization,
+    table: &WeightTable,
+    field: &LevelField,
+    geometry: &LevelGeometry,
+    u: i64,
+    v: i64,
+    s: usize,
+) -> f32 {
+    // Step 1: the ray's position at the depth of the slice's centre, then scale-up.
+    let [x, y] = f.ray_position(u, v, geometry.slice_depth2(s as i64));
+    let (fi, wi) = table.footprint(geometry.scale_up(x, 0));
+    let (fj, wj) = table.footprint(geometry.scale_up(y, 1));
+    // Step 2: the i pass then the j pass, clamping taps to the edge.
+    let [ni, nj, _] = field.dims.map(|n| n as i64);
+    let base = field.dims[0] * field.dims[1] * s;
+    let values = &field.values;
+    convolve_separable(wi, wj, &UNIT_WEIGHT, |l, m, _| {
+        let i = (fi + l as i64).clamp(0, ni - 1) as usize;
+        let j = (fj + m as i64).clamp(0, nj - 1) as usize;
+        values[base + i + field.dims[0] * j]
+    })
+}
+
+/// The single weight 1: a pass that leaves its input as it is (`0 + 1 x b = b` exactly).
+const UNIT_WEIGHT: Weights = Weights {
+    w: [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+    len: 1,
+};
+
+/// The first level slice and the weights of the k pass for sample slice `k` at `geometry`'s
+/// level.
+#[inline]
+pub fn slice_footprint<'t>(
+    table: &'t WeightTable,
+    geometry: &LevelGeometry,
+    k: i64,
+) -> (i64, &'t Weights) {
+    table.footprint(geometry.scale_up(k << POS_FRAC_BITS, 2))
+}
+
+/// The sample of the ray through base-plane position `(u, v)` at sample slice `k`, or `None`
+/// when the ray lies outside the box of voxel centres there: Steps 1-4 of the module's
+/// algorithm. `partial(s)` supplies [`slice_partial`] for level slice `s` (so callers can
+/// reuse it across sample slices: it is a pure function of `(u, v, level, s)`).
 #[inline]
 pub fn sample_at(
     f: &Factorization,
     table: &WeightTable,
-    field: &LevelField,
-    level: u32,
+    geometry: &LevelGeometry,
     u: i64,
     v: i64,
     k: i64,
+    mut partial: impl FnMut(usize) -> f32,
 ) -> Option<f32> {
-    // Step 1: the normalized position of the sample, and the edge rule.
+    // Step 1: the edge rule on the level-0 sample position.
     let [x, y] = f.sample_position(u, v, k);
     let last = [
         (f.dims[0] as i64 - 1) << POS_FRAC_BITS,
@@ -174,24 +259,41 @@ pub fn sample_at(
     if x < 0 || y < 0 || x > last[0] || y > last[1] {
         return None;
     }
-    // Step 2: scale-up coordinates of level L: (x - (D-1)/2) / D, floor in position units.
-    let half = ((1i64 << level) - 1) << (POS_FRAC_BITS - 1);
-    let to_level = |p: i64| (p - half) >> level;
-    let (xl, yl, zl) = (to_level(x), to_level(y), to_level(k << POS_FRAC_BITS));
-    // Step 3: taps and weights on each axis.
-    let (fi, wi) = table.footprint(xl);
-    let (fj, wj) = table.footprint(yl);
-    let (fk, wk) = table.footprint(zl);
-    let [ni, nj, nk] = field.dims.map(|n| n as i64);
-    let clamp = |t: i64, n: i64| t.clamp(0, n - 1) as usize;
-    // Step 4: the separable convolution, clamping taps to the edge.
-    let values = &field.values;
-    Some(convolve_separable(wi, wj, wk, |l, m, n| {
-        let i = clamp(fi + l as i64, ni);
-        let j = clamp(fj + m as i64, nj);
-        let kk = clamp(fk + n as i64, nk);
-        values[i + field.dims[0] * (j + field.dims[1] * kk)]
-    }))
+    // Step 2: the k pass over the level slices, each from its in-slice partial sum.
+    let (fk, wk) = slice_footprint(table, geometry, k);
+    let nk = geometry.dims[2] as i64;
+    let mut acc = 0.0f32;
+    for (n, &w) in wk.as_slice().iter().enumerate() {
+        let s = (fk + n as i64).clamp(0, nk - 1) as usize;
+        acc = acc + w * partial(s);
+    }
+    Some(acc)
+}
+
+/// A few recent in-slice partial sums of one ray, keyed by (level, slice).
+struct PartialCache {
+    entries: [(u32, usize, f32); 2 * crate::kernel::MAX_TAPS],
+    next: usize,
+}
+
+impl PartialCache {
+    fn new() -> PartialCache {
+        PartialCache {
+            entries: [(u32::MAX, 0, 0.0); 2 * crate::kernel::MAX_TAPS],
+            next: 0,
+        }
+    }
+
+    #[inline]
+    fn get(&mut self, level: u32, s: usize, compute: impl FnOnce() -> f32) -> f32 {
+        if let Some(e) = self.entries.iter().find(|e| e.0 == level && e.1 == s) {
+            return e.2;
+        }
+        let b = compute();
+        self.entries[self.next] = (level, s, b);
+        self.next = (self.next + 1) % self.entries.len();
+        b
+    }
 }
 
 /// The base-plane image of a view: every needed pixel composited over every slice, front to
@@ -214,30 +316,41 @@ pub fn composite_base_plane(
     let mut levels_used = levels.clone();
     levels_used.dedup();
     // Build the levels the view needs up front, so that rendering threads only read them.
+    let geometries: Vec<LevelGeometry> = (0..=top)
+        .map(|l| LevelGeometry::new(l, f.permutation.permute(pyramid.level_dims(l))))
+        .collect();
     for &l in &levels_used {
         fields.get(l, f);
     }
     let mut base = BaseImage::new(bw, bh);
-    let taps3 = (table.taps() as u64).pow(3);
-    let rows: Vec<u64> = base
+    let taps2 = (table.taps() as u64).pow(2);
+    let rows: Vec<(u64, u64)> = base
         .pixels
         .par_chunks_mut(bw)
         .enumerate()
         .map(|(b, row)| {
             let Some((lo, hi)) = needed[b] else {
                 progress(1, bh as u64);
-                return 0;
+                return (0, 0);
             };
-            let mut samples = 0u64;
+            let (mut samples, mut partials) = (0u64, 0u64);
             for a in lo..=hi {
                 let (u, v) = f.base_position(a, b);
                 let r_full = classifier.exponent(f.step_length(u as f64, v as f64));
                 let r_half = classifier.exponent(0.5 * f.step_length(u as f64, v as f64));
                 let mut pixel = Composite::default();
+                let mut cache = PartialCache::new();
                 for k in 0..nk {
                     let level = levels[k as usize];
                     let field = fields.get(level, f);
-                    let Some(s) = sample_at(f, &table, field, level, u, v, k) else {
+                    let geometry = &geometries[level as usize];
+                    let partial = |s: usize| {
+                        cache.get(level, s, || {
+                            partials += 1;
+                            slice_partial(f, &table, field, geometry, u, v, s)
+                        })
+                    };
+                    let Some(s) = sample_at(f, &table, geometry, u, v, k, partial) else {
                         continue;
                     };
                     samples += 1;
@@ -256,13 +369,15 @@ pub fn composite_base_plane(
                 row[a] = pixel.rgba();
             }
             progress(1, bh as u64);
-            samples
+            (samples, partials)
         })
         .collect();
-    let samples: u64 = rows.iter().sum();
+    let samples: u64 = rows.iter().map(|r| r.0).sum();
+    let partials: u64 = rows.iter().map(|r| r.1).sum();
     let counts = ShearWarpCounts {
         samples,
-        voxel_reads: samples * taps3,
+        slice_partials: partials,
+        voxel_reads: partials * taps2,
         base_size: f.base_size,
         base_rows_composited: needed.iter().filter(|r| r.is_some()).count() as u64,
         principal_axis: f.permutation.axes[2],
