@@ -3,6 +3,7 @@
 mod cli;
 mod common;
 mod delay;
+mod emulator;
 mod io;
 mod kernel;
 mod pyramid;

@@ -134,8 +134,9 @@ struct RenderArgs {
     /// Default: the scene's preset, or one derived from the data's histogram.
     #[arg(long)]
     tf: Option<String>,
-    /// Rendering engine: shearwarp (the paper's algorithm, direct computation) or raycast
-    /// (the sample-order reference).
+    /// Rendering engine: shearwarp (the paper's algorithm, direct computation), emulator (the
+    /// cycle-level pipeline hardware, same bits as shearwarp) or raycast (the sample-order
+    /// reference).
     #[arg(long, default_value = "shearwarp")]
     engine: String,
     /// Resampling kernel: nearest, lagrange2 (trilinear), lagrange3, box3, sinc (with
@@ -150,6 +151,9 @@ struct RenderArgs {
     /// sample from the pixel footprint.
     #[arg(long, value_parser = parse_on_off)]
     mip: Option<bool>,
+    /// Emulator: the hardware pipelines N_p (1 to 64).
+    #[arg(long, default_value_t = 4)]
+    pipelines: usize,
     /// Ray caster step in units of the smallest spacing.
     #[arg(long, default_value_t = 0.5, allow_hyphen_values = true)]
     step: f64,
@@ -376,6 +380,7 @@ fn render_command(a: &RenderArgs) -> Result<(), CliError> {
             kernel: Kernel::parse(&a.kernel, a.kernel_size)?,
             mip: a.mip.unwrap_or(true),
         },
+        pipelines: a.pipelines,
         threads: a.threads,
     };
     // Step 3: render, with a progress bar for anything that lasts over a second.

@@ -41,6 +41,7 @@ pub mod error;
 pub mod io;
 pub mod kernel;
 pub mod output;
+pub mod pipeline;
 pub mod procedural;
 pub mod pyramid;
 pub mod raycast;

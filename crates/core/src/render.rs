@@ -6,6 +6,7 @@ use serde::Serialize;
 
 use crate::camera::{Camera, Projection};
 use crate::output::Image;
+use crate::pipeline::{self, EmulatorSettings};
 use crate::pyramid::Pyramid;
 use crate::raycast::{self, RaycastSettings};
 use crate::shearwarp::{self, ShearWarpCounts, ShearWarpSettings};
@@ -20,6 +21,8 @@ pub enum Engine {
     Raycast,
     /// The shear-warp renderer as a direct computation (the default).
     ShearWarp,
+    /// The cycle-level emulator of the pipeline hardware (same bits as `ShearWarp`).
+    Emulator,
 }
 
 impl Engine {
@@ -28,6 +31,7 @@ impl Engine {
         match self {
             Engine::Raycast => "raycast",
             Engine::ShearWarp => "shearwarp",
+            Engine::Emulator => "emulator",
         }
     }
 }
@@ -38,8 +42,9 @@ impl std::str::FromStr for Engine {
         match s {
             "raycast" => Ok(Engine::Raycast),
             "shearwarp" | "shear-warp" => Ok(Engine::ShearWarp),
+            "emulator" => Ok(Engine::Emulator),
             _ => Err(Error::InvalidSetting(format!(
-                "unknown engine '{s}'; engines: shearwarp, raycast"
+                "unknown engine '{s}'; engines: shearwarp, emulator, raycast"
             ))),
         }
     }
@@ -51,7 +56,10 @@ impl std::str::FromStr for Engine {
 pub struct RenderSettings {
     pub engine: Engine,
     pub raycast: RaycastSettings,
+    /// Kernel and mip of the shear-warp engine and the emulator.
     pub shearwarp: ShearWarpSettings,
+    /// `N_p`, the emulator's hardware pipelines.
+    pub pipelines: usize,
     /// Worker threads; `None` uses rayon's default (one per core).
     pub threads: Option<usize>,
 }
@@ -62,6 +70,7 @@ impl Default for RenderSettings {
             engine: Engine::ShearWarp,
             raycast: RaycastSettings::default(),
             shearwarp: ShearWarpSettings::default(),
+            pipelines: 4,
             threads: None,
         }
     }
@@ -147,6 +156,21 @@ pub fn render(
                     "mip": settings.raycast.mip, "levels_built": pyramid.levels_built(),
                 });
                 (image, c.rays, c.samples, counters)
+            })
+        }
+        Engine::Emulator => {
+            let emulator = EmulatorSettings {
+                kernel: settings.shearwarp.kernel,
+                mip: settings.shearwarp.mip,
+                pipelines: settings.pipelines,
+            };
+            pipeline::render(pyramid, camera, tf, &emulator, progress).map(|(image, c)| {
+                let rays = c.base_size[0] as u64 * c.base_size[1] as u64;
+                let mut counters = serde_json::to_value(&c).expect("counters serialise");
+                counters["kernel"] = settings.shearwarp.kernel.name().into();
+                counters["mip"] = settings.shearwarp.mip.into();
+                counters["hardware_cycle_seconds"] = crate::timing::T_M_SECONDS.into();
+                (image, rays, c.samples_composited, counters)
             })
         }
         Engine::ShearWarp => shearwarp::render(pyramid, camera, tf, &settings.shearwarp, progress)

@@ -164,14 +164,26 @@ pub struct LevelGeometry {
     pub dims: [usize; 3],
     /// `(D - 1)/2` in position units: the level-0 position of level voxel 0's centre.
     half: i64,
+    /// Where level slice 0 sits along `k`, in level-0 voxels: 0, or `n_k - D n'_k` when `k`
+    /// is flipped (the level's blocks are aligned to the object's far side then, and an axis
+    /// that `D` does not divide leaves the flipped level that much off).
+    k_offset: i64,
 }
 
 impl LevelGeometry {
-    pub fn new(level: u32, dims: [usize; 3]) -> LevelGeometry {
+    /// Level `level` of `f`'s view, with normalized level dims `dims`.
+    pub fn new(f: &Factorization, level: u32, dims: [usize; 3]) -> LevelGeometry {
+        let d = 1i64 << level;
+        let k_offset = if f.permutation.flip {
+            f.dims[2] as i64 - d * dims[2] as i64
+        } else {
+            0
+        };
         LevelGeometry {
             level,
             dims,
-            half: ((1i64 << level) - 1) << (POS_FRAC_BITS - 1),
+            half: (d - 1) << (POS_FRAC_BITS - 1),
+            k_offset,
         }
     }
 
@@ -180,14 +192,20 @@ impl LevelGeometry {
     /// centres (the edge rule: `docs/datapath.md`).
     #[inline]
     pub fn scale_up(&self, p: i64, axis: usize) -> i64 {
-        ((p - self.half) >> self.level).clamp(0, (self.dims[axis] as i64 - 1) << POS_FRAC_BITS)
+        let offset = if axis == 2 {
+            self.k_offset << POS_FRAC_BITS
+        } else {
+            0
+        };
+        ((p - self.half - offset) >> self.level)
+            .clamp(0, (self.dims[axis] as i64 - 1) << POS_FRAC_BITS)
     }
 
-    /// `2 x` the level-0 depth of the centre of level slice `s`: `2 D s + D - 1`.
+    /// `2 x` the level-0 depth of the centre of level slice `s`: `2 (D s + (D - 1)/2 + offset)`.
     #[inline]
     pub fn slice_depth2(&self, s: i64) -> i64 {
         let d = 1i64 << self.level;
-        2 * d * s + d - 1
+        2 * d * s + d - 1 + 2 * self.k_offset
     }
 }
 
@@ -317,7 +335,7 @@ pub fn composite_base_plane(
     levels_used.dedup();
     // Build the levels the view needs up front, so that rendering threads only read them.
     let geometries: Vec<LevelGeometry> = (0..=top)
-        .map(|l| LevelGeometry::new(l, f.permutation.permute(pyramid.level_dims(l))))
+        .map(|l| LevelGeometry::new(f, l, f.permutation.permute(pyramid.level_dims(l))))
         .collect();
     for &l in &levels_used {
         fields.get(l, f);

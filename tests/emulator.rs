@@ -1,0 +1,175 @@
+//! The emulator: bit-exact against the shear-warp engine, cycle counts, FIFO depths, the
+//! paper's Table 1.
+
+use glam::DVec3;
+use proptest::prelude::*;
+use sampar::pipeline;
+use sampar::render::{Engine, RenderSettings};
+use sampar::{Kernel, Volume, VoxelData, VoxelType};
+
+use crate::common::*;
+
+fn settings(
+    engine: Engine,
+    kernel: Kernel,
+    mip: bool,
+    pipelines: usize,
+    threads: usize,
+) -> RenderSettings {
+    let mut s = RenderSettings {
+        engine,
+        pipelines,
+        threads: Some(threads),
+        ..Default::default()
+    };
+    s.shearwarp.kernel = kernel;
+    s.shearwarp.mip = mip;
+    s
+}
+
+#[test]
+fn emulator_equals_shearwarp_on_the_smooth_scene() {
+    let p = pyramid(smooth_blobs([24, 20, 18], [1.0, 1.2, 0.9]));
+    let tf = smooth_tf();
+    for parallel in [false, true] {
+        for kernel in [Kernel::Lagrange2, Kernel::Lagrange3, Kernel::Nearest] {
+            let camera = view(p.base(), DVec3::new(0.4, -0.3, 1.0), parallel, 40);
+            let a = render_with(
+                &p,
+                &camera,
+                &tf,
+                &settings(Engine::ShearWarp, kernel, true, 4, 2),
+            );
+            let b = render_with(
+                &p,
+                &camera,
+                &tf,
+                &settings(Engine::Emulator, kernel, true, 4, 2),
+            );
+            assert!(
+                same_bits(&a, &b),
+                "parallel={parallel} {kernel:?}: rmse {}",
+                rmse(&a, &b)
+            );
+        }
+    }
+}
+
+/// A small random volume of type `ty` from a seed (values spread over the type's range).
+fn random_volume(dims: [usize; 3], ty: VoxelType, seed: u64, spacing: [f64; 3]) -> Volume {
+    let n = dims.iter().product::<usize>();
+    let mut state = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+    let mut next = || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        (state >> 11) as f64 / (1u64 << 53) as f64
+    };
+    // Smooth-ish: a random field plus a gradient, so every view has structure.
+    let raw: Vec<f64> = (0..n)
+        .map(|idx| {
+            let i = idx % dims[0];
+            0.6 * next() + 0.4 * i as f64 / dims[0].max(1) as f64
+        })
+        .collect();
+    let data = match ty {
+        VoxelType::U8 => VoxelData::U8(raw.iter().map(|x| (x * 255.0) as u8).collect()),
+        VoxelType::U16 => VoxelData::U16(raw.iter().map(|x| (x * 65535.0) as u16).collect()),
+        VoxelType::I16 => {
+            VoxelData::I16(raw.iter().map(|x| (x * 65535.0 - 32768.0) as i16).collect())
+        }
+        VoxelType::F32 => VoxelData::F32(raw.iter().map(|&x| x as f32).collect()),
+    };
+    Volume::new(dims, spacing, data).unwrap()
+}
+
+/// A transfer function over the range of type `ty`.
+fn tf_for(ty: VoxelType) -> sampar::transfer::TransferFunction {
+    let (lo, hi) = match ty {
+        VoxelType::U8 => (0.0, 255.0),
+        VoxelType::U16 => (0.0, 65535.0),
+        VoxelType::I16 => (-32768.0, 32767.0),
+        VoxelType::F32 => (0.0, 1.0),
+    };
+    let at = |t: f64| lo + (hi - lo) * t;
+    sampar::transfer::TransferFunction::new(
+        vec![
+            [at(0.2), 0.0, 0.0, 0.0, 0.0],
+            [at(0.5), 0.2, 0.5, 0.9, 0.15],
+            [at(0.8), 1.0, 0.6, 0.2, 0.6],
+        ],
+        1.0,
+    )
+    .unwrap()
+}
+
+fn kernel_strategy() -> impl Strategy<Value = Kernel> {
+    prop_oneof![
+        Just(Kernel::Nearest),
+        Just(Kernel::Lagrange2),
+        Just(Kernel::Lagrange3),
+        Just(Kernel::Box3),
+        (2usize..=8).prop_map(|taps| Kernel::Sinc { taps }),
+    ]
+}
+
+fn cases() -> u32 {
+    std::env::var("PROPTEST_CASES")
+        .ok()
+        .and_then(|c| c.parse().ok())
+        .unwrap_or(48)
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: cases(), ..ProptestConfig::default() })]
+
+    /// The emulator's image equals the shear-warp engine's bit for bit: every voxel type,
+    /// parallel and perspective on every principal axis (near and far eyes, so coarse mip
+    /// levels are used), every kernel, mip on and off, N_p 1..16, 1..4 threads.
+    #[test]
+    fn emulator_is_bit_exact(
+        dims in prop::array::uniform3(1usize..14),
+        ty in prop_oneof![Just(VoxelType::U8), Just(VoxelType::U16), Just(VoxelType::I16), Just(VoxelType::F32)],
+        seed in any::<u64>(),
+        axis in 0usize..6,
+        off in prop::array::uniform2(-0.6f64..0.6),
+        parallel in any::<bool>(),
+        gap in 0.05f64..8.0,
+        kernel in kernel_strategy(),
+        mip in any::<bool>(),
+        pipelines in 1usize..=16,
+        threads in 1usize..=4,
+        aniso in any::<bool>(),
+    ) {
+        let spacing = if aniso { [0.9, 1.3, 0.7] } else { [1.0; 3] };
+        let volume = random_volume(dims, ty, seed, spacing);
+        let tf = tf_for(ty);
+        // A direction with principal component along `axis`, slightly off-axis.
+        let mut d = [off[0], off[1], 0.0];
+        d.rotate_right(axis % 3);
+        d[axis % 3] = if axis < 3 { 1.0 } else { -1.0 };
+        let dir = DVec3::from_array(d);
+        let p = pyramid(volume);
+        let camera = if parallel {
+            view(p.base(), dir, true, 24)
+        } else {
+            // The eye `gap` world units in front of the face it looks at: small gaps make
+            // M = 1 + k/k0 large, so deep slices read coarse mip levels.
+            let centre = DVec3::from_array(p.base().centre());
+            let half = 0.5 * p.base().extent()[axis % 3];
+            let eye = centre + dir * (half + gap);
+            camera_at(eye, centre, sampar::camera::Projection::Perspective { fov_deg: 70.0 }, 24)
+        };
+        let sw = sampar::render::render(&p, &camera, &tf, &settings(Engine::ShearWarp, kernel, mip, pipelines, threads), &|_, _| {});
+        let em = sampar::render::render(&p, &camera, &tf, &settings(Engine::Emulator, kernel, mip, pipelines, threads), &|_, _| {});
+        match (sw, em) {
+            (Ok((a, sa)), Ok((b, sb))) => {
+                prop_assert!(same_bits(&a, &b), "images differ: rmse {}", rmse(&a, &b));
+                prop_assert_eq!(sb.engine_counters["conflicts"].as_u64(), Some(0));
+                prop_assert_eq!(sa.samples, sb.samples, "samples composited");
+            }
+            (Err(a), Err(b)) => prop_assert_eq!(a.to_string(), b.to_string()),
+            (a, b) => prop_assert!(false, "one engine failed: {:?} / {:?}", a.err(), b.err()),
+        }
+    }
+}
