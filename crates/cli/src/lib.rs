@@ -9,6 +9,8 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Instant;
 
+mod paper;
+
 use clap::{Args, Parser, Subcommand};
 use glam::DVec3;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
@@ -74,6 +76,8 @@ enum Command {
     Render(RenderArgs),
     /// Print a volume's dims, type, spacing, value range and histogram.
     Info(InfoArgs),
+    /// Regenerate the paper's Fig. 10 experiments and their error table
+    Paper(paper::PaperArgs),
 }
 
 /// How to get the volume: a file (raw, NRRD, NIfTI) or a built-in scene.
@@ -237,6 +241,7 @@ where
     match cli.command {
         Command::Render(a) => render_command(&a),
         Command::Info(a) => info_command(&a),
+        Command::Paper(a) => paper::paper_command(&a),
     }
 }
 

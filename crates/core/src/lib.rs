@@ -38,6 +38,7 @@ pub mod camera;
 pub mod classify;
 pub mod delay;
 pub mod error;
+pub mod experiments;
 pub mod io;
 pub mod kernel;
 pub mod output;
