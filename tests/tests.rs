@@ -2,6 +2,7 @@
 
 mod common;
 mod delay;
+mod experiments;
 mod io;
 mod kernel;
 mod pyramid;

@@ -271,19 +271,20 @@ pub fn checker_tf() -> TransferFunction {
 
 /// The phantom's transfer function, in HU: air and water clear, the 40 HU insert faint, the
 /// metal (1500 HU) a translucent copper so the bores show through, the dense insert (3000 HU)
-/// opaque white: a CT bone-like ramp.
-pub fn phantom_tf() -> TransferFunction {
+/// opaque white: a CT bone-like ramp. The opacities are per voxel of a 256^3 volume: the unit
+/// length is `edge / 256`, so a smaller stand-in (`--quick`) has the same optical depth.
+pub fn phantom_tf(edge: usize) -> TransferFunction {
     TransferFunction::new(
         vec![
             [-1000.0, 0.0, 0.0, 0.0, 0.0],
             [20.0, 0.0, 0.0, 0.0, 0.0],
             [40.0, 0.30, 0.60, 0.90, 0.02],
             [300.0, 0.30, 0.60, 0.90, 0.0],
-            [1000.0, 0.80, 0.45, 0.25, 0.02],
-            [1500.0, 0.95, 0.75, 0.50, 0.04],
+            [1000.0, 0.80, 0.45, 0.25, 0.003],
+            [1500.0, 0.95, 0.75, 0.50, 0.008],
             [3000.0, 1.0, 1.0, 1.0, 0.9],
         ],
-        1.0,
+        edge as f64 / 256.0,
     )
     .expect("valid")
 }
@@ -359,7 +360,7 @@ pub fn experiments(config: &PaperConfig) -> Vec<Experiment> {
             scene_name: "phantom".into(),
             edge: phantom,
             camera: framed(40.0, false),
-            tf: phantom_tf(),
+            tf: phantom_tf(phantom),
             method: Method::ShearWarp {
                 kernel: Kernel::Lagrange3,
                 mip: true,
@@ -372,7 +373,7 @@ pub fn experiments(config: &PaperConfig) -> Vec<Experiment> {
             scene_name: "phantom".into(),
             edge: phantom,
             camera: framed(40.0, true),
-            tf: phantom_tf(),
+            tf: phantom_tf(phantom),
             method: Method::ShearWarp {
                 kernel: Kernel::Lagrange3,
                 mip: true,
@@ -385,7 +386,7 @@ pub fn experiments(config: &PaperConfig) -> Vec<Experiment> {
             scene_name: "phantom".into(),
             edge: phantom,
             camera: framed(40.0, false),
-            tf: phantom_tf(),
+            tf: phantom_tf(phantom),
             method: Method::RaycastMip {
                 samples_per_edge: 258.0 / 256.0,
             },
