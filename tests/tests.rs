@@ -4,6 +4,7 @@ mod cli;
 mod common;
 mod delay;
 mod emulator;
+mod experiments;
 mod io;
 mod kernel;
 mod pyramid;
