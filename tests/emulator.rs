@@ -173,3 +173,221 @@ proptest! {
         }
     }
 }
+
+/// The paper's Table 1, as printed: (time, location, pipes 0..3).
+const TABLE_1: &[(usize, &str, [&str; 4])] = &[
+    (1, "W0-D", ["v000", "v100", "v200", "v300"]),
+    (
+        1,
+        "W0-c",
+        ["(-, -, -)", "(-, -, -)", "(-, -, -)", "(-, -, -)"],
+    ),
+    (2, "W0-D", ["v310", "v010", "v110", "v210"]),
+    (
+        2,
+        "W0-c",
+        [
+            "(v000, 0, 0)",
+            "(v100, 0, 0)",
+            "(v200, 0, 0)",
+            "(v300, 0, 0)",
+        ],
+    ),
+    (
+        2,
+        "W1-c",
+        ["(-, -, -)", "(-, -, -)", "(-, -, -)", "(-, -, -)"],
+    ),
+    (3, "W0-D", ["v220", "v320", "v020", "v120"]),
+    (
+        3,
+        "W0-c",
+        [
+            "(v310, 0, 0)",
+            "(v010, 0, 0)",
+            "(v110, 0, 0)",
+            "(v210, 0, 0)",
+        ],
+    ),
+    (
+        3,
+        "W1-c",
+        [
+            "(v000, v100, 0)",
+            "(v100, v200, 0)",
+            "(v200, v300, 0)",
+            "(v300, v000, 0)",
+        ],
+    ),
+    (4, "W0-D", ["v130", "v230", "v330", "v030"]),
+    (
+        4,
+        "W0-c",
+        [
+            "(v220, 0, 0)",
+            "(v320, 0, 0)",
+            "(v020, 0, 0)",
+            "(v120, 0, 0)",
+        ],
+    ),
+    (
+        4,
+        "W1-c",
+        [
+            "(v310, v010, 0)",
+            "(v010, v110, 0)",
+            "(v110, v210, 0)",
+            "(v210, v310, 0)",
+        ],
+    ),
+    (5, "W0-D", ["v001", "v101", "v201", "v301"]),
+    (
+        5,
+        "W0-c",
+        [
+            "(v130, 0, 0)",
+            "(v230, 0, 0)",
+            "(v330, 0, 0)",
+            "(v030, 0, 0)",
+        ],
+    ),
+    (
+        5,
+        "W1-c",
+        [
+            "(v220, v320, 0)",
+            "(v320, v020, 0)",
+            "(v020, v120, 0)",
+            "(v120, v220, 0)",
+        ],
+    ),
+    (
+        5,
+        "W2-c",
+        [
+            "(v310, v010, v110)",
+            "(v010, v110, v210)",
+            "(v110, v210, v310)",
+            "(v210, v310, v010)",
+        ],
+    ),
+];
+
+#[test]
+fn golden_trace_reproduces_table_1() {
+    let trace = pipeline::trace_i_stage([4, 4, 2], 4, 3, 5);
+    for &(time, location, pipes) in TABLE_1 {
+        let step = &trace[time - 1];
+        assert_eq!(step.time, time);
+        for (p, expect) in pipes.iter().enumerate() {
+            let lane = &step.lanes[p];
+            let got = match location {
+                "W0-D" => lane.w0_d.as_ref().map_or("-".into(), pipeline::label_name),
+                stage => {
+                    let l: usize = stage[1..2].parse().unwrap();
+                    pipeline::stage_name(&lane.stages[l], 3)
+                }
+            };
+            assert_eq!(&got, expect, "time {time} {location} pipe {p}");
+        }
+    }
+}
+
+#[test]
+fn cube_without_mip_takes_v3_over_np_cycles_plus_fill() {
+    // Eq. 10: V^3 / N_p cycles for a V^3 frame, plus the pipeline's fill latency.
+    for (v, n_p, parallel) in [
+        (16usize, 4usize, true),
+        (16, 4, false),
+        (12, 8, true),
+        (8, 1, true),
+    ] {
+        let p = pyramid(smooth_blobs([v, v, v], [1.0; 3]));
+        let camera = view(p.base(), DVec3::new(0.2, 0.1, 1.0), parallel, 32);
+        let (_, stats) = sampar::render::render(
+            &p,
+            &camera,
+            &smooth_tf(),
+            &settings(Engine::Emulator, Kernel::Lagrange2, false, n_p, 2),
+            &|_, _| {},
+        )
+        .unwrap();
+        let c = &stats.engine_counters;
+        let fill = c["fill_latency"].as_u64().unwrap();
+        let padded = v.div_ceil(n_p) * n_p;
+        let expect = (v * v * padded / n_p) as u64 + fill;
+        assert_eq!(
+            c["cycles"].as_u64().unwrap(),
+            expect,
+            "V={v} N_p={n_p} parallel={parallel}"
+        );
+        assert_eq!(c["conflicts"].as_u64().unwrap(), 0);
+        assert_eq!(
+            c["levels"][0]["voxels_read"].as_u64().unwrap(),
+            (v * v * v) as u64
+        );
+    }
+}
+
+#[test]
+fn fifo_depths_follow_table_2_per_level() {
+    // Table 2, adaptive column with the erratum: j-delay (V/D)/N_p, k-delay (V/D)^2/N_p,
+    // left-folding (V/D)/N_p, folding 1.
+    let v = 64usize;
+    let n_p = 4usize;
+    let p = pyramid(smooth_blobs([v, v, v], [1.0; 3]));
+    let centre = DVec3::from_array(p.base().centre());
+    let camera = camera_at(
+        centre + DVec3::new(0.0, 0.0, -(v as f64) * 0.5 - 2.0),
+        centre,
+        sampar::camera::Projection::Perspective { fov_deg: 60.0 },
+        32,
+    );
+    let (_, stats) = sampar::render::render(
+        &p,
+        &camera,
+        &smooth_tf(),
+        &settings(Engine::Emulator, Kernel::Lagrange2, true, n_p, 2),
+        &|_, _| {},
+    )
+    .unwrap();
+    let levels = stats.engine_counters["levels"].as_array().unwrap();
+    assert!(levels.len() >= 3, "a close eye uses several levels");
+    for l in levels {
+        let d = 1usize << l["level"].as_u64().unwrap();
+        let edge = v / d;
+        if edge < n_p {
+            continue; // below N_p the row is padded to N_p (docs/skew.md)
+        }
+        assert_eq!(l["j_delay"].as_u64().unwrap() as usize, edge / n_p);
+        assert_eq!(l["k_delay"].as_u64().unwrap() as usize, edge * edge / n_p);
+        assert_eq!(
+            l["left_folding_delay"].as_u64().unwrap() as usize,
+            edge / n_p
+        );
+        assert_eq!(l["folding_delay"].as_u64().unwrap(), 1);
+    }
+}
+
+#[test]
+fn emulator_counts_do_not_depend_on_threads() {
+    let p = pyramid(smooth_blobs([20, 20, 20], [1.0; 3]));
+    let camera = view(p.base(), DVec3::new(0.3, 0.2, 1.0), false, 32);
+    let run = |threads| {
+        let (image, stats) = sampar::render::render(
+            &p,
+            &camera,
+            &smooth_tf(),
+            &settings(Engine::Emulator, Kernel::Lagrange3, true, 3, threads),
+            &|_, _| {},
+        )
+        .unwrap();
+        (image, stats.engine_counters)
+    };
+    let (a, ca) = run(1);
+    for threads in [2, 4] {
+        let (b, cb) = run(threads);
+        assert!(same_bits(&a, &b));
+        assert_eq!(ca, cb, "{threads} threads changed the counters");
+    }
+}

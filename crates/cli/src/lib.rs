@@ -73,10 +73,10 @@ struct Cli {
 #[derive(Subcommand, Debug)]
 enum Command {
     /// Render a volume file (or a built-in scene) to OpenEXR.
-    Render(RenderArgs),
+    Render(Box<RenderArgs>),
     /// Print a volume's dims, type, spacing, value range and histogram.
     Info(InfoArgs),
-    /// Regenerate the paper's Fig. 10 experiments and their error table
+    /// Regenerate the paper's Fig. 10 experiments and their error table.
     Paper(paper::PaperArgs),
 }
 

@@ -70,8 +70,8 @@ impl Composite {
         let alpha = corrected_opacity(rgba[3], r);
         if alpha > 0.0 {
             let ta = self.t * alpha;
-            for ch in 0..3 {
-                self.c[ch] += ta * rgba[ch];
+            for (c, &x) in self.c.iter_mut().zip(&rgba[..3]) {
+                *c += ta * x;
             }
             self.t *= 1.0 - alpha;
         }

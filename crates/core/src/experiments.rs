@@ -446,6 +446,7 @@ pub fn reference_settings(config: &PaperConfig) -> RenderSettings {
         },
         shearwarp: ShearWarpSettings::default(),
         threads: config.threads,
+        ..Default::default()
     }
 }
 
@@ -474,6 +475,7 @@ fn image_settings(
             raycast: RaycastSettings::default(),
             shearwarp: ShearWarpSettings { kernel, mip },
             threads: config.threads,
+            ..Default::default()
         },
         Method::RaycastMip { samples_per_edge } => RenderSettings {
             engine: Engine::Raycast,
@@ -484,6 +486,7 @@ fn image_settings(
             },
             shearwarp: ShearWarpSettings::default(),
             threads: config.threads,
+            ..Default::default()
         },
     })
 }

@@ -524,6 +524,8 @@ fn emulate_slice(
                 outs[(p + 1) % n_p][n + 1] = ring.peek();
             }
         }
+        // The lane index is the hardware's: it selects the window, the rings and the taps.
+        #[allow(clippy::needless_range_loop)]
         for p in 0..n_p {
             let w = lane_position(p, r_w, c_w, n_p);
             // i-stage: the window's taps through sideways passing, folding and left-folding
@@ -645,4 +647,92 @@ pub fn render(
     let needed = warp.needed_columns(f.base_size[0], f.base_size[1]);
     let (base, counts) = composite_base_plane(&f, pyramid, tf, settings, &needed, progress)?;
     Ok((warp.warp(&base), counts))
+}
+
+/// A voxel's logical address `(i, j, k)` in the i-stage trace (`v_ijk` in Table 1).
+pub type VoxelLabel = [usize; 3];
+
+/// One lane's i-stage registers at one time of the trace: `W0-D` (the voxel just read) and
+/// the partial sums `W_l-c`, each the taps it has gathered so far (`None` before the pipeline
+/// is full, `(-, -, -)` in Table 1), with the taps not yet added as `0`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LaneRegisters {
+    pub w0_d: Option<VoxelLabel>,
+    /// `stages[l]` is `W_l-c`: `M` entries, `Some(v)` for a tap added, `None` for a `0`.
+    pub stages: Vec<Option<Vec<Option<VoxelLabel>>>>,
+}
+
+/// The i-stage registers of every lane at time `t` (1-based, as the paper counts).
+#[derive(Clone, Debug, PartialEq)]
+pub struct TraceStep {
+    pub time: usize,
+    pub lanes: Vec<LaneRegisters>,
+}
+
+/// Traces the i-stage of `n_p` lanes for `times` cycles while level slices of `dims`
+/// (normalized order, level 0, an axis-aligned view) stream in: the register view of
+/// Table 1. The window of lane `p` started at time `tau` adds tap `l` from lane `p + l`
+/// (sideways, cyclically) and sits in `W_l-c` at time `tau + 1 + l`.
+///
+/// The ring wraps round at the slice edge: at `V = N_p = 4` lane 3's `W2-c` at time 5 holds
+/// `(v210, v310, v010)`, whose last tap is the row's first voxel, not a neighbour. The
+/// emulator's selectors mask exactly these taps: a tap whose position lies past the row's
+/// last voxel takes the edge voxel instead (clamp to edge), and a window that starts before
+/// the row takes the first voxel, so the images equal the direct computation.
+pub fn trace_i_stage(dims: [usize; 3], n_p: usize, taps: usize, times: usize) -> Vec<TraceStep> {
+    let [ni, nj, nk] = dims;
+    let fold = padded_row(ni, n_p) / n_p;
+    let mut history: Vec<DelayLine<Option<VoxelLabel>>> =
+        (0..n_p).map(|_| DelayLine::new(taps + 1)).collect();
+    let mut steps = Vec::with_capacity(times);
+    for t in 1..=times {
+        // The read of this time: the same skewed schedule as the emulator.
+        let cycle = t - 1;
+        let (s, r, c) = (cycle / (nj * fold), cycle / fold % nj, cycle % fold);
+        let mut lanes = Vec::with_capacity(n_p);
+        for (p, h) in history.iter_mut().enumerate() {
+            let i = lane_position(p, r, c, n_p);
+            let label = (s < nk && i < ni).then_some([i, r, s]);
+            h.step(label);
+            lanes.push(LaneRegisters {
+                w0_d: label,
+                stages: Vec::new(),
+            });
+        }
+        // The partial sums: W_l-c holds the window started at tau = t - 1 - l.
+        for p in 0..n_p {
+            let stages = (0..taps)
+                .map(|l| {
+                    let age = l + 1;
+                    (t > age).then(|| {
+                        (0..taps)
+                            .map(|q| (q <= l).then(|| history[(p + q) % n_p].tap(age)).flatten())
+                            .collect()
+                    })
+                })
+                .collect();
+            lanes[p].stages = stages;
+        }
+        steps.push(TraceStep { time: t, lanes });
+    }
+    steps
+}
+
+/// The paper's notation for a voxel: `v` and the three indices, `v310`.
+pub fn label_name(v: &VoxelLabel) -> String {
+    format!("v{}{}{}", v[0], v[1], v[2])
+}
+
+/// The paper's notation for a partial sum: `(v000, v100, 0)`, or `(-, -, -)` when empty.
+pub fn stage_name(stage: &Option<Vec<Option<VoxelLabel>>>, taps: usize) -> String {
+    match stage {
+        None => format!("({})", vec!["-"; taps].join(", ")),
+        Some(t) => format!(
+            "({})",
+            t.iter()
+                .map(|x| x.as_ref().map_or("0".to_string(), label_name))
+                .collect::<Vec<_>>()
+                .join(", ")
+        ),
+    }
 }

@@ -104,7 +104,7 @@ impl Scene {
             Scene::Constant { value } => value,
             Scene::Ramp => (i + 2 * j + 3 * k) as f32,
             Scene::Checker { cell } => {
-                if (i / cell + j / cell + k / cell) % 2 == 0 {
+                if (i / cell + j / cell + k / cell).is_multiple_of(2) {
                     200.0
                 } else {
                     100.0

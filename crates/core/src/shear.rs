@@ -241,7 +241,7 @@ impl Factorization {
         let kmax = ndims[2] as f64;
         let bound = umax * scale
             + kmax * (umax * delta_q.abs() as f64 + g_q[0].abs().max(g_q[1].abs()) as f64);
-        if !(bound < POS_LIMIT) {
+        if bound.is_nan() || bound >= POS_LIMIT {
             return Err(Error::InvalidSetting(
                 "the eye is too close to the volume's face for the fixed-point shear (k0 below \
                  about 1e-5 slices); move it back a little or use --engine raycast"

@@ -283,7 +283,7 @@ pub fn sample_at(
     let mut acc = 0.0f32;
     for (n, &w) in wk.as_slice().iter().enumerate() {
         let s = (fk + n as i64).clamp(0, nk - 1) as usize;
-        acc = acc + w * partial(s);
+        acc += w * partial(s);
     }
     Some(acc)
 }
@@ -352,7 +352,7 @@ pub fn composite_base_plane(
                 return (0, 0);
             };
             let (mut samples, mut partials) = (0u64, 0u64);
-            for a in lo..=hi {
+            for (a, out) in row.iter_mut().enumerate().take(hi + 1).skip(lo) {
                 let (u, v) = f.base_position(a, b);
                 let r_full = classifier.exponent(f.step_length(u as f64, v as f64));
                 let r_half = classifier.exponent(0.5 * f.step_length(u as f64, v as f64));
@@ -384,7 +384,7 @@ pub fn composite_base_plane(
                         break;
                     }
                 }
-                row[a] = pixel.rgba();
+                *out = pixel.rgba();
             }
             progress(1, bh as u64);
             (samples, partials)

@@ -135,7 +135,7 @@ impl Warp {
     #[inline]
     pub fn base_from_image(&self, x: f64, y: f64) -> Option<[f64; 2]> {
         let p = self.base_from_image * DVec3::new(x, y, 1.0);
-        if self.perspective && !(p.z > 0.0) {
+        if self.perspective && (p.z <= 0.0 || p.z.is_nan()) {
             return None;
         }
         Some([p.x / p.z, p.y / p.z])
