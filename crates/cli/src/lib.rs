@@ -10,6 +10,7 @@ use std::sync::Arc;
 use std::time::Instant;
 
 mod paper;
+mod timing;
 
 use clap::{Args, Parser, Subcommand};
 use glam::DVec3;
@@ -78,17 +79,21 @@ enum Command {
     Info(InfoArgs),
     /// Regenerate the paper's Fig. 10 experiments and their error table.
     Paper(paper::PaperArgs),
+    /// Print Table 3 (Eq. 12) and, for a scene, the emulator's counted cycles and the frame
+    /// rate they imply at T_m = 8 ns.
+    Timing(Box<timing::TimingArgs>),
 }
 
 /// How to get the volume: a file (raw, NRRD, NIfTI) or a built-in scene.
 #[derive(Args, Debug)]
-struct VolumeArgs {
+pub(crate) struct VolumeArgs {
     /// Volume file: .raw (with --dims/--dtype or a name like ct_256x256x128_uint8.raw),
     /// .nrrd/.nhdr, .nii/.nii.gz. Without it, the built-in scene is rendered.
     volume: Option<PathBuf>,
-    /// Built-in scene when no file is given: blobs, constant[:V], ramp, checker[:CELL], phantom.
-    #[arg(long, default_value = "blobs")]
-    scene: String,
+    /// Built-in scene when no file is given: blobs (the default), constant[:V], ramp,
+    /// checker[:CELL], phantom.
+    #[arg(long)]
+    scene: Option<String>,
     /// Voxels per axis of the built-in scene.
     #[arg(long, default_value_t = 128)]
     scene_size: usize,
@@ -107,7 +112,7 @@ struct VolumeArgs {
 }
 
 #[derive(Args, Debug)]
-struct RenderArgs {
+pub(crate) struct RenderArgs {
     #[command(flatten)]
     input: VolumeArgs,
     /// Output OpenEXR file (RGBA f32, premultiplied, ZIP).
@@ -246,6 +251,7 @@ where
         Command::Render(a) => render_command(&a),
         Command::Info(a) => info_command(&a),
         Command::Paper(a) => paper::paper_command(&a),
+        Command::Timing(a) => timing::timing_command(&a),
     }
 }
 
@@ -270,13 +276,13 @@ where
 }
 
 /// The loaded volume and where it came from.
-struct Input {
+pub(crate) struct Input {
     volume: Volume,
     scene: Option<Scene>,
     load_seconds: f64,
 }
 
-fn load_input(a: &VolumeArgs) -> Result<Input, CliError> {
+pub(crate) fn load_input(a: &VolumeArgs) -> Result<Input, CliError> {
     let start = Instant::now();
     let (volume, scene) = match &a.volume {
         Some(path) => {
@@ -298,7 +304,7 @@ fn load_input(a: &VolumeArgs) -> Result<Input, CliError> {
             (volume, None)
         }
         None => {
-            let scene = Scene::parse(&a.scene)?;
+            let scene = Scene::parse(a.scene.as_deref().unwrap_or("blobs"))?;
             let n = a.scene_size;
             let spacing = a.spacing.map_or([1.0; 3], |s| s.to_array());
             let volume = scene.generate_as([n, n, n], spacing, scene.voxel_type())?;
@@ -312,7 +318,7 @@ fn load_input(a: &VolumeArgs) -> Result<Input, CliError> {
     })
 }
 
-fn camera_for(a: &RenderArgs, volume: &Volume) -> Result<Camera, CliError> {
+pub(crate) fn camera_for(a: &RenderArgs, volume: &Volume) -> Result<Camera, CliError> {
     let [w, h] = a.size;
     let fov = a.fov.unwrap_or(30.0);
     let parallel = a.parallel || a.parallel_scale.is_some();
@@ -341,7 +347,7 @@ fn camera_for(a: &RenderArgs, volume: &Volume) -> Result<Camera, CliError> {
     Ok(Camera::new(eye, target, a.up, projection, w, h)?)
 }
 
-fn transfer_for(a: &RenderArgs, input: &Input) -> Result<TransferFunction, CliError> {
+pub(crate) fn transfer_for(a: &RenderArgs, input: &Input) -> Result<TransferFunction, CliError> {
     Ok(match (&a.tf, input.scene) {
         (Some(name), _) => TransferFunction::load(name)?,
         (None, Some(scene)) => TransferFunction::preset(scene.preset())?,
@@ -361,6 +367,24 @@ fn progress_bar(rows: u64) -> ProgressBar {
     bar
 }
 
+/// The engine settings the flags select.
+pub(crate) fn settings_for(a: &RenderArgs) -> Result<RenderSettings, CliError> {
+    Ok(RenderSettings {
+        engine: a.engine.parse::<Engine>()?,
+        raycast: RaycastSettings {
+            step: a.step,
+            spp: a.spp,
+            mip: a.mip.unwrap_or(false),
+        },
+        shearwarp: ShearWarpSettings {
+            kernel: Kernel::parse(&a.kernel, a.kernel_size)?,
+            mip: a.mip.unwrap_or(true),
+        },
+        pipelines: a.pipelines,
+        threads: a.threads,
+    })
+}
+
 fn render_command(a: &RenderArgs) -> Result<(), CliError> {
     // Step 1: check every output location before doing any work.
     sampar_core::output::check_writable(&a.output)?;
@@ -373,21 +397,7 @@ fn render_command(a: &RenderArgs) -> Result<(), CliError> {
     let tf = transfer_for(a, &input)?;
     let scene = input.scene;
     let load_seconds = input.load_seconds;
-    let engine: Engine = a.engine.parse()?;
-    let settings = RenderSettings {
-        engine,
-        raycast: RaycastSettings {
-            step: a.step,
-            spp: a.spp,
-            mip: a.mip.unwrap_or(false),
-        },
-        shearwarp: ShearWarpSettings {
-            kernel: Kernel::parse(&a.kernel, a.kernel_size)?,
-            mip: a.mip.unwrap_or(true),
-        },
-        pipelines: a.pipelines,
-        threads: a.threads,
-    };
+    let settings = settings_for(a)?;
     // Step 3: render, with a progress bar for anything that lasts over a second.
     let bar = progress_bar(camera.height() as u64);
     let show = !a.quiet && std::io::stderr().is_terminal();
@@ -425,7 +435,7 @@ fn render_command(a: &RenderArgs) -> Result<(), CliError> {
         json["settings"] = serde_json::json!({
             "step": a.step, "spp": a.spp, "kernel": a.kernel, "mip": settings.shearwarp.mip,
             "transfer_function_unit": tf.unit(),
-            "scene": scene.map(|_| a.input.scene.clone()),
+            "scene": scene.map(|_| a.input.scene.clone().unwrap_or_else(|| "blobs".into())),
         });
         let text = serde_json::to_string_pretty(&json).expect("json");
         sampar_core::output::write_atomically(path, |f| {

@@ -1,0 +1,99 @@
+//! `sampar-cli timing`: the paper's timing model (§5.2, Eq. 10-12, Table 3) and the cycles the
+//! emulator counts for a scene.
+
+use std::sync::Arc;
+
+use clap::Args;
+
+use sampar_core::render::{self, Engine};
+use sampar_core::timing::{format_table3, frame_rate_from_cycles, frame_time_seconds};
+use sampar_core::Pyramid;
+
+use crate::{camera_for, load_input, settings_for, transfer_for, CliError, RenderArgs};
+
+#[derive(Args, Debug)]
+pub struct TimingArgs {
+    /// Frame rates N_f of Table 3.
+    #[arg(long, value_delimiter = ',', default_value = "30,20,10")]
+    frame_rates: Vec<u32>,
+    /// Pipeline counts N_p of Table 3.
+    #[arg(long, value_delimiter = ',', default_value = "2,4,8,16,32,64")]
+    table_pipelines: Vec<u32>,
+    /// Memory cycle time T_m in nanoseconds (8 ns: 125 MHz SDRAM).
+    #[arg(long, default_value_t = 8.0)]
+    t_m_ns: f64,
+    /// Also emulate the scene (the built-in one unless a file or --scene is given) and report
+    /// its counted cycles.
+    #[arg(long)]
+    count: bool,
+    #[command(flatten)]
+    render: RenderArgs,
+}
+
+/// Prints Table 3, then (for a scene) the counted cycles and the frame rate they imply.
+pub fn timing_command(a: &TimingArgs) -> Result<(), CliError> {
+    let t_m = a.t_m_ns * 1e-9;
+    if !(t_m > 0.0 && t_m.is_finite()) {
+        return Err(CliError::Core(sampar_core::Error::InvalidSetting(format!(
+            "--t-m-ns {} must be a time > 0",
+            a.t_m_ns
+        ))));
+    }
+    println!(
+        "Table 3: maximum volume edge V = cbrt(N_p / (N_f T_m)) (Eq. 12, T_m = {} ns, rounded to nearest)\n",
+        a.t_m_ns
+    );
+    print!("{}", format_table3(&a.frame_rates, &a.table_pipelines, t_m));
+    let r = &a.render;
+    if !(a.count || r.input.volume.is_some() || r.input.scene.is_some()) {
+        return Ok(());
+    }
+    // The scene, exactly as `render` would set it up, on the emulator.
+    let input = load_input(&r.input)?;
+    let camera = camera_for(r, &input.volume)?;
+    let tf = transfer_for(r, &input)?;
+    let mut settings = settings_for(r)?;
+    settings.engine = Engine::Emulator;
+    let pyramid = Pyramid::new(Arc::new(input.volume));
+    let (_, stats) = render::render(&pyramid, &camera, &tf, &settings, &|_, _| {})?;
+    let c = &stats.engine_counters;
+    let cycles = c["cycles"].as_u64().unwrap_or(0);
+    let fill = c["fill_latency"].as_u64().unwrap_or(0);
+    let [nx, ny, nz] = stats.dims;
+    println!(
+        "\nScene: {nx}x{ny}x{nz} {}, {} view, kernel {}, mip {}, N_p = {}",
+        stats.voxel_type,
+        stats.camera.projection,
+        settings.shearwarp.kernel,
+        if settings.shearwarp.mip { "on" } else { "off" },
+        settings.pipelines
+    );
+    println!(
+        "  cycles per frame     {cycles} ({} streaming + {fill} fill latency)",
+        cycles - fill
+    );
+    if let Some(levels) = c["levels"].as_array() {
+        for l in levels {
+            println!(
+                "    level {}: {} slices of {:?}, {} voxels read, {} cycles; j-delay {}, k-delay {}, left-folding {}, folding {}",
+                l["level"], l["slices"], l["dims"].as_array().map(|d| d.iter().map(|x| x.as_u64().unwrap_or(0)).collect::<Vec<_>>()).unwrap_or_default(),
+                l["voxels_read"], l["cycles"], l["j_delay"], l["k_delay"], l["left_folding_delay"], l["folding_delay"]
+            );
+        }
+    }
+    println!("  memory conflicts     {}", c["conflicts"]);
+    println!("  samples composited   {}", c["samples_composited"]);
+    let seconds = frame_time_seconds(cycles, t_m);
+    println!(
+        "  hardware frame time  {:.3} ms at T_m = {} ns: {:.1} frames/s",
+        seconds * 1e3,
+        a.t_m_ns,
+        frame_rate_from_cycles(cycles, t_m)
+    );
+    let bound = (nx * ny * nz) as f64 / settings.pipelines as f64;
+    println!(
+        "  Eq. 10 without mip   V^3/N_p = {bound:.0} cycles: {:.1} frames/s",
+        1.0 / (bound * t_m)
+    );
+    Ok(())
+}
