@@ -332,3 +332,54 @@ fn info_describes_a_volume() {
     assert!(text.contains("i16"));
     assert!(text.contains("-100 .. 130"), "{text}");
 }
+
+#[test]
+fn a_ct_like_nrrd_renders_with_defaults() {
+    // A CT-like phantom in Hounsfield units, as a gzip NRRD with anisotropic spacing: the
+    // default camera and the histogram transfer function must show it.
+    let dir = TempDir::new("cli-nrrd");
+    let v = sampar::procedural::Scene::Phantom
+        .generate_as([40, 36, 24], [0.96, 0.96, 1.5], sampar::VoxelType::I16)
+        .unwrap();
+    let nrrd = dir.path("ct.nrrd");
+    sampar::io::write_nrrd(&nrrd, &v, false, true).unwrap();
+    for engine in ["shearwarp", "emulator", "raycast"] {
+        let exr = out(&dir, &format!("ct-{engine}.exr"));
+        run(args(&[
+            "render",
+            &nrrd.to_string_lossy(),
+            "--engine",
+            engine,
+            "--size",
+            "48,40",
+            "-o",
+            &exr,
+            "--quiet",
+        ]))
+        .unwrap();
+        let image = Image::read_exr(Path::new(&exr)).unwrap();
+        let covered = image.pixels().iter().filter(|p| p[3] > 0.5).count();
+        assert!(
+            covered > 48 * 40 / 10,
+            "{engine}: only {covered} pixels show the phantom"
+        );
+    }
+}
+
+#[test]
+fn timing_prints_table_3_and_counts_a_scene() {
+    run(args(&["timing"])).unwrap();
+    run(args(&[
+        "timing",
+        "--scene",
+        "blobs",
+        "--scene-size",
+        "16",
+        "--size",
+        "16,16",
+        "--pipelines",
+        "8",
+    ]))
+    .unwrap();
+    fails(&["timing", "--t-m-ns", "0"], &["--t-m-ns"]);
+}

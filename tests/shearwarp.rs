@@ -215,3 +215,68 @@ fn same_bits_on_any_thread_count() {
         );
     }
 }
+
+#[test]
+fn mip_levels_follow_the_depth_and_keep_the_image_close() {
+    // A close eye: M = 1 + k/k0 passes 2 and 4, so deep slices read levels 1 and 2.
+    let volume = smooth_blobs([48, 40, 40], [1.0; 3]);
+    let tf = smooth_tf();
+    let p = pyramid(volume);
+    let centre = DVec3::from_array(p.base().centre());
+    let camera = camera_at(
+        centre + DVec3::new(3.0, -2.0, -(20.0 + 12.0)),
+        centre,
+        Projection::Perspective { fov_deg: 75.0 },
+        96,
+    );
+    let (image, stats) =
+        sampar::render::render(&p, &camera, &tf, &sw(Kernel::Lagrange2, true), &|_, _| {}).unwrap();
+    let used: Vec<u64> = stats.engine_counters["levels_used"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|l| l.as_u64().unwrap())
+        .collect();
+    assert!(used.len() >= 3 && used[0] == 0, "levels used: {used:?}");
+    let built = stats.engine_counters["levels_built"]
+        .as_array()
+        .unwrap()
+        .len();
+    assert_eq!(
+        built as u64,
+        *used.last().unwrap(),
+        "only the levels the view needs are built"
+    );
+    let reference = reference(&p, &camera, &tf);
+    let db = psnr(&image, &reference);
+    // A wide, close view is the hardest case for one sample per slice (about 39 dB without
+    // mip here); the coarse levels may cost a little of it on a smooth field, not more.
+    let flat = render_with(&p, &camera, &tf, &sw(Kernel::Lagrange2, false));
+    let db_flat = psnr(&flat, &reference);
+    assert!(db > 35.0, "mip image {db:.1} dB from the reference");
+    assert!(db > db_flat - 2.0, "mip {db:.1} dB vs {db_flat:.1} dB without");
+}
+
+#[test]
+fn scale_up_maps_level_voxel_centres_to_their_index() {
+    // A level-L voxel i' averages level-0 voxels D i' .. D i' + D - 1: its centre is at
+    // D i' + (D - 1)/2, and the scale-up of that position must be exactly i'.
+    use sampar::shear::POS_ONE;
+    use sampar::shearwarp::LevelGeometry;
+    let volume = smooth_blobs([33, 20, 17], [1.0; 3]);
+    let camera = view(&volume, DVec3::new(0.2, 0.1, 1.0), false, 16);
+    let f = Factorization::new(volume.dims(), volume.spacing(), &camera).unwrap();
+    for level in 0..4u32 {
+        let d = 1i64 << level;
+        let dims = [33usize, 20, 17].map(|n| n.div_ceil(d as usize));
+        let g = LevelGeometry::new(&f, level, dims);
+        for i in 0..dims[0] as i64 {
+            let centre = (d * i) * POS_ONE + (d - 1) * POS_ONE / 2;
+            assert_eq!(
+                g.scale_up(centre, 0),
+                i * POS_ONE,
+                "level {level} voxel {i}"
+            );
+        }
+    }
+}

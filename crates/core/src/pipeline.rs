@@ -120,6 +120,9 @@ pub struct EmulatorCounts {
     /// The most columns one window served in one cycle.
     pub max_columns_per_window: usize,
     pub levels: Vec<LevelCounters>,
+    /// The skewed memory's footprint, every level of the pyramid the view may read (object
+    /// order dims; words of one voxel each).
+    pub memory: Vec<crate::skew::LevelFootprint>,
     /// Frame time and rate at `T_m = 8 ns` per cycle (Eq. 10-12).
     pub frame_seconds: f64,
     pub frame_rate_hz: f64,
@@ -196,6 +199,7 @@ pub fn composite_base_plane(
         .flatten()
         .fold((usize::MAX, 0), |(lo, hi), &(a, b)| (lo.min(a), hi.max(b)));
     let mut counts = EmulatorCounts {
+        memory: skew.footprint(),
         pipelines: n_p,
         base_size: f.base_size,
         principal_axis: f.permutation.axes[2],

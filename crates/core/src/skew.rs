@@ -43,7 +43,7 @@ pub struct PhysicalAddress {
 }
 
 /// The memory cost of one level.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
 pub struct LevelFootprint {
     /// The level's voxel dimensions `nx' x ny' x nz'`.
     pub dims: [usize; 3],
