@@ -254,7 +254,10 @@ fn mip_levels_follow_the_depth_and_keep_the_image_close() {
     let flat = render_with(&p, &camera, &tf, &sw(Kernel::Lagrange2, false));
     let db_flat = psnr(&flat, &reference);
     assert!(db > 35.0, "mip image {db:.1} dB from the reference");
-    assert!(db > db_flat - 2.0, "mip {db:.1} dB vs {db_flat:.1} dB without");
+    assert!(
+        db > db_flat - 2.0,
+        "mip {db:.1} dB vs {db_flat:.1} dB without"
+    );
 }
 
 #[test]

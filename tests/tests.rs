@@ -5,6 +5,7 @@ mod common;
 mod delay;
 mod emulator;
 mod experiments;
+mod extremes;
 mod io;
 mod kernel;
 mod pyramid;
