@@ -16,6 +16,7 @@ use clap::{Args, Parser, Subcommand};
 use glam::DVec3;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 
+use sampar_core::arith::Arith;
 use sampar_core::camera::{Camera, Projection};
 use sampar_core::io::{self, RawOptions};
 use sampar_core::procedural::Scene;
@@ -160,6 +161,10 @@ pub(crate) struct RenderArgs {
     /// sample from the pixel footprint.
     #[arg(long, value_parser = parse_on_off)]
     mip: Option<bool>,
+    /// Datapath arithmetic of shear-warp and the emulator: f32, fixed (default widths),
+    /// fixed:WEIGHT,ACC (fraction bits), or fixed:weight=12,acc=12,accbits=40,voxel=8,color=12,trans=16.
+    #[arg(long, default_value = "f32")]
+    arith: String,
     /// Emulator: the hardware pipelines N_p (1 to 64).
     #[arg(long, default_value_t = 4)]
     pipelines: usize,
@@ -379,6 +384,7 @@ pub(crate) fn settings_for(a: &RenderArgs) -> Result<RenderSettings, CliError> {
         shearwarp: ShearWarpSettings {
             kernel: Kernel::parse(&a.kernel, a.kernel_size)?,
             mip: a.mip.unwrap_or(true),
+            arith: Arith::parse(&a.arith)?,
         },
         pipelines: a.pipelines,
         threads: a.threads,

@@ -29,6 +29,12 @@ impl Classifier {
         self.tf.evaluate(s as f64).map(|c| c as f32)
     }
 
+    /// RGBA of a value in data units, in `f64` (the fixed-point path rounds it itself).
+    #[inline]
+    pub fn evaluate(&self, v: f64) -> [f64; 4] {
+        self.tf.evaluate(v)
+    }
+
     /// The opacity exponent of a step of world length `d`: `d / unit`, rounded to `f32`.
     pub fn exponent(&self, d: f64) -> f32 {
         (d * self.inv_unit) as f32

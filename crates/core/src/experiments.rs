@@ -473,7 +473,11 @@ fn image_settings(
         Method::ShearWarp { kernel, mip } => RenderSettings {
             engine: Engine::ShearWarp,
             raycast: RaycastSettings::default(),
-            shearwarp: ShearWarpSettings { kernel, mip },
+            shearwarp: ShearWarpSettings {
+                kernel,
+                mip,
+                ..Default::default()
+            },
             threads: config.threads,
             ..Default::default()
         },

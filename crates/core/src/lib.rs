@@ -34,6 +34,7 @@
 //!
 //! The full statement is `docs/conventions.md`.
 
+pub mod arith;
 pub mod camera;
 pub mod classify;
 pub mod delay;

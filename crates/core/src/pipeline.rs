@@ -40,10 +40,11 @@ use std::sync::Arc;
 use rayon::prelude::*;
 use serde::Serialize;
 
+use crate::arith::{Arith, Arithmetic, FixedArith, FloatArith, WeightRow};
 use crate::camera::Camera;
-use crate::classify::{Classifier, Composite};
+use crate::classify::Classifier;
 use crate::delay::{delay_lengths, DelayLine};
-use crate::kernel::{dot1, Kernel, Weights};
+use crate::kernel::{Kernel, MAX_TAPS};
 use crate::output::Image;
 use crate::pyramid::Pyramid;
 use crate::shear::{Factorization, POS_FRAC_BITS};
@@ -51,7 +52,6 @@ use crate::shearwarp::{slice_footprint, LevelGeometry, WeightTable};
 use crate::skew::{padded_row, SkewedMemory, MAX_PIPELINES};
 use crate::timing::{frame_rate_from_cycles, frame_time_seconds, T_M_SECONDS};
 use crate::transfer::TransferFunction;
-use crate::volume::VoxelData;
 use crate::warp::{BaseImage, Warp};
 use crate::{Error, Result};
 
@@ -66,6 +66,8 @@ pub const MAX_WINDOW_COLUMNS: usize = 8;
 pub struct EmulatorSettings {
     pub kernel: Kernel,
     pub mip: bool,
+    /// The datapath's arithmetic, as the shear-warp engine's.
+    pub arith: Arith,
     /// `N_p`, the hardware pipelines (1 to 64).
     pub pipelines: usize,
 }
@@ -75,6 +77,7 @@ impl Default for EmulatorSettings {
         EmulatorSettings {
             kernel: Kernel::Lagrange2,
             mip: true,
+            arith: Arith::F32,
             pipelines: 4,
         }
     }
@@ -144,22 +147,46 @@ pub fn lane_of(i: usize, r: usize, n_p: usize) -> usize {
 
 /// A column's i-stage data in one level slice: its first tap and its weights.
 #[derive(Clone, Copy)]
-struct Column<'t> {
+struct Column<'t, W> {
     first: i64,
-    weights: &'t Weights,
+    weights: &'t WeightRow<W>,
 }
 
 /// Everything the lanes need about one level: its voxels laid out in the skewed modules.
-struct LevelMemory {
+struct LevelMemory<V> {
     geometry: LevelGeometry,
     /// Object-order level dims.
     object_dims: [usize; 3],
-    modules: Vec<Vec<f32>>,
+    modules: Vec<Vec<V>>,
     level: u32,
 }
 
-/// The emulated frame: the base-plane image and the counters.
+/// The emulated frame: the base-plane image and the counters, in `settings.arith`.
 pub fn composite_base_plane(
+    f: &Factorization,
+    pyramid: &Pyramid,
+    tf: &TransferFunction,
+    settings: &EmulatorSettings,
+    needed: &[Option<(usize, usize)>],
+    progress: &(dyn Fn(u64, u64) + Sync),
+) -> Result<(BaseImage, EmulatorCounts)> {
+    match settings.arith {
+        Arith::F32 => emulate(&FloatArith, f, pyramid, tf, settings, needed, progress),
+        Arith::Fixed(format) => emulate(
+            &FixedArith::new(format),
+            f,
+            pyramid,
+            tf,
+            settings,
+            needed,
+            progress,
+        ),
+    }
+}
+
+/// [`composite_base_plane`] in the arithmetic `arith`.
+fn emulate<A: Arithmetic>(
+    arith: &A,
     f: &Factorization,
     pyramid: &Pyramid,
     tf: &TransferFunction,
@@ -173,7 +200,7 @@ pub fn composite_base_plane(
             "--pipelines {n_p} must be between 1 and {MAX_PIPELINES}"
         )));
     }
-    let table = WeightTable::new(settings.kernel);
+    let table = WeightTable::new(settings.kernel, arith);
     let m = table.taps();
     let classifier = Classifier::new(tf);
     let top = if settings.mip { pyramid.top_level() } else { 0 };
@@ -185,7 +212,7 @@ pub fn composite_base_plane(
     let skew = SkewedMemory::for_pyramid(n_p, pyramid.base().dims(), top + 1)?;
 
     // Per-pixel compositing state and the exponent of its step length (as the direct engine).
-    let mut pixels = vec![Composite::default(); bw * bh];
+    let mut pixels = vec![arith.new_pixel(); bw * bh];
     let exponents: Vec<(f32, f32)> = (0..bw * bh)
         .map(|idx| {
             let (u, v) = f.base_position(idx % bw, idx / bw);
@@ -208,7 +235,7 @@ pub fn composite_base_plane(
     let total_slices: u64 = levels_used.len() as u64;
     for (done, &level) in levels_used.iter().enumerate() {
         // Step 0: the level in the skewed memory, and its ring lengths (Table 2).
-        let memory = level_memory(f, pyramid, &skew, level);
+        let memory = level_memory(arith, f, pyramid, &skew, level);
         let g = memory.geometry;
         let [ni, nj, nkl] = g.dims;
         let fold = padded_row(ni, n_p) / n_p;
@@ -216,7 +243,7 @@ pub fn composite_base_plane(
         let folding = folding_delay(m, n_p);
         // The sample slices of this level and the level slices they read.
         let ks: Vec<i64> = (0..nk).filter(|&k| levels[k as usize] == level).collect();
-        let footprints: Vec<(i64, usize, &Weights)> = ks
+        let footprints: Vec<(i64, usize, &WeightRow<A::W>)> = ks
             .iter()
             .map(|&k| {
                 let (first, w) = slice_footprint(&table, &g, k);
@@ -240,14 +267,14 @@ pub fn composite_base_plane(
             ..Default::default()
         };
         // The k-delay: the in-slice partial sums of the last M level slices, by base pixel.
-        let mut planes: Vec<(usize, Vec<f32>)> = Vec::new();
+        let mut planes: Vec<(usize, Vec<A::V>)> = Vec::new();
         let chunk = (2 * rayon::current_num_threads()).max(2);
         let mut s0 = s_lo;
         while s0 <= s_hi {
             let s1 = (s0 + chunk).min(s_hi + 1);
             // Steps 1-4, one level slice per task: memory, shear block, i-stage, j-stage.
-            let opaque: Vec<bool> = pixels.iter().map(|p| p.is_opaque()).collect();
-            let slices: Vec<SliceResult> = (s0..s1)
+            let opaque: Vec<bool> = pixels.iter().map(|p| arith.is_opaque(p)).collect();
+            let slices: Vec<SliceResult<A::V>> = (s0..s1)
                 .into_par_iter()
                 .map(|s| {
                     // The sample slices that read level slice s: only rays inside the volume
@@ -263,7 +290,7 @@ pub fn composite_base_plane(
                         k_range: (k_min, k_max),
                         cols: (col_lo, col_hi),
                     };
-                    emulate_slice(f, &table, &memory, &skew, n_p, &job, needed, &opaque)
+                    emulate_slice(arith, f, &table, &memory, &skew, n_p, &job, needed, &opaque)
                 })
                 .collect();
             for (s, result) in (s0..s1).zip(slices) {
@@ -297,10 +324,11 @@ pub fn composite_base_plane(
                     if done_at != s {
                         continue;
                     }
-                    let taps: Vec<&Vec<f32>> = (0..m)
+                    let taps: Vec<&Vec<A::V>> = (0..m)
                         .map(|n| plane((first + n as i64).clamp(0, nkl as i64 - 1) as usize))
                         .collect();
                     let (produced, composited) = k_stage(
+                        arith,
                         f,
                         &classifier,
                         needed,
@@ -330,7 +358,7 @@ pub fn composite_base_plane(
     for (b, row) in needed.iter().enumerate() {
         if let Some((lo, hi)) = row {
             for a in *lo..=*hi {
-                base.pixels[b * bw + a] = pixels[b * bw + a].rgba();
+                base.pixels[b * bw + a] = arith.rgba(&pixels[b * bw + a]);
             }
         }
     }
@@ -345,17 +373,18 @@ pub fn folding_delay(m: usize, n_p: usize) -> usize {
 
 /// Lays level `level` out in the skewed modules (object order) and describes it in normalized
 /// order.
-fn level_memory(
+fn level_memory<A: Arithmetic>(
+    arith: &A,
     f: &Factorization,
     pyramid: &Pyramid,
     skew: &SkewedMemory,
     level: u32,
-) -> LevelMemory {
+) -> LevelMemory<A::V> {
     let vol = pyramid.level(level);
-    let values: Vec<f32> = match vol.data() {
-        VoxelData::F32(v) => v.clone(),
-        other => other.to_f32(),
-    };
+    let data = vol.data();
+    let values: Vec<A::V> = (0..vol.len())
+        .map(|i| arith.voxel(data.get_f32(i)))
+        .collect();
     LevelMemory {
         geometry: LevelGeometry::new(f, level, f.permutation.permute(vol.dims())),
         object_dims: vol.dims(),
@@ -365,10 +394,10 @@ fn level_memory(
 }
 
 /// What one level slice produced.
-struct SliceResult {
+struct SliceResult<V> {
     /// In-slice partial sums `b` by base pixel (NaN where not computed: rays outside the
     /// volume at every sample slice that reads this level slice).
-    partials: Vec<f32>,
+    partials: Vec<V>,
     reads: u64,
     conflicts: u64,
     i_outputs: u64,
@@ -400,23 +429,24 @@ fn inside_somewhere(
 }
 
 /// One lane: its voxel history (folding and left-folding delays) and its j-delay rings.
-struct Lane {
-    history: DelayLine<f32>,
-    j_rings: Vec<DelayLine<[f32; MAX_WINDOW_COLUMNS]>>,
+struct Lane<V> {
+    history: DelayLine<V>,
+    j_rings: Vec<DelayLine<[V; MAX_WINDOW_COLUMNS]>>,
 }
 
 /// Emulates level slice `s` cycle by cycle on `N_p` lanes (steps 1-4 of the module).
 #[allow(clippy::too_many_arguments)]
-fn emulate_slice(
+fn emulate_slice<A: Arithmetic>(
+    arith: &A,
     f: &Factorization,
-    table: &WeightTable,
-    memory: &LevelMemory,
+    table: &WeightTable<A::W>,
+    memory: &LevelMemory<A::V>,
     skew: &SkewedMemory,
     n_p: usize,
     job: &SliceJob,
     needed: &[Option<(usize, usize)>],
     opaque: &[bool],
-) -> SliceResult {
+) -> SliceResult<A::V> {
     let (s, (col_lo, col_hi)) = (job.s, job.cols);
     let last = [
         (f.dims[0] as i64 - 1) << POS_FRAC_BITS,
@@ -430,7 +460,7 @@ fn emulate_slice(
     let folding = folding_delay(m, n_p);
     let [bw, bh] = f.base_size;
     let mut result = SliceResult {
-        partials: vec![f32::NAN; bw * bh],
+        partials: vec![A::V::default(); bw * bh],
         reads: 0,
         conflicts: 0,
         i_outputs: 0,
@@ -439,7 +469,7 @@ fn emulate_slice(
     };
     // Step 2: the shear block. Doubled positions walk by DDA along columns and rows.
     let depth2 = g.slice_depth2(s as i64);
-    let mut columns: Vec<(usize, Column)> = Vec::new();
+    let mut columns: Vec<(usize, Column<A::W>)> = Vec::new();
     if col_lo <= col_hi {
         let (u0, _) = f.base_position(col_lo, 0);
         let step = (2i64 << POS_FRAC_BITS) + depth2 * f.delta_q;
@@ -463,7 +493,7 @@ fn emulate_slice(
         return result;
     }
     // Rays by the row at which their j-stage completes.
-    let mut completing: Vec<Vec<(usize, i64, &Weights)>> = vec![Vec::new(); nj];
+    let mut completing: Vec<Vec<(usize, i64, &WeightRow<A::W>)>> = vec![Vec::new(); nj];
     {
         let (_, v0) = f.base_position(0, 0);
         let step = (2i64 << POS_FRAC_BITS) + depth2 * f.delta_q;
@@ -480,7 +510,7 @@ fn emulate_slice(
     }
     // The lanes and their rings, sized for this level.
     let history_depth = fold + folding + m + 1;
-    let mut lanes: Vec<Lane> = (0..n_p)
+    let mut lanes: Vec<Lane<A::V>> = (0..n_p)
         .map(|_| Lane {
             history: DelayLine::new(history_depth),
             j_rings: (0..m.saturating_sub(1))
@@ -491,15 +521,15 @@ fn emulate_slice(
     let perm = f.permutation;
     let nk_obj = memory.object_dims[perm.axes[2]];
     let mut used = vec![false; n_p];
-    let mut outs: Vec<Vec<[f32; MAX_WINDOW_COLUMNS]>> =
-        vec![vec![[0.0; MAX_WINDOW_COLUMNS]; m]; n_p];
+    let mut outs: Vec<Vec<[A::V; MAX_WINDOW_COLUMNS]>> =
+        vec![vec![[A::V::default(); MAX_WINDOW_COLUMNS]; m]; n_p];
     let total_cycles = nj * fold + folding;
     for t in 0..total_cycles {
         let (r, c) = (t / fold, t % fold);
         // Step 1: memory. Every lane reads its position of this row; padding is a bubble.
         used.fill(false);
         for (p, lane) in lanes.iter_mut().enumerate() {
-            let mut value = 0.0;
+            let mut value = A::V::default();
             if r < nj {
                 let i = lane_position(p, r, c, n_p);
                 if i < ni {
@@ -534,17 +564,17 @@ fn emulate_slice(
             let w = lane_position(p, r_w, c_w, n_p);
             // i-stage: the window's taps through sideways passing, folding and left-folding
             // delays; selectors clamp taps beyond the edge.
-            let mut a_now = [0.0f32; MAX_WINDOW_COLUMNS];
+            let mut a_now = [A::V::default(); MAX_WINDOW_COLUMNS];
             let cols = &window_columns[w];
             for (slot, &idx) in cols.iter().take(MAX_WINDOW_COLUMNS).enumerate() {
                 let col = columns[idx].1;
-                let mut taps = [0.0f32; crate::kernel::MAX_TAPS];
+                let mut taps = [A::V::default(); MAX_TAPS];
                 for (l, tap) in taps[..m].iter_mut().enumerate() {
                     let q = (col.first + l as i64).clamp(0, ni as i64 - 1) as usize;
                     let read_at = r_w * fold + q / n_p;
                     *tap = lanes[lane_of(q, r_w, n_p)].history.tap(t - read_at);
                 }
-                a_now[slot] = dot1(col.weights.as_slice(), &taps[..m]);
+                a_now[slot] = arith.dot(col.weights.as_slice(), &taps[..m]);
                 result.i_outputs += 1;
             }
             outs[p][0] = a_now;
@@ -556,12 +586,12 @@ fn emulate_slice(
                     if a < lo || a > hi || opaque[b * bw + a] {
                         continue;
                     }
-                    let mut rows = [0.0f32; crate::kernel::MAX_TAPS];
+                    let mut rows = [A::V::default(); MAX_TAPS];
                     for (mm, row) in rows[..m].iter_mut().enumerate() {
                         let q = (first + mm as i64).clamp(0, nj as i64 - 1) as usize;
                         *row = outs[p][r_w - q][slot];
                     }
-                    result.partials[b * bw + a] = dot1(wj.as_slice(), &rows[..m]);
+                    result.partials[b * bw + a] = arith.dot(wj.as_slice(), &rows[..m]);
                     result.j_outputs += 1;
                 }
             }
@@ -580,14 +610,15 @@ fn emulate_slice(
 /// partial sums of its `M` level slices, then classification and compositing. Returns
 /// (samples produced, samples composited).
 #[allow(clippy::too_many_arguments)]
-fn k_stage(
+fn k_stage<A: Arithmetic>(
+    arith: &A,
     f: &Factorization,
     classifier: &Classifier,
     needed: &[Option<(usize, usize)>],
-    pixels: &mut [Composite],
+    pixels: &mut [A::Pixel],
     exponents: &[(f32, f32)],
-    taps: &[&Vec<f32>],
-    wk: &Weights,
+    taps: &[&Vec<A::V>],
+    wk: &WeightRow<A::W>,
     k: i64,
     nk: i64,
 ) -> (u64, u64) {
@@ -605,15 +636,15 @@ fn k_stage(
             };
             let (mut produced, mut composited) = (0, 0);
             for (a, pixel) in row.iter_mut().enumerate().take(hi + 1).skip(lo) {
-                if pixel.is_opaque() {
+                if arith.is_opaque(pixel) {
                     continue;
                 }
                 let idx = b * bw + a;
-                let mut bs = [0.0f32; crate::kernel::MAX_TAPS];
+                let mut bs = [A::V::default(); MAX_TAPS];
                 for (n, tap) in taps.iter().enumerate() {
                     bs[n] = tap[idx];
                 }
-                let sample = dot1(wk.as_slice(), &bs[..taps.len()]);
+                let sample = arith.dot(wk.as_slice(), &bs[..taps.len()]);
                 produced += 1;
                 // The edge rule on the level-0 sample position, as the direct engine.
                 let (u, v) = f.base_position(a, b);
@@ -627,7 +658,7 @@ fn k_stage(
                 } else {
                     r_full
                 };
-                pixel.add(classifier.classify(sample), r);
+                arith.composite(pixel, classifier, sample, r);
                 composited += 1;
             }
             (produced, composited)

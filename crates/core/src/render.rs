@@ -162,6 +162,7 @@ pub fn render(
             let emulator = EmulatorSettings {
                 kernel: settings.shearwarp.kernel,
                 mip: settings.shearwarp.mip,
+                arith: settings.shearwarp.arith,
                 pipelines: settings.pipelines,
             };
             pipeline::render(pyramid, camera, tf, &emulator, progress).map(|(image, c)| {
@@ -169,6 +170,7 @@ pub fn render(
                 let mut counters = serde_json::to_value(&c).expect("counters serialise");
                 counters["kernel"] = settings.shearwarp.kernel.name().into();
                 counters["mip"] = settings.shearwarp.mip.into();
+                counters["arith"] = settings.shearwarp.arith.name().into();
                 counters["hardware_cycle_seconds"] = crate::timing::T_M_SECONDS.into();
                 (image, rays, c.samples_composited, counters)
             })
@@ -202,6 +204,7 @@ fn shearwarp_counters(s: &ShearWarpSettings, c: &ShearWarpCounts) -> serde_json:
     serde_json::json!({
         "kernel": s.kernel.name(),
         "mip": s.mip,
+        "arith": s.arith.name(),
         "principal_axis": axis,
         "base_plane": c.base_size,
         "base_rows_composited": c.base_rows_composited,

@@ -18,9 +18,10 @@ use std::sync::OnceLock;
 
 use rayon::prelude::*;
 
+use crate::arith::{Arith, Arithmetic, FixedArith, FloatArith, WeightRow};
 use crate::camera::Camera;
-use crate::classify::{Classifier, Composite};
-use crate::kernel::{convolve_separable, Kernel, Weights};
+use crate::classify::Classifier;
+use crate::kernel::{Kernel, MAX_TAPS};
 use crate::output::Image;
 use crate::pyramid::Pyramid;
 use crate::shear::{Factorization, POS_FRAC_BITS, POS_ONE};
@@ -38,6 +39,8 @@ pub struct ShearWarpSettings {
     pub kernel: Kernel,
     /// Sample deep slices from coarser mip levels (Eq. 2, 6).
     pub mip: bool,
+    /// The datapath's arithmetic (`f32` or fixed point).
+    pub arith: Arith,
 }
 
 impl Default for ShearWarpSettings {
@@ -45,6 +48,7 @@ impl Default for ShearWarpSettings {
         ShearWarpSettings {
             kernel: Kernel::Lagrange2,
             mip: true,
+            arith: Arith::F32,
         }
     }
 }
@@ -66,20 +70,20 @@ pub struct ShearWarpCounts {
 }
 
 /// The kernel's weights at every phase step `0, 1/2^P, ..., 1` (the last entry serves phases
-/// that round up to a whole voxel).
+/// that round up to a whole voxel), in the datapath's arithmetic.
 #[derive(Clone, Debug)]
-pub struct WeightTable {
+pub struct WeightTable<W> {
     taps: usize,
-    rows: Vec<Weights>,
+    rows: Vec<WeightRow<W>>,
 }
 
-impl WeightTable {
-    pub fn new(kernel: Kernel) -> WeightTable {
+impl<W: Copy> WeightTable<W> {
+    pub fn new<A: Arithmetic<W = W>>(kernel: Kernel, arith: &A) -> WeightTable<W> {
         let steps = 1usize << PHASE_BITS;
         WeightTable {
             taps: kernel.taps(),
             rows: (0..=steps)
-                .map(|n| kernel.weights(n as f64 / steps as f64))
+                .map(|n| arith.weight_row(&kernel.weights(n as f64 / steps as f64)))
                 .collect(),
         }
     }
@@ -93,7 +97,7 @@ impl WeightTable {
     /// `t = x - M/2`, the first tap is `floor(t) + 1` and the phase `t - floor(t)`, rounded
     /// to the table's step.
     #[inline]
-    pub fn footprint(&self, x: i64) -> (i64, &Weights) {
+    pub fn footprint(&self, x: i64) -> (i64, &WeightRow<W>) {
         let t = x - ((self.taps as i64) << (POS_FRAC_BITS - 1));
         let first = (t >> POS_FRAC_BITS) + 1;
         let frac = t & (POS_ONE - 1);
@@ -103,28 +107,30 @@ impl WeightTable {
     }
 }
 
-/// A mip level's voxels as `f32`, made on first use in a render.
-pub struct LevelFields<'a> {
+/// A mip level's voxels as datapath values, made on first use in a render.
+pub struct LevelFields<'a, A: Arithmetic> {
     pyramid: &'a Pyramid,
-    fields: Vec<OnceLock<LevelField>>,
+    arith: &'a A,
+    fields: Vec<OnceLock<LevelField<A::V>>>,
 }
 
 /// One level's voxels in normalized order: `values[i + n_i (j + n_j k)]`.
-pub struct LevelField {
+pub struct LevelField<V> {
     pub dims: [usize; 3],
-    pub values: Vec<f32>,
+    pub values: Vec<V>,
 }
 
-impl<'a> LevelFields<'a> {
-    pub fn new(pyramid: &'a Pyramid) -> LevelFields<'a> {
+impl<'a, A: Arithmetic> LevelFields<'a, A> {
+    pub fn new(pyramid: &'a Pyramid, arith: &'a A) -> LevelFields<'a, A> {
         LevelFields {
             pyramid,
+            arith,
             fields: (0..=pyramid.top_level()).map(|_| OnceLock::new()).collect(),
         }
     }
 
     /// Level `l` permuted into the normalized axes of `f`.
-    pub fn get(&self, l: u32, f: &Factorization) -> &LevelField {
+    pub fn get(&self, l: u32, f: &Factorization) -> &LevelField<A::V> {
         self.fields[l as usize].get_or_init(|| {
             let vol = self.pyramid.level(l);
             let odims = vol.dims();
@@ -144,7 +150,10 @@ impl<'a> LevelFields<'a> {
                         p[axes[0]] = i;
                         p[axes[1]] = j;
                         p[axes[2]] = kk;
-                        values.push(data.get_f32(p[0] + odims[0] * (p[1] + odims[1] * p[2])));
+                        values.push(
+                            self.arith
+                                .voxel(data.get_f32(p[0] + odims[0] * (p[1] + odims[1] * p[2]))),
+                        );
                     }
                 }
             }
@@ -213,44 +222,46 @@ impl LevelGeometry {
 /// base-plane position `(u, v)` in level slice `s`: `b = sum_m w_m sum_l w_l v(fi+l, fj+m, s)`
 /// with the weights of the ray's own position in that slice.
 #[inline]
-pub fn slice_partial(
+#[allow(clippy::too_many_arguments)]
+pub fn slice_partial<A: Arithmetic>(
+    arith: &A,
     f: &Factorization,
-    table: &WeightTable,
-    field: &LevelField,
+    table: &WeightTable<A::W>,
+    field: &LevelField<A::V>,
     geometry: &LevelGeometry,
     u: i64,
     v: i64,
     s: usize,
-) -> f32 {
+) -> A::V {
     // Step 1: the ray's position at the depth of the slice's centre, then scale-up.
     let [x, y] = f.ray_position(u, v, geometry.slice_depth2(s as i64));
     let (fi, wi) = table.footprint(geometry.scale_up(x, 0));
     let (fj, wj) = table.footprint(geometry.scale_up(y, 1));
-    // Step 2: the i pass then the j pass, clamping taps to the edge.
+    // Step 2: the i pass for every tap row, then the j pass, clamping taps to the edge.
     let [ni, nj, _] = field.dims.map(|n| n as i64);
     let base = field.dims[0] * field.dims[1] * s;
-    let values = &field.values;
-    convolve_separable(wi, wj, &UNIT_WEIGHT, |l, m, _| {
-        let i = (fi + l as i64).clamp(0, ni - 1) as usize;
-        let j = (fj + m as i64).clamp(0, nj - 1) as usize;
-        values[base + i + field.dims[0] * j]
-    })
+    let m = table.taps();
+    let mut a = [A::V::default(); MAX_TAPS];
+    for (mm, am) in a[..m].iter_mut().enumerate() {
+        let j = (fj + mm as i64).clamp(0, nj - 1) as usize;
+        let row = base + field.dims[0] * j;
+        let mut taps = [A::V::default(); MAX_TAPS];
+        for (l, t) in taps[..m].iter_mut().enumerate() {
+            *t = field.values[row + (fi + l as i64).clamp(0, ni - 1) as usize];
+        }
+        *am = arith.dot(wi.as_slice(), &taps[..m]);
+    }
+    arith.dot(wj.as_slice(), &a[..m])
 }
-
-/// The single weight 1: a pass that leaves its input as it is (`0 + 1 x b = b` exactly).
-const UNIT_WEIGHT: Weights = Weights {
-    w: [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
-    len: 1,
-};
 
 /// The first level slice and the weights of the k pass for sample slice `k` at `geometry`'s
 /// level.
 #[inline]
-pub fn slice_footprint<'t>(
-    table: &'t WeightTable,
+pub fn slice_footprint<'t, W: Copy>(
+    table: &'t WeightTable<W>,
     geometry: &LevelGeometry,
     k: i64,
-) -> (i64, &'t Weights) {
+) -> (i64, &'t WeightRow<W>) {
     table.footprint(geometry.scale_up(k << POS_FRAC_BITS, 2))
 }
 
@@ -259,15 +270,17 @@ pub fn slice_footprint<'t>(
 /// algorithm. `partial(s)` supplies [`slice_partial`] for level slice `s` (so callers can
 /// reuse it across sample slices: it is a pure function of `(u, v, level, s)`).
 #[inline]
-pub fn sample_at(
+#[allow(clippy::too_many_arguments)]
+pub fn sample_at<A: Arithmetic>(
+    arith: &A,
     f: &Factorization,
-    table: &WeightTable,
+    table: &WeightTable<A::W>,
     geometry: &LevelGeometry,
     u: i64,
     v: i64,
     k: i64,
-    mut partial: impl FnMut(usize) -> f32,
-) -> Option<f32> {
+    mut partial: impl FnMut(usize) -> A::V,
+) -> Option<A::V> {
     // Step 1: the edge rule on the level-0 sample position.
     let [x, y] = f.sample_position(u, v, k);
     let last = [
@@ -280,30 +293,29 @@ pub fn sample_at(
     // Step 2: the k pass over the level slices, each from its in-slice partial sum.
     let (fk, wk) = slice_footprint(table, geometry, k);
     let nk = geometry.dims[2] as i64;
-    let mut acc = 0.0f32;
-    for (n, &w) in wk.as_slice().iter().enumerate() {
-        let s = (fk + n as i64).clamp(0, nk - 1) as usize;
-        acc += w * partial(s);
+    let mut b = [A::V::default(); MAX_TAPS];
+    for (n, bn) in b[..wk.len].iter_mut().enumerate() {
+        *bn = partial((fk + n as i64).clamp(0, nk - 1) as usize);
     }
-    Some(acc)
+    Some(arith.dot(wk.as_slice(), &b[..wk.len]))
 }
 
 /// A few recent in-slice partial sums of one ray, keyed by (level, slice).
-struct PartialCache {
-    entries: [(u32, usize, f32); 2 * crate::kernel::MAX_TAPS],
+struct PartialCache<V> {
+    entries: [(u32, usize, V); 2 * MAX_TAPS],
     next: usize,
 }
 
-impl PartialCache {
-    fn new() -> PartialCache {
+impl<V: Copy + Default> PartialCache<V> {
+    fn new() -> PartialCache<V> {
         PartialCache {
-            entries: [(u32::MAX, 0, 0.0); 2 * crate::kernel::MAX_TAPS],
+            entries: [(u32::MAX, 0, V::default()); 2 * MAX_TAPS],
             next: 0,
         }
     }
 
     #[inline]
-    fn get(&mut self, level: u32, s: usize, compute: impl FnOnce() -> f32) -> f32 {
+    fn get(&mut self, level: u32, s: usize, compute: impl FnOnce() -> V) -> V {
         if let Some(e) = self.entries.iter().find(|e| e.0 == level && e.1 == s) {
             return e.2;
         }
@@ -316,7 +328,8 @@ impl PartialCache {
 
 /// The base-plane image of a view: every needed pixel composited over every slice, front to
 /// back. `needed[b]` gives the columns of base row `b` that the warp reads.
-pub fn composite_base_plane(
+pub fn composite_base_plane<A: Arithmetic>(
+    arith: &A,
     f: &Factorization,
     pyramid: &Pyramid,
     tf: &TransferFunction,
@@ -325,9 +338,9 @@ pub fn composite_base_plane(
     progress: &(dyn Fn(u64, u64) + Sync),
 ) -> (BaseImage, ShearWarpCounts) {
     let [bw, bh] = f.base_size;
-    let table = WeightTable::new(settings.kernel);
+    let table = WeightTable::new(settings.kernel, arith);
     let classifier = Classifier::new(tf);
-    let fields = LevelFields::new(pyramid);
+    let fields = LevelFields::new(pyramid, arith);
     let top = if settings.mip { pyramid.top_level() } else { 0 };
     let nk = f.dims[2] as i64;
     let levels: Vec<u32> = (0..nk).map(|k| f.level_of_slice(k, top)).collect();
@@ -356,7 +369,7 @@ pub fn composite_base_plane(
                 let (u, v) = f.base_position(a, b);
                 let r_full = classifier.exponent(f.step_length(u as f64, v as f64));
                 let r_half = classifier.exponent(0.5 * f.step_length(u as f64, v as f64));
-                let mut pixel = Composite::default();
+                let mut pixel = arith.new_pixel();
                 let mut cache = PartialCache::new();
                 for k in 0..nk {
                     let level = levels[k as usize];
@@ -365,10 +378,10 @@ pub fn composite_base_plane(
                     let partial = |s: usize| {
                         cache.get(level, s, || {
                             partials += 1;
-                            slice_partial(f, &table, field, geometry, u, v, s)
+                            slice_partial(arith, f, &table, field, geometry, u, v, s)
                         })
                     };
-                    let Some(s) = sample_at(f, &table, geometry, u, v, k, partial) else {
+                    let Some(s) = sample_at(arith, f, &table, geometry, u, v, k, partial) else {
                         continue;
                     };
                     samples += 1;
@@ -379,12 +392,12 @@ pub fn composite_base_plane(
                     } else {
                         r_full
                     };
-                    pixel.add(classifier.classify(s), r);
-                    if pixel.is_opaque() {
+                    arith.composite(&mut pixel, &classifier, s, r);
+                    if arith.is_opaque(&pixel) {
                         break;
                     }
                 }
-                *out = pixel.rgba();
+                *out = arith.rgba(&pixel);
             }
             progress(1, bh as u64);
             (samples, partials)
@@ -418,6 +431,14 @@ pub fn render(
     let f = Factorization::new(volume.dims(), volume.spacing(), camera)?;
     let warp = Warp::new(&f, camera);
     let needed = warp.needed_columns(f.base_size[0], f.base_size[1]);
-    let (base, counts) = composite_base_plane(&f, pyramid, tf, settings, &needed, progress);
+    let (base, counts) = match settings.arith {
+        Arith::F32 => {
+            composite_base_plane(&FloatArith, &f, pyramid, tf, settings, &needed, progress)
+        }
+        Arith::Fixed(format) => {
+            let arith = FixedArith::new(format);
+            composite_base_plane(&arith, &f, pyramid, tf, settings, &needed, progress)
+        }
+    };
     Ok((warp.warp(&base), counts))
 }
