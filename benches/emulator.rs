@@ -1,0 +1,92 @@
+//! Emulated pipeline cycles per second, against the shear-warp engine on the same frame.
+//!
+//! The goal the issue sets: the cycle-level emulator within 5x of the shear-warp engine's time
+//! on the same frame. Two frames, each a `Scene::Blobs` volume under the default oblique
+//! perspective view (30 degree fov), `Kernel::Lagrange2`, mip on, `N_p = 4`:
+//!
+//! - `emulator/128/<engine>/<threads>`: a 128^3 volume, a 256x256 image;
+//! - `emulator/256/<engine>/<threads>`: a 256^3 volume, a 512x512 image.
+//!
+//! `<engine>` is `emulator` or `shearwarp`, `<threads>` 1 or 2. The throughput of every case is
+//! the emulated hardware's cycle count for the frame (`engine_counters["cycles"]` of one untimed
+//! emulator render, `V^3 / N_p` plus the fill latency), so the emulator's line reads as emulated
+//! cycles per second and the ratio of two lines' throughputs is the ratio of their times. The
+//! untimed render of each case also builds (and the pyramid caches) the mip levels it needs.
+//! Each case is a whole frame of a second or more at 256^3, so the groups use flat sampling.
+
+use std::hint::black_box;
+use std::sync::Arc;
+use std::time::Duration;
+
+use criterion::{
+    criterion_group, criterion_main, BenchmarkId, Criterion, SamplingMode, Throughput,
+};
+use sampar::camera::Camera;
+use sampar::procedural::Scene;
+use sampar::pyramid::Pyramid;
+use sampar::render::{self, Engine, RenderSettings};
+use sampar::shearwarp::ShearWarpSettings;
+use sampar::transfer::TransferFunction;
+use sampar::Kernel;
+
+const PIPELINES: usize = 4;
+
+/// `(voxels per axis, image side)`.
+const FRAMES: [(usize, usize); 2] = [(128, 256), (256, 512)];
+
+fn emulator(c: &mut Criterion) {
+    let tf = TransferFunction::preset("blobs").expect("transfer function");
+    for (n, side) in FRAMES {
+        let volume = Scene::Blobs.generate([n, n, n]).expect("volume");
+        let camera = Camera::framing(&volume, None, false, 30.0, side, side).expect("camera");
+        let pyramid = Pyramid::new(Arc::new(volume));
+        let settings = |engine: Engine, threads: usize| RenderSettings {
+            engine,
+            shearwarp: ShearWarpSettings {
+                kernel: Kernel::Lagrange2,
+                mip: true,
+            },
+            pipelines: PIPELINES,
+            threads: Some(threads),
+            ..Default::default()
+        };
+        let (_, stats) = render::render(
+            &pyramid,
+            &camera,
+            &tf,
+            &settings(Engine::Emulator, 1),
+            &|_, _| {},
+        )
+        .expect("render");
+        let cycles = stats.engine_counters["cycles"]
+            .as_u64()
+            .expect("the emulator counts cycles");
+
+        let mut group = c.benchmark_group(format!("emulator/{n}"));
+        group
+            .sample_size(10)
+            .sampling_mode(SamplingMode::Flat)
+            .warm_up_time(Duration::from_secs(1))
+            .measurement_time(Duration::from_secs(3))
+            .throughput(Throughput::Elements(cycles));
+        for engine in [Engine::Emulator, Engine::ShearWarp] {
+            for threads in [1usize, 2] {
+                let settings = settings(engine, threads);
+                group.bench_with_input(
+                    BenchmarkId::new(engine.name(), threads),
+                    &settings,
+                    |b, settings| {
+                        b.iter(|| {
+                            render::render(&pyramid, &camera, &tf, black_box(settings), &|_, _| {})
+                                .expect("render")
+                        })
+                    },
+                );
+            }
+        }
+        group.finish();
+    }
+}
+
+criterion_group!(benches, emulator);
+criterion_main!(benches);
