@@ -393,6 +393,9 @@ fn level_memory<A: Arithmetic>(
     }
 }
 
+/// A base row whose j-stage completes at some row: (base row, first j-tap, weights).
+type RayRow<'t, W> = (usize, i64, &'t WeightRow<W>);
+
 /// What one level slice produced.
 struct SliceResult<V> {
     /// In-slice partial sums `b` by base pixel (NaN where not computed: rays outside the
@@ -493,7 +496,7 @@ fn emulate_slice<A: Arithmetic>(
         return result;
     }
     // Rays by the row at which their j-stage completes.
-    let mut completing: Vec<Vec<(usize, i64, &WeightRow<A::W>)>> = vec![Vec::new(); nj];
+    let mut completing: Vec<Vec<RayRow<A::W>>> = vec![Vec::new(); nj];
     {
         let (_, v0) = f.base_position(0, 0);
         let step = (2i64 << POS_FRAC_BITS) + depth2 * f.delta_q;
