@@ -45,6 +45,7 @@ fn emulator(c: &mut Criterion) {
             shearwarp: ShearWarpSettings {
                 kernel: Kernel::Lagrange2,
                 mip: true,
+                ..Default::default()
             },
             pipelines: PIPELINES,
             threads: Some(threads),

@@ -41,6 +41,7 @@ fn settings(engine: Engine, threads: Option<usize>) -> RenderSettings {
         shearwarp: ShearWarpSettings {
             kernel: Kernel::Lagrange2,
             mip: false,
+            ..Default::default()
         },
         pipelines: 4,
         threads,

@@ -62,7 +62,11 @@ fn shearwarp(c: &mut Criterion) {
         for kernel in KERNELS {
             let settings = RenderSettings {
                 engine: Engine::ShearWarp,
-                shearwarp: ShearWarpSettings { kernel, mip: *mip },
+                shearwarp: ShearWarpSettings {
+                    kernel,
+                    mip: *mip,
+                    ..Default::default()
+                },
                 ..Default::default()
             };
             let (_, stats) =
