@@ -3,6 +3,7 @@
 
 use glam::DVec3;
 use proptest::prelude::*;
+use sampar::arith::{Arith, FixedFormat};
 use sampar::pipeline;
 use sampar::render::{Engine, RenderSettings};
 use sampar::{Kernel, Volume, VoxelData, VoxelType};
@@ -113,6 +114,30 @@ fn kernel_strategy() -> impl Strategy<Value = Kernel> {
     ]
 }
 
+fn arith_strategy() -> impl Strategy<Value = Arith> {
+    prop_oneof![
+        Just(Arith::F32),
+        (
+            4u32..=24,
+            4u32..=24,
+            0u32..=12,
+            6u32..=16,
+            8u32..=24,
+            0u32..=30
+        )
+            .prop_map(|(weight, acc, voxel, color, trans, extra)| {
+                Arith::Fixed(FixedFormat {
+                    voxel,
+                    weight,
+                    acc,
+                    acc_bits: (acc + 2 + extra).min(62),
+                    color,
+                    trans,
+                })
+            }),
+    ]
+}
+
 fn cases() -> u32 {
     std::env::var("PROPTEST_CASES")
         .ok()
@@ -123,7 +148,8 @@ fn cases() -> u32 {
 proptest! {
     #![proptest_config(ProptestConfig { cases: cases(), ..ProptestConfig::default() })]
 
-    /// The emulator's image equals the shear-warp engine's bit for bit: every voxel type,
+    /// The emulator's image equals the shear-warp engine's bit for bit, in f32 and in fixed
+    /// point of random widths: every voxel type,
     /// parallel and perspective on every principal axis (near and far eyes, so coarse mip
     /// levels are used), every kernel, mip on and off, N_p 1..16, 1..4 threads.
     #[test]
@@ -140,6 +166,7 @@ proptest! {
         pipelines in 1usize..=16,
         threads in 1usize..=4,
         aniso in any::<bool>(),
+        arith in arith_strategy(),
     ) {
         let spacing = if aniso { [0.9, 1.3, 0.7] } else { [1.0; 3] };
         let volume = random_volume(dims, ty, seed, spacing);
@@ -160,8 +187,12 @@ proptest! {
             let eye = centre + dir * (half + gap);
             camera_at(eye, centre, sampar::camera::Projection::Perspective { fov_deg: 70.0 }, 24)
         };
-        let sw = sampar::render::render(&p, &camera, &tf, &settings(Engine::ShearWarp, kernel, mip, pipelines, threads), &|_, _| {});
-        let em = sampar::render::render(&p, &camera, &tf, &settings(Engine::Emulator, kernel, mip, pipelines, threads), &|_, _| {});
+        let mut s_sw = settings(Engine::ShearWarp, kernel, mip, pipelines, threads);
+        s_sw.shearwarp.arith = arith;
+        let mut s_em = settings(Engine::Emulator, kernel, mip, pipelines, threads);
+        s_em.shearwarp.arith = arith;
+        let sw = sampar::render::render(&p, &camera, &tf, &s_sw, &|_, _| {});
+        let em = sampar::render::render(&p, &camera, &tf, &s_em, &|_, _| {});
         match (sw, em) {
             (Ok((a, sa)), Ok((b, sb))) => {
                 prop_assert!(same_bits(&a, &b), "images differ: rmse {}", rmse(&a, &b));

@@ -1,5 +1,6 @@
 //! The one integration-test binary; each module covers one part of the project.
 
+mod arith;
 mod cli;
 mod common;
 mod delay;

@@ -1,0 +1,202 @@
+//! The fixed-point datapath: its rules, and its error against f32.
+
+use glam::DVec3;
+use sampar::arith::{Arith, Arithmetic, FixedArith, FixedFormat};
+use sampar::camera::Projection;
+use sampar::render::{self, Engine, RenderSettings};
+use sampar::transfer::TransferFunction;
+use sampar::{Kernel, Volume};
+
+use crate::common::*;
+
+fn wide() -> FixedFormat {
+    FixedFormat {
+        voxel: 16,
+        weight: 24,
+        acc: 24,
+        acc_bits: 62,
+        color: 24,
+        trans: 28,
+    }
+}
+
+fn with(arith: Arith, engine: Engine) -> RenderSettings {
+    let mut s = RenderSettings {
+        engine,
+        ..Default::default()
+    };
+    s.shearwarp.arith = arith;
+    s
+}
+
+#[test]
+fn arith_parses_and_refuses() {
+    assert_eq!(Arith::parse("f32").unwrap(), Arith::F32);
+    assert_eq!(
+        Arith::parse("fixed").unwrap(),
+        Arith::Fixed(FixedFormat::default())
+    );
+    let Arith::Fixed(f) = Arith::parse("fixed:10,14").unwrap() else {
+        panic!()
+    };
+    assert_eq!((f.weight, f.acc), (10, 14));
+    let Arith::Fixed(f) = Arith::parse("fixed:weight=8,trans=20,accbits=30").unwrap() else {
+        panic!()
+    };
+    assert_eq!((f.weight, f.trans, f.acc_bits), (8, 20, 30));
+    for bad in [
+        "f64",
+        "fixed:1,2,3",
+        "fixed:weight=0",
+        "fixed:acc=30,accbits=20",
+        "fixed:size=3",
+        "fixed:x,y",
+    ] {
+        let err = Arith::parse(bad).unwrap_err().to_string();
+        assert!(err.contains("--arith"), "{bad}: {err}");
+    }
+}
+
+#[test]
+fn fixed_weight_rows_sum_to_exactly_one() {
+    for weight in [4u32, 8, 12, 20] {
+        let a = FixedArith::new(FixedFormat {
+            weight,
+            ..FixedFormat::default()
+        });
+        for kernel in [
+            Kernel::Lagrange2,
+            Kernel::Lagrange3,
+            Kernel::Box3,
+            Kernel::Sinc { taps: 6 },
+        ] {
+            for n in 0..=32 {
+                let row = a.weight_row(&kernel.weights(n as f64 / 32.0));
+                assert_eq!(
+                    row.as_slice().iter().sum::<i64>(),
+                    1i64 << weight,
+                    "{kernel:?} phase {n}/32"
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn fixed_dot_rounds_half_up_and_saturates() {
+    let a = FixedArith::new(FixedFormat {
+        weight: 2,
+        acc: 0,
+        acc_bits: 8,
+        ..FixedFormat::default()
+    });
+    // 0.25 * 2 = 0.5 rounds up to 1; 0.25 * 1 = 0.25 rounds to 0.
+    assert_eq!(a.dot(&[1], &[2]), 1);
+    assert_eq!(a.dot(&[1], &[1]), 0);
+    assert_eq!(a.dot(&[1], &[-2]), 0); // -0.5 rounds half up to 0
+                                       // 127 is the largest 8-bit value: sums saturate there.
+    assert_eq!(a.dot(&[4, 4], &[100, 100]), 127);
+    assert_eq!(a.dot(&[4, 4], &[-100, -100]), -127);
+}
+
+#[test]
+fn wide_fixed_point_matches_f32() {
+    let p = pyramid(smooth_blobs([24, 20, 16], [1.0; 3]));
+    let tf = smooth_tf();
+    for parallel in [true, false] {
+        let camera = view(p.base(), DVec3::new(0.3, 0.2, 1.0), parallel, 48);
+        let float = render_with(&p, &camera, &tf, &with(Arith::F32, Engine::ShearWarp));
+        let fixed = render_with(
+            &p,
+            &camera,
+            &tf,
+            &with(Arith::Fixed(wide()), Engine::ShearWarp),
+        );
+        let db = psnr(&fixed, &float);
+        assert!(db > 70.0, "wide fixed point vs f32: {db:.1} dB");
+        let emulated = render_with(
+            &p,
+            &camera,
+            &tf,
+            &with(Arith::Fixed(wide()), Engine::Emulator),
+        );
+        assert!(same_bits(&fixed, &emulated));
+    }
+}
+
+#[test]
+fn fewer_bits_mean_larger_errors() {
+    // Against the f32 image (so that sampling error, common to both, drops out): 4 weight bits
+    // are far worse than 16, and 6 accumulator bits far worse than 20.
+    let p = pyramid(smooth_blobs([24, 24, 24], [1.0; 3]));
+    let tf = smooth_tf();
+    let camera = view(p.base(), DVec3::new(0.3, 0.25, 1.0), false, 48);
+    let float = render_with(&p, &camera, &tf, &with(Arith::F32, Engine::ShearWarp));
+    let at = |f: FixedFormat| {
+        psnr(
+            &render_with(&p, &camera, &tf, &with(Arith::Fixed(f), Engine::ShearWarp)),
+            &float,
+        )
+    };
+    let (w4, w16) = (
+        at(FixedFormat {
+            weight: 4,
+            ..wide()
+        }),
+        at(FixedFormat {
+            weight: 16,
+            ..wide()
+        }),
+    );
+    assert!(
+        w16 > w4 + 10.0,
+        "weights: 4 bits {w4:.1} dB, 16 bits {w16:.1} dB"
+    );
+    let (a6, a20) = (
+        at(FixedFormat { acc: 6, ..wide() }),
+        at(FixedFormat { acc: 20, ..wide() }),
+    );
+    assert!(
+        a20 > a6 + 10.0,
+        "accumulators: 6 bits {a6:.1} dB, 20 bits {a20:.1} dB"
+    );
+}
+
+#[test]
+fn faint_slices_in_fixed_point() {
+    // 1024 slices of opacity 1e-4: the fixed-point transmittance with 16 fraction bits rounds
+    // T alpha (about 6.5 units of 2^-16) every slice; the error stays within 1024 half-units.
+    let v = Volume::from_fn_f32([3, 3, 1024], [1.0; 3], |_, _, _| 1.0).unwrap();
+    let p = pyramid(v);
+    let tf = TransferFunction::new(vec![[1.0, 1.0, 1.0, 1.0, 1e-4]], 1.0).unwrap();
+    let camera = camera_at(
+        DVec3::new(1.0, 1.0, -10.0),
+        DVec3::new(1.0, 1.0, 500.0),
+        Projection::Parallel { scale: 0.5 },
+        3,
+    );
+    let exact = 1.0 - (1.0 - 1e-4f64).powi(1023);
+    for (trans, color) in [(16u32, 16u32), (24, 20)] {
+        let f = FixedFormat {
+            trans,
+            color,
+            ..FixedFormat::default()
+        };
+        for engine in [Engine::ShearWarp, Engine::Emulator] {
+            let (image, _) =
+                render::render(&p, &camera, &tf, &with(Arith::Fixed(f), engine), &|_, _| {})
+                    .unwrap();
+            let a = image.get(1, 1)[3] as f64;
+            let bound = 1024.0 * 0.5 / (1u64 << trans) as f64
+                + 1024.0 * 1e-4 * 0.5 / (1u64 << color) as f64 * 1e4;
+            eprintln!(
+                "FIG fixed trans={trans} color={color} {engine:?}: alpha error {:.3e}",
+                a - exact
+            );
+            assert!(
+                (a - exact).abs() < bound,
+                "trans {trans}: {a} vs {exact} (bound {bound:.2e})"
+            );
+        }
+    }
+}
