@@ -200,3 +200,29 @@ fn faint_slices_in_fixed_point() {
         }
     }
 }
+
+#[test]
+fn bits_sweep_finds_the_smallest_widths() {
+    let sweeps = sampar::fixedpoint::reference_scenes(16, 24, Some(2)).unwrap();
+    assert_eq!(sweeps.len(), 3);
+    for sw in &sweeps {
+        assert_eq!(sw.weight.len(), sampar::fixedpoint::BITS.len());
+        assert!(sw.f32_db.is_finite());
+        // At 24 bits everything is within the tolerance of f32.
+        assert!(sw.weight.last().unwrap().1 >= sw.f32_db - 0.5);
+        assert!(
+            sw.min_weight.is_some() && sw.min_acc.is_some(),
+            "{}",
+            sw.name
+        );
+    }
+    // On [0, 1] data the accumulator's fraction bits are the precision: 4 bits are far from f32.
+    let unit = &sweeps[2];
+    assert!(
+        unit.acc[0].2 + 20.0 < unit.acc.last().unwrap().2,
+        "{:?}",
+        unit.acc
+    );
+    let table = sampar::fixedpoint::format_table(&sweeps);
+    assert!(table.contains("Smallest widths within 0.5 dB of f32"));
+}

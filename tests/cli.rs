@@ -383,3 +383,8 @@ fn timing_prints_table_3_and_counts_a_scene() {
     .unwrap();
     fails(&["timing", "--t-m-ns", "0"], &["--t-m-ns"]);
 }
+
+#[test]
+fn bits_prints_the_sweep() {
+    run(args(&["bits", "--scene-size", "12", "--size", "16"])).unwrap();
+}

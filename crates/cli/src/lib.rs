@@ -9,6 +9,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Instant;
 
+mod bits;
 mod paper;
 mod timing;
 
@@ -80,6 +81,8 @@ enum Command {
     Info(InfoArgs),
     /// Regenerate the paper's Fig. 10 experiments and their error table.
     Paper(paper::PaperArgs),
+    /// Measure the fixed-point datapath's error against its bit widths.
+    Bits(bits::BitsArgs),
     /// Print Table 3 (Eq. 12) and, for a scene, the emulator's counted cycles and the frame
     /// rate they imply at T_m = 8 ns.
     Timing(Box<timing::TimingArgs>),
@@ -257,6 +260,7 @@ where
         Command::Info(a) => info_command(&a),
         Command::Paper(a) => paper::paper_command(&a),
         Command::Timing(a) => timing::timing_command(&a),
+        Command::Bits(a) => bits::bits_command(&a),
     }
 }
 

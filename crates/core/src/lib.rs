@@ -40,6 +40,7 @@ pub mod classify;
 pub mod delay;
 pub mod error;
 pub mod experiments;
+pub mod fixedpoint;
 pub mod io;
 pub mod kernel;
 pub mod output;
