@@ -11,6 +11,7 @@ use std::time::Instant;
 
 mod paper;
 mod timing;
+mod tradeoff;
 
 use clap::{Args, Parser, Subcommand};
 use glam::DVec3;
@@ -82,6 +83,8 @@ enum Command {
     /// Print Table 3 (Eq. 12) and, for a scene, the emulator's counted cycles and the frame
     /// rate they imply at T_m = 8 ns.
     Timing(Box<timing::TimingArgs>),
+    /// Measure the speed/accuracy trade of every knob and plot it.
+    Tradeoff(Box<tradeoff::TradeoffArgs>),
 }
 
 /// How to get the volume: a file (raw, NRRD, NIfTI) or a built-in scene.
@@ -252,6 +255,7 @@ where
         Command::Info(a) => info_command(&a),
         Command::Paper(a) => paper::paper_command(&a),
         Command::Timing(a) => timing::timing_command(&a),
+        Command::Tradeoff(a) => tradeoff::tradeoff_command(&a),
     }
 }
 

@@ -51,6 +51,7 @@ pub mod shear;
 pub mod shearwarp;
 pub mod skew;
 pub mod timing;
+pub mod tradeoff;
 pub mod transfer;
 pub mod volume;
 pub mod warp;
