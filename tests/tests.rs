@@ -12,4 +12,5 @@ mod raycast;
 mod shearwarp;
 mod skew;
 mod timing;
+mod tradeoff;
 mod transfer;

@@ -386,7 +386,7 @@ pub fn csv(report: &Report) -> String {
 
 /// Plot size in pixels.
 pub const PLOT_SIZE: (u32, u32) = (1040, 600);
-const LEFT: i32 = 96;
+const LEFT: i32 = 112;
 const RIGHT: i32 = 320;
 const TOP: i32 = 52;
 const BOTTOM: i32 = 64;
@@ -472,7 +472,7 @@ impl LogAxis {
 
 /// A tick value as short text: `0.05`, `2`, `1e-5`.
 fn tick_text(v: f64) -> String {
-    if (1e-3..1e4).contains(&v) {
+    if (1e-4..1e4).contains(&v) {
         let decimals = (-v.log10().floor()).max(0.0) as usize;
         format!("{v:.decimals$}")
     } else {
@@ -484,6 +484,73 @@ fn tick_text(v: f64) -> String {
             format!("{m:.0}e{e}")
         }
     }
+}
+
+/// A label's height in pixels, with its descenders.
+const LABEL_HEIGHT: i32 = (GLYPH_CAP + 2) * FONT_SCALE;
+
+/// A pixel rectangle, `x0 <= x < x1`, `y0 <= y < y1`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Box2 {
+    x0: i32,
+    y0: i32,
+    x1: i32,
+    y1: i32,
+}
+
+impl Box2 {
+    fn around((x, y): (i32, i32), r: i32) -> Box2 {
+        Box2 {
+            x0: x - r,
+            y0: y - r,
+            x1: x + r + 1,
+            y1: y + r + 1,
+        }
+    }
+
+    fn overlaps(&self, o: &Box2) -> bool {
+        self.x0 < o.x1 && o.x0 < self.x1 && self.y0 < o.y1 && o.y0 < self.y1
+    }
+
+    fn inside(&self, o: &Box2) -> bool {
+        self.x0 >= o.x0 && self.x1 <= o.x1 && self.y0 >= o.y0 && self.y1 <= o.y1
+    }
+}
+
+/// The top-left corner for the label `text` of the point `p`: the first of the places around
+/// it (right above, right below, left above, left below, then further up and down) whose box
+/// stays in `bounds` and covers nothing in `taken`; right above when none is free.
+fn place_label(text: &str, (px, py): (i32, i32), taken: &[Box2], bounds: Box2) -> (i32, i32) {
+    let (w, h) = (bitmap_text_width(text), LABEL_HEIGHT);
+    let (right, left) = (px + 9, px - 9 - w);
+    let (above, below) = (py - 7 - h, py + 7);
+    let mut candidates = vec![
+        (right, above),
+        (right, below),
+        (left, above),
+        (left, below),
+        (right, py - h / 2),
+        (left, py - h / 2),
+    ];
+    for k in 1..=4 {
+        for x in [right, left] {
+            candidates.push((x, above - k * h));
+            candidates.push((x, below + k * h));
+        }
+    }
+    candidates
+        .iter()
+        .copied()
+        .find(|&(x, y)| {
+            let b = Box2 {
+                x0: x,
+                y0: y,
+                x1: x + w,
+                y1: y + h,
+            };
+            b.inside(&bounds) && !taken.iter().any(|t| t.overlaps(&b))
+        })
+        .unwrap_or(candidates[0])
 }
 
 type DrawResult<E> = std::result::Result<(), DrawingAreaErrorKind<E>>;
@@ -507,6 +574,18 @@ impl<DB: DrawingBackend> Canvas<'_, DB> {
 
     fn rect(&self, a: (i32, i32), b: (i32, i32), colour: RGBColor) -> DrawResult<DB::ErrorType> {
         self.area.draw(&Rectangle::new([a, b], colour.filled()))
+    }
+
+    /// The point marker of `curve`: a filled disc, or a ring for shear-warp without mip levels
+    /// (so that it shows around a coincident mip-on disc).
+    fn marker(&self, curve: Curve, p: (i32, i32)) -> DrawResult<DB::ErrorType> {
+        match curve {
+            Curve::ShearWarpNoMip => {
+                self.area
+                    .draw(&Circle::new(p, 7, curve.colour().stroke_width(2)))
+            }
+            _ => self.area.draw(&Circle::new(p, 5, curve.colour().filled())),
+        }
     }
 
     /// Text at `(x, y)` aligned by `h` and `v`; `vertical` turns it a quarter left (bottom to
@@ -665,26 +744,33 @@ fn draw<DB: DrawingBackend>(
     for r in &front {
         area.draw(&Circle::new(at(r), 9, BLACK.stroke_width(2)))?;
     }
-    // The points and their labels.
-    for r in &report.rows {
+    // The points, then their labels where they do not cover another label or point.
+    let pts: Vec<(i32, i32)> = report.rows.iter().map(at).collect();
+    for (r, &p) in report.rows.iter().zip(&pts) {
+        c.marker(Curve::of(&r.settings), p)?;
+    }
+    let mut taken: Vec<Box2> = pts.iter().map(|&(x, y)| Box2::around((x, y), 7)).collect();
+    let mut placed: Vec<(String, (i32, i32))> = Vec::new();
+    for (r, &p) in report.rows.iter().zip(&pts) {
+        let text = point_label(&r.settings);
+        // One label for coincident points of the same name (mip on and off, for example).
+        if placed
+            .iter()
+            .any(|(t, q)| *t == text && (q.0 - p.0).abs() <= 12 && (q.1 - p.1).abs() <= 12)
+        {
+            continue;
+        }
+        let bounds = Box2 { x0, y0, x1, y1 };
+        let at = place_label(&text, p, &taken, bounds);
+        taken.push(Box2 {
+            x0: at.0,
+            y0: at.1,
+            x1: at.0 + bitmap_text_width(&text),
+            y1: at.1 + LABEL_HEIGHT,
+        });
+        placed.push((text.clone(), p));
         let colour = Curve::of(&r.settings).colour();
-        let (px, py) = at(r);
-        area.draw(&Circle::new((px, py), 5, colour.filled()))?;
-        let below = r.settings.engine == Engine::Emulator
-            || (r.settings.engine == Engine::ShearWarp && !r.settings.shearwarp.mip);
-        let (ly, v) = if below {
-            (py + 9, VPos::Top)
-        } else {
-            (py - 9, VPos::Bottom)
-        };
-        c.text(
-            &point_label(&r.settings),
-            (px + 7, ly),
-            HPos::Left,
-            v,
-            false,
-            colour,
-        )?;
+        c.text(&text, at, HPos::Left, VPos::Top, false, colour)?;
     }
     // Legend.
     let mut curves: Vec<Curve> = report.rows.iter().map(|r| Curve::of(&r.settings)).collect();
@@ -693,7 +779,7 @@ fn draw<DB: DrawingBackend>(
     let lx = x1 + 18;
     let mut ly = y0 + 12;
     for curve in curves {
-        area.draw(&Circle::new((lx + 5, ly), 5, curve.colour().filled()))?;
+        c.marker(curve, (lx + 5, ly))?;
         c.text(
             curve.legend(),
             (lx + 22, ly),
@@ -895,7 +981,8 @@ mod tests {
         assert_eq!(tick_text(0.05), "0.05");
         assert_eq!(tick_text(2.0), "2");
         assert_eq!(tick_text(1e-5), "1e-5");
-        assert_eq!(tick_text(5e-4), "5e-4");
+        assert_eq!(tick_text(5e-4), "0.0005");
+        assert_eq!(tick_text(2e-5), "2e-5");
         let a = LogAxis {
             lo: -2.1,
             hi: -0.9,
