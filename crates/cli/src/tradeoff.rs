@@ -118,10 +118,11 @@ pub fn tradeoff_command(a: &TradeoffArgs) -> Result<(), CliError> {
     print!("{}", tradeoff::csv(&report));
     if !r.quiet {
         eprintln!(
-            "reference ({}) {:.2} s; {} configurations x (1 warm-up + {runs} runs); wall time {:.1} s; wrote {}",
+            "reference ({}) {:.2} s; {} configurations x (1 warm-up + {runs} run{}); wall time {:.1} s; wrote {}",
             tradeoff::label(&report.reference),
             report.reference_seconds,
             report.rows.len(),
+            if runs == 1 { "" } else { "s" },
             wall.elapsed().as_secs_f64(),
             a.out.display()
         );
