@@ -14,4 +14,5 @@ mod raycast;
 mod shearwarp;
 mod skew;
 mod timing;
+mod tradeoff;
 mod transfer;

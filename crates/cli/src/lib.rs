@@ -12,6 +12,7 @@ use std::time::Instant;
 mod bits;
 mod paper;
 mod timing;
+mod tradeoff;
 
 use clap::{Args, Parser, Subcommand};
 use glam::DVec3;
@@ -86,6 +87,8 @@ enum Command {
     /// Print Table 3 (Eq. 12) and, for a scene, the emulator's counted cycles and the frame
     /// rate they imply at T_m = 8 ns.
     Timing(Box<timing::TimingArgs>),
+    /// Measure the speed/accuracy trade of every knob and plot it.
+    Tradeoff(Box<tradeoff::TradeoffArgs>),
 }
 
 /// How to get the volume: a file (raw, NRRD, NIfTI) or a built-in scene.
@@ -261,6 +264,7 @@ where
         Command::Paper(a) => paper::paper_command(&a),
         Command::Timing(a) => timing::timing_command(&a),
         Command::Bits(a) => bits::bits_command(&a),
+        Command::Tradeoff(a) => tradeoff::tradeoff_command(&a),
     }
 }
 
