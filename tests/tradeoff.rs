@@ -41,7 +41,7 @@ fn quick_run_writes_csv_png_and_svg() {
     assert_eq!(lines[0], CSV_HEADER);
     assert_eq!(
         lines[0],
-        "engine,kernel,mip,step,spp,pipelines,median_seconds,psnr_db,rmse,max_error,pareto"
+        "engine,kernel,mip,step,spp,pipelines,median_seconds,psnr_db,rmse,max_error,pareto,arith"
     );
     let grid = tradeoff::grid(true, None);
     assert_eq!(lines.len(), 1 + grid.len(), "{csv}");
