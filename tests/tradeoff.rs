@@ -56,7 +56,7 @@ fn quick_run_writes_csv_png_and_svg() {
     for (line, start) in lines[1..].iter().zip(expected_starts) {
         assert!(line.starts_with(start), "{line} should start with {start}");
         let fields: Vec<&str> = line.split(',').collect();
-        assert_eq!(fields.len(), 11, "{line}");
+        assert_eq!(fields.len(), 12, "{line}");
         let seconds: f64 = fields[6].parse().unwrap();
         let psnr: f64 = fields[7].parse().unwrap();
         let rmse: f64 = fields[8].parse().unwrap();
