@@ -2,22 +2,13 @@
 
 use glam::DVec3;
 use sampar::arith::{Arith, Arithmetic, FixedArith, FixedFormat};
-use sampar::camera::Projection;
 use sampar::render::{self, Engine, RenderSettings};
-use sampar::transfer::TransferFunction;
-use sampar::{Kernel, Volume};
+use sampar::Kernel;
 
 use crate::common::*;
 
 fn wide() -> FixedFormat {
-    FixedFormat {
-        voxel: 16,
-        weight: 24,
-        acc: 24,
-        acc_bits: 62,
-        color: 24,
-        trans: 28,
-    }
+    sampar::fixedpoint::wide_format()
 }
 
 fn with(arith: Arith, engine: Engine) -> RenderSettings {
@@ -166,16 +157,12 @@ fn fewer_bits_mean_larger_errors() {
 fn faint_slices_in_fixed_point() {
     // 1024 slices of opacity 1e-4: the fixed-point transmittance with 16 fraction bits rounds
     // T alpha (about 6.5 units of 2^-16) every slice; the error stays within 1024 half-units.
-    let v = Volume::from_fn_f32([3, 3, 1024], [1.0; 3], |_, _, _| 1.0).unwrap();
-    let p = pyramid(v);
-    let tf = TransferFunction::new(vec![[1.0, 1.0, 1.0, 1.0, 1e-4]], 1.0).unwrap();
-    let camera = camera_at(
-        DVec3::new(1.0, 1.0, -10.0),
-        DVec3::new(1.0, 1.0, 500.0),
-        Projection::Parallel { scale: 0.5 },
-        3,
-    );
-    let exact = 1.0 - (1.0 - 1e-4f64).powi(1023);
+    let FaintSlab {
+        pyramid: p,
+        tf,
+        camera,
+        exact,
+    } = faint_slab();
     for (trans, color) in [(16u32, 16u32), (24, 20)] {
         let f = FixedFormat {
             trans,

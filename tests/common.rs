@@ -142,3 +142,28 @@ impl Drop for TempDir {
         let _ = std::fs::remove_dir_all(&self.0);
     }
 }
+
+/// 1024 slices of opacity 1e-4 each (3x3x1024), seen straight down the axis in parallel; the
+/// exact alpha of the centre pixel is `1 - (1 - 1e-4)^1023` (1023 unit steps between the first
+/// and last voxel centres).
+pub struct FaintSlab {
+    pub pyramid: Pyramid,
+    pub tf: TransferFunction,
+    pub camera: Camera,
+    pub exact: f64,
+}
+
+pub fn faint_slab() -> FaintSlab {
+    let v = Volume::from_fn_f32([3, 3, 1024], [1.0; 3], |_, _, _| 1.0).unwrap();
+    FaintSlab {
+        pyramid: pyramid(v),
+        tf: TransferFunction::new(vec![[1.0, 1.0, 1.0, 1.0, 1e-4]], 1.0).unwrap(),
+        camera: camera_at(
+            DVec3::new(1.0, 1.0, -10.0),
+            DVec3::new(1.0, 1.0, 500.0),
+            Projection::Parallel { scale: 0.5 },
+            3,
+        ),
+        exact: 1.0 - (1.0 - 1e-4f64).powi(1023),
+    }
+}

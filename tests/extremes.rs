@@ -264,16 +264,12 @@ fn many_faint_slices_accumulate_without_drift() {
     // 1024 slices of opacity 1e-4 each, looked at straight down the axis in parallel: the
     // exact transmittance is (1 - 1e-4)^1023 (1023 unit steps between the first and last
     // voxel centres).
-    let v = Volume::from_fn_f32([3, 3, 1024], [1.0; 3], |_, _, _| 1.0).unwrap();
-    let p = pyramid(v);
-    let tf = TransferFunction::new(vec![[1.0, 1.0, 1.0, 1.0, 1e-4]], 1.0).unwrap();
-    let camera = camera_at(
-        DVec3::new(1.0, 1.0, -10.0),
-        DVec3::new(1.0, 1.0, 500.0),
-        Projection::Parallel { scale: 0.5 },
-        3,
-    );
-    let exact = 1.0 - (1.0 - 1e-4f64).powi(1023);
+    let FaintSlab {
+        pyramid: p,
+        tf,
+        camera,
+        exact,
+    } = faint_slab();
     for engine in ENGINES {
         let (image, _) = render::render(&p, &camera, &tf, &settings(engine), &|_, _| {}).unwrap();
         let a = image.get(1, 1)[3] as f64;
