@@ -109,6 +109,7 @@ fn eye_a_million_widths_away_matches_parallel() {
     let a = render_with(&p, &far, &tf, &s);
     let b = render_with(&p, &flat, &tf, &s);
     assert_sane(&a, "far eye");
+    eprintln!("FIG far eye vs parallel: {:.2} dB", psnr(&a, &b));
     assert!(
         psnr(&a, &b) > 60.0,
         "far perspective vs parallel: {:.1} dB",
@@ -140,6 +141,7 @@ fn views_at_and_near_45_degrees() {
                 let imgs = render_all(&p, &camera, &tf, &format!("{d:?} parallel={parallel}"));
                 assert!(same_bits(&imgs[0], &imgs[1]));
                 let db = psnr(&imgs[0], &imgs[2]);
+                eprintln!("FIG 45-degree view {d:?} parallel={parallel}: {db:.2} dB vs ray caster");
                 assert!(
                     db > 40.0,
                     "{d:?} parallel={parallel}: {db:.1} dB against the ray caster"
@@ -174,6 +176,7 @@ fn rays_diverging_across_45_degrees_render_without_tears() {
     );
     let images = render_all(&p, &camera, &tf, "diverging rays");
     let db = psnr(&images[0], &images[2]);
+    eprintln!("FIG diverging rays: {db:.2} dB vs ray caster");
     assert!(
         db > 30.0,
         "diverging rays: {db:.1} dB against the ray caster"
@@ -357,6 +360,7 @@ fn extreme_spacing_ratios() {
             let images = render_all(&p, &camera, &tf, &format!("spacing {spacing:?}"));
             assert!(same_bits(&images[0], &images[1]));
             let db = psnr(&images[0], &images[2]);
+            eprintln!("FIG spacing {spacing:?} parallel={parallel}: {db:.2} dB vs ray caster");
             assert!(
                 db > 30.0,
                 "spacing {spacing:?} parallel={parallel}: {db:.1} dB"
