@@ -402,13 +402,20 @@ fn fifo_depths_follow_table_2_per_level() {
 
 #[test]
 fn emulator_counts_do_not_depend_on_threads() {
+    // An opaque-ish transfer function, so that early opacity (which skips work) is exercised:
+    // the counters must still not depend on the thread count (review finding, issue 4).
     let p = pyramid(smooth_blobs([20, 20, 20], [1.0; 3]));
     let camera = view(p.base(), DVec3::new(0.3, 0.2, 1.0), false, 32);
+    let tf = sampar::transfer::TransferFunction::new(
+        vec![[0.05, 0.0, 0.0, 0.0, 0.0], [0.3, 1.0, 0.5, 0.2, 0.95]],
+        1.0,
+    )
+    .unwrap();
     let run = |threads| {
         let (image, stats) = sampar::render::render(
             &p,
             &camera,
-            &smooth_tf(),
+            &tf,
             &settings(Engine::Emulator, Kernel::Lagrange3, true, 3, threads),
             &|_, _| {},
         )
@@ -416,7 +423,11 @@ fn emulator_counts_do_not_depend_on_threads() {
         (image, stats.engine_counters)
     };
     let (a, ca) = run(1);
-    for threads in [2, 4] {
+    assert!(
+        a.pixels().iter().filter(|q| q[3] > 0.99).count() > 20,
+        "some pixels turn opaque"
+    );
+    for threads in [2, 4, 8] {
         let (b, cb) = run(threads);
         assert!(same_bits(&a, &b));
         assert_eq!(ca, cb, "{threads} threads changed the counters");

@@ -5,6 +5,7 @@
 use glam::DVec3;
 use sampar::camera::{Camera, Projection};
 use sampar::output::Image;
+use sampar::procedural::Scene;
 use sampar::render::{self, Engine, RenderSettings};
 use sampar::transfer::TransferFunction;
 use sampar::{Kernel, Pyramid, Volume, VoxelData};
@@ -380,4 +381,49 @@ fn extreme_image_sizes() {
         assert!(same_bits(&images[0], &images[1]));
     }
     let _ = Kernel::Lagrange2;
+}
+
+#[test]
+fn issue_4_review_warp_of_a_grazing_view_is_transparent_not_a_panic() {
+    // A ray almost parallel to the base plane maps to base coordinates near 1e19: the warp must
+    // treat them as outside (it overflowed i64 in a debug build).
+    let p = pyramid(Scene::Blobs.generate([16, 16, 16]).unwrap());
+    let tf = TransferFunction::preset("blobs").unwrap();
+    let camera = Camera::new(
+        DVec3::new(7.5, 7.1, -5000.0),
+        DVec3::new(8.5, 7.47, -5000.0),
+        DVec3::Z,
+        Projection::Perspective { fov_deg: 4.3 },
+        53,
+        53,
+    )
+    .unwrap();
+    render_all(&p, &camera, &tf, "grazing view");
+}
+
+#[test]
+fn issue_4_review_one_slice_thick_volume_is_transparent() {
+    // n_k = 1: the box of voxel centres is flat, so nothing accumulates, as in the ray caster.
+    let v = Volume::from_fn_f32([8, 8, 1], [1.0; 3], |_, _, _| 1.0).unwrap();
+    let p = pyramid(v);
+    let tf = TransferFunction::new(vec![[1.0, 1.0, 1.0, 1.0, 0.5]], 1.0).unwrap();
+    let camera = camera_at(
+        DVec3::new(3.5, 3.5, 20.0),
+        DVec3::new(3.5, 3.5, 0.0),
+        Projection::Parallel { scale: 4.0 },
+        8,
+    );
+    for image in render_all(&p, &camera, &tf, "one slice thick") {
+        assert!(image.pixels().iter().all(|q| q[3] == 0.0));
+    }
+}
+
+#[test]
+fn a_vanishing_ray_caster_step_is_refused() {
+    let p = pyramid(smooth_blobs([8, 8, 8], [1.0; 3]));
+    let camera = view(p.base(), DVec3::new(0.2, 0.1, 1.0), false, 8);
+    let mut s = settings(Engine::Raycast);
+    s.raycast.step = 1e-300;
+    let err = render::render(&p, &camera, &smooth_tf(), &s, &|_, _| {}).unwrap_err();
+    assert!(err.to_string().contains("--step"), "{err}");
 }

@@ -151,8 +151,8 @@ pub(crate) struct RenderArgs {
     #[arg(long)]
     tf: Option<String>,
     /// Rendering engine: shearwarp (the paper's algorithm, direct computation), emulator (the
-    /// cycle-level pipeline hardware, same bits as shearwarp) or raycast (the sample-order
-    /// reference).
+    /// cycle-level pipeline hardware: the same bits as shearwarp, or a clear refusal of a view
+    /// its i-stage cannot hold) or raycast (the sample-order reference).
     #[arg(long, default_value = "shearwarp")]
     engine: String,
     /// Resampling kernel: nearest, lagrange2 (trilinear), lagrange3, box3, sinc (with

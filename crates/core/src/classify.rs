@@ -41,6 +41,21 @@ impl Classifier {
     }
 }
 
+/// The opacity exponent of sample slice `k` of `nk`: the first and last slices stand for half
+/// a step each (the trapezoid rule, so that a ray through the whole box accumulates exactly its
+/// length), and a volume one slice thick has no length at all (the box of voxel centres is
+/// flat: nothing accumulates, as in the ray caster).
+#[inline]
+pub fn slice_exponent(k: i64, nk: i64, full: f32, half: f32) -> f32 {
+    if nk <= 1 {
+        0.0
+    } else if k == 0 || k == nk - 1 {
+        half
+    } else {
+        full
+    }
+}
+
 /// `alpha = 1 - (1 - a)^r` in `f32`, with `a = 1` exactly opaque and `a = 0` exactly clear.
 #[inline]
 pub fn corrected_opacity(a: f32, r: f32) -> f32 {

@@ -59,7 +59,10 @@ use crate::{Error, Result};
 /// their positions clamp to the level's edge (rays that leave the volume within a kernel's
 /// reach of this slice), or where rays lie closer than a voxel of a coarse level. A lane's
 /// i-stage has this many multiply-add chains.
-pub const MAX_WINDOW_COLUMNS: usize = 8;
+pub const MAX_WINDOW_COLUMNS: usize = 16;
+
+/// Level slices emulated in parallel between two k-stage steps.
+const SLICE_CHUNK: usize = 16;
 
 /// Settings of the emulator.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -268,7 +271,9 @@ fn emulate<A: Arithmetic>(
         };
         // The k-delay: the in-slice partial sums of the last M level slices, by base pixel.
         let mut planes: Vec<(usize, Vec<A::V>)> = Vec::new();
-        let chunk = (2 * rayon::current_num_threads()).max(2);
+        // A fixed chunk of slices per parallel step (not one tied to the thread count), so the
+        // opacity snapshot, and with it every counter, is the same on any number of threads.
+        let chunk = SLICE_CHUNK;
         let mut s0 = s_lo;
         while s0 <= s_hi {
             let s1 = (s0 + chunk).min(s_hi + 1);
@@ -656,11 +661,7 @@ fn k_stage<A: Arithmetic>(
                     continue;
                 }
                 let (r_full, r_half) = exponents[idx];
-                let r = if k == 0 || k == nk - 1 {
-                    r_half
-                } else {
-                    r_full
-                };
+                let r = crate::classify::slice_exponent(k, nk, r_full, r_half);
                 arith.composite(pixel, classifier, sample, r);
                 composited += 1;
             }

@@ -22,6 +22,10 @@ use crate::{Error, Result};
 /// channel by more than about one `f32` ulp of 1.
 pub const TERMINATION_TRANSMITTANCE: f64 = 1.0 / (1u64 << 24) as f64;
 
+/// The smallest step the ray caster takes, in units of the smallest spacing: below it a ray
+/// would take billions of samples.
+pub const MIN_STEP: f64 = 1e-3;
+
 /// Settings of the ray caster.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct RaycastSettings {
@@ -210,9 +214,9 @@ pub fn render(
     settings: &RaycastSettings,
     progress: &(dyn Fn(u64, u64) + Sync),
 ) -> Result<(Image, RaycastCounts)> {
-    if !(settings.step.is_finite() && settings.step > 0.0) {
+    if !(settings.step.is_finite() && settings.step >= MIN_STEP) {
         return Err(Error::InvalidSetting(format!(
-            "--step {} must be a finite number > 0 (in units of the smallest spacing)",
+            "--step {} must be a finite number of at least {MIN_STEP} (in units of the smallest spacing)",
             settings.step
         )));
     }

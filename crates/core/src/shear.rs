@@ -21,7 +21,9 @@
 //! Positions are computed in fixed point with [`POS_FRAC_BITS`] fraction bits (`docs/datapath.md`):
 //! the shear parameters are rounded once, here, and every sample position is then an exact
 //! integer expression, so the hardware's incremental walk (DDA) and this closed form give the
-//! same bits. The warp uses the same rounded parameters.
+//! same bits. The base-plane extent and the step lengths use the rounded parameters; the warp
+//! intersects the camera's exact rays with the base plane, which differs from the rounded
+//! geometry only behind slice 0, by at most `2^-25` voxels of slope per slice.
 
 use glam::DVec3;
 

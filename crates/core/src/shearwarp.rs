@@ -8,7 +8,8 @@
 //! 2. the mip level `L = floor(log2 M_k)` (Eq. 6) and the scale-up position
 //!    `(x - (D - 1)/2) / D` on all three axes;
 //! 3. the taps and phases of the kernel on each axis, the weights from the phase table;
-//! 4. the separable convolution, i then j then k (Eq. 4, [`convolve_separable`]);
+//! 4. the separable convolution (Eq. 4): at each level slice the i and j passes at the ray's
+//!    own position in that slice ([`slice_partial`]), then the k pass over those slices;
 //! 5. classification and compositing with the step length of the pixel's ray.
 //!
 //! `docs/datapath.md` fixes every number of this: position bits, rounding, order of sums,
@@ -20,7 +21,7 @@ use rayon::prelude::*;
 
 use crate::arith::{Arith, Arithmetic, FixedArith, FloatArith, WeightRow};
 use crate::camera::Camera;
-use crate::classify::Classifier;
+use crate::classify::{slice_exponent, Classifier};
 use crate::kernel::{Kernel, MAX_TAPS};
 use crate::output::Image;
 use crate::pyramid::Pyramid;
@@ -385,13 +386,7 @@ pub fn composite_base_plane<A: Arithmetic>(
                         continue;
                     };
                     samples += 1;
-                    // The first and last slices stand for half a step each (trapezoid rule), so
-                    // that a ray through the whole box accumulates exactly its length.
-                    let r = if k == 0 || k == nk - 1 {
-                        r_half
-                    } else {
-                        r_full
-                    };
+                    let r = slice_exponent(k, nk, r_full, r_half);
                     arith.composite(&mut pixel, &classifier, s, r);
                     if arith.is_opaque(&pixel) {
                         break;

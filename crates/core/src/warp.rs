@@ -35,6 +35,12 @@ impl BaseImage {
     /// Bilinear sample at base-pixel coordinates `(a, b)` (pixel centres at integers);
     /// transparent outside.
     pub fn sample(&self, a: f64, b: f64) -> [f32; 4] {
+        // Far outside (or not a number: a ray parallel to the plane) is transparent; this also
+        // keeps the tap arithmetic below within i64.
+        let inside = |x: f64, n: usize| x > -2.0 && x < n as f64 + 1.0;
+        if !(inside(a, self.width) && inside(b, self.height)) {
+            return [0.0; 4];
+        }
         let (a0, b0) = (a.floor(), b.floor());
         let (fa, fb) = ((a - a0) as f32, (b - b0) as f32);
         let (a0, b0) = (a0 as i64, b0 as i64);
