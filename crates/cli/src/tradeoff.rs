@@ -25,7 +25,7 @@ const QUICK_SIZE: usize = 128;
 #[command(mut_arg("size", |a| a.default_value("256,256")))]
 pub struct TradeoffArgs {
     /// Output directory (created if missing): tradeoff.csv, tradeoff.png, tradeoff.svg.
-    #[arg(long)]
+    #[arg(long, default_value = "tradeoff-out")]
     out: PathBuf,
     /// A small grid (5 configurations), images of at most 128x128, a 2x2-ray reference and one
     /// timed run: seconds, for tests.
