@@ -229,6 +229,10 @@ fn bad_inputs_fail_cleanly_without_output() {
             vec!["outside (0, 180)"],
         ),
         (
+            vec!["render", &raw, "--eye", "1e200,0,0", "-o", &exr],
+            vec!["scale the scene down"],
+        ),
+        (
             vec!["render", &raw, "--fov", "180", "-o", &exr],
             vec!["outside (0, 180)"],
         ),

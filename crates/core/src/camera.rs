@@ -65,6 +65,17 @@ impl Camera {
                 "eye, target and up must be finite numbers".into(),
             ));
         }
+        // Beyond this, lengths and cross products overflow f64 and every later message would
+        // be misleading.
+        let limit = 1e100;
+        if [eye, target, up]
+            .iter()
+            .any(|v| v.abs().max_element() > limit)
+        {
+            return Err(Error::Camera(format!(
+                "eye, target and up must lie within +-{limit:e}; scale the scene down"
+            )));
+        }
         let view = target - eye;
         if view.length() <= 1e-12 * (1.0 + eye.length().max(target.length())) {
             return Err(Error::Camera(format!(
