@@ -65,17 +65,7 @@ impl Camera {
                 "eye, target and up must be finite numbers".into(),
             ));
         }
-        // Beyond this, lengths and cross products overflow f64 and every later message would
-        // be misleading.
-        let limit = 1e100;
-        if [eye, target, up]
-            .iter()
-            .any(|v| v.abs().max_element() > limit)
-        {
-            return Err(Error::Camera(format!(
-                "eye, target and up must lie within +-{limit:e}; scale the scene down"
-            )));
-        }
+        check_magnitude(&[eye, target, up])?;
         let view = target - eye;
         if view.length() <= 1e-12 * (1.0 + eye.length().max(target.length())) {
             return Err(Error::Camera(format!(
@@ -136,6 +126,9 @@ impl Camera {
     ) -> Result<Camera> {
         if !parallel {
             check_projection(Projection::Perspective { fov_deg })?;
+        }
+        if let Some(d) = direction {
+            check_magnitude(&[d])?;
         }
         let target = DVec3::from_array(volume.centre());
         let radius = (0.5 * DVec3::from_array(volume.extent()).length()).max(0.5);
@@ -242,6 +235,18 @@ impl Camera {
     pub fn pixel_ray(&self, px: usize, py: usize) -> Ray {
         self.ray_at(px as f64 + 0.5, py as f64 + 0.5)
     }
+}
+
+/// Refuses coordinates so large that lengths and cross products overflow `f64` (every later
+/// message would then be misleading).
+fn check_magnitude(vectors: &[DVec3]) -> Result<()> {
+    const LIMIT: f64 = 1e100;
+    if vectors.iter().any(|v| v.abs().max_element() > LIMIT) {
+        return Err(Error::Camera(format!(
+            "eye, target and up must lie within +-{LIMIT:e}; scale the scene down"
+        )));
+    }
+    Ok(())
 }
 
 /// Refuses a field of view outside `(0, 180)` degrees or a parallel scale that is not `> 0`.
