@@ -167,3 +167,16 @@ pub fn faint_slab() -> FaintSlab {
         exact: 1.0 - (1.0 - 1e-4f64).powi(1023),
     }
 }
+
+/// A CI-sized proptest configuration: `default` cases, or `PROPTEST_CASES` when set (proptest
+/// reads that variable only for its own default configuration).
+pub fn proptest_config(default: u32) -> proptest::test_runner::Config {
+    let cases = std::env::var("PROPTEST_CASES")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(default);
+    proptest::test_runner::Config {
+        cases,
+        ..Default::default()
+    }
+}

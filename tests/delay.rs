@@ -3,18 +3,6 @@
 use proptest::prelude::*;
 use sampar::delay::{delay_lengths, DelayLengths, DelayLine};
 
-/// 64 cases, or `PROPTEST_CASES` if set.
-fn config() -> ProptestConfig {
-    let cases = std::env::var("PROPTEST_CASES")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(64);
-    ProptestConfig {
-        cases,
-        ..ProptestConfig::default()
-    }
-}
-
 /// The output stream of an ideal delay of `d`: `d` defaults, then the input.
 fn delayed(input: &[i32], d: usize) -> Vec<i32> {
     (0..input.len())
@@ -23,7 +11,7 @@ fn delayed(input: &[i32], d: usize) -> Vec<i32> {
 }
 
 proptest! {
-    #![proptest_config(config())]
+    #![proptest_config(crate::common::proptest_config(64))]
 
     #[test]
     fn fifo_delays_by_exactly_its_depth(

@@ -138,15 +138,8 @@ fn arith_strategy() -> impl Strategy<Value = Arith> {
     ]
 }
 
-fn cases() -> u32 {
-    std::env::var("PROPTEST_CASES")
-        .ok()
-        .and_then(|c| c.parse().ok())
-        .unwrap_or(48)
-}
-
 proptest! {
-    #![proptest_config(ProptestConfig { cases: cases(), ..ProptestConfig::default() })]
+    #![proptest_config(proptest_config(48))]
 
     /// The emulator's image equals the shear-warp engine's bit for bit, in f32 and in fixed
     /// point of random widths: every voxel type,

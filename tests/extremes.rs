@@ -8,7 +8,7 @@ use sampar::output::Image;
 use sampar::procedural::Scene;
 use sampar::render::{self, Engine, RenderSettings};
 use sampar::transfer::TransferFunction;
-use sampar::{Kernel, Pyramid, Volume, VoxelData};
+use sampar::{Pyramid, Volume, VoxelData};
 
 use crate::common::*;
 
@@ -380,7 +380,6 @@ fn extreme_image_sizes() {
         let images = render_all(&p, &camera, &tf, &format!("{w}x{h}"));
         assert!(same_bits(&images[0], &images[1]));
     }
-    let _ = Kernel::Lagrange2;
 }
 
 #[test]

@@ -134,8 +134,6 @@ fn constant_box_transmittance_perspective_axis_aligned_and_oblique() {
 #[test]
 fn perspective_sees_only_what_lies_in_front_of_the_eye() {
     // Eye inside the box, looking along +x: the chord starts at the eye.
-    let spacing = [1.0; 3];
-    let volume = Scene::Constant { value: 1.0 }.generate([9, 7, 5]).unwrap();
     let eye = DVec3::new(2.0, 3.0, 2.0);
     let camera = Camera::new(
         eye,
@@ -146,8 +144,7 @@ fn perspective_sees_only_what_lies_in_front_of_the_eye() {
         9,
     )
     .unwrap();
-    check_constant_box(&camera, spacing, 0.1, 1.0);
-    let _ = volume;
+    check_constant_box(&camera, [1.0; 3], 0.1, 1.0);
 }
 
 #[test]

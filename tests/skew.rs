@@ -4,18 +4,6 @@
 use proptest::prelude::*;
 use sampar::skew::{module_of, padded_row, PhysicalAddress, SkewedMemory};
 
-/// 64 cases, or `PROPTEST_CASES` if set.
-fn config() -> ProptestConfig {
-    let cases = std::env::var("PROPTEST_CASES")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(64);
-    ProptestConfig {
-        cases,
-        ..ProptestConfig::default()
-    }
-}
-
 fn dims() -> impl Strategy<Value = [usize; 3]> {
     [1usize..=40, 1usize..=40, 1usize..=40]
 }
@@ -112,7 +100,7 @@ fn check_conflict_free(mem: &SkewedMemory, level: u32) -> Result<(), TestCaseErr
 }
 
 proptest! {
-    #![proptest_config(config())]
+    #![proptest_config(crate::common::proptest_config(64))]
 
     #[test]
     fn map_is_one_to_one_and_invertible(

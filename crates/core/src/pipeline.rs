@@ -219,8 +219,7 @@ fn emulate<A: Arithmetic>(
     let exponents: Vec<(f32, f32)> = (0..bw * bh)
         .map(|idx| {
             let (u, v) = f.base_position(idx % bw, idx / bw);
-            let ell = f.step_length(u as f64, v as f64);
-            (classifier.exponent(ell), classifier.exponent(0.5 * ell))
+            f.step_exponents(&classifier, u, v)
         })
         .collect();
     // The columns any row needs: the shear block computes these.
@@ -421,19 +420,10 @@ struct SliceJob {
     cols: (usize, usize),
 }
 
-/// True when the ray through base position `p` (`u` or `v`) lies inside `[0, last]` on `axis`
+/// True when the ray through base position `p` (`u` or `v`) lies on the box of voxel centres along `axis`
 /// at some sample slice in `k_range`: the edge rule of the k-stage, applied ahead.
-fn inside_somewhere(
-    f: &Factorization,
-    p: i64,
-    axis: usize,
-    k_range: (i64, i64),
-    last: i64,
-) -> bool {
-    (k_range.0..=k_range.1).any(|k| {
-        let x = (p << POS_FRAC_BITS) + k * (f.delta_q * p + f.g_q[axis]);
-        (0..=last).contains(&x)
-    })
+fn inside_somewhere(f: &Factorization, p: i64, axis: usize, k_range: (i64, i64)) -> bool {
+    (k_range.0..=k_range.1).any(|k| f.position_inside(axis, f.axis_position(p, axis, k)))
 }
 
 /// One lane: its voxel history (folding and left-folding delays) and its j-delay rings.
@@ -456,10 +446,6 @@ fn emulate_slice<A: Arithmetic>(
     opaque: &[bool],
 ) -> SliceResult<A::V> {
     let (s, (col_lo, col_hi)) = (job.s, job.cols);
-    let last = [
-        (f.dims[0] as i64 - 1) << POS_FRAC_BITS,
-        (f.dims[1] as i64 - 1) << POS_FRAC_BITS,
-    ];
     let g = memory.geometry;
     let [ni, nj, _] = g.dims;
     let m = table.taps();
@@ -484,7 +470,7 @@ fn emulate_slice<A: Arithmetic>(
         let mut x2 = (u0 << (POS_FRAC_BITS + 1)) + depth2 * (f.delta_q * u0 + f.g_q[0]);
         for a in col_lo..=col_hi {
             let (u, _) = f.base_position(a, 0);
-            if inside_somewhere(f, u, 0, job.k_range, last[0]) {
+            if inside_somewhere(f, u, 0, job.k_range) {
                 let (first, weights) = table.footprint(g.scale_up(x2 >> 1, 0));
                 columns.push((a, Column { first, weights }));
             }
@@ -508,7 +494,7 @@ fn emulate_slice<A: Arithmetic>(
         let mut y2 = (v0 << (POS_FRAC_BITS + 1)) + depth2 * (f.delta_q * v0 + f.g_q[1]);
         for (b, row) in needed.iter().enumerate().take(bh) {
             let (_, v) = f.base_position(0, b);
-            if row.is_some() && inside_somewhere(f, v, 1, job.k_range, last[1]) {
+            if row.is_some() && inside_somewhere(f, v, 1, job.k_range) {
                 let (first, weights) = table.footprint(g.scale_up(y2 >> 1, 1));
                 let done_at = (first + m as i64 - 1).clamp(0, nj as i64 - 1) as usize;
                 completing[done_at].push((b, first, weights));
@@ -631,10 +617,6 @@ fn k_stage<A: Arithmetic>(
     nk: i64,
 ) -> (u64, u64) {
     let [bw, _] = f.base_size;
-    let last = [
-        (f.dims[0] as i64 - 1) << POS_FRAC_BITS,
-        (f.dims[1] as i64 - 1) << POS_FRAC_BITS,
-    ];
     let rows: Vec<(u64, u64)> = pixels
         .par_chunks_mut(bw)
         .enumerate()
@@ -656,8 +638,7 @@ fn k_stage<A: Arithmetic>(
                 produced += 1;
                 // The edge rule on the level-0 sample position, as the direct engine.
                 let (u, v) = f.base_position(a, b);
-                let [x, y] = f.sample_position(u, v, k);
-                if x < 0 || y < 0 || x > last[0] || y > last[1] {
+                if !f.sample_inside(u, v, k) {
                     continue;
                 }
                 let (r_full, r_half) = exponents[idx];

@@ -283,10 +283,41 @@ impl Factorization {
     /// `i = u + k (delta u + g_i)`: exact integer arithmetic (`docs/datapath.md`).
     #[inline]
     pub fn sample_position(&self, u: i64, v: i64, k: i64) -> [i64; 2] {
-        [
-            (u << POS_FRAC_BITS) + k * (self.delta_q * u + self.g_q[0]),
-            (v << POS_FRAC_BITS) + k * (self.delta_q * v + self.g_q[1]),
-        ]
+        [self.axis_position(u, 0, k), self.axis_position(v, 1, k)]
+    }
+
+    /// One coordinate of [`Factorization::sample_position`]: base position `p` on `axis`
+    /// (0 for `u`, 1 for `v`) at slice `k`.
+    #[inline]
+    pub fn axis_position(&self, p: i64, axis: usize, k: i64) -> i64 {
+        (p << POS_FRAC_BITS) + k * (self.delta_q * p + self.g_q[axis])
+    }
+
+    /// The edge rule on one coordinate: `x` lies on the box of voxel centres along `axis`.
+    #[inline]
+    pub fn position_inside(&self, axis: usize, x: i64) -> bool {
+        (0..=((self.dims[axis] as i64 - 1) << POS_FRAC_BITS)).contains(&x)
+    }
+
+    /// The edge rule (`docs/datapath.md` §5): the sample of `(u, v)` at slice `k` exists only on
+    /// the box of voxel centres, where the field does.
+    #[inline]
+    pub fn sample_inside(&self, u: i64, v: i64, k: i64) -> bool {
+        let [x, y] = self.sample_position(u, v, k);
+        self.position_inside(0, x) && self.position_inside(1, y)
+    }
+
+    /// The opacity exponents `(full, half)` of the ray through `(u, v)`: its world step length
+    /// per slice over the unit length, and half of it for the first and last slices. Both
+    /// engines take them from here.
+    pub fn step_exponents(
+        &self,
+        classifier: &crate::classify::Classifier,
+        u: i64,
+        v: i64,
+    ) -> (f32, f32) {
+        let ell = self.step_length(u as f64, v as f64);
+        (classifier.exponent(ell), classifier.exponent(0.5 * ell))
     }
 
     /// The normalized (level-0) position, in position units, of the ray through base-plane

@@ -283,12 +283,7 @@ pub fn sample_at<A: Arithmetic>(
     mut partial: impl FnMut(usize) -> A::V,
 ) -> Option<A::V> {
     // Step 1: the edge rule on the level-0 sample position.
-    let [x, y] = f.sample_position(u, v, k);
-    let last = [
-        (f.dims[0] as i64 - 1) << POS_FRAC_BITS,
-        (f.dims[1] as i64 - 1) << POS_FRAC_BITS,
-    ];
-    if x < 0 || y < 0 || x > last[0] || y > last[1] {
+    if !f.sample_inside(u, v, k) {
         return None;
     }
     // Step 2: the k pass over the level slices, each from its in-slice partial sum.
@@ -368,8 +363,7 @@ pub fn composite_base_plane<A: Arithmetic>(
             let (mut samples, mut partials) = (0u64, 0u64);
             for (a, out) in row.iter_mut().enumerate().take(hi + 1).skip(lo) {
                 let (u, v) = f.base_position(a, b);
-                let r_full = classifier.exponent(f.step_length(u as f64, v as f64));
-                let r_half = classifier.exponent(0.5 * f.step_length(u as f64, v as f64));
+                let (r_full, r_half) = f.step_exponents(&classifier, u, v);
                 let mut pixel = arith.new_pixel();
                 let mut cache = PartialCache::new();
                 for k in 0..nk {

@@ -516,32 +516,19 @@ pub fn read_nrrd(path: &Path) -> Result<Volume> {
         Encoding::Gzip => {
             let mut dec = MultiGzDecoder::new(reader);
             let skip = h.byte_skip as u64;
-            let got = std::io::copy(&mut (&mut dec).take(skip), &mut std::io::sink())
-                .map_err(|e| Error::io(&data_path, e))?;
-            if got != skip {
-                return Err(Error::SizeMismatch {
-                    path: data_path,
-                    expected,
-                    actual: 0,
-                    what: format!(
-                        "{what}; the decompressed data end within the byte skip of {skip}"
-                    ),
-                });
-            }
+            skip_bytes(
+                &mut dec,
+                skip,
+                expected,
+                &data_path,
+                &what,
+                "decompressed data end",
+            )?;
             read_exactly(dec, expected, &data_path, &what)?
         }
         Encoding::Ascii => {
             let skip = h.byte_skip as u64;
-            let got = std::io::copy(&mut (&mut reader).take(skip), &mut std::io::sink())
-                .map_err(|e| Error::io(&data_path, e))?;
-            if got != skip {
-                return Err(Error::SizeMismatch {
-                    path: data_path,
-                    expected,
-                    actual: 0,
-                    what: format!("{what}; the file ends within the byte skip of {skip}"),
-                });
-            }
+            skip_bytes(&mut reader, skip, expected, &data_path, &what, "file ends")?;
             let data = read_ascii(reader, h.ty, count, &data_path, &what)?;
             return Volume::new(h.dims, h.spacing, data);
         }
@@ -682,4 +669,27 @@ pub fn write_nrrd(path: &Path, vol: &Volume, detached: bool, gzip: bool) -> Resu
             write_data(w)
         })
     }
+}
+
+/// Skips the header's `byte skip` of a data stream; a stream that ends first is a size
+/// mismatch (`ends` says what ended: the file, or the decompressed data).
+fn skip_bytes(
+    reader: &mut impl Read,
+    skip: u64,
+    expected: u64,
+    path: &Path,
+    what: &str,
+    ends: &str,
+) -> Result<()> {
+    let got = std::io::copy(&mut reader.take(skip), &mut std::io::sink())
+        .map_err(|e| Error::io(path, e))?;
+    if got != skip {
+        return Err(Error::SizeMismatch {
+            path: path.to_path_buf(),
+            expected,
+            actual: 0,
+            what: format!("{what}; the {ends} within the byte skip of {skip}"),
+        });
+    }
+    Ok(())
 }
