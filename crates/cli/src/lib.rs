@@ -393,6 +393,7 @@ pub(crate) fn settings_for(a: &RenderArgs) -> Result<RenderSettings, CliError> {
             kernel: Kernel::parse(&a.kernel, a.kernel_size)?,
             mip: a.mip.unwrap_or(true),
             arith: Arith::parse(&a.arith)?,
+            ..Default::default()
         },
         pipelines: a.pipelines,
         threads: a.threads,

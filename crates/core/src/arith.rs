@@ -17,7 +17,7 @@
 //!   accumulated colour have `trans` fraction bits. `T alpha` is rounded once and serves both
 //!   `C += (T alpha) rgb` and `T -= T alpha`, so `C <= 1 - T` holds exactly.
 
-use crate::classify::{corrected_opacity, Classifier, Composite};
+use crate::classify::{Classifier, Composite};
 use crate::kernel::{dot1, Weights, MAX_TAPS};
 use crate::{Error, Result};
 
@@ -180,6 +180,8 @@ pub trait Arithmetic: Sync + Send {
     fn is_opaque(&self, p: &Self::Pixel) -> bool;
     /// Classifies `sample` and composites it with opacity exponent `r`.
     fn composite(&self, p: &mut Self::Pixel, classifier: &Classifier, sample: Self::V, r: f32);
+    /// A sample as the `f32` value the classification table reads.
+    fn sample_value(&self, v: Self::V) -> f32;
     /// Premultiplied RGBA.
     fn rgba(&self, p: &Self::Pixel) -> [f32; 4];
 }
@@ -218,7 +220,12 @@ impl Arithmetic for FloatArith {
     }
     #[inline]
     fn composite(&self, p: &mut Composite, classifier: &Classifier, sample: f32, r: f32) {
-        p.add(classifier.classify(sample), r);
+        let (rgb, alpha) = classifier.classify(sample, r);
+        p.add(rgb, alpha);
+    }
+    #[inline]
+    fn sample_value(&self, v: f32) -> f32 {
+        v
     }
     fn rgba(&self, p: &Composite) -> [f32; 4] {
         p.rgba()
@@ -331,20 +338,23 @@ impl Arithmetic for FixedArith {
             < (1u64 << self.format.trans) as f64 * crate::classify::OPAQUE_TRANSMITTANCE as f64
     }
     fn composite(&self, p: &mut FixedPixel, classifier: &Classifier, sample: i64, r: f32) {
-        let (cf, tf) = (self.format.color, self.format.trans);
-        let rgba = classifier.evaluate(self.value(sample));
-        let q = rgba.map(|c| quantize(c, cf).clamp(0, 1i64 << cf));
-        let a = q[3] as f64 / (1u64 << cf) as f64;
-        let alpha = quantize(corrected_opacity(a as f32, r) as f64, cf).clamp(0, 1i64 << cf);
+        let cf = self.format.color;
+        let (rgb, alpha) = classifier.classify(self.sample_value(sample), r);
+        let q = rgb.map(|c| quantize(c as f64, cf).clamp(0, 1i64 << cf));
+        let alpha = quantize(alpha as f64, cf).clamp(0, 1i64 << cf);
         if alpha == 0 {
             return;
         }
         let ta = round_shift(p.t as i128 * alpha as i128, cf) as i64;
-        for (c, &x) in p.c.iter_mut().zip(&q[..3]) {
+        for (c, &x) in p.c.iter_mut().zip(&q) {
             *c += round_shift(ta as i128 * x as i128, cf) as i64;
         }
         p.t = (p.t - ta).max(0);
-        let _ = tf;
+    }
+    #[inline]
+    fn sample_value(&self, v: i64) -> f32 {
+        // The integer to f32 (one rounding), then an exact scaling by a power of two.
+        v as f32 * f32::from_bits((127 - self.format.acc) << 23)
     }
     fn rgba(&self, p: &FixedPixel) -> [f32; 4] {
         let s = (1u64 << self.format.trans) as f64;

@@ -282,6 +282,26 @@ impl Kernel {
         out
     }
 
+    /// How far a sample of the separable 3D convolution can lie outside the range of its taps,
+    /// as a fraction of that range on each side: with `N` the largest sum of negative weights
+    /// over the phases (1024 steps, as the engines' weight table), one pass widens a range by
+    /// `1 + 2N`, three passes by `(1 + 2N)^3`, so the overshoot is `((1 + 2N)^3 - 1) / 2`. 0 for
+    /// kernels without negative weights (nearest, lagrange2, box3).
+    pub fn overshoot(self) -> f64 {
+        let steps = 1024;
+        let negative = (0..=steps)
+            .map(|n| {
+                let w = self.weights(n as f64 / steps as f64);
+                w.as_slice()
+                    .iter()
+                    .filter(|&&x| x < 0.0)
+                    .map(|&x| -(x as f64))
+                    .sum::<f64>()
+            })
+            .fold(0.0, f64::max);
+        ((1.0 + 2.0 * negative).powi(3) - 1.0) * 0.5
+    }
+
     /// The taps and weights for a sample at `x`: [`Kernel::footprint`] then [`Kernel::weights`].
     pub fn taps_at(self, x: f64) -> (i64, Weights) {
         let (first, phase) = self.footprint(x);

@@ -205,7 +205,16 @@ fn emulate<A: Arithmetic>(
     }
     let table = WeightTable::new(settings.kernel, arith);
     let m = table.taps();
-    let classifier = Classifier::new(tf);
+    let classifier = crate::shearwarp::classifier_for(
+        tf,
+        pyramid,
+        &crate::shearwarp::ShearWarpSettings {
+            kernel: settings.kernel,
+            mip: settings.mip,
+            arith: settings.arith,
+            exact_classification: false,
+        },
+    );
     let top = if settings.mip { pyramid.top_level() } else { 0 };
     let nk = f.dims[2] as i64;
     let levels: Vec<u32> = (0..nk).map(|k| f.level_of_slice(k, top)).collect();

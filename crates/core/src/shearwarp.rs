@@ -42,6 +42,9 @@ pub struct ShearWarpSettings {
     pub mip: bool,
     /// The datapath's arithmetic (`f32` or fixed point).
     pub arith: Arith,
+    /// Classify by the transfer function itself (`f64`, `powf`) instead of the table: the
+    /// reference that measures the table's error, on the scalar path only.
+    pub exact_classification: bool,
 }
 
 impl Default for ShearWarpSettings {
@@ -50,6 +53,7 @@ impl Default for ShearWarpSettings {
             kernel: Kernel::Lagrange2,
             mip: true,
             arith: Arith::F32,
+            exact_classification: false,
         }
     }
 }
@@ -296,6 +300,26 @@ pub fn sample_at<A: Arithmetic>(
     Some(arith.dot(wk.as_slice(), &b[..wk.len]))
 }
 
+/// The classification table of a render of `pyramid` with `kernel`: the transfer function
+/// tabulated over the data's value range widened by the kernel's overshoot. Both engines take
+/// their table from here.
+pub fn classifier_for(
+    tf: &TransferFunction,
+    pyramid: &Pyramid,
+    settings: &ShearWarpSettings,
+) -> Classifier {
+    let c = Classifier::new(
+        tf,
+        pyramid.base().value_range(),
+        settings.kernel.overshoot(),
+    );
+    if settings.exact_classification {
+        c.into_exact()
+    } else {
+        c
+    }
+}
+
 /// A few recent in-slice partial sums of one ray, keyed by (level, slice).
 struct PartialCache<V> {
     entries: [(u32, usize, V); 2 * MAX_TAPS],
@@ -335,7 +359,7 @@ pub fn composite_base_plane<A: Arithmetic>(
 ) -> (BaseImage, ShearWarpCounts) {
     let [bw, bh] = f.base_size;
     let table = WeightTable::new(settings.kernel, arith);
-    let classifier = Classifier::new(tf);
+    let classifier = classifier_for(tf, pyramid, settings);
     let fields = LevelFields::new(pyramid, arith);
     let top = if settings.mip { pyramid.top_level() } else { 0 };
     let nk = f.dims[2] as i64;

@@ -50,7 +50,12 @@ fn shearwarp(kernel: Kernel, mip: bool, threads: Option<usize>) -> RenderSetting
 fn fixed(kernel: Kernel, mip: bool, arith: Arith, threads: Option<usize>) -> RenderSettings {
     RenderSettings {
         engine: Engine::ShearWarp,
-        shearwarp: ShearWarpSettings { kernel, mip, arith },
+        shearwarp: ShearWarpSettings {
+            kernel,
+            mip,
+            arith,
+            ..Default::default()
+        },
         threads,
         ..Default::default()
     }
