@@ -25,7 +25,7 @@ pub const LA_OPAQUE: f32 = f32::MIN;
 /// Coefficients of `(2^f - 1) / f` on `[-1/2, 1/2]`, lowest first: a degree-5 fit of the
 /// relative error (1.8 ulp in `f32` with Horner's rule).
 const EXP2M1_COEFFS: [f32; 6] = [
-    0.693_147_2,
+    std::f32::consts::LN_2,
     0.240_226_5,
     0.055_503_573,
     0.009_618_238,
@@ -62,7 +62,7 @@ pub fn exp2m1_reduced(f: f32) -> f32 {
 #[inline(always)]
 pub fn one_minus_exp2(x: f32) -> f32 {
     // Step 1: far below, everything is absorbed (and 2^n would be subnormal).
-    if !(x >= -126.0) {
+    if x < -126.0 || x.is_nan() {
         return 1.0;
     }
     // Step 2: n = floor(x + 1/2) by truncation and correction, f = x - n.
