@@ -264,8 +264,8 @@ fn mip_levels_follow_the_depth_and_keep_the_image_close() {
 fn scale_up_maps_level_voxel_centres_to_their_index() {
     // A level-L voxel i' averages level-0 voxels D i' .. D i' + D - 1: its centre is at
     // D i' + (D - 1)/2, and the scale-up of that position must be exactly i'.
+    use sampar::datapath::LevelGeometry;
     use sampar::shear::POS_ONE;
-    use sampar::shearwarp::LevelGeometry;
     let volume = smooth_blobs([33, 20, 17], [1.0; 3]);
     let camera = view(&volume, DVec3::new(0.2, 0.1, 1.0), false, 16);
     let f = Factorization::new(volume.dims(), volume.spacing(), &camera).unwrap();

@@ -163,7 +163,7 @@ pub trait Arithmetic: Sync + Send {
     /// A datapath value: voxel, partial sum or sample.
     type V: Copy + Default + Send + Sync + PartialEq + std::fmt::Debug;
     /// A kernel weight.
-    type W: Copy + Default + Send + Sync + std::fmt::Debug;
+    type W: Copy + Default + Send + Sync + PartialEq + std::fmt::Debug;
     /// A base-plane pixel being composited.
     type Pixel: Copy + Send + Sync;
 
@@ -182,6 +182,17 @@ pub trait Arithmetic: Sync + Send {
     fn composite(&self, p: &mut Self::Pixel, classifier: &Classifier, sample: Self::V, r: f32);
     /// A sample as the `f32` value the classification table reads.
     fn sample_value(&self, v: Self::V) -> f32;
+    /// A weight as a number.
+    fn weight_value(&self, w: Self::W) -> f64;
+    /// True for a weight of exactly 0 (its product is an exact 0 whatever the value).
+    fn is_zero_weight(&self, w: Self::W) -> bool {
+        w == Self::W::default()
+    }
+    /// A bound on how far rounding can move a sample of `taps`-tap kernels from the exact
+    /// convolution of the datapath's voxels, beyond a relative `2^-12` (data units).
+    fn rounding_bound(&self, taps: usize) -> f64;
+    /// True when values up to `magnitude` pass through the datapath without saturating.
+    fn holds(&self, magnitude: f64) -> bool;
     /// Premultiplied RGBA.
     fn rgba(&self, p: &Self::Pixel) -> [f32; 4];
 }
@@ -226,6 +237,16 @@ impl Arithmetic for FloatArith {
     #[inline]
     fn sample_value(&self, v: f32) -> f32 {
         v
+    }
+    fn weight_value(&self, w: f32) -> f64 {
+        w as f64
+    }
+    fn rounding_bound(&self, _taps: usize) -> f64 {
+        // f32 rounding is relative: the 2^-12 covers it (3 passes of at most 8 terms each).
+        0.0
+    }
+    fn holds(&self, magnitude: f64) -> bool {
+        magnitude < f32::MAX as f64 / 4.0
     }
     fn rgba(&self, p: &Composite) -> [f32; 4] {
         p.rgba()
@@ -350,6 +371,19 @@ impl Arithmetic for FixedArith {
             *c += round_shift(ta as i128 * x as i128, cf) as i64;
         }
         p.t = (p.t - ta).max(0);
+    }
+    fn weight_value(&self, w: i64) -> f64 {
+        w as f64 / (1u64 << self.format.weight) as f64
+    }
+    fn rounding_bound(&self, taps: usize) -> f64 {
+        // Each product rounds by half an accumulator step (three passes of `taps` terms, with
+        // weight sums up to 2 in magnitude), and a voxel by half a voxel step.
+        let acc = (-(self.format.acc as f64)).exp2();
+        let voxel = (-(self.format.voxel as f64)).exp2();
+        6.0 * taps as f64 * acc + 2.0 * voxel
+    }
+    fn holds(&self, magnitude: f64) -> bool {
+        magnitude * 4.0 < self.value(self.max)
     }
     #[inline]
     fn sample_value(&self, v: i64) -> f32 {

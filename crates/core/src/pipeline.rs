@@ -43,15 +43,14 @@ use serde::Serialize;
 use crate::arith::{Arith, Arithmetic, FixedArith, FloatArith, WeightRow};
 use crate::camera::Camera;
 use crate::classify::Classifier;
+use crate::datapath::{slice_footprint, LevelGeometry, WeightTable};
 use crate::delay::{delay_lengths, DelayLine};
 use crate::kernel::{Kernel, MAX_TAPS};
 use crate::output::Image;
 use crate::pyramid::Pyramid;
 use crate::shear::{Factorization, POS_FRAC_BITS};
-use crate::shearwarp::{slice_footprint, LevelGeometry, WeightTable};
 use crate::skew::{padded_row, SkewedMemory, MAX_PIPELINES};
 use crate::timing::{frame_rate_from_cycles, frame_time_seconds, T_M_SECONDS};
-use crate::transfer::TransferFunction;
 use crate::warp::{BaseImage, Warp};
 use crate::{Error, Result};
 
@@ -168,18 +167,26 @@ struct LevelMemory<V> {
 pub fn composite_base_plane(
     f: &Factorization,
     pyramid: &Pyramid,
-    tf: &TransferFunction,
+    classifier: &Classifier,
     settings: &EmulatorSettings,
     needed: &[Option<(usize, usize)>],
     progress: &(dyn Fn(u64, u64) + Sync),
 ) -> Result<(BaseImage, EmulatorCounts)> {
     match settings.arith {
-        Arith::F32 => emulate(&FloatArith, f, pyramid, tf, settings, needed, progress),
+        Arith::F32 => emulate(
+            &FloatArith,
+            f,
+            pyramid,
+            classifier,
+            settings,
+            needed,
+            progress,
+        ),
         Arith::Fixed(format) => emulate(
             &FixedArith::new(format),
             f,
             pyramid,
-            tf,
+            classifier,
             settings,
             needed,
             progress,
@@ -192,7 +199,7 @@ fn emulate<A: Arithmetic>(
     arith: &A,
     f: &Factorization,
     pyramid: &Pyramid,
-    tf: &TransferFunction,
+    classifier: &Classifier,
     settings: &EmulatorSettings,
     needed: &[Option<(usize, usize)>],
     progress: &(dyn Fn(u64, u64) + Sync),
@@ -205,16 +212,6 @@ fn emulate<A: Arithmetic>(
     }
     let table = WeightTable::new(settings.kernel, arith);
     let m = table.taps();
-    let classifier = crate::shearwarp::classifier_for(
-        tf,
-        pyramid,
-        &crate::shearwarp::ShearWarpSettings {
-            kernel: settings.kernel,
-            mip: settings.mip,
-            arith: settings.arith,
-            exact_classification: false,
-        },
-    );
     let top = if settings.mip { pyramid.top_level() } else { 0 };
     let nk = f.dims[2] as i64;
     let levels: Vec<u32> = (0..nk).map(|k| f.level_of_slice(k, top)).collect();
@@ -228,7 +225,7 @@ fn emulate<A: Arithmetic>(
     let exponents: Vec<(f32, f32)> = (0..bw * bh)
         .map(|idx| {
             let (u, v) = f.base_position(idx % bw, idx / bw);
-            f.step_exponents(&classifier, u, v)
+            f.step_exponents(classifier, u, v)
         })
         .collect();
     // The columns any row needs: the shear block computes these.
@@ -343,7 +340,7 @@ fn emulate<A: Arithmetic>(
                     let (produced, composited) = k_stage(
                         arith,
                         f,
-                        &classifier,
+                        classifier,
                         needed,
                         &mut pixels,
                         &exponents,
@@ -666,7 +663,7 @@ fn k_stage<A: Arithmetic>(
 pub fn render(
     pyramid: &Pyramid,
     camera: &Camera,
-    tf: &TransferFunction,
+    classifier: &Classifier,
     settings: &EmulatorSettings,
     progress: &(dyn Fn(u64, u64) + Sync),
 ) -> Result<(Image, EmulatorCounts)> {
@@ -674,7 +671,8 @@ pub fn render(
     let f = Factorization::new(volume.dims(), volume.spacing(), camera)?;
     let warp = Warp::new(&f, camera);
     let needed = warp.needed_columns(f.base_size[0], f.base_size[1]);
-    let (base, counts) = composite_base_plane(&f, pyramid, tf, settings, &needed, progress)?;
+    let (base, counts) =
+        composite_base_plane(&f, pyramid, classifier, settings, &needed, progress)?;
     Ok((warp.warp(&base), counts))
 }
 

@@ -5,8 +5,11 @@ use std::time::Instant;
 use serde::Serialize;
 
 use crate::camera::{Camera, Projection};
+use crate::classify::Classifier;
+use crate::datapath::classifier_for;
 use crate::output::Image;
 use crate::pipeline::{self, EmulatorSettings};
+use crate::prepare::Prepared;
 use crate::pyramid::Pyramid;
 use crate::raycast::{self, RaycastSettings};
 use crate::shearwarp::{self, ShearWarpCounts, ShearWarpSettings};
@@ -81,7 +84,10 @@ impl Default for RenderSettings {
 pub struct RenderStats {
     pub engine: &'static str,
     pub threads: usize,
+    /// The frame: camera to finished image (no loading, one-time preparation or writing).
     pub render_seconds: f64,
+    /// One-time work kept across frames (value range, slice-ordered levels, labels).
+    pub prepare_seconds: f64,
     pub rays: u64,
     pub samples: u64,
     pub samples_per_second: f64,
@@ -125,8 +131,173 @@ impl CameraStats {
     }
 }
 
-/// Renders with the chosen engine on a pool of `settings.threads` threads.
-/// `progress(done, total)` is called as work units (rows) finish.
+/// A renderer of one volume with one transfer function and one set of settings: it keeps the
+/// thread pool, the classification table and everything prepared for earlier views
+/// ([`Prepared`]), so that many frames (`render --orbit`, `--repeat`) share them.
+pub struct Renderer<'a> {
+    prepared: Prepared<'a>,
+    tf: TransferFunction,
+    settings: RenderSettings,
+    classifier: Classifier,
+    pool: rayon::ThreadPool,
+    /// Seconds of one-time work so far (as `f64` bits): the value range, and what
+    /// [`Renderer::prepare`] built.
+    prepare_seconds: std::sync::atomic::AtomicU64,
+}
+
+impl<'a> Renderer<'a> {
+    /// Checks the settings, starts the thread pool and tabulates the transfer function.
+    pub fn new(
+        pyramid: &'a Pyramid,
+        tf: &TransferFunction,
+        settings: &RenderSettings,
+    ) -> Result<Renderer<'a>> {
+        if settings.threads == Some(0) {
+            return Err(Error::InvalidSetting(
+                "--threads 0: give at least one thread".into(),
+            ));
+        }
+        let mut builder = rayon::ThreadPoolBuilder::new();
+        if let Some(n) = settings.threads {
+            builder = builder.num_threads(n);
+        }
+        let pool = builder
+            .build()
+            .map_err(|e| Error::InvalidSetting(format!("cannot start worker threads: {e}")))?;
+        let start = Instant::now();
+        let prepared = pool.install(|| Prepared::new(pyramid));
+        let classifier = classifier_for(tf, prepared.value_range(), &settings.shearwarp);
+        Ok(Renderer {
+            prepared,
+            tf: tf.clone(),
+            settings: *settings,
+            classifier,
+            pool,
+            prepare_seconds: std::sync::atomic::AtomicU64::new(
+                start.elapsed().as_secs_f64().to_bits(),
+            ),
+        })
+    }
+
+    /// Builds what a view from `camera` needs that no camera changes (slice-ordered levels,
+    /// mip levels, empty-space labels), so that [`Renderer::render`] times the frame alone.
+    /// Returns the seconds it took (0 when everything was there).
+    pub fn prepare(&self, camera: &Camera) -> Result<f64> {
+        let start = Instant::now();
+        self.pool.install(|| match self.settings.engine {
+            Engine::ShearWarp => shearwarp::prepare_view(
+                &self.prepared,
+                &self.classifier,
+                camera,
+                &self.settings.shearwarp,
+            ),
+            Engine::Emulator => {
+                shearwarp::levels_of_view(self.prepared.pyramid(), camera, &self.settings.shearwarp)
+                    .map(|_| ())
+            }
+            Engine::Raycast => Ok(()),
+        })?;
+        let seconds = start.elapsed().as_secs_f64();
+        let total = self.prepare_seconds() + seconds;
+        self.prepare_seconds
+            .store(total.to_bits(), std::sync::atomic::Ordering::Relaxed);
+        Ok(seconds)
+    }
+
+    /// Seconds of one-time work so far.
+    pub fn prepare_seconds(&self) -> f64 {
+        f64::from_bits(
+            self.prepare_seconds
+                .load(std::sync::atomic::Ordering::Relaxed),
+        )
+    }
+
+    /// The prepared data.
+    pub fn prepared(&self) -> &Prepared<'a> {
+        &self.prepared
+    }
+
+    /// The worker threads.
+    pub fn threads(&self) -> usize {
+        self.pool.current_num_threads()
+    }
+
+    /// Renders one frame. `progress(done, total)` is called as work units (rows) finish.
+    /// `render_seconds` in the stats is the frame alone: call [`Renderer::prepare`] first to
+    /// keep one-time work out of it.
+    pub fn render(
+        &self,
+        camera: &Camera,
+        progress: &(dyn Fn(u64, u64) + Sync),
+    ) -> Result<(Image, RenderStats)> {
+        let settings = &self.settings;
+        let pyramid = self.prepared.pyramid();
+        let volume: &Volume = pyramid.base();
+        let tf = &self.tf;
+        let start = Instant::now();
+        let (image, rays, samples, counters) = self.pool.install(|| match settings.engine {
+            Engine::Raycast => raycast::render(pyramid, camera, tf, &settings.raycast, progress)
+                .map(|(image, c)| {
+                    let counters = serde_json::json!({
+                        "step": settings.raycast.step, "spp": settings.raycast.spp,
+                        "mip": settings.raycast.mip, "levels_built": pyramid.levels_built(),
+                    });
+                    (image, c.rays, c.samples, counters)
+                }),
+            Engine::Emulator => {
+                let emulator = EmulatorSettings {
+                    kernel: settings.shearwarp.kernel,
+                    mip: settings.shearwarp.mip,
+                    arith: settings.shearwarp.arith,
+                    pipelines: settings.pipelines,
+                };
+                pipeline::render(pyramid, camera, &self.classifier, &emulator, progress).map(
+                    |(image, c)| {
+                        let rays = c.base_size[0] as u64 * c.base_size[1] as u64;
+                        let mut counters = serde_json::to_value(&c).expect("counters serialise");
+                        counters["kernel"] = settings.shearwarp.kernel.name().into();
+                        counters["mip"] = settings.shearwarp.mip.into();
+                        counters["arith"] = settings.shearwarp.arith.name().into();
+                        counters["hardware_cycle_seconds"] = crate::timing::T_M_SECONDS.into();
+                        (image, rays, c.samples_composited, counters)
+                    },
+                )
+            }
+            Engine::ShearWarp => shearwarp::render(
+                &self.prepared,
+                &self.classifier,
+                camera,
+                &settings.shearwarp,
+                progress,
+            )
+            .map(|(image, c)| {
+                let rays = c.base_size[0] as u64 * c.base_size[1] as u64;
+                let counters = shearwarp_counters(&settings.shearwarp, &c);
+                (image, rays, c.samples, counters)
+            }),
+        })?;
+        let seconds = start.elapsed().as_secs_f64();
+        let stats = RenderStats {
+            engine: settings.engine.name(),
+            threads: self.pool.current_num_threads(),
+            render_seconds: seconds,
+            prepare_seconds: self.prepare_seconds(),
+            rays,
+            samples,
+            samples_per_second: samples as f64 / seconds.max(1e-9),
+            dims: volume.dims(),
+            spacing: volume.spacing(),
+            voxel_type: volume.voxel_type().name(),
+            camera: CameraStats::of(camera),
+            engine_counters: counters,
+        };
+        Ok((image, stats))
+    }
+}
+
+/// Renders one frame with the chosen engine on a pool of `settings.threads` threads: a
+/// [`Renderer`] for a single view. `render_seconds` is the frame, `prepare_seconds` the
+/// one-time work before it.
 pub fn render(
     pyramid: &Pyramid,
     camera: &Camera,
@@ -134,69 +305,9 @@ pub fn render(
     settings: &RenderSettings,
     progress: &(dyn Fn(u64, u64) + Sync),
 ) -> Result<(Image, RenderStats)> {
-    let volume: &Volume = pyramid.base();
-    if settings.threads == Some(0) {
-        return Err(Error::InvalidSetting(
-            "--threads 0: give at least one thread".into(),
-        ));
-    }
-    let mut builder = rayon::ThreadPoolBuilder::new();
-    if let Some(n) = settings.threads {
-        builder = builder.num_threads(n);
-    }
-    let pool = builder
-        .build()
-        .map_err(|e| Error::InvalidSetting(format!("cannot start worker threads: {e}")))?;
-    let start = Instant::now();
-    let (image, rays, samples, counters) = pool.install(|| match settings.engine {
-        Engine::Raycast => {
-            raycast::render(pyramid, camera, tf, &settings.raycast, progress).map(|(image, c)| {
-                let counters = serde_json::json!({
-                    "step": settings.raycast.step, "spp": settings.raycast.spp,
-                    "mip": settings.raycast.mip, "levels_built": pyramid.levels_built(),
-                });
-                (image, c.rays, c.samples, counters)
-            })
-        }
-        Engine::Emulator => {
-            let emulator = EmulatorSettings {
-                kernel: settings.shearwarp.kernel,
-                mip: settings.shearwarp.mip,
-                arith: settings.shearwarp.arith,
-                pipelines: settings.pipelines,
-            };
-            pipeline::render(pyramid, camera, tf, &emulator, progress).map(|(image, c)| {
-                let rays = c.base_size[0] as u64 * c.base_size[1] as u64;
-                let mut counters = serde_json::to_value(&c).expect("counters serialise");
-                counters["kernel"] = settings.shearwarp.kernel.name().into();
-                counters["mip"] = settings.shearwarp.mip.into();
-                counters["arith"] = settings.shearwarp.arith.name().into();
-                counters["hardware_cycle_seconds"] = crate::timing::T_M_SECONDS.into();
-                (image, rays, c.samples_composited, counters)
-            })
-        }
-        Engine::ShearWarp => shearwarp::render(pyramid, camera, tf, &settings.shearwarp, progress)
-            .map(|(image, c)| {
-                let rays = c.base_size[0] as u64 * c.base_size[1] as u64;
-                let counters = shearwarp_counters(&settings.shearwarp, &c);
-                (image, rays, c.samples, counters)
-            }),
-    })?;
-    let seconds = start.elapsed().as_secs_f64();
-    let stats = RenderStats {
-        engine: settings.engine.name(),
-        threads: pool.current_num_threads(),
-        render_seconds: seconds,
-        rays,
-        samples,
-        samples_per_second: samples as f64 / seconds.max(1e-9),
-        dims: volume.dims(),
-        spacing: volume.spacing(),
-        voxel_type: volume.voxel_type().name(),
-        camera: CameraStats::of(camera),
-        engine_counters: counters,
-    };
-    Ok((image, stats))
+    let renderer = Renderer::new(pyramid, tf, settings)?;
+    renderer.prepare(camera)?;
+    renderer.render(camera, progress)
 }
 
 fn shearwarp_counters(s: &ShearWarpSettings, c: &ShearWarpCounts) -> serde_json::Value {
@@ -208,6 +319,11 @@ fn shearwarp_counters(s: &ShearWarpSettings, c: &ShearWarpCounts) -> serde_json:
         "principal_axis": axis,
         "base_plane": c.base_size,
         "base_rows_composited": c.base_rows_composited,
+        "skip": s.skip,
+        "lanes": c.lanes,
+        "samples_computed": c.samples_computed,
+        "skipped_empty": c.skipped_empty,
+        "skipped_opaque": c.skipped_opaque,
         "slice_partials": c.slice_partials,
         "voxel_reads": c.voxel_reads,
         "levels_used": c.levels_used,

@@ -328,9 +328,16 @@ impl Factorization {
     #[inline]
     pub fn ray_position(&self, u: i64, v: i64, depth2: i64) -> [i64; 2] {
         [
-            ((u << (POS_FRAC_BITS + 1)) + depth2 * (self.delta_q * u + self.g_q[0])) >> 1,
-            ((v << (POS_FRAC_BITS + 1)) + depth2 * (self.delta_q * v + self.g_q[1])) >> 1,
+            self.ray_axis_position(u, 0, depth2),
+            self.ray_axis_position(v, 1, depth2),
         ]
+    }
+
+    /// One coordinate of [`Factorization::ray_position`]: base position `p` on `axis` (0 for
+    /// `u`, 1 for `v`) at depth `depth2 / 2`.
+    #[inline]
+    pub fn ray_axis_position(&self, p: i64, axis: usize, depth2: i64) -> i64 {
+        ((p << (POS_FRAC_BITS + 1)) + depth2 * (self.delta_q * p + self.g_q[axis])) >> 1
     }
 
     /// Base-plane pixel `(a, b)` as base-plane position `(u, v)`.
