@@ -174,6 +174,21 @@ pub(crate) struct RenderArgs {
     /// Emulator: the hardware pipelines N_p (1 to 64).
     #[arg(long, default_value_t = 4)]
     pipelines: usize,
+    /// Shear-warp: skip samples that cannot change a pixel (empty space, opaque pixels): on or
+    /// off. The image is the same bits either way; off shows what skipping buys.
+    #[arg(long, value_parser = parse_on_off, default_value = "on", action = clap::ArgAction::Set)]
+    skip: bool,
+    /// Shear-warp: the SIMD inner loops where this machine has them (on), or the portable
+    /// scalar loops (off). The image is the same bits either way.
+    #[arg(long, value_parser = parse_on_off, default_value = "on", action = clap::ArgAction::Set)]
+    simd: bool,
+    /// Render N frames of a turntable about the target, around the up vector, 360/N degrees
+    /// apart (frame 0 is the given camera); files are numbered: out.exr gives out_000.exr, ...
+    #[arg(long, conflicts_with = "repeat")]
+    orbit: Option<usize>,
+    /// Render the same frame N times (for measuring) and write it once.
+    #[arg(long)]
+    repeat: Option<usize>,
     /// Ray caster step in units of the smallest spacing.
     #[arg(long, default_value_t = 0.5, allow_hyphen_values = true)]
     step: f64,
@@ -393,6 +408,8 @@ pub(crate) fn settings_for(a: &RenderArgs) -> Result<RenderSettings, CliError> {
             kernel: Kernel::parse(&a.kernel, a.kernel_size)?,
             mip: a.mip.unwrap_or(true),
             arith: Arith::parse(&a.arith)?,
+            skip: a.skip,
+            simd: a.simd,
             ..Default::default()
         },
         pipelines: a.pipelines,
@@ -400,29 +417,123 @@ pub(crate) fn settings_for(a: &RenderArgs) -> Result<RenderSettings, CliError> {
     })
 }
 
+/// `out.exr` as frame `n` of an orbit: `out_000.exr`.
+pub fn numbered(path: &Path, n: usize) -> PathBuf {
+    let stem = path
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let name = match path.extension() {
+        Some(ext) => format!("{stem}_{n:03}.{}", ext.to_string_lossy()),
+        None => format!("{stem}_{n:03}"),
+    };
+    path.with_file_name(name)
+}
+
+/// The cameras of the frames the flags ask for: one, `--repeat N` times the same, or the
+/// `--orbit N` turntable about the target around the up vector.
+fn frame_cameras(a: &RenderArgs, camera: &Camera) -> Result<Vec<Camera>, CliError> {
+    let bad = |flag: &str| {
+        CliError::Core(sampar_core::Error::InvalidSetting(format!(
+            "{flag} 0: give at least one frame"
+        )))
+    };
+    if let Some(n) = a.repeat {
+        if n == 0 {
+            return Err(bad("--repeat"));
+        }
+        return Ok(vec![camera.clone(); n]);
+    }
+    let Some(n) = a.orbit else {
+        return Ok(vec![camera.clone()]);
+    };
+    if n == 0 {
+        return Err(bad("--orbit"));
+    }
+    let axis = camera.up().normalize();
+    (0..n)
+        .map(|i| {
+            let angle = std::f64::consts::TAU * i as f64 / n as f64;
+            let rotation = glam::DQuat::from_axis_angle(axis, angle);
+            let eye = camera.target() + rotation * (camera.eye() - camera.target());
+            Camera::new(
+                eye,
+                camera.target(),
+                camera.up(),
+                camera.projection(),
+                camera.width(),
+                camera.height(),
+            )
+            .map_err(CliError::from)
+        })
+        .collect()
+}
+
 fn render_command(a: &RenderArgs) -> Result<(), CliError> {
     // Step 1: check every output location before doing any work.
-    sampar_core::output::check_writable(&a.output)?;
-    for p in [&a.png, &a.stats].into_iter().flatten() {
+    let orbit = a.orbit.is_some();
+    let frames_out = a.orbit.unwrap_or(1);
+    let outputs = |p: &Path| -> Vec<PathBuf> {
+        if orbit {
+            (0..frames_out).map(|n| numbered(p, n)).collect()
+        } else {
+            vec![p.to_path_buf()]
+        }
+    };
+    if orbit {
+        for p in std::iter::once(&a.output).chain(&a.png) {
+            if p.exists() && !p.is_file() {
+                return Err(CliError::Core(sampar_core::Error::Output {
+                    path: p.clone(),
+                    reason: "--orbit numbers its frames from the output name (out.exr gives \
+                             out_000.exr, ...), so it needs a file name, not a device"
+                        .into(),
+                }));
+            }
+        }
+    }
+    for p in outputs(&a.output)
+        .iter()
+        .chain(
+            a.png
+                .iter()
+                .flat_map(|p| outputs(p))
+                .collect::<Vec<_>>()
+                .iter(),
+        )
+        .chain(&a.stats)
+    {
         sampar_core::output::check_writable(p)?;
     }
     // Step 2: the scene.
     let input = load_input(&a.input)?;
     let camera = camera_for(a, &input.volume)?;
+    let cameras = frame_cameras(a, &camera)?;
     let tf = transfer_for(a, &input)?;
     let scene = input.scene;
     let load_seconds = input.load_seconds;
     let settings = settings_for(a)?;
-    // Step 3: render, with a progress bar for anything that lasts over a second.
-    let bar = progress_bar(camera.height() as u64);
+    // Step 3: render, with a progress bar for anything that lasts over a second: over the
+    // rows of one frame, or over the frames.
+    let many = cameras.len() > 1;
+    let bar = if many {
+        let bar =
+            ProgressBar::with_draw_target(Some(cameras.len() as u64), ProgressDrawTarget::hidden());
+        bar.set_style(
+            ProgressStyle::with_template(
+                "{spinner} rendering [{bar:40}] {pos}/{len} frames, {eta} left",
+            )
+            .expect("valid template")
+            .progress_chars("=> "),
+        );
+        bar
+    } else {
+        progress_bar(camera.height() as u64)
+    };
     let show = !a.quiet && std::io::stderr().is_terminal();
     let started = Instant::now();
     let shown = std::sync::atomic::AtomicBool::new(false);
-    let progress = |rows: u64, total: u64| {
-        if bar.length() != Some(total) {
-            bar.set_length(total);
-        }
-        bar.inc(rows);
+    let reveal = || {
         if show
             && started.elapsed().as_secs_f64() > 1.0
             && !shown.swap(true, std::sync::atomic::Ordering::Relaxed)
@@ -430,28 +541,82 @@ fn render_command(a: &RenderArgs) -> Result<(), CliError> {
             bar.set_draw_target(ProgressDrawTarget::stderr());
         }
     };
+    let progress = |rows: u64, total: u64| {
+        if many {
+            return;
+        }
+        if bar.length() != Some(total) {
+            bar.set_length(total);
+        }
+        bar.inc(rows);
+        reveal();
+    };
     let pyramid = Pyramid::new(Arc::new(input.volume));
-    let (image, stats) = render::render(&pyramid, &camera, &tf, &settings, &progress)?;
-    bar.finish_and_clear();
-    // Step 4: outputs, each whole or not at all.
-    let write_start = Instant::now();
-    image.write_exr(&a.output)?;
-    if let Some(png) = &a.png {
-        image.write_png(png, a.background.as_vec3().to_array())?;
+    let renderer = render::Renderer::new(&pyramid, &tf, &settings)?;
+    let mut frame_seconds = Vec::with_capacity(cameras.len());
+    let mut frames = Vec::with_capacity(cameras.len());
+    let mut write_seconds = 0.0;
+    let mut last = None;
+    for (n, cam) in cameras.iter().enumerate() {
+        renderer.prepare(cam)?;
+        let (image, stats) = renderer.render(cam, &progress)?;
+        frame_seconds.push(stats.render_seconds);
+        // Step 4: outputs, each whole or not at all (an orbit writes every frame).
+        if orbit {
+            let write_start = Instant::now();
+            image.write_exr(&numbered(&a.output, n))?;
+            if let Some(png) = &a.png {
+                image.write_png(&numbered(png, n), a.background.as_vec3().to_array())?;
+            }
+            write_seconds += write_start.elapsed().as_secs_f64();
+        }
+        if many {
+            bar.inc(1);
+            reveal();
+        }
+        frames.push(stats);
+        last = Some(image);
     }
-    let write_seconds = write_start.elapsed().as_secs_f64();
+    bar.finish_and_clear();
+    let image = last.expect("at least one frame");
+    if !orbit {
+        let write_start = Instant::now();
+        image.write_exr(&a.output)?;
+        if let Some(png) = &a.png {
+            image.write_png(png, a.background.as_vec3().to_array())?;
+        }
+        write_seconds += write_start.elapsed().as_secs_f64();
+    }
+    let stats = &frames[0];
+    let prepare_seconds = renderer.prepare_seconds();
     if let Some(path) = &a.stats {
-        let mut json = serde_json::to_value(&stats).expect("stats serialise");
+        let mut json = serde_json::to_value(stats).expect("stats serialise");
+        json["prepare_seconds"] = prepare_seconds.into();
+        json["frame_render_seconds"] = frame_seconds.clone().into();
         json["timings"] = serde_json::json!({
             "load_seconds": load_seconds,
-            "render_seconds": stats.render_seconds,
+            "prepare_seconds": prepare_seconds,
+            "render_seconds": frame_seconds.iter().sum::<f64>(),
             "write_seconds": write_seconds,
         });
         json["settings"] = serde_json::json!({
             "step": a.step, "spp": a.spp, "kernel": a.kernel, "mip": settings.shearwarp.mip,
+            "skip": a.skip, "simd": a.simd,
             "transfer_function_unit": tf.unit(),
             "scene": scene.map(|_| a.input.scene.clone().unwrap_or_else(|| "blobs".into())),
         });
+        if many {
+            json["frames"] = frames
+                .iter()
+                .map(|s| {
+                    serde_json::json!({
+                        "camera": s.camera, "render_seconds": s.render_seconds,
+                        "samples": s.samples, "engine_counters": s.engine_counters,
+                    })
+                })
+                .collect::<Vec<_>>()
+                .into();
+        }
         let text = serde_json::to_string_pretty(&json).expect("json");
         sampar_core::output::write_atomically(path, |f| {
             use std::io::Write;
@@ -459,9 +624,14 @@ fn render_command(a: &RenderArgs) -> Result<(), CliError> {
         })?;
     }
     if !a.quiet {
+        let mean = frame_seconds.iter().sum::<f64>() / frame_seconds.len() as f64;
+        let what = if orbit {
+            format!("{}_NNN", display(&a.output))
+        } else {
+            display(&a.output)
+        };
         eprintln!(
-            "{}: {}x{} {} {} in {:.2} s ({} samples, {:.1} M samples/s, {} threads)",
-            display(&a.output),
+            "{what}: {}x{} {} {} in {:.2} s ({} samples, {:.1} M samples/s, {} threads)",
             camera.width(),
             camera.height(),
             stats.engine,
@@ -471,6 +641,16 @@ fn render_command(a: &RenderArgs) -> Result<(), CliError> {
             stats.samples_per_second / 1e6,
             stats.threads
         );
+        if many {
+            eprintln!(
+                "{} frames: {:.2} ms per frame on average ({:.1} frames/s), {:.3} s of one-time \
+                 preparation",
+                frame_seconds.len(),
+                mean * 1e3,
+                1.0 / mean.max(1e-12),
+                prepare_seconds
+            );
+        }
     }
     Ok(())
 }

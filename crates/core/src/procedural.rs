@@ -3,6 +3,8 @@
 //! Each scene is a function of the voxel index, so tests know the answer for every voxel and
 //! every voxel type. [`Scene::Blobs`] is the built-in default scene of `sampar-cli render`.
 
+use rayon::prelude::*;
+
 use crate::volume::{Volume, VoxelData, VoxelType};
 use crate::{Error, Result};
 
@@ -21,11 +23,16 @@ pub enum Scene {
     /// A CT-like engine-block phantom in Hounsfield units, i16: metal block (1500 HU) with
     /// bores and a cavity of air (-1000 HU) in water (0 HU), off-centre.
     Phantom,
+    /// The benchmark scene, u8: a thin spherical shell (up to 90), three blobs (up to 190)
+    /// and a small cube (255) inside a transparent exterior (0). Most of its volume is empty, as in
+    /// most CT and MRI, so it measures what empty-space skipping buys.
+    Shell,
 }
 
 impl Scene {
     /// Names accepted by [`Scene::parse`].
-    pub const NAMES: &'static [&'static str] = &["blobs", "constant", "ramp", "checker", "phantom"];
+    pub const NAMES: &'static [&'static str] =
+        &["blobs", "constant", "ramp", "checker", "phantom", "shell"];
 
     /// Parses `blobs`, `constant[:VALUE]`, `ramp`, `checker[:CELL]`, `phantom`.
     pub fn parse(text: &str) -> Result<Scene> {
@@ -43,6 +50,7 @@ impl Scene {
             "blobs" => Scene::Blobs,
             "ramp" => Scene::Ramp,
             "phantom" => Scene::Phantom,
+            "shell" => Scene::Shell,
             "constant" => Scene::Constant {
                 value: match arg {
                     Some(a) => a
@@ -65,7 +73,12 @@ impl Scene {
             },
             _ => return Err(bad("unknown scene")),
         };
-        if arg.is_some() && matches!(scene, Scene::Blobs | Scene::Ramp | Scene::Phantom) {
+        if arg.is_some()
+            && matches!(
+                scene,
+                Scene::Blobs | Scene::Ramp | Scene::Phantom | Scene::Shell
+            )
+        {
             return Err(bad("this scene takes no argument"));
         }
         Ok(scene)
@@ -74,7 +87,7 @@ impl Scene {
     /// The scene's natural voxel type.
     pub fn voxel_type(self) -> VoxelType {
         match self {
-            Scene::Blobs | Scene::Checker { .. } => VoxelType::U8,
+            Scene::Blobs | Scene::Checker { .. } | Scene::Shell => VoxelType::U8,
             Scene::Phantom => VoxelType::I16,
             Scene::Constant { .. } | Scene::Ramp => VoxelType::F32,
         }
@@ -85,6 +98,7 @@ impl Scene {
         match self {
             Scene::Blobs => "blobs",
             Scene::Phantom => "ct-bone",
+            Scene::Shell => "shell",
             _ => "grey-ramp",
         }
     }
@@ -111,6 +125,7 @@ impl Scene {
                 }
             }
             Scene::Phantom => phantom_value(p),
+            Scene::Shell => shell_value(p),
         }
     }
 
@@ -123,14 +138,19 @@ impl Scene {
     /// saturated into the type's range).
     pub fn generate_as(self, dims: [usize; 3], spacing: [f64; 3], ty: VoxelType) -> Result<Volume> {
         let count = crate::volume::checked_voxel_count(dims.map(|d| d as u64), ty)?;
-        let mut values = Vec::with_capacity(count);
-        for k in 0..dims[2] {
-            for j in 0..dims[1] {
-                for i in 0..dims[0] {
-                    values.push(self.value(dims, i, j, k));
+        // Slices in parallel: every voxel is a function of its index alone.
+        let slice = dims[0] * dims[1];
+        let mut values = vec![0f32; count];
+        values
+            .par_chunks_mut(slice.max(1))
+            .enumerate()
+            .for_each(|(k, out)| {
+                for j in 0..dims[1] {
+                    for i in 0..dims[0] {
+                        out[i + dims[0] * j] = self.value(dims, i, j, k);
+                    }
                 }
-            }
-        }
+            });
         let data = match ty {
             VoxelType::U8 => VoxelData::U8(values.iter().map(|&v| v.round() as u8).collect()),
             VoxelType::U16 => VoxelData::U16(values.iter().map(|&v| v.round() as u16).collect()),
@@ -181,4 +201,29 @@ fn phantom_value(p: [f64; 3]) -> f32 {
         return 3000.0;
     }
     1500.0
+}
+
+/// The shell scene at unit-cube position `p`, in `[0, 255]`.
+fn shell_value(p: [f64; 3]) -> f32 {
+    let gauss = |c: [f64; 3], r: f64, amp: f64| {
+        let d2 = (p[0] - c[0]).powi(2) + (p[1] - c[1]).powi(2) + (p[2] - c[2]).powi(2);
+        amp * (-d2 / (2.0 * r * r)).exp()
+    };
+    let radius = ((p[0] - 0.5).powi(2) + (p[1] - 0.5).powi(2) + (p[2] - 0.5).powi(2)).sqrt();
+    let shell = 90.0 * (-((radius - 0.42) / 0.012).powi(2) * 0.5).exp();
+    let blobs = [
+        gauss([0.38, 0.42, 0.55], 0.07, 190.0),
+        gauss([0.62, 0.58, 0.42], 0.05, 175.0),
+        gauss([0.45, 0.66, 0.62], 0.04, 160.0),
+    ];
+    let cube = (0..3)
+        .map(|a| (p[a] - [0.6, 0.36, 0.6][a]).abs())
+        .fold(0.0, f64::max)
+        <= 0.06;
+    let v = blobs.iter().cloned().fold(shell, f64::max);
+    if cube {
+        255.0
+    } else {
+        v.clamp(0.0, 255.0) as f32
+    }
 }

@@ -35,6 +35,7 @@ const PRESETS: &[(&str, &str)] = &[
         include_str!("../../../assets/tf/grey-ramp.json"),
     ),
     ("mri", include_str!("../../../assets/tf/mri.json")),
+    ("shell", include_str!("../../../assets/tf/shell.json")),
 ];
 
 impl TransferFunction {
