@@ -24,7 +24,7 @@ pub const LA_OPAQUE: f32 = f32::MIN;
 
 /// Coefficients of `(2^f - 1) / f` on `[-1/2, 1/2]`, lowest first: a degree-5 fit of the
 /// relative error (1.8 ulp in `f32` with Horner's rule).
-const EXP2M1_COEFFS: [f32; 6] = [
+pub(crate) const EXP2M1_COEFFS: [f32; 6] = [
     std::f32::consts::LN_2,
     0.240_226_5,
     0.055_503_573,
@@ -233,6 +233,12 @@ impl Classifier {
             .max(0.0)
             .min(self.last);
         x as usize
+    }
+
+    /// The parameters of [`Classifier::entry`], `(t0, 1 / h, n - 1)`, for SIMD lanes.
+    #[inline]
+    pub(crate) fn entry_params(&self) -> (f32, f32, f32) {
+        (self.t0, self.inv_step, self.last)
     }
 
     /// Colour and `la` of sample `s`.
