@@ -1,14 +1,27 @@
-//! The engine's inner loops, per chunk of [`CHUNK`] base columns (`shearwarp.rs`, Step 4):
-//! the in-slice partial sums of a chunk, and the k pass, classification and compositing of a
-//! chunk. [`Scalar`] runs them lane by lane through the [`Arithmetic`] trait, for every
-//! arithmetic; [`Avx512`] runs the `f32` datapath sixteen lanes at a time. Both do the same
-//! correctly rounded `f32` operations in the same order (no fused multiply-add), so their
-//! images agree bit for bit; tests compare them.
+//! The engine's inner loops, for one base row at a time over a bitmask of chunks of [`CHUNK`]
+//! columns (`shearwarp.rs`, Step 4): the in-slice partial sums of the chunks, and their k pass,
+//! classification and compositing. [`Scalar`] runs them lane by lane through the
+//! [`Arithmetic`] trait, for every arithmetic; [`Avx512`] runs the `f32` datapath sixteen lanes
+//! at a time. Both do the same correctly rounded `f32` operations in the same order (no fused
+//! multiply-add), so their images agree bit for bit; tests compare them.
 
 use crate::arith::{Arithmetic, FloatArith, WeightRow};
 use crate::classify::Classifier;
 use crate::kernel::MAX_TAPS;
 use crate::shearwarp::CHUNK;
+
+/// What the i and j passes of one base row in one level slice read.
+pub struct RowTaps<'a, V, W> {
+    /// The `M` converted voxel rows of the footprint, `rows[m]` for tap row `m`.
+    pub rows: &'a [&'a [V]],
+    /// Per span column, the index of its first tap in a converted row.
+    pub idx: &'a [i32],
+    /// Per tap `l` and span column `c`, the weight `w[l * stride + c]`.
+    pub w: &'a [W],
+    pub stride: usize,
+    /// The row's j weights.
+    pub wj: &'a WeightRow<W>,
+}
 
 /// The inner loops of the engine in arithmetic `A`.
 pub trait Lanes<A: Arithmetic>: Sync {
@@ -20,41 +33,73 @@ pub trait Lanes<A: Arithmetic>: Sync {
     /// A row of `span` transparent pixels.
     fn new_row(&self, arith: &A, span: usize) -> Self::Row;
 
-    /// The in-slice partial sums of the chunk at span column `at`: for lane `q`,
-    /// `b = dot(wj, [dot(w_q, rows[m][idx[q] ..]) for m])`, where the column weights of lane
-    /// `q` are `w[l * stride + at + q]` (`docs/datapath.md` §4).
-    #[allow(clippy::too_many_arguments)]
-    fn partials(
+    /// The in-slice partial sums of the chunks set in `chunks` into `out` (one per span
+    /// column): for column `c`, `b = dot(wj, [dot(w_c, rows[m][idx[c] ..]) for m])`
+    /// (`docs/datapath.md` §4). Returns the number of chunks computed.
+    fn partials_row(
         &self,
         arith: &A,
-        rows: &[&[A::V]],
-        idx: &[i32],
-        w: &[A::W],
-        stride: usize,
-        at: usize,
-        wj: &WeightRow<A::W>,
+        taps: &RowTaps<'_, A::V, A::W>,
+        chunks: &[u64],
         out: &mut [A::V],
-    );
+    ) -> u64;
 
-    /// The k pass `s = dot(wk, [planes[n][q] for n])` of the lanes in `computed`, then
-    /// classification and compositing with opacity exponents `r` of the lanes in `active` (a
-    /// subset). Returns the active lanes that turned opaque.
+    /// For each chunk set in `work`: the k pass `s = dot(wk, [planes[n][c] for n])` of its
+    /// columns in `range`, classification, and compositing with opacity exponent `r[c]` of
+    /// the columns whose bit in `live` is set. Clears the bits of pixels that turn opaque.
+    /// Returns (samples composited, samples computed).
     #[allow(clippy::too_many_arguments)]
-    fn composite(
+    fn composite_row(
         &self,
         arith: &A,
         row: &mut Self::Row,
-        at: usize,
         planes: &[&[A::V]],
         wk: &WeightRow<A::W>,
         classifier: &Classifier,
         r: &[f32],
-        active: u32,
-        computed: u32,
-    ) -> u32;
+        range: (usize, usize),
+        work: &[u64],
+        live: &mut [u64],
+    ) -> (u64, u64);
 
     /// Premultiplied RGBA of span column `c`.
     fn rgba(&self, arith: &A, row: &Self::Row, c: usize) -> [f32; 4];
+}
+
+/// The chunks set in `words`, ascending.
+fn set_bits(words: &[u64]) -> impl Iterator<Item = usize> + '_ {
+    words.iter().enumerate().flat_map(|(w, &word)| {
+        let mut bits = word;
+        std::iter::from_fn(move || {
+            (bits != 0).then(|| {
+                let b = bits.trailing_zeros() as usize;
+                bits &= bits - 1;
+                w * 64 + b
+            })
+        })
+    })
+}
+
+/// The lanes of chunk `c` that lie in `lo ..= hi`, and those of them live in `live`.
+#[inline]
+fn chunk_lanes(c: usize, (lo, hi): (usize, usize), live: &[u64]) -> (u32, u32) {
+    let at = c * CHUNK;
+    let a = lo.saturating_sub(at).min(CHUNK);
+    let b = (hi + 1).saturating_sub(at).min(CHUNK);
+    let range = if a >= b {
+        0
+    } else {
+        (((1u64 << b) - 1) & !((1u64 << a) - 1)) as u32
+    };
+    let live = ((live[at / 64] >> (at % 64)) & 0xFFFF) as u32;
+    (range, range & live)
+}
+
+/// Clears the live bits of the lanes of chunk `c` in `opaque`.
+#[inline]
+fn clear_live(live: &mut [u64], c: usize, opaque: u32) {
+    let at = c * CHUNK;
+    live[at / 64] &= !((opaque as u64) << (at % 64));
 }
 
 /// Lane by lane, through the [`Arithmetic`] trait: every arithmetic, any machine.
@@ -69,61 +114,70 @@ impl<A: Arithmetic> Lanes<A> for Scalar {
         vec![arith.new_pixel(); span]
     }
 
-    fn partials(
+    fn partials_row(
         &self,
         arith: &A,
-        rows: &[&[A::V]],
-        idx: &[i32],
-        w: &[A::W],
-        stride: usize,
-        at: usize,
-        wj: &WeightRow<A::W>,
+        taps: &RowTaps<'_, A::V, A::W>,
+        chunks: &[u64],
         out: &mut [A::V],
-    ) {
-        let m = rows.len();
-        for (q, o) in out.iter_mut().enumerate().take(CHUNK) {
-            let mut wi = [A::W::default(); MAX_TAPS];
-            for (l, x) in wi[..m].iter_mut().enumerate() {
-                *x = w[l * stride + at + q];
+    ) -> u64 {
+        let m = taps.rows.len();
+        let mut n = 0;
+        for c in set_bits(chunks) {
+            n += 1;
+            for col in c * CHUNK..(c + 1) * CHUNK {
+                let mut wi = [A::W::default(); MAX_TAPS];
+                for (l, x) in wi[..m].iter_mut().enumerate() {
+                    *x = taps.w[l * taps.stride + col];
+                }
+                let first = taps.idx[col] as usize;
+                let mut a = [A::V::default(); MAX_TAPS];
+                for (am, row) in a[..m].iter_mut().zip(taps.rows) {
+                    *am = arith.dot(&wi[..m], &row[first..first + m]);
+                }
+                out[col] = arith.dot(taps.wj.as_slice(), &a[..m]);
             }
-            let first = idx[q] as usize;
-            let mut a = [A::V::default(); MAX_TAPS];
-            for (am, row) in a[..m].iter_mut().zip(rows) {
-                *am = arith.dot(&wi[..m], &row[first..first + m]);
-            }
-            *o = arith.dot(wj.as_slice(), &a[..m]);
         }
+        n
     }
 
-    fn composite(
+    fn composite_row(
         &self,
         arith: &A,
         row: &mut Vec<A::Pixel>,
-        at: usize,
         planes: &[&[A::V]],
         wk: &WeightRow<A::W>,
         classifier: &Classifier,
         r: &[f32],
-        active: u32,
-        _computed: u32,
-    ) -> u32 {
-        let mut opaque = 0;
-        let mut bits = active;
-        while bits != 0 {
-            let q = bits.trailing_zeros() as usize;
-            bits &= bits - 1;
-            let mut b = [A::V::default(); MAX_TAPS];
-            for (bn, plane) in b.iter_mut().zip(planes) {
-                *bn = plane[q];
+        range: (usize, usize),
+        work: &[u64],
+        live: &mut [u64],
+    ) -> (u64, u64) {
+        let (mut composited, mut computed) = (0, 0);
+        for c in set_bits(work) {
+            let (in_range, active) = chunk_lanes(c, range, live);
+            computed += in_range.count_ones() as u64;
+            composited += active.count_ones() as u64;
+            let mut opaque = 0;
+            let mut bits = active;
+            while bits != 0 {
+                let q = bits.trailing_zeros() as usize;
+                bits &= bits - 1;
+                let col = c * CHUNK + q;
+                let mut b = [A::V::default(); MAX_TAPS];
+                for (bn, plane) in b.iter_mut().zip(planes) {
+                    *bn = plane[col];
+                }
+                let sample = arith.dot(wk.as_slice(), &b[..planes.len()]);
+                let pixel = &mut row[col];
+                arith.composite(pixel, classifier, sample, r[col]);
+                if arith.is_opaque(pixel) {
+                    opaque |= 1 << q;
+                }
             }
-            let sample = arith.dot(wk.as_slice(), &b[..planes.len()]);
-            let pixel = &mut row[at + q];
-            arith.composite(pixel, classifier, sample, r[q]);
-            if arith.is_opaque(pixel) {
-                opaque |= 1 << q;
-            }
+            clear_live(live, c, opaque);
         }
-        opaque
+        (composited, computed)
     }
 
     fn rgba(&self, arith: &A, row: &Vec<A::Pixel>, c: usize) -> [f32; 4] {
@@ -160,6 +214,9 @@ pub struct SoaRow {
     t: Vec<f32>,
 }
 
+/// Floats a vector load of taps may read past a chunk's first tap (`band::ROW_SLACK`).
+const TAP_WINDOW: usize = 32;
+
 impl Lanes<FloatArith> for Avx512 {
     type Row = SoaRow;
     const NAME: &'static str = "avx512";
@@ -173,54 +230,74 @@ impl Lanes<FloatArith> for Avx512 {
         }
     }
 
-    fn partials(
+    fn partials_row(
         &self,
         _arith: &FloatArith,
-        rows: &[&[f32]],
-        idx: &[i32],
-        w: &[f32],
-        stride: usize,
-        at: usize,
-        wj: &WeightRow<f32>,
+        taps: &RowTaps<'_, f32, f32>,
+        chunks: &[u64],
         out: &mut [f32],
-    ) {
-        let m = rows.len();
-        assert!(
-            idx.len() >= CHUNK && out.len() >= CHUNK && w.len() >= (m - 1) * stride + at + CHUNK
-        );
-        for row in rows {
-            // Every tap index lies in the converted row: idx <= n_i - 1 + PAD, l < M <= PAD.
-            debug_assert!(idx[..CHUNK]
+    ) -> u64 {
+        let m = taps.rows.len();
+        let span = taps.stride;
+        // Every read stays in bounds: the weight and output rows hold whole chunks, and each
+        // chunk's tap indices are checked against the rows (a tap index is at most
+        // n_i - 1 + PAD and a row holds n_i + 2 PAD + TAP_WINDOW values).
+        assert!(taps.idx.len() >= span && out.len() >= span && taps.w.len() >= m * span);
+        assert!(span % CHUNK == 0 && (1..=MAX_TAPS).contains(&m));
+        let row_len = taps.rows.iter().map(|r| r.len()).min().unwrap_or(0);
+        let mut n = 0;
+        for c in set_bits(chunks) {
+            if c * CHUNK >= span {
+                break;
+            }
+            let chunk = &taps.idx[c * CHUNK..(c + 1) * CHUNK];
+            let (lo, hi) = chunk
                 .iter()
-                .all(|&i| i >= 0 && (i as usize) + m <= row.len()));
+                .fold((i32::MAX, i32::MIN), |(a, b), &i| (a.min(i), b.max(i)));
+            assert!(lo >= 0 && hi as usize + TAP_WINDOW.max(m) <= row_len);
+            n += 1;
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: an `Avx512` exists only where the CPU has AVX-512F, and the indices
+            // were checked above.
+            unsafe {
+                x86::partials(taps, c * CHUNK, out)
+            }
         }
-        #[cfg(target_arch = "x86_64")]
-        // SAFETY: an `Avx512` exists only where the CPU has AVX-512F; the lengths are checked
-        // above and the tap indices lie in their rows by construction (`shearwarp.rs`).
-        unsafe {
-            x86::partials(rows, idx, w, stride, at, wj, out)
-        }
+        n
     }
 
-    fn composite(
+    fn composite_row(
         &self,
         _arith: &FloatArith,
         row: &mut SoaRow,
-        at: usize,
         planes: &[&[f32]],
         wk: &WeightRow<f32>,
         classifier: &Classifier,
         r: &[f32],
-        active: u32,
-        _computed: u32,
-    ) -> u32 {
-        assert!(row.t.len() >= at + CHUNK && r.len() >= CHUNK);
-        assert!(planes.iter().all(|p| p.len() >= CHUNK));
-        #[cfg(target_arch = "x86_64")]
-        // SAFETY: as for `partials`; table indices are clamped to the table in the kernel.
-        unsafe {
-            x86::composite(row, at, planes, wk, classifier, r, active as u16) as u32
+        range: (usize, usize),
+        work: &[u64],
+        live: &mut [u64],
+    ) -> (u64, u64) {
+        let span = row.t.len();
+        assert!(r.len() >= span && planes.iter().all(|p| p.len() >= span));
+        let (mut composited, mut computed) = (0, 0);
+        for c in set_bits(work) {
+            if c * CHUNK >= span {
+                break;
+            }
+            let (in_range, active) = chunk_lanes(c, range, live);
+            computed += in_range.count_ones() as u64;
+            composited += active.count_ones() as u64;
+            #[cfg(target_arch = "x86_64")]
+            {
+                // SAFETY: as for `partials_row`; table indices are clamped to the table.
+                let opaque = unsafe {
+                    x86::composite(row, c * CHUNK, planes, wk, classifier, r, active as u16)
+                };
+                clear_live(live, c, opaque as u32);
+            }
         }
+        (composited, computed)
     }
 
     fn rgba(&self, _arith: &FloatArith, row: &SoaRow, c: usize) -> [f32; 4] {
@@ -235,42 +312,51 @@ mod x86 {
 
     use std::arch::x86_64::*;
 
-    use super::SoaRow;
+    use super::{RowTaps, SoaRow, TAP_WINDOW};
     use crate::arith::WeightRow;
     use crate::classify::{Classifier, EXP2M1_COEFFS, OPAQUE_TRANSMITTANCE};
     use crate::shearwarp::CHUNK;
 
+    /// The partial sums of the chunk at span column `at`.
     #[target_feature(enable = "avx512f")]
-    pub(super) unsafe fn partials(
-        rows: &[&[f32]],
-        idx: &[i32],
-        w: &[f32],
-        stride: usize,
-        at: usize,
-        wj: &WeightRow<f32>,
-        out: &mut [f32],
-    ) {
-        let m = rows.len();
-        let first = _mm512_loadu_si512(idx.as_ptr() as *const _);
+    pub(super) unsafe fn partials(taps: &RowTaps<'_, f32, f32>, at: usize, out: &mut [f32]) {
+        let m = taps.rows.len();
+        let first = _mm512_loadu_si512(taps.idx.as_ptr().add(at) as *const _);
+        let base = *taps.idx.get_unchecked(at);
+        let reach = *taps.idx.get_unchecked(at + CHUNK - 1) + m as i32 - 1 - base;
+        // Taps within 32 floats of the chunk's first: two loads and a permute per tap;
+        // otherwise a gather.
+        let window = reach < TAP_WINDOW as i32;
+        let offset = _mm512_sub_epi32(first, _mm512_set1_epi32(base));
         let mut b = _mm512_setzero_ps();
-        for (mm, row) in rows.iter().enumerate() {
+        for (mm, row) in taps.rows.iter().enumerate() {
+            let (lo, hi) = if window {
+                let p = row.as_ptr().add(base as usize);
+                (_mm512_loadu_ps(p), _mm512_loadu_ps(p.add(16)))
+            } else {
+                (_mm512_setzero_ps(), _mm512_setzero_ps())
+            };
             // i pass: a = 0 + w_0 v_0 + w_1 v_1 + ..., as dot1.
             let mut a = _mm512_setzero_ps();
             for l in 0..m {
-                let at_l = _mm512_add_epi32(first, _mm512_set1_epi32(l as i32));
-                let v = _mm512_i32gather_ps::<4>(at_l, row.as_ptr());
-                let wl = _mm512_loadu_ps(w.as_ptr().add(l * stride + at));
+                let l_vec = _mm512_set1_epi32(l as i32);
+                let v = if window {
+                    _mm512_permutex2var_ps(lo, _mm512_add_epi32(offset, l_vec), hi)
+                } else {
+                    _mm512_i32gather_ps::<4>(_mm512_add_epi32(first, l_vec), row.as_ptr())
+                };
+                let wl = _mm512_loadu_ps(taps.w.as_ptr().add(l * taps.stride + at));
                 a = _mm512_add_ps(a, _mm512_mul_ps(wl, v));
             }
             // j pass.
-            b = _mm512_add_ps(b, _mm512_mul_ps(_mm512_set1_ps(wj.w[mm]), a));
+            b = _mm512_add_ps(b, _mm512_mul_ps(_mm512_set1_ps(taps.wj.w[mm]), a));
         }
-        debug_assert!(out.len() >= CHUNK);
-        _mm512_storeu_ps(out.as_mut_ptr(), b);
+        _mm512_storeu_ps(out.as_mut_ptr().add(at), b);
     }
 
     /// `1 - 2^x` lane by lane: `classify::one_minus_exp2`.
     #[target_feature(enable = "avx512f")]
+    #[inline]
     unsafe fn one_minus_exp2(x: __m512) -> __m512 {
         let big = _mm512_cmp_ps_mask::<_CMP_NGE_UQ>(x, _mm512_set1_ps(-126.0));
         let y = _mm512_add_ps(x, _mm512_set1_ps(0.5));
@@ -296,6 +382,8 @@ mod x86 {
         _mm512_mask_blend_ps(big, alpha, one)
     }
 
+    /// The chunk at span column `at`: k pass, classification, compositing of `active` lanes.
+    /// Returns the active lanes that turned opaque.
     #[target_feature(enable = "avx512f")]
     pub(super) unsafe fn composite(
         row: &mut SoaRow,
@@ -306,13 +394,10 @@ mod x86 {
         r: &[f32],
         active: u16,
     ) -> u16 {
-        if active == 0 {
-            return 0;
-        }
         // The k pass.
         let mut s = _mm512_setzero_ps();
         for (n, plane) in planes.iter().enumerate() {
-            let b = _mm512_loadu_ps(plane.as_ptr());
+            let b = _mm512_loadu_ps(plane.as_ptr().add(at));
             s = _mm512_add_ps(s, _mm512_mul_ps(_mm512_set1_ps(wk.w[n]), b));
         }
         // The table entry, clamped to the table: min(max((s - t0) / h + 1/2, 0), n - 1).
@@ -324,7 +409,7 @@ mod x86 {
         let x = _mm512_min_ps(_mm512_max_ps(x, _mm512_setzero_ps()), _mm512_set1_ps(last));
         let e = _mm512_cvttps_epi32(x);
         let la = _mm512_i32gather_ps::<4>(e, classifier.la.as_ptr());
-        let alpha = one_minus_exp2(_mm512_mul_ps(_mm512_loadu_ps(r.as_ptr()), la));
+        let alpha = one_minus_exp2(_mm512_mul_ps(_mm512_loadu_ps(r.as_ptr().add(at)), la));
         // Lanes whose alpha is 0 would leave their pixel's bits as they are.
         let visible = _mm512_cmpneq_ps_mask(alpha, _mm512_setzero_ps()) & active;
         if visible == 0 {

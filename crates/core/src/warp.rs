@@ -34,6 +34,7 @@ impl BaseImage {
 
     /// Bilinear sample at base-pixel coordinates `(a, b)` (pixel centres at integers);
     /// transparent outside.
+    #[inline]
     pub fn sample(&self, a: f64, b: f64) -> [f32; 4] {
         // Far outside (or not a number: a ray parallel to the plane) is transparent; this also
         // keeps the tap arithmetic below within i64.
@@ -41,22 +42,33 @@ impl BaseImage {
         if !(inside(a, self.width) && inside(b, self.height)) {
             return [0.0; 4];
         }
-        let (a0, b0) = (a.floor(), b.floor());
-        let (fa, fb) = ((a - a0) as f32, (b - b0) as f32);
-        let (a0, b0) = (a0 as i64, b0 as i64);
-        let get = |x: i64, y: i64| -> [f32; 4] {
-            if x < 0 || y < 0 || x >= self.width as i64 || y >= self.height as i64 {
-                [0.0; 4]
-            } else {
-                self.pixels[y as usize * self.width + x as usize]
-            }
+        let (a0, b0) = (floor(a), floor(b));
+        let (fa, fb) = ((a - a0 as f64) as f32, (b - b0 as f64) as f32);
+        let (w, h) = (self.width as i64, self.height as i64);
+        let (p00, p10, p01, p11) = if a0 >= 0 && b0 >= 0 && a0 + 1 < w && b0 + 1 < h {
+            // Interior: all four texels exist.
+            let i = b0 as usize * self.width + a0 as usize;
+            (
+                self.pixels[i],
+                self.pixels[i + 1],
+                self.pixels[i + self.width],
+                self.pixels[i + self.width + 1],
+            )
+        } else {
+            let get = |x: i64, y: i64| -> [f32; 4] {
+                if x < 0 || y < 0 || x >= w || y >= h {
+                    [0.0; 4]
+                } else {
+                    self.pixels[y as usize * self.width + x as usize]
+                }
+            };
+            (
+                get(a0, b0),
+                get(a0 + 1, b0),
+                get(a0, b0 + 1),
+                get(a0 + 1, b0 + 1),
+            )
         };
-        let (p00, p10, p01, p11) = (
-            get(a0, b0),
-            get(a0 + 1, b0),
-            get(a0, b0 + 1),
-            get(a0 + 1, b0 + 1),
-        );
         let mut out = [0.0f32; 4];
         for c in 0..4 {
             let top = p00[c] + (p10[c] - p00[c]) * fa;
@@ -64,6 +76,18 @@ impl BaseImage {
             out[c] = top + (bottom - top) * fb;
         }
         out
+    }
+}
+
+/// `floor(x)` as an integer, for `|x|` well within `i64` (no libm call: the baseline x86-64
+/// target has no rounding instruction, and `f64::floor` would call `floor`).
+#[inline]
+fn floor(x: f64) -> i64 {
+    let t = x as i64;
+    if (t as f64) > x {
+        t - 1
+    } else {
+        t
     }
 }
 
@@ -173,43 +197,61 @@ impl Warp {
 
     /// For every base-plane row, the range of columns that some image pixel's bilinear
     /// footprint reads (`None` for rows nobody sees): the renderer composites nothing else.
+    /// Image rows are mapped in parallel; the ranges are merged by min and max, so the result
+    /// does not depend on the split.
     pub fn needed_columns(
         &self,
         base_width: usize,
         base_height: usize,
     ) -> Vec<Option<(usize, usize)>> {
-        let mut rows: Vec<Option<(usize, usize)>> = vec![None; base_height];
-        for py in 0..self.height {
-            for px in 0..self.width {
-                let Some([a, b]) = self.base_from_image(px as f64 + 0.5, py as f64 + 0.5) else {
-                    continue;
-                };
-                if !(a.is_finite() && b.is_finite()) {
-                    continue;
-                }
-                let (a0, b0) = (a.floor(), b.floor());
-                if a0 + 1.0 < 0.0
-                    || b0 + 1.0 < 0.0
-                    || a0 >= base_width as f64
-                    || b0 >= base_height as f64
-                {
-                    continue;
-                }
-                let lo_a = a0.max(0.0) as usize;
-                let hi_a = ((a0 + 1.0) as usize).min(base_width - 1);
-                for bb in [b0, b0 + 1.0] {
-                    if bb < 0.0 || bb >= base_height as f64 {
-                        continue;
-                    }
-                    let row = &mut rows[bb as usize];
-                    *row = Some(match *row {
-                        None => (lo_a, hi_a),
-                        Some((l, h)) => (l.min(lo_a), h.max(hi_a)),
+        type Rows = Vec<Option<(usize, usize)>>;
+        let merge = |mut a: Rows, b: Rows| -> Rows {
+            for (x, y) in a.iter_mut().zip(b) {
+                if let Some((l, h)) = y {
+                    *x = Some(match *x {
+                        None => (l, h),
+                        Some((xl, xh)) => (xl.min(l), xh.max(h)),
                     });
                 }
             }
-        }
-        rows
+            a
+        };
+        (0..self.height)
+            .into_par_iter()
+            .fold(
+                || vec![None; base_height],
+                |mut rows: Rows, py| {
+                    for px in 0..self.width {
+                        let Some([a, b]) = self.base_from_image(px as f64 + 0.5, py as f64 + 0.5)
+                        else {
+                            continue;
+                        };
+                        if !(a.is_finite() && b.is_finite())
+                            || a + 1.0 < 0.0
+                            || b + 1.0 < 0.0
+                            || a >= base_width as f64
+                            || b >= base_height as f64
+                        {
+                            continue;
+                        }
+                        let (a0, b0) = (floor(a), floor(b));
+                        let lo_a = a0.max(0) as usize;
+                        let hi_a = ((a0 + 1) as usize).min(base_width - 1);
+                        for bb in [b0, b0 + 1] {
+                            if bb < 0 || bb >= base_height as i64 {
+                                continue;
+                            }
+                            let row = &mut rows[bb as usize];
+                            *row = Some(match *row {
+                                None => (lo_a, hi_a),
+                                Some((l, h)) => (l.min(lo_a), h.max(hi_a)),
+                            });
+                        }
+                    }
+                    rows
+                },
+            )
+            .reduce(|| vec![None; base_height], merge)
     }
 
     /// The final image: every pixel samples the base plane where its ray crosses it.

@@ -1,0 +1,327 @@
+//! Steps 2-4 of the engine (`shearwarp.rs`) for one band of base rows: the ring of level slices,
+//! and per sample slice and row the chunks to work on, the partial sums they need, and their
+//! compositing.
+
+use super::{Frame, SliceTables, CHUNK, ROW_PAD};
+use crate::arith::Arithmetic;
+use crate::classify::Classifier;
+use crate::datapath::WeightTable;
+use crate::kernel::MAX_TAPS;
+use crate::lanes::{Lanes, RowTaps};
+use crate::prepare::MIXED;
+use crate::shearwarp::ShearWarpSettings;
+
+/// Floats of slack after each converted row, so vector loads of 32 taps stay in it.
+pub const ROW_SLACK: usize = 32;
+
+/// What one band counted.
+#[derive(Default)]
+pub(super) struct BandCounts {
+    pub samples: u64,
+    pub computed: u64,
+    pub skipped_empty: u64,
+    pub skipped_opaque: u64,
+    pub partials: u64,
+}
+
+/// One level slice in a band's ring (Step 3 of the engine).
+struct Entry<V> {
+    key: Option<(u32, usize)>,
+    /// Converted rows `jlo .. jlo + converted.len()` of the level slice.
+    jlo: usize,
+    scratch: Vec<V>,
+    converted: Vec<bool>,
+    /// `b` of the band's rays: `b[row * span + c]`, valid where `done` has the chunk's bit.
+    b: Vec<V>,
+    done: Vec<u64>,
+    /// Per band row and chunk: the label common to the chunk's footprints, or `MIXED`.
+    chunk_labels: Vec<u8>,
+}
+
+/// Sets bits `lo ..= hi` of `words` (and clears the others).
+fn set_range(words: &mut [u64], lo: usize, hi: usize) {
+    words.fill(0);
+    for (w, word) in words.iter_mut().enumerate() {
+        let (a, b) = (w * 64, w * 64 + 63);
+        if b < lo || a > hi {
+            continue;
+        }
+        let from = lo.max(a) - a;
+        let to = hi.min(b) - a;
+        *word = (!0u64 >> (63 - to)) & (!0u64 << from);
+    }
+}
+
+/// The set bits of `words` within `lo ..= hi`.
+fn count_set(words: &[u64], lo: usize, hi: usize) -> u64 {
+    let mut n = 0u64;
+    for w in lo / 64..=hi / 64 {
+        let mut bits = words[w];
+        if w == lo / 64 {
+            bits &= !0u64 << (lo % 64);
+        }
+        if w == hi / 64 {
+            bits &= !0u64 >> (63 - hi % 64);
+        }
+        n += bits.count_ones() as u64;
+    }
+    n
+}
+
+/// Steps 2-4 of the engine for base rows `b0 .. b0 + rows`, into `out`.
+#[allow(clippy::too_many_arguments)]
+pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
+    arith: &A,
+    lanes: &L,
+    frame: &Frame<'_, '_, A::W>,
+    table: &WeightTable<A::W>,
+    classifier: &Classifier,
+    settings: &ShearWarpSettings,
+    b0: usize,
+    rows: usize,
+    out: &mut [[f32; 4]],
+) -> BandCounts {
+    let f = frame.f;
+    let span = frame.span;
+    let chunks = span / CHUNK;
+    let words = span.div_ceil(64);
+    let chunk_words = chunks.div_ceil(64);
+    let m = frame.taps;
+    let nk = f.dims[2] as i64;
+    let [bw, _] = f.base_size;
+    let mut counts = BandCounts::default();
+    // The band's rows that the warp reads, in span columns.
+    let wanted: Vec<Option<(usize, usize)>> = (0..rows)
+        .map(|r| frame.needed[b0 + r].map(|(lo, hi)| (lo - frame.col_lo, hi - frame.col_lo)))
+        .collect();
+    if wanted.iter().all(Option::is_none) {
+        return counts;
+    }
+    // Pixel state, opacity exponents and live bits (one per pixel not yet opaque).
+    let mut pixels: Vec<L::Row> = (0..rows).map(|_| lanes.new_row(arith, span)).collect();
+    let mut r_full = vec![0f32; rows * span];
+    let mut r_half = vec![0f32; rows * span];
+    for (r, want) in wanted.iter().enumerate() {
+        let Some((lo, hi)) = *want else { continue };
+        for c in lo..=hi {
+            let (u, v) = f.base_position(frame.col_lo + c, b0 + r);
+            let (full, half) = f.step_exponents(classifier, u, v);
+            r_full[r * span + c] = full;
+            r_half[r * span + c] = half;
+        }
+    }
+    let r_zero = vec![0f32; rows * span];
+    let mut live = vec![!0u64; rows * words];
+    let mut ring: Vec<Entry<A::V>> = (0..m)
+        .map(|_| Entry {
+            key: None,
+            jlo: 0,
+            scratch: Vec::new(),
+            converted: Vec::new(),
+            b: vec![A::V::default(); rows * span],
+            done: vec![0; rows * chunk_words],
+            chunk_labels: vec![MIXED; rows * chunks],
+        })
+        .collect();
+    let mut slot_of = [0usize; MAX_TAPS];
+    let mut work = vec![0u64; chunk_words];
+    let mut need = vec![0u64; chunk_words];
+    for k in 0..nk {
+        let sl = &frame.slices[k as usize];
+        let (Some((clo, chi)), Some((rlo, rhi))) = (sl.cols, sl.rows) else {
+            continue;
+        };
+        let (r_lo, r_hi) = (rlo.max(b0), rhi.min(b0 + rows - 1));
+        if r_lo > r_hi {
+            continue;
+        }
+        let level = sl.level as usize;
+        let data = frame.levels[level].expect("level prepared");
+        let labels = frame.labels[level].as_deref();
+        let nj = frame.geometries[level].dims[1];
+        let row_len = data.dims[0] + 2 * ROW_PAD + ROW_SLACK;
+        // Step 3: the ring holds the level slices of this sample slice's k pass.
+        for n in 0..m {
+            let key = (sl.level, sl.taps[n]);
+            if let Some(e) = ring.iter().position(|e| e.key == Some(key)) {
+                slot_of[n] = e;
+                continue;
+            }
+            let free = (0..m)
+                .find(|&e| {
+                    ring[e]
+                        .key
+                        .is_none_or(|(l, s)| l != sl.level || !sl.taps[..m].contains(&s))
+                        && !slot_of[..n].contains(&e)
+                })
+                .expect("a free ring entry");
+            let t = tables(frame, level, sl.taps[n]);
+            let e = &mut ring[free];
+            e.key = Some(key);
+            // The rows this band's footprints read in this level slice.
+            let (mut jlo, mut jhi) = (usize::MAX, 0);
+            for (r, want) in wanted.iter().enumerate() {
+                if want.is_none() {
+                    continue;
+                }
+                let fj = t.rows[b0 + r].0;
+                jlo = jlo.min(fj.clamp(0, nj as i64 - 1) as usize);
+                jhi = jhi.max((fj + m as i64 - 1).clamp(0, nj as i64 - 1) as usize);
+            }
+            e.jlo = jlo;
+            e.converted.clear();
+            e.converted.resize(jhi + 1 - jlo, false);
+            e.scratch
+                .resize(e.converted.len() * row_len, A::V::default());
+            e.done.fill(0);
+            if let Some(labels) = labels {
+                for (r, want) in wanted.iter().enumerate() {
+                    let Some((lo, hi)) = *want else { continue };
+                    let j = t.rows[b0 + r].0.clamp(0, nj as i64 - 1) as usize;
+                    let lrow = labels.row(t.kk, j);
+                    for c in lo / CHUNK..=hi / CHUNK {
+                        let (first, last) = t.chunk_blocks[c];
+                        let l0 = lrow[first as usize];
+                        let same = lrow[first as usize..=last as usize]
+                            .iter()
+                            .all(|&x| x == l0);
+                        e.chunk_labels[r * chunks + c] = if same { l0 } else { MIXED };
+                    }
+                }
+            }
+            slot_of[n] = free;
+        }
+        let wk = &table.rows()[sl.wk];
+        let r_plane = if nk <= 1 {
+            &r_zero
+        } else if k == 0 || k == nk - 1 {
+            &r_half
+        } else {
+            &r_full
+        };
+        let first_weighted = (0..m).find(|&n| sl.weighted[n]).unwrap_or(0);
+        // Step 4: per row, the chunks to work on, their partial sums, their compositing.
+        for b in r_lo..=r_hi {
+            let r = b - b0;
+            let Some((lo, hi)) = wanted[r] else { continue };
+            let (lo, hi) = (lo.max(clo), hi.min(chi));
+            if lo > hi {
+                continue;
+            }
+            let live_row = &mut live[r * words..(r + 1) * words];
+            let (c0, c1) = (lo / CHUNK, hi / CHUNK);
+            set_range(&mut work, c0, c1);
+            let in_range = (hi + 1 - lo) as u64;
+            let mut live_in_range = in_range;
+            if settings.skip {
+                live_in_range = count_set(live_row, lo, hi);
+                counts.skipped_opaque += in_range - live_in_range;
+                if live_in_range == 0 {
+                    continue;
+                }
+                // Chunks with no live pixel, and chunks that the labels prove empty.
+                for c in c0..=c1 {
+                    let lanes16 = (live_row[c * CHUNK / 64] >> (c * CHUNK % 64)) & 0xFFFF;
+                    let mut skip = lanes16 == 0;
+                    if !skip && labels.is_some() {
+                        let lf = ring[slot_of[first_weighted]].chunk_labels[r * chunks + c];
+                        skip = lf != MIXED
+                            && (0..m).all(|n| {
+                                !sl.weighted[n]
+                                    || ring[slot_of[n]].chunk_labels[r * chunks + c] == lf
+                            });
+                    }
+                    if skip {
+                        work[c / 64] &= !(1u64 << (c % 64));
+                    }
+                }
+            }
+            if work.iter().all(|&w| w == 0) {
+                counts.skipped_empty += live_in_range;
+                counts.samples += live_in_range;
+                continue;
+            }
+            // The partial sums of the worked chunks in each level slice read, computed once.
+            for n in 0..m {
+                let entry = &mut ring[slot_of[n]];
+                let done = &mut entry.done[r * chunk_words..(r + 1) * chunk_words];
+                let mut any = false;
+                for w in 0..chunk_words {
+                    need[w] = work[w] & !done[w];
+                    done[w] |= need[w];
+                    any |= need[w] != 0;
+                }
+                if !any {
+                    continue;
+                }
+                let t = tables(frame, level, sl.taps[n]);
+                let (fj, wrow) = t.rows[b];
+                let mut row_at = [0usize; MAX_TAPS];
+                for (mm, at_m) in row_at[..m].iter_mut().enumerate() {
+                    let j = (fj + mm as i64).clamp(0, nj as i64 - 1) as usize;
+                    let slot = j - entry.jlo;
+                    if !entry.converted[slot] {
+                        let dst = &mut entry.scratch[slot * row_len..(slot + 1) * row_len];
+                        data.row_into(t.kk, j, ROW_PAD, dst, |v| arith.voxel(v));
+                        entry.converted[slot] = true;
+                    }
+                    *at_m = slot * row_len;
+                }
+                let row_refs: [&[A::V]; MAX_TAPS] = std::array::from_fn(|mm| {
+                    if mm < m {
+                        &entry.scratch[row_at[mm]..row_at[mm] + row_len]
+                    } else {
+                        &[][..]
+                    }
+                });
+                let taps = RowTaps {
+                    rows: &row_refs[..m],
+                    idx: &t.idx,
+                    w: &t.w,
+                    stride: span,
+                    wj: &table.rows()[wrow as usize],
+                };
+                let b_row = &mut entry.b[r * span..(r + 1) * span];
+                counts.partials += lanes.partials_row(arith, &taps, &need, b_row) * CHUNK as u64;
+            }
+            let planes: [&[A::V]; MAX_TAPS] = std::array::from_fn(|n| {
+                if n < m {
+                    &ring[slot_of[n]].b[r * span..(r + 1) * span]
+                } else {
+                    &[][..]
+                }
+            });
+            let (composited, computed) = lanes.composite_row(
+                arith,
+                &mut pixels[r],
+                &planes[..m],
+                wk,
+                classifier,
+                &r_plane[r * span..(r + 1) * span],
+                (lo, hi),
+                &work,
+                live_row,
+            );
+            counts.samples += composited;
+            counts.computed += computed;
+            if settings.skip {
+                counts.skipped_empty += live_in_range - composited;
+                counts.samples += live_in_range - composited;
+            }
+        }
+    }
+    // The band's pixels into the base plane.
+    for (r, want) in wanted.iter().enumerate() {
+        let Some((lo, hi)) = *want else { continue };
+        for c in lo..=hi {
+            out[r * bw + frame.col_lo + c] = lanes.rgba(arith, &pixels[r], c);
+        }
+    }
+    counts
+}
+
+fn tables<'f, W>(frame: &'f Frame<'_, '_, W>, level: usize, s: usize) -> &'f SliceTables<W> {
+    frame.tables[level][s]
+        .as_ref()
+        .expect("tables of a level slice a sample reads")
+}
