@@ -10,10 +10,40 @@ use crate::classify::Classifier;
 use crate::kernel::MAX_TAPS;
 use crate::shearwarp::CHUNK;
 
+/// A voxel row in its stored type, from its first voxel to the end of its level's data.
+#[derive(Clone, Copy, Debug)]
+pub enum RawRow<'a> {
+    U8(&'a [u8]),
+    U16(&'a [u16]),
+    I16(&'a [i16]),
+    F32(&'a [f32]),
+}
+
+impl RawRow<'_> {
+    /// Voxels from the row's start to the end of the data.
+    pub fn len(&self) -> usize {
+        match self {
+            RawRow::U8(v) => v.len(),
+            RawRow::U16(v) => v.len(),
+            RawRow::I16(v) => v.len(),
+            RawRow::F32(v) => v.len(),
+        }
+    }
+
+    /// Never empty in use; for clippy's sake.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+}
+
 /// What the i and j passes of one base row in one level slice read.
 pub struct RowTaps<'a, V, W> {
-    /// The `M` converted voxel rows of the footprint, `rows[m]` for tap row `m`.
+    /// The `M` voxel rows of the footprint converted to datapath values with `ROW_PAD` edge
+    /// copies on each side (`rows[m]` for tap row `m`), or empty when not converted yet.
     pub rows: &'a [&'a [V]],
+    /// The same rows in their stored type, and their length `n_i`.
+    pub raw: &'a [RawRow<'a>],
+    pub ni: usize,
     /// Per span column, the index of its first tap in a converted row.
     pub idx: &'a [i32],
     /// Per tap `l` and span column `c`, the weight `w[l * stride + c]`.
@@ -29,24 +59,29 @@ pub trait Lanes<A: Arithmetic>: Sync {
     type Row: Send;
     /// Which loops these are (`--stats`).
     const NAME: &'static str;
+    /// True when [`Lanes::partials_row`] can read interior taps from the stored voxels, so
+    /// rows need converting only for the chunks it leaves.
+    const DIRECT: bool;
 
     /// A row of `span` transparent pixels.
     fn new_row(&self, arith: &A, span: usize) -> Self::Row;
 
     /// The in-slice partial sums of the chunks set in `chunks` into `out` (one per span
     /// column): for column `c`, `b = dot(wj, [dot(w_c, rows[m][idx[c] ..]) for m])`
-    /// (`docs/datapath.md` §4). Returns the number of chunks computed.
+    /// (`docs/datapath.md` §4). Chunks that need the converted rows while `taps.rows` is empty
+    /// are left set in `chunks`, the others cleared. Returns the number of chunks computed.
     fn partials_row(
         &self,
         arith: &A,
         taps: &RowTaps<'_, A::V, A::W>,
-        chunks: &[u64],
+        chunks: &mut [u64],
         out: &mut [A::V],
     ) -> u64;
 
     /// For each chunk set in `work`: the k pass `s = dot(wk, [planes[n][c] for n])` of its
     /// columns in `range`, classification, and compositing with opacity exponent `r[c]` of
-    /// the columns whose bit in `live` is set. Clears the bits of pixels that turn opaque.
+    /// the columns whose bit in `live` is set. Clears the bits of pixels that turn opaque, and
+    /// in `live_chunks` those of chunks whose pixels are all opaque then.
     /// Returns (samples composited, samples computed).
     #[allow(clippy::too_many_arguments)]
     fn composite_row(
@@ -60,6 +95,7 @@ pub trait Lanes<A: Arithmetic>: Sync {
         range: (usize, usize),
         work: &[u64],
         live: &mut [u64],
+        live_chunks: &mut [u64],
     ) -> (u64, u64);
 
     /// Premultiplied RGBA of span column `c`.
@@ -95,11 +131,18 @@ fn chunk_lanes(c: usize, (lo, hi): (usize, usize), live: &[u64]) -> (u32, u32) {
     (range, range & live)
 }
 
-/// Clears the live bits of the lanes of chunk `c` in `opaque`.
+/// Clears the live bits of the lanes of chunk `c` in `opaque`, and the chunk's own bit once
+/// none of its lanes is live.
 #[inline]
-fn clear_live(live: &mut [u64], c: usize, opaque: u32) {
+fn clear_live(live: &mut [u64], live_chunks: &mut [u64], c: usize, opaque: u32) {
+    if opaque == 0 {
+        return;
+    }
     let at = c * CHUNK;
     live[at / 64] &= !((opaque as u64) << (at % 64));
+    if (live[at / 64] >> (at % 64)) & 0xFFFF == 0 {
+        live_chunks[c / 64] &= !(1u64 << (c % 64));
+    }
 }
 
 /// Lane by lane, through the [`Arithmetic`] trait: every arithmetic, any machine.
@@ -109,6 +152,7 @@ pub struct Scalar;
 impl<A: Arithmetic> Lanes<A> for Scalar {
     type Row = Vec<A::Pixel>;
     const NAME: &'static str = "scalar";
+    const DIRECT: bool = false;
 
     fn new_row(&self, arith: &A, span: usize) -> Vec<A::Pixel> {
         vec![arith.new_pixel(); span]
@@ -118,10 +162,13 @@ impl<A: Arithmetic> Lanes<A> for Scalar {
         &self,
         arith: &A,
         taps: &RowTaps<'_, A::V, A::W>,
-        chunks: &[u64],
+        chunks: &mut [u64],
         out: &mut [A::V],
     ) -> u64 {
-        let m = taps.rows.len();
+        let m = taps.raw.len();
+        if taps.rows.len() < m {
+            return 0;
+        }
         let mut n = 0;
         for c in set_bits(chunks) {
             n += 1;
@@ -138,6 +185,7 @@ impl<A: Arithmetic> Lanes<A> for Scalar {
                 out[col] = arith.dot(taps.wj.as_slice(), &a[..m]);
             }
         }
+        chunks.fill(0);
         n
     }
 
@@ -152,6 +200,7 @@ impl<A: Arithmetic> Lanes<A> for Scalar {
         range: (usize, usize),
         work: &[u64],
         live: &mut [u64],
+        live_chunks: &mut [u64],
     ) -> (u64, u64) {
         let (mut composited, mut computed) = (0, 0);
         for c in set_bits(work) {
@@ -175,7 +224,7 @@ impl<A: Arithmetic> Lanes<A> for Scalar {
                     opaque |= 1 << q;
                 }
             }
-            clear_live(live, c, opaque);
+            clear_live(live, live_chunks, c, opaque);
         }
         (composited, computed)
     }
@@ -220,6 +269,7 @@ const TAP_WINDOW: usize = 32;
 impl Lanes<FloatArith> for Avx512 {
     type Row = SoaRow;
     const NAME: &'static str = "avx512";
+    const DIRECT: bool = true;
 
     fn new_row(&self, _arith: &FloatArith, span: usize) -> SoaRow {
         SoaRow {
@@ -234,33 +284,57 @@ impl Lanes<FloatArith> for Avx512 {
         &self,
         _arith: &FloatArith,
         taps: &RowTaps<'_, f32, f32>,
-        chunks: &[u64],
+        chunks: &mut [u64],
         out: &mut [f32],
     ) -> u64 {
-        let m = taps.rows.len();
+        let m = taps.raw.len();
         let span = taps.stride;
         // Every read stays in bounds: the weight and output rows hold whole chunks, and each
         // chunk's tap indices are checked against the rows (a tap index is at most
-        // n_i - 1 + PAD and a row holds n_i + 2 PAD + TAP_WINDOW values).
+        // n_i - 1 + PAD and a converted row holds n_i + 2 PAD + TAP_WINDOW values).
         assert!(taps.idx.len() >= span && out.len() >= span && taps.w.len() >= m * span);
         assert!(span % CHUNK == 0 && (1..=MAX_TAPS).contains(&m));
+        let converted = taps.rows.len() == m;
         let row_len = taps.rows.iter().map(|r| r.len()).min().unwrap_or(0);
+        let raw_len = taps.raw.iter().map(|r| r.len()).min().unwrap_or(0);
+        let pad = crate::shearwarp::ROW_PAD as i32;
         let mut n = 0;
-        for c in set_bits(chunks) {
-            if c * CHUNK >= span {
-                break;
-            }
-            let chunk = &taps.idx[c * CHUNK..(c + 1) * CHUNK];
-            let (lo, hi) = chunk
-                .iter()
-                .fold((i32::MAX, i32::MIN), |(a, b), &i| (a.min(i), b.max(i)));
-            assert!(lo >= 0 && hi as usize + TAP_WINDOW.max(m) <= row_len);
-            n += 1;
-            #[cfg(target_arch = "x86_64")]
-            // SAFETY: an `Avx512` exists only where the CPU has AVX-512F, and the indices
-            // were checked above.
-            unsafe {
-                x86::partials(taps, c * CHUNK, out)
+        for w in 0..chunks.len() {
+            let mut bits = chunks[w];
+            while bits != 0 {
+                let c = w * 64 + bits.trailing_zeros() as usize;
+                bits &= bits - 1;
+                if c * CHUNK >= span {
+                    chunks[w] &= !(1u64 << (c % 64));
+                    continue;
+                }
+                let chunk = &taps.idx[c * CHUNK..(c + 1) * CHUNK];
+                let (lo, hi) = chunk
+                    .iter()
+                    .fold((i32::MAX, i32::MIN), |(a, b), &i| (a.min(i), b.max(i)));
+                // Direct: every tap inside the row (no clamp), 32 voxels readable from the first.
+                let direct = lo >= pad
+                    && (hi - pad) as usize + m <= taps.ni
+                    && ((lo - pad) as usize) + TAP_WINDOW <= raw_len
+                    && hi - lo + m as i32 <= TAP_WINDOW as i32;
+                if !direct && !converted {
+                    continue;
+                }
+                if !direct {
+                    assert!(lo >= 0 && hi as usize + TAP_WINDOW.max(m) <= row_len);
+                }
+                chunks[w] &= !(1u64 << (c % 64));
+                n += 1;
+                #[cfg(target_arch = "x86_64")]
+                // SAFETY: an `Avx512` exists only where the CPU has AVX-512F, and the indices
+                // were checked above.
+                unsafe {
+                    if direct {
+                        x86::partials_direct(taps, c * CHUNK, (lo - pad) as usize, out)
+                    } else {
+                        x86::partials(taps, c * CHUNK, (lo, hi), out)
+                    }
+                }
             }
         }
         n
@@ -277,6 +351,7 @@ impl Lanes<FloatArith> for Avx512 {
         range: (usize, usize),
         work: &[u64],
         live: &mut [u64],
+        live_chunks: &mut [u64],
     ) -> (u64, u64) {
         let span = row.t.len();
         assert!(r.len() >= span && planes.iter().all(|p| p.len() >= span));
@@ -294,7 +369,7 @@ impl Lanes<FloatArith> for Avx512 {
                 let opaque = unsafe {
                     x86::composite(row, c * CHUNK, planes, wk, classifier, r, active as u16)
                 };
-                clear_live(live, c, opaque as u32);
+                clear_live(live, live_chunks, c, opaque as u32);
             }
         }
         (composited, computed)
@@ -312,18 +387,22 @@ mod x86 {
 
     use std::arch::x86_64::*;
 
-    use super::{RowTaps, SoaRow, TAP_WINDOW};
+    use super::{RawRow, RowTaps, SoaRow, TAP_WINDOW};
     use crate::arith::WeightRow;
     use crate::classify::{Classifier, EXP2M1_COEFFS, OPAQUE_TRANSMITTANCE};
-    use crate::shearwarp::CHUNK;
 
-    /// The partial sums of the chunk at span column `at`.
+    /// The partial sums of the chunk at span column `at` from the converted rows; `base` and
+    /// `top` are the least and greatest first-tap index of its lanes.
     #[target_feature(enable = "avx512f")]
-    pub(super) unsafe fn partials(taps: &RowTaps<'_, f32, f32>, at: usize, out: &mut [f32]) {
+    pub(super) unsafe fn partials(
+        taps: &RowTaps<'_, f32, f32>,
+        at: usize,
+        (base, top): (i32, i32),
+        out: &mut [f32],
+    ) {
         let m = taps.rows.len();
         let first = _mm512_loadu_si512(taps.idx.as_ptr().add(at) as *const _);
-        let base = *taps.idx.get_unchecked(at);
-        let reach = *taps.idx.get_unchecked(at + CHUNK - 1) + m as i32 - 1 - base;
+        let reach = top + m as i32 - 1 - base;
         // Taps within 32 floats of the chunk's first: two loads and a permute per tap;
         // otherwise a gather.
         let window = reach < TAP_WINDOW as i32;
@@ -349,6 +428,69 @@ mod x86 {
                 a = _mm512_add_ps(a, _mm512_mul_ps(wl, v));
             }
             // j pass.
+            b = _mm512_add_ps(b, _mm512_mul_ps(_mm512_set1_ps(taps.wj.w[mm]), a));
+        }
+        _mm512_storeu_ps(out.as_mut_ptr().add(at), b);
+    }
+
+    /// 32 voxels of `row` from voxel `from`, as two vectors of `f32` (exact for every type).
+    #[target_feature(enable = "avx512f")]
+    #[inline]
+    unsafe fn load32(row: &RawRow<'_>, from: usize) -> (__m512, __m512) {
+        match row {
+            RawRow::U8(v) => {
+                let p = v.as_ptr().add(from) as *const __m128i;
+                (
+                    _mm512_cvtepi32_ps(_mm512_cvtepu8_epi32(_mm_loadu_si128(p))),
+                    _mm512_cvtepi32_ps(_mm512_cvtepu8_epi32(_mm_loadu_si128(p.add(1)))),
+                )
+            }
+            RawRow::U16(v) => {
+                let p = v.as_ptr().add(from) as *const __m256i;
+                (
+                    _mm512_cvtepi32_ps(_mm512_cvtepu16_epi32(_mm256_loadu_si256(p))),
+                    _mm512_cvtepi32_ps(_mm512_cvtepu16_epi32(_mm256_loadu_si256(p.add(1)))),
+                )
+            }
+            RawRow::I16(v) => {
+                let p = v.as_ptr().add(from) as *const __m256i;
+                (
+                    _mm512_cvtepi32_ps(_mm512_cvtepi16_epi32(_mm256_loadu_si256(p))),
+                    _mm512_cvtepi32_ps(_mm512_cvtepi16_epi32(_mm256_loadu_si256(p.add(1)))),
+                )
+            }
+            RawRow::F32(v) => {
+                let p = v.as_ptr().add(from);
+                (_mm512_loadu_ps(p), _mm512_loadu_ps(p.add(16)))
+            }
+        }
+    }
+
+    /// The partial sums of the chunk at span column `at` from the voxels in their stored type:
+    /// the chunk's taps lie inside the rows, within 32 voxels of voxel `from`.
+    #[target_feature(enable = "avx512f")]
+    pub(super) unsafe fn partials_direct(
+        taps: &RowTaps<'_, f32, f32>,
+        at: usize,
+        from: usize,
+        out: &mut [f32],
+    ) {
+        let m = taps.raw.len();
+        let first = _mm512_loadu_si512(taps.idx.as_ptr().add(at) as *const _);
+        let offset = _mm512_sub_epi32(
+            first,
+            _mm512_set1_epi32((from + crate::shearwarp::ROW_PAD) as i32),
+        );
+        let mut b = _mm512_setzero_ps();
+        for (mm, row) in taps.raw.iter().enumerate() {
+            let (lo, hi) = load32(row, from);
+            let mut a = _mm512_setzero_ps();
+            for l in 0..m {
+                let l_vec = _mm512_set1_epi32(l as i32);
+                let v = _mm512_permutex2var_ps(lo, _mm512_add_epi32(offset, l_vec), hi);
+                let wl = _mm512_loadu_ps(taps.w.as_ptr().add(l * taps.stride + at));
+                a = _mm512_add_ps(a, _mm512_mul_ps(wl, v));
+            }
             b = _mm512_add_ps(b, _mm512_mul_ps(_mm512_set1_ps(taps.wj.w[mm]), a));
         }
         _mm512_storeu_ps(out.as_mut_ptr().add(at), b);

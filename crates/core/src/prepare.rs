@@ -140,6 +140,18 @@ impl SliceLevel<'_> {
         }
     }
 
+    /// Row `j` of stored slice `kk` in its stored type, from its first voxel to the end of the
+    /// level's data (so vector loads past the row's end stay in the data).
+    pub fn raw_row(&self, kk: usize, j: usize) -> crate::lanes::RawRow<'_> {
+        let start = self.dims[0] * (j + self.dims[1] * kk);
+        match self.data() {
+            VoxelData::U8(v) => crate::lanes::RawRow::U8(&v[start..]),
+            VoxelData::U16(v) => crate::lanes::RawRow::U16(&v[start..]),
+            VoxelData::I16(v) => crate::lanes::RawRow::I16(&v[start..]),
+            VoxelData::F32(v) => crate::lanes::RawRow::F32(&v[start..]),
+        }
+    }
+
     /// Row `j` of stored slice `kk` converted by `conv` into `out`, with `pad` copies of the
     /// edge voxel on each side: `out[t] = conv(v[clamp(t - pad, 0, n_i - 1)])` for
     /// `t < n_i + 2 pad` (the clamp-to-edge rule, applied once per row instead of per tap).
@@ -260,6 +272,9 @@ pub struct Labels {
     pub blocks: usize,
     /// `labels[(kk n_j + j) blocks + I]`.
     labels: Vec<u8>,
+    /// `ends[...]`: the last block of the run of equal labels that block `I` lies in, so a
+    /// range of blocks `f ..= l` shares one label exactly when `ends[f] >= l`.
+    ends: Vec<u16>,
 }
 
 impl Labels {
@@ -329,24 +344,43 @@ impl Labels {
                 }
             });
         }
+        let mut ends = vec![0u16; labels.len()];
+        for (row, end) in labels.chunks(blocks).zip(ends.chunks_mut(blocks)) {
+            let mut last = blocks - 1;
+            for b in (0..blocks).rev() {
+                if b + 1 < blocks && row[b] != row[b + 1] {
+                    last = b;
+                }
+                end[b] = last as u16;
+            }
+        }
         Labels {
             key,
             dims: level.dims,
             blocks,
             labels,
+            ends,
         }
     }
 
-    /// The labels of start row `j` of stored slice `kk`, one per block.
+    /// True when labels can be made for a level `n_i` voxels wide (run ends fit 16 bits).
+    pub fn fits(ni: usize) -> bool {
+        ni.div_ceil(LABEL_BLOCK) <= 1 << 16
+    }
+
+    /// The labels of start row `j` of stored slice `kk`, one per block, and their run ends.
     #[inline]
-    pub fn row(&self, kk: usize, j: usize) -> &[u8] {
+    pub fn row(&self, kk: usize, j: usize) -> (&[u8], &[u16]) {
         let start = (kk * self.dims[1] + j) * self.blocks;
-        &self.labels[start..start + self.blocks]
+        (
+            &self.labels[start..start + self.blocks],
+            &self.ends[start..start + self.blocks],
+        )
     }
 
     /// Bytes held.
     pub fn bytes(&self) -> usize {
-        self.labels.len()
+        self.labels.len() * 3
     }
 }
 

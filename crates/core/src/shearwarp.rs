@@ -119,6 +119,11 @@ struct SliceTables<W> {
     w: Vec<W>,
     /// Per chunk: the first and last label block its columns' footprints start in.
     chunk_blocks: Vec<(u32, u32)>,
+    /// Per label block `I`: the first chunk whose first block is at least `I`, and one past
+    /// the last chunk whose last block is at most `I` (both monotone): the chunks that lie
+    /// wholly in blocks `I ..= J` are `chunk_from[I] .. chunk_until[J]`.
+    chunk_from: Vec<u32>,
+    chunk_until: Vec<u32>,
     /// Per base row: the first tap row (unclamped) and the weight row.
     rows: Vec<(i64, u32)>,
 }
@@ -270,6 +275,10 @@ fn labels_for<A: Arithmetic>(
     let reach = max_abs * (1.0 + 2.0 * overshoot);
     let slack = rounding_slack(arith, table.taps(), reach);
     if !arith.holds(reach + slack) {
+        return None;
+    }
+    let ni = prepared.pyramid().level_dims(level)[(axis + 1) % 3];
+    if !Labels::fits(ni) {
         return None;
     }
     let cores = transparent_cores(classifier, overshoot, slack, range);
@@ -559,6 +568,8 @@ fn slice_tables<W: Copy + Default>(
         idx: vec![0; span],
         w: vec![W::default(); m * span],
         chunk_blocks: Vec::new(),
+        chunk_from: Vec::new(),
+        chunk_until: Vec::new(),
         rows: Vec::with_capacity(base_rows),
     };
     let mut block = vec![0u32; span];
@@ -574,6 +585,15 @@ fn slice_tables<W: Copy + Default>(
     }
     if with_labels {
         t.chunk_blocks = block.chunks(CHUNK).map(|c| (c[0], c[CHUNK - 1])).collect();
+        let blocks = ni.div_ceil(LABEL_BLOCK);
+        let chunks = t.chunk_blocks.len();
+        t.chunk_from = (0..blocks)
+            .map(|i| t.chunk_blocks.partition_point(|cb| (cb.0 as usize) < i) as u32)
+            .collect();
+        t.chunk_until = (0..blocks)
+            .map(|i| t.chunk_blocks.partition_point(|cb| (cb.1 as usize) <= i) as u32)
+            .collect();
+        debug_assert!(t.chunk_until.iter().all(|&c| c as usize <= chunks));
     }
     for b in 0..base_rows {
         let (_, v) = f.base_position(0, b);

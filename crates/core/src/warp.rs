@@ -255,6 +255,7 @@ impl Warp {
     }
 
     /// The final image: every pixel samples the base plane where its ray crosses it.
+    #[inline(never)]
     pub fn warp(&self, base: &BaseImage) -> Image {
         let mut image = Image::new(self.width, self.height);
         let w = self.width;

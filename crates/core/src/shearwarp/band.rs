@@ -8,6 +8,7 @@ use crate::classify::Classifier;
 use crate::datapath::WeightTable;
 use crate::kernel::MAX_TAPS;
 use crate::lanes::{Lanes, RowTaps};
+use crate::prepare::Labels;
 use crate::prepare::MIXED;
 use crate::shearwarp::ShearWarpSettings;
 
@@ -34,22 +35,18 @@ struct Entry<V> {
     /// `b` of the band's rays: `b[row * span + c]`, valid where `done` has the chunk's bit.
     b: Vec<V>,
     done: Vec<u64>,
-    /// Per band row and chunk: the label common to the chunk's footprints, or `MIXED`.
+    /// Per band row: the chunks whose footprints all share one transparent label (`empty`,
+    /// bit per chunk) and that label (`chunk_labels`, byte per chunk); made for a row when
+    /// first needed (`labelled`).
+    empty: Vec<u64>,
     chunk_labels: Vec<u8>,
+    labelled: Vec<bool>,
 }
 
 /// Sets bits `lo ..= hi` of `words` (and clears the others).
 fn set_range(words: &mut [u64], lo: usize, hi: usize) {
     words.fill(0);
-    for (w, word) in words.iter_mut().enumerate() {
-        let (a, b) = (w * 64, w * 64 + 63);
-        if b < lo || a > hi {
-            continue;
-        }
-        let from = lo.max(a) - a;
-        let to = hi.min(b) - a;
-        *word = (!0u64 >> (63 - to)) & (!0u64 << from);
-    }
+    set_bits(words, lo, hi);
 }
 
 /// The set bits of `words` within `lo ..= hi`.
@@ -70,6 +67,7 @@ fn count_set(words: &[u64], lo: usize, hi: usize) -> u64 {
 
 /// Steps 2-4 of the engine for base rows `b0 .. b0 + rows`, into `out`.
 #[allow(clippy::too_many_arguments)]
+#[inline(never)]
 pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
     arith: &A,
     lanes: &L,
@@ -112,6 +110,15 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
     }
     let r_zero = vec![0f32; rows * span];
     let mut live = vec![!0u64; rows * words];
+    let mut live_chunks = vec![!0u64; rows * chunk_words];
+    let first_row = wanted
+        .iter()
+        .position(Option::is_some)
+        .expect("a wanted row");
+    let last_row = wanted
+        .iter()
+        .rposition(Option::is_some)
+        .expect("a wanted row");
     let mut ring: Vec<Entry<A::V>> = (0..m)
         .map(|_| Entry {
             key: None,
@@ -120,12 +127,15 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
             converted: Vec::new(),
             b: vec![A::V::default(); rows * span],
             done: vec![0; rows * chunk_words],
+            empty: vec![0; rows * chunk_words],
             chunk_labels: vec![MIXED; rows * chunks],
+            labelled: vec![false; rows],
         })
         .collect();
     let mut slot_of = [0usize; MAX_TAPS];
     let mut work = vec![0u64; chunk_words];
     let mut need = vec![0u64; chunk_words];
+    let mut empty = vec![0u64; chunk_words];
     for k in 0..nk {
         let sl = &frame.slices[k as usize];
         let (Some((clo, chi)), Some((rlo, rhi))) = (sl.cols, sl.rows) else {
@@ -158,37 +168,17 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
             let t = tables(frame, level, sl.taps[n]);
             let e = &mut ring[free];
             e.key = Some(key);
-            // The rows this band's footprints read in this level slice.
-            let (mut jlo, mut jhi) = (usize::MAX, 0);
-            for (r, want) in wanted.iter().enumerate() {
-                if want.is_none() {
-                    continue;
-                }
-                let fj = t.rows[b0 + r].0;
-                jlo = jlo.min(fj.clamp(0, nj as i64 - 1) as usize);
-                jhi = jhi.max((fj + m as i64 - 1).clamp(0, nj as i64 - 1) as usize);
-            }
+            // The rows this band's footprints read in this level slice (first tap rows are
+            // monotone in the base row).
+            let jlo = t.rows[b0 + first_row].0.clamp(0, nj as i64 - 1) as usize;
+            let jhi = (t.rows[b0 + last_row].0 + m as i64 - 1).clamp(0, nj as i64 - 1) as usize;
             e.jlo = jlo;
             e.converted.clear();
             e.converted.resize(jhi + 1 - jlo, false);
             e.scratch
                 .resize(e.converted.len() * row_len, A::V::default());
             e.done.fill(0);
-            if let Some(labels) = labels {
-                for (r, want) in wanted.iter().enumerate() {
-                    let Some((lo, hi)) = *want else { continue };
-                    let j = t.rows[b0 + r].0.clamp(0, nj as i64 - 1) as usize;
-                    let lrow = labels.row(t.kk, j);
-                    for c in lo / CHUNK..=hi / CHUNK {
-                        let (first, last) = t.chunk_blocks[c];
-                        let l0 = lrow[first as usize];
-                        let same = lrow[first as usize..=last as usize]
-                            .iter()
-                            .all(|&x| x == l0);
-                        e.chunk_labels[r * chunks + c] = if same { l0 } else { MIXED };
-                    }
-                }
-            }
+            e.labelled.fill(false);
             slot_of[n] = free;
         }
         let wk = &table.rows()[sl.wk];
@@ -219,27 +209,60 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
                 if live_in_range == 0 {
                     continue;
                 }
-                // Chunks with no live pixel, and chunks that the labels prove empty.
-                for c in c0..=c1 {
-                    let lanes16 = (live_row[c * CHUNK / 64] >> (c * CHUNK % 64)) & 0xFFFF;
-                    let mut skip = lanes16 == 0;
-                    if !skip && labels.is_some() {
-                        let lf = ring[slot_of[first_weighted]].chunk_labels[r * chunks + c];
-                        skip = lf != MIXED
-                            && (0..m).all(|n| {
-                                !sl.weighted[n]
-                                    || ring[slot_of[n]].chunk_labels[r * chunks + c] == lf
-                            });
+                for w in 0..chunk_words {
+                    work[w] &= live_chunks[r * chunk_words + w];
+                }
+                if let Some(labels) = labels {
+                    // The chunks that every weighted level slice proves empty, with one label.
+                    let mut first = true;
+                    for n in (0..m).filter(|&n| sl.weighted[n]) {
+                        let e = &mut ring[slot_of[n]];
+                        if !e.labelled[r] {
+                            let t = tables(frame, level, sl.taps[n]);
+                            let j = t.rows[b].0.clamp(0, nj as i64 - 1) as usize;
+                            label_row(
+                                t,
+                                labels,
+                                j,
+                                wanted[r].expect("a wanted row"),
+                                &mut e.empty[r * chunk_words..(r + 1) * chunk_words],
+                                &mut e.chunk_labels[r * chunks..(r + 1) * chunks],
+                            );
+                            e.labelled[r] = true;
+                        }
+                        let row_empty = &e.empty[r * chunk_words..(r + 1) * chunk_words];
+                        if first {
+                            empty.copy_from_slice(row_empty);
+                            first = false;
+                        } else {
+                            for w in 0..chunk_words {
+                                empty[w] &= row_empty[w];
+                            }
+                        }
                     }
-                    if skip {
-                        work[c / 64] &= !(1u64 << (c % 64));
+                    if sl.weighted[..m].iter().filter(|&&x| x).count() > 1 {
+                        // Several weighted slices: their labels must agree too.
+                        let lf = &ring[slot_of[first_weighted]].chunk_labels;
+                        for w in 0..chunk_words {
+                            let mut bits = empty[w] & work[w];
+                            while bits != 0 {
+                                let c = w * 64 + bits.trailing_zeros() as usize;
+                                bits &= bits - 1;
+                                let l = lf[r * chunks + c];
+                                let agree = (0..m).all(|n| {
+                                    !sl.weighted[n]
+                                        || ring[slot_of[n]].chunk_labels[r * chunks + c] == l
+                                });
+                                if !agree {
+                                    empty[w] &= !(1u64 << (c % 64));
+                                }
+                            }
+                        }
+                    }
+                    for w in 0..chunk_words {
+                        work[w] &= !empty[w];
                     }
                 }
-            }
-            if work.iter().all(|&w| w == 0) {
-                counts.skipped_empty += live_in_range;
-                counts.samples += live_in_range;
-                continue;
             }
             // The partial sums of the worked chunks in each level slice read, computed once.
             for n in 0..m {
@@ -256,33 +279,61 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
                 }
                 let t = tables(frame, level, sl.taps[n]);
                 let (fj, wrow) = t.rows[b];
-                let mut row_at = [0usize; MAX_TAPS];
-                for (mm, at_m) in row_at[..m].iter_mut().enumerate() {
-                    let j = (fj + mm as i64).clamp(0, nj as i64 - 1) as usize;
-                    let slot = j - entry.jlo;
-                    if !entry.converted[slot] {
-                        let dst = &mut entry.scratch[slot * row_len..(slot + 1) * row_len];
-                        data.row_into(t.kk, j, ROW_PAD, dst, |v| arith.voxel(v));
-                        entry.converted[slot] = true;
-                    }
-                    *at_m = slot * row_len;
+                let mut js = [0usize; MAX_TAPS];
+                for (mm, j) in js[..m].iter_mut().enumerate() {
+                    *j = (fj + mm as i64).clamp(0, nj as i64 - 1) as usize;
                 }
-                let row_refs: [&[A::V]; MAX_TAPS] = std::array::from_fn(|mm| {
-                    if mm < m {
-                        &entry.scratch[row_at[mm]..row_at[mm] + row_len]
-                    } else {
-                        &[][..]
-                    }
-                });
-                let taps = RowTaps {
-                    rows: &row_refs[..m],
-                    idx: &t.idx,
-                    w: &t.w,
-                    stride: span,
-                    wj: &table.rows()[wrow as usize],
-                };
+                let raw: [crate::lanes::RawRow<'_>; MAX_TAPS] =
+                    std::array::from_fn(|mm| data.raw_row(t.kk, js[mm.min(m - 1)]));
+                let wj = &table.rows()[wrow as usize];
+                let ni = data.dims[0];
                 let b_row = &mut entry.b[r * span..(r + 1) * span];
-                counts.partials += lanes.partials_row(arith, &taps, &need, b_row) * CHUNK as u64;
+                // First what the stored voxels serve directly, then the rest from rows
+                // converted (once) with their edge copies.
+                let mut computed = 0;
+                if L::DIRECT {
+                    let taps = RowTaps {
+                        rows: &[],
+                        raw: &raw[..m],
+                        ni,
+                        idx: &t.idx,
+                        w: &t.w,
+                        stride: span,
+                        wj,
+                    };
+                    computed += lanes.partials_row(arith, &taps, &mut need, b_row);
+                }
+                if need.iter().any(|&w| w != 0) {
+                    let mut row_at = [0usize; MAX_TAPS];
+                    for (mm, at_m) in row_at[..m].iter_mut().enumerate() {
+                        let slot = js[mm] - entry.jlo;
+                        if !entry.converted[slot] {
+                            let dst = &mut entry.scratch[slot * row_len..(slot + 1) * row_len];
+                            data.row_into(t.kk, js[mm], ROW_PAD, dst, |v| arith.voxel(v));
+                            entry.converted[slot] = true;
+                        }
+                        *at_m = slot * row_len;
+                    }
+                    let row_refs: [&[A::V]; MAX_TAPS] = std::array::from_fn(|mm| {
+                        if mm < m {
+                            &entry.scratch[row_at[mm]..row_at[mm] + row_len]
+                        } else {
+                            &[][..]
+                        }
+                    });
+                    let taps = RowTaps {
+                        rows: &row_refs[..m],
+                        raw: &raw[..m],
+                        ni,
+                        idx: &t.idx,
+                        w: &t.w,
+                        stride: span,
+                        wj,
+                    };
+                    computed += lanes.partials_row(arith, &taps, &mut need, b_row);
+                    debug_assert!(need.iter().all(|&w| w == 0));
+                }
+                counts.partials += computed * CHUNK as u64;
             }
             let planes: [&[A::V]; MAX_TAPS] = std::array::from_fn(|n| {
                 if n < m {
@@ -301,6 +352,7 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
                 (lo, hi),
                 &work,
                 live_row,
+                &mut live_chunks[r * chunk_words..(r + 1) * chunk_words],
             );
             counts.samples += composited;
             counts.computed += computed;
@@ -324,4 +376,50 @@ fn tables<'f, W>(frame: &'f Frame<'_, '_, W>, level: usize, s: usize) -> &'f Sli
     frame.tables[level][s]
         .as_ref()
         .expect("tables of a level slice a sample reads")
+}
+
+/// The empty chunks of base row `b`'s footprints in one level slice (`t`), whose start row
+/// is `j`, over the span columns `lo ..= hi`: chunks whose blocks lie in one run of one
+/// transparent label (a set bit in `empty`, the label in `chunk_labels`). It walks the runs of
+/// the row's labels, not its chunks.
+fn label_row<W>(
+    t: &SliceTables<W>,
+    labels: &Labels,
+    j: usize,
+    (lo, hi): (usize, usize),
+    empty: &mut [u64],
+    chunk_labels: &mut [u8],
+) {
+    empty.fill(0);
+    let (c_lo, c_hi) = (lo / CHUNK, hi / CHUNK);
+    chunk_labels[c_lo..=c_hi].fill(MIXED);
+    let (lab, end) = labels.row(t.kk, j);
+    let (first, last) = (
+        t.chunk_blocks[c_lo].0 as usize,
+        t.chunk_blocks[c_hi].1 as usize,
+    );
+    let mut i = first;
+    while i <= last {
+        let e = end[i] as usize;
+        let label = lab[i];
+        if label != MIXED {
+            let a = (t.chunk_from[i] as usize).max(c_lo);
+            let b = (t.chunk_until[e] as usize).min(c_hi + 1);
+            if a < b {
+                set_bits(empty, a, b - 1);
+                chunk_labels[a..b].fill(label);
+            }
+        }
+        i = e + 1;
+    }
+}
+
+/// Sets bits `lo ..= hi` of `words`, leaving the others.
+fn set_bits(words: &mut [u64], lo: usize, hi: usize) {
+    for (w, word) in words.iter_mut().enumerate().take(hi / 64 + 1).skip(lo / 64) {
+        let (a, b) = (w * 64, w * 64 + 63);
+        let from = lo.max(a) - a;
+        let to = hi.min(b) - a;
+        *word |= (!0u64 >> (63 - to)) & (!0u64 << from);
+    }
 }
