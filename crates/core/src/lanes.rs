@@ -40,17 +40,19 @@ impl RawRow<'_> {
 pub struct RowTaps<'a, V, W> {
     /// The `M` voxel rows of the footprint converted to datapath values with `ROW_PAD` edge
     /// copies on each side (`rows[m]` for tap row `m`), or empty when not converted yet.
-    pub rows: &'a [&'a [V]],
+    pub(crate) rows: &'a [&'a [V]],
     /// The same rows in their stored type, and their length `n_i`.
-    pub raw: &'a [RawRow<'a>],
-    pub ni: usize,
+    pub(crate) raw: &'a [RawRow<'a>],
+    pub(crate) ni: usize,
     /// Per span column, the index of its first tap in a converted row.
-    pub idx: &'a [i32],
+    pub(crate) idx: &'a [i32],
+    /// Per chunk, the least and greatest of its columns' `idx`.
+    pub(crate) chunk_idx: &'a [(i32, i32)],
     /// Per tap `l` and span column `c`, the weight `w[l * stride + c]`.
-    pub w: &'a [W],
-    pub stride: usize,
+    pub(crate) w: &'a [W],
+    pub(crate) stride: usize,
     /// The row's j weights.
-    pub wj: &'a WeightRow<W>,
+    pub(crate) wj: &'a WeightRow<W>,
 }
 
 /// The inner loops of the engine in arithmetic `A`.
@@ -294,50 +296,20 @@ impl Lanes<FloatArith> for Avx512 {
         // n_i - 1 + PAD and a converted row holds n_i + 2 PAD + TAP_WINDOW values).
         assert!(taps.idx.len() >= span && out.len() >= span && taps.w.len() >= m * span);
         assert!(span % CHUNK == 0 && (1..=MAX_TAPS).contains(&m));
-        let converted = taps.rows.len() == m;
-        let row_len = taps.rows.iter().map(|r| r.len()).min().unwrap_or(0);
-        let raw_len = taps.raw.iter().map(|r| r.len()).min().unwrap_or(0);
-        let pad = crate::shearwarp::ROW_PAD as i32;
-        let mut n = 0;
-        for w in 0..chunks.len() {
-            let mut bits = chunks[w];
-            while bits != 0 {
-                let c = w * 64 + bits.trailing_zeros() as usize;
-                bits &= bits - 1;
-                if c * CHUNK >= span {
-                    chunks[w] &= !(1u64 << (c % 64));
-                    continue;
-                }
-                let chunk = &taps.idx[c * CHUNK..(c + 1) * CHUNK];
-                let (lo, hi) = chunk
-                    .iter()
-                    .fold((i32::MAX, i32::MIN), |(a, b), &i| (a.min(i), b.max(i)));
-                // Direct: every tap inside the row (no clamp), 32 voxels readable from the first.
-                let direct = lo >= pad
-                    && (hi - pad) as usize + m <= taps.ni
-                    && ((lo - pad) as usize) + TAP_WINDOW <= raw_len
-                    && hi - lo + m as i32 <= TAP_WINDOW as i32;
-                if !direct && !converted {
-                    continue;
-                }
-                if !direct {
-                    assert!(lo >= 0 && hi as usize + TAP_WINDOW.max(m) <= row_len);
-                }
-                chunks[w] &= !(1u64 << (c % 64));
-                n += 1;
-                #[cfg(target_arch = "x86_64")]
-                // SAFETY: an `Avx512` exists only where the CPU has AVX-512F, and the indices
-                // were checked above.
-                unsafe {
-                    if direct {
-                        x86::partials_direct(taps, c * CHUNK, (lo - pad) as usize, out)
-                    } else {
-                        x86::partials(taps, c * CHUNK, (lo, hi), out)
-                    }
-                }
-            }
+        assert!(taps.chunk_idx.len() * CHUNK >= span && chunks.len() * 64 * CHUNK >= span);
+        // The chunk bounds must be those of `idx` (the kernels trust them).
+        debug_assert!(taps.chunk_idx.iter().enumerate().all(|(c, &(lo, hi))| {
+            let i = &taps.idx[c * CHUNK..(c + 1) * CHUNK];
+            i.iter().all(|&x| x >= lo && x <= hi)
+        }));
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: an `Avx512` exists only where the CPU has AVX-512F; every chunk's tap
+        // indices are checked against the rows in the loop before its loads.
+        unsafe {
+            x86::partials_row(taps, chunks, out)
         }
-        n
+        #[cfg(not(target_arch = "x86_64"))]
+        unreachable!("no AVX-512 lanes off x86-64")
     }
 
     fn composite_row(
@@ -355,24 +327,25 @@ impl Lanes<FloatArith> for Avx512 {
     ) -> (u64, u64) {
         let span = row.t.len();
         assert!(r.len() >= span && planes.iter().all(|p| p.len() >= span));
-        let (mut composited, mut computed) = (0, 0);
-        for c in set_bits(work) {
-            if c * CHUNK >= span {
-                break;
-            }
-            let (in_range, active) = chunk_lanes(c, range, live);
-            computed += in_range.count_ones() as u64;
-            composited += active.count_ones() as u64;
-            #[cfg(target_arch = "x86_64")]
-            {
-                // SAFETY: as for `partials_row`; table indices are clamped to the table.
-                let opaque = unsafe {
-                    x86::composite(row, c * CHUNK, planes, wk, classifier, r, active as u16)
-                };
-                clear_live(live, live_chunks, c, opaque as u32);
-            }
+        assert!(work.len() * 64 * CHUNK >= span && live.len() * 64 >= span);
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: an `Avx512` exists only where the CPU has AVX-512F; chunks beyond the span
+        // are not read (checked in the loop), and table indices are clamped to the table.
+        unsafe {
+            x86::composite_row(
+                row,
+                planes,
+                wk,
+                classifier,
+                r,
+                range,
+                work,
+                live,
+                live_chunks,
+            )
         }
-        (composited, computed)
+        #[cfg(not(target_arch = "x86_64"))]
+        unreachable!("no AVX-512 lanes off x86-64")
     }
 
     fn rgba(&self, _arith: &FloatArith, row: &SoaRow, c: usize) -> [f32; 4] {
@@ -390,11 +363,13 @@ mod x86 {
     use super::{RawRow, RowTaps, SoaRow, TAP_WINDOW};
     use crate::arith::WeightRow;
     use crate::classify::{Classifier, EXP2M1_COEFFS, OPAQUE_TRANSMITTANCE};
+    use crate::shearwarp::CHUNK;
 
     /// The partial sums of the chunk at span column `at` from the converted rows; `base` and
     /// `top` are the least and greatest first-tap index of its lanes.
     #[target_feature(enable = "avx512f")]
-    pub(super) unsafe fn partials(
+    #[inline]
+    unsafe fn partials(
         taps: &RowTaps<'_, f32, f32>,
         at: usize,
         (base, top): (i32, i32),
@@ -433,6 +408,86 @@ mod x86 {
         _mm512_storeu_ps(out.as_mut_ptr().add(at), b);
     }
 
+    /// `Lanes::partials_row` for AVX-512: the chunk loop, each chunk's indices checked.
+    #[target_feature(enable = "avx512f")]
+    pub(super) unsafe fn partials_row(
+        taps: &RowTaps<'_, f32, f32>,
+        chunks: &mut [u64],
+        out: &mut [f32],
+    ) -> u64 {
+        let m = taps.raw.len();
+        let span = taps.stride;
+        let converted = taps.rows.len() == m;
+        let row_len = taps.rows.iter().map(|r| r.len()).min().unwrap_or(0);
+        let raw_len = taps.raw.iter().map(|r| r.len()).min().unwrap_or(0);
+        let pad = crate::shearwarp::ROW_PAD as i32;
+        let mut n = 0;
+        for w in 0..chunks.len() {
+            let mut bits = chunks[w];
+            while bits != 0 {
+                let c = w * 64 + bits.trailing_zeros() as usize;
+                bits &= bits - 1;
+                if c * CHUNK >= span {
+                    chunks[w] &= !(1u64 << (c % 64));
+                    continue;
+                }
+                let (lo, hi) = taps.chunk_idx[c];
+                // Direct: every tap inside the row (no clamp), 32 voxels readable from the
+                // first.
+                let direct = lo >= pad
+                    && (hi - pad) as usize + m <= taps.ni
+                    && ((lo - pad) as usize) + TAP_WINDOW <= raw_len
+                    && hi - lo + m as i32 <= TAP_WINDOW as i32;
+                if !direct && !converted {
+                    continue;
+                }
+                assert!(direct || (lo >= 0 && hi as usize + TAP_WINDOW.max(m) <= row_len));
+                chunks[w] &= !(1u64 << (c % 64));
+                n += 1;
+                if direct {
+                    partials_direct(taps, c * CHUNK, (lo - pad) as usize, out)
+                } else {
+                    partials(taps, c * CHUNK, (lo, hi), out)
+                }
+            }
+        }
+        n
+    }
+
+    /// `Lanes::composite_row` for AVX-512: the chunk loop.
+    #[target_feature(enable = "avx512f")]
+    #[allow(clippy::too_many_arguments)]
+    pub(super) unsafe fn composite_row(
+        row: &mut SoaRow,
+        planes: &[&[f32]],
+        wk: &WeightRow<f32>,
+        classifier: &Classifier,
+        r: &[f32],
+        range: (usize, usize),
+        work: &[u64],
+        live: &mut [u64],
+        live_chunks: &mut [u64],
+    ) -> (u64, u64) {
+        let span = row.t.len();
+        let (mut composited, mut computed) = (0, 0);
+        for (w, &word) in work.iter().enumerate() {
+            let mut bits = word;
+            while bits != 0 {
+                let c = w * 64 + bits.trailing_zeros() as usize;
+                bits &= bits - 1;
+                if c * CHUNK >= span {
+                    break;
+                }
+                let (in_range, active) = super::chunk_lanes(c, range, live);
+                computed += in_range.count_ones() as u64;
+                composited += active.count_ones() as u64;
+                let opaque = composite(row, c * CHUNK, planes, wk, classifier, r, active as u16);
+                super::clear_live(live, live_chunks, c, opaque as u32);
+            }
+        }
+        (composited, computed)
+    }
+
     /// 32 voxels of `row` from voxel `from`, as two vectors of `f32` (exact for every type).
     #[target_feature(enable = "avx512f")]
     #[inline]
@@ -469,7 +524,8 @@ mod x86 {
     /// The partial sums of the chunk at span column `at` from the voxels in their stored type:
     /// the chunk's taps lie inside the rows, within 32 voxels of voxel `from`.
     #[target_feature(enable = "avx512f")]
-    pub(super) unsafe fn partials_direct(
+    #[inline]
+    unsafe fn partials_direct(
         taps: &RowTaps<'_, f32, f32>,
         at: usize,
         from: usize,
@@ -527,7 +583,8 @@ mod x86 {
     /// The chunk at span column `at`: k pass, classification, compositing of `active` lanes.
     /// Returns the active lanes that turned opaque.
     #[target_feature(enable = "avx512f")]
-    pub(super) unsafe fn composite(
+    #[inline]
+    unsafe fn composite(
         row: &mut SoaRow,
         at: usize,
         planes: &[&[f32]],

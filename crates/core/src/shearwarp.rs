@@ -117,6 +117,8 @@ struct SliceTables<W> {
     idx: Vec<i32>,
     /// Per tap `l` and span column `c`: `w[l * span + c]`.
     w: Vec<W>,
+    /// Per chunk: the least and greatest of its columns' `idx`.
+    chunk_idx: Vec<(i32, i32)>,
     /// Per chunk: the first and last label block its columns' footprints start in.
     chunk_blocks: Vec<(u32, u32)>,
     /// Per label block `I`: the first chunk whose first block is at least `I`, and one past
@@ -567,6 +569,7 @@ fn slice_tables<W: Copy + Default>(
         kk: if f.permutation.flip { nkl - 1 - s } else { s },
         idx: vec![0; span],
         w: vec![W::default(); m * span],
+        chunk_idx: Vec::new(),
         chunk_blocks: Vec::new(),
         chunk_from: Vec::new(),
         chunk_until: Vec::new(),
@@ -583,6 +586,14 @@ fn slice_tables<W: Copy + Default>(
         }
         block[c] = (first.clamp(0, ni as i64 - 1) as usize / LABEL_BLOCK) as u32;
     }
+    t.chunk_idx = t
+        .idx
+        .chunks(CHUNK)
+        .map(|c| {
+            c.iter()
+                .fold((i32::MAX, i32::MIN), |(a, b), &i| (a.min(i), b.max(i)))
+        })
+        .collect();
     if with_labels {
         t.chunk_blocks = block.chunks(CHUNK).map(|c| (c[0], c[CHUNK - 1])).collect();
         let blocks = ni.div_ceil(LABEL_BLOCK);

@@ -195,11 +195,66 @@ impl Warp {
         ])
     }
 
-    /// For every base-plane row, the range of columns that some image pixel's bilinear
-    /// footprint reads (`None` for rows nobody sees): the renderer composites nothing else.
-    /// Image rows are mapped in parallel; the ranges are merged by min and max, so the result
-    /// does not depend on the split.
+    /// For every base-plane row, a range of columns that holds every column some image
+    /// pixel's bilinear footprint reads (`None` for rows nobody sees): the renderer
+    /// composites nothing else.
+    ///
+    /// The image rectangle maps to a convex quadrilateral `Q` of the base plane when the rays
+    /// of its four corners all meet the plane in front of the eye (the map's denominator is
+    /// affine, so it is then positive over the whole image). A pixel whose centre maps to
+    /// `(a, b)` reads rows `floor(b)` and `floor(b) + 1` and columns `floor(a)` and
+    /// `floor(a) + 1`, so row `r` needs at most the columns `floor(a)` to `floor(a) + 1` for
+    /// `a` over `Q` within the strip `r - 1 <= b <= r + 1`. Otherwise every pixel is mapped
+    /// ([`Warp::needed_columns_by_pixel`]).
     pub fn needed_columns(
+        &self,
+        base_width: usize,
+        base_height: usize,
+    ) -> Vec<Option<(usize, usize)>> {
+        let (w, h) = (self.width as f64, self.height as f64);
+        let corners = [(0.0, 0.0), (w, 0.0), (w, h), (0.0, h)].map(|(x, y)| {
+            self.base_from_image(x, y).filter(|p| {
+                p[0].is_finite() && p[1].is_finite() && p[0].abs() < 1e15 && p[1].abs() < 1e15
+            })
+        });
+        let Some(q) = corners.iter().copied().collect::<Option<Vec<[f64; 2]>>>() else {
+            return self.needed_columns_by_pixel(base_width, base_height);
+        };
+        (0..base_height)
+            .map(|r| {
+                let (y0, y1) = (r as f64 - 1.0, r as f64 + 1.0);
+                let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+                for e in 0..4 {
+                    let (p, n) = (q[e], q[(e + 1) % 4]);
+                    // The part of edge p-n inside the strip, by its ends.
+                    let (pa, pb, na, nb) = (p[0], p[1], n[0], n[1]);
+                    for y in [y0, y1] {
+                        if (pb - y) * (nb - y) <= 0.0 && pb != nb {
+                            let t = (y - pb) / (nb - pb);
+                            let a = pa + (na - pa) * t;
+                            lo = lo.min(a);
+                            hi = hi.max(a);
+                        }
+                    }
+                    if (y0..=y1).contains(&pb) {
+                        lo = lo.min(pa);
+                        hi = hi.max(pa);
+                    }
+                }
+                if !(lo <= hi) || hi + 1.0 < 0.0 || lo >= base_width as f64 {
+                    return None;
+                }
+                let a0 = floor(lo).max(0) as usize;
+                let a1 = ((floor(hi) + 1).max(0) as usize).min(base_width - 1);
+                (a0 <= a1).then_some((a0, a1))
+            })
+            .collect()
+    }
+
+    /// The exact form of [`Warp::needed_columns`]: every image pixel mapped (rows in parallel,
+    /// merged by min and max, so the result does not depend on the split). Used when some
+    /// corner of the image sees no base plane.
+    pub fn needed_columns_by_pixel(
         &self,
         base_width: usize,
         base_height: usize,
