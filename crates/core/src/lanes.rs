@@ -454,7 +454,9 @@ mod x86 {
         n
     }
 
-    /// `Lanes::composite_row` for AVX-512: the chunk loop.
+    /// `Lanes::composite_row` for AVX-512, in two passes over the worked chunks: first the
+    /// k pass, table entry and opacity of every chunk (independent iterations without
+    /// branches, so they overlap), then compositing of the chunks with a visible active lane.
     #[target_feature(enable = "avx512f")]
     #[allow(clippy::too_many_arguments)]
     pub(super) unsafe fn composite_row(
@@ -468,21 +470,64 @@ mod x86 {
         live: &mut [u64],
         live_chunks: &mut [u64],
     ) -> (u64, u64) {
+        const BATCH: usize = 16;
         let span = row.t.len();
         let (mut composited, mut computed) = (0, 0);
-        for (w, &word) in work.iter().enumerate() {
-            let mut bits = word;
-            while bits != 0 {
-                let c = w * 64 + bits.trailing_zeros() as usize;
+        let mut chunk = [0usize; BATCH];
+        let mut active = [0u16; BATCH];
+        let mut entry = [_mm512_setzero_si512(); BATCH];
+        let mut alpha = [_mm512_setzero_ps(); BATCH];
+        let mut words = work.iter().enumerate();
+        let mut bits = 0u64;
+        let mut word = 0usize;
+        loop {
+            // Pass 1 over a batch of chunks.
+            let mut n = 0;
+            while n < BATCH {
+                if bits == 0 {
+                    match words.next() {
+                        Some((w, &b)) => {
+                            word = w;
+                            bits = b;
+                            continue;
+                        }
+                        None => break,
+                    }
+                }
+                let c = word * 64 + bits.trailing_zeros() as usize;
                 bits &= bits - 1;
                 if c * CHUNK >= span {
-                    break;
+                    bits = 0;
+                    continue;
                 }
-                let (in_range, active) = super::chunk_lanes(c, range, live);
+                let (in_range, act) = super::chunk_lanes(c, range, live);
                 computed += in_range.count_ones() as u64;
-                composited += active.count_ones() as u64;
-                let opaque = composite(row, c * CHUNK, planes, wk, classifier, r, active as u16);
-                super::clear_live(live, live_chunks, c, opaque as u32);
+                composited += act.count_ones() as u64;
+                let (e, a) = entry_and_opacity(c * CHUNK, planes, wk, classifier, r);
+                chunk[n] = c;
+                active[n] = act as u16;
+                entry[n] = e;
+                alpha[n] = a;
+                n += 1;
+            }
+            // Pass 2: the visible ones.
+            for q in 0..n {
+                let visible = _mm512_cmpneq_ps_mask(alpha[q], _mm512_setzero_ps()) & active[q];
+                if visible == 0 {
+                    continue;
+                }
+                let opaque = composite(
+                    row,
+                    chunk[q] * CHUNK,
+                    entry[q],
+                    alpha[q],
+                    classifier,
+                    active[q],
+                );
+                super::clear_live(live, live_chunks, chunk[q], opaque as u32);
+            }
+            if n < BATCH {
+                break;
             }
         }
         (composited, computed)
@@ -580,20 +625,16 @@ mod x86 {
         _mm512_mask_blend_ps(big, alpha, one)
     }
 
-    /// The chunk at span column `at`: k pass, classification, compositing of `active` lanes.
-    /// Returns the active lanes that turned opaque.
+    /// The k pass of the chunk at span column `at`, its table entries and its opacities.
     #[target_feature(enable = "avx512f")]
     #[inline]
-    unsafe fn composite(
-        row: &mut SoaRow,
+    unsafe fn entry_and_opacity(
         at: usize,
         planes: &[&[f32]],
         wk: &WeightRow<f32>,
         classifier: &Classifier,
         r: &[f32],
-        active: u16,
-    ) -> u16 {
-        // The k pass.
+    ) -> (__m512i, __m512) {
         let mut s = _mm512_setzero_ps();
         for (n, plane) in planes.iter().enumerate() {
             let b = _mm512_loadu_ps(plane.as_ptr().add(at));
@@ -609,11 +650,21 @@ mod x86 {
         let e = _mm512_cvttps_epi32(x);
         let la = _mm512_i32gather_ps::<4>(e, classifier.la.as_ptr());
         let alpha = one_minus_exp2(_mm512_mul_ps(_mm512_loadu_ps(r.as_ptr().add(at)), la));
-        // Lanes whose alpha is 0 would leave their pixel's bits as they are.
-        let visible = _mm512_cmpneq_ps_mask(alpha, _mm512_setzero_ps()) & active;
-        if visible == 0 {
-            return 0;
-        }
+        (e, alpha)
+    }
+
+    /// Compositing of the `active` lanes of the chunk at span column `at`, whose table entries
+    /// and opacities are `e` and `alpha`. Returns the active lanes that turned opaque.
+    #[target_feature(enable = "avx512f")]
+    #[inline]
+    unsafe fn composite(
+        row: &mut SoaRow,
+        at: usize,
+        e: __m512i,
+        alpha: __m512,
+        classifier: &Classifier,
+        active: u16,
+    ) -> u16 {
         let red = _mm512_i32gather_ps::<4>(e, classifier.red.as_ptr());
         let green = _mm512_i32gather_ps::<4>(e, classifier.green.as_ptr());
         let blue = _mm512_i32gather_ps::<4>(e, classifier.blue.as_ptr());

@@ -190,6 +190,8 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
             &r_full
         };
         let first_weighted = (0..m).find(|&n| sl.weighted[n]).unwrap_or(0);
+        // Several weighted level slices: the labels must agree, not only be transparent.
+        let several = sl.weighted[..m].iter().filter(|&&x| x).count() > 1;
         // Step 4: per row, the chunks to work on, their partial sums, their compositing.
         for b in r_lo..=r_hi {
             let r = b - b0;
@@ -226,7 +228,7 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
                                 j,
                                 wanted[r].expect("a wanted row"),
                                 &mut e.empty[r * chunk_words..(r + 1) * chunk_words],
-                                &mut e.chunk_labels[r * chunks..(r + 1) * chunks],
+                                several.then(|| &mut e.chunk_labels[r * chunks..(r + 1) * chunks]),
                             );
                             e.labelled[r] = true;
                         }
@@ -240,7 +242,7 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
                             }
                         }
                     }
-                    if sl.weighted[..m].iter().filter(|&&x| x).count() > 1 {
+                    if several {
                         // Several weighted slices: their labels must agree too.
                         let lf = &ring[slot_of[first_weighted]].chunk_labels;
                         for w in 0..chunk_words {
@@ -283,8 +285,10 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
                 for (mm, j) in js[..m].iter_mut().enumerate() {
                     *j = (fj + mm as i64).clamp(0, nj as i64 - 1) as usize;
                 }
-                let raw: [crate::lanes::RawRow<'_>; MAX_TAPS] =
-                    std::array::from_fn(|mm| data.raw_row(t.kk, js[mm.min(m - 1)]));
+                let mut raw = [data.raw_row(t.kk, js[0]); MAX_TAPS];
+                for mm in 1..m {
+                    raw[mm] = data.raw_row(t.kk, js[mm]);
+                }
                 let wj = &table.rows()[wrow as usize];
                 let ni = data.dims[0];
                 let b_row = &mut entry.b[r * span..(r + 1) * span];
@@ -315,13 +319,10 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
                         }
                         *at_m = slot * row_len;
                     }
-                    let row_refs: [&[A::V]; MAX_TAPS] = std::array::from_fn(|mm| {
-                        if mm < m {
-                            &entry.scratch[row_at[mm]..row_at[mm] + row_len]
-                        } else {
-                            &[][..]
-                        }
-                    });
+                    let mut row_refs: [&[A::V]; MAX_TAPS] = [&[]; MAX_TAPS];
+                    for mm in 0..m {
+                        row_refs[mm] = &entry.scratch[row_at[mm]..row_at[mm] + row_len];
+                    }
                     let taps = RowTaps {
                         rows: &row_refs[..m],
                         raw: &raw[..m],
@@ -337,13 +338,10 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
                 }
                 counts.partials += computed * CHUNK as u64;
             }
-            let planes: [&[A::V]; MAX_TAPS] = std::array::from_fn(|n| {
-                if n < m {
-                    &ring[slot_of[n]].b[r * span..(r + 1) * span]
-                } else {
-                    &[][..]
-                }
-            });
+            let mut planes: [&[A::V]; MAX_TAPS] = [&[]; MAX_TAPS];
+            for n in 0..m {
+                planes[n] = &ring[slot_of[n]].b[r * span..(r + 1) * span];
+            }
             let (composited, computed) = lanes.composite_row(
                 arith,
                 &mut pixels[r],
@@ -382,19 +380,21 @@ fn tables<'f, W>(frame: &'f Frame<'_, '_, W>, level: usize, s: usize) -> &'f Sli
 
 /// The empty chunks of base row `b`'s footprints in one level slice (`t`), whose start row
 /// is `j`, over the span columns `lo ..= hi`: chunks whose blocks lie in one run of one
-/// transparent label (a set bit in `empty`, the label in `chunk_labels`). It walks the runs of
-/// the row's labels, not its chunks.
+/// transparent label (a set bit in `empty`, and the label in `chunk_labels` when asked for).
+/// It walks the runs of the row's labels, not its chunks.
 fn label_row<W>(
     t: &SliceTables<W>,
     labels: &Labels,
     j: usize,
     (lo, hi): (usize, usize),
     empty: &mut [u64],
-    chunk_labels: &mut [u8],
+    mut chunk_labels: Option<&mut [u8]>,
 ) {
     empty.fill(0);
     let (c_lo, c_hi) = (lo / CHUNK, hi / CHUNK);
-    chunk_labels[c_lo..=c_hi].fill(MIXED);
+    if let Some(cl) = chunk_labels.as_deref_mut() {
+        cl[c_lo..=c_hi].fill(MIXED);
+    }
     let (lab, end) = labels.row(t.kk, j);
     let (first, last) = (
         t.chunk_blocks[c_lo].0 as usize,
@@ -409,7 +409,9 @@ fn label_row<W>(
             let b = (t.chunk_until[e] as usize).min(c_hi + 1);
             if a < b {
                 set_bits(empty, a, b - 1);
-                chunk_labels[a..b].fill(label);
+                if let Some(cl) = chunk_labels.as_deref_mut() {
+                    cl[a..b].fill(label);
+                }
             }
         }
         i = e + 1;
