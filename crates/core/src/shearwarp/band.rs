@@ -179,6 +179,15 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
                 .resize(e.converted.len() * row_len, A::V::default());
             e.done.fill(0);
             e.labelled.fill(false);
+            // The next level slice along the walk comes soon: ask for its rows now.
+            let next = if f.permutation.flip {
+                t.kk.checked_sub(1)
+            } else {
+                Some(t.kk + 1)
+            };
+            if let Some(kk) = next.filter(|&kk| kk < data.dims[2]) {
+                prefetch_rows(data, labels, kk, jlo, jhi);
+            }
             slot_of[n] = free;
         }
         let wk = &table.rows()[sl.wk];
@@ -419,11 +428,55 @@ fn label_row<W>(
 }
 
 /// Sets bits `lo ..= hi` of `words`, leaving the others.
+#[inline]
 fn set_bits(words: &mut [u64], lo: usize, hi: usize) {
+    if lo / 64 == hi / 64 {
+        words[lo / 64] |= (!0u64 >> (63 - hi % 64)) & (!0u64 << (lo % 64));
+        return;
+    }
     for (w, word) in words.iter_mut().enumerate().take(hi / 64 + 1).skip(lo / 64) {
         let (a, b) = (w * 64, w * 64 + 63);
         let from = lo.max(a) - a;
         let to = hi.min(b) - a;
         *word |= (!0u64 >> (63 - to)) & (!0u64 << from);
     }
+}
+
+/// Hints the cache to fetch rows `jlo ..= jhi` of stored slice `kk` (voxels and labels).
+fn prefetch_rows(
+    data: &crate::prepare::SliceLevel<'_>,
+    labels: Option<&Labels>,
+    kk: usize,
+    jlo: usize,
+    jhi: usize,
+) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T1};
+        let bytes = data.data().voxel_type().size();
+        for j in jlo..=jhi {
+            let row = data.raw_row(kk, j);
+            let ptr = match row {
+                crate::lanes::RawRow::U8(v) => v.as_ptr(),
+                crate::lanes::RawRow::U16(v) => v.as_ptr() as *const u8,
+                crate::lanes::RawRow::I16(v) => v.as_ptr() as *const u8,
+                crate::lanes::RawRow::F32(v) => v.as_ptr() as *const u8,
+            };
+            let len = (data.dims[0] * bytes).min(row.len() * bytes);
+            for off in (0..len).step_by(64) {
+                // SAFETY: a prefetch is a hint; the address lies in the row's slice.
+                unsafe { _mm_prefetch::<_MM_HINT_T1>(ptr.add(off) as *const i8) };
+            }
+            if let Some(labels) = labels {
+                let (lab, end) = labels.row(kk, j);
+                // SAFETY: as above, within the label rows.
+                unsafe {
+                    _mm_prefetch::<_MM_HINT_T1>(lab.as_ptr() as *const i8);
+                    _mm_prefetch::<_MM_HINT_T1>(end.as_ptr() as *const i8);
+                }
+            }
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = (data, labels, kk, jlo, jhi);
 }
