@@ -10,25 +10,20 @@
 //! first use in the voxels' own type. Nothing is converted to `f32` here: the engine converts
 //! the rows it reads, as it reads them.
 //!
-//! **Labels** (empty-space skipping, `docs/datapath.md` §6). For stored slice `kk`, start row
-//! `j` and block `I` of [`LABEL_BLOCK`] start columns, the label is the index of a transparent
-//! core of the transfer function that holds every voxel a footprint starting there can read
-//! (columns `16 I ..= 16 I + 15 + M - 1`, rows `j ..= j + M - 1`, clamped to the level), or
-//! [`MIXED`]. A *core* is a value interval such that any sample whose taps all lie in it reads a
-//! zero-opacity table entry, the kernel's overshoot and the arithmetic's rounding included.
-//! Cores are intervals, so taps from several blocks that share a label share the core: a sample
-//! whose footprints, in every level slice it reads, have one label is transparent.
+//! **Occupancy** (empty-space skipping, `docs/datapath.md` §6). A *core* is a value interval
+//! such that any sample whose taps all lie in it reads a zero-opacity table entry, the kernel's
+//! overshoot and the arithmetic's rounding included (`shearwarp::transparent_cores`). For one
+//! core (the one holding the data's minimum: air, background), bit `i` of row `j` of stored
+//! slice `kk` is clear when every voxel that an in-slice footprint starting at column `i`, row
+//! `j` reads (columns `i ..= i + M - 1`, rows `j ..= j + M - 1`, clamped to the level) lies in
+//! the core. The core is an interval, so a sample whose footprints, in every level slice it
+//! weights, have clear bits takes all its taps from the core, and its value lies in it: it is
+//! transparent. The bits are the per-voxel test "outside the core", dilated by the footprint.
 
 use std::sync::{Arc, Mutex, OnceLock};
 
 use crate::pyramid::Pyramid;
 use crate::volume::VoxelData;
-
-/// Start columns per label block.
-pub const LABEL_BLOCK: usize = 16;
-
-/// The label of a block whose footprints may be visible.
-pub const MIXED: u8 = 255;
 
 /// The volume, its levels and what the engine derives from them, kept across frames.
 pub struct Prepared<'a> {
@@ -36,7 +31,7 @@ pub struct Prepared<'a> {
     value_range: (f64, f64),
     /// `slices[c][l]`: level `l` in slice order for principal axis `c`.
     slices: [Vec<OnceLock<SliceLevel<'a>>>; 3],
-    labels: Mutex<Vec<Arc<Labels>>>,
+    occupancy: Mutex<Vec<Arc<Occupancy>>>,
 }
 
 /// One mip level in slice order for one principal axis.
@@ -59,7 +54,7 @@ impl<'a> Prepared<'a> {
             pyramid,
             value_range: pyramid.base().value_range(),
             slices: std::array::from_fn(|_| (0..=top).map(|_| OnceLock::new()).collect()),
-            labels: Mutex::new(Vec::new()),
+            occupancy: Mutex::new(Vec::new()),
         }
     }
 
@@ -106,28 +101,34 @@ impl<'a> Prepared<'a> {
             .sum()
     }
 
-    /// The labels of level `level` for axis `axis`, footprints of `taps` taps and the
-    /// transparent `cores` (ascending, disjoint), made on first use and kept.
-    pub fn labels(
+    /// The occupancy of level `level` for axis `axis`, footprints of `taps` taps and the
+    /// transparent core `core`, made on first use and kept.
+    pub fn occupancy(
         &self,
         axis: usize,
         level: u32,
         taps: usize,
-        cores: &[(f64, f64)],
-    ) -> Arc<Labels> {
-        let key = LabelKey {
+        core: (f64, f64),
+    ) -> Arc<Occupancy> {
+        let key = OccupancyKey {
             axis,
             level,
             taps,
-            cores: cores.to_vec(),
+            core,
         };
-        let mut cache = self.labels.lock().expect("label cache");
-        if let Some(l) = cache.iter().find(|l| l.key == key) {
-            return l.clone();
+        let mut cache = self.occupancy.lock().expect("occupancy cache");
+        if let Some(o) = cache.iter().find(|o| o.key == key) {
+            return o.clone();
         }
-        let labels = Arc::new(Labels::build(self.slice_level(axis, level), key));
-        cache.push(labels.clone());
-        labels
+        let occupancy = Arc::new(Occupancy::build(self.slice_level(axis, level), key));
+        cache.push(occupancy.clone());
+        occupancy
+    }
+
+    /// Bytes of the occupancy bits made so far.
+    pub fn occupancy_bytes(&self) -> u64 {
+        let cache = self.occupancy.lock().expect("occupancy cache");
+        cache.iter().map(|o| o.bits.len() as u64 * 8).sum()
     }
 }
 
@@ -256,74 +257,64 @@ fn permute<T: Copy + Default + Send + Sync>(src: &[T], dims: [usize; 3], axis: u
 }
 
 #[derive(Clone, Debug, PartialEq)]
-struct LabelKey {
+struct OccupancyKey {
     axis: usize,
     level: u32,
     taps: usize,
-    cores: Vec<(f64, f64)>,
+    core: (f64, f64),
 }
 
-/// The empty-space labels of one slice-ordered level (the module documentation).
-pub struct Labels {
-    key: LabelKey,
+/// The empty-space occupancy of one slice-ordered level (the module documentation).
+pub struct Occupancy {
+    key: OccupancyKey,
     /// `(n_i, n_j, n_k)` of the level.
     pub dims: [usize; 3],
-    /// Blocks per row: `ceil(n_i / LABEL_BLOCK)`.
-    pub blocks: usize,
-    /// `labels[(kk n_j + j) blocks + I]`.
-    labels: Vec<u8>,
-    /// `ends[...]`: the last block of the run of equal labels that block `I` lies in, so a
-    /// range of blocks `f ..= l` shares one label exactly when `ends[f] >= l`.
-    ends: Vec<u16>,
+    /// Words per row: `ceil(n_i / 64)`.
+    pub words: usize,
+    /// `bits[(kk n_j + j) words + w]`, bit `i % 64` of word `i / 64` for start column `i`.
+    bits: Vec<u64>,
 }
 
-impl Labels {
-    fn build(level: &SliceLevel<'_>, key: LabelKey) -> Labels {
+impl Occupancy {
+    fn build(level: &SliceLevel<'_>, key: OccupancyKey) -> Occupancy {
         let [ni, nj, nk] = level.dims;
-        let blocks = ni.div_ceil(LABEL_BLOCK);
+        let words = ni.div_ceil(64);
         let m = key.taps.max(1);
-        let mut labels = vec![MIXED; nk * nj * blocks];
-        let cores = &key.cores;
-        let label_of = |lo: f32, hi: f32| -> u8 {
-            let (lo, hi) = (lo as f64, hi as f64);
-            cores
-                .iter()
-                .take(MIXED as usize)
-                .position(|&(a, b)| a <= lo && hi <= b)
-                .map_or(MIXED, |c| c as u8)
-        };
-        let fill = |k0: usize, slab: &mut [u8]| {
-            let mut row = vec![0f32; ni];
-            let mut lo = vec![0f32; ni];
-            let mut hi = vec![0f32; ni];
-            for (n, out) in slab.chunks_mut(nj * blocks).enumerate() {
+        let (lo, hi) = key.core;
+        let mut bits = vec![0u64; nk * nj * words];
+        let fill = |k0: usize, slab: &mut [u64]| {
+            let mut values = vec![0f32; ni];
+            let mut outside = vec![0u64; nj * words];
+            for (n, out) in slab.chunks_mut(nj * words).enumerate() {
                 let kk = k0 + n;
+                // Step 1: per voxel, outside the core.
                 for j in 0..nj {
-                    // Step 1: per column, the range over the footprint's M rows.
-                    for mm in 0..m {
-                        let jj = (j + mm).min(nj - 1);
-                        let start = ni * (jj + nj * kk);
-                        for_each_value(level.data(), start, ni, &mut row);
-                        if mm == 0 {
-                            lo.copy_from_slice(&row);
-                            hi.copy_from_slice(&row);
-                        } else {
-                            for i in 0..ni {
-                                lo[i] = lo[i].min(row[i]);
-                                hi[i] = hi[i].max(row[i]);
-                            }
+                    for_each_value(level.data(), ni * (j + nj * kk), ni, &mut values);
+                    let row = &mut outside[j * words..(j + 1) * words];
+                    row.fill(0);
+                    for (i, &v) in values.iter().enumerate() {
+                        let v = v as f64;
+                        if !(lo <= v && v <= hi) {
+                            row[i / 64] |= 1 << (i % 64);
                         }
                     }
-                    // Step 2: per block, over its start columns and the footprint's reach.
-                    for b in 0..blocks {
-                        let c0 = b * LABEL_BLOCK;
-                        let c1 = (c0 + LABEL_BLOCK + m - 1).min(ni);
-                        let (mut l, mut h) = (f32::INFINITY, f32::NEG_INFINITY);
-                        for i in c0..c1 {
-                            l = l.min(lo[i]);
-                            h = h.max(hi[i]);
+                }
+                // Step 2: per start row, the footprint's M rows, then its M columns.
+                for j in 0..nj {
+                    let row = &mut out[j * words..(j + 1) * words];
+                    row.copy_from_slice(&outside[j * words..(j + 1) * words]);
+                    for mm in 1..m {
+                        let jj = (j + mm).min(nj - 1);
+                        for (r, &o) in row.iter_mut().zip(&outside[jj * words..(jj + 1) * words]) {
+                            *r |= o;
                         }
-                        out[j * blocks + b] = label_of(l, h);
+                    }
+                    let base: Vec<u64> = row.to_vec();
+                    for l in 1..m.min(64) {
+                        for w in 0..words {
+                            let next = if w + 1 < words { base[w + 1] } else { 0 };
+                            row[w] |= (base[w] >> l) | (next << (64 - l));
+                        }
                     }
                 }
             }
@@ -334,53 +325,29 @@ impl Labels {
             .min(nk)
             .max(1);
         if threads == 1 || nk * nj * ni < 1 << 16 {
-            fill(0, &mut labels);
+            fill(0, &mut bits);
         } else {
             let per = nk.div_ceil(threads);
             std::thread::scope(|scope| {
-                for (c, slab) in labels.chunks_mut(nj * blocks * per).enumerate() {
+                for (c, slab) in bits.chunks_mut(nj * words * per).enumerate() {
                     let fill = &fill;
                     scope.spawn(move || fill(c * per, slab));
                 }
             });
         }
-        let mut ends = vec![0u16; labels.len()];
-        for (row, end) in labels.chunks(blocks).zip(ends.chunks_mut(blocks)) {
-            let mut last = blocks - 1;
-            for b in (0..blocks).rev() {
-                if b + 1 < blocks && row[b] != row[b + 1] {
-                    last = b;
-                }
-                end[b] = last as u16;
-            }
-        }
-        Labels {
+        Occupancy {
             key,
             dims: level.dims,
-            blocks,
-            labels,
-            ends,
+            words,
+            bits,
         }
     }
 
-    /// True when labels can be made for a level `n_i` voxels wide (run ends fit 16 bits).
-    pub fn fits(ni: usize) -> bool {
-        ni.div_ceil(LABEL_BLOCK) <= 1 << 16
-    }
-
-    /// The labels of start row `j` of stored slice `kk`, one per block, and their run ends.
+    /// The bits of start row `j` of stored slice `kk`.
     #[inline]
-    pub fn row(&self, kk: usize, j: usize) -> (&[u8], &[u16]) {
-        let start = (kk * self.dims[1] + j) * self.blocks;
-        (
-            &self.labels[start..start + self.blocks],
-            &self.ends[start..start + self.blocks],
-        )
-    }
-
-    /// Bytes held.
-    pub fn bytes(&self) -> usize {
-        self.labels.len() * 3
+    pub fn row(&self, kk: usize, j: usize) -> &[u64] {
+        let start = (kk * self.dims[1] + j) * self.words;
+        &self.bits[start..start + self.words]
     }
 }
 

@@ -7,7 +7,7 @@
 //! `v` alone (`docs/datapath.md` §4). The engine therefore:
 //!
 //! 1. **per frame**, for every level slice that a sample slice reads, tabulates the first tap,
-//!    the weights and the label block of every base column, and the first tap and weights of
+//!    the weights and the voxel column its footprint starts in of every base column, and the first tap and weights of
 //!    every base row; and for every sample slice, its level, its k taps and weights, and the
 //!    base rows and columns whose rays lie on the box of voxel centres there;
 //! 2. splits the base plane into bands of [`BAND_ROWS`] rows, one rayon task each; a band walks
@@ -19,8 +19,8 @@
 //!    kept for every later sample slice that reads them;
 //! 4. per sample slice and row, composites chunk by chunk: the k pass over the ring's `b`,
 //!    classification by table, compositing. With `--skip on` it passes over chunks whose
-//!    pixels are all opaque (early ray termination) or whose samples the empty-space labels
-//!    prove transparent; neither changes a bit, because a skipped sample is one whose composite
+//!    pixels are all opaque (early ray termination) or whose samples the empty-space occupancy
+//!    proves transparent; neither changes a bit, because a skipped sample is one whose composite
 //!    would not have changed its pixel.
 //!
 //! The inner loops (partial sums of a chunk, compositing of a chunk) come from [`crate::lanes`]:
@@ -37,7 +37,7 @@ use crate::lanes::{self, Lanes};
 
 mod band;
 use crate::output::Image;
-use crate::prepare::{Labels, Prepared, SliceLevel, LABEL_BLOCK};
+use crate::prepare::{Occupancy, Prepared, SliceLevel};
 use crate::shear::{Factorization, POS_FRAC_BITS};
 use crate::warp::{BaseImage, Warp};
 use crate::Result;
@@ -91,7 +91,7 @@ pub struct ShearWarpCounts {
     /// Samples computed (k pass run): `samples` less what skipping saved, or with `--skip off`
     /// every sample on the box in a column the warp reads, opaque pixels included.
     pub samples_computed: u64,
-    /// Samples of the datapath that the empty-space labels proved transparent: not computed.
+    /// Samples of the datapath that the empty-space occupancy proved transparent: not computed.
     pub skipped_empty: u64,
     /// Samples on the box behind pixels already opaque: not computed (`--skip on`).
     pub skipped_opaque: u64,
@@ -119,13 +119,15 @@ struct SliceTables<W> {
     w: Vec<W>,
     /// Per chunk: the least and greatest of its columns' `idx`.
     chunk_idx: Vec<(i32, i32)>,
-    /// Per chunk: the first and last label block its columns' footprints start in.
-    chunk_blocks: Vec<(u32, u32)>,
-    /// Per label block `I`: the first chunk whose first block is at least `I`, and one past
-    /// the last chunk whose last block is at most `I` (both monotone): the chunks that lie
-    /// wholly in blocks `I ..= J` are `chunk_from[I] .. chunk_until[J]`.
-    chunk_from: Vec<u32>,
-    chunk_until: Vec<u32>,
+    /// Per chunk: the first and last voxel column its columns' footprints start in (clamped
+    /// to the level, as the taps are).
+    chunk_cols: Vec<(u32, u32)>,
+    /// Per voxel column `i`: the first chunk whose last start column is at least `i`, and one
+    /// past the last chunk whose first start column is at most `i` (both monotone): the
+    /// chunks whose footprints may start in columns `i ..= i'` are
+    /// `chunk_reaching[i] .. chunk_past[i']`.
+    chunk_reaching: Vec<u32>,
+    chunk_past: Vec<u32>,
     /// Per base row: the first tap row (unclamped) and the weight row.
     rows: Vec<(i64, u32)>,
 }
@@ -153,7 +155,7 @@ struct Frame<'a, 'p, W> {
     taps: usize,
     geometries: Vec<LevelGeometry>,
     levels: Vec<Option<&'p SliceLevel<'p>>>,
-    labels: Vec<Option<std::sync::Arc<Labels>>>,
+    occupancy: Vec<Option<std::sync::Arc<Occupancy>>>,
     /// `tables[level][s]`.
     tables: Vec<Vec<Option<SliceTables<W>>>>,
     slices: Vec<SampleSlice>,
@@ -261,16 +263,17 @@ fn rounding_slack<A: Arithmetic>(arith: &A, taps: usize, max_abs: f64) -> f64 {
     max_abs.max(1.0) * (1.0 / 4096.0) + arith.rounding_bound(taps)
 }
 
-/// The empty-space labels of level `level` for principal axis `axis` in the arithmetic and
-/// weights of a render, or `None` when this datapath might saturate (no skipping then).
-fn labels_for<A: Arithmetic>(
+/// The empty-space occupancy of level `level` for principal axis `axis` in the arithmetic and
+/// weights of a render, or `None` when nothing can be skipped (no transparent core holds the
+/// data's minimum, or this datapath might saturate).
+fn occupancy_for<A: Arithmetic>(
     arith: &A,
     table: &WeightTable<A::W>,
     prepared: &Prepared<'_>,
     classifier: &Classifier,
     axis: usize,
     level: u32,
-) -> Option<std::sync::Arc<Labels>> {
+) -> Option<std::sync::Arc<Occupancy>> {
     let range = prepared.value_range();
     let max_abs = range.0.abs().max(range.1.abs());
     let overshoot = table_overshoot(arith, table);
@@ -279,12 +282,11 @@ fn labels_for<A: Arithmetic>(
     if !arith.holds(reach + slack) {
         return None;
     }
-    let ni = prepared.pyramid().level_dims(level)[(axis + 1) % 3];
-    if !Labels::fits(ni) {
-        return None;
-    }
-    let cores = transparent_cores(classifier, overshoot, slack, range);
-    Some(prepared.labels(axis, level, table.taps(), &cores))
+    // The core that holds the data's minimum: the background of most volumes.
+    let core = transparent_cores(classifier, overshoot, slack, range)
+        .into_iter()
+        .find(|&(lo, hi)| lo <= range.0 && range.0 <= hi)?;
+    Some(prepared.occupancy(axis, level, table.taps(), core))
 }
 
 /// Factors the view of `camera` and builds the mip levels its slices read: the factorization
@@ -308,7 +310,7 @@ pub fn levels_of_view(
 }
 
 /// Builds what a view needs that no camera changes: its mip levels, each in slice order for its
-/// principal axis, and with skipping on their empty-space labels (kept in `prepared`).
+/// principal axis, and with skipping on their empty-space occupancy (kept in `prepared`).
 pub fn prepare_view(
     prepared: &Prepared<'_>,
     classifier: &Classifier,
@@ -323,12 +325,12 @@ pub fn prepare_view(
             match settings.arith {
                 Arith::F32 => {
                     let table = WeightTable::new(settings.kernel, &FloatArith);
-                    labels_for(&FloatArith, &table, prepared, classifier, axis, l);
+                    occupancy_for(&FloatArith, &table, prepared, classifier, axis, l);
                 }
                 Arith::Fixed(format) => {
                     let arith = FixedArith::new(format);
                     let table = WeightTable::new(settings.kernel, &arith);
-                    labels_for(&arith, &table, prepared, classifier, axis, l);
+                    occupancy_for(&arith, &table, prepared, classifier, axis, l);
                 }
             }
         }
@@ -410,7 +412,7 @@ fn composite<A: Arithmetic, L: Lanes<A>>(
         })
         .collect();
 
-    // Step 1b: the levels in slice order, their labels, and the tables of every level slice
+    // Step 1b: the levels in slice order, their occupancy, and the tables of every level slice
     // read by a sample slice with something inside.
     let data_levels: Vec<Option<&SliceLevel<'_>>> = (0..=top)
         .map(|l| {
@@ -419,10 +421,10 @@ fn composite<A: Arithmetic, L: Lanes<A>>(
                 .then(|| prepared.slice_level(axis, l))
         })
         .collect();
-    let labels: Vec<Option<std::sync::Arc<Labels>>> = (0..=top)
+    let occupancy: Vec<Option<std::sync::Arc<Occupancy>>> = (0..=top)
         .map(|l| {
             (settings.skip && levels_used.contains(&l))
-                .then(|| labels_for(arith, &table, prepared, classifier, axis, l))
+                .then(|| occupancy_for(arith, &table, prepared, classifier, axis, l))
                 .flatten()
         })
         .collect();
@@ -451,7 +453,7 @@ fn composite<A: Arithmetic, L: Lanes<A>>(
                             col_lo,
                             span,
                             bh,
-                            labels[l].is_some(),
+                            occupancy[l].is_some(),
                         )
                     })
                 })
@@ -466,7 +468,7 @@ fn composite<A: Arithmetic, L: Lanes<A>>(
         taps: m,
         geometries,
         levels: data_levels,
-        labels,
+        occupancy,
         tables,
         slices,
     };
@@ -560,7 +562,7 @@ fn slice_tables<W: Copy + Default>(
     col_lo: usize,
     span: usize,
     base_rows: usize,
-    with_labels: bool,
+    with_occupancy: bool,
 ) -> SliceTables<W> {
     let [ni, nj, nkl] = g.dims;
     let m = table.taps();
@@ -570,12 +572,11 @@ fn slice_tables<W: Copy + Default>(
         idx: vec![0; span],
         w: vec![W::default(); m * span],
         chunk_idx: Vec::new(),
-        chunk_blocks: Vec::new(),
-        chunk_from: Vec::new(),
-        chunk_until: Vec::new(),
+        chunk_cols: Vec::new(),
+        chunk_reaching: Vec::new(),
+        chunk_past: Vec::new(),
         rows: Vec::with_capacity(base_rows),
     };
-    let mut block = vec![0u32; span];
     for c in 0..span {
         let (u, _) = f.base_position(col_lo + c, 0);
         let x = f.ray_axis_position(u, 0, depth2);
@@ -584,7 +585,6 @@ fn slice_tables<W: Copy + Default>(
         for l in 0..m {
             t.w[l * span + c] = table.rows()[row].w[l];
         }
-        block[c] = (first.clamp(0, ni as i64 - 1) as usize / LABEL_BLOCK) as u32;
     }
     t.chunk_idx = t
         .idx
@@ -594,17 +594,19 @@ fn slice_tables<W: Copy + Default>(
                 .fold((i32::MAX, i32::MIN), |(a, b), &i| (a.min(i), b.max(i)))
         })
         .collect();
-    if with_labels {
-        t.chunk_blocks = block.chunks(CHUNK).map(|c| (c[0], c[CHUNK - 1])).collect();
-        let blocks = ni.div_ceil(LABEL_BLOCK);
-        let chunks = t.chunk_blocks.len();
-        t.chunk_from = (0..blocks)
-            .map(|i| t.chunk_blocks.partition_point(|cb| (cb.0 as usize) < i) as u32)
+    if with_occupancy {
+        let start_col = |i: i32| (i as i64 - ROW_PAD as i64).clamp(0, ni as i64 - 1) as u32;
+        t.chunk_cols = t
+            .chunk_idx
+            .iter()
+            .map(|&(lo, hi)| (start_col(lo), start_col(hi)))
             .collect();
-        t.chunk_until = (0..blocks)
-            .map(|i| t.chunk_blocks.partition_point(|cb| (cb.1 as usize) <= i) as u32)
+        t.chunk_reaching = (0..ni as u32)
+            .map(|i| t.chunk_cols.partition_point(|cc| cc.1 < i) as u32)
             .collect();
-        debug_assert!(t.chunk_until.iter().all(|&c| c as usize <= chunks));
+        t.chunk_past = (0..ni as u32)
+            .map(|i| t.chunk_cols.partition_point(|cc| cc.0 <= i) as u32)
+            .collect();
     }
     for b in 0..base_rows {
         let (_, v) = f.base_position(0, b);

@@ -8,8 +8,7 @@ use crate::classify::Classifier;
 use crate::datapath::WeightTable;
 use crate::kernel::MAX_TAPS;
 use crate::lanes::{Lanes, RowTaps};
-use crate::prepare::Labels;
-use crate::prepare::MIXED;
+use crate::prepare::Occupancy;
 use crate::shearwarp::ShearWarpSettings;
 
 /// Floats of slack after each converted row, so vector loads of 32 taps stay in it.
@@ -35,12 +34,6 @@ struct Entry<V> {
     /// `b` of the band's rays: `b[row * span + c]`, valid where `done` has the chunk's bit.
     b: Vec<V>,
     done: Vec<u64>,
-    /// Per band row: the chunks whose footprints all share one transparent label (`empty`,
-    /// bit per chunk) and that label (`chunk_labels`, byte per chunk); made for a row when
-    /// first needed (`labelled`).
-    empty: Vec<u64>,
-    chunk_labels: Vec<u8>,
-    labelled: Vec<bool>,
 }
 
 /// Sets bits `lo ..= hi` of `words` (and clears the others).
@@ -127,15 +120,12 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
             converted: Vec::new(),
             b: vec![A::V::default(); rows * span],
             done: vec![0; rows * chunk_words],
-            empty: vec![0; rows * chunk_words],
-            chunk_labels: vec![MIXED; rows * chunks],
-            labelled: vec![false; rows],
         })
         .collect();
     let mut slot_of = [0usize; MAX_TAPS];
     let mut work = vec![0u64; chunk_words];
     let mut need = vec![0u64; chunk_words];
-    let mut empty = vec![0u64; chunk_words];
+    let mut visible = vec![0u64; chunk_words];
     for k in 0..nk {
         let sl = &frame.slices[k as usize];
         let (Some((clo, chi)), Some((rlo, rhi))) = (sl.cols, sl.rows) else {
@@ -147,7 +137,7 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
         }
         let level = sl.level as usize;
         let data = frame.levels[level].expect("level prepared");
-        let labels = frame.labels[level].as_deref();
+        let occupancy = frame.occupancy[level].as_deref();
         let nj = frame.geometries[level].dims[1];
         let row_len = data.dims[0] + 2 * ROW_PAD + ROW_SLACK;
         // Step 3: the ring holds the level slices of this sample slice's k pass.
@@ -178,7 +168,6 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
             e.scratch
                 .resize(e.converted.len() * row_len, A::V::default());
             e.done.fill(0);
-            e.labelled.fill(false);
             // The next level slice along the walk comes soon: ask for its rows now.
             let next = if f.permutation.flip {
                 t.kk.checked_sub(1)
@@ -186,7 +175,7 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
                 Some(t.kk + 1)
             };
             if let Some(kk) = next.filter(|&kk| kk < data.dims[2]) {
-                prefetch_rows(data, labels, kk, jlo, jhi);
+                prefetch_rows(data, occupancy, kk, jlo, jhi);
             }
             slot_of[n] = free;
         }
@@ -198,9 +187,6 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
         } else {
             &r_full
         };
-        let first_weighted = (0..m).find(|&n| sl.weighted[n]).unwrap_or(0);
-        // Several weighted level slices: the labels must agree, not only be transparent.
-        let several = sl.weighted[..m].iter().filter(|&&x| x).count() > 1;
         // Step 4: per row, the chunks to work on, their partial sums, their compositing.
         for b in r_lo..=r_hi {
             let r = b - b0;
@@ -223,55 +209,17 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
                 for w in 0..chunk_words {
                     work[w] &= live_chunks[r * chunk_words + w];
                 }
-                if let Some(labels) = labels {
-                    // The chunks that every weighted level slice proves empty, with one label.
-                    let mut first = true;
+                if let Some(occupancy) = occupancy {
+                    // The chunks whose footprints, in some weighted level slice, may leave the
+                    // core: the others are empty.
+                    visible.fill(0);
                     for n in (0..m).filter(|&n| sl.weighted[n]) {
-                        let e = &mut ring[slot_of[n]];
-                        if !e.labelled[r] {
-                            let t = tables(frame, level, sl.taps[n]);
-                            let j = t.rows[b].0.clamp(0, nj as i64 - 1) as usize;
-                            label_row(
-                                t,
-                                labels,
-                                j,
-                                wanted[r].expect("a wanted row"),
-                                &mut e.empty[r * chunk_words..(r + 1) * chunk_words],
-                                several.then(|| &mut e.chunk_labels[r * chunks..(r + 1) * chunks]),
-                            );
-                            e.labelled[r] = true;
-                        }
-                        let row_empty = &e.empty[r * chunk_words..(r + 1) * chunk_words];
-                        if first {
-                            empty.copy_from_slice(row_empty);
-                            first = false;
-                        } else {
-                            for w in 0..chunk_words {
-                                empty[w] &= row_empty[w];
-                            }
-                        }
-                    }
-                    if several {
-                        // Several weighted slices: their labels must agree too.
-                        let lf = &ring[slot_of[first_weighted]].chunk_labels;
-                        for w in 0..chunk_words {
-                            let mut bits = empty[w] & work[w];
-                            while bits != 0 {
-                                let c = w * 64 + bits.trailing_zeros() as usize;
-                                bits &= bits - 1;
-                                let l = lf[r * chunks + c];
-                                let agree = (0..m).all(|n| {
-                                    !sl.weighted[n]
-                                        || ring[slot_of[n]].chunk_labels[r * chunks + c] == l
-                                });
-                                if !agree {
-                                    empty[w] &= !(1u64 << (c % 64));
-                                }
-                            }
-                        }
+                        let t = tables(frame, level, sl.taps[n]);
+                        let j = t.rows[b].0.clamp(0, nj as i64 - 1) as usize;
+                        mark_visible(t, occupancy.row(t.kk, j), c0, c1, &mut visible);
                     }
                     for w in 0..chunk_words {
-                        work[w] &= !empty[w];
+                        work[w] &= visible[w];
                     }
                 }
             }
@@ -387,43 +335,40 @@ fn tables<'f, W>(frame: &'f Frame<'_, '_, W>, level: usize, s: usize) -> &'f Sli
         .expect("tables of a level slice a sample reads")
 }
 
-/// The empty chunks of base row `b`'s footprints in one level slice (`t`), whose start row
-/// is `j`, over the span columns `lo ..= hi`: chunks whose blocks lie in one run of one
-/// transparent label (a set bit in `empty`, and the label in `chunk_labels` when asked for).
-/// It walks the runs of the row's labels, not its chunks.
-fn label_row<W>(
+/// Sets in `visible` the chunks `c0 ..= c1` of a base row whose footprints in one level slice
+/// (`t`) may start at a set bit of `occupancy` (the row's bits): it walks the runs of set bits
+/// in the chunks' start columns, not the chunks.
+fn mark_visible<W>(
     t: &SliceTables<W>,
-    labels: &Labels,
-    j: usize,
-    (lo, hi): (usize, usize),
-    empty: &mut [u64],
-    mut chunk_labels: Option<&mut [u8]>,
+    occupancy: &[u64],
+    c0: usize,
+    c1: usize,
+    visible: &mut [u64],
 ) {
-    empty.fill(0);
-    let (c_lo, c_hi) = (lo / CHUNK, hi / CHUNK);
-    if let Some(cl) = chunk_labels.as_deref_mut() {
-        cl[c_lo..=c_hi].fill(MIXED);
-    }
-    let (lab, end) = labels.row(t.kk, j);
-    let (first, last) = (
-        t.chunk_blocks[c_lo].0 as usize,
-        t.chunk_blocks[c_hi].1 as usize,
-    );
-    let mut i = first;
-    while i <= last {
-        let e = end[i] as usize;
-        let label = lab[i];
-        if label != MIXED {
-            let a = (t.chunk_from[i] as usize).max(c_lo);
-            let b = (t.chunk_until[e] as usize).min(c_hi + 1);
-            if a < b {
-                set_bits(empty, a, b - 1);
-                if let Some(cl) = chunk_labels.as_deref_mut() {
-                    cl[a..b].fill(label);
-                }
-            }
+    let (lo, hi) = (t.chunk_cols[c0].0 as usize, t.chunk_cols[c1].1 as usize);
+    for w in lo / 64..=hi / 64 {
+        let mut x = occupancy[w];
+        if w == lo / 64 {
+            x &= !0u64 << (lo % 64);
         }
-        i = e + 1;
+        if w == hi / 64 {
+            x &= !0u64 >> (63 - hi % 64);
+        }
+        while x != 0 {
+            let start = x.trailing_zeros() as usize;
+            let len = (!(x >> start)).trailing_zeros() as usize;
+            let (i0, i1) = (w * 64 + start, w * 64 + start + len - 1);
+            let a = (t.chunk_reaching[i0] as usize).max(c0);
+            let b = (t.chunk_past[i1] as usize).min(c1 + 1);
+            if a < b {
+                set_bits(visible, a, b - 1);
+            }
+            x = if start + len >= 64 {
+                0
+            } else {
+                x & (!0u64 << (start + len))
+            };
+        }
     }
 }
 
@@ -442,10 +387,10 @@ fn set_bits(words: &mut [u64], lo: usize, hi: usize) {
     }
 }
 
-/// Hints the cache to fetch rows `jlo ..= jhi` of stored slice `kk` (voxels and labels).
+/// Hints the cache to fetch rows `jlo ..= jhi` of stored slice `kk` (voxels and occupancy).
 fn prefetch_rows(
     data: &crate::prepare::SliceLevel<'_>,
-    labels: Option<&Labels>,
+    occupancy: Option<&Occupancy>,
     kk: usize,
     jlo: usize,
     jhi: usize,
@@ -467,16 +412,13 @@ fn prefetch_rows(
                 // SAFETY: a prefetch is a hint; the address lies in the row's slice.
                 unsafe { _mm_prefetch::<_MM_HINT_T1>(ptr.add(off) as *const i8) };
             }
-            if let Some(labels) = labels {
-                let (lab, end) = labels.row(kk, j);
-                // SAFETY: as above, within the label rows.
-                unsafe {
-                    _mm_prefetch::<_MM_HINT_T1>(lab.as_ptr() as *const i8);
-                    _mm_prefetch::<_MM_HINT_T1>(end.as_ptr() as *const i8);
-                }
+            if let Some(occupancy) = occupancy {
+                let bits = occupancy.row(kk, j);
+                // SAFETY: as above, within the occupancy row.
+                unsafe { _mm_prefetch::<_MM_HINT_T1>(bits.as_ptr() as *const i8) };
             }
         }
     }
     #[cfg(not(target_arch = "x86_64"))]
-    let _ = (data, labels, kk, jlo, jhi);
+    let _ = (data, occupancy, kk, jlo, jhi);
 }
