@@ -55,6 +55,39 @@ pub struct RowTaps<'a, V, W> {
     pub(crate) wj: &'a WeightRow<W>,
 }
 
+/// Which pixels of a band row are still compositing (early ray termination): a bit per
+/// pixel, a bit per chunk with a live pixel, and the sample slice at which each pixel turned
+/// opaque (`u32::MAX` while live).
+pub struct Liveness<'a> {
+    pub live: &'a mut [u64],
+    pub chunks: &'a mut [u64],
+    pub opaque_at: &'a mut [u32],
+    /// The sample slice being composited.
+    pub k: u32,
+}
+
+impl Liveness<'_> {
+    /// Marks the lanes `opaque` of chunk `c` opaque at this slice, and the chunk dead once none
+    /// of its lanes is live.
+    #[inline]
+    fn turned_opaque(&mut self, c: usize, opaque: u32) {
+        if opaque == 0 {
+            return;
+        }
+        let at = c * CHUNK;
+        self.live[at / 64] &= !((opaque as u64) << (at % 64));
+        if (self.live[at / 64] >> (at % 64)) & 0xFFFF == 0 {
+            self.chunks[c / 64] &= !(1u64 << (c % 64));
+        }
+        let mut bits = opaque;
+        while bits != 0 {
+            let q = bits.trailing_zeros() as usize;
+            bits &= bits - 1;
+            self.opaque_at[at + q] = self.k;
+        }
+    }
+}
+
 /// The inner loops of the engine in arithmetic `A`.
 pub trait Lanes<A: Arithmetic>: Sync {
     /// The pixel state of one band row (colour and transmittance of every span column).
@@ -82,8 +115,7 @@ pub trait Lanes<A: Arithmetic>: Sync {
 
     /// For each chunk set in `work`: the k pass `s = dot(wk, [planes[n][c] for n])` of its
     /// columns in `range`, classification, and compositing with opacity exponent `r[c]` of
-    /// the columns whose bit in `live` is set. Clears the bits of pixels that turn opaque, and
-    /// in `live_chunks` those of chunks whose pixels are all opaque then.
+    /// the columns live in `liveness`, which records the pixels that turn opaque.
     /// Returns (samples composited, samples computed).
     #[allow(clippy::too_many_arguments)]
     fn composite_row(
@@ -96,8 +128,7 @@ pub trait Lanes<A: Arithmetic>: Sync {
         r: &[f32],
         range: (usize, usize),
         work: &[u64],
-        live: &mut [u64],
-        live_chunks: &mut [u64],
+        liveness: Liveness<'_>,
     ) -> (u64, u64);
 
     /// Premultiplied RGBA of span column `c`.
@@ -131,20 +162,6 @@ fn chunk_lanes(c: usize, (lo, hi): (usize, usize), live: &[u64]) -> (u32, u32) {
     };
     let live = ((live[at / 64] >> (at % 64)) & 0xFFFF) as u32;
     (range, range & live)
-}
-
-/// Clears the live bits of the lanes of chunk `c` in `opaque`, and the chunk's own bit once
-/// none of its lanes is live.
-#[inline]
-fn clear_live(live: &mut [u64], live_chunks: &mut [u64], c: usize, opaque: u32) {
-    if opaque == 0 {
-        return;
-    }
-    let at = c * CHUNK;
-    live[at / 64] &= !((opaque as u64) << (at % 64));
-    if (live[at / 64] >> (at % 64)) & 0xFFFF == 0 {
-        live_chunks[c / 64] &= !(1u64 << (c % 64));
-    }
 }
 
 /// Lane by lane, through the [`Arithmetic`] trait: every arithmetic, any machine.
@@ -201,12 +218,11 @@ impl<A: Arithmetic> Lanes<A> for Scalar {
         r: &[f32],
         range: (usize, usize),
         work: &[u64],
-        live: &mut [u64],
-        live_chunks: &mut [u64],
+        mut liveness: Liveness<'_>,
     ) -> (u64, u64) {
         let (mut composited, mut computed) = (0, 0);
         for c in set_bits(work) {
-            let (in_range, active) = chunk_lanes(c, range, live);
+            let (in_range, active) = chunk_lanes(c, range, liveness.live);
             computed += in_range.count_ones() as u64;
             composited += active.count_ones() as u64;
             let mut opaque = 0;
@@ -226,7 +242,7 @@ impl<A: Arithmetic> Lanes<A> for Scalar {
                     opaque |= 1 << q;
                 }
             }
-            clear_live(live, live_chunks, c, opaque);
+            liveness.turned_opaque(c, opaque);
         }
         (composited, computed)
     }
@@ -322,27 +338,17 @@ impl Lanes<FloatArith> for Avx512 {
         r: &[f32],
         range: (usize, usize),
         work: &[u64],
-        live: &mut [u64],
-        live_chunks: &mut [u64],
+        liveness: Liveness<'_>,
     ) -> (u64, u64) {
         let span = row.t.len();
         assert!(r.len() >= span && planes.iter().all(|p| p.len() >= span));
-        assert!(work.len() * 64 * CHUNK >= span && live.len() * 64 >= span);
+        assert!(work.len() * 64 * CHUNK >= span && liveness.live.len() * 64 >= span);
+        assert!(liveness.opaque_at.len() >= span);
         #[cfg(target_arch = "x86_64")]
         // SAFETY: an `Avx512` exists only where the CPU has AVX-512F; chunks beyond the span
         // are not read (checked in the loop), and table indices are clamped to the table.
         unsafe {
-            x86::composite_row(
-                row,
-                planes,
-                wk,
-                classifier,
-                r,
-                range,
-                work,
-                live,
-                live_chunks,
-            )
+            x86::composite_row(row, planes, wk, classifier, r, range, work, liveness)
         }
         #[cfg(not(target_arch = "x86_64"))]
         unreachable!("no AVX-512 lanes off x86-64")
@@ -467,8 +473,7 @@ mod x86 {
         r: &[f32],
         range: (usize, usize),
         work: &[u64],
-        live: &mut [u64],
-        live_chunks: &mut [u64],
+        mut liveness: super::Liveness<'_>,
     ) -> (u64, u64) {
         const BATCH: usize = 16;
         let span = row.t.len();
@@ -500,7 +505,7 @@ mod x86 {
                     bits = 0;
                     continue;
                 }
-                let (in_range, act) = super::chunk_lanes(c, range, live);
+                let (in_range, act) = super::chunk_lanes(c, range, liveness.live);
                 computed += in_range.count_ones() as u64;
                 composited += act.count_ones() as u64;
                 let (e, a) = entry_and_opacity(c * CHUNK, planes, wk, classifier, r);
@@ -524,7 +529,7 @@ mod x86 {
                     classifier,
                     active[q],
                 );
-                super::clear_live(live, live_chunks, chunk[q], opaque as u32);
+                liveness.turned_opaque(chunk[q], opaque as u32);
             }
             if n < BATCH {
                 break;

@@ -159,6 +159,11 @@ struct Frame<'a, 'p, W> {
     /// `tables[level][s]`.
     tables: Vec<Vec<Option<SliceTables<W>>>>,
     slices: Vec<SampleSlice>,
+    /// Per span column and per base row: the sample slices at which its rays lie on the box
+    /// of voxel centres along that axis (positions are affine in `k`, so an interval; empty
+    /// when the first exceeds the last).
+    col_k: Vec<(i64, i64)>,
+    row_k: Vec<(i64, i64)>,
 }
 
 /// Renders with the shear-warp engine: factor, composite the base plane, warp.
@@ -471,6 +476,12 @@ fn composite<A: Arithmetic, L: Lanes<A>>(
         occupancy,
         tables,
         slices,
+        col_k: (0..span)
+            .map(|c| inside_slices(f, 0, f.base_position(col_lo + c, 0).0))
+            .collect(),
+        row_k: (0..bh)
+            .map(|b| inside_slices(f, 1, f.base_position(0, b).1))
+            .collect(),
     };
 
     // Steps 2-4: the bands.
@@ -490,6 +501,7 @@ fn composite<A: Arithmetic, L: Lanes<A>>(
         .collect();
     for r in &results {
         counts.samples += r.samples;
+        let _ = r.composited;
         counts.samples_computed += r.computed;
         counts.skipped_empty += r.skipped_empty;
         counts.skipped_opaque += r.skipped_opaque;
@@ -550,6 +562,39 @@ fn inside_range(
     debug_assert!(f.position_inside(axis, f.axis_position(lo as i64 + origin, axis, k)));
     debug_assert!(f.position_inside(axis, f.axis_position(hi as i64 + origin, axis, k)));
     Some((lo as usize, hi as usize))
+}
+
+/// The sample slices `k` at which the ray through base position `p` (`u` or `v`) lies on the
+/// box of voxel centres along `axis`: `p 2^24 + k (delta p + g)` is affine in `k`.
+fn inside_slices(f: &Factorization, axis: usize, p: i64) -> (i64, i64) {
+    let a = (p as i128) << POS_FRAC_BITS;
+    let slope = f.delta_q as i128 * p as i128 + f.g_q[axis] as i128;
+    let top = ((f.dims[axis] as i128) - 1) << POS_FRAC_BITS;
+    let last = f.dims[2] as i128 - 1;
+    // Floor and ceiling of n / d for any sign of d (div_euclid floors only for d > 0).
+    let floor_div = |n: i128, d: i128| {
+        if d > 0 {
+            n.div_euclid(d)
+        } else {
+            (-n).div_euclid(-d)
+        }
+    };
+    let ceil_div = |n: i128, d: i128| -floor_div(-n, d);
+    let (lo, hi) = if slope == 0 {
+        if (0..=top).contains(&a) {
+            (0, last)
+        } else {
+            (1, 0)
+        }
+    } else if slope > 0 {
+        (ceil_div(-a, slope), floor_div(top - a, slope))
+    } else {
+        (ceil_div(top - a, slope), floor_div(-a, slope))
+    };
+    let (lo, hi) = (lo.max(0), hi.min(last));
+    debug_assert!(lo > hi || f.position_inside(axis, f.axis_position(p, axis, lo as i64)));
+    debug_assert!(lo > hi || f.position_inside(axis, f.axis_position(p, axis, hi as i64)));
+    (lo as i64, hi as i64)
 }
 
 /// Step 1 for level slice `s` of the level of `g`.

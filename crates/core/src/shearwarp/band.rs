@@ -7,7 +7,7 @@ use crate::arith::Arithmetic;
 use crate::classify::Classifier;
 use crate::datapath::WeightTable;
 use crate::kernel::MAX_TAPS;
-use crate::lanes::{Lanes, RowTaps};
+use crate::lanes::{Lanes, Liveness, RowTaps};
 use crate::prepare::Occupancy;
 use crate::shearwarp::ShearWarpSettings;
 
@@ -18,6 +18,7 @@ pub const ROW_SLACK: usize = 32;
 #[derive(Default)]
 pub(super) struct BandCounts {
     pub samples: u64,
+    pub composited: u64,
     pub computed: u64,
     pub skipped_empty: u64,
     pub skipped_opaque: u64,
@@ -40,22 +41,6 @@ struct Entry<V> {
 fn set_range(words: &mut [u64], lo: usize, hi: usize) {
     words.fill(0);
     set_bits(words, lo, hi);
-}
-
-/// The set bits of `words` within `lo ..= hi`.
-fn count_set(words: &[u64], lo: usize, hi: usize) -> u64 {
-    let mut n = 0u64;
-    for w in lo / 64..=hi / 64 {
-        let mut bits = words[w];
-        if w == lo / 64 {
-            bits &= !0u64 << (lo % 64);
-        }
-        if w == hi / 64 {
-            bits &= !0u64 >> (63 - hi % 64);
-        }
-        n += bits.count_ones() as u64;
-    }
-    n
 }
 
 /// Steps 2-4 of the engine for base rows `b0 .. b0 + rows`, into `out`.
@@ -104,6 +89,7 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
     let r_zero = vec![0f32; rows * span];
     let mut live = vec![!0u64; rows * words];
     let mut live_chunks = vec![!0u64; rows * chunk_words];
+    let mut opaque_at = vec![u32::MAX; rows * span];
     let first_row = wanted
         .iter()
         .position(Option::is_some)
@@ -175,7 +161,7 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
                 Some(t.kk + 1)
             };
             if let Some(kk) = next.filter(|&kk| kk < data.dims[2]) {
-                prefetch_rows(data, occupancy, kk, jlo, jhi);
+                prefetch_rows(occupancy, kk, jlo, jhi);
             }
             slot_of[n] = free;
         }
@@ -198,16 +184,14 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
             let live_row = &mut live[r * words..(r + 1) * words];
             let (c0, c1) = (lo / CHUNK, hi / CHUNK);
             set_range(&mut work, c0, c1);
-            let in_range = (hi + 1 - lo) as u64;
-            let mut live_in_range = in_range;
             if settings.skip {
-                live_in_range = count_set(live_row, lo, hi);
-                counts.skipped_opaque += in_range - live_in_range;
-                if live_in_range == 0 {
-                    continue;
-                }
+                let mut any = false;
                 for w in 0..chunk_words {
                     work[w] &= live_chunks[r * chunk_words + w];
+                    any |= work[w] != 0;
+                }
+                if !any {
+                    continue;
                 }
                 if let Some(occupancy) = occupancy {
                     // The chunks whose footprints, in some weighted level slice, may leave the
@@ -218,8 +202,13 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
                         let j = t.rows[b].0.clamp(0, nj as i64 - 1) as usize;
                         mark_visible(t, occupancy.row(t.kk, j), c0, c1, &mut visible);
                     }
+                    let mut any = false;
                     for w in 0..chunk_words {
                         work[w] &= visible[w];
+                        any |= work[w] != 0;
+                    }
+                    if !any {
+                        continue;
                     }
                 }
             }
@@ -308,16 +297,38 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
                 &r_plane[r * span..(r + 1) * span],
                 (lo, hi),
                 &work,
-                live_row,
-                &mut live_chunks[r * chunk_words..(r + 1) * chunk_words],
+                Liveness {
+                    live: live_row,
+                    chunks: &mut live_chunks[r * chunk_words..(r + 1) * chunk_words],
+                    opaque_at: &mut opaque_at[r * span..(r + 1) * span],
+                    k: k as u32,
+                },
             );
-            counts.samples += composited;
+            counts.composited += composited;
             counts.computed += computed;
+        }
+    }
+    // The datapath's samples of every pixel: the slices of its inside interval up to the one
+    // at which it turned opaque; with skipping on, those it did not composite were skipped
+    // (empty space), and the inside ones behind it too (opaque pixels).
+    for (r, want) in wanted.iter().enumerate() {
+        let Some((lo, hi)) = *want else { continue };
+        let (rk0, rk1) = frame.row_k[b0 + r];
+        for c in lo..=hi {
+            let (ck0, ck1) = frame.col_k[c];
+            let (k0, k1) = (rk0.max(ck0), rk1.min(ck1));
+            if k0 > k1 {
+                continue;
+            }
+            let stop = opaque_at[r * span + c].min(k1 as u32) as i64;
+            counts.samples += (stop - k0 + 1) as u64;
             if settings.skip {
-                counts.skipped_empty += live_in_range - composited;
-                counts.samples += live_in_range - composited;
+                counts.skipped_opaque += (k1 - stop) as u64;
             }
         }
+    }
+    if settings.skip {
+        counts.skipped_empty = counts.samples - counts.composited;
     }
     // The band's pixels into the base plane.
     for (r, want) in wanted.iter().enumerate() {
@@ -387,31 +398,13 @@ fn set_bits(words: &mut [u64], lo: usize, hi: usize) {
     }
 }
 
-/// Hints the cache to fetch rows `jlo ..= jhi` of stored slice `kk` (voxels and occupancy).
-fn prefetch_rows(
-    data: &crate::prepare::SliceLevel<'_>,
-    occupancy: Option<&Occupancy>,
-    kk: usize,
-    jlo: usize,
-    jhi: usize,
-) {
+/// Hints the cache to fetch the occupancy of rows `jlo ..= jhi` of stored slice `kk` (the
+/// voxel rows stream well enough without: measured no faster with their prefetch).
+fn prefetch_rows(occupancy: Option<&Occupancy>, kk: usize, jlo: usize, jhi: usize) {
     #[cfg(target_arch = "x86_64")]
     {
         use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T1};
-        let bytes = data.data().voxel_type().size();
         for j in jlo..=jhi {
-            let row = data.raw_row(kk, j);
-            let ptr = match row {
-                crate::lanes::RawRow::U8(v) => v.as_ptr(),
-                crate::lanes::RawRow::U16(v) => v.as_ptr() as *const u8,
-                crate::lanes::RawRow::I16(v) => v.as_ptr() as *const u8,
-                crate::lanes::RawRow::F32(v) => v.as_ptr() as *const u8,
-            };
-            let len = (data.dims[0] * bytes).min(row.len() * bytes);
-            for off in (0..len).step_by(64) {
-                // SAFETY: a prefetch is a hint; the address lies in the row's slice.
-                unsafe { _mm_prefetch::<_MM_HINT_T1>(ptr.add(off) as *const i8) };
-            }
             if let Some(occupancy) = occupancy {
                 let bits = occupancy.row(kk, j);
                 // SAFETY: as above, within the occupancy row.
@@ -420,5 +413,5 @@ fn prefetch_rows(
         }
     }
     #[cfg(not(target_arch = "x86_64"))]
-    let _ = (data, occupancy, kk, jlo, jhi);
+    let _ = (occupancy, kk, jlo, jhi);
 }
