@@ -369,9 +369,29 @@ impl Factorization {
         )
     }
 
-    /// World length of one slice step of the ray through `(u, v)`; opacity is corrected by it.
+    /// World length of one slice step of the ray through `(u, v)`; opacity is corrected by it:
+    /// `sqrt((x^2 + y^2) + z^2)` with `x` and `y` from [`Factorization::step_square`] and `z`
+    /// the slice spacing, in that order.
     pub fn step_length(&self, u: f64, v: f64) -> f64 {
-        (self.ray_step(u, v) * DVec3::from_array(self.spacing)).length()
+        self.step_length_from(self.step_square(0, u), self.step_square(1, v))
+    }
+
+    /// The square of the world length along in-slice axis `axis` (0 for `u`, 1 for `v`) of one
+    /// slice step of the ray through base position `p`: it depends on that coordinate alone,
+    /// so engines may tabulate it per column and per row.
+    #[inline]
+    pub fn step_square(&self, axis: usize, p: f64) -> f64 {
+        let s = POS_ONE as f64;
+        let d = self.delta_q as f64 / s * p + self.g_q[axis] as f64 / s;
+        let x = d * self.spacing[axis];
+        x * x
+    }
+
+    /// [`Factorization::step_length`] from its two squares.
+    #[inline]
+    pub fn step_length_from(&self, x2: f64, y2: f64) -> f64 {
+        let z = self.spacing[2];
+        ((x2 + y2) + z * z).sqrt()
     }
 
     /// The world-space point of normalized point `q`.

@@ -46,7 +46,7 @@ use band::{composite_band, BandCounts};
 pub use crate::datapath::PHASE_BITS;
 
 /// Base rows per band (one rayon task).
-pub const BAND_ROWS: usize = 8;
+pub const BAND_ROWS: usize = 16;
 /// Base columns per chunk: the unit of skipping and of the vector loops.
 pub const CHUNK: usize = 16;
 /// Edge copies on each side of a converted row, so taps need no clamp (at least `M - 1`).
@@ -164,6 +164,10 @@ struct Frame<'a, 'p, W> {
     /// when the first exceeds the last).
     col_k: Vec<(i64, i64)>,
     row_k: Vec<(i64, i64)>,
+    /// Per span column and per base row: the squares of the step length's in-slice parts
+    /// (`Factorization::step_square`).
+    col_sq: Vec<f64>,
+    row_sq: Vec<f64>,
 }
 
 /// Renders with the shear-warp engine: factor, composite the base plane, warp.
@@ -481,6 +485,12 @@ fn composite<A: Arithmetic, L: Lanes<A>>(
             .collect(),
         row_k: (0..bh)
             .map(|b| inside_slices(f, 1, f.base_position(0, b).1))
+            .collect(),
+        col_sq: (0..span)
+            .map(|c| f.step_square(0, f.base_position(col_lo + c, 0).0 as f64))
+            .collect(),
+        row_sq: (0..bh)
+            .map(|b| f.step_square(1, f.base_position(0, b).1 as f64))
             .collect(),
     };
 

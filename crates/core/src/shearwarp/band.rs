@@ -79,11 +79,11 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
     let mut r_half = vec![0f32; rows * span];
     for (r, want) in wanted.iter().enumerate() {
         let Some((lo, hi)) = *want else { continue };
+        let y2 = frame.row_sq[b0 + r];
         for c in lo..=hi {
-            let (u, v) = f.base_position(frame.col_lo + c, b0 + r);
-            let (full, half) = f.step_exponents(classifier, u, v);
-            r_full[r * span + c] = full;
-            r_half[r * span + c] = half;
+            let ell = f.step_length_from(frame.col_sq[c], y2);
+            r_full[r * span + c] = classifier.exponent(ell);
+            r_half[r * span + c] = classifier.exponent(0.5 * ell);
         }
     }
     let r_zero = vec![0f32; rows * span];
