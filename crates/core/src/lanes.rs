@@ -654,6 +654,11 @@ mod x86 {
         let x = _mm512_min_ps(_mm512_max_ps(x, _mm512_setzero_ps()), _mm512_set1_ps(last));
         let e = _mm512_cvttps_epi32(x);
         let la = _mm512_i32gather_ps::<4>(e, classifier.la.as_ptr());
+        // la = 0 gives alpha = 1 - 2^(r 0) = 0 exactly: no polynomial needed when every lane
+        // reads a zero-opacity entry.
+        if _mm512_cmpneq_ps_mask(la, _mm512_setzero_ps()) == 0 {
+            return (e, _mm512_setzero_ps());
+        }
         let alpha = one_minus_exp2(_mm512_mul_ps(_mm512_loadu_ps(r.as_ptr().add(at)), la));
         (e, alpha)
     }
