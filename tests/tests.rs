@@ -6,6 +6,7 @@ mod cli;
 mod common;
 mod delay;
 mod emulator;
+mod engine;
 mod experiments;
 mod extremes;
 mod io;

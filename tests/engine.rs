@@ -1,0 +1,321 @@
+//! Issue 9: the object-order engine. Same bits as the ray-order oracle and the emulator, with
+//! skipping on or off, SIMD or scalar lanes, on any thread count; skipping that saves work on
+//! empty data and changes nothing where a skip would have mattered.
+
+use glam::DVec3;
+use proptest::prelude::*;
+use sampar::arith::{Arith, FixedFormat};
+use sampar::camera::{Camera, Projection};
+use sampar::datapath::classifier_for;
+use sampar::output::Image;
+use sampar::procedural::Scene;
+use sampar::render::{self, Engine, RenderSettings, RenderStats};
+use sampar::transfer::TransferFunction;
+use sampar::{Kernel, Pyramid, Volume};
+
+use crate::common::*;
+
+const KERNELS: [Kernel; 5] = [
+    Kernel::Nearest,
+    Kernel::Lagrange2,
+    Kernel::Lagrange3,
+    Kernel::Box3,
+    Kernel::Sinc { taps: 4 },
+];
+
+fn settings(
+    kernel: Kernel,
+    arith: Arith,
+    skip: bool,
+    simd: bool,
+    threads: usize,
+) -> RenderSettings {
+    let mut s = RenderSettings {
+        engine: Engine::ShearWarp,
+        threads: Some(threads),
+        ..Default::default()
+    };
+    s.shearwarp.kernel = kernel;
+    s.shearwarp.arith = arith;
+    s.shearwarp.skip = skip;
+    s.shearwarp.simd = simd;
+    s
+}
+
+fn run(
+    p: &Pyramid,
+    camera: &Camera,
+    tf: &TransferFunction,
+    s: &RenderSettings,
+) -> (Image, RenderStats) {
+    render::render(p, camera, tf, s, &|_, _| {}).unwrap()
+}
+
+/// The ray-order oracle's image of the same view.
+fn oracle(p: &Pyramid, camera: &Camera, tf: &TransferFunction, s: &RenderSettings) -> Image {
+    let classifier = classifier_for(tf, p.base().value_range(), &s.shearwarp);
+    sampar::ray_order::render(p, &classifier, camera, &s.shearwarp)
+        .unwrap()
+        .0
+}
+
+/// A transfer function with transparent ends and a zero-opacity gap in the middle:
+/// transparent below 40, visible 40-90, transparent 90-160, visible 160-230, transparent above.
+fn gapped_tf() -> TransferFunction {
+    TransferFunction::new(
+        vec![
+            [40.0, 0.0, 0.0, 0.0, 0.0],
+            [60.0, 0.2, 0.5, 0.9, 0.2],
+            [90.0, 0.0, 0.0, 0.0, 0.0],
+            [160.0, 0.0, 0.0, 0.0, 0.0],
+            [200.0, 1.0, 0.5, 0.1, 0.5],
+            [230.0, 0.0, 0.0, 0.0, 0.0],
+        ],
+        1.0,
+    )
+    .unwrap()
+}
+
+/// The shell scene at 48^3 and a close perspective view (mip levels 0-2) and a parallel one.
+fn shell_views() -> (Pyramid, Vec<Camera>) {
+    let p = pyramid(Scene::Shell.generate([48; 3]).unwrap());
+    let centre = DVec3::from_array(p.base().centre());
+    let close = camera_at(
+        centre + DVec3::new(6.0, 4.0, 30.0),
+        centre,
+        Projection::Perspective { fov_deg: 70.0 },
+        40,
+    );
+    let far = view(p.base(), DVec3::new(0.4, 0.3, 1.0), false, 40);
+    let parallel = view(p.base(), DVec3::new(-0.35, 1.0, 0.25), true, 40);
+    (p, vec![close, far, parallel])
+}
+
+#[test]
+fn issue_9_skipping_on_and_off_give_the_same_bits_for_every_kernel_and_arithmetic() {
+    let (p, cameras) = shell_views();
+    let tfs = [TransferFunction::preset("shell").unwrap(), gapped_tf()];
+    let ariths = [Arith::F32, Arith::Fixed(FixedFormat::default())];
+    for tf in &tfs {
+        for camera in &cameras {
+            for kernel in KERNELS {
+                for arith in ariths {
+                    let (on, s_on) = run(&p, camera, tf, &settings(kernel, arith, true, true, 2));
+                    let (off, s_off) =
+                        run(&p, camera, tf, &settings(kernel, arith, false, true, 2));
+                    assert!(
+                        same_bits(&on, &off),
+                        "{kernel:?} {arith:?}: skipping changed the image (rmse {})",
+                        rmse(&on, &off)
+                    );
+                    assert_eq!(s_on.samples, s_off.samples, "{kernel:?} {arith:?}");
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn issue_9_simd_and_scalar_lanes_give_the_same_bits() {
+    let (p, cameras) = shell_views();
+    let tf = TransferFunction::preset("shell").unwrap();
+    for camera in &cameras {
+        for kernel in KERNELS {
+            for skip in [true, false] {
+                let (simd, st) = run(
+                    &p,
+                    camera,
+                    &tf,
+                    &settings(kernel, Arith::F32, skip, true, 2),
+                );
+                let (scalar, ss) = run(
+                    &p,
+                    camera,
+                    &tf,
+                    &settings(kernel, Arith::F32, skip, false, 1),
+                );
+                assert!(same_bits(&simd, &scalar), "{kernel:?} skip={skip}");
+                assert_eq!(ss.engine_counters["lanes"], "scalar");
+                assert_eq!(st.samples, ss.samples);
+            }
+        }
+    }
+}
+
+#[test]
+fn issue_9_skipping_saves_most_samples_on_empty_data_and_counts_them() {
+    let (p, cameras) = shell_views();
+    let tf = TransferFunction::preset("shell").unwrap();
+    let (_, s) = run(
+        &p,
+        &cameras[1],
+        &tf,
+        &settings(Kernel::Lagrange2, Arith::F32, true, true, 2),
+    );
+    let c = &s.engine_counters;
+    let samples = s.samples;
+    let computed = c["samples_computed"].as_u64().unwrap();
+    let empty = c["skipped_empty"].as_u64().unwrap();
+    assert!(empty > samples / 2, "skipped {empty} of {samples}");
+    assert!(computed < samples / 2, "computed {computed} of {samples}");
+    assert_eq!(
+        computed,
+        samples - empty,
+        "every datapath sample is computed or skipped"
+    );
+    let (_, s_off) = run(
+        &p,
+        &cameras[1],
+        &tf,
+        &settings(Kernel::Lagrange2, Arith::F32, false, true, 2),
+    );
+    assert_eq!(s_off.engine_counters["skipped_empty"], 0);
+    assert!(s_off.engine_counters["samples_computed"].as_u64().unwrap() >= samples);
+}
+
+/// The control case for exact skipping: slices that alternate between the two transparent
+/// ends of a transfer function whose middle is visible. Every voxel reads a zero-opacity
+/// entry, but a sample between two slices (box3, coarse levels) lands in the visible middle:
+/// a skip that looked at voxels one by one instead of their hull would lose it.
+#[test]
+fn issue_9_a_sample_between_transparent_slices_of_different_ends_is_not_skipped() {
+    let v = Volume::from_fn_f32(
+        [16, 16, 16],
+        [1.0; 3],
+        |_, _, k| {
+            if k % 2 == 0 {
+                0.0
+            } else {
+                250.0
+            }
+        },
+    )
+    .unwrap();
+    let p = pyramid(v);
+    // Transparent below 50 and above 200, visible in between.
+    let tf = TransferFunction::new(
+        vec![
+            [50.0, 0.0, 0.0, 0.0, 0.0],
+            [125.0, 1.0, 1.0, 1.0, 0.5],
+            [200.0, 0.0, 0.0, 0.0, 0.0],
+        ],
+        1.0,
+    )
+    .unwrap();
+    let camera = camera_at(
+        DVec3::new(7.5, 7.5, -40.0),
+        DVec3::new(7.5, 7.5, 7.5),
+        Projection::Parallel { scale: 10.0 },
+        24,
+    );
+    let (on, _) = run(
+        &p,
+        &camera,
+        &tf,
+        &settings(Kernel::Box3, Arith::F32, true, true, 2),
+    );
+    let (off, _) = run(
+        &p,
+        &camera,
+        &tf,
+        &settings(Kernel::Box3, Arith::F32, false, true, 2),
+    );
+    assert!(same_bits(&on, &off));
+    let alpha = on.pixels().iter().map(|q| q[3]).fold(0.0f32, f32::max);
+    assert!(
+        alpha > 0.5,
+        "the samples between slices are visible: alpha {alpha}"
+    );
+}
+
+fn arith_strategy() -> impl Strategy<Value = Arith> {
+    prop_oneof![
+        Just(Arith::F32),
+        (4u32..=16, 6u32..=16).prop_map(|(weight, acc)| Arith::Fixed(FixedFormat {
+            weight,
+            acc,
+            ..FixedFormat::default()
+        })),
+    ]
+}
+
+proptest! {
+    #![proptest_config(proptest_config(24))]
+
+    /// The object-order engine's image is the ray-order oracle's, bit for bit, with skipping
+    /// on or off, SIMD or scalar lanes, 1 to 3 threads, every kernel, both arithmetics, near
+    /// and far eyes (mip levels) and parallel views on every axis.
+    #[test]
+    fn issue_9_object_order_equals_the_ray_order_oracle(
+        size in 6usize..24,
+        axis in 0usize..6,
+        off in prop::array::uniform2(-0.6f64..0.6),
+        parallel in any::<bool>(),
+        gap in 0.5f64..40.0,
+        kernel in prop_oneof![
+            Just(Kernel::Nearest), Just(Kernel::Lagrange2), Just(Kernel::Lagrange3),
+            Just(Kernel::Box3), (2usize..=8).prop_map(|taps| Kernel::Sinc { taps })
+        ],
+        arith in arith_strategy(),
+        skip in any::<bool>(),
+        simd in any::<bool>(),
+        threads in 1usize..=3,
+        gapped in any::<bool>(),
+    ) {
+        let p = pyramid(Scene::Shell.generate([size, size + 3, size + 1]).unwrap());
+        let tf = if gapped { gapped_tf() } else { TransferFunction::preset("shell").unwrap() };
+        let mut d = [off[0], off[1], 0.0];
+        d.rotate_right(axis % 3);
+        d[axis % 3] = if axis < 3 { 1.0 } else { -1.0 };
+        let dir = DVec3::from_array(d);
+        let camera = if parallel {
+            view(p.base(), dir, true, 28)
+        } else {
+            let centre = DVec3::from_array(p.base().centre());
+            let half = 0.5 * p.base().extent()[axis % 3];
+            camera_at(centre + dir * (half + gap), centre, Projection::Perspective { fov_deg: 60.0 }, 28)
+        };
+        let s = settings(kernel, arith, skip, simd, threads);
+        let (image, _) = run(&p, &camera, &tf, &s);
+        let reference = oracle(&p, &camera, &tf, &s);
+        prop_assert!(same_bits(&image, &reference), "rmse {}", rmse(&image, &reference));
+    }
+}
+
+#[test]
+fn issue_9_one_renderer_renders_many_views_as_single_renders_do() {
+    // An orbit that visits all three principal axes, with one renderer keeping its prepared
+    // data, gives each frame the bits of a fresh single render.
+    let p = pyramid(Scene::Shell.generate([32, 28, 36]).unwrap());
+    let tf = TransferFunction::preset("shell").unwrap();
+    let s = settings(Kernel::Lagrange2, Arith::F32, true, true, 2);
+    let renderer = render::Renderer::new(&p, &tf, &s).unwrap();
+    let mut axes = std::collections::BTreeSet::new();
+    for d in [
+        DVec3::new(0.2, 0.3, 1.0),
+        DVec3::new(1.0, 0.2, -0.3),
+        DVec3::new(0.3, -1.0, 0.2),
+        DVec3::new(0.2, 0.3, 1.0),
+    ] {
+        for parallel in [false, true] {
+            let camera = view(p.base(), d, parallel, 32);
+            renderer.prepare(&camera).unwrap();
+            let (a, stats) = renderer.render(&camera, &|_, _| {}).unwrap();
+            let (b, _) = run(&p, &camera, &tf, &s);
+            assert!(same_bits(&a, &b), "{d:?} parallel={parallel}");
+            axes.insert(
+                stats.engine_counters["principal_axis"]
+                    .as_str()
+                    .unwrap()
+                    .to_string(),
+            );
+        }
+    }
+    assert_eq!(axes.len(), 3, "{axes:?}");
+    // Another visit of a view prepares nothing new: the copies for x and y were made once.
+    let bytes = renderer.prepared().copy_bytes();
+    assert!(bytes > 0);
+    let camera = view(p.base(), DVec3::new(1.0, 0.2, -0.3), false, 32);
+    renderer.prepare(&camera).unwrap();
+    assert_eq!(renderer.prepared().copy_bytes(), bytes);
+}
