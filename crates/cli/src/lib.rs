@@ -442,10 +442,10 @@ fn frame_cameras(a: &RenderArgs, camera: &Camera) -> Result<Vec<Camera>, CliErro
         if n == 0 {
             return Err(bad("--repeat"));
         }
-        return Ok(vec![camera.clone(); n]);
+        return Ok(vec![*camera; n]);
     }
     let Some(n) = a.orbit else {
-        return Ok(vec![camera.clone()]);
+        return Ok(vec![*camera]);
     };
     if n == 0 {
         return Err(bad("--orbit"));

@@ -5,6 +5,9 @@
 //! at a time. Both do the same correctly rounded `f32` operations in the same order (no fused
 //! multiply-add), so their images agree bit for bit; tests compare them.
 
+// The loops index several parallel arrays (weights, taps, pixel planes) by one column.
+#![allow(clippy::needless_range_loop)]
+
 use crate::arith::{Arithmetic, FloatArith, WeightRow};
 use crate::classify::Classifier;
 use crate::kernel::MAX_TAPS;
@@ -311,7 +314,7 @@ impl Lanes<FloatArith> for Avx512 {
         // chunk's tap indices are checked against the rows (a tap index is at most
         // n_i - 1 + PAD and a converted row holds n_i + 2 PAD + TAP_WINDOW values).
         assert!(taps.idx.len() >= span && out.len() >= span && taps.w.len() >= m * span);
-        assert!(span % CHUNK == 0 && (1..=MAX_TAPS).contains(&m));
+        assert!(span.is_multiple_of(CHUNK) && (1..=MAX_TAPS).contains(&m));
         assert!(taps.chunk_idx.len() * CHUNK >= span && chunks.len() * 64 * CHUNK >= span);
         // The chunk bounds must be those of `idx` (the kernels trust them).
         debug_assert!(taps.chunk_idx.iter().enumerate().all(|(c, &(lo, hi))| {

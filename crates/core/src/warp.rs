@@ -241,7 +241,10 @@ impl Warp {
                         hi = hi.max(pa);
                     }
                 }
-                if !(lo <= hi) || hi + 1.0 < 0.0 || lo >= base_width as f64 {
+                if lo.partial_cmp(&hi).is_none_or(|o| o.is_gt())
+                    || hi + 1.0 < 0.0
+                    || lo >= base_width as f64
+                {
                     return None;
                 }
                 let a0 = floor(lo).max(0) as usize;

@@ -2,6 +2,9 @@
 //! and per sample slice and row the chunks to work on, the partial sums they need, and their
 //! compositing.
 
+// The loops index several parallel bit arrays (work, live, done, visible) by one word.
+#![allow(clippy::needless_range_loop)]
+
 use super::{Frame, SliceTables, CHUNK, ROW_PAD};
 use crate::arith::Arithmetic;
 use crate::classify::Classifier;
