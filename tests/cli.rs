@@ -392,3 +392,157 @@ fn timing_prints_table_3_and_counts_a_scene() {
 fn bits_prints_the_sweep() {
     run(args(&["bits", "--scene-size", "12", "--size", "16"])).unwrap();
 }
+
+#[test]
+fn issue_9_orbit_numbers_its_frames_and_stats_time_each() {
+    let dir = TempDir::new("cli-orbit");
+    let (exr, png, stats) = (out(&dir, "o.exr"), out(&dir, "o.png"), out(&dir, "o.json"));
+    run(args(&[
+        "render",
+        "--scene",
+        "shell",
+        "--scene-size",
+        "20",
+        "--size",
+        "24,20",
+        "--orbit",
+        "4",
+        "-o",
+        &exr,
+        "--png",
+        &png,
+        "--stats",
+        &stats,
+        "--quiet",
+    ]))
+    .unwrap();
+    assert_eq!(
+        dir.files(),
+        vec![
+            "o.json",
+            "o_000.exr",
+            "o_000.png",
+            "o_001.exr",
+            "o_001.png",
+            "o_002.exr",
+            "o_002.png",
+            "o_003.exr",
+            "o_003.png"
+        ]
+    );
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&stats).unwrap()).unwrap();
+    let frames = json["frame_render_seconds"].as_array().unwrap();
+    assert_eq!(frames.len(), 4);
+    assert!(frames.iter().all(|s| s.as_f64().unwrap() > 0.0));
+    assert!(json["prepare_seconds"].as_f64().unwrap() > 0.0);
+    assert_eq!(json["frames"].as_array().unwrap().len(), 4);
+    // Frame 0 is the given camera; 90 degrees round the up vector turns the view.
+    let eyes: Vec<[f64; 3]> = json["frames"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|f| serde_json::from_value(f["camera"]["eye"].clone()).unwrap())
+        .collect();
+    assert_ne!(eyes[0], eyes[1]);
+    assert!(
+        (eyes[0][1] - eyes[2][1]).abs() < 1e-9,
+        "the orbit keeps the height on the up axis"
+    );
+    let single = out(&dir, "single.exr");
+    run(args(&[
+        "render",
+        "--scene",
+        "shell",
+        "--scene-size",
+        "20",
+        "--size",
+        "24,20",
+        "-o",
+        &single,
+        "--quiet",
+    ]))
+    .unwrap();
+    let a = Image::read_exr(Path::new(&single)).unwrap();
+    let b = Image::read_exr(&dir.0.join("o_000.exr")).unwrap();
+    assert_eq!(a, b, "frame 0 is the single render");
+}
+
+#[test]
+fn issue_9_repeat_writes_once_and_times_every_frame() {
+    let dir = TempDir::new("cli-repeat");
+    let (exr, stats) = (out(&dir, "r.exr"), out(&dir, "r.json"));
+    run(args(&[
+        "render",
+        "--scene-size",
+        "16",
+        "--size",
+        "16,16",
+        "--repeat",
+        "3",
+        "-o",
+        &exr,
+        "--stats",
+        &stats,
+        "--quiet",
+        "--skip",
+        "off",
+        "--simd",
+        "off",
+    ]))
+    .unwrap();
+    assert_eq!(dir.files(), vec!["r.exr", "r.json"]);
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&stats).unwrap()).unwrap();
+    assert_eq!(json["frame_render_seconds"].as_array().unwrap().len(), 3);
+    assert_eq!(json["engine_counters"]["skip"], false);
+    assert_eq!(json["engine_counters"]["lanes"], "scalar");
+    // One frame has the fields too.
+    let one = out(&dir, "one.json");
+    run(args(&[
+        "render",
+        "--scene-size",
+        "16",
+        "--size",
+        "8,8",
+        "-o",
+        &exr,
+        "--stats",
+        &one,
+        "-q",
+    ]))
+    .unwrap();
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&one).unwrap()).unwrap();
+    assert_eq!(json["frame_render_seconds"].as_array().unwrap().len(), 1);
+    assert!(json["prepare_seconds"].as_f64().is_some());
+}
+
+#[test]
+fn issue_9_orbit_refuses_a_device_and_zero_frames() {
+    fails(
+        &[
+            "render",
+            "--scene-size",
+            "8",
+            "--orbit",
+            "3",
+            "-o",
+            "/dev/null",
+            "-q",
+        ],
+        &["--orbit", "file name"],
+    );
+    fails(
+        &["render", "--scene-size", "8", "--orbit", "0", "-q"],
+        &["--orbit 0"],
+    );
+    fails(
+        &["render", "--scene-size", "8", "--repeat", "0", "-q"],
+        &["--repeat 0"],
+    );
+    fails(
+        &["render", "--scene-size", "8", "--skip", "maybe", "-q"],
+        &["on or off"],
+    );
+}

@@ -1,0 +1,95 @@
+//! Whole frames of the shear-warp engine: camera to finished image (compositing and warp),
+//! everything camera-independent prepared once beforehand, as `render --orbit` and `--repeat`
+//! do (`docs/datapath.md`, README "Measured").
+//!
+//! The scene is `Scene::Shell` at 256^3 (u8, mostly empty, its `shell` preset), 512x512, eye
+//! 2.5 volume widths from the centre along (0.45, 0.35, 1), fov 30, lagrange2 with mip levels:
+//!
+//! - `frame/perspective/{skip,noskip}/{1,2}`: that view;
+//! - `frame/parallel/{skip,noskip}/{1,2}`: the same direction in parallel, framing the volume;
+//! - `frame/close/{skip,noskip}/{1,2}`: an eye 0.15 widths from the front face with fov 60, so
+//!   deep slices read mip levels 1-3.
+//!
+//! The last number is the thread count. Throughput is the datapath's samples per frame, so
+//! criterion's rate is samples/s (its inverse, per thread, is the ns per sample).
+
+use std::hint::black_box;
+use std::sync::Arc;
+use std::time::Duration;
+
+use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
+use glam::DVec3;
+use sampar::camera::{Camera, Projection};
+use sampar::procedural::Scene;
+use sampar::pyramid::Pyramid;
+use sampar::render::{RenderSettings, Renderer};
+use sampar::transfer::TransferFunction;
+
+const N: usize = 256;
+const SIDE: usize = 512;
+
+/// The three views of the module documentation.
+pub fn views(volume: &sampar::Volume) -> Vec<(&'static str, Camera)> {
+    let centre = DVec3::from_array(volume.centre());
+    let dir = DVec3::new(0.45, 0.35, 1.0).normalize();
+    let width = volume.extent()[0];
+    let perspective = Camera::new(
+        centre + dir * 2.5 * width,
+        centre,
+        DVec3::Y,
+        Projection::Perspective { fov_deg: 30.0 },
+        SIDE,
+        SIDE,
+    )
+    .expect("camera");
+    let parallel = Camera::framing(volume, Some(dir), true, 30.0, SIDE, SIDE).expect("camera");
+    let close = Camera::new(
+        centre + dir * (0.5 / dir.z + 0.15) * width,
+        centre,
+        DVec3::Y,
+        Projection::Perspective { fov_deg: 60.0 },
+        SIDE,
+        SIDE,
+    )
+    .expect("camera");
+    vec![
+        ("perspective", perspective),
+        ("parallel", parallel),
+        ("close", close),
+    ]
+}
+
+fn frame(c: &mut Criterion) {
+    let volume = Scene::Shell.generate([N, N, N]).expect("volume");
+    let tf = TransferFunction::preset("shell").expect("transfer function");
+    let cameras = views(&volume);
+    let pyramid = Pyramid::new(Arc::new(volume));
+    for (name, camera) in &cameras {
+        let mut group = c.benchmark_group(format!("frame/{name}"));
+        group
+            .sample_size(20)
+            .warm_up_time(Duration::from_secs(1))
+            .measurement_time(Duration::from_secs(3));
+        for skip in [true, false] {
+            for threads in [1, 2] {
+                let mut settings = RenderSettings {
+                    threads: Some(threads),
+                    ..Default::default()
+                };
+                settings.shearwarp.skip = skip;
+                let renderer = Renderer::new(&pyramid, &tf, &settings).expect("renderer");
+                renderer.prepare(camera).expect("prepare");
+                let (_, stats) = renderer.render(camera, &|_, _| {}).expect("render");
+                group.throughput(Throughput::Elements(stats.samples));
+                let id = format!("{}/{threads}", if skip { "skip" } else { "noskip" });
+                group.bench_function(BenchmarkId::from_parameter(id), |b| {
+                    b.iter(|| black_box(renderer.render(camera, &|_, _| {}).expect("render")))
+                });
+            }
+        }
+        group.finish();
+    }
+}
+
+criterion_group!(benches, frame);
+criterion_main!(benches);
