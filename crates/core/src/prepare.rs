@@ -281,22 +281,24 @@ impl Occupancy {
         let words = ni.div_ceil(64);
         let m = key.taps.max(1);
         let (lo, hi) = key.core;
+        let (lo_f, hi_f) = (f32_at_least(lo), f32_at_most(hi));
         let mut bits = vec![0u64; nk * nj * words];
         let fill = |k0: usize, slab: &mut [u64]| {
             let mut values = vec![0f32; ni];
             let mut outside = vec![0u64; nj * words];
             for (n, out) in slab.chunks_mut(nj * words).enumerate() {
                 let kk = k0 + n;
-                // Step 1: per voxel, outside the core.
+                // Step 1: per voxel, outside the core, 64 voxels to a word. The voxels are f32
+                // exactly, so comparing with the core's ends rounded inwards to f32 is exact.
                 for j in 0..nj {
                     for_each_value(level.data(), ni * (j + nj * kk), ni, &mut values);
                     let row = &mut outside[j * words..(j + 1) * words];
-                    row.fill(0);
-                    for (i, &v) in values.iter().enumerate() {
-                        let v = v as f64;
-                        if !(lo <= v && v <= hi) {
-                            row[i / 64] |= 1 << (i % 64);
+                    for (word, chunk) in row.iter_mut().zip(values.chunks(64)) {
+                        let mut bits = 0u64;
+                        for (b, &v) in chunk.iter().enumerate() {
+                            bits |= ((v < lo_f || v > hi_f) as u64) << b;
                         }
+                        *word = bits;
                     }
                 }
                 // Step 2: per start row, the footprint's M rows, then its M columns.
@@ -348,6 +350,32 @@ impl Occupancy {
     pub fn row(&self, kk: usize, j: usize) -> &[u64] {
         let start = (kk * self.dims[1] + j) * self.words;
         &self.bits[start..start + self.words]
+    }
+}
+
+/// The least `f32` at or above `x` (`x` not NaN; infinities stay).
+fn f32_at_least(x: f64) -> f32 {
+    let y = x as f32;
+    if (y as f64) < x {
+        next_up(y)
+    } else {
+        y
+    }
+}
+
+/// The greatest `f32` at or below `x`.
+fn f32_at_most(x: f64) -> f32 {
+    -f32_at_least(-x)
+}
+
+/// The next `f32` above `y` (finite `y`).
+fn next_up(y: f32) -> f32 {
+    if y == 0.0 {
+        f32::from_bits(1)
+    } else if y > 0.0 {
+        f32::from_bits(y.to_bits() + 1)
+    } else {
+        f32::from_bits(y.to_bits() - 1)
     }
 }
 

@@ -322,16 +322,34 @@ impl Volume {
         self.extent().map(|e| e * 0.5)
     }
 
-    /// Smallest and largest voxel value.
+    /// Smallest and largest voxel value (slabs in parallel, each a plain loop over its type).
     pub fn value_range(&self) -> (f64, f64) {
-        let mut lo = f64::INFINITY;
-        let mut hi = f64::NEG_INFINITY;
-        for idx in 0..self.len() {
-            let v = self.data.get_f32(idx) as f64;
-            lo = lo.min(v);
-            hi = hi.max(v);
+        use rayon::prelude::*;
+        fn range<T: Copy + Send + Sync + PartialOrd + Into<f64>>(v: &[T]) -> (f64, f64) {
+            v.par_chunks(1 << 16)
+                .map(|c| {
+                    let (mut lo, mut hi) = (c[0], c[0]);
+                    for &x in c {
+                        if x < lo {
+                            lo = x;
+                        }
+                        if x > hi {
+                            hi = x;
+                        }
+                    }
+                    (lo.into(), hi.into())
+                })
+                .reduce(
+                    || (f64::INFINITY, f64::NEG_INFINITY),
+                    |a, b| (a.0.min(b.0), a.1.max(b.1)),
+                )
         }
-        (lo, hi)
+        match &self.data {
+            VoxelData::U8(v) => range(v),
+            VoxelData::U16(v) => range(v),
+            VoxelData::I16(v) => range(v),
+            VoxelData::F32(v) => range(v),
+        }
     }
 
     /// A histogram of `bins` equal bins over the value range.
