@@ -24,7 +24,7 @@ use criterion::{
 use sampar::camera::Camera;
 use sampar::procedural::Scene;
 use sampar::pyramid::Pyramid;
-use sampar::render::{self, Engine, RenderSettings};
+use sampar::render::{self, Engine, RenderSettings, Renderer};
 use sampar::shearwarp::ShearWarpSettings;
 use sampar::transfer::TransferFunction;
 use sampar::Kernel;
@@ -73,16 +73,11 @@ fn emulator(c: &mut Criterion) {
         for engine in [Engine::Emulator, Engine::ShearWarp] {
             for threads in [1usize, 2] {
                 let settings = settings(engine, threads);
-                group.bench_with_input(
-                    BenchmarkId::new(engine.name(), threads),
-                    &settings,
-                    |b, settings| {
-                        b.iter(|| {
-                            render::render(&pyramid, &camera, &tf, black_box(settings), &|_, _| {})
-                                .expect("render")
-                        })
-                    },
-                );
+                let renderer = Renderer::new(&pyramid, &tf, &settings).expect("renderer");
+                renderer.prepare(&camera).expect("prepare");
+                group.bench_function(BenchmarkId::new(engine.name(), threads), |b| {
+                    b.iter(|| black_box(renderer.render(&camera, &|_, _| {}).expect("render")))
+                });
             }
         }
         group.finish();

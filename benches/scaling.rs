@@ -20,7 +20,7 @@ use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Through
 use sampar::camera::Camera;
 use sampar::procedural::Scene;
 use sampar::pyramid::Pyramid;
-use sampar::render::{self, Engine, RenderSettings};
+use sampar::render::{Engine, RenderSettings, Renderer};
 use sampar::shearwarp::ShearWarpSettings;
 use sampar::transfer::TransferFunction;
 use sampar::Kernel;
@@ -61,16 +61,11 @@ fn threads(c: &mut Criterion) {
     for engine in [Engine::ShearWarp, Engine::Emulator] {
         for threads in [1usize, 2] {
             let settings = settings(engine, Some(threads));
-            group.bench_with_input(
-                BenchmarkId::new(engine.name(), threads),
-                &settings,
-                |b, settings| {
-                    b.iter(|| {
-                        render::render(&pyramid, &camera, &tf, black_box(settings), &|_, _| {})
-                            .expect("render")
-                    })
-                },
-            );
+            let renderer = Renderer::new(&pyramid, &tf, &settings).expect("renderer");
+            renderer.prepare(&camera).expect("prepare");
+            group.bench_function(BenchmarkId::new(engine.name(), threads), |b| {
+                b.iter(|| black_box(renderer.render(&camera, &|_, _| {}).expect("render")))
+            });
         }
     }
     group.finish();
@@ -87,11 +82,10 @@ fn volume(c: &mut Criterion) {
     for n in VOLUME_N {
         let (pyramid, camera) = frame(n);
         group.throughput(Throughput::Elements(pyramid.base().len() as u64));
-        group.bench_with_input(BenchmarkId::from_parameter(n), &settings, |b, settings| {
-            b.iter(|| {
-                render::render(&pyramid, &camera, &tf, black_box(settings), &|_, _| {})
-                    .expect("render")
-            })
+        let renderer = Renderer::new(&pyramid, &tf, &settings).expect("renderer");
+        renderer.prepare(&camera).expect("prepare");
+        group.bench_function(BenchmarkId::from_parameter(n), |b| {
+            b.iter(|| black_box(renderer.render(&camera, &|_, _| {}).expect("render")))
         });
     }
     group.finish();

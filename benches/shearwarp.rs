@@ -7,8 +7,9 @@
 //! - `shearwarp/parallel/<kernel>`: parallel projection, mip off (every slice reads level 0);
 //! - `shearwarp/perspective/<kernel>`: perspective (30 degree fov), mip on (Eq. 2, 6).
 //!
-//! The sample count is taken from one untimed render of each case, which also builds (and the
-//! pyramid caches) the mip levels the render needs, so the timed loop measures rendering only.
+//! Each case has its own `Renderer`, prepared for the view before timing (slice-ordered levels,
+//! mip levels, occupancy), and the sample count comes from one untimed frame, so the timed loop
+//! measures frames only.
 //! Threads: rayon's default (one per core).
 
 use std::hint::black_box;
@@ -19,7 +20,7 @@ use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Through
 use sampar::camera::Camera;
 use sampar::procedural::Scene;
 use sampar::pyramid::Pyramid;
-use sampar::render::{self, Engine, RenderSettings};
+use sampar::render::{Engine, RenderSettings, Renderer};
 use sampar::shearwarp::ShearWarpSettings;
 use sampar::transfer::TransferFunction;
 use sampar::Kernel;
@@ -69,19 +70,13 @@ fn shearwarp(c: &mut Criterion) {
                 },
                 ..Default::default()
             };
-            let (_, stats) =
-                render::render(&pyramid, camera, &tf, &settings, &|_, _| {}).expect("render");
+            let renderer = Renderer::new(&pyramid, &tf, &settings).expect("renderer");
+            renderer.prepare(camera).expect("prepare");
+            let (_, stats) = renderer.render(camera, &|_, _| {}).expect("render");
             group.throughput(Throughput::Elements(stats.samples));
-            group.bench_with_input(
-                BenchmarkId::from_parameter(kernel),
-                &settings,
-                |b, settings| {
-                    b.iter(|| {
-                        render::render(&pyramid, camera, &tf, black_box(settings), &|_, _| {})
-                            .expect("render")
-                    })
-                },
-            );
+            group.bench_function(BenchmarkId::from_parameter(kernel), |b| {
+                b.iter(|| black_box(renderer.render(camera, &|_, _| {}).expect("render")))
+            });
         }
         group.finish();
     }
