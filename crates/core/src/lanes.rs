@@ -262,15 +262,19 @@ pub fn avx512() -> Option<Avx512> {
         if std::env::var_os("SAMPAR_SIMD").is_some_and(|v| v == "off") {
             return None;
         }
-        if std::arch::is_x86_feature_detected!("avx512f") {
+        if std::arch::is_x86_feature_detected!("avx512f")
+            && std::arch::is_x86_feature_detected!("popcnt")
+            && std::arch::is_x86_feature_detected!("bmi1")
+            && std::arch::is_x86_feature_detected!("bmi2")
+        {
             return Some(Avx512 { _private: () });
         }
     }
     None
 }
 
-/// Sixteen `f32` lanes with AVX-512 (x86-64 only); made only by [`avx512`], on a machine that
-/// has the instructions.
+/// Sixteen `f32` lanes with AVX-512 (x86-64 only; with POPCNT and BMI1/2 for the chunk
+/// masks); made only by [`avx512`], on a machine that has the instructions.
 #[derive(Clone, Copy, Debug)]
 pub struct Avx512 {
     _private: (),
@@ -376,7 +380,7 @@ mod x86 {
 
     /// The partial sums of the chunk at span column `at` from the converted rows; `base` and
     /// `top` are the least and greatest first-tap index of its lanes.
-    #[target_feature(enable = "avx512f")]
+    #[target_feature(enable = "avx512f,popcnt,bmi1,bmi2")]
     #[inline]
     unsafe fn partials(
         taps: &RowTaps<'_, f32, f32>,
@@ -418,7 +422,7 @@ mod x86 {
     }
 
     /// `Lanes::partials_row` for AVX-512: the chunk loop, each chunk's indices checked.
-    #[target_feature(enable = "avx512f")]
+    #[target_feature(enable = "avx512f,popcnt,bmi1,bmi2")]
     pub(super) unsafe fn partials_row(
         taps: &RowTaps<'_, f32, f32>,
         chunks: &mut [u64],
@@ -466,7 +470,7 @@ mod x86 {
     /// `Lanes::composite_row` for AVX-512, in two passes over the worked chunks: first the
     /// k pass, table entry and opacity of every chunk (independent iterations without
     /// branches, so they overlap), then compositing of the chunks with a visible active lane.
-    #[target_feature(enable = "avx512f")]
+    #[target_feature(enable = "avx512f,popcnt,bmi1,bmi2")]
     #[allow(clippy::too_many_arguments)]
     pub(super) unsafe fn composite_row(
         row: &mut SoaRow,
@@ -542,7 +546,7 @@ mod x86 {
     }
 
     /// 32 voxels of `row` from voxel `from`, as two vectors of `f32` (exact for every type).
-    #[target_feature(enable = "avx512f")]
+    #[target_feature(enable = "avx512f,popcnt,bmi1,bmi2")]
     #[inline]
     unsafe fn load32(row: &RawRow<'_>, from: usize) -> (__m512, __m512) {
         match row {
@@ -576,7 +580,7 @@ mod x86 {
 
     /// The partial sums of the chunk at span column `at` from the voxels in their stored type:
     /// the chunk's taps lie inside the rows, within 32 voxels of voxel `from`.
-    #[target_feature(enable = "avx512f")]
+    #[target_feature(enable = "avx512f,popcnt,bmi1,bmi2")]
     #[inline]
     unsafe fn partials_direct(
         taps: &RowTaps<'_, f32, f32>,
@@ -606,7 +610,7 @@ mod x86 {
     }
 
     /// `1 - 2^x` lane by lane: `classify::one_minus_exp2`.
-    #[target_feature(enable = "avx512f")]
+    #[target_feature(enable = "avx512f,popcnt,bmi1,bmi2")]
     #[inline]
     unsafe fn one_minus_exp2(x: __m512) -> __m512 {
         let big = _mm512_cmp_ps_mask::<_CMP_NGE_UQ>(x, _mm512_set1_ps(-126.0));
@@ -634,7 +638,7 @@ mod x86 {
     }
 
     /// The k pass of the chunk at span column `at`, its table entries and its opacities.
-    #[target_feature(enable = "avx512f")]
+    #[target_feature(enable = "avx512f,popcnt,bmi1,bmi2")]
     #[inline]
     unsafe fn entry_and_opacity(
         at: usize,
@@ -668,7 +672,7 @@ mod x86 {
 
     /// Compositing of the `active` lanes of the chunk at span column `at`, whose table entries
     /// and opacities are `e` and `alpha`. Returns the active lanes that turned opaque.
-    #[target_feature(enable = "avx512f")]
+    #[target_feature(enable = "avx512f,popcnt,bmi1,bmi2")]
     #[inline]
     unsafe fn composite(
         row: &mut SoaRow,
