@@ -283,3 +283,44 @@ fn scale_up_maps_level_voxel_centres_to_their_index() {
         }
     }
 }
+
+/// Issue 9: the needed columns from the image's footprint quadrilateral hold every column
+/// that some image pixel's bilinear footprint reads (the per-pixel form), and not much more.
+#[test]
+fn issue_9_needed_columns_cover_every_pixel_footprint() {
+    let volume = smooth_blobs([30, 26, 34], [1.0, 1.3, 0.8]);
+    for parallel in [false, true] {
+        for (n, d) in DIRECTIONS.iter().enumerate() {
+            for size in [(17usize, 23usize), (64, 40)] {
+                let mut camera = view(&volume, DVec3::from_array(*d), parallel, 8);
+                camera = sampar::camera::Camera::new(
+                    camera.eye(),
+                    camera.target() + DVec3::new(3.0, -2.0, 1.0),
+                    camera.up(),
+                    camera.projection(),
+                    size.0,
+                    size.1,
+                )
+                .unwrap();
+                let f = Factorization::new(volume.dims(), volume.spacing(), &camera).unwrap();
+                let warp = Warp::new(&f, &camera);
+                let [bw, bh] = f.base_size;
+                let fast = warp.needed_columns(bw, bh);
+                let exact = warp.needed_columns_by_pixel(bw, bh);
+                let (mut extra, mut total) = (0usize, 0usize);
+                for (row, (a, b)) in fast.iter().zip(&exact).enumerate() {
+                    if let Some((lo, hi)) = b {
+                        let (flo, fhi) = a.unwrap_or_else(|| panic!("dir {n} row {row}: none"));
+                        assert!(flo <= *lo && fhi >= *hi, "dir {n} row {row}: {a:?} {b:?}");
+                        extra += (lo - flo) + (fhi - hi);
+                        total += hi - lo + 1;
+                    }
+                }
+                assert!(
+                    extra <= total / 10 + 4 * bh,
+                    "dir {n}: {extra} extra of {total}"
+                );
+            }
+        }
+    }
+}
