@@ -334,11 +334,14 @@ pub fn run(
     for settings in configs {
         let name = label(settings);
         before(&format!("{name} (warm-up)"));
-        let (image, _) = render::render(pyramid, camera, tf, settings, &quiet)?;
+        // One renderer per configuration: its one-time work is done before the timed frames.
+        let renderer = render::Renderer::new(pyramid, tf, settings)?;
+        renderer.prepare(camera)?;
+        let (image, _) = renderer.render(camera, &quiet)?;
         let mut seconds = Vec::with_capacity(runs);
         for r in 0..runs {
             before(&format!("{name} (run {} of {runs})", r + 1));
-            let (_, stats) = render::render(pyramid, camera, tf, settings, &quiet)?;
+            let (_, stats) = renderer.render(camera, &quiet)?;
             seconds.push(stats.render_seconds);
         }
         rows.push(measure(settings, seconds, &image, &reference_image)?);
