@@ -312,20 +312,31 @@ impl Warp {
             .reduce(|| vec![None; base_height], merge)
     }
 
-    /// The final image: every pixel samples the base plane where its ray crosses it.
+    /// The final image: every pixel samples the base plane where its ray crosses it. Per image
+    /// row the homography is affine in `x` (its `y` part is taken once per row), and each pixel
+    /// takes one reciprocal of its denominator (none for parallel projection, where it is 1).
     #[inline(never)]
     pub fn warp(&self, base: &BaseImage) -> Image {
-        let mut image = Image::new(self.width, self.height);
         let w = self.width;
+        let m = self.base_from_image;
+        let (c0, c1, c2) = (m.x_axis, m.y_axis, m.z_axis);
+        let mut image = Image::new(w, self.height);
         image
             .pixels_mut()
             .par_chunks_mut(w)
             .enumerate()
             .for_each(|(py, row)| {
+                let row_part = c1 * (py as f64 + 0.5) + c2;
                 for (px, out) in row.iter_mut().enumerate() {
-                    if let Some([a, b]) = self.base_from_image(px as f64 + 0.5, py as f64 + 0.5) {
-                        *out = base.sample(a, b);
-                    }
+                    let p = c0 * (px as f64 + 0.5) + row_part;
+                    *out = if !self.perspective {
+                        base.sample(p.x, p.y)
+                    } else if p.z <= 0.0 || p.z.is_nan() {
+                        [0.0; 4]
+                    } else {
+                        let inv = 1.0 / p.z;
+                        base.sample(p.x * inv, p.y * inv)
+                    };
                 }
             });
         image
