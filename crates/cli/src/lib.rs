@@ -417,6 +417,51 @@ pub(crate) fn settings_for(a: &RenderArgs) -> Result<RenderSettings, CliError> {
     })
 }
 
+/// The format of an image output.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum ImageFormat {
+    Exr,
+    Png,
+}
+
+/// The format `path` asks for: a character device takes OpenEXR; a file name its extension
+/// (`.exr`, or `.png` for a PNG-only render); anything else is refused.
+fn output_format(path: &Path, flag: &str) -> Result<ImageFormat, CliError> {
+    if let sampar_core::output::OutputTarget::Device(_) = sampar_core::output::resolve_output(path)? {
+        return Ok(ImageFormat::Exr);
+    }
+    let ext = path
+        .extension()
+        .map(|e| e.to_string_lossy().to_ascii_lowercase())
+        .unwrap_or_default();
+    match ext.as_str() {
+        "exr" => Ok(ImageFormat::Exr),
+        "png" => Ok(ImageFormat::Png),
+        _ => Err(CliError::Core(sampar_core::Error::Output {
+            path: path.to_path_buf(),
+            reason: format!(
+                "{flag} {}: the extension decides the format, and '{}' is not one; use .exr \
+                 (OpenEXR, RGBA 32-bit float) or .png (an 8-bit PNG only)",
+                path.display(),
+                if ext.is_empty() { "none".into() } else { format!(".{ext}") }
+            ),
+        })),
+    }
+}
+
+fn write_image(
+    image: &sampar_core::output::Image,
+    path: &Path,
+    format: ImageFormat,
+    a: &RenderArgs,
+) -> Result<(), CliError> {
+    match format {
+        ImageFormat::Exr => image.write_exr(path)?,
+        ImageFormat::Png => image.write_png(path, a.background.as_vec3().to_array())?,
+    }
+    Ok(())
+}
+
 /// `out.exr` as frame `n` of an orbit: `out_000.exr`.
 pub fn numbered(path: &Path, n: usize) -> PathBuf {
     let stem = path
@@ -492,18 +537,37 @@ fn render_command(a: &RenderArgs) -> Result<(), CliError> {
             }
         }
     }
-    for p in outputs(&a.output)
-        .iter()
-        .chain(
-            a.png
-                .iter()
-                .flat_map(|p| outputs(p))
-                .collect::<Vec<_>>()
-                .iter(),
-        )
-        .chain(&a.stats)
-    {
-        sampar_core::output::check_writable(p)?;
+    let image_format = output_format(&a.output, "-o")?;
+    if let Some(png) = &a.png {
+        if output_format(png, "--png")? != ImageFormat::Png {
+            return Err(CliError::Core(sampar_core::Error::Output {
+                path: png.clone(),
+                reason: "--png writes a PNG: give it a name ending in .png".into(),
+            }));
+        }
+    }
+    // Every output resolved (symlinks followed, devices allowed, other special files
+    // refused), and no two naming the same file.
+    let mut seen: Vec<(PathBuf, &str)> = Vec::new();
+    let named = outputs(&a.output)
+        .into_iter()
+        .map(|p| (p, "-o"))
+        .chain(a.png.iter().flat_map(|p| outputs(p)).map(|p| (p, "--png")))
+        .chain(a.stats.iter().map(|p| (p.clone(), "--stats")));
+    for (p, flag) in named {
+        let target = sampar_core::output::resolve_output(&p)?;
+        let id = target.identity();
+        if let (sampar_core::output::OutputTarget::File(_), Some((_, other))) =
+            (&target, seen.iter().find(|(q, _)| *q == id))
+        {
+            return Err(CliError::Core(sampar_core::Error::Output {
+                path: p.clone(),
+                reason: format!(
+                    "{other} and {flag} name the same file; give each output its own name"
+                ),
+            }));
+        }
+        seen.push((id, flag));
     }
     // Step 2: the scene.
     let input = load_input(&a.input)?;
@@ -564,7 +628,7 @@ fn render_command(a: &RenderArgs) -> Result<(), CliError> {
         // Step 4: outputs, each whole or not at all (an orbit writes every frame).
         if orbit {
             let write_start = Instant::now();
-            image.write_exr(&numbered(&a.output, n))?;
+            write_image(&image, &numbered(&a.output, n), image_format, a)?;
             if let Some(png) = &a.png {
                 image.write_png(&numbered(png, n), a.background.as_vec3().to_array())?;
             }
@@ -581,7 +645,7 @@ fn render_command(a: &RenderArgs) -> Result<(), CliError> {
     let image = last.expect("at least one frame");
     if !orbit {
         let write_start = Instant::now();
-        image.write_exr(&a.output)?;
+        write_image(&image, &a.output, image_format, a)?;
         if let Some(png) = &a.png {
             image.write_png(png, a.background.as_vec3().to_array())?;
         }

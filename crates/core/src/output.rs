@@ -136,25 +136,175 @@ pub fn srgb_encode(linear: f32) -> u8 {
     (s * 255.0 + 0.5) as u8
 }
 
-/// Checks that `path` can be written: its directory exists and it is not a directory.
+/// Where an output goes, resolved before any work (`docs/conventions.md`, "Output").
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum OutputTarget {
+    /// A regular file or a new name, after following symlinks: written to a temporary file
+    /// beside it and renamed onto it (a symlink keeps pointing at it).
+    File(PathBuf),
+    /// A character device such as `/dev/null`: written through directly.
+    Device(PathBuf),
+}
+
+impl OutputTarget {
+    /// The path written.
+    pub fn path(&self) -> &Path {
+        match self {
+            OutputTarget::File(p) | OutputTarget::Device(p) => p,
+        }
+    }
+
+    /// A name for "the same file": the canonical directory and the file name (which may not
+    /// exist yet), so that two outputs naming one file by two paths are told apart.
+    pub fn identity(&self) -> PathBuf {
+        let p = self.path();
+        match (p.parent(), p.file_name()) {
+            (Some(dir), Some(name)) => {
+                let dir = if dir.as_os_str().is_empty() {
+                    Path::new(".")
+                } else {
+                    dir
+                };
+                std::fs::canonicalize(dir)
+                    .unwrap_or_else(|_| dir.to_path_buf())
+                    .join(name)
+            }
+            _ => p.to_path_buf(),
+        }
+    }
+}
+
+/// Resolves the output path `path`: symlinks are followed (at most 40), a regular file or a new
+/// name in an existing directory is a [`OutputTarget::File`], a character device a
+/// [`OutputTarget::Device`]; a directory, FIFO, socket or block device is refused, as is a name
+/// in a directory that does not exist.
+pub fn resolve_output(path: &Path) -> Result<OutputTarget> {
+    let refuse = |reason: String| Error::Output {
+        path: path.to_path_buf(),
+        reason,
+    };
+    let mut p = path.to_path_buf();
+    for _ in 0..40 {
+        match std::fs::symlink_metadata(&p) {
+            Ok(m) if m.file_type().is_symlink() => {
+                let to = std::fs::read_link(&p).map_err(|e| refuse(io_reason(&e)))?;
+                p = if to.is_absolute() {
+                    to
+                } else {
+                    parent_dir(&p).join(to)
+                };
+            }
+            Ok(m) if m.is_file() => return Ok(OutputTarget::File(p)),
+            Ok(m) if m.is_dir() => {
+                return Err(refuse(format!(
+                    "{} is a directory; give a file name",
+                    shown(&p, path)
+                )))
+            }
+            Ok(m) => {
+                return match special_kind(&m) {
+                    Special::CharDevice => Ok(OutputTarget::Device(p)),
+                    kind => Err(refuse(format!(
+                        "{} is a {}, not a file; write to a regular file (or a character \
+                         device such as /dev/null)",
+                        shown(&p, path),
+                        kind.name()
+                    ))),
+                };
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+                let dir = parent_dir(&p);
+                if !dir.is_dir() {
+                    return Err(refuse(format!(
+                        "the directory '{}' does not exist; create it or write elsewhere",
+                        dir.display()
+                    )));
+                }
+                return Ok(OutputTarget::File(p));
+            }
+            Err(e) => return Err(refuse(io_reason(&e))),
+        }
+    }
+    Err(refuse(
+        "it is a chain of more than 40 symbolic links (a loop?); give the file itself".into(),
+    ))
+}
+
+/// `p`, said as the target of `given` when a symlink led there.
+fn shown(p: &Path, given: &Path) -> String {
+    if p == given {
+        "it".into()
+    } else {
+        format!("its target {}", p.display())
+    }
+}
+
+/// The kinds of file that are neither regular files, directories nor symlinks.
+enum Special {
+    CharDevice,
+    BlockDevice,
+    Fifo,
+    Socket,
+    Other,
+}
+
+impl Special {
+    fn name(&self) -> &'static str {
+        match self {
+            Special::CharDevice => "character device",
+            Special::BlockDevice => "block device",
+            Special::Fifo => "FIFO (named pipe)",
+            Special::Socket => "socket",
+            Special::Other => "special file",
+        }
+    }
+}
+
+fn special_kind(m: &std::fs::Metadata) -> Special {
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::FileTypeExt;
+        let t = m.file_type();
+        if t.is_char_device() {
+            Special::CharDevice
+        } else if t.is_block_device() {
+            Special::BlockDevice
+        } else if t.is_fifo() {
+            Special::Fifo
+        } else if t.is_socket() {
+            Special::Socket
+        } else {
+            Special::Other
+        }
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = m;
+        Special::Other
+    }
+}
+
+/// An I/O error as a sentence (never a Debug dump).
+pub fn io_reason(e: &std::io::Error) -> String {
+    use std::io::ErrorKind;
+    match e.kind() {
+        ErrorKind::NotFound => "no such file or directory".into(),
+        ErrorKind::PermissionDenied => "permission denied".into(),
+        ErrorKind::UnexpectedEof => "the file ends too early (truncated)".into(),
+        _ => {
+            let text = e.to_string();
+            // std's text ends in " (os error N)": keep the words.
+            match text.find(" (os error") {
+                Some(at) => text[..at].to_string(),
+                None => text,
+            }
+        }
+    }
+}
+
+/// Checks that `path` can be written: [`resolve_output`].
 pub fn check_writable(path: &Path) -> Result<()> {
-    let dir = parent_dir(path);
-    if !dir.is_dir() {
-        return Err(Error::Output {
-            path: path.to_path_buf(),
-            reason: format!(
-                "the directory '{}' does not exist; create it or write elsewhere",
-                dir.display()
-            ),
-        });
-    }
-    if path.is_dir() {
-        return Err(Error::Output {
-            path: path.to_path_buf(),
-            reason: "it is a directory; give a file name".into(),
-        });
-    }
-    Ok(())
+    resolve_output(path).map(|_| ())
 }
 
 fn parent_dir(path: &Path) -> PathBuf {
@@ -164,28 +314,41 @@ fn parent_dir(path: &Path) -> PathBuf {
     }
 }
 
-/// Writes through `fill` into a temporary file beside `path`, then renames it over `path`; on
-/// any failure the temporary file is removed and `path` is left as it was.
+/// Writes through `fill` to `path` whole or not at all ([`resolve_output`]): for a file, into a
+/// temporary file beside the (symlink-followed) target, renamed onto it once complete, and on
+/// any failure the temporary file is removed and the target left as it was; for a character
+/// device, directly.
 pub fn write_atomically(
     path: &Path,
     fill: impl FnOnce(&mut std::fs::File) -> std::result::Result<(), String>,
 ) -> Result<()> {
-    check_writable(path)?;
-    let name = path
+    let target = resolve_output(path)?;
+    let fail = |reason: String| Error::Output {
+        path: path.to_path_buf(),
+        reason,
+    };
+    let p = match target {
+        OutputTarget::Device(p) => {
+            let mut file = std::fs::OpenOptions::new()
+                .write(true)
+                .open(&p)
+                .map_err(|e| fail(io_reason(&e)))?;
+            return fill(&mut file).map_err(fail);
+        }
+        OutputTarget::File(p) => p,
+    };
+    let name = p
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_default();
-    let tmp = parent_dir(path).join(format!(".{name}.{}.tmp", std::process::id()));
-    let fail = |reason: String| {
+    let tmp = parent_dir(&p).join(format!(".{name}.{}.tmp", std::process::id()));
+    let fail_tmp = |reason: String| {
         let _ = std::fs::remove_file(&tmp);
-        Error::Output {
-            path: path.to_path_buf(),
-            reason,
-        }
+        fail(reason)
     };
-    let mut file = std::fs::File::create(&tmp).map_err(|e| fail(e.to_string()))?;
-    fill(&mut file).map_err(fail)?;
-    file.sync_all().map_err(|e| fail(e.to_string()))?;
+    let mut file = std::fs::File::create(&tmp).map_err(|e| fail_tmp(io_reason(&e)))?;
+    fill(&mut file).map_err(fail_tmp)?;
+    file.sync_all().map_err(|e| fail_tmp(io_reason(&e)))?;
     drop(file);
-    std::fs::rename(&tmp, path).map_err(|e| fail(e.to_string()))
+    std::fs::rename(&tmp, &p).map_err(|e| fail_tmp(io_reason(&e)))
 }

@@ -12,7 +12,8 @@ mod raw;
 
 use std::fs::File;
 use std::io::{BufWriter, Read, Write};
-use std::path::{Path, PathBuf};
+use std::path::Path;
+
 
 use crate::volume::checked_voxel_count;
 use crate::{Error, Result, Volume, VoxelData, VoxelType};
@@ -195,39 +196,17 @@ pub(crate) fn volume_from_bytes(
     Volume::new(dims, spacing, data)
 }
 
-/// Writes a file whole or not at all: `write` fills a temporary file beside `path`, which is then
-/// renamed over `path`. On failure the temporary file is removed and nothing is left at `path`.
+/// Writes a file whole or not at all, by the output rules of `output::write_atomically`
+/// (temporary file and rename, symlinks followed, devices written through).
 pub(crate) fn write_atomic(
     path: &Path,
     write: impl FnOnce(&mut BufWriter<File>) -> std::io::Result<()>,
 ) -> Result<()> {
-    let fail = |e: std::io::Error| Error::Output {
-        path: path.to_path_buf(),
-        reason: format!("{e}; check that the directory exists and is writable"),
-    };
-    let name = path
-        .file_name()
-        .ok_or_else(|| Error::Output {
-            path: path.to_path_buf(),
-            reason: "the path names no file; give a file name".into(),
-        })?
-        .to_string_lossy()
-        .into_owned();
-    let tmp: PathBuf = path.with_file_name(format!(".{name}.tmp{}", std::process::id()));
-    let result = (|| {
-        let file = File::create(&tmp)?;
-        let mut w = BufWriter::new(file);
-        write(&mut w)?;
-        let file = w.into_inner().map_err(|e| e.into_error())?;
-        file.sync_all()?;
-        drop(file);
-        std::fs::rename(&tmp, path)
-    })();
-    if let Err(e) = result {
-        let _ = std::fs::remove_file(&tmp);
-        return Err(fail(e));
-    }
-    Ok(())
+    crate::output::write_atomically(path, |file| {
+        let mut w = BufWriter::new(file.try_clone().map_err(|e| crate::output::io_reason(&e))?);
+        write(&mut w).map_err(|e| crate::output::io_reason(&e))?;
+        w.flush().map_err(|e| crate::output::io_reason(&e))
+    })
 }
 
 /// Writes `bytes` gzip-compressed to `w`.
