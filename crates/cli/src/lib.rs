@@ -427,7 +427,8 @@ enum ImageFormat {
 /// The format `path` asks for: a character device takes OpenEXR; a file name its extension
 /// (`.exr`, or `.png` for a PNG-only render); anything else is refused.
 fn output_format(path: &Path, flag: &str) -> Result<ImageFormat, CliError> {
-    if let sampar_core::output::OutputTarget::Device(_) = sampar_core::output::resolve_output(path)? {
+    if let sampar_core::output::OutputTarget::Device(_) = sampar_core::output::resolve_output(path)?
+    {
         return Ok(ImageFormat::Exr);
     }
     let ext = path
@@ -443,7 +444,11 @@ fn output_format(path: &Path, flag: &str) -> Result<ImageFormat, CliError> {
                 "{flag} {}: the extension decides the format, and '{}' is not one; use .exr \
                  (OpenEXR, RGBA 32-bit float) or .png (an 8-bit PNG only)",
                 path.display(),
-                if ext.is_empty() { "none".into() } else { format!(".{ext}") }
+                if ext.is_empty() {
+                    "none".into()
+                } else {
+                    format!(".{ext}")
+                }
             ),
         })),
     }

@@ -5,8 +5,8 @@ use std::path::PathBuf;
 /// Everything that can go wrong in `sampar-core`.
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
-    /// An operating-system error on a named file.
-    #[error("{path}: {source}")]
+    /// An operating-system error on a named file (said in words, never as a dump).
+    #[error("{path}: {}", crate::output::io_reason(source))]
     Io {
         path: PathBuf,
         #[source]
@@ -17,14 +17,13 @@ pub enum Error {
     InvalidDims { dims: Vec<u64>, reason: String },
     /// A volume larger than the library will allocate.
     #[error(
-        "volume of {dims:?} {dtype} voxels needs {bytes} bytes, more than the limit of {limit} bytes; \
-         crop or downsample the data first"
+        "a volume of {dims:?} {dtype} voxels needs {bytes} bytes, more than the limit of {limit}"
     )]
     TooLarge {
         dims: [usize; 3],
         dtype: &'static str,
         bytes: u128,
-        limit: u128,
+        limit: String,
     },
     /// A data file whose length disagrees with its header or flags.
     #[error(
@@ -39,14 +38,16 @@ pub enum Error {
     },
     /// A raw file whose dimensions or voxel type are given neither by options nor by its name.
     #[error(
-        "{path}: the {missing} of this raw file are unknown; pass --dims NX,NY,NZ --dtype \
-         u8|u16|i16|f32, or name the file like name_256x256x128_uint8.raw"
+        "{path}: the {missing} of this raw file {} unknown; pass --dims NX,NY,NZ --dtype \
+         u8|u16|i16|f32, or name the file like name_256x256x128_uint8.raw",
+        if missing.contains(" and ") { "are" } else { "is" }
     )]
     RawShapeUnknown { path: PathBuf, missing: String },
     /// A detached NRRD header whose data file cannot be opened.
     #[error(
-        "{header}: its data file {data} cannot be opened ({source}); put the data file beside \
-         the header or correct the header's `data file:` line"
+        "{header}: its data file {data} cannot be opened ({}); put the data file beside \
+         the header or correct the header's `data file:` line",
+        crate::output::io_reason(source)
     )]
     DataFile {
         header: PathBuf,
@@ -75,7 +76,10 @@ pub enum Error {
         value: f32,
     },
     /// A bad spacing.
-    #[error("invalid spacing {0:?}: every spacing must be finite and > 0")]
+    #[error(
+        "invalid spacing {0:?}: every spacing must be a number from 1e-30 to 1e30 world units \
+         per voxel (--spacing SX,SY,SZ)"
+    )]
     InvalidSpacing([f64; 3]),
     /// A transfer function that cannot be used.
     #[error("transfer function: {0}")]

@@ -45,6 +45,7 @@ pub mod fixedpoint;
 pub mod io;
 pub mod kernel;
 pub mod lanes;
+pub mod memory;
 pub mod output;
 pub mod pipeline;
 pub mod prepare;

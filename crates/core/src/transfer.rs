@@ -92,7 +92,21 @@ impl TransferFunction {
     pub fn load(name_or_path: &str) -> Result<TransferFunction> {
         let path = Path::new(name_or_path);
         if path.exists() {
-            let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+            if path.is_dir() {
+                return Err(Error::TransferFunction(format!(
+                    "{}: is a directory, not a transfer function JSON file; give the file or a \
+                     preset ({})",
+                    path.display(),
+                    Self::preset_names().join(", ")
+                )));
+            }
+            let text = std::fs::read_to_string(path).map_err(|e| {
+                Error::TransferFunction(format!(
+                    "{}: cannot be read as text ({}); give a JSON file",
+                    path.display(),
+                    crate::output::io_reason(&e)
+                ))
+            })?;
             return TransferFunction::from_json(&text).map_err(|e| match e {
                 Error::TransferFunction(m) => {
                     Error::TransferFunction(format!("{}: {m}", path.display()))

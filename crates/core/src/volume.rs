@@ -4,9 +4,10 @@
 
 use crate::{Error, Result};
 
-/// The largest volume the library allocates, in bytes of voxel data (16 GiB: two thirds of the
-/// 24 GiB machines the project is sized for, leaving room for the render's own buffers).
-pub const MAX_VOLUME_BYTES: u128 = 16 << 30;
+/// The smallest and largest spacing a volume may have, in world units per voxel: beyond them
+/// the world box of a large volume, or products of lengths, leave `f64`'s comfortable range.
+pub const MIN_SPACING: f64 = 1e-30;
+pub const MAX_SPACING: f64 = 1e30;
 
 /// A voxel's scalar type.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -174,7 +175,8 @@ impl VoxelData {
 }
 
 /// Checks `dims` and returns the voxel count; errors on a zero dimension, an overflowing product,
-/// or a volume over [`MAX_VOLUME_BYTES`]. Call it before allocating anything of that size.
+/// or a volume over the memory limit (`memory.rs`). Call it before allocating anything of that
+/// size.
 pub fn checked_voxel_count(dims: [u64; 3], ty: VoxelType) -> Result<usize> {
     if dims.contains(&0) {
         return Err(Error::InvalidDims {
@@ -192,13 +194,32 @@ pub fn checked_voxel_count(dims: [u64; 3], ty: VoxelType) -> Result<usize> {
         });
     };
     let bytes = count * ty.size() as u128;
-    if bytes > MAX_VOLUME_BYTES {
-        return Err(Error::TooLarge {
-            dims: dims.map(|d| d as usize),
-            dtype: ty.name(),
-            bytes,
-            limit: MAX_VOLUME_BYTES,
-        });
+    let too_large = |limit: String| Error::TooLarge {
+        dims: dims.map(|d| d as usize),
+        dtype: ty.name(),
+        bytes,
+        limit,
+    };
+    match crate::memory::user_max_voxels() {
+        Some(n) if count > n as u128 => {
+            return Err(too_large(format!(
+                "{n} voxels (--max-voxels or SAMPAR_MAX_VOXELS); raise it if the machine has \
+                 the memory"
+            )))
+        }
+        Some(_) => {}
+        None => {
+            let max = crate::memory::max_volume_bytes();
+            if bytes > max as u128 {
+                let (mem, source) = crate::memory::limit();
+                return Err(too_large(format!(
+                    "{max} bytes, {:.0} % of {source} ({mem} bytes), which a render needs \
+                     about 2.5 times its volume of; crop or downsample the data, or raise the \
+                     limit with --max-voxels N (or SAMPAR_MAX_VOXELS)",
+                    crate::memory::VOLUME_SHARE * 100.0
+                )));
+            }
+        }
     }
     Ok(count as usize)
 }
@@ -222,7 +243,10 @@ impl Volume {
                 reason: format!("they need {count} voxels but {} were given", data.len()),
             });
         }
-        if spacing.iter().any(|s| !s.is_finite() || *s <= 0.0) {
+        if spacing
+            .iter()
+            .any(|s| !(MIN_SPACING..=MAX_SPACING).contains(s))
+        {
             return Err(Error::InvalidSpacing(spacing));
         }
         if let VoxelData::F32(v) = &data {

@@ -14,7 +14,6 @@ use std::fs::File;
 use std::io::{BufWriter, Read, Write};
 use std::path::Path;
 
-
 use crate::volume::checked_voxel_count;
 use crate::{Error, Result, Volume, VoxelData, VoxelType};
 
@@ -65,10 +64,21 @@ fn kind_of(path: &Path) -> Option<Kind> {
 /// Loads any supported file, dispatching on the extension: .raw/.bin/.dat/.vol (raw), .nrrd/.nhdr, .nii/.nii.gz.
 /// Unknown extension: error naming the supported ones.
 pub fn load(path: &Path, raw: &RawOptions) -> Result<Volume> {
+    // The file itself first: a missing file is "no such file", not an unknown shape.
+    if kind_of(path).is_some() {
+        open_regular(path)?;
+    }
+    let named = |e: Error| match e {
+        Error::NonFinite { .. } => Error::BadHeader {
+            path: path.to_path_buf(),
+            reason: e.to_string(),
+        },
+        other => other,
+    };
     let vol = match kind_of(path) {
-        Some(Kind::Raw) => return read_raw(path, raw),
-        Some(Kind::Nrrd) => read_nrrd(path)?,
-        Some(Kind::Nifti) => read_nifti(path)?,
+        Some(Kind::Raw) => return read_raw(path, raw).map_err(named),
+        Some(Kind::Nrrd) => read_nrrd(path).map_err(named)?,
+        Some(Kind::Nifti) => read_nifti(path).map_err(named)?,
         None => {
             return Err(Error::Unsupported {
                 path: path.to_path_buf(),
@@ -127,10 +137,55 @@ fn parse_dims_token(token: &str) -> Option<[usize; 3]> {
     Some(dims)
 }
 
+/// Opens `path` for reading, refusing anything but a regular file with a message that says
+/// what it is ("no such file", "a directory", "a character device", ...), and returns the
+/// file and its length.
+pub(crate) fn open_regular(path: &Path) -> Result<(File, u64)> {
+    let not_a_file = |what: &str| Error::BadHeader {
+        path: path.to_path_buf(),
+        reason: format!("{what}, not a regular file; give a volume file"),
+    };
+    let meta = std::fs::metadata(path).map_err(|e| Error::io(path, e))?;
+    if meta.is_dir() {
+        return Err(not_a_file("it is a directory"));
+    }
+    if !meta.is_file() {
+        return Err(not_a_file(&special_name(&meta)));
+    }
+    let file = File::open(path).map_err(|e| Error::io(path, e))?;
+    Ok((file, meta.len()))
+}
+
+/// "it is a character device" and the like, for a file that is neither regular nor a directory.
+pub(crate) fn special_name(meta: &std::fs::Metadata) -> String {
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::FileTypeExt;
+        let t = meta.file_type();
+        let kind = if t.is_char_device() {
+            "a character device"
+        } else if t.is_block_device() {
+            "a block device"
+        } else if t.is_fifo() {
+            "a FIFO (named pipe)"
+        } else if t.is_socket() {
+            "a socket"
+        } else {
+            "a special file"
+        };
+        format!("it is {kind}")
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = meta;
+        "it is a special file".into()
+    }
+}
+
 /// Checks `dims` for type `ty` and returns `(voxel count, bytes of voxel data)`.
 pub(crate) fn checked_sizes(dims: [u64; 3], ty: VoxelType) -> Result<(usize, u64)> {
     let count = checked_voxel_count(dims, ty)?;
-    // checked_voxel_count bounds the byte size by MAX_VOLUME_BYTES, so this cannot overflow.
+    // checked_voxel_count bounds the byte size by the memory limit, so this cannot overflow.
     Ok((count, count as u64 * ty.size() as u64))
 }
 
@@ -147,20 +202,18 @@ pub(crate) fn describe(dims: [usize; 3], ty: VoxelType) -> String {
 }
 
 /// Reads exactly `expected` bytes from `r`, reading at most `expected + 1` so that a stream that
-/// is too long (a decompression bomb, say) costs no more memory than the data announced.
+/// is too long (a decompression bomb, say) costs no more memory than the data announced, and
+/// reserving memory as the bytes arrive, so that one too short costs no more than it holds.
 pub(crate) fn read_exactly(
     r: impl Read,
     expected: u64,
     path: &Path,
     what: &str,
 ) -> Result<Vec<u8>> {
-    let cap = usize::try_from(expected).map_err(|_| Error::TooLarge {
-        dims: [0; 3],
-        dtype: "byte",
-        bytes: expected as u128,
-        limit: usize::MAX as u128,
-    })?;
-    let mut buf = Vec::with_capacity(cap);
+    // Grow as the data arrive: a header may announce more than the stream holds (a short
+    // gzip stream), and nothing is reserved beyond what was read plus one chunk.
+    const CHUNK: u64 = 64 << 20;
+    let mut buf = Vec::with_capacity(expected.min(CHUNK) as usize);
     r.take(expected.saturating_add(1))
         .read_to_end(&mut buf)
         .map_err(|e| Error::io(path, e))?;

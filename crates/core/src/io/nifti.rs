@@ -1,7 +1,6 @@
 //! NIfTI-1 single files (`.nii`, `.nii.gz`). The header is parsed by the `nifti` crate; the voxel
 //! data are read here so that their size is checked before anything is allocated.
 
-use std::fs::File;
 use std::io::{BufReader, Read, Write};
 use std::path::Path;
 
@@ -45,6 +44,20 @@ fn datatype_name(code: i16) -> &'static str {
     }
 }
 
+/// Reads into `buf` until it is full or the stream ends; the count read.
+fn read_up_to(r: &mut impl Read, buf: &mut [u8]) -> std::io::Result<usize> {
+    let mut got = 0;
+    while got < buf.len() {
+        match r.read(&mut buf[got..]) {
+            Ok(0) => break,
+            Ok(n) => got += n,
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(e) => return Err(e),
+        }
+    }
+    Ok(got)
+}
+
 fn unsupported(path: &Path, reason: impl Into<String>) -> Error {
     Error::Unsupported {
         path: path.to_path_buf(),
@@ -60,22 +73,48 @@ fn unsupported(path: &Path, reason: impl Into<String>) -> Error {
 /// are written in. The orientation (qform/sform) is ignored: voxel `(i, j, k)` is at
 /// `(i*sx, j*sy, k*sz)`.
 pub fn read_nifti(path: &Path) -> Result<Volume> {
-    let file = File::open(path).map_err(|e| Error::io(path, e))?;
-    let file_len = file.metadata().map_err(|e| Error::io(path, e))?.len();
+    let (file, file_len) = super::open_regular(path)?;
     let gz = is_gz(path);
+    let bad = |reason: String| Error::BadHeader {
+        path: path.to_path_buf(),
+        reason,
+    };
+    let mut file = BufReader::new(file);
+    if gz {
+        // A .nii.gz must start with the gzip magic bytes 1f 8b.
+        let mut magic = [0u8; 2];
+        let got = read_up_to(&mut file, &mut magic).map_err(|e| Error::io(path, e))?;
+        if got < 2 || magic != [0x1f, 0x8b] {
+            return Err(bad(
+                "not gzip data (it does not start with the gzip bytes 1f 8b); a plain NIfTI file \
+                 is named .nii"
+                    .into(),
+            ));
+        }
+    }
+    let file = std::io::Cursor::new(if gz { vec![0x1f, 0x8b] } else { Vec::new() }).chain(file);
     let mut stream: Box<dyn Read> = if gz {
-        Box::new(MultiGzDecoder::new(BufReader::new(file)))
+        Box::new(MultiGzDecoder::new(file))
     } else {
-        Box::new(BufReader::new(file))
+        Box::new(file)
     };
 
-    // Peek at sizeof_hdr first to tell NIfTI-2 (540) from NIfTI-1 (348) in either byte order.
-    let mut head = [0u8; 4];
-    stream.read_exact(&mut head).map_err(|e| Error::BadHeader {
-        path: path.to_path_buf(),
-        reason: format!("cannot read the NIfTI header ({e}); the file is empty or truncated"),
+    // The 348 header bytes, read here so that a short file says so.
+    let mut raw = [0u8; HEADER_BYTES as usize];
+    let got = read_up_to(&mut stream, &mut raw).map_err(|e| {
+        bad(format!(
+            "cannot read the NIfTI header: {}",
+            crate::output::io_reason(&e)
+        ))
     })?;
-    let sizeof_hdr = i32::from_le_bytes(head);
+    if got < raw.len() {
+        return Err(bad(format!(
+            "the file is truncated: a NIfTI-1 header has {HEADER_BYTES} bytes, this {} has {got}",
+            if gz { "stream" } else { "file" }
+        )));
+    }
+    // sizeof_hdr first, to tell NIfTI-2 (540) from NIfTI-1 (348) in either byte order.
+    let sizeof_hdr = i32::from_le_bytes([raw[0], raw[1], raw[2], raw[3]]);
     if sizeof_hdr == 540 || sizeof_hdr.swap_bytes() == 540 {
         return Err(unsupported(
             path,
@@ -83,19 +122,15 @@ pub fn read_nifti(path: &Path) -> Result<Volume> {
         ));
     }
     if sizeof_hdr != 348 && sizeof_hdr.swap_bytes() != 348 {
-        return Err(Error::BadHeader {
-            path: path.to_path_buf(),
-            reason: format!(
-                "not a NIfTI-1 file: the header size field is {sizeof_hdr}, not 348; check the file \
-                 or its extension"
-            ),
-        });
+        return Err(bad(format!(
+            "not a NIfTI-1 file: the header size field is {sizeof_hdr}, not 348; check the file \
+             or its extension"
+        )));
     }
-    let header = NiftiHeader::from_reader(head.as_slice().chain(&mut stream)).map_err(|e| {
-        Error::BadHeader {
-            path: path.to_path_buf(),
-            reason: format!("cannot read the NIfTI-1 header: {e}; check that the file is complete"),
-        }
+    let header = NiftiHeader::from_reader(raw.as_slice()).map_err(|e| {
+        bad(format!(
+            "cannot read the NIfTI-1 header ({e}); the header is corrupt"
+        ))
     })?;
 
     if header.magic != *b"n+1\0" {
@@ -103,6 +138,33 @@ pub fn read_nifti(path: &Path) -> Result<Volume> {
             path,
             "only single-file NIfTI-1 (.nii, magic n+1) is supported, this is a header/image pair \
              (.hdr + .img, magic ni1); convert it to a single .nii file",
+        ));
+    }
+
+    // The dimensions before the type: a corrupt dim[] is the problem to name first.
+    let dim = header.dim.map(|d| d as i16);
+    let rank = dim[0];
+    if !(1..=7).contains(&rank) {
+        return Err(bad(format!(
+            "dim[0] is {rank}, but a NIfTI-1 file has 1 to 7 dimensions; the header is corrupt"
+        )));
+    }
+    let rank = rank as usize;
+    if let Some(a) = (1..=rank).find(|&a| dim[a] < 1) {
+        return Err(bad(format!(
+            "dim[{a}] is {}, but every size must be at least 1; the header is corrupt",
+            dim[a]
+        )));
+    }
+    let extra = dim.get(4..=rank.min(7)).unwrap_or(&[]);
+    if rank < 3 || extra.iter().any(|&d| d != 1) {
+        let shown = dim.get(1..=rank).unwrap_or(&[]);
+        return Err(unsupported(
+            path,
+            format!(
+                "only 3D NIfTI volumes are supported (4D and up only with every extra size 1), \
+                 this one has {rank} dimension(s) with sizes {shown:?}; extract a 3D volume first"
+            ),
         ));
     }
 
@@ -123,19 +185,7 @@ pub fn read_nifti(path: &Path) -> Result<Volume> {
         }
     };
 
-    let rank = header.dim[0] as usize;
-    let extra = header.dim.get(4..=rank.min(7)).unwrap_or(&[]);
-    if !(3..=7).contains(&rank) || extra.iter().any(|&d| d != 1) {
-        let shown = header.dim.get(1..=rank.min(7)).unwrap_or(&[]);
-        return Err(unsupported(
-            path,
-            format!(
-                "only 3D NIfTI volumes are supported (4D and up only with every extra size 1), \
-                 this one has {rank} dimension(s) with sizes {shown:?}; extract a 3D volume first"
-            ),
-        ));
-    }
-    let dims64 = [1, 2, 3].map(|a| header.dim[a] as u64);
+    let dims64 = [1, 2, 3].map(|a| dim[a] as u64);
     let (_, expected) = checked_sizes(dims64, ty)?;
     let dims = dims64.map(|d| d as usize);
     let what = describe(dims, ty);

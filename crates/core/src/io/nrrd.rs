@@ -79,7 +79,7 @@ fn parse_type(path: &Path, n: usize, line: &str, value: &str) -> Result<VoxelTyp
 
 /// Reads the header lines (up to the first blank line or the end of the file) and parses them.
 fn read_header(path: &Path) -> Result<Header> {
-    let file = File::open(path).map_err(|e| Error::io(path, e))?;
+    let (file, _) = super::open_regular(path)?;
     let mut reader = BufReader::new(file);
     let mut consumed = 0u64;
     let mut lines: Vec<String> = Vec::new();
@@ -468,6 +468,26 @@ pub fn read_nrrd(path: &Path) -> Result<Volume> {
         }
         None => (path.to_path_buf(), h.header_len),
     };
+    if h.data_file.is_some() {
+        // A detached data file must be a regular file: say what it is otherwise.
+        if let Ok(meta) = std::fs::metadata(&data_path) {
+            if !meta.is_file() {
+                let what = if meta.is_dir() {
+                    "it is a directory".to_string()
+                } else {
+                    super::special_name(&meta)
+                };
+                return Err(Error::BadHeader {
+                    path: path.to_path_buf(),
+                    reason: format!(
+                        "its data file {} cannot be read: {what}, not a regular file; correct \
+                         the header's `data file:` line",
+                        data_path.display()
+                    ),
+                });
+            }
+        }
+    }
     let mut file = File::open(&data_path).map_err(|e| {
         if h.data_file.is_some() {
             Error::DataFile {
@@ -545,10 +565,10 @@ fn read_ascii(
     what: &str,
 ) -> Result<VoxelData> {
     let mut data = match ty {
-        VoxelType::U8 => VoxelData::U8(Vec::with_capacity(count)),
-        VoxelType::U16 => VoxelData::U16(Vec::with_capacity(count)),
-        VoxelType::I16 => VoxelData::I16(Vec::with_capacity(count)),
-        VoxelType::F32 => VoxelData::F32(Vec::with_capacity(count)),
+        VoxelType::U8 => VoxelData::U8(Vec::with_capacity(count.min(1 << 20))),
+        VoxelType::U16 => VoxelData::U16(Vec::with_capacity(count.min(1 << 20))),
+        VoxelType::I16 => VoxelData::I16(Vec::with_capacity(count.min(1 << 20))),
+        VoxelType::F32 => VoxelData::F32(Vec::with_capacity(count.min(1 << 20))),
     };
     let size = ty.size() as u64;
     let mismatch = |found: u64| Error::SizeMismatch {

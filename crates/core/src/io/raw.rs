@@ -1,6 +1,5 @@
 //! Headerless raw files: voxels in file order z, y, x (x fastest), little-endian unless told big.
 
-use std::fs::File;
 use std::io::Write;
 use std::path::Path;
 
@@ -33,8 +32,7 @@ pub fn read_raw(path: &Path, opts: &RawOptions) -> Result<Volume> {
     };
     let (_, expected) = checked_sizes(dims.map(|d| d as u64), ty)?;
     let what = describe(dims, ty);
-    let file = File::open(path).map_err(|e| Error::io(path, e))?;
-    let actual = file.metadata().map_err(|e| Error::io(path, e))?.len();
+    let (file, actual) = super::open_regular(path)?;
     if actual != expected {
         return Err(Error::SizeMismatch {
             path: path.to_path_buf(),
