@@ -116,6 +116,11 @@ pub(crate) struct VolumeArgs {
     /// Raw files: big-endian data.
     #[arg(long)]
     big_endian: bool,
+    /// The largest volume to load, in voxels. Default: 40 % of the memory this process may
+    /// use (the least of the machine's memory, the cgroup limit and `ulimit -v`) in bytes;
+    /// also `SAMPAR_MAX_VOXELS`.
+    #[arg(long)]
+    max_voxels: Option<u64>,
 }
 
 #[derive(Args, Debug)]
@@ -157,8 +162,8 @@ pub(crate) struct RenderArgs {
     engine: String,
     /// Resampling kernel: nearest, lagrange2 (trilinear), lagrange3, box3, sinc (with
     /// --kernel-size).
-    #[arg(long, default_value = "lagrange2")]
-    kernel: String,
+    #[arg(long)]
+    kernel: Option<String>,
     /// Taps per axis of the sinc kernel.
     #[arg(long)]
     kernel_size: Option<usize>,
@@ -169,19 +174,19 @@ pub(crate) struct RenderArgs {
     mip: Option<bool>,
     /// Datapath arithmetic of shear-warp and the emulator: f32, fixed (default widths),
     /// fixed:WEIGHT,ACC (fraction bits), or fixed:weight=12,acc=12,accbits=40,voxel=8,color=12,trans=16.
-    #[arg(long, default_value = "f32")]
-    arith: String,
-    /// Emulator: the hardware pipelines N_p (1 to 64).
-    #[arg(long, default_value_t = 4)]
-    pipelines: usize,
+    #[arg(long)]
+    arith: Option<String>,
+    /// Emulator: the hardware pipelines N_p (1 to 64; default 4).
+    #[arg(long)]
+    pipelines: Option<usize>,
     /// Shear-warp: skip samples that cannot change a pixel (empty space, opaque pixels): on or
     /// off. The image is the same bits either way; off shows what skipping buys.
-    #[arg(long, value_parser = parse_on_off, default_value = "on", action = clap::ArgAction::Set)]
-    skip: bool,
+    #[arg(long, value_parser = parse_on_off)]
+    skip: Option<bool>,
     /// Shear-warp: the SIMD inner loops where this machine has them (on), or the portable
     /// scalar loops (off). The image is the same bits either way.
-    #[arg(long, value_parser = parse_on_off, default_value = "on", action = clap::ArgAction::Set)]
-    simd: bool,
+    #[arg(long, value_parser = parse_on_off)]
+    simd: Option<bool>,
     /// Render N frames of a turntable about the target, around the up vector, 360/N degrees
     /// apart (frame 0 is the given camera); files are numbered: out.exr gives out_000.exr, ...
     #[arg(long, conflicts_with = "repeat")]
@@ -189,12 +194,12 @@ pub(crate) struct RenderArgs {
     /// Render the same frame N times (for measuring) and write it once.
     #[arg(long)]
     repeat: Option<usize>,
-    /// Ray caster step in units of the smallest spacing.
-    #[arg(long, default_value_t = 0.5, allow_hyphen_values = true)]
-    step: f64,
-    /// Ray caster: N x N rays per pixel.
-    #[arg(long, default_value_t = 1)]
-    spp: usize,
+    /// Ray caster step in units of the smallest spacing (default 0.5).
+    #[arg(long, allow_hyphen_values = true)]
+    step: Option<f64>,
+    /// Ray caster: N x N rays per pixel (default 1).
+    #[arg(long)]
+    spp: Option<usize>,
     /// Worker threads (default: one per core). The image is the same for any count.
     #[arg(long)]
     threads: Option<usize>,
@@ -312,6 +317,12 @@ pub(crate) struct Input {
 
 pub(crate) fn load_input(a: &VolumeArgs) -> Result<Input, CliError> {
     let start = Instant::now();
+    if a.max_voxels == Some(0) {
+        return Err(CliError::Core(sampar_core::Error::InvalidSetting(
+            "--max-voxels 0: give a voxel count of at least 1".into(),
+        )));
+    }
+    sampar_core::memory::set_max_voxels(a.max_voxels);
     let (volume, scene) = match &a.volume {
         Some(path) => {
             let dtype = a
@@ -400,21 +411,59 @@ pub(crate) fn settings_for(a: &RenderArgs) -> Result<RenderSettings, CliError> {
     Ok(RenderSettings {
         engine: a.engine.parse::<Engine>()?,
         raycast: RaycastSettings {
-            step: a.step,
-            spp: a.spp,
+            step: a.step.unwrap_or(0.5),
+            spp: a.spp.unwrap_or(1),
             mip: a.mip.unwrap_or(false),
         },
         shearwarp: ShearWarpSettings {
-            kernel: Kernel::parse(&a.kernel, a.kernel_size)?,
+            kernel: Kernel::parse(a.kernel.as_deref().unwrap_or("lagrange2"), a.kernel_size)?,
             mip: a.mip.unwrap_or(true),
-            arith: Arith::parse(&a.arith)?,
-            skip: a.skip,
-            simd: a.simd,
+            arith: Arith::parse(a.arith.as_deref().unwrap_or("f32"))?,
+            skip: a.skip.unwrap_or(true),
+            simd: a.simd.unwrap_or(true),
             ..Default::default()
         },
-        pipelines: a.pipelines,
+        pipelines: a.pipelines.unwrap_or(4),
         threads: a.threads,
     })
+}
+
+/// The rule for options of one engine (README, "Rendering your data"): an option that the
+/// chosen engine does not use is refused, with the engines it belongs to, rather than ignored.
+fn check_engine_options(a: &RenderArgs, engine: Engine) -> Result<(), CliError> {
+    let given: [(&str, bool, &[Engine]); 8] = [
+        (
+            "--kernel",
+            a.kernel.is_some(),
+            &[Engine::ShearWarp, Engine::Emulator],
+        ),
+        (
+            "--kernel-size",
+            a.kernel_size.is_some(),
+            &[Engine::ShearWarp, Engine::Emulator],
+        ),
+        (
+            "--arith",
+            a.arith.is_some(),
+            &[Engine::ShearWarp, Engine::Emulator],
+        ),
+        ("--pipelines", a.pipelines.is_some(), &[Engine::Emulator]),
+        ("--skip", a.skip.is_some(), &[Engine::ShearWarp]),
+        ("--simd", a.simd.is_some(), &[Engine::ShearWarp]),
+        ("--step", a.step.is_some(), &[Engine::Raycast]),
+        ("--spp", a.spp.is_some(), &[Engine::Raycast]),
+    ];
+    for (flag, set, engines) in given {
+        if set && !engines.contains(&engine) {
+            let names: Vec<&str> = engines.iter().map(|e| e.name()).collect();
+            return Err(CliError::Core(sampar_core::Error::InvalidSetting(format!(
+                "{flag} applies to --engine {}, not to --engine {}; drop it or choose that engine",
+                names.join(" and "),
+                engine.name()
+            ))));
+        }
+    }
+    Ok(())
 }
 
 /// The format of an image output.
@@ -582,6 +631,7 @@ fn render_command(a: &RenderArgs) -> Result<(), CliError> {
     let scene = input.scene;
     let load_seconds = input.load_seconds;
     let settings = settings_for(a)?;
+    check_engine_options(a, settings.engine)?;
     // Step 3: render, with a progress bar for anything that lasts over a second: over the
     // rows of one frame, or over the frames.
     let many = cameras.len() > 1;
@@ -669,8 +719,9 @@ fn render_command(a: &RenderArgs) -> Result<(), CliError> {
             "write_seconds": write_seconds,
         });
         json["settings"] = serde_json::json!({
-            "step": a.step, "spp": a.spp, "kernel": a.kernel, "mip": settings.shearwarp.mip,
-            "skip": a.skip, "simd": a.simd,
+            "step": settings.raycast.step, "spp": settings.raycast.spp,
+            "kernel": settings.shearwarp.kernel.to_string(), "mip": settings.shearwarp.mip,
+            "skip": settings.shearwarp.skip, "simd": settings.shearwarp.simd,
             "transfer_function_unit": tf.unit(),
             "scene": scene.map(|_| a.input.scene.clone().unwrap_or_else(|| "blobs".into())),
         });

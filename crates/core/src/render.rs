@@ -131,6 +131,9 @@ impl CameraStats {
     }
 }
 
+/// The most worker threads per core `--threads` may ask for.
+pub const MAX_THREADS_PER_CORE: usize = 8;
+
 /// A renderer of one volume with one transfer function and one set of settings: it keeps the
 /// thread pool, the classification table and everything prepared for earlier views
 /// ([`Prepared`]), so that many frames (`render --orbit`, `--repeat`) share them.
@@ -156,6 +159,17 @@ impl<'a> Renderer<'a> {
             return Err(Error::InvalidSetting(
                 "--threads 0: give at least one thread".into(),
             ));
+        }
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        if let Some(n) = settings
+            .threads
+            .filter(|&n| n > MAX_THREADS_PER_CORE * cores)
+        {
+            return Err(Error::InvalidSetting(format!(
+                "--threads {n}: at most {MAX_THREADS_PER_CORE} per core, {} on this machine \
+                 ({cores} cores); the image is the same on any count",
+                MAX_THREADS_PER_CORE * cores
+            )));
         }
         let mut builder = rayon::ThreadPoolBuilder::new();
         if let Some(n) = settings.threads {
@@ -183,6 +197,7 @@ impl<'a> Renderer<'a> {
     /// mip levels, empty-space labels), so that [`Renderer::render`] times the frame alone.
     /// Returns the seconds it took (0 when everything was there).
     pub fn prepare(&self, camera: &Camera) -> Result<f64> {
+        self.check_memory(camera)?;
         let start = Instant::now();
         self.pool.install(|| match self.settings.engine {
             Engine::ShearWarp => shearwarp::prepare_view(
@@ -202,6 +217,52 @@ impl<'a> Renderer<'a> {
         self.prepare_seconds
             .store(total.to_bits(), std::sync::atomic::Ordering::Relaxed);
         Ok(seconds)
+    }
+
+    /// Refuses a view whose allocations (image, base plane, what preparing it would copy)
+    /// would not fit beside the volume in the memory limit (`memory.rs`), with the estimate.
+    pub fn check_memory(&self, camera: &Camera) -> Result<()> {
+        let volume = self.prepared.pyramid().base();
+        let voxel_bytes = (volume.len() * volume.voxel_type().size()) as u64;
+        let image = camera.width() as u64 * camera.height() as u64 * 16;
+        let (mut base, mut copy) = (0u64, 0u64);
+        if self.settings.engine != Engine::Raycast {
+            if let Ok(f) = crate::shear::Factorization::new(volume.dims(), volume.spacing(), camera)
+            {
+                let pixels = f.base_size[0] as u64 * f.base_size[1] as u64;
+                // The base plane and its warp; the emulator also keeps per-pixel state and a
+                // plane of partial sums for each slice in flight.
+                base = pixels
+                    * if self.settings.engine == Engine::Emulator {
+                        200
+                    } else {
+                        16
+                    };
+                if self.settings.engine == Engine::ShearWarp
+                    && f.permutation.axes[2] != 2
+                    && self.prepared.copy_bytes() == 0
+                {
+                    copy = voxel_bytes + voxel_bytes / 7;
+                }
+            }
+        }
+        let (limit, source) = crate::memory::limit();
+        let need = image + base + copy;
+        if voxel_bytes + need > limit {
+            let mb = |b: u64| b as f64 / (1 << 20) as f64;
+            return Err(Error::InvalidSetting(format!(
+                "this view needs about {:.0} MiB (image {:.0}, base plane {:.0}, slice-ordered \
+                 copy {:.0}) beside the volume's {:.0} MiB, more than the {:.0} MiB of {source}; \
+                 render a smaller --size or give the process more memory",
+                mb(need),
+                mb(image),
+                mb(base),
+                mb(copy),
+                mb(voxel_bytes),
+                mb(limit)
+            )));
+        }
+        Ok(())
     }
 
     /// Seconds of one-time work so far.
@@ -230,6 +291,7 @@ impl<'a> Renderer<'a> {
         camera: &Camera,
         progress: &(dyn Fn(u64, u64) + Sync),
     ) -> Result<(Image, RenderStats)> {
+        self.check_memory(camera)?;
         let settings = &self.settings;
         let pyramid = self.prepared.pyramid();
         let volume: &Volume = pyramid.base();
