@@ -9,6 +9,8 @@ mod emulator;
 mod engine;
 mod experiments;
 mod extremes;
+mod fuzz;
+mod hardening;
 mod io;
 mod kernel;
 mod pyramid;

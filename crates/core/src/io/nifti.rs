@@ -127,6 +127,19 @@ pub fn read_nifti(path: &Path) -> Result<Volume> {
              or its extension"
         )));
     }
+    // dim[0] in the byte order that sizeof_hdr shows (the nifti crate guesses the order from
+    // dim[0] itself, so a corrupt dim[0] would otherwise read as a byte-swapped header).
+    let little = sizeof_hdr == 348;
+    let rank = if little {
+        i16::from_le_bytes([raw[40], raw[41]])
+    } else {
+        i16::from_be_bytes([raw[40], raw[41]])
+    };
+    if !(1..=7).contains(&rank) {
+        return Err(bad(format!(
+            "dim[0] is {rank}, but a NIfTI-1 file has 1 to 7 dimensions; the header is corrupt"
+        )));
+    }
     let header = NiftiHeader::from_reader(raw.as_slice()).map_err(|e| {
         bad(format!(
             "cannot read the NIfTI-1 header ({e}); the header is corrupt"
