@@ -246,18 +246,29 @@ impl<'a> Renderer<'a> {
                 }
             }
         }
+        // Mip levels not built yet (at most a seventh of the volume in all).
+        let pyramid = self.prepared.pyramid();
+        let levels = pyramid
+            .full_overhead_bytes()
+            .saturating_sub(pyramid.overhead_bytes());
+        let levels = if self.settings.shearwarp.mip {
+            levels
+        } else {
+            0
+        };
         let (limit, source) = crate::memory::limit();
-        let need = image + base + copy;
+        let need = image + base + copy + levels;
         if voxel_bytes + need > limit {
             let mb = |b: u64| b as f64 / (1 << 20) as f64;
             return Err(Error::InvalidSetting(format!(
                 "this view needs about {:.0} MiB (image {:.0}, base plane {:.0}, slice-ordered \
-                 copy {:.0}) beside the volume's {:.0} MiB, more than the {:.0} MiB of {source}; \
-                 render a smaller --size or give the process more memory",
+                 copy {:.0}, mip levels {:.0}) beside the volume's {:.0} MiB, more than the \
+                 {:.0} MiB of {source}; render a smaller --size or give the process more memory",
                 mb(need),
                 mb(image),
                 mb(base),
                 mb(copy),
+                mb(levels),
                 mb(voxel_bytes),
                 mb(limit)
             )));
