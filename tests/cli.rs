@@ -6,34 +6,9 @@ use std::path::Path;
 use sampar::io::write_raw;
 use sampar::output::Image;
 use sampar::{Volume, VoxelData};
-use sampar_cli::{main_with_args, run, CliError};
+use sampar_cli::{run, CliError};
 
-use crate::common::TempDir;
-
-fn args(list: &[&str]) -> Vec<String> {
-    std::iter::once("sampar-cli")
-        .chain(list.iter().copied())
-        .map(String::from)
-        .collect()
-}
-
-/// Runs and expects failure with status 2 and a message containing every `needles`.
-fn fails(list: &[&str], needles: &[&str]) -> String {
-    let err = match run(args(list)) {
-        Ok(()) => panic!("{list:?} succeeded"),
-        Err(e) => e,
-    };
-    assert_eq!(err.exit_code(), 2, "{list:?}: {err}");
-    let message = err.to_string();
-    for n in needles {
-        assert!(
-            message.contains(n),
-            "{list:?}: message '{message}' lacks '{n}'"
-        );
-    }
-    assert_eq!(main_with_args(args(list)), 2);
-    message
-}
+use crate::common::{args, fails, TempDir};
 
 fn small_raw(dir: &TempDir) -> String {
     let v = Volume::new(

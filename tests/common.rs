@@ -180,3 +180,34 @@ pub fn proptest_config(default: u32) -> proptest::test_runner::Config {
         ..Default::default()
     }
 }
+
+/// `sampar-cli` followed by `list`, as `run` takes its arguments.
+pub fn args(list: &[&str]) -> Vec<String> {
+    std::iter::once("sampar-cli")
+        .chain(list.iter().copied())
+        .map(String::from)
+        .collect()
+}
+
+/// Runs `sampar-cli` with `list` and expects failure: status 2 (also from `main_with_args`), a
+/// message containing every one of `needles`, and no debug dump of an error in it.
+pub fn fails(list: &[&str], needles: &[&str]) -> String {
+    let err = match sampar_cli::run(args(list)) {
+        Ok(()) => panic!("{list:?} succeeded"),
+        Err(e) => e,
+    };
+    assert_eq!(err.exit_code(), 2, "{list:?}: {err}");
+    let message = err.to_string();
+    for n in needles {
+        assert!(
+            message.contains(n),
+            "{list:?}: message '{message}' lacks '{n}'"
+        );
+    }
+    assert!(
+        !message.contains("Error {") && !message.contains("kind:"),
+        "{list:?}: a debug dump in '{message}'"
+    );
+    assert_eq!(sampar_cli::main_with_args(args(list)), 2);
+    message
+}

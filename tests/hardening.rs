@@ -7,32 +7,7 @@ use std::process::Output;
 use sampar::output::Image;
 use sampar_cli::run;
 
-use crate::common::TempDir;
-
-fn args(list: &[&str]) -> Vec<String> {
-    std::iter::once("sampar-cli")
-        .chain(list.iter().copied())
-        .map(String::from)
-        .collect()
-}
-
-/// Runs and expects failure with status 2 and a message containing every `needles`.
-fn fails(list: &[&str], needles: &[&str]) -> String {
-    let err = match run(args(list)) {
-        Ok(()) => panic!("{list:?} succeeded"),
-        Err(e) => e,
-    };
-    assert_eq!(err.exit_code(), 2, "{list:?}: {err}");
-    let message = err.to_string();
-    for n in needles {
-        assert!(message.contains(n), "{list:?}: '{message}' lacks '{n}'");
-    }
-    assert!(
-        !message.contains("Error {") && !message.contains("kind:"),
-        "{message}"
-    );
-    message
-}
+use crate::common::{args, fails, TempDir};
 
 /// Limits this process's address space to `bytes` (soft and hard).
 pub fn limit_address_space(bytes: u64) {

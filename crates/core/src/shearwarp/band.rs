@@ -243,19 +243,19 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
                 let b_row = &mut entry.b[r * span..(r + 1) * span];
                 // First what the stored voxels serve directly, then the rest from rows
                 // converted (once) with their edge copies.
+                let taps = |rows| RowTaps {
+                    rows,
+                    raw: &raw[..m],
+                    ni,
+                    idx: &t.idx,
+                    chunk_idx: &t.chunk_idx,
+                    w: &t.w,
+                    stride: span,
+                    wj,
+                };
                 let mut computed = 0;
                 if L::DIRECT {
-                    let taps = RowTaps {
-                        rows: &[],
-                        raw: &raw[..m],
-                        ni,
-                        idx: &t.idx,
-                        chunk_idx: &t.chunk_idx,
-                        w: &t.w,
-                        stride: span,
-                        wj,
-                    };
-                    computed += lanes.partials_row(arith, &taps, &mut need, b_row);
+                    computed += lanes.partials_row(arith, &taps(&[]), &mut need, b_row);
                 }
                 if need.iter().any(|&w| w != 0) {
                     let mut row_at = [0usize; MAX_TAPS];
@@ -272,17 +272,7 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
                     for mm in 0..m {
                         row_refs[mm] = &entry.scratch[row_at[mm]..row_at[mm] + row_len];
                     }
-                    let taps = RowTaps {
-                        rows: &row_refs[..m],
-                        raw: &raw[..m],
-                        ni,
-                        idx: &t.idx,
-                        chunk_idx: &t.chunk_idx,
-                        w: &t.w,
-                        stride: span,
-                        wj,
-                    };
-                    computed += lanes.partials_row(arith, &taps, &mut need, b_row);
+                    computed += lanes.partials_row(arith, &taps(&row_refs[..m]), &mut need, b_row);
                     debug_assert!(need.iter().all(|&w| w == 0));
                 }
                 counts.partials += computed * CHUNK as u64;
