@@ -324,3 +324,48 @@ fn issue_9_needed_columns_cover_every_pixel_footprint() {
         }
     }
 }
+
+/// The vector warp does the scalar warp's operations in the same order: the same bits, for
+/// perspective and parallel views, with parts of the image off the base plane and behind the
+/// eye, and image widths that are not multiples of 16.
+#[test]
+fn warp_vector_rows_equal_the_scalar_rows() {
+    let volume = smooth_blobs([21, 17, 19], [1.0, 1.2, 0.9]);
+    let mut state = 0x1234_5678_9abc_def1u64;
+    let mut next = || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        (state >> 40) as f32 / (1u64 << 24) as f32
+    };
+    for (n, d) in DIRECTIONS.iter().enumerate() {
+        for parallel in [false, true] {
+            for size in [(37usize, 29usize), (64, 48)] {
+                let framed = view(&volume, DVec3::from_array(*d), parallel, 8);
+                let camera = sampar::camera::Camera::new(
+                    framed.eye() * 0.8,
+                    framed.target() + DVec3::new(9.0, -6.0, 4.0),
+                    framed.up(),
+                    framed.projection(),
+                    size.0,
+                    size.1,
+                )
+                .unwrap();
+                let f = Factorization::new(volume.dims(), volume.spacing(), &camera).unwrap();
+                let warp = Warp::new(&f, &camera);
+                let [bw, bh] = f.base_size;
+                let mut base = sampar::warp::BaseImage::new(bw, bh);
+                for p in &mut base.pixels {
+                    *p = [next(), next(), next(), next()];
+                }
+                let a = warp.warp_with(&base, true);
+                let b = warp.warp_with(&base, false);
+                assert!(
+                    same_bits(&a, &b),
+                    "direction {n} parallel={parallel} {size:?}"
+                );
+                assert!(a.pixels().iter().any(|p| p[3] > 0.0));
+            }
+        }
+    }
+}

@@ -315,11 +315,19 @@ impl Warp {
     /// The final image: every pixel samples the base plane where its ray crosses it. Per image
     /// row the homography is affine in `x` (its `y` part is taken once per row), and each pixel
     /// takes one reciprocal of its denominator (none for parallel projection, where it is 1).
+    /// With `simd`, rows run sixteen pixels at a time on AVX-512 where the CPU has it: the same
+    /// operations in the same order, so the same bits.
     #[inline(never)]
     pub fn warp(&self, base: &BaseImage) -> Image {
+        self.warp_with(base, true)
+    }
+
+    /// [`Warp::warp`], choosing the vector rows (`simd`) or the scalar ones.
+    pub fn warp_with(&self, base: &BaseImage, simd: bool) -> Image {
         let w = self.width;
         let m = self.base_from_image;
         let (c0, c1, c2) = (m.x_axis, m.y_axis, m.z_axis);
+        let vector = simd && crate::lanes::avx512().is_some() && base.pixels.len() < 1 << 28;
         let mut image = Image::new(w, self.height);
         image
             .pixels_mut()
@@ -327,7 +335,14 @@ impl Warp {
             .enumerate()
             .for_each(|(py, row)| {
                 let row_part = c1 * (py as f64 + 0.5) + c2;
-                for (px, out) in row.iter_mut().enumerate() {
+                let mut done = 0;
+                #[cfg(target_arch = "x86_64")]
+                if vector {
+                    // SAFETY: `avx512()` found AVX-512F; the rows and the base plane are read
+                    // and written within their lengths (masked gathers, whole chunks only).
+                    done = unsafe { simd_warp::row(self, base, c0, row_part, row) };
+                }
+                for (px, out) in row.iter_mut().enumerate().skip(done) {
                     let p = c0 * (px as f64 + 0.5) + row_part;
                     *out = if !self.perspective {
                         base.sample(p.x, p.y)
@@ -339,6 +354,144 @@ impl Warp {
                     };
                 }
             });
+        let _ = vector;
         image
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod simd_warp {
+    //! The warp's rows sixteen pixels at a time: `Warp::warp_with` and `BaseImage::sample`,
+    //! lane by lane in the same order.
+
+    use std::arch::x86_64::*;
+
+    use glam::DVec3;
+
+    use super::{BaseImage, Warp};
+
+    /// Pixels `0 .. 16 n` of image row `row` (whose homography part is `row_part`); returns
+    /// `16 n`, the pixels done.
+    #[target_feature(enable = "avx512f")]
+    pub(super) unsafe fn row(
+        warp: &Warp,
+        base: &BaseImage,
+        c0: DVec3,
+        row_part: DVec3,
+        row: &mut [[f32; 4]],
+    ) -> usize {
+        let chunks = row.len() / 16;
+        let (w, h) = (base.width as f64, base.height as f64);
+        let texels = base.pixels.as_ptr() as *const f32;
+        for chunk in 0..chunks {
+            let px0 = (chunk * 16) as f64;
+            let mut ia = [_mm256_setzero_si256(); 2];
+            let mut ib = [_mm256_setzero_si256(); 2];
+            let mut fa = [_mm256_setzero_ps(); 2];
+            let mut fb = [_mm256_setzero_ps(); 2];
+            let mut inside = 0u16;
+            for half in 0..2 {
+                let lane = _mm512_setr_pd(0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0);
+                let x = _mm512_add_pd(
+                    _mm512_add_pd(_mm512_set1_pd(px0 + 8.0 * half as f64), lane),
+                    _mm512_set1_pd(0.5),
+                );
+                let at = |c: f64, r: f64| {
+                    _mm512_add_pd(_mm512_mul_pd(_mm512_set1_pd(c), x), _mm512_set1_pd(r))
+                };
+                let (px, py, pz) = (
+                    at(c0.x, row_part.x),
+                    at(c0.y, row_part.y),
+                    at(c0.z, row_part.z),
+                );
+                let (a, b, valid) = if warp.perspective {
+                    let valid = _mm512_cmp_pd_mask::<_CMP_GT_OQ>(pz, _mm512_setzero_pd());
+                    let inv = _mm512_div_pd(_mm512_set1_pd(1.0), pz);
+                    (_mm512_mul_pd(px, inv), _mm512_mul_pd(py, inv), valid)
+                } else {
+                    (px, py, 0xFF)
+                };
+                let gt = |v, t| _mm512_cmp_pd_mask::<_CMP_GT_OQ>(v, _mm512_set1_pd(t));
+                let lt = |v, t| _mm512_cmp_pd_mask::<_CMP_LT_OQ>(v, _mm512_set1_pd(t));
+                let ok = valid & gt(a, -2.0) & lt(a, w + 1.0) & gt(b, -2.0) & lt(b, h + 1.0);
+                inside |= (ok as u16) << (8 * half);
+                // Floors of in-range lanes; the others are masked off below.
+                let a0 = _mm512_roundscale_pd::<{ _MM_FROUND_TO_NEG_INF | _MM_FROUND_NO_EXC }>(a);
+                let b0 = _mm512_roundscale_pd::<{ _MM_FROUND_TO_NEG_INF | _MM_FROUND_NO_EXC }>(b);
+                let keep = |v: __m512d| _mm512_mask_mov_pd(_mm512_setzero_pd(), ok, v);
+                ia[half] = _mm512_cvttpd_epi32(keep(a0));
+                ib[half] = _mm512_cvttpd_epi32(keep(b0));
+                fa[half] = _mm512_cvtpd_ps(keep(_mm512_sub_pd(a, a0)));
+                fb[half] = _mm512_cvtpd_ps(keep(_mm512_sub_pd(b, b0)));
+            }
+            let join_i =
+                |v: [__m256i; 2]| _mm512_inserti64x4::<1>(_mm512_castsi256_si512(v[0]), v[1]);
+            let join_f = |v: [__m256; 2]| {
+                _mm512_castpd_ps(_mm512_insertf64x4::<1>(
+                    _mm512_castps_pd(_mm512_castps256_ps512(v[0])),
+                    _mm256_castps_pd(v[1]),
+                ))
+            };
+            let (ia, ib, fa, fb) = (join_i(ia), join_i(ib), join_f(fa), join_f(fb));
+            if inside == 0 {
+                let zero = [0.0f32; 4];
+                row[chunk * 16..chunk * 16 + 16].fill(zero);
+                continue;
+            }
+            let one = _mm512_set1_epi32(1);
+            let in_range = |v: __m512i, n: usize| {
+                _mm512_cmpge_epi32_mask(v, _mm512_setzero_si512())
+                    & _mm512_cmplt_epi32_mask(v, _mm512_set1_epi32(n as i32))
+            };
+            let (a1, b1) = (_mm512_add_epi32(ia, one), _mm512_add_epi32(ib, one));
+            let (xa0, xa1) = (in_range(ia, base.width), in_range(a1, base.width));
+            let (yb0, yb1) = (in_range(ib, base.height), in_range(b1, base.height));
+            let masks = [
+                inside & xa0 & yb0,
+                inside & xa1 & yb0,
+                inside & xa0 & yb1,
+                inside & xa1 & yb1,
+            ];
+            let width = _mm512_set1_epi32(base.width as i32);
+            let idx00 = _mm512_slli_epi32::<2>(_mm512_add_epi32(_mm512_mullo_epi32(ib, width), ia));
+            let step_a = _mm512_set1_epi32(4);
+            let step_b = _mm512_set1_epi32(4 * base.width as i32);
+            let idx = [
+                idx00,
+                _mm512_add_epi32(idx00, step_a),
+                _mm512_add_epi32(idx00, step_b),
+                _mm512_add_epi32(_mm512_add_epi32(idx00, step_b), step_a),
+            ];
+            let mut out = [_mm512_setzero_ps(); 4];
+            for (c, o) in out.iter_mut().enumerate() {
+                let cv = _mm512_set1_epi32(c as i32);
+                let t: [__m512; 4] = std::array::from_fn(|q| {
+                    _mm512_mask_i32gather_ps::<4>(
+                        _mm512_setzero_ps(),
+                        masks[q],
+                        _mm512_add_epi32(idx[q], cv),
+                        texels,
+                    )
+                });
+                // top = p00 + (p10 - p00) fa; bottom = p01 + (p11 - p01) fa;
+                // out = top + (bottom - top) fb.
+                let top = _mm512_add_ps(t[0], _mm512_mul_ps(_mm512_sub_ps(t[1], t[0]), fa));
+                let bottom = _mm512_add_ps(t[2], _mm512_mul_ps(_mm512_sub_ps(t[3], t[2]), fa));
+                let v = _mm512_add_ps(top, _mm512_mul_ps(_mm512_sub_ps(bottom, top), fb));
+                *o = _mm512_mask_mov_ps(_mm512_setzero_ps(), inside, v);
+            }
+            // Sixteen pixels of four channels, interleaved into the row.
+            let dst = row.as_mut_ptr().add(chunk * 16) as *mut f32;
+            let lanes =
+                _mm512_setr_epi32(0, 4, 8, 12, 16, 20, 24, 28, 32, 36, 40, 44, 48, 52, 56, 60);
+            for (c, o) in out.iter().enumerate() {
+                _mm512_i32scatter_ps::<4>(
+                    dst,
+                    _mm512_add_epi32(lanes, _mm512_set1_epi32(c as i32)),
+                    *o,
+                );
+            }
+        }
+        chunks * 16
     }
 }
