@@ -255,13 +255,10 @@ impl<A: Arithmetic> Lanes<A> for Scalar {
     }
 }
 
-/// The AVX-512 loops, when this machine has them (and `SAMPAR_SIMD=off` is not set).
+/// The AVX-512 loops, when this machine has them.
 pub fn avx512() -> Option<Avx512> {
     #[cfg(target_arch = "x86_64")]
     {
-        if std::env::var_os("SAMPAR_SIMD").is_some_and(|v| v == "off") {
-            return None;
-        }
         if std::arch::is_x86_feature_detected!("avx512f")
             && std::arch::is_x86_feature_detected!("popcnt")
             && std::arch::is_x86_feature_detected!("bmi1")

@@ -184,7 +184,7 @@ pub fn render(
     let needed = warp.needed_columns(f.base_size[0], f.base_size[1]);
     let (base, counts) =
         composite_base_plane(prepared, classifier, &f, settings, &needed, progress);
-    Ok((warp.warp(&base), counts))
+    Ok((warp.warp_with(&base, settings.simd), counts))
 }
 
 /// The base-plane image of a view in the settings' arithmetic and inner loops.
@@ -511,7 +511,6 @@ fn composite<A: Arithmetic, L: Lanes<A>>(
         .collect();
     for r in &results {
         counts.samples += r.samples;
-        let _ = r.composited;
         counts.samples_computed += r.computed;
         counts.skipped_empty += r.skipped_empty;
         counts.skipped_opaque += r.skipped_opaque;
@@ -619,7 +618,7 @@ fn slice_tables<W: Copy + Default>(
     base_rows: usize,
     with_occupancy: bool,
 ) -> SliceTables<W> {
-    let [ni, nj, nkl] = g.dims;
+    let [ni, _, nkl] = g.dims;
     let m = table.taps();
     let depth2 = g.slice_depth2(s as i64);
     let mut t = SliceTables {
@@ -669,6 +668,5 @@ fn slice_tables<W: Copy + Default>(
         let (first, row) = table.footprint_index(g.scale_up(y, 1));
         t.rows.push((first, row as u32));
     }
-    let _ = nj;
     t
 }

@@ -328,6 +328,8 @@ impl Warp {
         let m = self.base_from_image;
         let (c0, c1, c2) = (m.x_axis, m.y_axis, m.z_axis);
         let vector = simd && crate::lanes::avx512().is_some() && base.pixels.len() < 1 << 28;
+        #[cfg(not(target_arch = "x86_64"))]
+        let _ = vector;
         let mut image = Image::new(w, self.height);
         image
             .pixels_mut()
@@ -335,6 +337,7 @@ impl Warp {
             .enumerate()
             .for_each(|(py, row)| {
                 let row_part = c1 * (py as f64 + 0.5) + c2;
+                #[allow(unused_mut)]
                 let mut done = 0;
                 #[cfg(target_arch = "x86_64")]
                 if vector {
@@ -354,7 +357,6 @@ impl Warp {
                     };
                 }
             });
-        let _ = vector;
         image
     }
 }
