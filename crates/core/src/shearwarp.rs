@@ -655,12 +655,21 @@ fn slice_tables<W: Copy + Default>(
             .iter()
             .map(|&(lo, hi)| (start_col(lo), start_col(hi)))
             .collect();
-        t.chunk_reaching = (0..ni as u32)
-            .map(|i| t.chunk_cols.partition_point(|cc| cc.1 < i) as u32)
-            .collect();
-        t.chunk_past = (0..ni as u32)
-            .map(|i| t.chunk_cols.partition_point(|cc| cc.0 <= i) as u32)
-            .collect();
+        // Both are monotone in i: one sweep each (a binary search per column cost more).
+        let n = t.chunk_cols.len();
+        t.chunk_reaching = Vec::with_capacity(ni);
+        t.chunk_past = Vec::with_capacity(ni);
+        let (mut reach, mut past) = (0usize, 0usize);
+        for i in 0..ni as u32 {
+            while reach < n && t.chunk_cols[reach].1 < i {
+                reach += 1;
+            }
+            while past < n && t.chunk_cols[past].0 <= i {
+                past += 1;
+            }
+            t.chunk_reaching.push(reach as u32);
+            t.chunk_past.push(past as u32);
+        }
     }
     for b in 0..base_rows {
         let (_, v) = f.base_position(0, b);
