@@ -143,6 +143,34 @@ fn issue_9_simd_and_scalar_lanes_give_the_same_bits() {
 }
 
 #[test]
+fn issue_9_avx2_lanes_give_the_same_bits_as_the_scalar_lanes() {
+    if sampar::lanes::avx2().is_none() {
+        println!("no AVX2 on this machine: nothing to compare");
+        return;
+    }
+    let (p, cameras) = shell_views();
+    let tf = TransferFunction::preset("shell").unwrap();
+    for camera in &cameras {
+        for kernel in KERNELS {
+            for skip in [true, false] {
+                let mut s = settings(kernel, Arith::F32, skip, true, 2);
+                s.shearwarp.avx2 = true;
+                let (narrow, sn) = run(&p, camera, &tf, &s);
+                let (scalar, ss) = run(
+                    &p,
+                    camera,
+                    &tf,
+                    &settings(kernel, Arith::F32, skip, false, 1),
+                );
+                assert!(same_bits(&narrow, &scalar), "{kernel:?} skip={skip}");
+                assert_eq!(sn.engine_counters["lanes"], "avx2");
+                assert_eq!(sn.samples, ss.samples);
+            }
+        }
+    }
+}
+
+#[test]
 fn issue_9_skipping_saves_most_samples_on_empty_data_and_counts_them() {
     let (p, cameras) = shell_views();
     let tf = TransferFunction::preset("shell").unwrap();
@@ -243,7 +271,7 @@ proptest! {
     #![proptest_config(proptest_config(24))]
 
     /// The object-order engine's image is the ray-order oracle's, bit for bit, with skipping
-    /// on or off, SIMD or scalar lanes, 1 to 3 threads, every kernel, both arithmetics, near
+    /// on or off, AVX-512, AVX2 or scalar lanes, 1 to 3 threads, every kernel, both arithmetics, near
     /// and far eyes (mip levels) and parallel views on every axis.
     #[test]
     fn issue_9_object_order_equals_the_ray_order_oracle(
@@ -258,7 +286,7 @@ proptest! {
         ],
         arith in arith_strategy(),
         skip in any::<bool>(),
-        simd in any::<bool>(),
+        lanes in 0usize..3,
         threads in 1usize..=3,
         gapped in any::<bool>(),
     ) {
@@ -275,7 +303,9 @@ proptest! {
             let half = 0.5 * p.base().extent()[axis % 3];
             camera_at(centre + dir * (half + gap), centre, Projection::Perspective { fov_deg: 60.0 }, 28)
         };
-        let s = settings(kernel, arith, skip, simd, threads);
+        // Scalar, the best SIMD lanes, or AVX2.
+        let mut s = settings(kernel, arith, skip, lanes > 0, threads);
+        s.shearwarp.avx2 = lanes == 2;
         let (image, _) = run(&p, &camera, &tf, &s);
         let reference = oracle(&p, &camera, &tf, &s);
         prop_assert!(same_bits(&image, &reference), "rmse {}", rmse(&image, &reference));

@@ -183,10 +183,11 @@ pub(crate) struct RenderArgs {
     /// off. The image is the same bits either way; off shows what skipping buys.
     #[arg(long, value_parser = parse_on_off)]
     skip: Option<bool>,
-    /// Shear-warp: the SIMD inner loops where this machine has them (on), or the portable
-    /// scalar loops (off). The image is the same bits either way.
-    #[arg(long, value_parser = parse_on_off)]
-    simd: Option<bool>,
+    /// Shear-warp: the SIMD inner loops where this machine has them (on: AVX-512, else AVX2),
+    /// the AVX2 ones even where AVX-512 exists (avx2), or the portable scalar loops (off). The
+    /// image is the same bits in every case.
+    #[arg(long, value_parser = parse_simd)]
+    simd: Option<(bool, bool)>,
     /// Render N frames of a turntable about the target, around the up vector, 360/N degrees
     /// apart (frame 0 is the given camera); files are numbered: out.exr gives out_000.exr, ...
     #[arg(long, conflicts_with = "repeat")]
@@ -260,6 +261,16 @@ fn parse_on_off(text: &str) -> Result<bool, String> {
         "on" | "true" | "yes" => Ok(true),
         "off" | "false" | "no" => Ok(false),
         _ => Err(format!("'{text}': say on or off")),
+    }
+}
+
+/// `--simd on|off|avx2` as (SIMD lanes, AVX2 only).
+fn parse_simd(text: &str) -> Result<(bool, bool), String> {
+    match text {
+        "avx2" => Ok((true, true)),
+        _ => parse_on_off(text)
+            .map(|on| (on, false))
+            .map_err(|_| format!("'{text}': say on, off or avx2")),
     }
 }
 
@@ -420,7 +431,8 @@ pub(crate) fn settings_for(a: &RenderArgs) -> Result<RenderSettings, CliError> {
             mip: a.mip.unwrap_or(true),
             arith: Arith::parse(a.arith.as_deref().unwrap_or("f32"))?,
             skip: a.skip.unwrap_or(true),
-            simd: a.simd.unwrap_or(true),
+            simd: a.simd.is_none_or(|s| s.0),
+            avx2: a.simd.is_some_and(|s| s.1),
             ..Default::default()
         },
         pipelines: a.pipelines.unwrap_or(4),

@@ -363,6 +363,277 @@ impl Lanes<FloatArith> for Avx512 {
     }
 }
 
+/// The AVX2 loops, when this machine has them (for CPUs without AVX-512).
+pub fn avx2() -> Option<Avx2> {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx2")
+            && std::arch::is_x86_feature_detected!("popcnt")
+            && std::arch::is_x86_feature_detected!("bmi1")
+        {
+            return Some(Avx2 { _private: () });
+        }
+    }
+    None
+}
+
+/// Eight `f32` lanes with AVX2 (x86-64 only), each chunk in two halves; made only by
+/// [`avx2`], on a machine that has the instructions. It reads the converted rows by gathers
+/// (no direct reads of the stored voxels).
+#[derive(Clone, Copy, Debug)]
+pub struct Avx2 {
+    _private: (),
+}
+
+impl Lanes<FloatArith> for Avx2 {
+    type Row = SoaRow;
+    const NAME: &'static str = "avx2";
+    const DIRECT: bool = false;
+
+    fn new_row(&self, arith: &FloatArith, span: usize) -> SoaRow {
+        Lanes::new_row(&Avx512 { _private: () }, arith, span)
+    }
+
+    fn partials_row(
+        &self,
+        _arith: &FloatArith,
+        taps: &RowTaps<'_, f32, f32>,
+        chunks: &mut [u64],
+        out: &mut [f32],
+    ) -> u64 {
+        let m = taps.raw.len();
+        let span = taps.stride;
+        assert!(taps.idx.len() >= span && out.len() >= span && taps.w.len() >= m * span);
+        assert!(span.is_multiple_of(CHUNK) && (1..=MAX_TAPS).contains(&m));
+        assert!(taps.chunk_idx.len() * CHUNK >= span && chunks.len() * 64 * CHUNK >= span);
+        if taps.rows.len() < m {
+            return 0;
+        }
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: an `Avx2` exists only where the CPU has AVX2; every chunk's tap indices are
+        // checked against the rows in the loop before its gathers.
+        unsafe {
+            x86_avx2::partials_row(taps, chunks, out)
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        unreachable!("no AVX2 lanes off x86-64")
+    }
+
+    fn composite_row(
+        &self,
+        _arith: &FloatArith,
+        row: &mut SoaRow,
+        planes: &[&[f32]],
+        wk: &WeightRow<f32>,
+        classifier: &Classifier,
+        r: &[f32],
+        range: (usize, usize),
+        work: &[u64],
+        liveness: Liveness<'_>,
+    ) -> (u64, u64) {
+        let span = row.t.len();
+        assert!(r.len() >= span && planes.iter().all(|p| p.len() >= span));
+        assert!(work.len() * 64 * CHUNK >= span && liveness.live.len() * 64 >= span);
+        assert!(liveness.opaque_at.len() >= span);
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: as for `partials_row`; table indices are clamped to the table.
+        unsafe {
+            x86_avx2::composite_row(row, planes, wk, classifier, r, range, work, liveness)
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        unreachable!("no AVX2 lanes off x86-64")
+    }
+
+    fn rgba(&self, _arith: &FloatArith, row: &SoaRow, c: usize) -> [f32; 4] {
+        [row.red[c], row.green[c], row.blue[c], 1.0 - row.t[c]]
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod x86_avx2 {
+    //! The AVX2 kernels: the scalar datapath's operations, eight lanes at a time, in the same
+    //! order (`classify.rs`, `kernel::dot1`); a chunk of sixteen columns is two halves.
+
+    use std::arch::x86_64::*;
+
+    use super::{RowTaps, SoaRow};
+    use crate::arith::WeightRow;
+    use crate::classify::{Classifier, EXP2M1_COEFFS, OPAQUE_TRANSMITTANCE};
+    use crate::shearwarp::CHUNK;
+
+    /// `Lanes::partials_row` for AVX2, from the converted rows by gathers.
+    #[target_feature(enable = "avx2,popcnt,bmi1")]
+    pub(super) unsafe fn partials_row(
+        taps: &RowTaps<'_, f32, f32>,
+        chunks: &mut [u64],
+        out: &mut [f32],
+    ) -> u64 {
+        let m = taps.rows.len();
+        let span = taps.stride;
+        let row_len = taps.rows.iter().map(|r| r.len()).min().unwrap_or(0);
+        let mut n = 0;
+        for w in 0..chunks.len() {
+            let mut bits = chunks[w];
+            while bits != 0 {
+                let c = w * 64 + bits.trailing_zeros() as usize;
+                bits &= bits - 1;
+                chunks[w] &= !(1u64 << (c % 64));
+                if c * CHUNK >= span {
+                    continue;
+                }
+                let (lo, hi) = taps.chunk_idx[c];
+                assert!(lo >= 0 && hi as usize + m <= row_len);
+                n += 1;
+                for half in 0..2 {
+                    let at = c * CHUNK + 8 * half;
+                    let first = _mm256_loadu_si256(taps.idx.as_ptr().add(at) as *const __m256i);
+                    let mut b = _mm256_setzero_ps();
+                    for (mm, row) in taps.rows.iter().enumerate() {
+                        let mut a = _mm256_setzero_ps();
+                        for l in 0..m {
+                            let i = _mm256_add_epi32(first, _mm256_set1_epi32(l as i32));
+                            let v = _mm256_i32gather_ps::<4>(row.as_ptr(), i);
+                            let wl = _mm256_loadu_ps(taps.w.as_ptr().add(l * taps.stride + at));
+                            a = _mm256_add_ps(a, _mm256_mul_ps(wl, v));
+                        }
+                        b = _mm256_add_ps(b, _mm256_mul_ps(_mm256_set1_ps(taps.wj.w[mm]), a));
+                    }
+                    _mm256_storeu_ps(out.as_mut_ptr().add(at), b);
+                }
+            }
+        }
+        n
+    }
+
+    /// `1 - 2^x` lane by lane: `classify::one_minus_exp2`.
+    #[target_feature(enable = "avx2,popcnt,bmi1")]
+    #[inline]
+    unsafe fn one_minus_exp2(x: __m256) -> __m256 {
+        let big = _mm256_cmp_ps::<_CMP_NGE_UQ>(x, _mm256_set1_ps(-126.0));
+        let y = _mm256_add_ps(x, _mm256_set1_ps(0.5));
+        let t = _mm256_cvttps_epi32(y);
+        // Where trunc(y) lies above y, one less: the comparison's all-ones is -1.
+        let above = _mm256_castps_si256(_mm256_cmp_ps::<_CMP_GT_OQ>(_mm256_cvtepi32_ps(t), y));
+        let n = _mm256_add_epi32(t, above);
+        let f = _mm256_sub_ps(x, _mm256_cvtepi32_ps(n));
+        let c = EXP2M1_COEFFS;
+        let mut p = _mm256_set1_ps(c[5]);
+        for &ci in c[..5].iter().rev() {
+            p = _mm256_add_ps(_mm256_mul_ps(p, f), _mm256_set1_ps(ci));
+        }
+        let e = _mm256_mul_ps(f, p);
+        let near = _mm256_sub_ps(_mm256_setzero_ps(), e);
+        let scale = _mm256_castsi256_ps(_mm256_slli_epi32::<23>(_mm256_add_epi32(
+            n,
+            _mm256_set1_epi32(127),
+        )));
+        let one = _mm256_set1_ps(1.0);
+        let far = _mm256_sub_ps(one, _mm256_mul_ps(scale, _mm256_add_ps(one, e)));
+        let zero_n = _mm256_castsi256_ps(_mm256_cmpeq_epi32(n, _mm256_setzero_si256()));
+        let alpha = _mm256_blendv_ps(far, near, zero_n);
+        _mm256_blendv_ps(alpha, one, big)
+    }
+
+    /// The lanes of `bits` (eight) as a vector mask.
+    #[target_feature(enable = "avx2,popcnt,bmi1")]
+    #[inline]
+    unsafe fn lane_mask(bits: u32) -> __m256 {
+        let lanes = _mm256_setr_epi32(1, 2, 4, 8, 16, 32, 64, 128);
+        let set = _mm256_and_si256(_mm256_set1_epi32(bits as i32), lanes);
+        _mm256_castsi256_ps(_mm256_cmpeq_epi32(set, lanes))
+    }
+
+    /// `Lanes::composite_row` for AVX2: per chunk, two halves of eight lanes.
+    #[target_feature(enable = "avx2,popcnt,bmi1")]
+    #[allow(clippy::too_many_arguments)]
+    pub(super) unsafe fn composite_row(
+        row: &mut SoaRow,
+        planes: &[&[f32]],
+        wk: &WeightRow<f32>,
+        classifier: &Classifier,
+        r: &[f32],
+        range: (usize, usize),
+        work: &[u64],
+        mut liveness: super::Liveness<'_>,
+    ) -> (u64, u64) {
+        let span = row.t.len();
+        let (t0, inv, last) = classifier.entry_params();
+        let (mut composited, mut computed) = (0, 0);
+        for (w, &word) in work.iter().enumerate() {
+            let mut bits = word;
+            while bits != 0 {
+                let c = w * 64 + bits.trailing_zeros() as usize;
+                bits &= bits - 1;
+                if c * CHUNK >= span {
+                    break;
+                }
+                let (in_range, active) = super::chunk_lanes(c, range, liveness.live);
+                computed += in_range.count_ones() as u64;
+                composited += active.count_ones() as u64;
+                let mut opaque = 0u32;
+                for half in 0..2 {
+                    let at = c * CHUNK + 8 * half;
+                    let act = (active >> (8 * half)) & 0xFF;
+                    // The k pass.
+                    let mut s = _mm256_setzero_ps();
+                    for (n, plane) in planes.iter().enumerate() {
+                        let b = _mm256_loadu_ps(plane.as_ptr().add(at));
+                        s = _mm256_add_ps(s, _mm256_mul_ps(_mm256_set1_ps(wk.w[n]), b));
+                    }
+                    // The table entry: min(max((s - t0) / h + 1/2, 0), n - 1).
+                    let x = _mm256_add_ps(
+                        _mm256_mul_ps(_mm256_sub_ps(s, _mm256_set1_ps(t0)), _mm256_set1_ps(inv)),
+                        _mm256_set1_ps(0.5),
+                    );
+                    let x =
+                        _mm256_min_ps(_mm256_max_ps(x, _mm256_setzero_ps()), _mm256_set1_ps(last));
+                    let e = _mm256_cvttps_epi32(x);
+                    let la = _mm256_i32gather_ps::<4>(classifier.la.as_ptr(), e);
+                    let nonzero =
+                        _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_NEQ_UQ>(la, _mm256_setzero_ps()));
+                    let alpha = if nonzero == 0 {
+                        _mm256_setzero_ps()
+                    } else {
+                        one_minus_exp2(_mm256_mul_ps(_mm256_loadu_ps(r.as_ptr().add(at)), la))
+                    };
+                    let visible = _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_NEQ_UQ>(
+                        alpha,
+                        _mm256_setzero_ps(),
+                    )) as u32
+                        & act;
+                    if visible == 0 {
+                        continue;
+                    }
+                    let mask = lane_mask(act);
+                    let red = _mm256_i32gather_ps::<4>(classifier.red.as_ptr(), e);
+                    let green = _mm256_i32gather_ps::<4>(classifier.green.as_ptr(), e);
+                    let blue = _mm256_i32gather_ps::<4>(classifier.blue.as_ptr(), e);
+                    let t_ptr = row.t.as_mut_ptr().add(at);
+                    let t = _mm256_loadu_ps(t_ptr);
+                    let ta = _mm256_mul_ps(t, alpha);
+                    for (plane, colour) in [
+                        (row.red.as_mut_ptr(), red),
+                        (row.green.as_mut_ptr(), green),
+                        (row.blue.as_mut_ptr(), blue),
+                    ] {
+                        let cp = plane.add(at);
+                        let old = _mm256_loadu_ps(cp);
+                        let sum = _mm256_add_ps(old, _mm256_mul_ps(ta, colour));
+                        _mm256_storeu_ps(cp, _mm256_blendv_ps(old, sum, mask));
+                    }
+                    let t_new = _mm256_mul_ps(t, _mm256_sub_ps(_mm256_set1_ps(1.0), alpha));
+                    _mm256_storeu_ps(t_ptr, _mm256_blendv_ps(t, t_new, mask));
+                    let dark =
+                        _mm256_cmp_ps::<_CMP_LT_OQ>(t_new, _mm256_set1_ps(OPAQUE_TRANSMITTANCE));
+                    opaque |= (_mm256_movemask_ps(dark) as u32 & act) << (8 * half);
+                }
+                liveness.turned_opaque(c, opaque);
+            }
+        }
+        (composited, computed)
+    }
+}
+
 #[cfg(target_arch = "x86_64")]
 mod x86 {
     //! The AVX-512 kernels: the scalar datapath's operations, sixteen lanes at a time, in the

@@ -67,6 +67,9 @@ pub struct ShearWarpSettings {
     pub skip: bool,
     /// Use the SIMD inner loops where the machine has them (`--simd`); the image is the same.
     pub simd: bool,
+    /// With `simd`, use the AVX2 lanes even where AVX-512 exists (`--simd avx2`: to measure
+    /// and test the path of CPUs without AVX-512); the image is the same.
+    pub avx2: bool,
 }
 
 impl Default for ShearWarpSettings {
@@ -78,6 +81,7 @@ impl Default for ShearWarpSettings {
             exact_classification: false,
             skip: true,
             simd: true,
+            avx2: false,
         }
     }
 }
@@ -199,8 +203,20 @@ pub fn composite_base_plane(
     match settings.arith {
         Arith::F32 => {
             let simd = settings.simd && !classifier.is_exact();
-            match lanes::avx512() {
-                Some(l) if simd => composite::<FloatArith, _>(
+            let wide = lanes::avx512().filter(|_| simd && !settings.avx2);
+            let narrow = lanes::avx2().filter(|_| simd);
+            match (wide, narrow) {
+                (Some(l), _) => composite::<FloatArith, _>(
+                    &FloatArith,
+                    &l,
+                    prepared,
+                    classifier,
+                    f,
+                    settings,
+                    needed,
+                    progress,
+                ),
+                (None, Some(l)) => composite::<FloatArith, _>(
                     &FloatArith,
                     &l,
                     prepared,
