@@ -285,6 +285,51 @@ pub struct SoaRow {
     t: Vec<f32>,
 }
 
+impl SoaRow {
+    /// A row of `span` transparent pixels.
+    fn new(span: usize) -> SoaRow {
+        SoaRow {
+            red: vec![0.0; span],
+            green: vec![0.0; span],
+            blue: vec![0.0; span],
+            t: vec![1.0; span],
+        }
+    }
+
+    /// Premultiplied RGBA of column `c`.
+    fn rgba(&self, c: usize) -> [f32; 4] {
+        [self.red[c], self.green[c], self.blue[c], 1.0 - self.t[c]]
+    }
+}
+
+/// The lengths the vector `partials_row` kernels rely on: weight and output rows of whole
+/// chunks, chunk bounds for every chunk (those of `idx`: the kernels trust them).
+fn check_partials(taps: &RowTaps<'_, f32, f32>, chunks: &[u64], out: &[f32]) {
+    let (m, span) = (taps.raw.len(), taps.stride);
+    assert!(taps.idx.len() >= span && out.len() >= span && taps.w.len() >= m * span);
+    assert!(span.is_multiple_of(CHUNK) && (1..=MAX_TAPS).contains(&m));
+    assert!(taps.chunk_idx.len() * CHUNK >= span && chunks.len() * 64 * CHUNK >= span);
+    debug_assert!(taps.chunk_idx.iter().enumerate().all(|(c, &(lo, hi))| {
+        let i = &taps.idx[c * CHUNK..(c + 1) * CHUNK];
+        i.iter().all(|&x| x >= lo && x <= hi)
+    }));
+}
+
+/// The lengths the vector `composite_row` kernels rely on: planes, exponents, work and
+/// liveness covering the row's span.
+fn check_composite(
+    row: &SoaRow,
+    planes: &[&[f32]],
+    r: &[f32],
+    work: &[u64],
+    liveness: &Liveness<'_>,
+) {
+    let span = row.t.len();
+    assert!(r.len() >= span && planes.iter().all(|p| p.len() >= span));
+    assert!(work.len() * 64 * CHUNK >= span && liveness.live.len() * 64 >= span);
+    assert!(liveness.opaque_at.len() >= span);
+}
+
 /// Floats a vector load of taps may read past a chunk's first tap (`band::ROW_SLACK`).
 const TAP_WINDOW: usize = 32;
 
@@ -294,12 +339,7 @@ impl Lanes<FloatArith> for Avx512 {
     const DIRECT: bool = true;
 
     fn new_row(&self, _arith: &FloatArith, span: usize) -> SoaRow {
-        SoaRow {
-            red: vec![0.0; span],
-            green: vec![0.0; span],
-            blue: vec![0.0; span],
-            t: vec![1.0; span],
-        }
+        SoaRow::new(span)
     }
 
     fn partials_row(
@@ -309,19 +349,10 @@ impl Lanes<FloatArith> for Avx512 {
         chunks: &mut [u64],
         out: &mut [f32],
     ) -> u64 {
-        let m = taps.raw.len();
-        let span = taps.stride;
         // Every read stays in bounds: the weight and output rows hold whole chunks, and each
         // chunk's tap indices are checked against the rows (a tap index is at most
         // n_i - 1 + PAD and a converted row holds n_i + 2 PAD + TAP_WINDOW values).
-        assert!(taps.idx.len() >= span && out.len() >= span && taps.w.len() >= m * span);
-        assert!(span.is_multiple_of(CHUNK) && (1..=MAX_TAPS).contains(&m));
-        assert!(taps.chunk_idx.len() * CHUNK >= span && chunks.len() * 64 * CHUNK >= span);
-        // The chunk bounds must be those of `idx` (the kernels trust them).
-        debug_assert!(taps.chunk_idx.iter().enumerate().all(|(c, &(lo, hi))| {
-            let i = &taps.idx[c * CHUNK..(c + 1) * CHUNK];
-            i.iter().all(|&x| x >= lo && x <= hi)
-        }));
+        check_partials(taps, chunks, out);
         #[cfg(target_arch = "x86_64")]
         // SAFETY: an `Avx512` exists only where the CPU has AVX-512F; every chunk's tap
         // indices are checked against the rows in the loop before its loads.
@@ -344,10 +375,7 @@ impl Lanes<FloatArith> for Avx512 {
         work: &[u64],
         liveness: Liveness<'_>,
     ) -> (u64, u64) {
-        let span = row.t.len();
-        assert!(r.len() >= span && planes.iter().all(|p| p.len() >= span));
-        assert!(work.len() * 64 * CHUNK >= span && liveness.live.len() * 64 >= span);
-        assert!(liveness.opaque_at.len() >= span);
+        check_composite(row, planes, r, work, &liveness);
         #[cfg(target_arch = "x86_64")]
         // SAFETY: an `Avx512` exists only where the CPU has AVX-512F; chunks beyond the span
         // are not read (checked in the loop), and table indices are clamped to the table.
@@ -359,7 +387,7 @@ impl Lanes<FloatArith> for Avx512 {
     }
 
     fn rgba(&self, _arith: &FloatArith, row: &SoaRow, c: usize) -> [f32; 4] {
-        [row.red[c], row.green[c], row.blue[c], 1.0 - row.t[c]]
+        row.rgba(c)
     }
 }
 
@@ -390,8 +418,8 @@ impl Lanes<FloatArith> for Avx2 {
     const NAME: &'static str = "avx2";
     const DIRECT: bool = false;
 
-    fn new_row(&self, arith: &FloatArith, span: usize) -> SoaRow {
-        Lanes::new_row(&Avx512 { _private: () }, arith, span)
+    fn new_row(&self, _arith: &FloatArith, span: usize) -> SoaRow {
+        SoaRow::new(span)
     }
 
     fn partials_row(
@@ -401,12 +429,8 @@ impl Lanes<FloatArith> for Avx2 {
         chunks: &mut [u64],
         out: &mut [f32],
     ) -> u64 {
-        let m = taps.raw.len();
-        let span = taps.stride;
-        assert!(taps.idx.len() >= span && out.len() >= span && taps.w.len() >= m * span);
-        assert!(span.is_multiple_of(CHUNK) && (1..=MAX_TAPS).contains(&m));
-        assert!(taps.chunk_idx.len() * CHUNK >= span && chunks.len() * 64 * CHUNK >= span);
-        if taps.rows.len() < m {
+        check_partials(taps, chunks, out);
+        if taps.rows.len() < taps.raw.len() {
             return 0;
         }
         #[cfg(target_arch = "x86_64")]
@@ -431,10 +455,7 @@ impl Lanes<FloatArith> for Avx2 {
         work: &[u64],
         liveness: Liveness<'_>,
     ) -> (u64, u64) {
-        let span = row.t.len();
-        assert!(r.len() >= span && planes.iter().all(|p| p.len() >= span));
-        assert!(work.len() * 64 * CHUNK >= span && liveness.live.len() * 64 >= span);
-        assert!(liveness.opaque_at.len() >= span);
+        check_composite(row, planes, r, work, &liveness);
         #[cfg(target_arch = "x86_64")]
         // SAFETY: as for `partials_row`; table indices are clamped to the table.
         unsafe {
@@ -445,7 +466,7 @@ impl Lanes<FloatArith> for Avx2 {
     }
 
     fn rgba(&self, _arith: &FloatArith, row: &SoaRow, c: usize) -> [f32; 4] {
-        [row.red[c], row.green[c], row.blue[c], 1.0 - row.t[c]]
+        row.rgba(c)
     }
 }
 

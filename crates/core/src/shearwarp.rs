@@ -203,29 +203,17 @@ pub fn composite_base_plane(
     match settings.arith {
         Arith::F32 => {
             let simd = settings.simd && !classifier.is_exact();
-            let wide = lanes::avx512().filter(|_| simd && !settings.avx2);
-            let narrow = lanes::avx2().filter(|_| simd);
-            match (wide, narrow) {
-                (Some(l), _) => composite::<FloatArith, _>(
-                    &FloatArith,
-                    &l,
-                    prepared,
-                    classifier,
-                    f,
-                    settings,
-                    needed,
-                    progress,
-                ),
-                (None, Some(l)) => composite::<FloatArith, _>(
-                    &FloatArith,
-                    &l,
-                    prepared,
-                    classifier,
-                    f,
-                    settings,
-                    needed,
-                    progress,
-                ),
+            let a = FloatArith;
+            match (
+                lanes::avx512().filter(|_| simd && !settings.avx2),
+                lanes::avx2().filter(|_| simd),
+            ) {
+                (Some(l), _) => {
+                    composite(&a, &l, prepared, classifier, f, settings, needed, progress)
+                }
+                (None, Some(l)) => {
+                    composite(&a, &l, prepared, classifier, f, settings, needed, progress)
+                }
                 _ => composite(
                     &FloatArith,
                     &lanes::Scalar,
