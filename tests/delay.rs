@@ -63,7 +63,10 @@ fn depth_zero_passes_through() {
 
 #[test]
 fn cubes_match_table2_adaptive_column_with_erratum() {
-    // V = 2^n, level factor D = 2^L, N_p | V/D: Table 2 adaptive, k-delay (V/D)^2/N_p.
+    // V = 2^n, level factor D = 2^L, N_p | V/D: Table 2 adaptive, k-delay (V/D)^2/N_p. The
+    // folding delay is Table 2's 1 where the paper's assumptions hold: a 3-tap kernel reaches
+    // one fold ahead (M - 1 <= N_p) and there is a next fold (V/D > N_p); Fig. 5's special case
+    // V/D = N_p has one fold a row and no folding delay.
     for n in 0..=10u32 {
         let v = 1usize << n;
         for l in 0..=n {
@@ -72,12 +75,15 @@ fn cubes_match_table2_adaptive_column_with_erratum() {
                 if !vd.is_multiple_of(n_p) {
                     continue;
                 }
-                let got = delay_lengths([vd, vd, vd], n_p);
+                if n_p < 2 {
+                    continue;
+                }
+                let got = delay_lengths([vd, vd, vd], n_p, 3);
                 let table2 = DelayLengths {
                     j_delay: vd / n_p,
                     k_delay: vd * vd / n_p,
                     left_folding: vd / n_p,
-                    folding: 1,
+                    folding: if vd > n_p { 1 } else { 0 },
                 };
                 assert_eq!(got, table2, "V={v} D={} N_p={n_p}", 1 << l);
             }
@@ -88,27 +94,46 @@ fn cubes_match_table2_adaptive_column_with_erratum() {
 #[test]
 fn d1_matches_table2_non_adaptive_column() {
     // D = 1: V/N_p, V^2/N_p, V/N_p, 1.
-    for (v, n_p) in [(256, 4), (512, 32), (1024, 64), (8, 4), (4, 4)] {
-        let got = delay_lengths([v, v, v], n_p);
+    for (v, n_p) in [(256, 4), (512, 32), (1024, 64), (8, 4)] {
+        let got = delay_lengths([v, v, v], n_p, 3);
         assert_eq!(
             (got.j_delay, got.k_delay, got.left_folding, got.folding),
             (v / n_p, v * v / n_p, v / n_p, 1)
         );
     }
+    // V = N_p (Fig. 5, Table 1): one fold a row, so no folding delay.
+    assert_eq!(delay_lengths([4, 4, 4], 4, 3).folding, 0);
     // The printed (V^2/D)/N_p would differ from (V/D)^2/N_p: V = 16, D = 2, N_p = 4 gives 32,
     // not the 16 a level slice of 8x8 voxels takes to read.
-    assert_eq!(delay_lengths([8, 8, 8], 4).k_delay, 16);
+    assert_eq!(delay_lengths([8, 8, 8], 4, 3).k_delay, 16);
 }
 
 #[test]
 fn general_levels_use_the_padded_row() {
     // nx' = 5, ny' = 3, N_p = 4: px = 8, two cycles a row, six a slice.
-    let l = delay_lengths([5, 3, 7], 4);
+    let l = delay_lengths([5, 3, 7], 4, 3);
     assert_eq!(
         (l.j_delay, l.k_delay, l.left_folding, l.folding),
         (2, 6, 2, 1)
     );
     // Coarse level below N_p: px = N_p, one cycle a row.
-    let l = delay_lengths([2, 2, 2], 4);
-    assert_eq!((l.j_delay, l.k_delay), (1, 2));
+    let l = delay_lengths([2, 2, 2], 4, 3);
+    assert_eq!((l.j_delay, l.k_delay, l.folding), (1, 2, 0));
+}
+
+#[test]
+fn folding_delay_counts_the_folds_a_window_reaches() {
+    // A window of M taps reaches ceil((M - 1) / N_p) folds ahead, at most to the row's last.
+    for (m, n_p, folds, want) in [
+        (2, 4, 8, 1),
+        (3, 2, 8, 1),
+        (4, 2, 8, 2),
+        (4, 1, 8, 3),
+        (8, 1, 8, 7),
+        (8, 1, 4, 3),
+        (1, 4, 8, 0),
+    ] {
+        let l = delay_lengths([folds * n_p, 4, 4], n_p, m);
+        assert_eq!(l.folding, want, "M={m} N_p={n_p} folds={folds}");
+    }
 }

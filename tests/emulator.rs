@@ -4,7 +4,7 @@
 use glam::DVec3;
 use proptest::prelude::*;
 use sampar::arith::{Arith, FixedFormat};
-use sampar::pipeline;
+use sampar::emulator::trace::{trace, TraceSettings};
 use sampar::render::{Engine, RenderSettings};
 use sampar::{Kernel, Volume, VoxelData, VoxelType};
 
@@ -299,18 +299,15 @@ const TABLE_1: &[(usize, &str, [&str; 4])] = &[
 
 #[test]
 fn golden_trace_reproduces_table_1() {
-    let trace = pipeline::trace_i_stage([4, 4, 2], 4, 3, 5);
+    let trace = trace(&TraceSettings::default()).unwrap();
     for &(time, location, pipes) in TABLE_1 {
         let step = &trace[time - 1];
         assert_eq!(step.time, time);
         for (p, expect) in pipes.iter().enumerate() {
             let lane = &step.lanes[p];
             let got = match location {
-                "W0-D" => lane.w0_d.as_ref().map_or("-".into(), pipeline::label_name),
-                stage => {
-                    let l: usize = stage[1..2].parse().unwrap();
-                    pipeline::stage_name(&lane.stages[l], 3)
-                }
+                "W0-D" => lane.w0_d_name(),
+                stage => lane.stage_name(stage[1..2].parse().unwrap()),
             };
             assert_eq!(&got, expect, "time {time} {location} pipe {p}");
         }
@@ -389,7 +386,9 @@ fn fifo_depths_follow_table_2_per_level() {
             l["left_folding_delay"].as_u64().unwrap() as usize,
             edge / n_p
         );
-        assert_eq!(l["folding_delay"].as_u64().unwrap(), 1);
+        // One fold a row (V/D = N_p, Fig. 5) needs no folding delay.
+        let folding = if edge > n_p { 1 } else { 0 };
+        assert_eq!(l["folding_delay"].as_u64().unwrap(), folding);
     }
 }
 

@@ -437,6 +437,7 @@ pub(crate) fn settings_for(a: &RenderArgs) -> Result<RenderSettings, CliError> {
         },
         pipelines: a.pipelines.unwrap_or(4),
         threads: a.threads,
+        ..Default::default()
     })
 }
 

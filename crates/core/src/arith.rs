@@ -175,6 +175,10 @@ pub trait Arithmetic: Sync + Send {
     fn voxel(&self, v: f32) -> Self::V;
     /// `sum_l w_l v_l`, in ascending `l`, from zero.
     fn dot(&self, w: &[Self::W], v: &[Self::V]) -> Self::V;
+    /// One multiply-add of [`Arithmetic::dot`]: `acc + w v`, rounded as `dot` rounds each
+    /// term, so that folding `mac` over the taps from zero gives `dot` bit for bit (the
+    /// emulator's systolic i-stage adds one tap per cycle).
+    fn mac(&self, acc: Self::V, w: Self::W, v: Self::V) -> Self::V;
     /// A transparent pixel.
     fn new_pixel(&self) -> Self::Pixel;
     fn is_opaque(&self, p: &Self::Pixel) -> bool;
@@ -221,6 +225,10 @@ impl Arithmetic for FloatArith {
     #[inline]
     fn dot(&self, w: &[f32], v: &[f32]) -> f32 {
         dot1(w, v)
+    }
+    #[inline]
+    fn mac(&self, acc: f32, w: f32, v: f32) -> f32 {
+        acc + w * v
     }
     fn new_pixel(&self) -> Composite {
         Composite::default()
@@ -346,6 +354,11 @@ impl Arithmetic for FixedArith {
             acc = self.saturate(acc as i128 + term);
         }
         acc
+    }
+    #[inline]
+    fn mac(&self, acc: i64, w: i64, v: i64) -> i64 {
+        let term = round_shift(w as i128 * v as i128, self.format.weight);
+        self.saturate(acc as i128 + term)
     }
     fn new_pixel(&self) -> FixedPixel {
         FixedPixel {

@@ -121,9 +121,11 @@ impl<T: Copy + Default> DelayLine<T> {
 }
 
 /// The delay lengths of Table 2 (adaptive column, with READING.md's erratum: k-delay
-/// `(V/D)^2/N_p`, not `(V^2/D)/N_p`), generalised to a level of dims `nx' x ny'` and the padded
-/// row `px` of [`crate::skew`]: j-delay `px/N_p`, k-delay `(px/N_p) ny'`, left-folding `px/N_p`,
-/// folding `1`.
+/// `(V/D)^2/N_p`, not `(V^2/D)/N_p`), generalised to a level of dims `nx' x ny'`, the padded
+/// row `px` of [`crate::skew`] and an `M`-tap kernel: j-delay `px/N_p`, k-delay `(px/N_p) ny'`,
+/// left-folding `px/N_p`, folding `min(ceil((M-1)/N_p), px/N_p - 1)`.
+///
+/// This is the one source of these lengths: the emulator sizes its FIFOs from it.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct DelayLengths {
     pub j_delay: usize,
@@ -133,13 +135,19 @@ pub struct DelayLengths {
 }
 
 /// The delay lengths (Table 2, generalised) for a level of `level_dims = [nx', ny', nz']` read by
-/// `n_p` pipelines. `nz'` does not enter: no delay spans more than a slice.
+/// `n_p` pipelines with a `taps`-tap kernel. `nz'` does not enter: no delay spans more than a
+/// slice.
 ///
-/// Panics if `n_p` is 0.
-pub fn delay_lengths(level_dims: [usize; 3], n_p: usize) -> DelayLengths {
+/// The folding delay is Table 2's `1` whenever the paper's assumptions hold (`M - 1 <= N_p`, so a
+/// window reaches at most one fold ahead, and `V > N_p`, so there is a next fold). With fewer
+/// pipelines a window reaches `ceil((M-1)/N_p)` folds ahead; with one fold per row (`V <= N_p`,
+/// Fig. 5's special case) no tap comes from another fold and the delay is `0`.
+///
+/// Panics if `n_p` or `taps` is 0.
+pub fn delay_lengths(level_dims: [usize; 3], n_p: usize, taps: usize) -> DelayLengths {
     assert!(
-        n_p > 0,
-        "delay lengths: the number of pipelines must be > 0"
+        n_p > 0 && taps > 0,
+        "delay lengths: the number of pipelines and of taps must be > 0"
     );
     let [nx, ny, _] = level_dims;
     // Cycles to read one padded row with N_p pipelines.
@@ -151,14 +159,155 @@ pub fn delay_lengths(level_dims: [usize; 3], n_p: usize) -> DelayLengths {
         k_delay: row * ny,
         // Left-folding: V/N_p in Fig. 7, the time of one row, so it follows the padded row.
         left_folding: row,
-        // Folding: the left half of a fold enters one slot early (Fig. 7 b), whatever V is.
-        folding: 1,
+        // Folding: the taps of a window's last fold enter this many cycles after its first.
+        folding: (taps - 1).div_ceil(n_p).min(row - 1),
+    }
+}
+
+/// A [`DelayLine`] whose words are marked valid or a bubble, and which counts the valid words it
+/// holds: its measured occupancy (the most valid words held at once since the last
+/// [`MeteredDelay::set_depth`]).
+#[derive(Clone, Debug)]
+pub struct MeteredDelay<T> {
+    line: DelayLine<(T, bool)>,
+    held: usize,
+    max_held: usize,
+}
+
+impl<T: Copy + Default> MeteredDelay<T> {
+    pub fn new(depth: usize) -> Self {
+        MeteredDelay {
+            line: DelayLine::new(depth),
+            held: 0,
+            max_held: 0,
+        }
+    }
+
+    /// Sets the delay for a new level, clears the contents and the occupancy count.
+    pub fn set_depth(&mut self, depth: usize) {
+        self.line.set_depth(depth);
+        self.held = 0;
+        self.max_held = 0;
+    }
+
+    pub fn depth(&self) -> usize {
+        self.line.depth()
+    }
+
+    /// One clock cycle: takes `input` (a bubble unless `valid`), returns the word of `depth`
+    /// cycles ago and its validity.
+    #[inline]
+    pub fn step(&mut self, input: T, valid: bool) -> (T, bool) {
+        let (out, out_valid) = self.line.step((input, valid));
+        if self.line.depth() > 0 {
+            self.held = self.held + valid as usize - out_valid as usize;
+            self.max_held = self.max_held.max(self.held);
+        }
+        (out, out_valid)
+    }
+
+    /// The valid words held now.
+    pub fn held(&self) -> usize {
+        self.held
+    }
+
+    /// The most valid words held at once.
+    pub fn max_held(&self) -> usize {
+        self.max_held
+    }
+}
+
+/// A delay line whose words have a variable number of entries (a word of a `W`-wide bus of which
+/// only the used lanes are stored) and a tag: push a word each cycle, get back the word pushed
+/// `depth` cycles before. The counts travel in a [`DelayLine`] (the single-pointer circular FIFO)
+/// and the entries in a queue beside it, so the timing is exactly that of a `DelayLine`.
+#[derive(Clone, Debug)]
+pub struct WordDelay<E, G> {
+    /// Per word: its entry count and tag.
+    heads: DelayLine<(u32, G)>,
+    entries: std::collections::VecDeque<E>,
+    /// Non-empty words held, and the most held at once.
+    words: usize,
+    max_words: usize,
+    max_entries: usize,
+}
+
+impl<E: Copy, G: Copy + Default> WordDelay<E, G> {
+    pub fn new(depth: usize) -> Self {
+        WordDelay {
+            heads: DelayLine::new(depth),
+            entries: std::collections::VecDeque::new(),
+            words: 0,
+            max_words: 0,
+            max_entries: 0,
+        }
+    }
+
+    /// Sets the delay for a new level and clears the contents and the occupancy counts.
+    pub fn set_depth(&mut self, depth: usize) {
+        self.heads.set_depth(depth);
+        self.entries.clear();
+        self.words = 0;
+        self.max_words = 0;
+        self.max_entries = 0;
+    }
+
+    pub fn depth(&self) -> usize {
+        self.heads.depth()
+    }
+
+    /// One clock cycle: pushes the word `(input, tag)` and appends the entries of the word of
+    /// `depth` cycles ago to `out`, returning its tag (`G::default()` for an empty word).
+    #[inline]
+    pub fn step(&mut self, input: &[E], tag: G, out: &mut Vec<E>) -> G {
+        let (n_out, tag_out) = self.heads.step((input.len() as u32, tag));
+        if self.heads.depth() == 0 {
+            out.extend_from_slice(input);
+            return tag;
+        }
+        self.entries.extend(input.iter().copied());
+        out.extend(self.entries.drain(..n_out as usize));
+        self.words = self.words + (!input.is_empty()) as usize - (n_out > 0) as usize;
+        self.max_words = self.max_words.max(self.words);
+        self.max_entries = self.max_entries.max(self.entries.len());
+        if n_out > 0 {
+            tag_out
+        } else {
+            G::default()
+        }
+    }
+
+    /// The most non-empty words held at once (compare with the depth).
+    pub fn max_words(&self) -> usize {
+        self.max_words
+    }
+
+    /// The most entries held at once.
+    pub fn max_entries(&self) -> usize {
+        self.max_entries
+    }
+
+    /// True when no word with entries is held.
+    pub fn is_empty(&self) -> bool {
+        self.entries.is_empty()
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn word_delay_delays_words_by_depth() {
+        let mut d = WordDelay::<u8, u8>::new(2);
+        let mut out = Vec::new();
+        assert_eq!(d.step(&[1, 2], 7, &mut out), 0);
+        assert_eq!(d.step(&[], 0, &mut out), 0);
+        assert!(out.is_empty());
+        assert_eq!(d.step(&[3], 9, &mut out), 7);
+        assert_eq!(out, [1, 2]);
+        assert_eq!((d.max_words(), d.max_entries()), (1, 3));
+    }
 
     #[test]
     fn depth_zero_is_a_wire() {
@@ -169,7 +318,7 @@ mod tests {
     #[test]
     fn fig8_lengths() {
         // Fig. 8: V = 8 (V >= N_p), N_p = 4: j-delay V/4, k-delay V^2/4.
-        let l = delay_lengths([8, 8, 8], 4);
+        let l = delay_lengths([8, 8, 8], 4, 3);
         assert_eq!(
             (l.j_delay, l.k_delay, l.left_folding, l.folding),
             (2, 16, 2, 1)

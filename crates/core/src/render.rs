@@ -7,8 +7,8 @@ use serde::Serialize;
 use crate::camera::{Camera, Projection};
 use crate::classify::Classifier;
 use crate::datapath::classifier_for;
+use crate::emulator::{self, EmulatorSettings};
 use crate::output::Image;
-use crate::pipeline::{self, EmulatorSettings};
 use crate::prepare::Prepared;
 use crate::pyramid::Pyramid;
 use crate::raycast::{self, RaycastSettings};
@@ -65,6 +65,9 @@ pub struct RenderSettings {
     pub pipelines: usize,
     /// Worker threads; `None` uses rayon's default (one per core).
     pub threads: Option<usize>,
+    /// The emulator's deliberate faults, for control tests only.
+    #[doc(hidden)]
+    pub faults: crate::emulator::Faults,
 }
 
 impl Default for RenderSettings {
@@ -75,6 +78,7 @@ impl Default for RenderSettings {
             shearwarp: ShearWarpSettings::default(),
             pipelines: 4,
             threads: None,
+            faults: Default::default(),
         }
     }
 }
@@ -323,8 +327,9 @@ impl<'a> Renderer<'a> {
                     mip: settings.shearwarp.mip,
                     arith: settings.shearwarp.arith,
                     pipelines: settings.pipelines,
+                    faults: settings.faults,
                 };
-                pipeline::render(pyramid, camera, &self.classifier, &emulator, progress).map(
+                emulator::render(pyramid, camera, &self.classifier, &emulator, progress).map(
                     |(image, c)| {
                         let rays = c.base_size[0] as u64 * c.base_size[1] as u64;
                         let mut counters = serde_json::to_value(&c).expect("counters serialise");

@@ -1,0 +1,321 @@
+//! Step 3: the i-stage with sideways passing, folding and left-folding delays and selectors
+//! (§4.4, §5.1, Fig. 5 (d), Fig. 7, Table 1).
+//!
+//! Each lane has, per **delay path**, a chain of `M` ring registers `X_0 .. X_{M-1}`:
+//! `X_0` takes the lane's voxel after the path's delay, and `X_l` takes the right-hand
+//! neighbour's `X_{l-1}` of the cycle before (sideways passing, one lane per cycle, round the
+//! ring of `N_p` lanes). So `X_l` of lane `p` holds what entered lane `p + l`'s path `l` cycles
+//! ago. The paths are the lane's voxel direct, after `1 ..= folding` cycles of **folding delay**
+//! (a chain of unit FIFOs), after the **left-folding delay** (a FIFO of one row of cycles,
+//! `px / N_p`), and after the left-folding delay and `1 ..= folding` more unit FIFOs.
+//!
+//! A window started at cycle `t0` adds tap `l` at cycle `t0 + l` from its lane's `X_l` of the
+//! path the shear block chose: every tap of a window enters the ring at `t0`, the folding delays
+//! line up the taps of a window's first fold with those of its last (Fig. 7 b), and the
+//! left-folding delay brings the row's first folds to a window that wraps round the row's end.
+//! The partial sums `W_l-c` of the `M` windows in flight are the lane's pipeline registers
+//! (`W0-c` holds tap 0, `W_{M-1}-c` the whole i-pass result, Table 1).
+//!
+//! **Selectors** (clamp to edge): a tap beyond the row's first or last voxel takes the row's edge
+//! voxel instead, from the **edge registers**: the lane that reads a row's first or last voxel
+//! writes it there as it reads it, and the selectors of every lane read it. The paper draws no
+//! edge handling (Table 1 shows the raw ring wrapping round); the edge registers are this
+//! emulator's addition, `2 E` words for the `E` rows whose windows can be in flight at once.
+//!
+//! **Several rays per window.** A lane's window serves every base-plane column whose first tap
+//! falls on its slot, up to [`super::MAX_WINDOW_COLUMNS`] multiply-add chains that share the
+//! taps (perspective views and coarse levels put several rays on one voxel; the paper draws one).
+
+use super::memory_read::{lane_position, Read};
+use super::shear_block::{Ring, SliceBlock, TapSource};
+use super::{Datapath, Faults, Schedule, MAX_WINDOW_COLUMNS};
+use crate::delay::MeteredDelay;
+
+/// The i-stage result a lane hands to its j-stage: one window's sums, one per column.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct IOut<V> {
+    pub valid: bool,
+    /// The stream's slice block, row and slot of the window.
+    pub block: u32,
+    pub row: u32,
+    pub slot: u32,
+    pub n: u8,
+    pub vals: [V; MAX_WINDOW_COLUMNS],
+}
+
+impl<V: Copy + Default> Default for IOut<V> {
+    fn default() -> Self {
+        IOut {
+            valid: false,
+            block: 0,
+            row: 0,
+            slot: 0,
+            n: 0,
+            vals: [V::default(); MAX_WINDOW_COLUMNS],
+        }
+    }
+}
+
+/// The selectors' edge registers: the first and last voxel of the last `E` rows.
+struct EdgeRegisters<V> {
+    /// `(row tag, first voxel, last voxel)` by `row mod E`.
+    rows: Vec<(u64, V, V)>,
+}
+
+impl<V: Copy + Default> EdgeRegisters<V> {
+    fn new(rows: usize) -> Self {
+        EdgeRegisters {
+            rows: vec![(0, V::default(), V::default()); rows],
+        }
+    }
+    #[inline]
+    fn entry(&mut self, tag: u64) -> &mut (u64, V, V) {
+        let n = self.rows.len();
+        let e = &mut self.rows[(tag % n as u64) as usize];
+        if e.0 != tag {
+            *e = (tag, V::default(), V::default());
+        }
+        e
+    }
+    #[inline]
+    fn get(&self, tag: u64) -> (V, V) {
+        let e = self.rows[(tag % self.rows.len() as u64) as usize];
+        (e.1, e.2)
+    }
+}
+
+/// Every lane's i-stage: ring registers, delays, edge registers and window registers.
+pub(crate) struct IStage<V> {
+    ring: Ring,
+    paths: usize,
+    /// `X_l` of lane `p`, path `q`: `regs[(p * paths + q) * M + l]`.
+    regs: Vec<V>,
+    /// Scratch: each path's value entering the ring this cycle, `[p * paths + q]`.
+    entering: Vec<V>,
+    folding: Vec<MeteredDelay<V>>,
+    left_folding: Vec<MeteredDelay<V>>,
+    left_then_folding: Vec<MeteredDelay<V>>,
+    edges: EdgeRegisters<V>,
+    /// `W_l-c`: the window of read cycle `tau` lives in `acc[p * M + tau mod M]`.
+    acc: Vec<[V; MAX_WINDOW_COLUMNS]>,
+    live: Vec<bool>,
+    /// This cycle's i-stage results, one per lane (read by the j-stage next cycle).
+    pub out: Vec<IOut<V>>,
+    faults: Faults,
+}
+
+/// The most valid words each kind of the i-stage's delays held at once.
+#[derive(Clone, Copy, Debug, Default)]
+pub(crate) struct IOccupancy {
+    pub folding: usize,
+    pub left_folding: usize,
+}
+
+impl<V: Copy + Default> IStage<V> {
+    pub fn new(ring: Ring, faults: Faults) -> Self {
+        let (n_p, m, folding) = (ring.n_p, ring.taps, ring.folding);
+        let paths = ring.paths();
+        let unit = (1 + faults.length_error[2]).max(0) as usize;
+        let left = (ring.fold as i64 + faults.length_error[3]).max(0) as usize;
+        // Enough rows of edge registers for every window in flight (module docs).
+        let edge_rows = 1 + (folding + m - 1).div_ceil(ring.fold);
+        IStage {
+            ring,
+            paths,
+            regs: vec![V::default(); n_p * paths * m],
+            entering: vec![V::default(); n_p * paths],
+            folding: (0..n_p * folding)
+                .map(|_| MeteredDelay::new(unit))
+                .collect(),
+            left_folding: (0..n_p).map(|_| MeteredDelay::new(left)).collect(),
+            left_then_folding: (0..n_p * folding)
+                .map(|_| MeteredDelay::new(unit))
+                .collect(),
+            edges: EdgeRegisters::new(edge_rows),
+            acc: vec![[V::default(); MAX_WINDOW_COLUMNS]; n_p * m],
+            live: vec![false; n_p * m],
+            out: vec![IOut::default(); n_p],
+            faults,
+        }
+    }
+
+    /// The edge registers' size in words.
+    pub fn edge_words(&self) -> usize {
+        2 * self.edges.rows.len()
+    }
+
+    pub fn occupancy(&self) -> IOccupancy {
+        let max = |v: &[MeteredDelay<V>]| v.iter().map(|d| d.max_held()).max().unwrap_or(0);
+        IOccupancy {
+            folding: max(&self.folding),
+            left_folding: max(&self.left_folding),
+        }
+    }
+
+    /// True while a window is in flight or a result waits for the j-stage.
+    pub fn busy(&self) -> bool {
+        self.live.iter().any(|&l| l) || self.out.iter().any(|o| o.valid)
+    }
+
+    /// `W_l-c` of lane `p` at the start of cycle `u`: the window read at `u - 1 - folding - l`
+    /// and its first column's partial sum, if a window is there (for the trace).
+    pub fn register(&self, p: usize, l: usize, u: usize) -> Option<V> {
+        let tau = u.checked_sub(1 + self.ring.folding + l)?;
+        let reg = p * self.ring.taps + tau % self.ring.taps;
+        self.live[reg].then_some(self.acc[reg][0])
+    }
+
+    /// One cycle of the i-stage: the delays and the ring take this cycle's reads, then every
+    /// lane's `M` windows in flight each add one tap. `direct(p, tau)` is the voxel lane `p`
+    /// read at cycle `tau`, used only by the bypass fault. Returns the i-stage results of own
+    /// (not warm-up) slices.
+    #[allow(clippy::too_many_arguments)]
+    pub fn step<D: Datapath<V = V>>(
+        &mut self,
+        d: &D,
+        u: usize,
+        reads: &[Read<V>],
+        sched: &Schedule,
+        blocks: &[SliceBlock<'_, D::W>],
+        direct: &dyn Fn(usize, usize) -> V,
+    ) -> u64 {
+        let Ring {
+            n_p,
+            ni,
+            fold,
+            taps: m,
+            folding,
+            ..
+        } = self.ring;
+        let paths = self.paths;
+        // The selectors' edge registers take the row's first and last voxels as they are read.
+        if u < sched.reads_end {
+            let tag = (u / fold) as u64 + 1;
+            for read in reads.iter().filter(|r| r.valid) {
+                if read.position == 0 {
+                    self.edges.entry(tag).1 = read.value;
+                }
+                if read.position == ni - 1 {
+                    self.edges.entry(tag).2 = read.value;
+                }
+            }
+        }
+        // The delay paths: direct, folding delays, left-folding delay and folding delays.
+        let bypass = self.faults.bypass;
+        for p in 0..n_p {
+            let (v, valid) = (reads[p].value, reads[p].valid);
+            let base = p * paths;
+            self.entering[base] = v;
+            let mut x = (v, valid);
+            for j in 0..folding {
+                x = self.folding[p * folding + j].step(x.0, x.1);
+                if bypass == Some(DelayKind::Folding) {
+                    x.0 = self.direct_or_default(direct, p, u, j + 1);
+                }
+                self.entering[base + 1 + j] = x.0;
+            }
+            let mut y = self.left_folding[p].step(v, valid);
+            if bypass == Some(DelayKind::LeftFolding) {
+                y.0 = self.direct_or_default(direct, p, u, fold);
+            }
+            self.entering[base + folding + 1] = y.0;
+            for j in 0..folding {
+                y = self.left_then_folding[p * folding + j].step(y.0, y.1);
+                if bypass == Some(DelayKind::LeftFolding) {
+                    y.0 = self.direct_or_default(direct, p, u, fold + j + 1);
+                }
+                self.entering[base + folding + 2 + j] = y.0;
+            }
+        }
+        // Sideways passing: X_l takes the right-hand neighbour's X_{l-1} of the last cycle
+        // (highest l first, so every read sees last cycle's value).
+        let hop = if self.faults.skip_neighbour { 2 } else { 1 };
+        for l in (1..m).rev() {
+            for p in 0..n_p {
+                let q = (p + hop) % n_p;
+                for path in 0..paths {
+                    self.regs[(p * paths + path) * m + l] =
+                        self.regs[(q * paths + path) * m + l - 1];
+                }
+            }
+        }
+        for p in 0..n_p {
+            for path in 0..paths {
+                self.regs[(p * paths + path) * m] = self.entering[p * paths + path];
+            }
+        }
+        // The windows: stage l of lane p adds tap l to the window read at u - folding - l.
+        let mut outputs = 0;
+        for out in self.out.iter_mut() {
+            out.valid = false;
+        }
+        for p in 0..n_p {
+            for l in 0..m {
+                let Some(tau) = u.checked_sub(folding + l) else {
+                    continue;
+                };
+                let reg = p * m + tau % m;
+                if tau >= sched.reads_end {
+                    self.live[reg] = false;
+                    continue;
+                }
+                let (bi, r, c) = sched.at(tau);
+                let slot = lane_position(p, r, c, n_p);
+                let cols = blocks[bi].slot(slot);
+                if cols.is_empty() {
+                    self.live[reg] = false;
+                    continue;
+                }
+                self.live[reg] = true;
+                let (left, right) = self.edges.get((tau / fold) as u64 + 1);
+                let ring_base = p * paths * m;
+                let acc = &mut self.acc[reg];
+                for (j, col) in cols.iter().enumerate().take(MAX_WINDOW_COLUMNS) {
+                    let v = match col.src[l] {
+                        TapSource::Ring(path) => self.regs[ring_base + path as usize * m + l],
+                        TapSource::LeftEdge => left,
+                        TapSource::RightEdge => right,
+                    };
+                    let from = if l == 0 { V::default() } else { acc[j] };
+                    acc[j] = d.mac(from, col.weights.w[l], v);
+                }
+                if l == m - 1 {
+                    let n = cols.len().min(MAX_WINDOW_COLUMNS);
+                    self.out[p] = IOut {
+                        valid: true,
+                        block: bi as u32,
+                        row: r as u32,
+                        slot: slot as u32,
+                        n: n as u8,
+                        vals: *acc,
+                    };
+                    if bi >= sched.own_from {
+                        outputs += n as u64;
+                    }
+                }
+            }
+        }
+        outputs
+    }
+
+    /// The bypass fault: the voxel `delay` cycles ago straight from memory.
+    fn direct_or_default(
+        &self,
+        direct: &dyn Fn(usize, usize) -> V,
+        p: usize,
+        u: usize,
+        delay: usize,
+    ) -> V {
+        u.checked_sub(delay)
+            .map_or(V::default(), |tau| direct(p, tau))
+    }
+}
+
+/// The delays of Table 2, for faults and reports.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum DelayKind {
+    JDelay,
+    KDelay,
+    Folding,
+    LeftFolding,
+}

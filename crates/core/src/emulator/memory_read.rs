@@ -1,0 +1,151 @@
+//! Step 1 of the cycle: the skewed multi-resolution memory (§4.6, Eq. 7-9; `docs/skew.md`).
+//!
+//! `N_p` modules, one voxel per module per cycle. Level slice `s`, row `r` and fold `c` take one
+//! cycle, in which lane `p` reads position `i = c N_p + ((p - r) mod N_p)`: the skew rotates one
+//! lane per row, as in Table 1. Because the module is `(x + y + z) mod N_p`, the lanes of one
+//! cycle address distinct modules; the read checks that every cycle and counts any conflict.
+
+use crate::arith::Arithmetic;
+use crate::datapath::LevelGeometry;
+use crate::pyramid::Pyramid;
+use crate::shear::Factorization;
+use crate::skew::SkewedMemory;
+
+/// Lane `p`'s position in the row at fold `c` of row `r`: the skewed read schedule.
+#[inline]
+pub fn lane_position(p: usize, r: usize, c: usize, n_p: usize) -> usize {
+    c * n_p + (p + n_p - r % n_p) % n_p
+}
+
+/// The lane that holds position `i` of row `r`: the inverse of [`lane_position`].
+#[inline]
+pub fn lane_of(i: usize, r: usize, n_p: usize) -> usize {
+    (i + r) % n_p
+}
+
+/// One level laid out in the skewed modules, and its geometry in normalized order.
+pub(crate) struct LevelMemory<V> {
+    pub geometry: LevelGeometry,
+    /// Object-order level dims.
+    pub object_dims: [usize; 3],
+    /// Normalized axes of the object axes, and whether `k` runs against the object's axis.
+    pub axes: [usize; 3],
+    pub flip: bool,
+    pub modules: Vec<Vec<V>>,
+    pub level: u32,
+}
+
+impl<V: Copy + Default> LevelMemory<V> {
+    /// Stores `values` (object order, one per voxel of level `level`) in the skewed modules.
+    pub fn new(
+        skew: &SkewedMemory,
+        geometry: LevelGeometry,
+        object_dims: [usize; 3],
+        axes: [usize; 3],
+        flip: bool,
+        level: u32,
+        values: &[V],
+    ) -> Self {
+        LevelMemory {
+            geometry,
+            object_dims,
+            axes,
+            flip,
+            modules: skew.store(level, values),
+            level,
+        }
+    }
+}
+
+/// Lays level `level` of the pyramid out in the skewed modules, in the datapath's arithmetic.
+pub(crate) fn level_memory<A: Arithmetic>(
+    arith: &A,
+    f: &Factorization,
+    pyramid: &Pyramid,
+    skew: &SkewedMemory,
+    level: u32,
+) -> LevelMemory<A::V> {
+    let vol = pyramid.level(level);
+    let data = vol.data();
+    let values: Vec<A::V> = (0..vol.len())
+        .map(|i| arith.voxel(data.get_f32(i)))
+        .collect();
+    LevelMemory::new(
+        skew,
+        LevelGeometry::new(f, level, f.permutation.permute(vol.dims())),
+        vol.dims(),
+        f.permutation.axes,
+        f.permutation.flip,
+        level,
+        &values,
+    )
+}
+
+/// What one lane read in one cycle: the position in the row and the voxel, or a bubble.
+#[derive(Clone, Copy, Debug, Default)]
+pub(crate) struct Read<V> {
+    pub position: usize,
+    pub value: V,
+    pub valid: bool,
+}
+
+/// The reads of one cycle: every lane reads its position of row `r`, fold `c` of level slice
+/// `s`; a position in the row's padding is a bubble. Returns the module conflicts (0 unless the
+/// skew is broken).
+pub(crate) fn read_cycle<V: Copy + Default>(
+    memory: &LevelMemory<V>,
+    skew: &SkewedMemory,
+    n_p: usize,
+    (s, r, c): (usize, usize, usize),
+    out: &mut [Read<V>],
+) -> u64 {
+    let ni = memory.geometry.dims[0];
+    let nk_obj = memory.object_dims[memory.axes[2]];
+    let mut used = 0u64;
+    let mut conflicts = 0;
+    for (p, read) in out.iter_mut().enumerate().take(n_p) {
+        let i = lane_position(p, r, c, n_p);
+        if i >= ni {
+            *read = Read {
+                position: i,
+                ..Default::default()
+            };
+            continue;
+        }
+        let mut o = [0usize; 3];
+        o[memory.axes[0]] = i;
+        o[memory.axes[1]] = r;
+        o[memory.axes[2]] = if memory.flip { nk_obj - 1 - s } else { s };
+        let addr = skew.address(memory.level, o[0], o[1], o[2]);
+        let bit = 1u64 << addr.module;
+        if used & bit != 0 {
+            conflicts += 1;
+        }
+        used |= bit;
+        *read = Read {
+            position: i,
+            value: memory.modules[addr.module][addr.index],
+            valid: true,
+        };
+    }
+    conflicts
+}
+
+/// The voxel at position `i` of row `r` of level slice `s`, read straight from the modules (the
+/// fault of a bypassed delay; the lanes never do this).
+pub(crate) fn read_direct<V: Copy + Default>(
+    memory: &LevelMemory<V>,
+    skew: &SkewedMemory,
+    (s, r, i): (usize, usize, usize),
+) -> V {
+    if i >= memory.geometry.dims[0] {
+        return V::default();
+    }
+    let nk_obj = memory.object_dims[memory.axes[2]];
+    let mut o = [0usize; 3];
+    o[memory.axes[0]] = i;
+    o[memory.axes[1]] = r;
+    o[memory.axes[2]] = if memory.flip { nk_obj - 1 - s } else { s };
+    let addr = skew.address(memory.level, o[0], o[1], o[2]);
+    memory.modules[addr.module][addr.index]
+}

@@ -1,0 +1,705 @@
+//! The cycle-level emulator of the pipeline architecture (§4.4, §4.6, §5.1, §5.2, Fig. 5-8,
+//! Tables 1-3, App. A): `N_p` hardware pipelines (lanes) fed from the skewed multi-resolution
+//! memory, computing the separable convolution with delay FIFOs between the stages, and
+//! folding a beam of `V` voxels onto the `N_p` lanes.
+//!
+//! One emulated clock cycle runs every block once, in the order of the paper's figures; each
+//! block is a module, so a reader of the paper finds each part of Fig. 5-8 in one place:
+//!
+//! 1. [`memory_read`]: every lane reads one voxel from its skewed module (conflicts counted).
+//! 2. [`shear_block`]: per level slice, the DDA of the ray positions: windows, taps, weights.
+//! 3. [`i_stage`]: the sideways ring, folding and left-folding delays, selectors, `W_l-c`.
+//! 4. [`j_stage`]: the j-delays (one row of cycles) and the j-stage.
+//! 5. [`k_stage`]: the k-delays (one slice of cycles), the ray join and the k-stage.
+//! 6. Classification and compositing into the base-plane pixel memory (a two-stage block after
+//!    the k-stage, applied in sample order; see below), then the shear-warp engine's warp.
+//!
+//! Every delay is a FIFO of its own ([`crate::delay`]), sized from [`delay_lengths`] (Table 2,
+//! generalised, with the erratum) and re-sized with the level. Every sum is taken in the order of
+//! `docs/datapath.md` (the i-stage adds one tap per cycle, [`Datapath::mac`]), so the base-plane
+//! image equals the shear-warp engine's bit for bit. [`trace`] records the registers for Table 1.
+//!
+//! **Threads.** Lanes that trade values every cycle live on one thread. A level's slices are cut
+//! into slabs of [`SLAB_SLICES`]; a rayon task emulates one slab on its own `N_p` lanes with
+//! their FIFOs, after a warm-up of the `M - 1` slices before it (so its k-delays hold what the
+//! continuous stream would), and counts only its own slices' cycles. The samples of a group of
+//! slabs are then composited in slab order: each pixel sees its samples in slice order, as the
+//! hardware's pixel memory would. The slabs and groups are fixed sizes, so neither the image nor
+//! any counter depends on the number of threads. Between groups the opacity of the pixels is
+//! read back: rays opaque at the start of a group skip their j- and k-stage work there (the
+//! reads and the i-stage run regardless, as in the hardware).
+//!
+//! **Cycles.** The clock counts every emulated cycle: a level's slices take `(px/N_p) ny'`
+//! cycles each (the reads), and the last slice's results drain through the stages before the
+//! FIFOs can be re-sized for the next level (counted as they run). The frame's last composite
+//! comes [`COMPOSITE_CYCLES`] after its last sample.
+
+pub mod i_stage;
+pub mod j_stage;
+pub mod k_stage;
+pub mod memory_read;
+pub mod shear_block;
+pub mod trace;
+
+use std::sync::Arc;
+
+use rayon::prelude::*;
+use serde::Serialize;
+
+use crate::arith::{Arith, Arithmetic, FixedArith, FloatArith, WeightRow};
+use crate::camera::Camera;
+use crate::classify::Classifier;
+use crate::datapath::{slice_footprint, WeightTable};
+use crate::delay::{delay_lengths, DelayLengths};
+use crate::kernel::Kernel;
+use crate::output::Image;
+use crate::pyramid::Pyramid;
+use crate::shear::Factorization;
+use crate::skew::{padded_row, SkewedMemory, MAX_PIPELINES};
+use crate::timing::{frame_rate_from_cycles, frame_time_seconds, T_M_SECONDS};
+use crate::warp::{BaseImage, Warp};
+use crate::{Error, Result};
+
+pub use i_stage::DelayKind;
+pub use memory_read::{lane_of, lane_position};
+
+use i_stage::IStage;
+use j_stage::{JContext, JStage};
+use k_stage::{KContext, KStage, Sample};
+use memory_read::{read_cycle, read_direct, LevelMemory, Read};
+use shear_block::{Ring, ShearInputs, SliceBlock};
+
+/// The most base-plane columns that may share one i-stage window. Columns share a window where
+/// their positions clamp to the level's edge (rays that leave the volume within a kernel's
+/// reach of this slice), or where rays lie closer than a voxel of a coarse level. A lane's
+/// i-stage has this many multiply-add chains.
+pub const MAX_WINDOW_COLUMNS: usize = 16;
+
+/// Level slices one rayon task emulates on its own lanes (after its warm-up).
+pub const SLAB_SLICES: usize = 16;
+
+/// Slabs emulated between two read-backs of the pixels' opacity.
+const GROUP_SLABS: usize = 4;
+
+/// Cycles from a sample leaving the k-stage to its composite: classification, compositing.
+pub const COMPOSITE_CYCLES: u64 = 2;
+
+/// Base-plane row bands the samples are sorted into for compositing in parallel.
+const BANDS: usize = 32;
+
+/// The arithmetic of the lanes: a value, a weight and the multiply-add of the datapath.
+pub trait Datapath: Sync {
+    type V: Copy + Default + Send + Sync + PartialEq + std::fmt::Debug;
+    type W: Copy + Default + Send + Sync + std::fmt::Debug;
+    /// `acc + w v`, rounded as the datapath rounds.
+    fn mac(&self, acc: Self::V, w: Self::W, v: Self::V) -> Self::V;
+    /// `sum_l w_l v_l` in ascending `l` from zero: `mac` folded.
+    fn dot(&self, w: &[Self::W], v: &[Self::V]) -> Self::V {
+        w.iter()
+            .zip(v)
+            .fold(Self::V::default(), |acc, (&w, &v)| self.mac(acc, w, v))
+    }
+}
+
+impl<A: Arithmetic> Datapath for A {
+    type V = A::V;
+    type W = A::W;
+    #[inline]
+    fn mac(&self, acc: A::V, w: A::W, v: A::V) -> A::V {
+        Arithmetic::mac(self, acc, w, v)
+    }
+    #[inline]
+    fn dot(&self, w: &[A::W], v: &[A::V]) -> A::V {
+        Arithmetic::dot(self, w, v)
+    }
+}
+
+/// Deliberate faults, for the control tests that show a faked delay is caught. Not for users.
+#[doc(hidden)]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Faults {
+    /// Cycles added to the configured length of the j-, k-, folding and left-folding delays.
+    pub length_error: [i64; 4],
+    /// Feed this delay's consumers from memory directly instead of through the FIFO.
+    pub bypass: Option<DelayKind>,
+    /// Pass values sideways from two lanes over instead of the neighbour.
+    pub skip_neighbour: bool,
+}
+
+/// Settings of the emulator.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EmulatorSettings {
+    pub kernel: Kernel,
+    pub mip: bool,
+    /// The datapath's arithmetic, as the shear-warp engine's.
+    pub arith: Arith,
+    /// `N_p`, the hardware pipelines (1 to 64).
+    pub pipelines: usize,
+    #[doc(hidden)]
+    pub faults: Faults,
+}
+
+impl Default for EmulatorSettings {
+    fn default() -> Self {
+        EmulatorSettings {
+            kernel: Kernel::Lagrange2,
+            mip: true,
+            arith: Arith::F32,
+            pipelines: 4,
+            faults: Faults::default(),
+        }
+    }
+}
+
+/// The most valid words each delay of one level held at once, measured as the cycles ran (one
+/// FIFO of each kind: the fullest of the lanes').
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+pub struct FifoOccupancy {
+    pub j_delay: usize,
+    pub k_delay: usize,
+    pub folding_delay: usize,
+    pub left_folding_delay: usize,
+}
+
+impl FifoOccupancy {
+    fn max(self, o: FifoOccupancy) -> FifoOccupancy {
+        FifoOccupancy {
+            j_delay: self.j_delay.max(o.j_delay),
+            k_delay: self.k_delay.max(o.k_delay),
+            folding_delay: self.folding_delay.max(o.folding_delay),
+            left_folding_delay: self.left_folding_delay.max(o.left_folding_delay),
+        }
+    }
+}
+
+/// What the emulated hardware did for one mip level.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct LevelCounters {
+    pub level: u32,
+    /// Level dims in normalized order.
+    pub dims: [usize; 3],
+    /// Level slices streamed through the lanes.
+    pub slices: u64,
+    /// Voxels read from the skewed memory.
+    pub voxels_read: u64,
+    /// Cycles the level took, counted per emulated cycle: its reads and its drain.
+    pub cycles: u64,
+    /// Of those, the cycles after the level's last read until its last sample left the k-stage.
+    pub drain_cycles: u64,
+    /// Delay lengths in cycles as configured for this level ([`delay_lengths`]).
+    pub j_delay: usize,
+    pub k_delay: usize,
+    pub left_folding_delay: usize,
+    pub folding_delay: usize,
+    /// The most valid words each delay held at once, measured.
+    pub fifo_max_occupancy: FifoOccupancy,
+    /// The most partial sums one k-delay FIFO held at once (its words carry one per ray).
+    pub k_delay_max_entries: usize,
+    /// The most rays waiting in the k-stage's join at once, measured.
+    pub k_join_max_rays: usize,
+    /// The selectors' edge registers, in words.
+    pub edge_register_words: usize,
+}
+
+/// What the emulated hardware did for one frame.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct EmulatorCounts {
+    pub pipelines: usize,
+    /// Cycles per frame, counted per emulated cycle: every level's, then the last composite.
+    pub cycles: u64,
+    /// Emulated lane-cycles (`cycles x N_p`).
+    pub lane_cycles: u64,
+    /// Cycles from the last voxel read to the last sample composited, observed.
+    pub fill_latency: u64,
+    /// The cycle of the frame's last read and of its last composite.
+    pub last_read_cycle: u64,
+    pub last_composite_cycle: u64,
+    /// Cycles in which two lanes addressed one module (must be 0).
+    pub conflicts: u64,
+    /// i-stage results (one per window column and row).
+    pub i_outputs: u64,
+    /// j-stage results (in-slice partial sums of rays).
+    pub j_outputs: u64,
+    /// k-stage results (samples of rays inside the volume, not opaque when their group began).
+    pub samples_produced: u64,
+    /// Samples composited (those of pixels not yet opaque).
+    pub samples_composited: u64,
+    /// The most columns one window served in one cycle.
+    pub max_columns_per_window: usize,
+    pub levels: Vec<LevelCounters>,
+    /// The skewed memory's footprint, every level of the pyramid the view may read (object
+    /// order dims; words of one voxel each).
+    pub memory: Vec<crate::skew::LevelFootprint>,
+    /// Frame time and rate at `T_m = 8 ns` per cycle (Eq. 10-12).
+    pub frame_seconds: f64,
+    pub frame_rate_hz: f64,
+    pub base_size: [usize; 2],
+    pub principal_axis: usize,
+}
+
+/// The read schedule of a slab's stream of level slices.
+pub(crate) struct Schedule {
+    /// Cycles of reads: `blocks x slice_cycles`.
+    pub reads_end: usize,
+    pub slice_cycles: usize,
+    pub fold: usize,
+    /// The first own (not warm-up) block.
+    pub own_from: usize,
+}
+
+impl Schedule {
+    /// Read cycle `tau` as (stream block, row, fold).
+    #[inline]
+    pub fn at(&self, tau: usize) -> (usize, usize, usize) {
+        let (b, t) = (tau / self.slice_cycles, tau % self.slice_cycles);
+        (b, t / self.fold, t % self.fold)
+    }
+}
+
+/// Sees the registers at the start of every cycle (after the reads): the trace's hook.
+pub(crate) trait Observer<V> {
+    fn cycle(&mut self, u: usize, reads: &[Read<V>], i_stage: &IStage<V>);
+}
+
+/// The observer that records nothing.
+struct NoObserver;
+impl<V> Observer<V> for NoObserver {
+    #[inline]
+    fn cycle(&mut self, _: usize, _: &[Read<V>], _: &IStage<V>) {}
+}
+
+/// One slab: a stream of level slices on one set of lanes.
+pub(crate) struct SlabJob<'a, 't, D: Datapath> {
+    pub d: &'a D,
+    pub memory: &'a LevelMemory<D::V>,
+    pub skew: &'a SkewedMemory,
+    pub ring: Ring,
+    pub lengths: DelayLengths,
+    pub blocks: Vec<SliceBlock<'t, D::W>>,
+    pub own_from: usize,
+    pub j: JContext<'a>,
+    pub k: Option<KContext<'a>>,
+    /// The global cycle of the stream's first read.
+    pub cycle0: u64,
+    /// Count the cycles after the last read (the level's last slab).
+    pub count_drain: bool,
+    pub faults: Faults,
+}
+
+/// What one slab counted.
+#[derive(Clone, Copy, Debug, Default)]
+pub(crate) struct SlabCounters {
+    pub reads: u64,
+    pub conflicts: u64,
+    pub i_outputs: u64,
+    pub j_outputs: u64,
+    pub samples: u64,
+    pub cycles: u64,
+    pub drain_cycles: u64,
+    pub occupancy: FifoOccupancy,
+    pub k_entries: usize,
+    pub join_rays: usize,
+    pub edge_words: usize,
+    pub max_columns: usize,
+}
+
+/// Runs a slab cycle by cycle until its pipeline is empty: the clock, and each block once per
+/// cycle, each reading the registers the blocks before it latched in the last cycle.
+pub(crate) fn run_slab<D: Datapath>(
+    job: &SlabJob<'_, '_, D>,
+    observer: &mut dyn Observer<D::V>,
+    emit: &mut dyn FnMut(Sample<D::V>),
+) -> SlabCounters {
+    let ring = job.ring;
+    let (n_p, m, folding) = (ring.n_p, ring.taps, ring.folding);
+    let slice_cycles = ring.fold * job.j.nj;
+    let sched = Schedule {
+        reads_end: job.blocks.len() * slice_cycles,
+        slice_cycles,
+        fold: ring.fold,
+        own_from: job.own_from,
+    };
+    let err = job.faults.length_error;
+    let sized = |len: usize, e: i64| (len as i64 + e).max(0) as usize;
+    let mut i_stage = IStage::new(ring, job.faults);
+    let mut j_stage = JStage::new(
+        n_p,
+        m,
+        sized(job.lengths.j_delay, err[0]),
+        job.faults.skip_neighbour,
+    );
+    let mut k_stage = job.k.as_ref().map(|k| {
+        KStage::new(
+            n_p,
+            m,
+            sized(job.lengths.k_delay, err[1]),
+            k.bw * k.f.base_size[1],
+        )
+    });
+    let mut reads = vec![Read::default(); n_p];
+    let mut c = SlabCounters::default();
+    let own_start = job.own_from * slice_cycles;
+    // The bypass fault's direct read: the voxel lane p read at cycle tau.
+    let direct = |p: usize, tau: usize| {
+        if tau >= sched.reads_end {
+            return D::V::default();
+        }
+        let (b, r, fc) = sched.at(tau);
+        let i = lane_position(p, r, fc, n_p);
+        read_direct(job.memory, job.skew, (job.blocks[b].s, r, i))
+    };
+    let mut u = 0usize;
+    loop {
+        let reading = u < sched.reads_end;
+        let in_flight = u < sched.reads_end + folding + m
+            || i_stage.busy()
+            || j_stage.busy()
+            || k_stage.as_ref().is_some_and(|k| k.busy());
+        if !in_flight {
+            break;
+        }
+        // Step 1: memory.
+        if reading {
+            let (b, r, fc) = sched.at(u);
+            let conflicts = read_cycle(
+                job.memory,
+                job.skew,
+                n_p,
+                (job.blocks[b].s, r, fc),
+                &mut reads,
+            );
+            if b >= job.own_from {
+                c.conflicts += conflicts;
+                c.reads += reads.iter().filter(|r| r.valid).count() as u64;
+            }
+        } else {
+            reads.fill(Read::default());
+        }
+        observer.cycle(u, &reads, &i_stage);
+        // Step 5: the k-stage takes the j-stage results latched last cycle.
+        if let (Some(k), Some(ctx)) = (k_stage.as_mut(), job.k.as_ref()) {
+            let s_k = u
+                .checked_sub(folding + m + 1)
+                .map(|tau| tau / slice_cycles)
+                .filter(|&b| b >= job.own_from && b < job.blocks.len());
+            let mut count = |s: Sample<D::V>| {
+                c.samples += 1;
+                emit(s);
+            };
+            k.step(
+                job.d,
+                &j_stage.out,
+                &j_stage.out_block,
+                &job.blocks,
+                ctx,
+                s_k,
+                job.cycle0 + u as u64,
+                &mut count,
+            );
+        }
+        // Step 4: the j-stage takes the i-stage results latched last cycle.
+        c.j_outputs += j_stage.step(job.d, &i_stage.out, &job.blocks, &job.j, job.own_from);
+        // Step 3: the i-stage (with the shear block's schedule of step 2).
+        c.i_outputs += i_stage.step(job.d, u, &reads, &sched, &job.blocks, &direct);
+        // The clock: own slices' read cycles, and the drain of a level's last slab.
+        if u >= own_start && (reading || job.count_drain) {
+            c.cycles += 1;
+            if !reading {
+                c.drain_cycles += 1;
+            }
+        }
+        u += 1;
+    }
+    let occ = i_stage.occupancy();
+    let (k_words, k_entries) = k_stage.as_ref().map_or((0, 0), |k| k.max_words());
+    c.occupancy = FifoOccupancy {
+        j_delay: j_stage.max_words(),
+        k_delay: k_words,
+        folding_delay: occ.folding,
+        left_folding_delay: occ.left_folding,
+    };
+    c.k_entries = k_entries;
+    c.join_rays = k_stage.as_ref().map_or(0, |k| k.max_waiting());
+    c.edge_words = i_stage.edge_words();
+    c
+}
+
+/// The emulated frame: the base-plane image and the counters, in `settings.arith`.
+pub fn composite_base_plane(
+    f: &Factorization,
+    pyramid: &Pyramid,
+    classifier: &Classifier,
+    settings: &EmulatorSettings,
+    needed: &[Option<(usize, usize)>],
+    progress: &(dyn Fn(u64, u64) + Sync),
+) -> Result<(BaseImage, EmulatorCounts)> {
+    match settings.arith {
+        Arith::F32 => emulate(
+            &FloatArith,
+            f,
+            pyramid,
+            classifier,
+            settings,
+            needed,
+            progress,
+        ),
+        Arith::Fixed(format) => emulate(
+            &FixedArith::new(format),
+            f,
+            pyramid,
+            classifier,
+            settings,
+            needed,
+            progress,
+        ),
+    }
+}
+
+/// A sample slice of a level: (k, first level slice, last level slice, weights).
+type LevelSample<'t, W> = (i64, i64, usize, &'t WeightRow<W>);
+
+/// [`composite_base_plane`] in the arithmetic `arith`.
+fn emulate<A: Arithmetic>(
+    arith: &A,
+    f: &Factorization,
+    pyramid: &Pyramid,
+    classifier: &Classifier,
+    settings: &EmulatorSettings,
+    needed: &[Option<(usize, usize)>],
+    progress: &(dyn Fn(u64, u64) + Sync),
+) -> Result<(BaseImage, EmulatorCounts)> {
+    let n_p = settings.pipelines;
+    if n_p == 0 || n_p > MAX_PIPELINES {
+        return Err(Error::InvalidSetting(format!(
+            "--pipelines {n_p} must be between 1 and {MAX_PIPELINES}"
+        )));
+    }
+    let table = WeightTable::new(settings.kernel, arith);
+    let m = table.taps();
+    let top = if settings.mip { pyramid.top_level() } else { 0 };
+    let nk = f.dims[2] as i64;
+    let levels: Vec<u32> = (0..nk).map(|k| f.level_of_slice(k, top)).collect();
+    let mut levels_used = levels.clone();
+    levels_used.dedup();
+    let [bw, bh] = f.base_size;
+    let skew = SkewedMemory::for_pyramid(n_p, pyramid.base().dims(), top + 1)?;
+
+    // Per-pixel compositing state and the exponent of its step length (as the direct engine).
+    let mut pixels = vec![arith.new_pixel(); bw * bh];
+    let exponents: Vec<(f32, f32)> = (0..bw * bh)
+        .map(|idx| {
+            let (u, v) = f.base_position(idx % bw, idx / bw);
+            f.step_exponents(classifier, u, v)
+        })
+        .collect();
+    // The columns any row needs: the shear block computes these.
+    let cols = needed
+        .iter()
+        .flatten()
+        .fold((usize::MAX, 0), |(lo, hi), &(a, b)| (lo.min(a), hi.max(b)));
+    let mut counts = EmulatorCounts {
+        memory: skew.footprint(),
+        pipelines: n_p,
+        base_size: f.base_size,
+        principal_axis: f.permutation.axes[2],
+        ..Default::default()
+    };
+    let band_rows = bh.div_ceil(BANDS).max(1);
+    let mut clock = 0u64;
+    let mut last_composite: Option<u64> = None;
+    for (done, &level) in levels_used.iter().enumerate() {
+        // The level in the skewed memory, its ring and its delay lengths (Table 2).
+        let memory = memory_read::level_memory(arith, f, pyramid, &skew, level);
+        let g = memory.geometry;
+        let [ni, nj, nkl] = g.dims;
+        let px = padded_row(ni, n_p);
+        let lengths = delay_lengths([ni, nj, nkl], n_p, m);
+        let ring = Ring {
+            n_p,
+            ni,
+            px,
+            fold: px / n_p,
+            taps: m,
+            folding: lengths.folding,
+            selectors: true,
+        };
+        // The sample slices of this level and the level slices they read.
+        let ks: Vec<LevelSample<'_, A::W>> = (0..nk)
+            .filter(|&k| levels[k as usize] == level)
+            .map(|k| {
+                let (first, w) = slice_footprint(&table, &g, k);
+                let last = (first + m as i64 - 1).clamp(0, nkl as i64 - 1) as usize;
+                (k, first, last, w)
+            })
+            .collect();
+        let s_lo = ks
+            .iter()
+            .map(|x| x.1.clamp(0, nkl as i64 - 1))
+            .min()
+            .unwrap_or(0) as usize;
+        let s_hi = ks.iter().map(|x| x.2).max().unwrap_or(0);
+        let shear = ShearInputs {
+            f,
+            table: &table,
+            geometry: &g,
+            ring,
+            ks: &ks,
+            cols,
+            needed,
+        };
+        let slice_cycles = ring.fold * nj;
+        let slabs: Vec<(usize, usize)> = (s_lo..=s_hi)
+            .step_by(SLAB_SLICES)
+            .map(|s0| (s0, (s0 + SLAB_SLICES).min(s_hi + 1)))
+            .collect();
+        let mut level_counters = LevelCounters {
+            level,
+            dims: g.dims,
+            j_delay: lengths.j_delay,
+            k_delay: lengths.k_delay,
+            left_folding_delay: lengths.left_folding,
+            folding_delay: lengths.folding,
+            ..Default::default()
+        };
+        let level_start = clock;
+        for (g_idx, group) in slabs.chunks(GROUP_SLABS).enumerate() {
+            let opaque: Vec<bool> = pixels.iter().map(|p| arith.is_opaque(p)).collect();
+            let last_group = (g_idx + 1) * GROUP_SLABS >= slabs.len();
+            // Steps 1-5 of every slab of the group, one task each.
+            let outs: Vec<Result<(SlabCounters, Vec<Vec<Sample<A::V>>>)>> = group
+                .par_iter()
+                .enumerate()
+                .map(|(i, &(s0, s1))| {
+                    let warm = s0.saturating_sub(m - 1).max(s_lo);
+                    let blocks: Vec<SliceBlock<'_, A::W>> = (warm..s1)
+                        .map(|s| shear_block::shear_slice(&shear, s))
+                        .collect();
+                    if let Some(b) = blocks.iter().find(|b| b.max_columns > MAX_WINDOW_COLUMNS) {
+                        return Err(Error::InvalidSetting(format!(
+                            "the emulator's i-stage serves at most {MAX_WINDOW_COLUMNS} rays per \
+                             window, and this view puts {} in one (level {level}, slice {}); \
+                             use --engine shearwarp",
+                            b.max_columns, b.s
+                        )));
+                    }
+                    let job = SlabJob {
+                        d: arith,
+                        memory: &memory,
+                        skew: &skew,
+                        ring,
+                        lengths,
+                        blocks,
+                        own_from: s0 - warm,
+                        j: JContext {
+                            nj,
+                            bw,
+                            needed,
+                            opaque: &opaque,
+                        },
+                        k: Some(KContext {
+                            f,
+                            nkl,
+                            bw,
+                            opaque: &opaque,
+                        }),
+                        cycle0: level_start + ((warm - s_lo) * slice_cycles) as u64,
+                        count_drain: last_group && i + 1 == group.len(),
+                        faults: settings.faults,
+                    };
+                    let mut bands: Vec<Vec<Sample<A::V>>> = vec![Vec::new(); BANDS];
+                    let mut emit = |s: Sample<A::V>| {
+                        bands[(s.idx as usize / bw) / band_rows].push(s);
+                    };
+                    let mut c = run_slab(&job, &mut NoObserver, &mut emit);
+                    c.max_columns = job.blocks.iter().map(|b| b.max_columns).max().unwrap_or(0);
+                    Ok((c, bands))
+                })
+                .collect();
+            let outs: Vec<(SlabCounters, Vec<Vec<Sample<A::V>>>)> =
+                outs.into_iter().collect::<Result<_>>()?;
+            // Step 6: classification and compositing, in slab order, bands in parallel.
+            let results: Vec<(u64, Option<u64>)> = pixels
+                .par_chunks_mut(band_rows * bw)
+                .enumerate()
+                .map(|(band, chunk)| {
+                    let start = band * band_rows * bw;
+                    let (mut composited, mut last) = (0u64, None::<u64>);
+                    for (_, bands) in &outs {
+                        for s in &bands[band] {
+                            let pixel = &mut chunk[s.idx as usize - start];
+                            if arith.is_opaque(pixel) {
+                                continue;
+                            }
+                            let (r_full, r_half) = exponents[s.idx as usize];
+                            let r = crate::classify::slice_exponent(s.k as i64, nk, r_full, r_half);
+                            arith.composite(pixel, classifier, s.value, r);
+                            composited += 1;
+                            last = last.max(Some(s.cycle + COMPOSITE_CYCLES));
+                        }
+                    }
+                    (composited, last)
+                })
+                .collect();
+            for (composited, last) in results {
+                counts.samples_composited += composited;
+                last_composite = last_composite.max(last);
+            }
+            for (c, _) in &outs {
+                counts.conflicts += c.conflicts;
+                counts.i_outputs += c.i_outputs;
+                counts.j_outputs += c.j_outputs;
+                counts.samples_produced += c.samples;
+                counts.max_columns_per_window = counts.max_columns_per_window.max(c.max_columns);
+                level_counters.voxels_read += c.reads;
+                level_counters.cycles += c.cycles;
+                level_counters.drain_cycles += c.drain_cycles;
+                level_counters.fifo_max_occupancy =
+                    level_counters.fifo_max_occupancy.max(c.occupancy);
+                level_counters.k_delay_max_entries =
+                    level_counters.k_delay_max_entries.max(c.k_entries);
+                level_counters.k_join_max_rays = level_counters.k_join_max_rays.max(c.join_rays);
+                level_counters.edge_register_words = c.edge_words;
+            }
+        }
+        level_counters.slices = (s_hi + 1 - s_lo) as u64;
+        counts.last_read_cycle = level_start + level_counters.slices * slice_cycles as u64 - 1;
+        clock += level_counters.cycles;
+        counts.levels.push(level_counters);
+        progress(done as u64 + 1, levels_used.len() as u64);
+    }
+    // The last samples' classification and compositing.
+    counts.cycles = clock + COMPOSITE_CYCLES;
+    counts.lane_cycles = counts.cycles * n_p as u64;
+    counts.last_composite_cycle = last_composite.unwrap_or(0);
+    counts.fill_latency = counts
+        .last_composite_cycle
+        .saturating_sub(counts.last_read_cycle);
+    counts.frame_seconds = frame_time_seconds(counts.cycles, T_M_SECONDS);
+    counts.frame_rate_hz = frame_rate_from_cycles(counts.cycles, T_M_SECONDS);
+    let mut base = BaseImage::new(bw, bh);
+    for (b, row) in needed.iter().enumerate() {
+        if let Some((lo, hi)) = row {
+            for a in *lo..=*hi {
+                base.pixels[b * bw + a] = arith.rgba(&pixels[b * bw + a]);
+            }
+        }
+    }
+    Ok((base, counts))
+}
+
+/// Renders with the emulator: factor, emulate the base plane, warp (as the shear-warp engine).
+pub fn render(
+    pyramid: &Pyramid,
+    camera: &Camera,
+    classifier: &Classifier,
+    settings: &EmulatorSettings,
+    progress: &(dyn Fn(u64, u64) + Sync),
+) -> Result<(Image, EmulatorCounts)> {
+    let volume: &Arc<crate::Volume> = pyramid.base();
+    let f = Factorization::new(volume.dims(), volume.spacing(), camera)?;
+    let warp = Warp::new(&f, camera);
+    let needed = warp.needed_columns(f.base_size[0], f.base_size[1]);
+    let (base, counts) =
+        composite_base_plane(&f, pyramid, classifier, settings, &needed, progress)?;
+    Ok((warp.warp(&base), counts))
+}
