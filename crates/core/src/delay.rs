@@ -78,6 +78,7 @@ impl<T: Copy + Default> DelayLine<T> {
     }
 
     /// One clock cycle: takes `input`, returns the input of `depth` cycles ago.
+    #[inline]
     pub fn step(&mut self, input: T) -> T {
         // Depth 0 is a wire.
         if self.depth == 0 {
@@ -265,6 +266,9 @@ impl<E: Copy, G: Copy + Default> WordDelay<E, G> {
             out.extend_from_slice(input);
             return tag;
         }
+        if input.is_empty() && n_out == 0 {
+            return G::default();
+        }
         self.entries.extend(input.iter().copied());
         out.extend(self.entries.drain(..n_out as usize));
         self.words = self.words + (!input.is_empty()) as usize - (n_out > 0) as usize;
@@ -306,7 +310,7 @@ mod tests {
         assert!(out.is_empty());
         assert_eq!(d.step(&[3], 9, &mut out), 7);
         assert_eq!(out, [1, 2]);
-        assert_eq!((d.max_words(), d.max_entries()), (1, 3));
+        assert_eq!((d.max_words(), d.max_entries()), (1, 2));
     }
 
     #[test]

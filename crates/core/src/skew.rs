@@ -28,6 +28,8 @@
 //! which is Eq. 7-9 exactly when `nx' = ny' = nz' = V'` and `N_p | V'` (then `px = V'`). The
 //! proofs (one-to-one, conflict-free) and the padding cost are in `docs/skew.md`.
 
+use rayon::prelude::*;
+
 use crate::{Error, Result};
 
 /// The largest number of pipelines (memory modules) the skewed memory supports.
@@ -265,7 +267,7 @@ impl SkewedMemory {
     /// [`SkewedMemory::address`] puts it and `T::default()` in the padding words.
     ///
     /// Panics if `data.len()` is not `nx' ny' nz'`.
-    pub fn store<T: Copy + Default>(&self, level: u32, data: &[T]) -> Vec<Vec<T>> {
+    pub fn store<T: Copy + Default + Send + Sync>(&self, level: u32, data: &[T]) -> Vec<Vec<T>> {
         let [nx, ny, nz] = self.level_dims(level);
         assert_eq!(
             data.len(),
@@ -274,16 +276,23 @@ impl SkewedMemory {
             nx * ny * nz,
             data.len()
         );
-        let mut modules = vec![vec![T::default(); self.words_per_module(level)]; self.n_p];
-        for k in 0..nz {
-            for j in 0..ny {
-                let row = &data[(j + ny * k) * nx..][..nx];
-                for (i, &v) in row.iter().enumerate() {
-                    let a = self.address(level, i, j, k);
-                    modules[a.module][a.index] = v;
+        // One module per task: module n holds, in row (j, k), the positions i = n - j - k
+        // mod N_p, N_p apart.
+        let n_p = self.n_p;
+        let mut modules = vec![vec![T::default(); self.words_per_module(level)]; n_p];
+        modules.par_iter_mut().enumerate().for_each(|(n, module)| {
+            for k in 0..nz {
+                for j in 0..ny {
+                    let row = &data[(j + ny * k) * nx..][..nx];
+                    let i0 = (n + n_p - (j + k) % n_p) % n_p;
+                    for i in (i0..nx).step_by(n_p) {
+                        let a = self.address(level, i, j, k);
+                        debug_assert_eq!(a.module, n);
+                        module[a.index] = row[i];
+                    }
                 }
             }
-        }
+        });
         modules
     }
 }

@@ -26,34 +26,24 @@
 //! falls on its slot, up to [`super::MAX_WINDOW_COLUMNS`] multiply-add chains that share the
 //! taps (perspective views and coarse levels put several rays on one voxel; the paper draws one).
 
-use super::memory_read::{lane_position, Read};
+use super::memory_read::Read;
 use super::shear_block::{Ring, SliceBlock, TapSource};
 use super::{Datapath, Faults, Schedule, MAX_WINDOW_COLUMNS};
 use crate::delay::MeteredDelay;
 
-/// The i-stage result a lane hands to its j-stage: one window's sums, one per column.
-#[derive(Clone, Copy, Debug)]
-pub(crate) struct IOut<V> {
+/// The i-stage result a lane hands to its j-stage: which window completed. Its sums, one per
+/// column, are in the lane's `W_{M-1}-c` register ([`IStage::result`]), which the j-stage reads
+/// in the next cycle before the i-stage moves the next window into it.
+#[derive(Clone, Copy, Debug, Default)]
+pub(crate) struct IOut {
     pub valid: bool,
     /// The stream's slice block, row and slot of the window.
     pub block: u32,
     pub row: u32,
     pub slot: u32,
     pub n: u8,
-    pub vals: [V; MAX_WINDOW_COLUMNS],
-}
-
-impl<V: Copy + Default> Default for IOut<V> {
-    fn default() -> Self {
-        IOut {
-            valid: false,
-            block: 0,
-            row: 0,
-            slot: 0,
-            n: 0,
-            vals: [V::default(); MAX_WINDOW_COLUMNS],
-        }
-    }
+    /// The register holding the sums.
+    reg: u32,
 }
 
 /// The selectors' edge registers: the first and last voxel of the last `E` rows.
@@ -88,6 +78,9 @@ impl<V: Copy + Default> EdgeRegisters<V> {
 pub(crate) struct IStage<V> {
     ring: Ring,
     paths: usize,
+    /// The paths some window of the slab takes taps from (the others' ring registers carry
+    /// values nobody reads, so they are not shifted).
+    used_paths: Vec<usize>,
     /// `X_l` of lane `p`, path `q`: `regs[(p * paths + q) * M + l]`.
     regs: Vec<V>,
     /// Scratch: each path's value entering the ring this cycle, `[p * paths + q]`.
@@ -100,7 +93,7 @@ pub(crate) struct IStage<V> {
     acc: Vec<[V; MAX_WINDOW_COLUMNS]>,
     live: Vec<bool>,
     /// This cycle's i-stage results, one per lane (read by the j-stage next cycle).
-    pub out: Vec<IOut<V>>,
+    pub out: Vec<IOut>,
     faults: Faults,
 }
 
@@ -112,7 +105,7 @@ pub(crate) struct IOccupancy {
 }
 
 impl<V: Copy + Default> IStage<V> {
-    pub fn new(ring: Ring, faults: Faults) -> Self {
+    pub fn new(ring: Ring, used_paths: Vec<usize>, faults: Faults) -> Self {
         let (n_p, m, folding) = (ring.n_p, ring.taps, ring.folding);
         let paths = ring.paths();
         let unit = (1 + faults.length_error[2]).max(0) as usize;
@@ -122,6 +115,7 @@ impl<V: Copy + Default> IStage<V> {
         IStage {
             ring,
             paths,
+            used_paths,
             regs: vec![V::default(); n_p * paths * m],
             entering: vec![V::default(); n_p * paths],
             folding: (0..n_p * folding)
@@ -137,6 +131,12 @@ impl<V: Copy + Default> IStage<V> {
             out: vec![IOut::default(); n_p],
             faults,
         }
+    }
+
+    /// The sums of lane `p`'s completed window `out`: its `W_{M-1}-c` register.
+    #[inline]
+    pub fn result(&self, out: &IOut) -> &[V] {
+        &self.acc[out.reg as usize][..out.n as usize]
     }
 
     /// The edge registers' size in words.
@@ -190,7 +190,7 @@ impl<V: Copy + Default> IStage<V> {
         let paths = self.paths;
         // The selectors' edge registers take the row's first and last voxels as they are read.
         if u < sched.reads_end {
-            let tag = (u / fold) as u64 + 1;
+            let tag = sched.row_tag(u);
             for read in reads.iter().filter(|r| r.valid) {
                 if read.position == 0 {
                     self.edges.entry(tag).1 = read.value;
@@ -232,15 +232,19 @@ impl<V: Copy + Default> IStage<V> {
         let hop = if self.faults.skip_neighbour { 2 } else { 1 };
         for l in (1..m).rev() {
             for p in 0..n_p {
-                let q = (p + hop) % n_p;
-                for path in 0..paths {
+                let q = if p + hop >= n_p {
+                    (p + hop) % n_p
+                } else {
+                    p + hop
+                };
+                for &path in &self.used_paths {
                     self.regs[(p * paths + path) * m + l] =
                         self.regs[(q * paths + path) * m + l - 1];
                 }
             }
         }
         for p in 0..n_p {
-            for path in 0..paths {
+            for &path in &self.used_paths {
                 self.regs[(p * paths + path) * m] = self.entering[p * paths + path];
             }
         }
@@ -249,25 +253,34 @@ impl<V: Copy + Default> IStage<V> {
         for out in self.out.iter_mut() {
             out.valid = false;
         }
-        for p in 0..n_p {
-            for l in 0..m {
-                let Some(tau) = u.checked_sub(folding + l) else {
-                    continue;
-                };
-                let reg = p * m + tau % m;
-                if tau >= sched.reads_end {
+        for l in 0..m {
+            let Some(tau) = u.checked_sub(folding + l) else {
+                continue;
+            };
+            let live = tau < sched.reads_end;
+            // The schedule of read cycle tau is the same for every lane but the slot.
+            let (bi, r, c) = if live { sched.at(tau) } else { (0, 0, 0) };
+            let (left, right) = self.edges.get(sched.row_tag(tau));
+            let rotation = n_p - if r < n_p { r } else { r % n_p };
+            let tau_m = tau % m;
+            for p in 0..n_p {
+                let reg = p * m + tau_m;
+                if !live {
                     self.live[reg] = false;
                     continue;
                 }
-                let (bi, r, c) = sched.at(tau);
-                let slot = lane_position(p, r, c, n_p);
+                // lane_position(p, r, c, n_p), without a division per lane.
+                let mut offset = p + rotation;
+                if offset >= n_p {
+                    offset -= n_p;
+                }
+                let slot = c * n_p + offset;
                 let cols = blocks[bi].slot(slot);
                 if cols.is_empty() {
                     self.live[reg] = false;
                     continue;
                 }
                 self.live[reg] = true;
-                let (left, right) = self.edges.get((tau / fold) as u64 + 1);
                 let ring_base = p * paths * m;
                 let acc = &mut self.acc[reg];
                 for (j, col) in cols.iter().enumerate().take(MAX_WINDOW_COLUMNS) {
@@ -287,7 +300,7 @@ impl<V: Copy + Default> IStage<V> {
                         row: r as u32,
                         slot: slot as u32,
                         n: n as u8,
-                        vals: *acc,
+                        reg: reg as u32,
                     };
                     if bi >= sched.own_from {
                         outputs += n as u64;

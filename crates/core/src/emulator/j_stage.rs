@@ -9,7 +9,7 @@
 //! A word is the window's [`super::MAX_WINDOW_COLUMNS`]-wide bus, of which only the columns in
 //! use are stored.
 
-use super::i_stage::IOut;
+use super::i_stage::IStage;
 use super::shear_block::SliceBlock;
 use super::Datapath;
 use crate::delay::WordDelay;
@@ -31,7 +31,6 @@ pub(crate) struct JStage<V> {
     fifos: Vec<WordDelay<V, ()>>,
     /// This cycle's FIFO outputs, indexed as `fifos`.
     outs: Vec<Vec<V>>,
-    scratch: Vec<V>,
     /// This cycle's j-stage results per lane: `(base pixel, in-slice partial sum)`.
     pub out: Vec<Vec<(u32, V)>>,
     /// The stream block of each lane's results.
@@ -47,7 +46,6 @@ impl<V: Copy + Default> JStage<V> {
             taps,
             fifos: (0..n).map(|_| WordDelay::new(depth)).collect(),
             outs: vec![Vec::new(); n],
-            scratch: Vec::new(),
             out: vec![Vec::new(); n_p],
             out_block: vec![0; n_p],
             skip_neighbour,
@@ -63,13 +61,13 @@ impl<V: Copy + Default> JStage<V> {
         self.out.iter().any(|o| !o.is_empty())
     }
 
-    /// One cycle: the j-delays take the i-stage results of last cycle (`i_out`), then each lane
+    /// One cycle: the j-delays take the i-stage results of last cycle, then each lane
     /// combines its window's rows for the rays completing there. Returns the j-stage results of
     /// own slices (blocks from `own_from`).
     pub fn step<D: Datapath<V = V>>(
         &mut self,
         d: &D,
-        i_out: &[IOut<V>],
+        i_stage: &IStage<V>,
         blocks: &[SliceBlock<'_, D::W>],
         ctx: &JContext<'_>,
         own_from: usize,
@@ -81,20 +79,19 @@ impl<V: Copy + Default> JStage<V> {
         // neighbour's FIFO n - 1 output of this cycle.
         for n in 1..=m1 {
             for q in 0..n_p {
-                self.scratch.clear();
-                if n == 1 {
-                    let io = &i_out[q];
-                    if io.valid {
-                        self.scratch.extend_from_slice(&io.vals[..io.n as usize]);
-                    }
-                } else {
-                    let src = left(q, n_p, hop) * m1 + n - 2;
-                    self.scratch.extend_from_slice(&self.outs[src]);
-                }
                 let idx = q * m1 + n - 1;
                 let mut out = std::mem::take(&mut self.outs[idx]);
                 out.clear();
-                self.fifos[idx].step(&self.scratch, (), &mut out);
+                if n == 1 {
+                    let io = &i_stage.out[q];
+                    let input = if io.valid { i_stage.result(io) } else { &[] };
+                    self.fifos[idx].step(input, (), &mut out);
+                } else {
+                    let src = left(q, n_p, hop) * m1 + n - 2;
+                    let input = std::mem::take(&mut self.outs[src]);
+                    self.fifos[idx].step(&input, (), &mut out);
+                    self.outs[src] = input;
+                }
                 self.outs[idx] = out;
             }
         }
@@ -102,10 +99,11 @@ impl<V: Copy + Default> JStage<V> {
         let mut outputs = 0;
         for p in 0..n_p {
             self.out[p].clear();
-            let io = &i_out[p];
+            let io = &i_stage.out[p];
             if !io.valid {
                 continue;
             }
+            let vals = i_stage.result(io);
             let block = &blocks[io.block as usize];
             let cols = block.slot(io.slot as usize);
             let row = io.row as i64;
@@ -125,7 +123,7 @@ impl<V: Copy + Default> JStage<V> {
                         let q = (first + mm as i64).clamp(0, ctx.nj as i64 - 1);
                         let depth = (row - q) as usize;
                         *tap = if depth == 0 {
-                            io.vals[j]
+                            vals[j]
                         } else {
                             self.outs[from + depth - 1]
                                 .get(j)

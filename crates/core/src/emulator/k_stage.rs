@@ -31,14 +31,13 @@ pub(crate) struct Sample<V> {
     pub value: V,
 }
 
-/// A ray waiting in the join: the slice it waits in (`stamp`, 1-based), the partial sums it
-/// needs and has, by slice offset.
-#[derive(Clone, Copy)]
-struct Waiting<V> {
+/// A ray's place in the join: the slice it waits in (`stamp`, 1-based), the partial sums it
+/// needs and has, by slice offset (bit masks). The sums are beside it in `KStage::sums`.
+#[derive(Clone, Copy, Default)]
+struct Waiting {
     stamp: u32,
     need: u8,
     have: u8,
-    vals: [V; MAX_TAPS],
 }
 
 /// The k-stage's inputs that do not change during a slab.
@@ -49,16 +48,46 @@ pub(crate) struct KContext<'a> {
     pub opaque: &'a [bool],
 }
 
-/// Every lane's k-delays, the join and the samples produced.
+/// Where the k-stage's samples go: sorted into bands of base-plane rows for compositing.
+pub(crate) struct SampleSink<V> {
+    pub bands: Vec<Vec<Sample<V>>>,
+    /// Pixels per band.
+    band_pixels: usize,
+    /// Samples produced.
+    pub count: u64,
+}
+
+impl<V> SampleSink<V> {
+    pub fn new(bands: usize, band_pixels: usize) -> Self {
+        SampleSink {
+            bands: (0..bands).map(|_| Vec::new()).collect(),
+            band_pixels: band_pixels.max(1),
+            count: 0,
+        }
+    }
+    #[inline]
+    fn push(&mut self, s: Sample<V>) {
+        self.bands[s.idx as usize / self.band_pixels].push(s);
+        self.count += 1;
+    }
+}
+
+/// Every lane's k-delays and the join.
 pub(crate) struct KStage<V> {
     n_p: usize,
     taps: usize,
     /// FIFO `n` (1-based) of lane `p`: `fifos[p * (M - 1) + n - 1]`; the tag is the stream
     /// block + 1 of the word.
     fifos: Vec<WordDelay<(u32, V), u32>>,
-    input: Vec<(u32, V)>,
-    output: Vec<(u32, V)>,
-    join: Vec<Waiting<V>>,
+    /// This cycle's k-delay outputs of the lane being stepped, by offset (0 unused).
+    words: Vec<Vec<(u32, V)>>,
+    tags: Vec<u32>,
+    /// Which entries of the j-stage word met their ray at the same place of every k-delay
+    /// output (the paper's path: the ray did not move).
+    aligned: Vec<bool>,
+    join: Vec<Waiting>,
+    /// The partial sums held for each ray: `sums[idx * M + offset]`.
+    sums: Vec<V>,
     waiting: usize,
     max_waiting: usize,
 }
@@ -71,17 +100,11 @@ impl<V: Copy + Default> KStage<V> {
             fifos: (0..n_p * (taps - 1))
                 .map(|_| WordDelay::new(depth))
                 .collect(),
-            input: Vec::new(),
-            output: Vec::new(),
-            join: vec![
-                Waiting {
-                    stamp: 0,
-                    need: 0,
-                    have: 0,
-                    vals: [V::default(); MAX_TAPS],
-                };
-                pixels
-            ],
+            words: vec![Vec::new(); taps],
+            tags: vec![0; taps],
+            aligned: Vec::new(),
+            join: vec![Waiting::default(); pixels],
+            sums: vec![V::default(); pixels * taps],
             waiting: 0,
             max_waiting: 0,
         }
@@ -108,9 +131,10 @@ impl<V: Copy + Default> KStage<V> {
     }
 
     /// One cycle: the k-delays take the j-stage results of last cycle (`j_out`, of stream block
-    /// `j_block`), and the join takes them and the k-delay outputs; every ray whose partial sums
-    /// are all there leaves as samples. `s_k` is the stream block whose sample slices complete
-    /// now (`None` in the warm-up or before the first results), `cycle` the global clock.
+    /// `j_block`); then each lane's k-stage combines, for every ray, its partial sums of the
+    /// last `M` slices: straight from the k-delay outputs where the ray sits at the same place
+    /// of each (it did not move), else through the join. `s_k` is the stream block whose sample
+    /// slices complete now (`None` in the warm-up), `cycle` the global clock.
     #[allow(clippy::too_many_arguments)]
     pub fn step<D: Datapath<V = V>>(
         &mut self,
@@ -121,102 +145,150 @@ impl<V: Copy + Default> KStage<V> {
         ctx: &KContext<'_>,
         s_k: Option<usize>,
         cycle: u64,
-        emit: &mut dyn FnMut(Sample<V>),
+        sink: &mut SampleSink<V>,
     ) {
-        let m1 = self.taps - 1;
+        let (m, m1) = (self.taps, self.taps - 1);
         for p in 0..self.n_p {
-            // The k-delay chain, and each word into the join with its slice offset.
-            self.input.clear();
-            self.input.extend_from_slice(&j_out[p]);
+            // The k-delay chain: FIFO 1 takes the j-stage word, FIFO n FIFO n - 1's output.
             let mut tag = if j_out[p].is_empty() {
                 0
             } else {
                 j_block[p] + 1
             };
-            if let Some(s) = s_k {
-                self.join_word(d, 0, tag, blocks, ctx, s, cycle, emit);
-            }
+            self.tags[0] = tag;
             for n in 1..=m1 {
-                self.output.clear();
-                let fifo = &mut self.fifos[p * m1 + n - 1];
-                tag = fifo.step(&self.input, tag, &mut self.output);
-                std::mem::swap(&mut self.input, &mut self.output);
-                if let Some(s) = s_k {
-                    self.join_word(d, n, tag, blocks, ctx, s, cycle, emit);
+                let (done, rest) = self.words.split_at_mut(n);
+                let out = &mut rest[0];
+                out.clear();
+                let input: &[(u32, V)] = if n == 1 { &j_out[p] } else { &done[n - 1] };
+                tag = self.fifos[p * m1 + n - 1].step(input, tag, out);
+                self.tags[n] = tag;
+            }
+            let Some(s) = s_k else { continue };
+            let block = &blocks[s];
+            if block.fires.is_empty() {
+                continue;
+            }
+            // A word belongs to offset n only if it carries slice s - n (else it is a fault).
+            let valid = |n: usize, tag: u32| s >= n && tag as usize == s - n + 1;
+            let word0 = &j_out[p];
+            self.aligned.clear();
+            self.aligned.resize(word0.len(), false);
+            if valid(0, self.tags[0]) {
+                for (i, &(idx, v0)) in word0.iter().enumerate() {
+                    let same = (1..m).all(|n| {
+                        valid(n, self.tags[n]) && self.words[n].get(i).is_some_and(|e| e.0 == idx)
+                    });
+                    if !same {
+                        continue;
+                    }
+                    self.aligned[i] = true;
+                    let mut vals = [V::default(); MAX_TAPS];
+                    vals[0] = v0;
+                    for (n, val) in vals.iter_mut().enumerate().take(m).skip(1) {
+                        *val = self.words[n][i].1;
+                    }
+                    if !ctx.opaque[idx as usize] {
+                        fire(d, ctx, block, idx, &vals[..m], cycle, sink);
+                    }
+                }
+            }
+            // The rest through the join.
+            for n in 0..m {
+                if !valid(n, self.tags[n]) {
+                    continue;
+                }
+                let word = if n == 0 {
+                    std::mem::take(&mut self.words[0])
+                } else {
+                    std::mem::take(&mut self.words[n])
+                };
+                let word_ref: &[(u32, V)] = if n == 0 { word0 } else { &word };
+                for (i, &(idx, v)) in word_ref.iter().enumerate() {
+                    if self.aligned.get(i).copied().unwrap_or(false) {
+                        continue;
+                    }
+                    self.join_entry(d, ctx, block, idx, n, v, cycle, sink);
+                }
+                if n > 0 {
+                    self.words[n] = word;
                 }
             }
         }
     }
 
-    /// The entries in `self.input`, partial sums of stream block `tag - 1`, arriving at the join
-    /// from slice offset `n` while the sample slices of block `s` complete.
+    /// One partial sum arriving at the join: ray `idx`, slice offset `n`, while the sample
+    /// slices of `block` complete. The ray's k-stage runs when its last one is there.
     #[allow(clippy::too_many_arguments)]
-    fn join_word<D: Datapath<V = V>>(
+    fn join_entry<D: Datapath<V = V>>(
         &mut self,
         d: &D,
-        n: usize,
-        tag: u32,
-        blocks: &[SliceBlock<'_, D::W>],
         ctx: &KContext<'_>,
-        s: usize,
+        block: &SliceBlock<'_, D::W>,
+        idx: u32,
+        n: usize,
+        v: V,
         cycle: u64,
-        emit: &mut dyn FnMut(Sample<V>),
+        sink: &mut SampleSink<V>,
     ) {
-        if self.input.is_empty() || s < n || tag as usize != s - n + 1 {
-            // A word of another slice than this offset's (a fault, or none) joins nothing.
-            return;
-        }
-        let block = &blocks[s];
-        if block.fires.is_empty() {
-            return;
-        }
         let m = self.taps;
-        let stamp = s as u32 + 1;
-        for &(idx, v) in &self.input {
-            let w = &mut self.join[idx as usize];
-            if w.stamp != stamp {
-                *w = Waiting {
-                    stamp,
-                    need: need_mask(ctx, block, idx, m),
-                    have: 0,
-                    vals: [V::default(); MAX_TAPS],
-                };
-            }
-            let bit = 1u8 << n;
-            if w.need & bit == 0 || w.have & bit != 0 {
-                continue;
-            }
-            if w.have == 0 {
-                self.waiting += 1;
-                self.max_waiting = self.max_waiting.max(self.waiting);
-            }
-            w.vals[n] = v;
-            w.have |= bit;
-            if w.have != w.need {
-                continue;
-            }
-            // The ray's k-stage: one sample per completing slice it lies inside at.
-            self.waiting -= 1;
-            let vals = w.vals;
-            w.need = 0;
-            let (u, vv) = ray_of(ctx, idx);
-            for &(k, first, wk) in &block.fires {
-                if !ctx.f.sample_inside(u, vv, k) {
-                    continue;
-                }
-                let mut taps = [V::default(); MAX_TAPS];
-                for (q, tap) in taps[..m].iter_mut().enumerate() {
-                    let t = (first + q as i64).clamp(0, ctx.nkl as i64 - 1) as usize;
-                    *tap = vals[block.s - t];
-                }
-                emit(Sample {
-                    idx,
-                    k: k as u32,
-                    cycle,
-                    value: d.dot(wk.as_slice(), &taps[..m]),
-                });
-            }
+        let stamp = block.s as u32 + 1;
+        let w = &mut self.join[idx as usize];
+        if w.stamp != stamp {
+            *w = Waiting {
+                stamp,
+                need: need_mask(ctx, block, idx, m),
+                have: 0,
+            };
         }
+        let bit = 1u8 << n;
+        if w.need & bit == 0 || w.have & bit != 0 {
+            return;
+        }
+        if w.have == 0 {
+            self.waiting += 1;
+            self.max_waiting = self.max_waiting.max(self.waiting);
+        }
+        let sums = &mut self.sums[idx as usize * m..(idx as usize + 1) * m];
+        sums[n] = v;
+        w.have |= bit;
+        if w.have == w.need {
+            self.waiting -= 1;
+            w.need = 0;
+            fire(d, ctx, block, idx, sums, cycle, sink);
+        }
+    }
+}
+
+/// The k-stage of one ray: one sample per completing slice it lies inside at, from its partial
+/// sums by slice offset (`vals[n]`: slice `block.s - n`).
+#[inline]
+fn fire<D: Datapath>(
+    d: &D,
+    ctx: &KContext<'_>,
+    block: &SliceBlock<'_, D::W>,
+    idx: u32,
+    vals: &[D::V],
+    cycle: u64,
+    sink: &mut SampleSink<D::V>,
+) {
+    let m = vals.len();
+    let (u, v) = ray_of(ctx, idx);
+    for &(k, first, wk) in &block.fires {
+        if !ctx.f.sample_inside(u, v, k) {
+            continue;
+        }
+        let mut taps = [D::V::default(); MAX_TAPS];
+        for (q, tap) in taps[..m].iter_mut().enumerate() {
+            let t = (first + q as i64).clamp(0, ctx.nkl as i64 - 1) as usize;
+            *tap = vals[block.s - t];
+        }
+        sink.push(Sample {
+            idx,
+            k: k as u32,
+            cycle,
+            value: d.dot(wk.as_slice(), &taps[..m]),
+        });
     }
 }
 

@@ -5,6 +5,8 @@
 //! lane per row, as in Table 1. Because the module is `(x + y + z) mod N_p`, the lanes of one
 //! cycle address distinct modules; the read checks that every cycle and counts any conflict.
 
+use rayon::prelude::*;
+
 use crate::arith::Arithmetic;
 use crate::datapath::LevelGeometry;
 use crate::pyramid::Pyramid;
@@ -35,7 +37,7 @@ pub(crate) struct LevelMemory<V> {
     pub level: u32,
 }
 
-impl<V: Copy + Default> LevelMemory<V> {
+impl<V: Copy + Default + Send + Sync> LevelMemory<V> {
     /// Stores `values` (object order, one per voxel of level `level`) in the skewed modules.
     pub fn new(
         skew: &SkewedMemory,
@@ -68,6 +70,7 @@ pub(crate) fn level_memory<A: Arithmetic>(
     let vol = pyramid.level(level);
     let data = vol.data();
     let values: Vec<A::V> = (0..vol.len())
+        .into_par_iter()
         .map(|i| arith.voxel(data.get_f32(i)))
         .collect();
     LevelMemory::new(

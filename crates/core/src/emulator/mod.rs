@@ -65,7 +65,7 @@ pub use memory_read::{lane_of, lane_position};
 
 use i_stage::IStage;
 use j_stage::{JContext, JStage};
-use k_stage::{KContext, KStage, Sample};
+use k_stage::{KContext, KStage, Sample, SampleSink};
 use memory_read::{read_cycle, read_direct, LevelMemory, Read};
 use shear_block::{Ring, ShearInputs, SliceBlock};
 
@@ -237,22 +237,67 @@ pub struct EmulatorCounts {
     pub principal_axis: usize,
 }
 
-/// The read schedule of a slab's stream of level slices.
+/// The read schedule of a slab's stream of level slices: the address counters (slice block,
+/// row, fold) of every read cycle, kept for the cycles whose windows are still in flight (an
+/// incremental counter, as the hardware's address generator, so no cycle divides).
 pub(crate) struct Schedule {
     /// Cycles of reads: `blocks x slice_cycles`.
     pub reads_end: usize,
-    pub slice_cycles: usize,
     pub fold: usize,
+    pub rows: usize,
     /// The first own (not warm-up) block.
     pub own_from: usize,
+    /// `(block, row, fold)` of read cycle `tau` at `tau mod HISTORY`.
+    history: [(u32, u32, u32); HISTORY],
+    next: (u32, u32, u32),
 }
 
+/// Read cycles whose counters are kept: more than `folding + M + 2` for every kernel.
+const HISTORY: usize = 32;
+
 impl Schedule {
-    /// Read cycle `tau` as (stream block, row, fold).
+    pub fn new(reads_end: usize, fold: usize, rows: usize, own_from: usize) -> Self {
+        Schedule {
+            reads_end,
+            fold,
+            rows,
+            own_from,
+            history: [(0, 0, 0); HISTORY],
+            next: (0, 0, 0),
+        }
+    }
+
+    /// Counts read cycle `tau` (called once per cycle, in order) and returns its counters.
+    #[inline]
+    pub fn advance(&mut self, tau: usize) -> (usize, usize, usize) {
+        let now = self.next;
+        self.history[tau % HISTORY] = now;
+        let (mut b, mut r, mut c) = now;
+        c += 1;
+        if c as usize == self.fold {
+            c = 0;
+            r += 1;
+            if r as usize == self.rows {
+                r = 0;
+                b += 1;
+            }
+        }
+        self.next = (b, r, c);
+        (now.0 as usize, now.1 as usize, now.2 as usize)
+    }
+
+    /// The counters of read cycle `tau`, one of the last [`HISTORY`] counted.
     #[inline]
     pub fn at(&self, tau: usize) -> (usize, usize, usize) {
-        let (b, t) = (tau / self.slice_cycles, tau % self.slice_cycles);
-        (b, t / self.fold, t % self.fold)
+        let (b, r, c) = self.history[tau % HISTORY];
+        (b as usize, r as usize, c as usize)
+    }
+
+    /// A stream-wide row number of read cycle `tau` (the edge registers' tag).
+    #[inline]
+    pub fn row_tag(&self, tau: usize) -> u64 {
+        let (b, r, _) = self.history[tau % HISTORY];
+        b as u64 * self.rows as u64 + r as u64 + 1
     }
 }
 
@@ -308,20 +353,32 @@ pub(crate) struct SlabCounters {
 pub(crate) fn run_slab<D: Datapath>(
     job: &SlabJob<'_, '_, D>,
     observer: &mut dyn Observer<D::V>,
-    emit: &mut dyn FnMut(Sample<D::V>),
+    sink: &mut SampleSink<D::V>,
 ) -> SlabCounters {
     let ring = job.ring;
     let (n_p, m, folding) = (ring.n_p, ring.taps, ring.folding);
     let slice_cycles = ring.fold * job.j.nj;
-    let sched = Schedule {
-        reads_end: job.blocks.len() * slice_cycles,
-        slice_cycles,
-        fold: ring.fold,
-        own_from: job.own_from,
-    };
+    let mut sched = Schedule::new(
+        job.blocks.len() * slice_cycles,
+        ring.fold,
+        job.j.nj,
+        job.own_from,
+    );
     let err = job.faults.length_error;
     let sized = |len: usize, e: i64| (len as i64 + e).max(0) as usize;
-    let mut i_stage = IStage::new(ring, job.faults);
+    let mut used_paths: Vec<usize> = job
+        .blocks
+        .iter()
+        .flat_map(|b| b.columns.iter())
+        .flat_map(|c| c.src[..m].iter())
+        .filter_map(|s| match s {
+            shear_block::TapSource::Ring(path) => Some(*path as usize),
+            _ => None,
+        })
+        .collect();
+    used_paths.sort_unstable();
+    used_paths.dedup();
+    let mut i_stage = IStage::new(ring, used_paths, job.faults);
     let mut j_stage = JStage::new(
         n_p,
         m,
@@ -340,11 +397,13 @@ pub(crate) fn run_slab<D: Datapath>(
     let mut c = SlabCounters::default();
     let own_start = job.own_from * slice_cycles;
     // The bypass fault's direct read: the voxel lane p read at cycle tau.
-    let direct = |p: usize, tau: usize| {
-        if tau >= sched.reads_end {
+    let (reads_end, fold) = (sched.reads_end, ring.fold);
+    let direct = move |p: usize, tau: usize| {
+        if tau >= reads_end {
             return D::V::default();
         }
-        let (b, r, fc) = sched.at(tau);
+        let (b, t) = (tau / slice_cycles, tau % slice_cycles);
+        let (r, fc) = (t / fold, t % fold);
         let i = lane_position(p, r, fc, n_p);
         read_direct(job.memory, job.skew, (job.blocks[b].s, r, i))
     };
@@ -360,7 +419,7 @@ pub(crate) fn run_slab<D: Datapath>(
         }
         // Step 1: memory.
         if reading {
-            let (b, r, fc) = sched.at(u);
+            let (b, r, fc) = sched.advance(u);
             let conflicts = read_cycle(
                 job.memory,
                 job.skew,
@@ -382,10 +441,6 @@ pub(crate) fn run_slab<D: Datapath>(
                 .checked_sub(folding + m + 1)
                 .map(|tau| tau / slice_cycles)
                 .filter(|&b| b >= job.own_from && b < job.blocks.len());
-            let mut count = |s: Sample<D::V>| {
-                c.samples += 1;
-                emit(s);
-            };
             k.step(
                 job.d,
                 &j_stage.out,
@@ -394,11 +449,11 @@ pub(crate) fn run_slab<D: Datapath>(
                 ctx,
                 s_k,
                 job.cycle0 + u as u64,
-                &mut count,
+                sink,
             );
         }
         // Step 4: the j-stage takes the i-stage results latched last cycle.
-        c.j_outputs += j_stage.step(job.d, &i_stage.out, &job.blocks, &job.j, job.own_from);
+        c.j_outputs += j_stage.step(job.d, &i_stage, &job.blocks, &job.j, job.own_from);
         // Step 3: the i-stage (with the shear block's schedule of step 2).
         c.i_outputs += i_stage.step(job.d, u, &reads, &sched, &job.blocks, &direct);
         // The clock: own slices' read cycles, and the drain of a level's last slab.
@@ -410,6 +465,7 @@ pub(crate) fn run_slab<D: Datapath>(
         }
         u += 1;
     }
+    c.samples = sink.count;
     let occ = i_stage.occupancy();
     let (k_words, k_entries) = k_stage.as_ref().map_or((0, 0), |k| k.max_words());
     c.occupancy = FifoOccupancy {
@@ -606,13 +662,10 @@ fn emulate<A: Arithmetic>(
                         count_drain: last_group && i + 1 == group.len(),
                         faults: settings.faults,
                     };
-                    let mut bands: Vec<Vec<Sample<A::V>>> = vec![Vec::new(); BANDS];
-                    let mut emit = |s: Sample<A::V>| {
-                        bands[(s.idx as usize / bw) / band_rows].push(s);
-                    };
-                    let mut c = run_slab(&job, &mut NoObserver, &mut emit);
+                    let mut sink = SampleSink::new(BANDS, band_rows * bw);
+                    let mut c = run_slab(&job, &mut NoObserver, &mut sink);
                     c.max_columns = job.blocks.iter().map(|b| b.max_columns).max().unwrap_or(0);
-                    Ok((c, bands))
+                    Ok((c, sink.bands))
                 })
                 .collect();
             let outs: Vec<(SlabCounters, Vec<Vec<Sample<A::V>>>)> =

@@ -17,6 +17,7 @@
 //! assert!(format_table(&steps[..5]).contains("v310"));
 //! ```
 
+use super::k_stage::SampleSink;
 use super::memory_read::{LevelMemory, Read};
 use super::shear_block::{paper_slice, Ring};
 use super::{run_slab, Datapath, JContext, Observer, SlabJob};
@@ -240,7 +241,7 @@ pub fn trace(settings: &TraceSettings) -> Result<Vec<TraceStep>> {
         taps: m,
         steps: Vec::new(),
     };
-    run_slab(&job, &mut recorder, &mut |_| {});
+    run_slab(&job, &mut recorder, &mut SampleSink::new(1, 1));
     Ok(recorder.steps)
 }
 
