@@ -10,7 +10,7 @@
 //! skewed memory, its read schedule, the delays and the ring.
 //!
 //! ```
-//! use sampar::emulator::trace::{trace, format_table, TraceSettings};
+//! use sampar_core::emulator::trace::{format_table, trace, TraceSettings};
 //! let steps = trace(&TraceSettings::default()).unwrap();
 //! // Time 5, W2-c, pipe 0 (Table 1).
 //! assert_eq!(steps[4].lanes[0].stage_name(2), "(v310, v010, v110)");
