@@ -190,6 +190,21 @@ proptest! {
             (Ok((a, sa)), Ok((b, sb))) => {
                 prop_assert!(same_bits(&a, &b), "images differ: rmse {}", rmse(&a, &b));
                 prop_assert_eq!(sb.engine_counters["conflicts"].as_u64(), Some(0));
+                // Every ray completes, and no FIFO holds more words than its length.
+                for l in sb.engine_counters["levels"].as_array().unwrap() {
+                    prop_assert_eq!(l["k_join_unfinished"].as_u64(), Some(0));
+                    for (occ, len) in [
+                        ("j_delay", "j_delay"),
+                        ("k_delay", "k_delay"),
+                        ("folding_delay", "folding_delay"),
+                        ("left_folding_delay", "left_folding_delay"),
+                    ] {
+                        prop_assert!(
+                            l["fifo_max_occupancy"][occ].as_u64() <= l[len].as_u64(),
+                            "{} holds more than its length", occ
+                        );
+                    }
+                }
                 prop_assert_eq!(sa.samples, sb.samples, "samples composited");
             }
             (Err(a), Err(b)) => prop_assert_eq!(a.to_string(), b.to_string()),
@@ -315,8 +330,8 @@ fn golden_trace_reproduces_table_1() {
 }
 
 #[test]
-fn cube_without_mip_takes_v3_over_np_cycles_plus_fill() {
-    // Eq. 10: V^3 / N_p cycles for a V^3 frame, plus the pipeline's fill latency.
+fn cube_without_mip_takes_v3_over_np_cycles_plus_the_drain() {
+    // Eq. 10: V^3 / N_p cycles for a V^3 frame, plus the pipeline's drain.
     for (v, n_p, parallel) in [
         (16usize, 4usize, true),
         (16, 4, false),
@@ -335,8 +350,11 @@ fn cube_without_mip_takes_v3_over_np_cycles_plus_fill() {
         .unwrap();
         let c = &stats.engine_counters;
         let fill = c["fill_latency"].as_u64().unwrap();
+        let drain = c["levels"][0]["drain_cycles"].as_u64().unwrap();
         let padded = v.div_ceil(n_p) * n_p;
-        let expect = (v * v * padded / n_p) as u64 + fill;
+        // The reads, the last slice's drain through the stages, classification and compositing.
+        let expect = (v * v * padded / n_p) as u64 + drain + 2;
+        assert!(fill <= drain + 2, "the last composite is within the frame");
         assert_eq!(
             c["cycles"].as_u64().unwrap(),
             expect,

@@ -6,6 +6,7 @@ mod cli;
 mod common;
 mod delay;
 mod emulator;
+mod emulator_controls;
 mod engine;
 mod experiments;
 mod extremes;

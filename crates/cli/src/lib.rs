@@ -12,6 +12,7 @@ use std::time::Instant;
 mod bits;
 mod paper;
 mod timing;
+mod trace;
 mod tradeoff;
 
 use clap::{Args, Parser, Subcommand};
@@ -89,6 +90,8 @@ enum Command {
     Timing(Box<timing::TimingArgs>),
     /// Measure the speed/accuracy trade of every knob and plot it.
     Tradeoff(Box<tradeoff::TradeoffArgs>),
+    /// Print the emulator's i-stage registers cycle by cycle, as the paper's Table 1.
+    Trace(trace::TraceArgs),
 }
 
 /// How to get the volume: a file (raw, NRRD, NIfTI) or a built-in scene.
@@ -296,6 +299,7 @@ where
         Command::Timing(a) => timing::timing_command(&a),
         Command::Bits(a) => bits::bits_command(&a),
         Command::Tradeoff(a) => tradeoff::tradeoff_command(&a),
+        Command::Trace(a) => trace::trace_command(&a),
     }
 }
 

@@ -206,24 +206,29 @@ impl<V: Copy + Default> IStage<V> {
             let (v, valid) = (reads[p].value, reads[p].valid);
             let base = p * paths;
             self.entering[base] = v;
+            // (The bypass fault replaces a FIFO by a read of the memory it would have delayed.)
             let mut x = (v, valid);
             for j in 0..folding {
-                x = self.folding[p * folding + j].step(x.0, x.1);
-                if bypass == Some(DelayKind::Folding) {
-                    x.0 = self.direct_or_default(direct, p, u, j + 1);
-                }
+                x = if bypass == Some(DelayKind::Folding) {
+                    (self.direct_or_default(direct, p, u, j + 1), true)
+                } else {
+                    self.folding[p * folding + j].step(x.0, x.1)
+                };
                 self.entering[base + 1 + j] = x.0;
             }
-            let mut y = self.left_folding[p].step(v, valid);
-            if bypass == Some(DelayKind::LeftFolding) {
-                y.0 = self.direct_or_default(direct, p, u, fold);
-            }
+            let left_bypassed = bypass == Some(DelayKind::LeftFolding);
+            let mut y = if left_bypassed {
+                (self.direct_or_default(direct, p, u, fold), true)
+            } else {
+                self.left_folding[p].step(v, valid)
+            };
             self.entering[base + folding + 1] = y.0;
             for j in 0..folding {
-                y = self.left_then_folding[p * folding + j].step(y.0, y.1);
-                if bypass == Some(DelayKind::LeftFolding) {
-                    y.0 = self.direct_or_default(direct, p, u, fold + j + 1);
-                }
+                y = if left_bypassed {
+                    (self.direct_or_default(direct, p, u, fold + j + 1), true)
+                } else {
+                    self.left_then_folding[p * folding + j].step(y.0, y.1)
+                };
                 self.entering[base + folding + 2 + j] = y.0;
             }
         }

@@ -90,6 +90,11 @@ pub(crate) struct KStage<V> {
     sums: Vec<V>,
     waiting: usize,
     max_waiting: usize,
+    /// The block whose rays wait now, and the rays of earlier blocks that never completed
+    /// (0 unless a delay is mis-sized: a ray's partial sums all leave the k-delays within its
+    /// slice's cycles).
+    waiting_block: Option<usize>,
+    unfinished: u64,
 }
 
 impl<V: Copy + Default> KStage<V> {
@@ -107,6 +112,8 @@ impl<V: Copy + Default> KStage<V> {
             sums: vec![V::default(); pixels * taps],
             waiting: 0,
             max_waiting: 0,
+            waiting_block: None,
+            unfinished: 0,
         }
     }
 
@@ -126,8 +133,9 @@ impl<V: Copy + Default> KStage<V> {
         self.max_waiting
     }
 
-    pub fn busy(&self) -> bool {
-        self.waiting > 0
+    /// Rays that waited in the join for a partial sum that never came (must be 0).
+    pub fn unfinished(&self) -> u64 {
+        self.unfinished + self.waiting as u64
     }
 
     /// One cycle: the k-delays take the j-stage results of last cycle (`j_out`, of stream block
@@ -148,6 +156,12 @@ impl<V: Copy + Default> KStage<V> {
         sink: &mut SampleSink<V>,
     ) {
         let (m, m1) = (self.taps, self.taps - 1);
+        if s_k != self.waiting_block {
+            // A new slice's sample slices: whoever still waits will not complete.
+            self.unfinished += self.waiting as u64;
+            self.waiting = 0;
+            self.waiting_block = s_k;
+        }
         for p in 0..self.n_p {
             // The k-delay chain: FIFO 1 takes the j-stage word, FIFO n FIFO n - 1's output.
             let mut tag = if j_out[p].is_empty() {
@@ -176,7 +190,8 @@ impl<V: Copy + Default> KStage<V> {
             self.aligned.resize(word0.len(), false);
             if valid(0, self.tags[0]) {
                 for (i, &(idx, v0)) in word0.iter().enumerate() {
-                    let same = (1..m).all(|n| {
+                    // (Offsets before the stream's first slice are never needed.)
+                    let same = (1..m.min(s + 1)).all(|n| {
                         valid(n, self.tags[n]) && self.words[n].get(i).is_some_and(|e| e.0 == idx)
                     });
                     if !same {
@@ -185,7 +200,7 @@ impl<V: Copy + Default> KStage<V> {
                     self.aligned[i] = true;
                     let mut vals = [V::default(); MAX_TAPS];
                     vals[0] = v0;
-                    for (n, val) in vals.iter_mut().enumerate().take(m).skip(1) {
+                    for (n, val) in vals.iter_mut().enumerate().take(m.min(s + 1)).skip(1) {
                         *val = self.words[n][i].1;
                     }
                     if !ctx.opaque[idx as usize] {

@@ -197,6 +197,9 @@ pub struct LevelCounters {
     pub k_delay_max_entries: usize,
     /// The most rays waiting in the k-stage's join at once, measured.
     pub k_join_max_rays: usize,
+    /// Rays that waited in the join for a partial sum that never came (0 unless a delay is
+    /// mis-sized).
+    pub k_join_unfinished: u64,
     /// The selectors' edge registers, in words.
     pub edge_register_words: usize,
 }
@@ -344,6 +347,7 @@ pub(crate) struct SlabCounters {
     pub occupancy: FifoOccupancy,
     pub k_entries: usize,
     pub join_rays: usize,
+    pub join_unfinished: u64,
     pub edge_words: usize,
     pub max_columns: usize,
 }
@@ -410,10 +414,10 @@ pub(crate) fn run_slab<D: Datapath>(
     let mut u = 0usize;
     loop {
         let reading = u < sched.reads_end;
-        let in_flight = u < sched.reads_end + folding + m
-            || i_stage.busy()
-            || j_stage.busy()
-            || k_stage.as_ref().is_some_and(|k| k.busy());
+        // The k-stage takes the last read's results at reads_end - 1 + folding + M + 1, and
+        // every ray of a slice completes by then (its partial sums leave the k-delays within
+        // the slice's cycles).
+        let in_flight = u <= sched.reads_end + folding + m || i_stage.busy() || j_stage.busy();
         if !in_flight {
             break;
         }
@@ -476,6 +480,7 @@ pub(crate) fn run_slab<D: Datapath>(
     };
     c.k_entries = k_entries;
     c.join_rays = k_stage.as_ref().map_or(0, |k| k.max_waiting());
+    c.join_unfinished = k_stage.as_ref().map_or(0, |k| k.unfinished());
     c.edge_words = i_stage.edge_words();
     c
 }
@@ -711,6 +716,7 @@ fn emulate<A: Arithmetic>(
                 level_counters.k_delay_max_entries =
                     level_counters.k_delay_max_entries.max(c.k_entries);
                 level_counters.k_join_max_rays = level_counters.k_join_max_rays.max(c.join_rays);
+                level_counters.k_join_unfinished += c.join_unfinished;
                 level_counters.edge_register_words = c.edge_words;
             }
         }

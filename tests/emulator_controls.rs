@@ -1,0 +1,277 @@
+//! Issue 11: the emulator moves every value through its delays and counts what it measures.
+//!
+//! Controls that fail when what they guard is faked (a mis-sized or bypassed delay, a lane that
+//! reads past its neighbour), and the fill latency, cycle counts, FIFO occupancy and the
+//! i-stage's registers checked against derivations made here from the paper's read schedule
+//! (Table 1, Fig. 7, Table 2), not read back from the emulator.
+
+use glam::DVec3;
+use sampar::emulator::trace::{trace, TraceSettings};
+use sampar::emulator::{DelayKind, Faults};
+use sampar::render::{Engine, RenderSettings};
+use sampar::transfer::TransferFunction;
+use sampar::Kernel;
+
+use crate::common::*;
+
+fn settings(engine: Engine, kernel: Kernel, n_p: usize, faults: Faults) -> RenderSettings {
+    let mut s = RenderSettings {
+        engine,
+        pipelines: n_p,
+        threads: Some(2),
+        faults,
+        ..Default::default()
+    };
+    s.shearwarp.kernel = kernel;
+    s
+}
+
+/// An almost transparent transfer function: every sample is composited, none turns a pixel
+/// opaque, so the last window's samples are the frame's last composites.
+fn faint_tf() -> TransferFunction {
+    TransferFunction::new(
+        vec![[0.0, 0.2, 0.4, 0.6, 0.01], [1.0, 1.0, 0.8, 0.6, 0.02]],
+        1.0,
+    )
+    .unwrap()
+}
+
+/// Renders with the emulator and returns the image and its counters.
+fn emulate(
+    p: &sampar::pyramid::Pyramid,
+    camera: &sampar::camera::Camera,
+    tf: &TransferFunction,
+    kernel: Kernel,
+    n_p: usize,
+    faults: Faults,
+) -> (sampar::output::Image, serde_json::Value) {
+    let (image, stats) = sampar::render::render(
+        p,
+        camera,
+        tf,
+        &settings(Engine::Emulator, kernel, n_p, faults),
+        &|_, _| {},
+    )
+    .unwrap();
+    (image, stats.engine_counters)
+}
+
+#[test]
+fn issue11_mis_sized_delays_break_the_image() {
+    // An oblique perspective view, the 3-tap kernel (windows that start left of the row use the
+    // left-folding delay) and N_p = 4 < V (windows span folds: the folding delay).
+    let p = pyramid(smooth_blobs([24, 20, 18], [1.0; 3]));
+    let tf = smooth_tf();
+    let camera = view(p.base(), DVec3::new(0.35, -0.25, 1.0), false, 40);
+    let kernel = Kernel::Lagrange3;
+    let reference = render_with(
+        &p,
+        &camera,
+        &tf,
+        &settings(Engine::ShearWarp, kernel, 4, Faults::default()),
+    );
+    let (good, counters) = emulate(&p, &camera, &tf, kernel, 4, Faults::default());
+    assert!(
+        same_bits(&reference, &good),
+        "the emulator as built is exact"
+    );
+    for level in counters["levels"].as_array().unwrap() {
+        assert_eq!(level["k_join_unfinished"], 0);
+    }
+    // (The k-delay is checked below: the join absorbs its misalignment, and its measured size
+    // shows it.)
+    for (delay, name) in [(0, "j-delay"), (2, "folding"), (3, "left-folding")] {
+        for error in [-1, 1] {
+            let mut faults = Faults::default();
+            faults.length_error[delay] = error;
+            let (bad, _) = emulate(&p, &camera, &tf, kernel, 4, faults);
+            assert!(
+                !same_bits(&reference, &bad),
+                "a {name} FIFO {error:+} cycle off went unnoticed"
+            );
+        }
+    }
+}
+
+#[test]
+fn issue11_a_lane_reading_past_its_neighbour_breaks_the_image() {
+    let p = pyramid(smooth_blobs([20, 20, 20], [1.0; 3]));
+    let tf = smooth_tf();
+    let camera = view(p.base(), DVec3::new(0.2, 0.3, -1.0), true, 32);
+    for kernel in [Kernel::Lagrange2, Kernel::Lagrange3] {
+        let reference = render_with(
+            &p,
+            &camera,
+            &tf,
+            &settings(Engine::ShearWarp, kernel, 4, Faults::default()),
+        );
+        let faults = Faults {
+            skip_neighbour: true,
+            ..Default::default()
+        };
+        let (bad, _) = emulate(&p, &camera, &tf, kernel, 4, faults);
+        assert!(!same_bits(&reference, &bad), "{kernel:?}");
+    }
+}
+
+/// The measured occupancy of an axis-aligned parallel frame of a `v^3` cube (`N_p | V`, so no
+/// padding bubbles), derived from the schedule: every read is a valid voxel, so the folding
+/// delay holds 1 word and the left-folding delay a row's `V/N_p`; every window has a column (the
+/// 3-tap window of the voxel at 0 wraps to the last slot), so the j-delay holds `V/N_p`; every
+/// row but row 0 ends some ray's j-window, so the k-delay holds `(V - 1) V/N_p` words.
+fn derived_occupancy(v: usize, n_p: usize) -> serde_json::Value {
+    let fold = v / n_p;
+    serde_json::json!({
+        "folding_delay": 1,
+        "left_folding_delay": fold,
+        "j_delay": fold,
+        "k_delay": (v - 1) * fold,
+    })
+}
+
+#[test]
+fn issue11_measured_occupancy_follows_the_schedule_and_catches_a_bypass() {
+    let v = 16;
+    let n_p = 4;
+    let p = pyramid(smooth_blobs([v, v, v], [1.0; 3]));
+    let tf = faint_tf();
+    let camera = view(p.base(), DVec3::Z, true, 2 * v);
+    let kernel = Kernel::Lagrange3;
+    let reference = render_with(
+        &p,
+        &camera,
+        &tf,
+        &settings(Engine::ShearWarp, kernel, n_p, Faults::default()),
+    );
+    let (good, counters) = emulate(&p, &camera, &tf, kernel, n_p, Faults::default());
+    assert!(same_bits(&reference, &good));
+    let level = &counters["levels"][0];
+    assert_eq!(level["fifo_max_occupancy"], derived_occupancy(v, n_p));
+    // Rays do not move in an axis-aligned parallel view: every ray's partial sums leave the
+    // k-delays together with its j-stage result (the paper's path), and none waits in the join.
+    assert_eq!(level["k_join_max_rays"], 0);
+    // A k-delay one cycle short or long misaligns every ray: they all go through the join (or,
+    // at a slice's edge, never complete).
+    for error in [-1, 1] {
+        let mut faults = Faults::default();
+        faults.length_error[1] = error;
+        let (image, counters) = emulate(&p, &camera, &tf, kernel, n_p, faults);
+        let level = &counters["levels"][0];
+        assert!(
+            level["k_join_max_rays"].as_u64().unwrap() > 0 || !same_bits(&reference, &image),
+            "a k-delay {error:+} cycle off went unnoticed"
+        );
+    }
+    // Bypassing a delay (its consumers read memory directly) gives the right image, so only the
+    // measured occupancy shows it: the check above fails.
+    for (kind, field) in [
+        (DelayKind::Folding, "folding_delay"),
+        (DelayKind::LeftFolding, "left_folding_delay"),
+    ] {
+        let faults = Faults {
+            bypass: Some(kind),
+            ..Default::default()
+        };
+        let (bypassed, counters) = emulate(&p, &camera, &tf, kernel, n_p, faults);
+        assert!(
+            same_bits(&reference, &bypassed),
+            "{kind:?}: reading memory is exact"
+        );
+        let measured = &counters["levels"][0]["fifo_max_occupancy"];
+        assert_ne!(
+            *measured,
+            derived_occupancy(v, n_p),
+            "{kind:?} bypass unnoticed"
+        );
+        assert_eq!(measured[field], 0, "{kind:?}");
+    }
+}
+
+#[test]
+fn issue11_fill_latency_and_cycles_follow_the_pipeline_depth() {
+    // Derivation (docs/skew.md): the frame's V^3 voxels take V^3/N_p read cycles. The last
+    // read's window starts after the folding delay (Table 2's 1, or 0 when V = N_p: one fold a
+    // row), adds one tap per cycle for M cycles (Table 1), then the j-stage, the k-stage,
+    // classification and compositing take one cycle each: the last composite comes
+    // folding + M + 3 cycles after the last read, and the frame ends there.
+    for (v, n_p, kernel) in [
+        (16usize, 4usize, Kernel::Lagrange2),
+        (16, 4, Kernel::Lagrange3),
+        (12, 3, Kernel::Lagrange3),
+        (16, 2, Kernel::Lagrange3),
+        (8, 1, Kernel::Lagrange2),
+        (8, 8, Kernel::Lagrange3),
+    ] {
+        let p = pyramid(smooth_blobs([v, v, v], [1.0; 3]));
+        let camera = view(p.base(), DVec3::Z, true, 2 * v);
+        let (_, c) = emulate(&p, &camera, &faint_tf(), kernel, n_p, Faults::default());
+        let m = kernel.taps() as u64;
+        let folding = if v > n_p { 1 } else { 0 };
+        let reads = (v * v * v / n_p) as u64;
+        let case = format!("V={v} N_p={n_p} {kernel:?}");
+        assert_eq!(c["last_read_cycle"], reads - 1, "{case}");
+        assert_eq!(c["fill_latency"], folding + m + 3, "{case}");
+        assert_eq!(c["cycles"], reads + folding + m + 3, "{case}");
+        assert_eq!(c["levels"][0]["drain_cycles"], folding + m + 1, "{case}");
+        assert_eq!(c["lane_cycles"], (reads + folding + m + 3) * n_p as u64);
+    }
+}
+
+#[test]
+fn issue11_trace_follows_the_read_schedule_with_folding() {
+    // Each register of the trace against the schedule: lane p reads position
+    // c N_p + ((p - r) mod N_p) of row r at fold c (Table 1's skew), and at the start of cycle
+    // u its W_l-c holds the window read at u - 1 - folding - l with taps l' <= l at positions
+    // w + l' (Table 1 with Fig. 7's folding delay).
+    for (v, n_p, kernel) in [
+        (4usize, 4usize, Kernel::Lagrange3),
+        (8, 4, Kernel::Lagrange3),
+        (16, 4, Kernel::Lagrange2),
+        (12, 3, Kernel::Lagrange3),
+        (8, 2, Kernel::Lagrange3),
+    ] {
+        let steps = trace(&TraceSettings {
+            pipelines: n_p,
+            size: v,
+            kernel,
+            slices: 2,
+        })
+        .unwrap();
+        let m = kernel.taps();
+        let fold = v / n_p;
+        let folding = if fold > 1 { 1 } else { 0 };
+        let reads = 2 * v * fold;
+        let decode = |tau: usize| (tau / (v * fold), tau / fold % v, tau % fold);
+        let position = |p: usize, r: usize, c: usize| c * n_p + (p + n_p - r % n_p) % n_p;
+        let mut checked = 0;
+        for step in &steps {
+            let u = step.time - 1;
+            for (p, lane) in step.lanes.iter().enumerate() {
+                if u < reads {
+                    let (s, r, c) = decode(u);
+                    assert_eq!(lane.w0_d, Some([position(p, r, c), r, s]));
+                }
+                for l in 0..m {
+                    let Some(tau) = u.checked_sub(1 + folding + l).filter(|&t| t < reads) else {
+                        assert_eq!(lane.stages[l], None, "V={v} t={} p={p} l={l}", step.time);
+                        continue;
+                    };
+                    let (s, r, c) = decode(tau);
+                    let w = position(p, r, c);
+                    if w + l >= v {
+                        continue; // the raw ring wraps round the row (Table 1's pipe 3)
+                    }
+                    let want: Vec<_> = (0..m).map(|q| (q <= l).then_some([w + q, r, s])).collect();
+                    assert_eq!(
+                        lane.stages[l].as_ref(),
+                        Some(&want),
+                        "V={v} N_p={n_p} time {} pipe {p} W{l}-c",
+                        step.time
+                    );
+                    checked += 1;
+                }
+            }
+        }
+        assert!(checked > reads, "V={v}: {checked} registers checked");
+    }
+}
