@@ -521,3 +521,26 @@ fn issue_9_orbit_refuses_a_device_and_zero_frames() {
         &["on or off"],
     );
 }
+
+#[test]
+fn issue11_trace_prints_table_1_and_refuses_bad_sizes() {
+    run(args(&["trace"])).unwrap();
+    run(args(&[
+        "trace",
+        "--pipelines",
+        "3",
+        "--scene-size",
+        "12",
+        "--kernel",
+        "lagrange2",
+        "--slices",
+        "1",
+        "--cycles",
+        "5",
+    ]))
+    .unwrap();
+    fails(&["trace", "--pipelines", "0"], &["--pipelines 0", "between 1 and 64"]);
+    fails(&["trace", "--scene-size", "65"], &["--scene-size 65", "1 to 64"]);
+    fails(&["trace", "--slices", "5"], &["--slices 5", "4 slices"]);
+    fails(&["trace", "--kernel", "cubic"], &["cubic"]);
+}
