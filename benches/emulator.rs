@@ -1,16 +1,17 @@
-//! Emulated pipeline cycles per second, against the shear-warp engine on the same frame.
+//! Emulated lane-cycles per second, against the shear-warp engine on the same frame.
 //!
-//! The goal the issue sets: the cycle-level emulator within 5x of the shear-warp engine's time
-//! on the same frame. Two frames, each a `Scene::Blobs` volume under the default oblique
+//! Issue 11 asks for a 256^3 -> 512^2 frame within 1.5x of the emulator's 0.7-0.8 s from before
+//! every delay became a FIFO. Two frames, each a `Scene::Blobs` volume under the default oblique
 //! perspective view (30 degree fov), `Kernel::Lagrange2`, mip on, `N_p = 4`:
 //!
 //! - `emulator/128/<engine>/<threads>`: a 128^3 volume, a 256x256 image;
 //! - `emulator/256/<engine>/<threads>`: a 256^3 volume, a 512x512 image.
 //!
 //! `<engine>` is `emulator` or `shearwarp`, `<threads>` 1 or 2. The throughput of every case is
-//! the emulated hardware's cycle count for the frame (`engine_counters["cycles"]` of one untimed
-//! emulator render, `V^3 / N_p` plus the fill latency), so the emulator's line reads as emulated
-//! cycles per second and the ratio of two lines' throughputs is the ratio of their times. The
+//! the emulated hardware's lane-cycles for the frame (`engine_counters["lane_cycles"]` of one
+//! untimed emulator render: the cycles the emulator counted, times `N_p`), so the emulator's line
+//! reads as emulated lane-cycles per second and the ratio of two lines' throughputs is the ratio
+//! of their times. The
 //! untimed render of each case also builds (and the pyramid caches) the mip levels it needs.
 //! Each case is a whole frame of a second or more at 256^3, so the groups use flat sampling.
 
@@ -59,9 +60,9 @@ fn emulator(c: &mut Criterion) {
             &|_, _| {},
         )
         .expect("render");
-        let cycles = stats.engine_counters["cycles"]
+        let lane_cycles = stats.engine_counters["lane_cycles"]
             .as_u64()
-            .expect("the emulator counts cycles");
+            .expect("the emulator counts lane-cycles");
 
         let mut group = c.benchmark_group(format!("emulator/{n}"));
         group
@@ -69,7 +70,7 @@ fn emulator(c: &mut Criterion) {
             .sampling_mode(SamplingMode::Flat)
             .warm_up_time(Duration::from_secs(1))
             .measurement_time(Duration::from_secs(3))
-            .throughput(Throughput::Elements(cycles));
+            .throughput(Throughput::Elements(lane_cycles));
         for engine in [Engine::Emulator, Engine::ShearWarp] {
             for threads in [1usize, 2] {
                 let settings = settings(engine, threads);

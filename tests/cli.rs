@@ -539,8 +539,14 @@ fn issue11_trace_prints_table_1_and_refuses_bad_sizes() {
         "5",
     ]))
     .unwrap();
-    fails(&["trace", "--pipelines", "0"], &["--pipelines 0", "between 1 and 64"]);
-    fails(&["trace", "--scene-size", "65"], &["--scene-size 65", "1 to 64"]);
+    fails(
+        &["trace", "--pipelines", "0"],
+        &["--pipelines 0", "between 1 and 64"],
+    );
+    fails(
+        &["trace", "--scene-size", "65"],
+        &["--scene-size 65", "1 to 64"],
+    );
     fails(&["trace", "--slices", "5"], &["--slices 5", "4 slices"]);
     fails(&["trace", "--kernel", "cubic"], &["cubic"]);
 }

@@ -317,7 +317,10 @@ fn golden_trace_table_1_is_printed_by_the_cli_format() {
     // The first five cycles of `sampar-cli trace` contain Table 1's rows.
     let steps = trace(&TraceSettings::default()).unwrap();
     let table = sampar::emulator::trace::format_table(&steps[..5]);
-    assert!(table.contains("| 5 | W0-D | v001 | v101 | v201 | v301 |"), "{table}");
+    assert!(
+        table.contains("| 5 | W0-D | v001 | v101 | v201 | v301 |"),
+        "{table}"
+    );
     assert!(table.contains(
         "|  | W2-c | (v310, v010, v110) | (v010, v110, v210) | (v110, v210, v310) | (v210, v310, v010) |"
     ));

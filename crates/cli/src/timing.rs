@@ -69,15 +69,37 @@ pub fn timing_command(a: &TimingArgs) -> Result<(), CliError> {
         settings.pipelines
     );
     println!(
-        "  cycles per frame     {cycles} ({} streaming + {fill} fill latency)",
-        cycles - fill
+        "  cycles per frame     {cycles}, counted per emulated cycle (fill latency {fill}: last \
+         read to last composite)"
     );
     if let Some(levels) = c["levels"].as_array() {
         for l in levels {
+            let occ = &l["fifo_max_occupancy"];
             println!(
-                "    level {}: {} slices of {:?}, {} voxels read, {} cycles; j-delay {}, k-delay {}, left-folding {}, folding {}",
-                l["level"], l["slices"], l["dims"].as_array().map(|d| d.iter().map(|x| x.as_u64().unwrap_or(0)).collect::<Vec<_>>()).unwrap_or_default(),
-                l["voxels_read"], l["cycles"], l["j_delay"], l["k_delay"], l["left_folding_delay"], l["folding_delay"]
+                "    level {}: {} slices of {:?}, {} voxels read, {} cycles ({} draining); delay \
+                 length / most words held: j-delay {}/{}, k-delay {}/{}, left-folding {}/{}, \
+                 folding {}/{}; join {} rays",
+                l["level"],
+                l["slices"],
+                l["dims"]
+                    .as_array()
+                    .map(|d| d
+                        .iter()
+                        .map(|x| x.as_u64().unwrap_or(0))
+                        .collect::<Vec<_>>())
+                    .unwrap_or_default(),
+                l["voxels_read"],
+                l["cycles"],
+                l["drain_cycles"],
+                l["j_delay"],
+                occ["j_delay"],
+                l["k_delay"],
+                occ["k_delay"],
+                l["left_folding_delay"],
+                occ["left_folding_delay"],
+                l["folding_delay"],
+                occ["folding_delay"],
+                l["k_join_max_rays"]
             );
         }
     }

@@ -218,62 +218,78 @@ impl<T: Copy + Default> MeteredDelay<T> {
     }
 }
 
-/// A delay line whose words have a variable number of entries (a word of a `W`-wide bus of which
-/// only the used lanes are stored) and a tag: push a word each cycle, get back the word pushed
-/// `depth` cycles before. The counts travel in a [`DelayLine`] (the single-pointer circular FIFO)
-/// and the entries in a queue beside it, so the timing is exactly that of a `DelayLine`.
+/// A delay line of words of up to `width` entries and a tag (a `width`-wide bus of which a word
+/// uses its first entries): push a word each cycle, get back the word pushed `depth` cycles
+/// before. One storage word per cycle of delay, addressed by a single pointer as a
+/// [`DelayLine`]: the wrap-around address sets the delay.
 #[derive(Clone, Debug)]
 pub struct WordDelay<E, G> {
-    /// Per word: its entry count and tag.
-    heads: DelayLine<(u32, G)>,
-    entries: std::collections::VecDeque<E>,
-    /// Non-empty words held, and the most held at once.
+    width: usize,
+    depth: usize,
+    ptr: usize,
+    /// `depth x width` entries, and each word's entry count and tag.
+    entries: Vec<E>,
+    counts: Vec<u32>,
+    tags: Vec<G>,
+    /// Non-empty words and entries held, and the most held at once.
     words: usize,
+    held: usize,
     max_words: usize,
     max_entries: usize,
 }
 
-impl<E: Copy, G: Copy + Default> WordDelay<E, G> {
-    pub fn new(depth: usize) -> Self {
+impl<E: Copy + Default, G: Copy + Default> WordDelay<E, G> {
+    /// A delay of `depth` cycles for words of up to `width` entries.
+    pub fn new(depth: usize, width: usize) -> Self {
         WordDelay {
-            heads: DelayLine::new(depth),
-            entries: std::collections::VecDeque::new(),
+            width,
+            depth,
+            ptr: 0,
+            entries: vec![E::default(); depth * width],
+            counts: vec![0; depth],
+            tags: vec![G::default(); depth],
             words: 0,
+            held: 0,
             max_words: 0,
             max_entries: 0,
         }
     }
 
-    /// Sets the delay for a new level and clears the contents and the occupancy counts.
-    pub fn set_depth(&mut self, depth: usize) {
-        self.heads.set_depth(depth);
-        self.entries.clear();
-        self.words = 0;
-        self.max_words = 0;
-        self.max_entries = 0;
-    }
-
     pub fn depth(&self) -> usize {
-        self.heads.depth()
+        self.depth
     }
 
     /// One clock cycle: pushes the word `(input, tag)` and appends the entries of the word of
     /// `depth` cycles ago to `out`, returning its tag (`G::default()` for an empty word).
+    /// Panics if `input` is wider than the bus.
     #[inline]
     pub fn step(&mut self, input: &[E], tag: G, out: &mut Vec<E>) -> G {
-        let (n_out, tag_out) = self.heads.step((input.len() as u32, tag));
-        if self.heads.depth() == 0 {
+        assert!(
+            input.len() <= self.width,
+            "a word of {} entries on a bus of {}",
+            input.len(),
+            self.width
+        );
+        if self.depth == 0 {
             out.extend_from_slice(input);
-            return tag;
+            return if input.is_empty() { G::default() } else { tag };
         }
-        if input.is_empty() && n_out == 0 {
+        let p = self.ptr;
+        let n_out = self.counts[p] as usize;
+        if n_out == 0 && input.is_empty() {
+            self.ptr = if p + 1 == self.depth { 0 } else { p + 1 };
             return G::default();
         }
-        self.entries.extend(input.iter().copied());
-        out.extend(self.entries.drain(..n_out as usize));
+        let word = &mut self.entries[p * self.width..(p + 1) * self.width];
+        out.extend_from_slice(&word[..n_out]);
+        word[..input.len()].copy_from_slice(input);
+        let tag_out = std::mem::replace(&mut self.tags[p], tag);
+        self.counts[p] = input.len() as u32;
+        self.ptr = if p + 1 == self.depth { 0 } else { p + 1 };
         self.words = self.words + (!input.is_empty()) as usize - (n_out > 0) as usize;
+        self.held = self.held + input.len() - n_out;
         self.max_words = self.max_words.max(self.words);
-        self.max_entries = self.max_entries.max(self.entries.len());
+        self.max_entries = self.max_entries.max(self.held);
         if n_out > 0 {
             tag_out
         } else {
@@ -290,11 +306,6 @@ impl<E: Copy, G: Copy + Default> WordDelay<E, G> {
     pub fn max_entries(&self) -> usize {
         self.max_entries
     }
-
-    /// True when no word with entries is held.
-    pub fn is_empty(&self) -> bool {
-        self.entries.is_empty()
-    }
 }
 
 #[cfg(test)]
@@ -303,7 +314,7 @@ mod tests {
 
     #[test]
     fn word_delay_delays_words_by_depth() {
-        let mut d = WordDelay::<u8, u8>::new(2);
+        let mut d = WordDelay::<u8, u8>::new(2, 2);
         let mut out = Vec::new();
         assert_eq!(d.step(&[1, 2], 7, &mut out), 0);
         assert_eq!(d.step(&[], 0, &mut out), 0);

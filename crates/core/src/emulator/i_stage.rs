@@ -46,7 +46,8 @@ pub(crate) struct IOut {
     reg: u32,
 }
 
-/// The selectors' edge registers: the first and last voxel of the last `E` rows.
+/// The selectors' edge registers: the first and last voxel of the last `E` rows (`E` a power
+/// of two, addressed by the row's low bits).
 struct EdgeRegisters<V> {
     /// `(row tag, first voxel, last voxel)` by `row mod E`.
     rows: Vec<(u64, V, V)>,
@@ -55,13 +56,13 @@ struct EdgeRegisters<V> {
 impl<V: Copy + Default> EdgeRegisters<V> {
     fn new(rows: usize) -> Self {
         EdgeRegisters {
-            rows: vec![(0, V::default(), V::default()); rows],
+            rows: vec![(0, V::default(), V::default()); rows.next_power_of_two()],
         }
     }
     #[inline]
     fn entry(&mut self, tag: u64) -> &mut (u64, V, V) {
-        let n = self.rows.len();
-        let e = &mut self.rows[(tag % n as u64) as usize];
+        let mask = self.rows.len() as u64 - 1;
+        let e = &mut self.rows[(tag & mask) as usize];
         if e.0 != tag {
             *e = (tag, V::default(), V::default());
         }
@@ -69,7 +70,7 @@ impl<V: Copy + Default> EdgeRegisters<V> {
     }
     #[inline]
     fn get(&self, tag: u64) -> (V, V) {
-        let e = self.rows[(tag % self.rows.len() as u64) as usize];
+        let e = self.rows[(tag & (self.rows.len() as u64 - 1)) as usize];
         (e.1, e.2)
     }
 }

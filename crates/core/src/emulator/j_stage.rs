@@ -39,12 +39,13 @@ pub(crate) struct JStage<V> {
 }
 
 impl<V: Copy + Default> JStage<V> {
-    pub fn new(n_p: usize, taps: usize, depth: usize, skip_neighbour: bool) -> Self {
+    /// `width`: the most columns a window serves in the slab (the bus width stored).
+    pub fn new(n_p: usize, taps: usize, depth: usize, width: usize, skip_neighbour: bool) -> Self {
         let n = n_p * (taps - 1);
         JStage {
             n_p,
             taps,
-            fifos: (0..n).map(|_| WordDelay::new(depth)).collect(),
+            fifos: (0..n).map(|_| WordDelay::new(depth, width)).collect(),
             outs: vec![Vec::new(); n],
             out: vec![Vec::new(); n_p],
             out_block: vec![0; n_p],

@@ -65,6 +65,13 @@ impl<V> SampleSink<V> {
             count: 0,
         }
     }
+    /// Empties the bands, keeping their storage.
+    pub fn clear(&mut self) {
+        for band in &mut self.bands {
+            band.clear();
+        }
+        self.count = 0;
+    }
     #[inline]
     fn push(&mut self, s: Sample<V>) {
         self.bands[s.idx as usize / self.band_pixels].push(s);
@@ -98,12 +105,13 @@ pub(crate) struct KStage<V> {
 }
 
 impl<V: Copy + Default> KStage<V> {
-    pub fn new(n_p: usize, taps: usize, depth: usize, pixels: usize) -> Self {
+    /// `width`: the most j-stage results one lane produces in a cycle in the slab.
+    pub fn new(n_p: usize, taps: usize, depth: usize, width: usize, pixels: usize) -> Self {
         KStage {
             n_p,
             taps,
             fifos: (0..n_p * (taps - 1))
-                .map(|_| WordDelay::new(depth))
+                .map(|_| WordDelay::new(depth, width))
                 .collect(),
             words: vec![Vec::new(); taps],
             tags: vec![0; taps],

@@ -65,7 +65,7 @@ pub use memory_read::{lane_of, lane_position};
 
 use i_stage::IStage;
 use j_stage::{JContext, JStage};
-use k_stage::{KContext, KStage, Sample, SampleSink};
+use k_stage::{KContext, KStage, SampleSink};
 use memory_read::{read_cycle, read_direct, LevelMemory, Read};
 use shear_block::{Ring, ShearInputs, SliceBlock};
 
@@ -383,10 +383,33 @@ pub(crate) fn run_slab<D: Datapath>(
     used_paths.sort_unstable();
     used_paths.dedup();
     let mut i_stage = IStage::new(ring, used_paths, job.faults);
+    // The buses' widths: the most columns of a window, and the most rays a window completes.
+    let columns = job
+        .blocks
+        .iter()
+        .map(|b| b.max_columns)
+        .max()
+        .unwrap_or(0)
+        .max(1);
+    let rays = job
+        .blocks
+        .iter()
+        .map(|b| {
+            b.max_columns
+                * b.row_start
+                    .windows(2)
+                    .map(|w| (w[1] - w[0]) as usize)
+                    .max()
+                    .unwrap_or(0)
+        })
+        .max()
+        .unwrap_or(0)
+        .max(1);
     let mut j_stage = JStage::new(
         n_p,
         m,
         sized(job.lengths.j_delay, err[0]),
+        columns,
         job.faults.skip_neighbour,
     );
     let mut k_stage = job.k.as_ref().map(|k| {
@@ -394,6 +417,7 @@ pub(crate) fn run_slab<D: Datapath>(
             n_p,
             m,
             sized(job.lengths.k_delay, err[1]),
+            rays,
             k.bw * k.f.base_size[1],
         )
     });
@@ -623,14 +647,19 @@ fn emulate<A: Arithmetic>(
             ..Default::default()
         };
         let level_start = clock;
+        // The sample buffers of a group's slabs, kept across groups (no new pages per group).
+        let mut sinks: Vec<SampleSink<A::V>> = (0..GROUP_SLABS)
+            .map(|_| SampleSink::new(BANDS, band_rows * bw))
+            .collect();
         for (g_idx, group) in slabs.chunks(GROUP_SLABS).enumerate() {
             let opaque: Vec<bool> = pixels.iter().map(|p| arith.is_opaque(p)).collect();
             let last_group = (g_idx + 1) * GROUP_SLABS >= slabs.len();
             // Steps 1-5 of every slab of the group, one task each.
-            let outs: Vec<Result<(SlabCounters, Vec<Vec<Sample<A::V>>>)>> = group
+            let outs: Vec<Result<SlabCounters>> = group
                 .par_iter()
+                .zip(sinks.par_iter_mut())
                 .enumerate()
-                .map(|(i, &(s0, s1))| {
+                .map(|(i, (&(s0, s1), sink))| {
                     let warm = s0.saturating_sub(m - 1).max(s_lo);
                     let blocks: Vec<SliceBlock<'_, A::W>> = (warm..s1)
                         .map(|s| shear_block::shear_slice(&shear, s))
@@ -667,14 +696,14 @@ fn emulate<A: Arithmetic>(
                         count_drain: last_group && i + 1 == group.len(),
                         faults: settings.faults,
                     };
-                    let mut sink = SampleSink::new(BANDS, band_rows * bw);
-                    let mut c = run_slab(&job, &mut NoObserver, &mut sink);
+                    sink.clear();
+                    let mut c = run_slab(&job, &mut NoObserver, sink);
                     c.max_columns = job.blocks.iter().map(|b| b.max_columns).max().unwrap_or(0);
-                    Ok((c, sink.bands))
+                    Ok(c)
                 })
                 .collect();
-            let outs: Vec<(SlabCounters, Vec<Vec<Sample<A::V>>>)> =
-                outs.into_iter().collect::<Result<_>>()?;
+            let outs: Vec<SlabCounters> = outs.into_iter().collect::<Result<_>>()?;
+            let sinks = &sinks[..group.len()];
             // Step 6: classification and compositing, in slab order, bands in parallel.
             let results: Vec<(u64, Option<u64>)> = pixels
                 .par_chunks_mut(band_rows * bw)
@@ -682,8 +711,8 @@ fn emulate<A: Arithmetic>(
                 .map(|(band, chunk)| {
                     let start = band * band_rows * bw;
                     let (mut composited, mut last) = (0u64, None::<u64>);
-                    for (_, bands) in &outs {
-                        for s in &bands[band] {
+                    for sink in sinks {
+                        for s in &sink.bands[band] {
                             let pixel = &mut chunk[s.idx as usize - start];
                             if arith.is_opaque(pixel) {
                                 continue;
@@ -702,7 +731,7 @@ fn emulate<A: Arithmetic>(
                 counts.samples_composited += composited;
                 last_composite = last_composite.max(last);
             }
-            for (c, _) in &outs {
+            for c in &outs {
                 counts.conflicts += c.conflicts;
                 counts.i_outputs += c.i_outputs;
                 counts.j_outputs += c.j_outputs;
