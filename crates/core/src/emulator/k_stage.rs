@@ -51,17 +51,21 @@ pub(crate) struct KContext<'a> {
 /// Where the k-stage's samples go: sorted into bands of base-plane rows for compositing.
 pub(crate) struct SampleSink<V> {
     pub bands: Vec<Vec<Sample<V>>>,
-    /// Pixels per band.
-    band_pixels: usize,
+    /// Pixels per band: `1 << shift`.
+    shift: u32,
     /// Samples produced.
     pub count: u64,
 }
 
 impl<V> SampleSink<V> {
-    pub fn new(bands: usize, band_pixels: usize) -> Self {
+    /// Bands of `band_pixels` pixels (a power of two) covering `pixels`.
+    pub fn new(pixels: usize, band_pixels: usize) -> Self {
+        assert!(band_pixels.is_power_of_two());
         SampleSink {
-            bands: (0..bands).map(|_| Vec::new()).collect(),
-            band_pixels: band_pixels.max(1),
+            bands: (0..pixels.div_ceil(band_pixels).max(1))
+                .map(|_| Vec::new())
+                .collect(),
+            shift: band_pixels.trailing_zeros(),
             count: 0,
         }
     }
@@ -74,7 +78,7 @@ impl<V> SampleSink<V> {
     }
     #[inline]
     fn push(&mut self, s: Sample<V>) {
-        self.bands[s.idx as usize / self.band_pixels].push(s);
+        self.bands[(s.idx >> self.shift) as usize].push(s);
         self.count += 1;
     }
 }

@@ -92,6 +92,15 @@ pub(crate) struct Read<V> {
     pub valid: bool,
 }
 
+/// Each lane's address generator: the module, index and skew sum `m = (x + y + z) mod px` of
+/// the voxel it reads. A row starts from the skew rule (Eq. 7-9); each fold after it adds `N_p`
+/// to the lane's position, which adds `N_p` to `m` (mod `px`): the module stays, the index
+/// moves one word on (or wraps round the row) plus `N_p` rows of the axis the row runs along.
+#[derive(Clone, Debug, Default)]
+pub(crate) struct AddressCounters {
+    lanes: Vec<(usize, usize, usize)>,
+}
+
 /// The reads of one cycle: every lane reads its position of row `r`, fold `c` of level slice
 /// `s`; a position in the row's padding is a bubble. Returns the module conflicts (0 unless the
 /// skew is broken).
@@ -100,10 +109,20 @@ pub(crate) fn read_cycle<V: Copy + Default>(
     skew: &SkewedMemory,
     n_p: usize,
     (s, r, c): (usize, usize, usize),
+    counters: &mut AddressCounters,
     out: &mut [Read<V>],
 ) -> u64 {
     let ni = memory.geometry.dims[0];
+    let px = skew.padded_row(memory.level);
+    let row_words = px / n_p;
+    // The index step of one position along the row's object axis, in words.
+    let along = match memory.axes[0] {
+        0 => 0,
+        1 => row_words,
+        _ => row_words * memory.object_dims[1],
+    };
     let nk_obj = memory.object_dims[memory.axes[2]];
+    counters.lanes.resize(n_p, (0, 0, 0));
     let mut used = 0u64;
     let mut conflicts = 0;
     for (p, read) in out.iter_mut().enumerate().take(n_p) {
@@ -115,19 +134,33 @@ pub(crate) fn read_cycle<V: Copy + Default>(
             };
             continue;
         }
-        let mut o = [0usize; 3];
-        o[memory.axes[0]] = i;
-        o[memory.axes[1]] = r;
-        o[memory.axes[2]] = if memory.flip { nk_obj - 1 - s } else { s };
-        let addr = skew.address(memory.level, o[0], o[1], o[2]);
-        let bit = 1u64 << addr.module;
+        let (module, index) = if c == 0 {
+            let mut o = [0usize; 3];
+            o[memory.axes[0]] = i;
+            o[memory.axes[1]] = r;
+            o[memory.axes[2]] = if memory.flip { nk_obj - 1 - s } else { s };
+            let addr = skew.address(memory.level, o[0], o[1], o[2]);
+            counters.lanes[p] = (addr.module, addr.index, (o[0] + o[1] + o[2]) % px);
+            (addr.module, addr.index)
+        } else {
+            let (module, mut index, mut m) = counters.lanes[p];
+            m += n_p;
+            index += 1 + n_p * along;
+            if m >= px {
+                m -= px;
+                index -= row_words;
+            }
+            counters.lanes[p] = (module, index, m);
+            (module, index)
+        };
+        let bit = 1u64 << module;
         if used & bit != 0 {
             conflicts += 1;
         }
         used |= bit;
         *read = Read {
             position: i,
-            value: memory.modules[addr.module][addr.index],
+            value: memory.modules[module][index],
             valid: true,
         };
     }

@@ -66,7 +66,7 @@ pub use memory_read::{lane_of, lane_position};
 use i_stage::IStage;
 use j_stage::{JContext, JStage};
 use k_stage::{KContext, KStage, SampleSink};
-use memory_read::{read_cycle, read_direct, LevelMemory, Read};
+use memory_read::{read_cycle, read_direct, AddressCounters, LevelMemory, Read};
 use shear_block::{Ring, ShearInputs, SliceBlock};
 
 /// The most base-plane columns that may share one i-stage window. Columns share a window where
@@ -84,7 +84,8 @@ const GROUP_SLABS: usize = 4;
 /// Cycles from a sample leaving the k-stage to its composite: classification, compositing.
 pub const COMPOSITE_CYCLES: u64 = 2;
 
-/// Base-plane row bands the samples are sorted into for compositing in parallel.
+/// About how many bands of base-plane pixels the samples are sorted into for compositing in
+/// parallel.
 const BANDS: usize = 32;
 
 /// The arithmetic of the lanes: a value, a weight and the multiply-add of the datapath.
@@ -422,6 +423,7 @@ pub(crate) fn run_slab<D: Datapath>(
         )
     });
     let mut reads = vec![Read::default(); n_p];
+    let mut addresses = AddressCounters::default();
     let mut c = SlabCounters::default();
     let own_start = job.own_from * slice_cycles;
     // The bypass fault's direct read: the voxel lane p read at cycle tau.
@@ -453,6 +455,7 @@ pub(crate) fn run_slab<D: Datapath>(
                 job.skew,
                 n_p,
                 (job.blocks[b].s, r, fc),
+                &mut addresses,
                 &mut reads,
             );
             if b >= job.own_from {
@@ -467,8 +470,9 @@ pub(crate) fn run_slab<D: Datapath>(
         if let (Some(k), Some(ctx)) = (k_stage.as_mut(), job.k.as_ref()) {
             let s_k = u
                 .checked_sub(folding + m + 1)
-                .map(|tau| tau / slice_cycles)
-                .filter(|&b| b >= job.own_from && b < job.blocks.len());
+                .filter(|&tau| tau < sched.reads_end)
+                .map(|tau| sched.at(tau).0)
+                .filter(|&b| b >= job.own_from);
             k.step(
                 job.d,
                 &j_stage.out,
@@ -589,7 +593,8 @@ fn emulate<A: Arithmetic>(
         principal_axis: f.permutation.axes[2],
         ..Default::default()
     };
-    let band_rows = bh.div_ceil(BANDS).max(1);
+    // Bands of a power of two of pixels, about BANDS of them, for compositing in parallel.
+    let band_pixels = (bw * bh).div_ceil(BANDS).max(1).next_power_of_two();
     let mut clock = 0u64;
     let mut last_composite: Option<u64> = None;
     for (done, &level) in levels_used.iter().enumerate() {
@@ -649,7 +654,7 @@ fn emulate<A: Arithmetic>(
         let level_start = clock;
         // The sample buffers of a group's slabs, kept across groups (no new pages per group).
         let mut sinks: Vec<SampleSink<A::V>> = (0..GROUP_SLABS)
-            .map(|_| SampleSink::new(BANDS, band_rows * bw))
+            .map(|_| SampleSink::new(bw * bh, band_pixels))
             .collect();
         for (g_idx, group) in slabs.chunks(GROUP_SLABS).enumerate() {
             let opaque: Vec<bool> = pixels.iter().map(|p| arith.is_opaque(p)).collect();
@@ -706,10 +711,10 @@ fn emulate<A: Arithmetic>(
             let sinks = &sinks[..group.len()];
             // Step 6: classification and compositing, in slab order, bands in parallel.
             let results: Vec<(u64, Option<u64>)> = pixels
-                .par_chunks_mut(band_rows * bw)
+                .par_chunks_mut(band_pixels)
                 .enumerate()
                 .map(|(band, chunk)| {
-                    let start = band * band_rows * bw;
+                    let start = band * band_pixels;
                     let (mut composited, mut last) = (0u64, None::<u64>);
                     for sink in sinks {
                         for s in &sink.bands[band] {
