@@ -259,6 +259,24 @@ impl<E: Copy + Default, G: Copy + Default> WordDelay<E, G> {
         self.depth
     }
 
+    /// Sets the delay and the bus width for a new level, and clears the contents and the
+    /// occupancy counts.
+    pub fn set_depth(&mut self, depth: usize, width: usize) {
+        self.depth = depth;
+        self.width = width;
+        self.ptr = 0;
+        self.entries.clear();
+        self.entries.resize(depth * width, E::default());
+        self.counts.clear();
+        self.counts.resize(depth, 0);
+        self.tags.clear();
+        self.tags.resize(depth, G::default());
+        self.words = 0;
+        self.held = 0;
+        self.max_words = 0;
+        self.max_entries = 0;
+    }
+
     /// One clock cycle: pushes the word `(input, tag)` and appends the entries of the word of
     /// `depth` cycles ago to `out`, returning its tag (`G::default()` for an empty word).
     /// Panics if `input` is wider than the bus.

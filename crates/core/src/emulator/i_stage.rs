@@ -106,32 +106,59 @@ pub(crate) struct IOccupancy {
 }
 
 impl<V: Copy + Default> IStage<V> {
-    pub fn new(ring: Ring, used_paths: Vec<usize>, faults: Faults) -> Self {
+    /// An i-stage with no lanes yet: [`IStage::configure`] sizes it for a level.
+    pub fn new(ring: Ring) -> Self {
+        IStage {
+            ring,
+            paths: 0,
+            used_paths: Vec::new(),
+            regs: Vec::new(),
+            entering: Vec::new(),
+            folding: Vec::new(),
+            left_folding: Vec::new(),
+            left_then_folding: Vec::new(),
+            edges: EdgeRegisters::new(1),
+            acc: Vec::new(),
+            live: Vec::new(),
+            out: Vec::new(),
+            faults: Faults::default(),
+        }
+    }
+
+    /// Sizes every lane for a level (or another slab): the delays are re-sized with
+    /// `set_depth`, which clears them, and the registers are cleared.
+    pub fn configure(&mut self, ring: Ring, used_paths: Vec<usize>, faults: Faults) {
         let (n_p, m, folding) = (ring.n_p, ring.taps, ring.folding);
         let paths = ring.paths();
         let unit = (1 + faults.length_error[2]).max(0) as usize;
         let left = (ring.fold as i64 + faults.length_error[3]).max(0) as usize;
+        let resize = |v: &mut Vec<MeteredDelay<V>>, n: usize, depth: usize| {
+            v.resize_with(n, || MeteredDelay::new(0));
+            for d in v.iter_mut() {
+                d.set_depth(depth);
+            }
+        };
+        resize(&mut self.folding, n_p * folding, unit);
+        resize(&mut self.left_folding, n_p, left);
+        resize(&mut self.left_then_folding, n_p * folding, unit);
+        let clear = |v: &mut Vec<V>, n: usize| {
+            v.clear();
+            v.resize(n, V::default());
+        };
+        clear(&mut self.regs, n_p * paths * m);
+        clear(&mut self.entering, n_p * paths);
+        self.acc.clear();
+        self.acc.resize(n_p * m, [V::default(); MAX_WINDOW_COLUMNS]);
+        self.live.clear();
+        self.live.resize(n_p * m, false);
+        self.out.clear();
+        self.out.resize(n_p, IOut::default());
         // Enough rows of edge registers for every window in flight (module docs).
-        let edge_rows = 1 + (folding + m - 1).div_ceil(ring.fold);
-        IStage {
-            ring,
-            paths,
-            used_paths,
-            regs: vec![V::default(); n_p * paths * m],
-            entering: vec![V::default(); n_p * paths],
-            folding: (0..n_p * folding)
-                .map(|_| MeteredDelay::new(unit))
-                .collect(),
-            left_folding: (0..n_p).map(|_| MeteredDelay::new(left)).collect(),
-            left_then_folding: (0..n_p * folding)
-                .map(|_| MeteredDelay::new(unit))
-                .collect(),
-            edges: EdgeRegisters::new(edge_rows),
-            acc: vec![[V::default(); MAX_WINDOW_COLUMNS]; n_p * m],
-            live: vec![false; n_p * m],
-            out: vec![IOut::default(); n_p],
-            faults,
-        }
+        self.edges = EdgeRegisters::new(1 + (folding + m - 1).div_ceil(ring.fold));
+        self.ring = ring;
+        self.paths = paths;
+        self.used_paths = used_paths;
+        self.faults = faults;
     }
 
     /// The sums of lane `p`'s completed window `out`: its `W_{M-1}-c` register.

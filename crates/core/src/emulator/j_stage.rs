@@ -39,18 +39,42 @@ pub(crate) struct JStage<V> {
 }
 
 impl<V: Copy + Default> JStage<V> {
-    /// `width`: the most columns a window serves in the slab (the bus width stored).
-    pub fn new(n_p: usize, taps: usize, depth: usize, width: usize, skip_neighbour: bool) -> Self {
-        let n = n_p * (taps - 1);
+    pub fn new() -> Self {
         JStage {
-            n_p,
-            taps,
-            fifos: (0..n).map(|_| WordDelay::new(depth, width)).collect(),
-            outs: vec![Vec::new(); n],
-            out: vec![Vec::new(); n_p],
-            out_block: vec![0; n_p],
-            skip_neighbour,
+            n_p: 0,
+            taps: 1,
+            fifos: Vec::new(),
+            outs: Vec::new(),
+            out: Vec::new(),
+            out_block: Vec::new(),
+            skip_neighbour: false,
         }
+    }
+
+    /// Sizes the lanes' j-delays for a level with `set_depth` (which clears them); `width` is
+    /// the most columns a window serves in the slab (the bus width stored).
+    pub fn configure(
+        &mut self,
+        n_p: usize,
+        taps: usize,
+        depth: usize,
+        width: usize,
+        skip_neighbour: bool,
+    ) {
+        let n = n_p * (taps - 1);
+        self.fifos.resize_with(n, || WordDelay::new(0, 0));
+        for f in &mut self.fifos {
+            f.set_depth(depth, width);
+        }
+        self.outs.resize_with(n, Vec::new);
+        self.out.resize_with(n_p, Vec::new);
+        self.outs.iter_mut().for_each(Vec::clear);
+        self.out.iter_mut().for_each(Vec::clear);
+        self.out_block.clear();
+        self.out_block.resize(n_p, 0);
+        self.n_p = n_p;
+        self.taps = taps;
+        self.skip_neighbour = skip_neighbour;
     }
 
     /// The most non-empty words one j-delay FIFO held at once.

@@ -109,24 +109,50 @@ pub(crate) struct KStage<V> {
 }
 
 impl<V: Copy + Default> KStage<V> {
-    /// `width`: the most j-stage results one lane produces in a cycle in the slab.
-    pub fn new(n_p: usize, taps: usize, depth: usize, width: usize, pixels: usize) -> Self {
+    pub fn new() -> Self {
         KStage {
-            n_p,
-            taps,
-            fifos: (0..n_p * (taps - 1))
-                .map(|_| WordDelay::new(depth, width))
-                .collect(),
-            words: vec![Vec::new(); taps],
-            tags: vec![0; taps],
+            n_p: 0,
+            taps: 1,
+            fifos: Vec::new(),
+            words: Vec::new(),
+            tags: Vec::new(),
             aligned: Vec::new(),
-            join: vec![Waiting::default(); pixels],
-            sums: vec![V::default(); pixels * taps],
+            join: Vec::new(),
+            sums: Vec::new(),
             waiting: 0,
             max_waiting: 0,
             waiting_block: None,
             unfinished: 0,
         }
+    }
+
+    /// Sizes the lanes' k-delays for a level with `set_depth` (which clears them) and empties
+    /// the join; `width` is the most j-stage results one lane produces in a cycle in the slab.
+    pub fn configure(
+        &mut self,
+        n_p: usize,
+        taps: usize,
+        depth: usize,
+        width: usize,
+        pixels: usize,
+    ) {
+        self.fifos
+            .resize_with(n_p * (taps - 1), || WordDelay::new(0, 0));
+        for f in &mut self.fifos {
+            f.set_depth(depth, width);
+        }
+        self.words.resize_with(taps, Vec::new);
+        self.tags.clear();
+        self.tags.resize(taps, 0);
+        self.join.clear();
+        self.join.resize(pixels, Waiting::default());
+        self.sums.resize(pixels * taps, V::default());
+        self.n_p = n_p;
+        self.taps = taps;
+        self.waiting = 0;
+        self.max_waiting = 0;
+        self.waiting_block = None;
+        self.unfinished = 0;
     }
 
     /// The most non-empty words and entries one k-delay FIFO held at once.

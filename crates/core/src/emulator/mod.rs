@@ -353,10 +353,37 @@ pub(crate) struct SlabCounters {
     pub max_columns: usize,
 }
 
-/// Runs a slab cycle by cycle until its pipeline is empty: the clock, and each block once per
-/// cycle, each reading the registers the blocks before it latched in the last cycle.
+/// One set of `N_p` lanes: their i-, j- and k-stages with every delay. A thread emulates a slab
+/// on one set; the sets are kept for the frame and re-sized for each slab's level.
+pub(crate) struct Lanes<V> {
+    i: IStage<V>,
+    j: JStage<V>,
+    k: KStage<V>,
+}
+
+impl<V: Copy + Default> Lanes<V> {
+    pub fn new() -> Self {
+        Lanes {
+            i: IStage::new(Ring {
+                n_p: 1,
+                ni: 1,
+                px: 1,
+                fold: 1,
+                taps: 1,
+                folding: 0,
+                selectors: true,
+            }),
+            j: JStage::new(),
+            k: KStage::new(),
+        }
+    }
+}
+
+/// Runs a slab cycle by cycle on `lanes` until its pipeline is empty: the clock, and each block
+/// once per cycle, each reading the registers the blocks before it latched in the last cycle.
 pub(crate) fn run_slab<D: Datapath>(
     job: &SlabJob<'_, '_, D>,
+    lanes: &mut Lanes<D::V>,
     observer: &mut dyn Observer<D::V>,
     sink: &mut SampleSink<D::V>,
 ) -> SlabCounters {
@@ -383,7 +410,14 @@ pub(crate) fn run_slab<D: Datapath>(
         .collect();
     used_paths.sort_unstable();
     used_paths.dedup();
-    let mut i_stage = IStage::new(ring, used_paths, job.faults);
+    // Step 0: the lanes sized for the slab's level (Table 2, generalised): set_depth on every
+    // delay, which also clears it.
+    let Lanes {
+        i: i_stage,
+        j: j_stage,
+        k: k_stage,
+    } = lanes;
+    i_stage.configure(ring, used_paths, job.faults);
     // The buses' widths: the most columns of a window, and the most rays a window completes.
     let columns = job
         .blocks
@@ -406,22 +440,16 @@ pub(crate) fn run_slab<D: Datapath>(
         .max()
         .unwrap_or(0)
         .max(1);
-    let mut j_stage = JStage::new(
+    j_stage.configure(
         n_p,
         m,
         sized(job.lengths.j_delay, err[0]),
         columns,
         job.faults.skip_neighbour,
     );
-    let mut k_stage = job.k.as_ref().map(|k| {
-        KStage::new(
-            n_p,
-            m,
-            sized(job.lengths.k_delay, err[1]),
-            rays,
-            k.bw * k.f.base_size[1],
-        )
-    });
+    let pixels = job.k.as_ref().map_or(0, |k| k.bw * k.f.base_size[1]);
+    k_stage.configure(n_p, m, sized(job.lengths.k_delay, err[1]), rays, pixels);
+    let mut k_stage = job.k.as_ref().map(|_| k_stage);
     let mut reads = vec![Read::default(); n_p];
     let mut addresses = AddressCounters::default();
     let mut c = SlabCounters::default();
@@ -597,6 +625,9 @@ fn emulate<A: Arithmetic>(
     let band_pixels = (bw * bh).div_ceil(BANDS).max(1).next_power_of_two();
     let mut clock = 0u64;
     let mut last_composite: Option<u64> = None;
+    // The lanes of the slabs of a group, kept for the frame: each slab re-sizes its set's
+    // delays for its level.
+    let mut lane_sets: Vec<Lanes<A::V>> = (0..GROUP_SLABS).map(|_| Lanes::new()).collect();
     for (done, &level) in levels_used.iter().enumerate() {
         // The level in the skewed memory, its ring and its delay lengths (Table 2).
         let memory = memory_read::level_memory(arith, f, pyramid, &skew, level);
@@ -662,9 +693,9 @@ fn emulate<A: Arithmetic>(
             // Steps 1-5 of every slab of the group, one task each.
             let outs: Vec<Result<SlabCounters>> = group
                 .par_iter()
-                .zip(sinks.par_iter_mut())
+                .zip(sinks.par_iter_mut().zip(lane_sets.par_iter_mut()))
                 .enumerate()
-                .map(|(i, (&(s0, s1), sink))| {
+                .map(|(i, (&(s0, s1), (sink, lanes)))| {
                     let warm = s0.saturating_sub(m - 1).max(s_lo);
                     let blocks: Vec<SliceBlock<'_, A::W>> = (warm..s1)
                         .map(|s| shear_block::shear_slice(&shear, s))
@@ -702,7 +733,7 @@ fn emulate<A: Arithmetic>(
                         faults: settings.faults,
                     };
                     sink.clear();
-                    let mut c = run_slab(&job, &mut NoObserver, sink);
+                    let mut c = run_slab(&job, lanes, &mut NoObserver, sink);
                     c.max_columns = job.blocks.iter().map(|b| b.max_columns).max().unwrap_or(0);
                     Ok(c)
                 })

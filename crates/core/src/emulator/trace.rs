@@ -20,7 +20,7 @@
 use super::k_stage::SampleSink;
 use super::memory_read::{LevelMemory, Read};
 use super::shear_block::{paper_slice, Ring};
-use super::{run_slab, Datapath, JContext, Observer, SlabJob};
+use super::{run_slab, Datapath, JContext, Lanes, Observer, SlabJob};
 use crate::arith::FloatArith;
 use crate::camera::{Camera, Projection};
 use crate::datapath::{LevelGeometry, WeightTable};
@@ -241,7 +241,12 @@ pub fn trace(settings: &TraceSettings) -> Result<Vec<TraceStep>> {
         taps: m,
         steps: Vec::new(),
     };
-    run_slab(&job, &mut recorder, &mut SampleSink::new(1, 1));
+    run_slab(
+        &job,
+        &mut Lanes::new(),
+        &mut recorder,
+        &mut SampleSink::new(1, 1),
+    );
     Ok(recorder.steps)
 }
 
