@@ -1,7 +1,7 @@
 //! The datapath of one shear-warp sample (§4.1-4.5, `docs/datapath.md`): weight table, level
 //! geometry (scale-up), footprints, the in-slice partial sum and the k pass, and the
 //! classification table. Every engine computes exactly these numbers: the object-order engine
-//! (`shearwarp`) for whole rows at a time, the emulator (`pipeline`) cycle by cycle, and the
+//! (`shearwarp`) for whole rows at a time, the emulator (`emulator`) cycle by cycle, and the
 //! ray-order oracle (`ray_order`) one sample at a time.
 
 use crate::arith::{Arithmetic, WeightRow};

@@ -1,5 +1,5 @@
 //! The shear-warp engine (§3, §4.1-4.5) in object order: the datapath of `datapath.rs`,
-//! computed for whole base-plane rows at a time. The emulator (`pipeline`) and the ray-order
+//! computed for whole base-plane rows at a time. The emulator (`emulator`) and the ray-order
 //! oracle (`ray_order`) compute the same numbers; the three base-plane images agree bit for bit.
 //!
 //! Within one level slice the shear (and in perspective the scale `M_k`) is affine in the

@@ -22,12 +22,13 @@ use crate::delay::WordDelay;
 use crate::kernel::MAX_TAPS;
 use crate::shear::Factorization;
 
-/// A sample leaving the k-stage: base pixel, sample slice, the cycle, the value.
+/// A sample leaving the k-stage: base pixel, sample slice, the cycle (of the slab's stream:
+/// [`SampleSink::cycle0`] is the stream's first), the value.
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct Sample<V> {
     pub idx: u32,
     pub k: u32,
-    pub cycle: u64,
+    pub cycle: u32,
     pub value: V,
 }
 
@@ -55,6 +56,8 @@ pub(crate) struct SampleSink<V> {
     shift: u32,
     /// Samples produced.
     pub count: u64,
+    /// The global cycle of the stream's cycle 0.
+    pub cycle0: u64,
 }
 
 impl<V> SampleSink<V> {
@@ -67,10 +70,13 @@ impl<V> SampleSink<V> {
                 .collect(),
             shift: band_pixels.trailing_zeros(),
             count: 0,
+            cycle0: 0,
         }
     }
-    /// Empties the bands, keeping their storage.
-    pub fn clear(&mut self) {
+    /// Empties the bands, keeping their storage, for a stream starting at global cycle
+    /// `cycle0`.
+    pub fn clear(&mut self, cycle0: u64) {
+        self.cycle0 = cycle0;
         for band in &mut self.bands {
             band.clear();
         }
@@ -180,7 +186,7 @@ impl<V: Copy + Default> KStage<V> {
     /// `j_block`); then each lane's k-stage combines, for every ray, its partial sums of the
     /// last `M` slices: straight from the k-delay outputs where the ray sits at the same place
     /// of each (it did not move), else through the join. `s_k` is the stream block whose sample
-    /// slices complete now (`None` in the warm-up), `cycle` the global clock.
+    /// slices complete now (`None` in the warm-up), `cycle` the stream's clock.
     #[allow(clippy::too_many_arguments)]
     pub fn step<D: Datapath<V = V>>(
         &mut self,
@@ -190,7 +196,7 @@ impl<V: Copy + Default> KStage<V> {
         blocks: &[SliceBlock<'_, D::W>],
         ctx: &KContext<'_>,
         s_k: Option<usize>,
-        cycle: u64,
+        cycle: u32,
         sink: &mut SampleSink<V>,
     ) {
         let (m, m1) = (self.taps, self.taps - 1);
@@ -226,19 +232,18 @@ impl<V: Copy + Default> KStage<V> {
             let word0 = &j_out[p];
             self.aligned.clear();
             self.aligned.resize(word0.len(), false);
-            if valid(0, self.tags[0]) {
+            // (Offsets before the stream's first slice are never needed.)
+            let reach = m.min(s + 1);
+            if (0..reach).all(|n| valid(n, self.tags[n])) {
                 for (i, &(idx, v0)) in word0.iter().enumerate() {
-                    // (Offsets before the stream's first slice are never needed.)
-                    let same = (1..m.min(s + 1)).all(|n| {
-                        valid(n, self.tags[n]) && self.words[n].get(i).is_some_and(|e| e.0 == idx)
-                    });
+                    let same = (1..reach).all(|n| self.words[n].get(i).is_some_and(|e| e.0 == idx));
                     if !same {
                         continue;
                     }
                     self.aligned[i] = true;
                     let mut vals = [V::default(); MAX_TAPS];
                     vals[0] = v0;
-                    for (n, val) in vals.iter_mut().enumerate().take(m.min(s + 1)).skip(1) {
+                    for (n, val) in vals.iter_mut().enumerate().take(reach).skip(1) {
                         *val = self.words[n][i].1;
                     }
                     if !ctx.opaque[idx as usize] {
@@ -281,7 +286,7 @@ impl<V: Copy + Default> KStage<V> {
         idx: u32,
         n: usize,
         v: V,
-        cycle: u64,
+        cycle: u32,
         sink: &mut SampleSink<V>,
     ) {
         let m = self.taps;
@@ -322,7 +327,7 @@ fn fire<D: Datapath>(
     block: &SliceBlock<'_, D::W>,
     idx: u32,
     vals: &[D::V],
-    cycle: u64,
+    cycle: u32,
     sink: &mut SampleSink<D::V>,
 ) {
     let m = vals.len();

@@ -508,7 +508,7 @@ pub(crate) fn run_slab<D: Datapath>(
                 &job.blocks,
                 ctx,
                 s_k,
-                job.cycle0 + u as u64,
+                u32::try_from(u).expect("a slab streams fewer than 2^32 cycles"),
                 sink,
             );
         }
@@ -732,7 +732,7 @@ fn emulate<A: Arithmetic>(
                         count_drain: last_group && i + 1 == group.len(),
                         faults: settings.faults,
                     };
-                    sink.clear();
+                    sink.clear(job.cycle0);
                     let mut c = run_slab(&job, lanes, &mut NoObserver, sink);
                     c.max_columns = job.blocks.iter().map(|b| b.max_columns).max().unwrap_or(0);
                     Ok(c)
@@ -757,7 +757,7 @@ fn emulate<A: Arithmetic>(
                             let r = crate::classify::slice_exponent(s.k as i64, nk, r_full, r_half);
                             arith.composite(pixel, classifier, s.value, r);
                             composited += 1;
-                            last = last.max(Some(s.cycle + COMPOSITE_CYCLES));
+                            last = last.max(Some(sink.cycle0 + s.cycle as u64 + COMPOSITE_CYCLES));
                         }
                     }
                     (composited, last)
