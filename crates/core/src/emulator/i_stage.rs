@@ -230,8 +230,8 @@ impl<V: Copy + Default> IStage<V> {
         }
         // The delay paths: direct, folding delays, left-folding delay and folding delays.
         let bypass = self.faults.bypass;
-        for p in 0..n_p {
-            let (v, valid) = (reads[p].value, reads[p].valid);
+        for (p, read) in reads.iter().enumerate().take(n_p) {
+            let (v, valid) = (read.value, read.valid);
             let base = p * paths;
             self.entering[base] = v;
             // (The bypass fault replaces a FIFO by a read of the memory it would have delayed.)

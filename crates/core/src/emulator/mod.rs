@@ -493,7 +493,7 @@ pub(crate) fn run_slab<D: Datapath>(
         } else {
             reads.fill(Read::default());
         }
-        observer.cycle(u, &reads, &i_stage);
+        observer.cycle(u, &reads, i_stage);
         // Step 5: the k-stage takes the j-stage results latched last cycle.
         if let (Some(k), Some(ctx)) = (k_stage.as_mut(), job.k.as_ref()) {
             let s_k = u
@@ -513,7 +513,7 @@ pub(crate) fn run_slab<D: Datapath>(
             );
         }
         // Step 4: the j-stage takes the i-stage results latched last cycle.
-        c.j_outputs += j_stage.step(job.d, &i_stage, &job.blocks, &job.j, job.own_from);
+        c.j_outputs += j_stage.step(job.d, i_stage, &job.blocks, &job.j, job.own_from);
         // Step 3: the i-stage (with the shear block's schedule of step 2).
         c.i_outputs += i_stage.step(job.d, u, &reads, &sched, &job.blocks, &direct);
         // The clock: own slices' read cycles, and the drain of a level's last slab.
