@@ -251,26 +251,19 @@ impl<V: Copy + Default> KStage<V> {
                     }
                 }
             }
-            // The rest through the join.
+            // The rest through the join. (words[0] is unused: offset 0 is the j-stage word.)
             for n in 0..m {
                 if !valid(n, self.tags[n]) {
                     continue;
                 }
-                let word = if n == 0 {
-                    std::mem::take(&mut self.words[0])
-                } else {
-                    std::mem::take(&mut self.words[n])
-                };
-                let word_ref: &[(u32, V)] = if n == 0 { word0 } else { &word };
-                for (i, &(idx, v)) in word_ref.iter().enumerate() {
-                    if self.aligned.get(i).copied().unwrap_or(false) {
-                        continue;
+                let word = std::mem::take(&mut self.words[n]);
+                let entries: &[(u32, V)] = if n == 0 { word0 } else { &word };
+                for (i, &(idx, v)) in entries.iter().enumerate() {
+                    if !self.aligned.get(i).copied().unwrap_or(false) {
+                        self.join_entry(d, ctx, block, idx, n, v, cycle, sink);
                     }
-                    self.join_entry(d, ctx, block, idx, n, v, cycle, sink);
                 }
-                if n > 0 {
-                    self.words[n] = word;
-                }
+                self.words[n] = word;
             }
         }
     }
