@@ -277,18 +277,30 @@ impl SkewedMemory {
             data.len()
         );
         // One module per task: module n holds, in row (j, k), the positions i = n - j - k
-        // mod N_p, N_p apart.
+        // mod N_p, N_p apart. Each step of N_p adds N_p to m = (i + j + k) mod px, so the index
+        // moves one word on, or wraps round the row.
         let n_p = self.n_p;
+        let lv = self.level(level);
+        let (px, row_words) = (lv.px, lv.row_words);
         let mut modules = vec![vec![T::default(); self.words_per_module(level)]; n_p];
         modules.par_iter_mut().enumerate().for_each(|(n, module)| {
             for k in 0..nz {
                 for j in 0..ny {
                     let row = &data[(j + ny * k) * nx..][..nx];
                     let i0 = (n + n_p - (j + k) % n_p) % n_p;
+                    if i0 >= nx {
+                        continue;
+                    }
+                    let first = self.address(level, i0, j, k);
+                    debug_assert_eq!(first.module, n);
+                    let base = (j + ny * k) * row_words;
+                    let mut m = (i0 + (j + k) % px) % px;
                     for i in (i0..nx).step_by(n_p) {
-                        let a = self.address(level, i, j, k);
-                        debug_assert_eq!(a.module, n);
-                        module[a.index] = row[i];
+                        module[base + m / n_p] = row[i];
+                        m += n_p;
+                        if m >= px {
+                            m -= px;
+                        }
                     }
                 }
             }

@@ -12,6 +12,7 @@ use crate::datapath::LevelGeometry;
 use crate::pyramid::Pyramid;
 use crate::shear::Factorization;
 use crate::skew::SkewedMemory;
+use crate::volume::VoxelData;
 
 /// Lane `p`'s position in the row at fold `c` of row `r`: the skewed read schedule.
 #[inline]
@@ -68,11 +69,16 @@ pub(crate) fn level_memory<A: Arithmetic>(
     level: u32,
 ) -> LevelMemory<A::V> {
     let vol = pyramid.level(level);
-    let data = vol.data();
-    let values: Vec<A::V> = (0..vol.len())
-        .into_par_iter()
-        .map(|i| arith.voxel(data.get_f32(i)))
-        .collect();
+    // The datapath's values, converted by type once (exactly as `VoxelData::get_f32`).
+    fn convert<T: Copy + Sync, V: Send>(data: &[T], f: impl Fn(T) -> V + Sync) -> Vec<V> {
+        data.par_iter().map(|&x| f(x)).collect()
+    }
+    let values: Vec<A::V> = match vol.data() {
+        VoxelData::U8(v) => convert(v, |x| arith.voxel(x as f32)),
+        VoxelData::U16(v) => convert(v, |x| arith.voxel(x as f32)),
+        VoxelData::I16(v) => convert(v, |x| arith.voxel(x as f32)),
+        VoxelData::F32(v) => convert(v, |x| arith.voxel(x)),
+    };
     LevelMemory::new(
         skew,
         LevelGeometry::new(f, level, f.permutation.permute(vol.dims())),
