@@ -234,6 +234,7 @@ impl<V: Copy + Default> KStage<V> {
             self.aligned.resize(word0.len(), false);
             // (Offsets before the stream's first slice are never needed.)
             let reach = m.min(s + 1);
+            let mut aligned = 0;
             if (0..reach).all(|n| valid(n, self.tags[n])) {
                 for (i, &(idx, v0)) in word0.iter().enumerate() {
                     let same = (1..reach).all(|n| self.words[n].get(i).is_some_and(|e| e.0 == idx));
@@ -241,6 +242,7 @@ impl<V: Copy + Default> KStage<V> {
                         continue;
                     }
                     self.aligned[i] = true;
+                    aligned += 1;
                     let mut vals = [V::default(); MAX_TAPS];
                     vals[0] = v0;
                     for (n, val) in vals.iter_mut().enumerate().take(reach).skip(1) {
@@ -252,6 +254,16 @@ impl<V: Copy + Default> KStage<V> {
                 }
             }
             // The rest through the join. (words[0] is unused: offset 0 is the j-stage word.)
+            let rest = |n: usize| {
+                if n == 0 {
+                    word0.len()
+                } else {
+                    self.words[n].len()
+                }
+            };
+            if (0..m).all(|n| !valid(n, self.tags[n]) || rest(n) == aligned) {
+                continue; // every entry was the paper's path
+            }
             for n in 0..m {
                 if !valid(n, self.tags[n]) {
                     continue;
