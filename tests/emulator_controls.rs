@@ -275,3 +275,54 @@ fn issue11_trace_follows_the_read_schedule_with_folding() {
         assert!(checked > reads, "V={v}: {checked} registers checked");
     }
 }
+
+#[test]
+fn issue11_many_slabs_and_groups_stay_exact_on_any_thread_count() {
+    // 100 slices along the view: 7 slabs of 16 (each after its warm-up) in 2 groups of up to 4,
+    // with the pixels' opacity read back between the groups. The proptest's volumes are too small
+    // for more than one slab.
+    let p = pyramid(smooth_blobs([30, 26, 100], [1.0; 3]));
+    let tf = TransferFunction::new(
+        vec![[0.05, 0.0, 0.0, 0.0, 0.0], [0.3, 1.0, 0.5, 0.2, 0.9]],
+        1.0,
+    )
+    .unwrap();
+    for (direction, parallel) in [
+        (DVec3::new(0.15, -0.1, 1.0), false),
+        (DVec3::new(-0.2, 0.25, -1.0), true),
+    ] {
+        let camera = view(p.base(), direction, parallel, 48);
+        for kernel in [Kernel::Lagrange2, Kernel::Lagrange3] {
+            let reference = render_with(
+                &p,
+                &camera,
+                &tf,
+                &settings(Engine::ShearWarp, kernel, 4, Faults::default()),
+            );
+            let mut first = None;
+            for threads in [1, 2, 3] {
+                let mut s = settings(Engine::Emulator, kernel, 4, Faults::default());
+                s.threads = Some(threads);
+                let (image, stats) =
+                    sampar::render::render(&p, &camera, &tf, &s, &|_, _| {}).unwrap();
+                let case = format!("{kernel:?} parallel={parallel} threads={threads}");
+                assert!(same_bits(&reference, &image), "{case}");
+                let c = stats.engine_counters;
+                let slices: u64 = c["levels"]
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .map(|l| l["slices"].as_u64().unwrap())
+                    .sum();
+                assert!(slices > 64, "{case}: {slices} slices");
+                for l in c["levels"].as_array().unwrap() {
+                    assert_eq!(l["k_join_unfinished"], 0, "{case}");
+                }
+                match &first {
+                    None => first = Some(c),
+                    Some(f) => assert_eq!(f, &c, "{case}: counters"),
+                }
+            }
+        }
+    }
+}

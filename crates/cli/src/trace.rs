@@ -43,8 +43,9 @@ pub fn trace_command(a: &TraceArgs) -> Result<(), CliError> {
     println!(
         "i-direction data flow (Table 1): V = {}, N_p = {}, {}, {} slice(s); the emulator's \
          registers at the start of each cycle (W0-D: the voxel read; W_l-c: the partial sum \
-         (p, q, r) = p w_0 + q w_1 + r w_2 of the taps added so far, (-, -, -) when no window \
-         is there)\n",
+         (p, q, ...) = p w_0 + q w_1 + ... of the taps added so far, 0 for a tap not yet added \
+         or a padding bubble, (-, ...) when no window is there; with the selectors off, as in \
+         Table 1, taps past the row's end are whatever the ring holds)\n",
         a.scene_size, a.pipelines, a.kernel, a.slices
     );
     print!("{}", format_table(&steps[..shown]));

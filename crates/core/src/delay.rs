@@ -93,27 +93,6 @@ impl<T: Copy + Default> DelayLine<T> {
         out
     }
 
-    /// The value the next [`DelayLine::step`] will return (the oldest word), without stepping.
-    /// For depth 0 there is no stored word: returns `T::default()`.
-    pub fn peek(&self) -> T {
-        if self.depth == 0 {
-            T::default()
-        } else {
-            self.buf[self.ptr]
-        }
-    }
-
-    /// The word pushed `d` steps before the most recent one (`d = 0`: the most recent), for
-    /// `d < depth`: a tap of the delay line, as a shift register offers.
-    pub fn tap(&self, d: usize) -> T {
-        assert!(
-            d < self.depth,
-            "tap {d} of a delay line of depth {}",
-            self.depth
-        );
-        self.buf[(self.ptr + 2 * self.depth - 1 - d) % self.depth]
-    }
-
     /// Empties the line: the next `depth` outputs are `T::default()`.
     pub fn clear(&mut self) {
         self.buf.fill(T::default());

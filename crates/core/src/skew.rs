@@ -291,8 +291,7 @@ impl SkewedMemory {
                     if i0 >= nx {
                         continue;
                     }
-                    let first = self.address(level, i0, j, k);
-                    debug_assert_eq!(first.module, n);
+                    debug_assert_eq!(self.address(level, i0, j, k).module, n);
                     let base = (j + ny * k) * row_words;
                     let mut m = (i0 + (j + k) % px) % px;
                     for i in (i0..nx).step_by(n_p) {

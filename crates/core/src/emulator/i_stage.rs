@@ -96,6 +96,8 @@ pub(crate) struct IStage<V> {
     /// This cycle's i-stage results, one per lane (read by the j-stage next cycle).
     pub out: Vec<IOut>,
     faults: Faults,
+    /// The most valid words one lane's folding delay (its chain of unit FIFOs) held at once.
+    max_folding_held: usize,
 }
 
 /// The most valid words each kind of the i-stage's delays held at once.
@@ -107,9 +109,9 @@ pub(crate) struct IOccupancy {
 
 impl<V: Copy + Default> IStage<V> {
     /// An i-stage with no lanes yet: [`IStage::configure`] sizes it for a level.
-    pub fn new(ring: Ring) -> Self {
+    pub fn new() -> Self {
         IStage {
-            ring,
+            ring: Ring::default(),
             paths: 0,
             used_paths: Vec::new(),
             regs: Vec::new(),
@@ -122,16 +124,24 @@ impl<V: Copy + Default> IStage<V> {
             live: Vec::new(),
             out: Vec::new(),
             faults: Faults::default(),
+            max_folding_held: 0,
         }
     }
 
     /// Sizes every lane for a level (or another slab): the delays are re-sized with
     /// `set_depth`, which clears them, and the registers are cleared.
-    pub fn configure(&mut self, ring: Ring, used_paths: Vec<usize>, faults: Faults) {
+    /// `folding` and `left_folding` are the lengths from [`crate::delay::delay_lengths`] (with a
+    /// fault's error, if any): the folding delay is `folding` unit FIFOs in series.
+    pub fn configure(
+        &mut self,
+        ring: Ring,
+        (folding_unit, left): (usize, usize),
+        used_paths: Vec<usize>,
+        faults: Faults,
+    ) {
         let (n_p, m, folding) = (ring.n_p, ring.taps, ring.folding);
         let paths = ring.paths();
-        let unit = (1 + faults.length_error[2]).max(0) as usize;
-        let left = (ring.fold as i64 + faults.length_error[3]).max(0) as usize;
+        let unit = folding_unit;
         let resize = |v: &mut Vec<MeteredDelay<V>>, n: usize, depth: usize| {
             v.resize_with(n, || MeteredDelay::new(0));
             for d in v.iter_mut() {
@@ -159,6 +169,7 @@ impl<V: Copy + Default> IStage<V> {
         self.paths = paths;
         self.used_paths = used_paths;
         self.faults = faults;
+        self.max_folding_held = 0;
     }
 
     /// The sums of lane `p`'s completed window `out`: its `W_{M-1}-c` register.
@@ -173,16 +184,26 @@ impl<V: Copy + Default> IStage<V> {
     }
 
     pub fn occupancy(&self) -> IOccupancy {
-        let max = |v: &[MeteredDelay<V>]| v.iter().map(|d| d.max_held()).max().unwrap_or(0);
         IOccupancy {
-            folding: max(&self.folding),
-            left_folding: max(&self.left_folding),
+            folding: self.max_folding_held,
+            left_folding: self
+                .left_folding
+                .iter()
+                .map(|d| d.max_held())
+                .max()
+                .unwrap_or(0),
         }
     }
 
-    /// True while a window is in flight or a result waits for the j-stage.
-    pub fn busy(&self) -> bool {
-        self.live.iter().any(|&l| l) || self.out.iter().any(|o| o.valid)
+    /// The delays as built: the folding delay's length (its unit FIFOs' depths in series) and
+    /// the left-folding delay's.
+    pub fn depths(&self) -> (usize, usize) {
+        let n_p = self.ring.n_p;
+        let folding = self.folding[..self.folding.len() / n_p.max(1)]
+            .iter()
+            .map(|d| d.depth())
+            .sum();
+        (folding, self.left_folding.first().map_or(0, |d| d.depth()))
     }
 
     /// `W_l-c` of lane `p` at the start of cycle `u`: the window read at `u - 1 - folding - l`
@@ -243,6 +264,11 @@ impl<V: Copy + Default> IStage<V> {
                     self.folding[p * folding + j].step(x.0, x.1)
                 };
                 self.entering[base + 1 + j] = x.0;
+            }
+            if folding > 0 {
+                let chain = &self.folding[p * folding..(p + 1) * folding];
+                let held = chain.iter().map(|d| d.held()).sum::<usize>();
+                self.max_folding_held = self.max_folding_held.max(held);
             }
             let left_bypassed = bypass == Some(DelayKind::LeftFolding);
             let mut y = if left_bypassed {
@@ -357,11 +383,9 @@ impl<V: Copy + Default> IStage<V> {
     }
 }
 
-/// The delays of Table 2, for faults and reports.
+/// The i-stage's delays a fault can bypass (replace by a read of the memory they delay).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum DelayKind {
-    JDelay,
-    KDelay,
     Folding,
     LeftFolding,
 }

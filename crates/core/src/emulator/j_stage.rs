@@ -82,8 +82,9 @@ impl<V: Copy + Default> JStage<V> {
         self.fifos.iter().map(|f| f.max_words()).max().unwrap_or(0)
     }
 
-    pub fn busy(&self) -> bool {
-        self.out.iter().any(|o| !o.is_empty())
+    /// The j-delay's length as built (0 when the kernel has one tap: no j-delay).
+    pub fn depth(&self) -> usize {
+        self.fifos.first().map_or(0, |f| f.depth())
     }
 
     /// One cycle: the j-delays take the i-stage results of last cycle, then each lane

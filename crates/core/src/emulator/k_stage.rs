@@ -173,6 +173,11 @@ impl<V: Copy + Default> KStage<V> {
         (w, e)
     }
 
+    /// The k-delay's length as built (0 when the kernel has one tap: no k-delay).
+    pub fn depth(&self) -> usize {
+        self.fifos.first().map_or(0, |f| f.depth())
+    }
+
     pub fn max_waiting(&self) -> usize {
         self.max_waiting
     }

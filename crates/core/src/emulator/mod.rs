@@ -121,7 +121,7 @@ impl<A: Arithmetic> Datapath for A {
 pub struct Faults {
     /// Cycles added to the configured length of the j-, k-, folding and left-folding delays.
     pub length_error: [i64; 4],
-    /// Feed this delay's consumers from memory directly instead of through the FIFO.
+    /// Feed this i-stage delay's consumers from memory directly instead of through the FIFO.
     pub bypass: Option<DelayKind>,
     /// Pass values sideways from two lanes over instead of the neighbour.
     pub skip_neighbour: bool,
@@ -187,7 +187,9 @@ pub struct LevelCounters {
     pub cycles: u64,
     /// Of those, the cycles after the level's last read until its last sample left the k-stage.
     pub drain_cycles: u64,
-    /// Delay lengths in cycles as configured for this level ([`delay_lengths`]).
+    /// Delay lengths in cycles of the FIFOs as built for this level (from [`delay_lengths`]; 0
+    /// where the level needs no such delay: one-tap kernels have no j- or k-delay, one fold per
+    /// row no folding delay).
     pub j_delay: usize,
     pub k_delay: usize,
     pub left_folding_delay: usize,
@@ -351,6 +353,10 @@ pub(crate) struct SlabCounters {
     pub join_unfinished: u64,
     pub edge_words: usize,
     pub max_columns: usize,
+    /// The global cycle of the slab's last read of its own slices.
+    pub last_read: Option<u64>,
+    /// The delays' lengths as built (j, k, folding, left-folding).
+    pub depths: [usize; 4],
 }
 
 /// One set of `N_p` lanes: their i-, j- and k-stages with every delay. A thread emulates a slab
@@ -364,15 +370,7 @@ pub(crate) struct Lanes<V> {
 impl<V: Copy + Default> Lanes<V> {
     pub fn new() -> Self {
         Lanes {
-            i: IStage::new(Ring {
-                n_p: 1,
-                ni: 1,
-                px: 1,
-                fold: 1,
-                taps: 1,
-                folding: 0,
-                selectors: true,
-            }),
+            i: IStage::new(),
             j: JStage::new(),
             k: KStage::new(),
         }
@@ -417,7 +415,12 @@ pub(crate) fn run_slab<D: Datapath>(
         j: j_stage,
         k: k_stage,
     } = lanes;
-    i_stage.configure(ring, used_paths, job.faults);
+    i_stage.configure(
+        ring,
+        (sized(1, err[2]), sized(job.lengths.left_folding, err[3])),
+        used_paths,
+        job.faults,
+    );
     // The buses' widths: the most columns of a window, and the most rays a window completes.
     let columns = job
         .blocks
@@ -471,7 +474,7 @@ pub(crate) fn run_slab<D: Datapath>(
         // The k-stage takes the last read's results at reads_end - 1 + folding + M + 1, and
         // every ray of a slice completes by then (its partial sums leave the k-delays within
         // the slice's cycles).
-        let in_flight = u <= sched.reads_end + folding + m || i_stage.busy() || j_stage.busy();
+        let in_flight = u <= sched.reads_end + folding + m;
         if !in_flight {
             break;
         }
@@ -488,7 +491,11 @@ pub(crate) fn run_slab<D: Datapath>(
             );
             if b >= job.own_from {
                 c.conflicts += conflicts;
-                c.reads += reads.iter().filter(|r| r.valid).count() as u64;
+                let valid = reads.iter().filter(|r| r.valid).count() as u64;
+                c.reads += valid;
+                if valid > 0 {
+                    c.last_read = Some(job.cycle0 + u as u64);
+                }
             }
         } else {
             reads.fill(Read::default());
@@ -538,6 +545,13 @@ pub(crate) fn run_slab<D: Datapath>(
     c.join_rays = k_stage.as_ref().map_or(0, |k| k.max_waiting());
     c.join_unfinished = k_stage.as_ref().map_or(0, |k| k.unfinished());
     c.edge_words = i_stage.edge_words();
+    let (folding_depth, left_depth) = i_stage.depths();
+    c.depths = [
+        j_stage.depth(),
+        k_stage.as_ref().map_or(0, |k| k.depth()),
+        folding_depth,
+        left_depth,
+    ];
     c
 }
 
@@ -676,10 +690,6 @@ fn emulate<A: Arithmetic>(
         let mut level_counters = LevelCounters {
             level,
             dims: g.dims,
-            j_delay: lengths.j_delay,
-            k_delay: lengths.k_delay,
-            left_folding_delay: lengths.left_folding,
-            folding_delay: lengths.folding,
             ..Default::default()
         };
         let level_start = clock;
@@ -783,10 +793,18 @@ fn emulate<A: Arithmetic>(
                 level_counters.k_join_max_rays = level_counters.k_join_max_rays.max(c.join_rays);
                 level_counters.k_join_unfinished += c.join_unfinished;
                 level_counters.edge_register_words = c.edge_words;
+                // The lengths of the FIFOs as the slabs built them (the same for every slab of
+                // a level).
+                [
+                    level_counters.j_delay,
+                    level_counters.k_delay,
+                    level_counters.folding_delay,
+                    level_counters.left_folding_delay,
+                ] = c.depths;
+                counts.last_read_cycle = counts.last_read_cycle.max(c.last_read.unwrap_or(0));
             }
         }
         level_counters.slices = (s_hi + 1 - s_lo) as u64;
-        counts.last_read_cycle = level_start + level_counters.slices * slice_cycles as u64 - 1;
         clock += level_counters.cycles;
         counts.levels.push(level_counters);
         progress(done as u64 + 1, levels_used.len() as u64);

@@ -77,7 +77,7 @@ impl<W> SliceBlock<'_, W> {
 }
 
 /// The i-stage's ring geometry of one level: what the slot and tap-source rules need.
-#[derive(Clone, Copy, Debug)]
+#[derive(Clone, Copy, Debug, Default)]
 pub(crate) struct Ring {
     pub n_p: usize,
     /// Row length in voxels, padded row, folds per row.
