@@ -191,9 +191,10 @@ fn issue11_measured_occupancy_follows_the_schedule_and_catches_a_bypass() {
 fn issue11_fill_latency_and_cycles_follow_the_pipeline_depth() {
     // Derivation (docs/skew.md): the frame's V^3 voxels take V^3/N_p read cycles. The last
     // read's window starts after the folding delay (Table 2's 1, or 0 when V = N_p: one fold a
-    // row), adds one tap per cycle for M cycles (Table 1), then the j-stage, the k-stage,
-    // classification and compositing take one cycle each: the last composite comes
-    // folding + M + 3 cycles after the last read, and the frame ends there.
+    // row), adds its first tap in the cycle it starts and one more in each of the next M - 1
+    // (Table 1), then the j-stage, the k-stage, classification and compositing take a cycle
+    // each: the last composite comes folding + (M - 1) + 4 = folding + M + 3 cycles after the
+    // last read, and the frame ends there.
     for (v, n_p, kernel) in [
         (16usize, 4usize, Kernel::Lagrange2),
         (16, 4, Kernel::Lagrange3),
