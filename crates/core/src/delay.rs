@@ -256,6 +256,14 @@ impl<E: Copy + Default, G: Copy + Default> WordDelay<E, G> {
         self.max_entries = 0;
     }
 
+    /// Makes `delays` `n` word delays, each set to `depth` and `width` (and cleared).
+    pub fn set_all(delays: &mut Vec<Self>, n: usize, depth: usize, width: usize) {
+        delays.resize_with(n, || WordDelay::new(0, 0));
+        for d in delays.iter_mut() {
+            d.set_depth(depth, width);
+        }
+    }
+
     /// One clock cycle: pushes the word `(input, tag)` and appends the entries of the word of
     /// `depth` cycles ago to `out`, returning its tag (`G::default()` for an empty word).
     /// Panics if `input` is wider than the bus.

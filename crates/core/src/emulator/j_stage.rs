@@ -62,10 +62,7 @@ impl<V: Copy + Default> JStage<V> {
         skip_neighbour: bool,
     ) {
         let n = n_p * (taps - 1);
-        self.fifos.resize_with(n, || WordDelay::new(0, 0));
-        for f in &mut self.fifos {
-            f.set_depth(depth, width);
-        }
+        WordDelay::set_all(&mut self.fifos, n, depth, width);
         self.outs.resize_with(n, Vec::new);
         self.out.resize_with(n_p, Vec::new);
         self.outs.iter_mut().for_each(Vec::clear);

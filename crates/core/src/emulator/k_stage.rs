@@ -142,11 +142,7 @@ impl<V: Copy + Default> KStage<V> {
         width: usize,
         pixels: usize,
     ) {
-        self.fifos
-            .resize_with(n_p * (taps - 1), || WordDelay::new(0, 0));
-        for f in &mut self.fifos {
-            f.set_depth(depth, width);
-        }
+        WordDelay::set_all(&mut self.fifos, n_p * (taps - 1), depth, width);
         self.words.resize_with(taps, Vec::new);
         self.tags.clear();
         self.tags.resize(taps, 0);
