@@ -349,3 +349,61 @@ fn issue_9_one_renderer_renders_many_views_as_single_renders_do() {
     renderer.prepare(&camera).unwrap();
     assert_eq!(renderer.prepared().copy_bytes(), bytes);
 }
+
+/// A near eye on the far side of an axis that 4 does not divide: coarse level slices are
+/// centred in front of the base plane, some behind the eye, where the rays cross and the
+/// slice's footprints fall as the base row and column rise. The band's row cache and the
+/// empty-chunk test must not assume they rise (CI's proptest found the first as an overflow).
+#[test]
+fn issue_9_level_slices_behind_a_near_eye_are_read_mirrored_without_loss() {
+    // Data only in the face nearest the eye (y = 44, 45 = 4 * 11 + 1), with a bright square
+    // off centre, so only a mirrored coarse slice holds what deep samples see.
+    let dims = [21, 45, 19];
+    let data = (0..dims.iter().product::<usize>())
+        .map(|n| {
+            let (i, j, k) = (n % dims[0], n / dims[0] % dims[1], n / (dims[0] * dims[1]));
+            match (j, i < 8 && k > 10) {
+                (44, true) => 255u8,
+                (44, false) => 90,
+                _ => 0,
+            }
+        })
+        .collect();
+    let p = pyramid(Volume::new(dims, [1.0; 3], sampar::VoxelData::U8(data)).unwrap());
+    let tf = TransferFunction::new(
+        vec![[4.0, 0.0, 0.0, 0.0, 0.0], [40.0, 1.0, 0.8, 0.2, 0.6]],
+        1.0,
+    )
+    .unwrap();
+    let centre = DVec3::from_array(p.base().centre());
+    for (gap, off) in [(0.05, [0.1, 0.3]), (0.2, [-0.3, 0.2]), (0.4, [0.25, -0.25])] {
+        let dir = DVec3::new(off[0], 1.0, off[1]);
+        let half = 0.5 * p.base().extent()[1];
+        let camera = camera_at(
+            centre + dir * (half + gap),
+            centre,
+            // A wide view, so mirrored slices span several chunks.
+            Projection::Perspective { fov_deg: 150.0 },
+            96,
+        );
+        for kernel in [Kernel::Lagrange2, Kernel::Lagrange3] {
+            let on = settings(kernel, Arith::F32, true, true, 2);
+            let (a, sa) = run(&p, &camera, &tf, &on);
+            let (b, sb) = run(
+                &p,
+                &camera,
+                &tf,
+                &settings(kernel, Arith::F32, false, true, 1),
+            );
+            assert!(
+                same_bits(&a, &b),
+                "gap {gap} {kernel:?}: skipping changed the image"
+            );
+            assert_eq!(sa.samples, sb.samples);
+            assert!(
+                same_bits(&a, &oracle(&p, &camera, &tf, &on)),
+                "gap {gap} {kernel:?}"
+            );
+        }
+    }
+}

@@ -134,6 +134,10 @@ struct SliceTables<W> {
     chunk_past: Vec<u32>,
     /// Per base row: the first tap row (unclamped) and the weight row.
     rows: Vec<(i64, u32)>,
+    /// Whether the footprints fall as the base column rises: a coarse level slice centred
+    /// behind a near eye (it sits in front of the base plane when `D` does not divide `n_k`
+    /// and `k` is flipped), where the rays have crossed. The chunk sweeps then do not apply.
+    mirrored: bool,
 }
 
 /// One sample slice's part of the frame.
@@ -634,6 +638,7 @@ fn slice_tables<W: Copy + Default>(
         chunk_reaching: Vec::new(),
         chunk_past: Vec::new(),
         rows: Vec::with_capacity(base_rows),
+        mirrored: false,
     };
     for c in 0..span {
         let (u, _) = f.base_position(col_lo + c, 0);
@@ -644,6 +649,7 @@ fn slice_tables<W: Copy + Default>(
             t.w[l * span + c] = table.rows()[row].w[l];
         }
     }
+    t.mirrored = t.idx.windows(2).any(|w| w[1] < w[0]);
     t.chunk_idx = t
         .idx
         .chunks(CHUNK)

@@ -147,10 +147,16 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
             let t = tables(frame, level, sl.taps[n]);
             let e = &mut ring[free];
             e.key = Some(key);
-            // The rows this band's footprints read in this level slice (first tap rows are
-            // monotone in the base row).
-            let jlo = t.rows[b0 + first_row].0.clamp(0, nj as i64 - 1) as usize;
-            let jhi = (t.rows[b0 + last_row].0 + m as i64 - 1).clamp(0, nj as i64 - 1) as usize;
+            // The rows this band's footprints read in this level slice. First tap rows are
+            // monotone in the base row but may fall: a coarse level slice centred in front of
+            // the base plane (`k_offset < 0`) and behind a near eye sees the rays mirrored.
+            let (first_lo, first_hi) = t.rows[b0 + first_row..=b0 + last_row]
+                .iter()
+                .fold((i64::MAX, i64::MIN), |(lo, hi), &(j, _)| {
+                    (lo.min(j), hi.max(j))
+                });
+            let jlo = first_lo.clamp(0, nj as i64 - 1) as usize;
+            let jhi = (first_hi + m as i64 - 1).clamp(0, nj as i64 - 1) as usize;
             e.jlo = jlo;
             e.converted.clear();
             e.converted.resize(jhi + 1 - jlo, false);
@@ -203,7 +209,12 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
                     for n in (0..m).filter(|&n| sl.weighted[n]) {
                         let t = tables(frame, level, sl.taps[n]);
                         let j = t.rows[b].0.clamp(0, nj as i64 - 1) as usize;
-                        mark_visible(t, occupancy.row(t.kk, j), c0, c1, &mut visible);
+                        if t.mirrored {
+                            // The sweeps behind `mark_visible` need rising footprints.
+                            set_bits(&mut visible, c0, c1);
+                        } else {
+                            mark_visible(t, occupancy.row(t.kk, j), c0, c1, &mut visible);
+                        }
                     }
                     let mut any = false;
                     for w in 0..chunk_words {
