@@ -26,7 +26,7 @@
 //! falls on its slot, up to [`super::MAX_WINDOW_COLUMNS`] multiply-add chains that share the
 //! taps (perspective views and coarse levels put several rays on one voxel; the paper draws one).
 
-use super::memory_read::Read;
+use super::memory_read::{lane_position_rotated, Read};
 use super::shear_block::{Ring, SliceBlock, TapSource};
 use super::{Datapath, Faults, Schedule, MAX_WINDOW_COLUMNS};
 use crate::delay::MeteredDelay;
@@ -96,6 +96,8 @@ pub(crate) struct IStage<V> {
     /// This cycle's i-stage results, one per lane (read by the j-stage next cycle).
     pub out: Vec<IOut>,
     faults: Faults,
+    /// Each lane's right-hand neighbour (two to the right under the fault).
+    right_of: Vec<usize>,
     /// The most valid words one lane's folding delay (its chain of unit FIFOs) held at once.
     max_folding_held: usize,
 }
@@ -124,6 +126,7 @@ impl<V: Copy + Default> IStage<V> {
             live: Vec::new(),
             out: Vec::new(),
             faults: Faults::default(),
+            right_of: Vec::new(),
             max_folding_held: 0,
         }
     }
@@ -169,6 +172,8 @@ impl<V: Copy + Default> IStage<V> {
         self.paths = paths;
         self.used_paths = used_paths;
         self.faults = faults;
+        let hop = if faults.skip_neighbour { 2 } else { 1 };
+        self.right_of = (0..n_p).map(|p| (p + hop) % n_p).collect();
         self.max_folding_held = 0;
     }
 
@@ -288,14 +293,9 @@ impl<V: Copy + Default> IStage<V> {
         }
         // Sideways passing: X_l takes the right-hand neighbour's X_{l-1} of the last cycle
         // (highest l first, so every read sees last cycle's value).
-        let hop = if self.faults.skip_neighbour { 2 } else { 1 };
         for l in (1..m).rev() {
             for p in 0..n_p {
-                let q = if p + hop >= n_p {
-                    (p + hop) % n_p
-                } else {
-                    p + hop
-                };
+                let q = self.right_of[p];
                 for &path in &self.used_paths {
                     self.regs[(p * paths + path) * m + l] =
                         self.regs[(q * paths + path) * m + l - 1];
@@ -312,6 +312,8 @@ impl<V: Copy + Default> IStage<V> {
         for out in self.out.iter_mut() {
             out.valid = false;
         }
+        // (u - folding) mod M, counted down with l: the window registers' slot.
+        let tau0_m = u.saturating_sub(folding) % m;
         for l in 0..m {
             let Some(tau) = u.checked_sub(folding + l) else {
                 continue;
@@ -320,20 +322,20 @@ impl<V: Copy + Default> IStage<V> {
             // The schedule of read cycle tau is the same for every lane but the slot.
             let (bi, r, c) = if live { sched.at(tau) } else { (0, 0, 0) };
             let (left, right) = self.edges.get(sched.row_tag(tau));
-            let rotation = n_p - if r < n_p { r } else { r % n_p };
-            let tau_m = tau % m;
+            let rotation = sched.rotation(tau);
+            let tau_m = if tau0_m >= l {
+                tau0_m - l
+            } else {
+                tau0_m + m - l
+            };
+            debug_assert_eq!(tau_m, tau % m);
             for p in 0..n_p {
                 let reg = p * m + tau_m;
                 if !live {
                     self.live[reg] = false;
                     continue;
                 }
-                // lane_position(p, r, c, n_p), without a division per lane.
-                let mut offset = p + rotation;
-                if offset >= n_p {
-                    offset -= n_p;
-                }
-                let slot = c * n_p + offset;
+                let slot = lane_position_rotated(p, c, rotation, n_p);
                 let cols = blocks[bi].slot(slot);
                 if cols.is_empty() {
                     self.live[reg] = false;

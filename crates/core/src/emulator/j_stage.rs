@@ -35,6 +35,8 @@ pub(crate) struct JStage<V> {
     pub out: Vec<Vec<(u32, V)>>,
     /// The stream block of each lane's results.
     pub out_block: Vec<u32>,
+    /// Each lane's left-hand neighbour (the one two to the left under the fault).
+    left_of: Vec<usize>,
     skip_neighbour: bool,
 }
 
@@ -47,6 +49,7 @@ impl<V: Copy + Default> JStage<V> {
             outs: Vec::new(),
             out: Vec::new(),
             out_block: Vec::new(),
+            left_of: Vec::new(),
             skip_neighbour: false,
         }
     }
@@ -72,6 +75,8 @@ impl<V: Copy + Default> JStage<V> {
         self.n_p = n_p;
         self.taps = taps;
         self.skip_neighbour = skip_neighbour;
+        let hop = if skip_neighbour { 2 } else { 1 };
+        self.left_of = (0..n_p).map(|p| (p + n_p - hop % n_p) % n_p).collect();
     }
 
     /// The most non-empty words one j-delay FIFO held at once.
@@ -96,8 +101,6 @@ impl<V: Copy + Default> JStage<V> {
         own_from: usize,
     ) -> u64 {
         let (n_p, m1) = (self.n_p, self.taps - 1);
-        let left = |p: usize, n_p: usize, hop: usize| (p + n_p - hop % n_p) % n_p;
-        let hop = if self.skip_neighbour { 2 } else { 1 };
         // The j-delay chain: FIFO 1 takes the lane's own result, FIFO n the left-hand
         // neighbour's FIFO n - 1 output of this cycle.
         for n in 1..=m1 {
@@ -110,7 +113,7 @@ impl<V: Copy + Default> JStage<V> {
                     let input = if io.valid { i_stage.result(io) } else { &[] };
                     self.fifos[idx].step(input, (), &mut out);
                 } else {
-                    let src = left(q, n_p, hop) * m1 + n - 2;
+                    let src = self.left_of[q] * m1 + n - 2;
                     let input = std::mem::take(&mut self.outs[src]);
                     self.fifos[idx].step(&input, (), &mut out);
                     self.outs[src] = input;
@@ -130,7 +133,7 @@ impl<V: Copy + Default> JStage<V> {
             let block = &blocks[io.block as usize];
             let cols = block.slot(io.slot as usize);
             let row = io.row as i64;
-            let from = left(p, n_p, hop) * m1;
+            let from = self.left_of[p] * m1;
             for &(b, first, wj) in block.completing(io.row as usize) {
                 let Some((lo, hi)) = ctx.needed[b as usize] else {
                     continue;

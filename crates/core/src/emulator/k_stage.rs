@@ -46,7 +46,49 @@ pub(crate) struct KContext<'a> {
     pub f: &'a Factorization,
     pub nkl: usize,
     pub bw: usize,
+    bw_divisor: Divisor,
     pub opaque: &'a [bool],
+}
+
+impl<'a> KContext<'a> {
+    pub fn new(f: &'a Factorization, nkl: usize, opaque: &'a [bool]) -> Self {
+        KContext {
+            f,
+            nkl,
+            bw: f.base_size[0],
+            bw_divisor: Divisor::new(f.base_size[0]),
+            opaque,
+        }
+    }
+}
+
+/// `n / d` and `n mod d` for 32-bit `n` by one multiply with `c = ceil(2^64 / d)` (exact for
+/// every 32-bit `n` and `d > 1`: Lemire, Kaser and Kurz 2019), where a hardware divide per ray
+/// would cost more than the ray's k-stage arithmetic.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Divisor {
+    d: u32,
+    c: u64,
+}
+
+impl Divisor {
+    pub fn new(d: usize) -> Self {
+        let d = u32::try_from(d.max(1)).expect("a base plane under 2^32 pixels wide");
+        Divisor {
+            d,
+            c: if d == 1 { 0 } else { u64::MAX / d as u64 + 1 },
+        }
+    }
+
+    /// `(n mod d, n / d)`.
+    #[inline]
+    pub fn rem_quot(self, n: u32) -> (usize, usize) {
+        if self.d == 1 {
+            return (0, n as usize);
+        }
+        let q = ((self.c as u128 * n as u128) >> 64) as u32;
+        ((n - q * self.d) as usize, q as usize)
+    }
 }
 
 /// Where the k-stage's samples go: sorted into bands of base-plane rows for compositing.
@@ -359,8 +401,9 @@ fn fire<D: Datapath>(
 /// The base-plane position of pixel `idx`.
 #[inline]
 fn ray_of(ctx: &KContext<'_>, idx: u32) -> (i64, i64) {
-    let idx = idx as usize;
-    ctx.f.base_position(idx % ctx.bw, idx / ctx.bw)
+    let (a, b) = ctx.bw_divisor.rem_quot(idx);
+    debug_assert_eq!((a, b), (idx as usize % ctx.bw, idx as usize / ctx.bw));
+    ctx.f.base_position(a, b)
 }
 
 /// The slice offsets whose partial sums the ray of pixel `idx` needs for the sample slices
@@ -380,4 +423,39 @@ fn need_mask<W>(ctx: &KContext<'_>, block: &SliceBlock<'_, W>, idx: u32, m: usiz
         }
     }
     need
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Divisor;
+
+    #[test]
+    fn the_divisor_divides_exactly_at_the_ends_of_32_bits() {
+        for d in [
+            1usize,
+            2,
+            3,
+            7,
+            255,
+            256,
+            513,
+            4097,
+            65_535,
+            1 << 20,
+            (1 << 31) + 1,
+        ] {
+            let div = Divisor::new(d);
+            let mut x = 0x9E37_79B9u32;
+            let ends = [0, 1, d as u32 - 1, d as u32, u32::MAX - 1, u32::MAX];
+            for n in ends.into_iter().chain((0..2000).map(|_| {
+                x ^= x << 13;
+                x ^= x >> 17;
+                x ^= x << 5;
+                x
+            })) {
+                let want = ((n as usize) % d, (n as usize) / d);
+                assert_eq!(div.rem_quot(n), want, "{n} / {d}");
+            }
+        }
+    }
 }

@@ -20,6 +20,21 @@ pub fn lane_position(p: usize, r: usize, c: usize, n_p: usize) -> usize {
     c * n_p + (p + n_p - r % n_p) % n_p
 }
 
+/// The rotation of row `r`'s lanes, `(N_p - r mod N_p) mod N_p`: lane `p` reads position
+/// `c N_p + (p + rotation) mod N_p` at fold `c`. The schedule counts it with the row, so the
+/// lanes need no division.
+#[inline]
+pub fn row_rotation(r: usize, n_p: usize) -> usize {
+    (n_p - r % n_p) % n_p
+}
+
+/// [`lane_position`] from the row's [`row_rotation`]: one compare, no division.
+#[inline]
+pub fn lane_position_rotated(p: usize, c: usize, rotation: usize, n_p: usize) -> usize {
+    let offset = p + rotation;
+    c * n_p + if offset >= n_p { offset - n_p } else { offset }
+}
+
 /// The lane that holds position `i` of row `r`: the inverse of [`lane_position`].
 #[inline]
 pub fn lane_of(i: usize, r: usize, n_p: usize) -> usize {
@@ -115,6 +130,7 @@ pub(crate) fn read_cycle<V: Copy + Default>(
     skew: &SkewedMemory,
     n_p: usize,
     (s, r, c): (usize, usize, usize),
+    rotation: usize,
     counters: &mut AddressCounters,
     out: &mut [Read<V>],
 ) -> u64 {
@@ -132,7 +148,8 @@ pub(crate) fn read_cycle<V: Copy + Default>(
     let mut used = 0u64;
     let mut conflicts = 0;
     for (p, read) in out.iter_mut().enumerate().take(n_p) {
-        let i = lane_position(p, r, c, n_p);
+        let i = lane_position_rotated(p, c, rotation, n_p);
+        debug_assert_eq!(i, lane_position(p, r, c, n_p));
         if i >= ni {
             *read = Read {
                 position: i,

@@ -61,7 +61,7 @@ use crate::warp::{BaseImage, Warp};
 use crate::{Error, Result};
 
 pub use i_stage::DelayKind;
-pub use memory_read::{lane_of, lane_position};
+pub use memory_read::{lane_of, lane_position, lane_position_rotated, row_rotation};
 
 use i_stage::IStage;
 use j_stage::{JContext, JStage};
@@ -255,21 +255,28 @@ pub(crate) struct Schedule {
     pub own_from: usize,
     /// `(block, row, fold)` of read cycle `tau` at `tau mod HISTORY`.
     history: [(u32, u32, u32); HISTORY],
+    /// The row's lane rotation ([`row_rotation`]) of read cycle `tau` at `tau mod HISTORY`.
+    rotations: [u32; HISTORY],
     next: (u32, u32, u32),
+    next_rotation: u32,
+    n_p: u32,
 }
 
 /// Read cycles whose counters are kept: more than `folding + M + 2` for every kernel.
 const HISTORY: usize = 32;
 
 impl Schedule {
-    pub fn new(reads_end: usize, fold: usize, rows: usize, own_from: usize) -> Self {
+    pub fn new(reads_end: usize, fold: usize, rows: usize, own_from: usize, n_p: usize) -> Self {
         Schedule {
             reads_end,
             fold,
             rows,
             own_from,
             history: [(0, 0, 0); HISTORY],
+            rotations: [0; HISTORY],
             next: (0, 0, 0),
+            next_rotation: 0,
+            n_p: n_p as u32,
         }
     }
 
@@ -278,14 +285,21 @@ impl Schedule {
     pub fn advance(&mut self, tau: usize) -> (usize, usize, usize) {
         let now = self.next;
         self.history[tau % HISTORY] = now;
+        self.rotations[tau % HISTORY] = self.next_rotation;
         let (mut b, mut r, mut c) = now;
         c += 1;
         if c as usize == self.fold {
             c = 0;
             r += 1;
+            // The rotation falls by one per row, from N_p - 1 back round after 0.
+            self.next_rotation = match self.next_rotation {
+                0 => self.n_p - 1,
+                x => x - 1,
+            };
             if r as usize == self.rows {
                 r = 0;
                 b += 1;
+                self.next_rotation = 0;
             }
         }
         self.next = (b, r, c);
@@ -297,6 +311,12 @@ impl Schedule {
     pub fn at(&self, tau: usize) -> (usize, usize, usize) {
         let (b, r, c) = self.history[tau % HISTORY];
         (b as usize, r as usize, c as usize)
+    }
+
+    /// The lane rotation of read cycle `tau`'s row, one of the last [`HISTORY`] counted.
+    #[inline]
+    pub fn rotation(&self, tau: usize) -> usize {
+        self.rotations[tau % HISTORY] as usize
     }
 
     /// A stream-wide row number of read cycle `tau` (the edge registers' tag).
@@ -393,6 +413,7 @@ pub(crate) fn run_slab<D: Datapath>(
         ring.fold,
         job.j.nj,
         job.own_from,
+        n_p,
     );
     let err = job.faults.length_error;
     let sized = |len: usize, e: i64| (len as i64 + e).max(0) as usize;
@@ -486,6 +507,7 @@ pub(crate) fn run_slab<D: Datapath>(
                 job.skew,
                 n_p,
                 (job.blocks[b].s, r, fc),
+                sched.rotation(u),
                 &mut addresses,
                 &mut reads,
             );
@@ -732,12 +754,7 @@ fn emulate<A: Arithmetic>(
                             needed,
                             opaque: &opaque,
                         },
-                        k: Some(KContext {
-                            f,
-                            nkl,
-                            bw,
-                            opaque: &opaque,
-                        }),
+                        k: Some(KContext::new(f, nkl, &opaque)),
                         cycle0: level_start + ((warm - s_lo) * slice_cycles) as u64,
                         count_drain: last_group && i + 1 == group.len(),
                         faults: settings.faults,
