@@ -229,8 +229,10 @@ fn mip_levels_follow_the_depth_and_keep_the_image_close() {
         Projection::Perspective { fov_deg: 75.0 },
         96,
     );
-    let (image, stats) =
-        sampar::render::render(&p, &camera, &tf, &sw(Kernel::Lagrange2, true), &|_, _| {}).unwrap();
+    // (The paper's base plane: with S rays per voxel the levels start S times deeper.)
+    let mut settings = sw(Kernel::Lagrange2, true);
+    settings.shearwarp.base_scale = sampar::shear::BaseScale::Fixed(1);
+    let (image, stats) = sampar::render::render(&p, &camera, &tf, &settings, &|_, _| {}).unwrap();
     let used: Vec<u64> = stats.engine_counters["levels_used"]
         .as_array()
         .unwrap()
@@ -251,7 +253,8 @@ fn mip_levels_follow_the_depth_and_keep_the_image_close() {
     let db = psnr(&image, &reference);
     // A wide, close view is the hardest case for one sample per slice (about 39 dB without
     // mip here); the coarse levels may cost a little of it on a smooth field, not more.
-    let flat = render_with(&p, &camera, &tf, &sw(Kernel::Lagrange2, false));
+    settings.shearwarp.mip = false;
+    let flat = render_with(&p, &camera, &tf, &settings);
     let db_flat = psnr(&flat, &reference);
     assert!(db > 35.0, "mip image {db:.1} dB from the reference");
     assert!(

@@ -25,6 +25,7 @@ use sampar_core::io::{self, RawOptions};
 use sampar_core::procedural::Scene;
 use sampar_core::raycast::RaycastSettings;
 use sampar_core::render::{self, Engine, RenderSettings};
+use sampar_core::shear::BaseScale;
 use sampar_core::shearwarp::ShearWarpSettings;
 use sampar_core::transfer::TransferFunction;
 use sampar_core::{Kernel, Pyramid};
@@ -182,6 +183,11 @@ pub(crate) struct RenderArgs {
     /// Emulator: the hardware pipelines N_p (1 to 64; default 4).
     #[arg(long)]
     pipelines: Option<usize>,
+    /// Shear-warp and emulator: base-plane rays per voxel along each in-slice axis, 1 to 8
+    /// (1 is the paper's base plane), or auto (the default): the smallest that makes a
+    /// base-plane pixel at the volume's centre no larger than an image pixel, at most 4.
+    #[arg(long)]
+    pub(crate) base_scale: Option<String>,
     /// Shear-warp: skip samples that cannot change a pixel (empty space, opaque pixels): on or
     /// off. The image is the same bits either way; off shows what skipping buys.
     #[arg(long, value_parser = parse_on_off)]
@@ -437,6 +443,10 @@ pub(crate) fn settings_for(a: &RenderArgs) -> Result<RenderSettings, CliError> {
             skip: a.skip.unwrap_or(true),
             simd: a.simd.is_none_or(|s| s.0),
             avx2: a.simd.is_some_and(|s| s.1),
+            base_scale: match &a.base_scale {
+                Some(s) => BaseScale::parse(s)?,
+                None => BaseScale::Auto,
+            },
             ..Default::default()
         },
         pipelines: a.pipelines.unwrap_or(4),
@@ -448,7 +458,7 @@ pub(crate) fn settings_for(a: &RenderArgs) -> Result<RenderSettings, CliError> {
 /// The rule for options of one engine (README, "Rendering your data"): an option that the
 /// chosen engine does not use is refused, with the engines it belongs to, rather than ignored.
 fn check_engine_options(a: &RenderArgs, engine: Engine) -> Result<(), CliError> {
-    let given: [(&str, bool, &[Engine]); 8] = [
+    let given: [(&str, bool, &[Engine]); 9] = [
         (
             "--kernel",
             a.kernel.is_some(),
@@ -465,6 +475,11 @@ fn check_engine_options(a: &RenderArgs, engine: Engine) -> Result<(), CliError> 
             &[Engine::ShearWarp, Engine::Emulator],
         ),
         ("--pipelines", a.pipelines.is_some(), &[Engine::Emulator]),
+        (
+            "--base-scale",
+            a.base_scale.is_some(),
+            &[Engine::ShearWarp, Engine::Emulator],
+        ),
         ("--skip", a.skip.is_some(), &[Engine::ShearWarp]),
         ("--simd", a.simd.is_some(), &[Engine::ShearWarp]),
         ("--step", a.step.is_some(), &[Engine::Raycast]),

@@ -6,6 +6,7 @@ use std::sync::Arc;
 use clap::Args;
 
 use sampar_core::render::{self, Engine};
+use sampar_core::shear::BaseScale;
 use sampar_core::timing::{format_table3, frame_rate_from_cycles, frame_time_seconds};
 use sampar_core::Pyramid;
 
@@ -54,6 +55,10 @@ pub fn timing_command(a: &TimingArgs) -> Result<(), CliError> {
     let tf = transfer_for(r, &input)?;
     let mut settings = settings_for(r)?;
     settings.engine = Engine::Emulator;
+    // The paper's hardware: one ray per voxel of slice 0, unless asked otherwise.
+    if r.base_scale.is_none() {
+        settings.shearwarp.base_scale = BaseScale::Fixed(1);
+    }
     let pyramid = Pyramid::new(Arc::new(input.volume));
     let (_, stats) = render::render(&pyramid, &camera, &tf, &settings, &|_, _| {})?;
     let c = &stats.engine_counters;

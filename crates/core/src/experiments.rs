@@ -476,6 +476,8 @@ fn image_settings(
             shearwarp: ShearWarpSettings {
                 kernel,
                 mip,
+                // The paper's base plane: one ray per voxel of slice 0.
+                base_scale: crate::shear::BaseScale::Fixed(1),
                 ..Default::default()
             },
             threads: config.threads,

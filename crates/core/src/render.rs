@@ -231,8 +231,12 @@ impl<'a> Renderer<'a> {
         let image = camera.width() as u64 * camera.height() as u64 * 16;
         let (mut base, mut copy) = (0u64, 0u64);
         if self.settings.engine != Engine::Raycast {
-            if let Ok(f) = crate::shear::Factorization::new(volume.dims(), volume.spacing(), camera)
-            {
+            if let Ok(f) = crate::shear::Factorization::for_view(
+                volume.dims(),
+                volume.spacing(),
+                camera,
+                self.settings.shearwarp.base_scale,
+            ) {
                 let pixels = f.base_size[0] as u64 * f.base_size[1] as u64;
                 // The base plane and its warp; the emulator also keeps per-pixel state and a
                 // plane of partial sums for each slice in flight.
@@ -327,6 +331,7 @@ impl<'a> Renderer<'a> {
                     mip: settings.shearwarp.mip,
                     arith: settings.shearwarp.arith,
                     pipelines: settings.pipelines,
+                    base_scale: settings.shearwarp.base_scale,
                     faults: settings.faults,
                 };
                 emulator::render(pyramid, camera, &self.classifier, &emulator, progress).map(

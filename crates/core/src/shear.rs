@@ -38,6 +38,8 @@ pub const POS_ONE: i64 = 1 << POS_FRAC_BITS;
 const POS_LIMIT: f64 = (1u64 << 61) as f64;
 /// The largest base plane the factorization will allocate, in pixels.
 pub const MAX_BASE_PIXELS: usize = 1 << 28;
+/// The most base-plane rays per voxel along an axis (`--base-scale`).
+pub const MAX_BASE_SCALE: u32 = 8;
 
 /// Parallel or perspective, as the factorization sees it.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -128,6 +130,9 @@ pub struct Factorization {
     pub base_origin: [i64; 2],
     /// Base-plane image size in pixels.
     pub base_size: [usize; 2],
+    /// `S`, base-plane rays per voxel along each in-slice axis at slice 0 (`--base-scale`):
+    /// base position `U` is `u = U / S` voxels, so base positions stay integers.
+    pub base_scale: i64,
 }
 
 impl Factorization {
@@ -135,6 +140,33 @@ impl Factorization {
     /// Refuses an eye inside the volume's box (or in the plane of a face it would need), which
     /// no single shear can render: the ray caster can.
     pub fn new(dims: [usize; 3], spacing: [f64; 3], camera: &Camera) -> Result<Factorization> {
+        Factorization::with_base_scale(dims, spacing, camera, 1)
+    }
+
+    /// The factorization of a render with base scale `scale` (resolving `auto` for the view).
+    pub fn for_view(
+        dims: [usize; 3],
+        spacing: [f64; 3],
+        camera: &Camera,
+        scale: BaseScale,
+    ) -> Result<Factorization> {
+        let s = scale.resolve(dims, spacing, camera)?;
+        Factorization::with_base_scale(dims, spacing, camera, s)
+    }
+
+    /// [`Factorization::new`] with `scale` base-plane rays per voxel along each in-slice axis
+    /// at slice 0 (1 to [`MAX_BASE_SCALE`]).
+    pub fn with_base_scale(
+        dims: [usize; 3],
+        spacing: [f64; 3],
+        camera: &Camera,
+        base_scale: u32,
+    ) -> Result<Factorization> {
+        if !(1..=MAX_BASE_SCALE).contains(&base_scale) {
+            return Err(Error::InvalidSetting(format!(
+                "--base-scale {base_scale} must be between 1 and {MAX_BASE_SCALE} (or auto)"
+            )));
+        }
         let sp = DVec3::from_array(spacing);
         let (kind, principal, flip, eye_obj, dir_obj) = match camera.projection() {
             Projection::Parallel { .. } => {
@@ -206,6 +238,7 @@ impl Factorization {
             g_q,
             base_origin: [0, 0],
             base_size: [0, 0],
+            base_scale: base_scale as i64,
         };
         // Step 3: the base plane: the union of the projected first and last slices, rounded
         // out to whole pixels with one pixel of margin.
@@ -242,7 +275,9 @@ impl Factorization {
             .fold(0.0, f64::max);
         let kmax = ndims[2] as f64;
         let bound = umax * scale
-            + kmax * (umax * delta_q.abs() as f64 + g_q[0].abs().max(g_q[1].abs()) as f64);
+            + kmax
+                * (umax * delta_q.abs() as f64
+                    + f.base_scale as f64 * g_q[0].abs().max(g_q[1].abs()) as f64);
         if bound.is_nan() || bound >= POS_LIMIT {
             return Err(Error::InvalidSetting(
                 "the eye is too close to the volume's face for the fixed-point shear (k0 below \
@@ -273,7 +308,9 @@ impl Factorization {
     /// the fixed-point `M_k`.
     #[inline]
     pub fn level_of_slice(&self, k: i64, top: u32) -> u32 {
-        let m = self.magnification_q(k) as u64;
+        // A base pixel spans M_k / S voxels of slice k: floor(log2(floor(M_k / S))) is the
+        // same integer, as the powers of two it is compared with are whole position units.
+        let m = self.magnification_q(k) as u64 / self.base_scale as u64;
         let log2 = 63 - m.leading_zeros() as i64 - POS_FRAC_BITS as i64;
         (log2.max(0) as u32).min(top)
     }
@@ -288,9 +325,16 @@ impl Factorization {
 
     /// One coordinate of [`Factorization::sample_position`]: base position `p` on `axis`
     /// (0 for `u`, 1 for `v`) at slice `k`.
+    /// With `S` rays per voxel, `p` is in `1/S` voxels: `floor((p (2^24 + k delta) + k S g) / S)`
+    /// (the same integer as above for `S = 1`).
     #[inline]
     pub fn axis_position(&self, p: i64, axis: usize, k: i64) -> i64 {
-        (p << POS_FRAC_BITS) + k * (self.delta_q * p + self.g_q[axis])
+        let s = self.base_scale;
+        if s == 1 {
+            (p << POS_FRAC_BITS) + k * (self.delta_q * p + self.g_q[axis])
+        } else {
+            (p * (POS_ONE + k * self.delta_q) + k * s * self.g_q[axis]).div_euclid(s)
+        }
     }
 
     /// The edge rule on one coordinate: `x` lies on the box of voxel centres along `axis`.
@@ -335,9 +379,41 @@ impl Factorization {
 
     /// One coordinate of [`Factorization::ray_position`]: base position `p` on `axis` (0 for
     /// `u`, 1 for `v`) at depth `depth2 / 2`.
+    /// With `S` rays per voxel, `floor((p (2^25 + depth2 delta) + depth2 S g) / 2S)`: see
+    /// [`Factorization::ray_numerator`].
     #[inline]
     pub fn ray_axis_position(&self, p: i64, axis: usize, depth2: i64) -> i64 {
-        ((p << (POS_FRAC_BITS + 1)) + depth2 * (self.delta_q * p + self.g_q[axis])) >> 1
+        self.ray_from_numerator(self.ray_numerator(p, axis, depth2))
+    }
+
+    /// The position of ray numerator `n` ([`Factorization::ray_numerator`]): `floor(n / 2S)`.
+    #[inline]
+    pub fn ray_from_numerator(&self, n: i64) -> i64 {
+        if self.base_scale == 1 {
+            n >> 1
+        } else {
+            n.div_euclid(2 * self.base_scale)
+        }
+    }
+
+    /// `2 S` times the position of [`Factorization::ray_axis_position`] before it is floored:
+    /// `p (2^25 + depth2 delta) + depth2 S g`, affine in `p` with slope
+    /// [`Factorization::ray_numerator_step`], so a walk along a row adds a constant (the DDA).
+    #[inline]
+    pub fn ray_numerator(&self, p: i64, axis: usize, depth2: i64) -> i64 {
+        p * self.ray_numerator_step(depth2) + depth2 * self.base_scale * self.g_q[axis]
+    }
+
+    /// The step of [`Factorization::ray_numerator`] from one base position to the next.
+    #[inline]
+    pub fn ray_numerator_step(&self, depth2: i64) -> i64 {
+        (2 << POS_FRAC_BITS) + depth2 * self.delta_q
+    }
+
+    /// A base-plane position (in `1/S` voxels) in voxels of slice 0.
+    #[inline]
+    pub fn base_voxels(&self, p: f64) -> f64 {
+        p / self.base_scale as f64
     }
 
     /// Base-plane pixel `(a, b)` as base-plane position `(u, v)`.
@@ -349,19 +425,25 @@ impl Factorization {
         )
     }
 
-    /// The shear-shrink `H`: the base-plane position `(u, v)` onto which the normalized point
-    /// `q` projects (with the rounded parameters).
+    /// The shear-shrink `H`: the base-plane position `(u, v)`, in `1/S` voxels, onto which the
+    /// normalized point `q` projects (with the rounded parameters).
     pub fn base_from_normalized(&self, q: DVec3) -> [f64; 2] {
         let s = POS_ONE as f64;
         let (delta, g) = (self.delta_q as f64 / s, self.g_q.map(|x| x as f64 / s));
         let m = 1.0 + q.z * delta;
-        [(q.x - q.z * g[0]) / m, (q.y - q.z * g[1]) / m]
+        let scale = self.base_scale as f64;
+        [
+            (q.x - q.z * g[0]) / m * scale,
+            (q.y - q.z * g[1]) / m * scale,
+        ]
     }
 
-    /// The normalized direction, per slice, of the ray through base-plane position `(u, v)`.
+    /// The normalized direction, per slice, of the ray through base-plane position `(u, v)`
+    /// (in `1/S` voxels).
     pub fn ray_step(&self, u: f64, v: f64) -> DVec3 {
         let s = POS_ONE as f64;
         let delta = self.delta_q as f64 / s;
+        let (u, v) = (self.base_voxels(u), self.base_voxels(v));
         DVec3::new(
             delta * u + self.g_q[0] as f64 / s,
             delta * v + self.g_q[1] as f64 / s,
@@ -382,6 +464,7 @@ impl Factorization {
     #[inline]
     pub fn step_square(&self, axis: usize, p: f64) -> f64 {
         let s = POS_ONE as f64;
+        let p = self.base_voxels(p);
         let d = self.delta_q as f64 / s * p + self.g_q[axis] as f64 / s;
         let x = d * self.spacing[axis];
         x * x
@@ -426,4 +509,83 @@ fn largest_axis(d: DVec3, allowed: [bool; 3]) -> usize {
 fn round_position(x: f64) -> i64 {
     // Saturate: an out-of-range parameter is caught by the overflow check.
     x.round().clamp(-POS_LIMIT, POS_LIMIT) as i64
+}
+
+/// How many base-plane rays per voxel a render casts (`--base-scale S|auto`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BaseScale {
+    /// [`auto_base_scale`]: the base plane matched to the image.
+    Auto,
+    /// `S` rays per voxel along each in-slice axis at slice 0 (1 is the paper's base plane).
+    Fixed(u32),
+}
+
+impl BaseScale {
+    /// Parses `auto` or an integer `1 ..= MAX_BASE_SCALE`.
+    pub fn parse(s: &str) -> Result<BaseScale> {
+        if s.eq_ignore_ascii_case("auto") {
+            return Ok(BaseScale::Auto);
+        }
+        match s.parse::<u32>() {
+            Ok(n) if (1..=MAX_BASE_SCALE).contains(&n) => Ok(BaseScale::Fixed(n)),
+            _ => Err(Error::InvalidSetting(format!(
+                "--base-scale {s:?}: say auto or a whole number of rays per voxel from 1 to \
+                 {MAX_BASE_SCALE}"
+            ))),
+        }
+    }
+
+    /// The scale for `camera`'s view of a volume of `dims` and `spacing`.
+    pub fn resolve(self, dims: [usize; 3], spacing: [f64; 3], camera: &Camera) -> Result<u32> {
+        match self {
+            BaseScale::Fixed(s) => Ok(s),
+            BaseScale::Auto => auto_base_scale(dims, spacing, camera),
+        }
+    }
+
+    /// `auto` or the number, as `--base-scale` takes it.
+    pub fn name(self) -> String {
+        match self {
+            BaseScale::Auto => "auto".into(),
+            BaseScale::Fixed(s) => s.to_string(),
+        }
+    }
+}
+
+/// The largest scale `auto` picks.
+pub const AUTO_BASE_SCALE_CAP: u32 = 4;
+/// The most base-plane pixels `auto` lets a raised scale make (4096²).
+pub const AUTO_BASE_PIXELS: usize = 1 << 24;
+
+/// The smallest scale `S` for which a base-plane pixel, at the depth of the volume's centre,
+/// is no larger than an image pixel there: `S = ceil(M_c h / p)` with `M_c = 1 + k_c / k0` the
+/// magnification at the centre slice `k_c`, `h` the larger in-slice voxel spacing and `p` the
+/// image pixel's size at the centre (world units), capped at [`AUTO_BASE_SCALE_CAP`] and
+/// lowered while the base plane would exceed [`AUTO_BASE_PIXELS`]. A view that magnifies
+/// the volume less than one image pixel per voxel keeps 1.
+pub fn auto_base_scale(dims: [usize; 3], spacing: [f64; 3], camera: &Camera) -> Result<u32> {
+    let f = Factorization::new(dims, spacing, camera)?;
+    let kc = (f.dims[2] as f64 - 1.0) * 0.5;
+    let magnification = 1.0 + kc / f.k0();
+    let voxel = f.spacing[0].max(f.spacing[1]);
+    let centre =
+        DVec3::from_array(dims.map(|n| (n as f64 - 1.0) * 0.5)) * DVec3::from_array(spacing);
+    let pixel = match camera.projection() {
+        Projection::Perspective { fov_deg } => {
+            let distance = (centre - camera.eye()).dot(camera.forward());
+            2.0 * distance * (fov_deg.to_radians() * 0.5).tan() / camera.height() as f64
+        }
+        Projection::Parallel { scale } => 2.0 * scale / camera.height() as f64,
+    };
+    let wanted = magnification * voxel / pixel;
+    if !wanted.is_finite() || wanted <= 1.0 {
+        return Ok(1);
+    }
+    // (1e-9: a ratio of exactly 2 that rounding made 2.0000000001 stays 2.)
+    let mut s = ((wanted - 1e-9).ceil() as u32).clamp(1, AUTO_BASE_SCALE_CAP);
+    let [bw, bh] = f.base_size;
+    while s > 1 && bw * bh * (s * s) as usize > AUTO_BASE_PIXELS {
+        s -= 1;
+    }
+    Ok(s)
 }

@@ -38,7 +38,7 @@ use crate::lanes::{self, Lanes};
 mod band;
 use crate::output::Image;
 use crate::prepare::{Occupancy, Prepared, SliceLevel};
-use crate::shear::{Factorization, POS_FRAC_BITS};
+use crate::shear::{BaseScale, Factorization, POS_FRAC_BITS};
 use crate::warp::{BaseImage, Warp};
 use crate::Result;
 use band::{composite_band, BandCounts};
@@ -70,6 +70,8 @@ pub struct ShearWarpSettings {
     /// With `simd`, use the AVX2 lanes even where AVX-512 exists (`--simd avx2`: to measure
     /// and test the path of CPUs without AVX-512); the image is the same.
     pub avx2: bool,
+    /// Base-plane rays per voxel (`--base-scale`): `auto` matches the base plane to the image.
+    pub base_scale: BaseScale,
 }
 
 impl Default for ShearWarpSettings {
@@ -82,6 +84,7 @@ impl Default for ShearWarpSettings {
             skip: true,
             simd: true,
             avx2: false,
+            base_scale: BaseScale::Auto,
         }
     }
 }
@@ -187,7 +190,7 @@ pub fn render(
     progress: &(dyn Fn(u64, u64) + Sync),
 ) -> Result<(Image, ShearWarpCounts)> {
     let volume = prepared.pyramid().base();
-    let f = Factorization::new(volume.dims(), volume.spacing(), camera)?;
+    let f = Factorization::for_view(volume.dims(), volume.spacing(), camera, settings.base_scale)?;
     let warp = Warp::new(&f, camera);
     let needed = warp.needed_columns(f.base_size[0], f.base_size[1]);
     let (base, counts) =
@@ -314,7 +317,7 @@ pub fn levels_of_view(
     settings: &ShearWarpSettings,
 ) -> Result<(Factorization, Vec<u32>)> {
     let volume = pyramid.base();
-    let f = Factorization::new(volume.dims(), volume.spacing(), camera)?;
+    let f = Factorization::for_view(volume.dims(), volume.spacing(), camera, settings.base_scale)?;
     let top = if settings.mip { pyramid.top_level() } else { 0 };
     let mut used: Vec<u32> = (0..f.dims[2] as i64)
         .map(|k| f.level_of_slice(k, top))
@@ -559,9 +562,12 @@ fn inside_range(
     origin: i64,
     n: usize,
 ) -> Option<(usize, usize)> {
+    // With S rays per voxel the position is floor((p slope + offset) / S), on [0, top] exactly
+    // when p slope + offset is on [0, S top + S - 1].
+    let scale = f.base_scale as i128;
     let slope = (1i128 << POS_FRAC_BITS) + k as i128 * f.delta_q as i128;
-    let offset = k as i128 * f.g_q[axis] as i128;
-    let top = ((f.dims[axis] as i128) - 1) << POS_FRAC_BITS;
+    let offset = k as i128 * scale * f.g_q[axis] as i128;
+    let top = ((((f.dims[axis] as i128) - 1) << POS_FRAC_BITS) + 1) * scale - 1;
     // p slope + offset in [0, top]: p >= ceil(-offset / slope), p <= floor((top - offset) / slope).
     let lo = -((offset).div_euclid(slope));
     let lo = if lo * slope + offset < 0 { lo + 1 } else { lo };
@@ -584,9 +590,11 @@ fn inside_range(
 /// The sample slices `k` at which the ray through base position `p` (`u` or `v`) lies on the
 /// box of voxel centres along `axis`: `p 2^24 + k (delta p + g)` is affine in `k`.
 fn inside_slices(f: &Factorization, axis: usize, p: i64) -> (i64, i64) {
+    // (With S rays per voxel: floor((a + k slope) / S) on [0, top'] as in `inside_range`.)
+    let scale = f.base_scale as i128;
     let a = (p as i128) << POS_FRAC_BITS;
-    let slope = f.delta_q as i128 * p as i128 + f.g_q[axis] as i128;
-    let top = ((f.dims[axis] as i128) - 1) << POS_FRAC_BITS;
+    let slope = f.delta_q as i128 * p as i128 + scale * f.g_q[axis] as i128;
+    let top = ((((f.dims[axis] as i128) - 1) << POS_FRAC_BITS) + 1) * scale - 1;
     let last = f.dims[2] as i128 - 1;
     // Floor and ceiling of n / d for any sign of d (div_euclid floors only for d > 0).
     let floor_div = |n: i128, d: i128| {

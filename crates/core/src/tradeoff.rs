@@ -28,6 +28,7 @@ use crate::output::{write_atomically, Image};
 use crate::pyramid::Pyramid;
 use crate::raycast::RaycastSettings;
 use crate::render::{self, Engine, RenderSettings};
+use crate::shear::BaseScale;
 use crate::shearwarp::ShearWarpSettings;
 use crate::transfer::TransferFunction;
 use crate::{Error, Result};
@@ -37,7 +38,7 @@ pub const EMULATOR_PIPELINES: usize = 4;
 
 /// The CSV header.
 pub const CSV_HEADER: &str =
-    "engine,kernel,mip,step,spp,pipelines,median_seconds,psnr_db,rmse,max_error,pareto,arith";
+    "engine,kernel,mip,step,spp,pipelines,median_seconds,psnr_db,rmse,max_error,pareto,arith,base_scale";
 
 // ---------------------------------------------------------------------------------------------
 // The grid
@@ -47,6 +48,13 @@ fn shearwarp(kernel: Kernel, mip: bool, threads: Option<usize>) -> RenderSetting
     fixed(kernel, mip, Arith::F32, threads)
 }
 
+/// Shear-warp lagrange2, mip on, with `scale` base-plane rays per voxel.
+fn scaled(scale: BaseScale, threads: Option<usize>) -> RenderSettings {
+    let mut s = shearwarp(Kernel::Lagrange2, true, threads);
+    s.shearwarp.base_scale = scale;
+    s
+}
+
 fn fixed(kernel: Kernel, mip: bool, arith: Arith, threads: Option<usize>) -> RenderSettings {
     RenderSettings {
         engine: Engine::ShearWarp,
@@ -54,6 +62,8 @@ fn fixed(kernel: Kernel, mip: bool, arith: Arith, threads: Option<usize>) -> Ren
             kernel,
             mip,
             arith,
+            // The knobs other than the base plane are measured on the paper's base plane.
+            base_scale: BaseScale::Fixed(1),
             ..Default::default()
         },
         threads,
@@ -67,6 +77,7 @@ fn emulator(threads: Option<usize>) -> RenderSettings {
         shearwarp: ShearWarpSettings {
             kernel: Kernel::Lagrange2,
             mip: true,
+            base_scale: BaseScale::Fixed(1),
             ..Default::default()
         },
         pipelines: EMULATOR_PIPELINES,
@@ -91,9 +102,11 @@ fn raycast(step: f64, spp: usize, threads: Option<usize>) -> RenderSettings {
 /// The configurations measured. Full: shear-warp with nearest, lagrange2, lagrange3, box3 and
 /// sinc4, each with mip levels on and off; the emulator with lagrange2, mip on, `N_p = 4`; the
 /// ray caster at steps 2, 1 and 0.5 with one ray per pixel and at step 0.5 with 2x2 rays;
-/// shear-warp lagrange2 in fixed point with the default and with narrow widths (17).
+/// shear-warp lagrange2 in fixed point with the default and with narrow widths; shear-warp
+/// lagrange2 with 2, 3 and 4 base-plane rays per voxel and `auto` (21). Every row but the
+/// base-scale ones uses the paper's base plane (scale 1).
 /// Quick: shear-warp nearest and lagrange3 (mip on), the emulator, the ray caster at steps 2
-/// and 1 (5).
+/// and 1, shear-warp at base scale 2 (6).
 pub fn grid(quick: bool, threads: Option<usize>) -> Vec<RenderSettings> {
     if quick {
         return vec![
@@ -102,6 +115,7 @@ pub fn grid(quick: bool, threads: Option<usize>) -> Vec<RenderSettings> {
             emulator(threads),
             raycast(2.0, 1, threads),
             raycast(1.0, 1, threads),
+            scaled(BaseScale::Fixed(2), threads),
         ];
     }
     let kernels = [
@@ -138,6 +152,10 @@ pub fn grid(quick: bool, threads: Option<usize>) -> Vec<RenderSettings> {
         Arith::Fixed(narrow),
         threads,
     ));
+    for scale in [2, 3, 4] {
+        out.push(scaled(BaseScale::Fixed(scale), threads));
+    }
+    out.push(scaled(BaseScale::Auto, threads));
     for step in [2.0, 1.0, 0.5] {
         out.push(raycast(step, 1, threads));
     }
@@ -161,6 +179,8 @@ pub enum Curve {
     ShearWarpMip,
     ShearWarpNoMip,
     ShearWarpFixed,
+    /// Shear-warp with more than one base-plane ray per voxel (or `auto`).
+    ShearWarpBaseScale,
     Emulator,
     /// The ray caster with one ray per pixel.
     Raycast,
@@ -173,6 +193,9 @@ impl Curve {
     pub fn of(s: &RenderSettings) -> Curve {
         match s.engine {
             Engine::ShearWarp if s.shearwarp.arith != Arith::F32 => Curve::ShearWarpFixed,
+            Engine::ShearWarp if s.shearwarp.base_scale != BaseScale::Fixed(1) => {
+                Curve::ShearWarpBaseScale
+            }
             Engine::ShearWarp if s.shearwarp.mip => Curve::ShearWarpMip,
             Engine::ShearWarp => Curve::ShearWarpNoMip,
             Engine::Emulator => Curve::Emulator,
@@ -187,6 +210,7 @@ impl Curve {
             Curve::ShearWarpMip => "shear-warp, mip on",
             Curve::ShearWarpNoMip => "shear-warp, mip off",
             Curve::ShearWarpFixed => "shear-warp, fixed point",
+            Curve::ShearWarpBaseScale => "shear-warp, base scale",
             Curve::Emulator => "emulator, N_p 4",
             Curve::Raycast => "ray caster, 1 ray/px",
             Curve::RaycastSupersampled => "ray caster, 2x2 rays/px",
@@ -198,6 +222,7 @@ impl Curve {
             Curve::ShearWarpMip => RGBColor(31, 119, 180),
             Curve::ShearWarpNoMip => RGBColor(255, 127, 14),
             Curve::ShearWarpFixed => RGBColor(140, 86, 75),
+            Curve::ShearWarpBaseScale => RGBColor(23, 190, 207),
             Curve::Emulator => RGBColor(44, 160, 44),
             Curve::Raycast => RGBColor(214, 39, 40),
             Curve::RaycastSupersampled => RGBColor(148, 103, 189),
@@ -215,10 +240,11 @@ pub fn label(s: &RenderSettings) -> String {
             if s.raycast.mip { " mip on" } else { "" }
         ),
         Engine::ShearWarp => format!(
-            "shearwarp {} mip {} {}",
+            "shearwarp {} mip {} {} base scale {}",
             s.shearwarp.kernel,
             on_off(s.shearwarp.mip),
-            s.shearwarp.arith.name()
+            s.shearwarp.arith.name(),
+            s.shearwarp.base_scale.name()
         ),
         Engine::Emulator => format!(
             "emulator {} mip {} N_p {}",
@@ -233,6 +259,9 @@ pub fn label(s: &RenderSettings) -> String {
 fn point_label(s: &RenderSettings) -> String {
     match s.engine {
         Engine::Raycast => format!("step {}", s.raycast.step),
+        _ if s.shearwarp.base_scale != BaseScale::Fixed(1) => {
+            format!("S {}", s.shearwarp.base_scale.name())
+        }
         _ if s.shearwarp.arith != Arith::F32 => match s.shearwarp.arith {
             Arith::Fixed(f) => format!("fixed {},{}", f.weight, f.acc),
             Arith::F32 => unreachable!(),
@@ -411,7 +440,7 @@ pub fn csv(report: &Report) -> String {
             String::new()
         };
         s.push_str(&format!(
-            "{},{kernel},{},{step},{spp},{pipelines},{:.6},{:.4},{:.6},{:.6},{},{}\n",
+            "{},{kernel},{},{step},{spp},{pipelines},{:.6},{:.4},{:.6},{:.6},{},{},{}\n",
             st.engine.name(),
             on_off(mip),
             r.median_seconds,
@@ -424,6 +453,11 @@ pub fn csv(report: &Report) -> String {
             } else {
                 // The fixed-point widths as key=value pairs, without the CSV's commas.
                 st.shearwarp.arith.name().replace(',', ";")
+            },
+            if st.engine == Engine::Raycast {
+                String::new()
+            } else {
+                st.shearwarp.base_scale.name()
             }
         ));
     }

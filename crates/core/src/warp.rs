@@ -119,9 +119,11 @@ impl Warp {
         let (w, h) = (camera.width() as f64, camera.height() as f64);
         let aspect = w / h;
         let (r, u, fw) = (camera.right(), camera.true_up(), camera.forward());
+        // Base pixel = S u - origin (S rays per voxel; S = 1 leaves the map as it was).
+        let s = f.base_scale as f64;
         let shift = DMat3::from_cols(
-            DVec3::new(1.0, 0.0, 0.0),
-            DVec3::new(0.0, 1.0, 0.0),
+            DVec3::new(s, 0.0, 0.0),
+            DVec3::new(0.0, s, 0.0),
             DVec3::new(-(f.base_origin[0] as f64), -(f.base_origin[1] as f64), 1.0),
         );
         let perspective = matches!(camera.projection(), Projection::Perspective { .. });
@@ -189,9 +191,10 @@ impl Warp {
             return None;
         }
         let hit = o + d * t;
+        let s = f.base_scale as f64;
         Some([
-            hit.x - f.base_origin[0] as f64,
-            hit.y - f.base_origin[1] as f64,
+            hit.x * s - f.base_origin[0] as f64,
+            hit.y * s - f.base_origin[1] as f64,
         ])
     }
 

@@ -54,7 +54,7 @@ use crate::delay::{delay_lengths, DelayLengths};
 use crate::kernel::Kernel;
 use crate::output::Image;
 use crate::pyramid::Pyramid;
-use crate::shear::Factorization;
+use crate::shear::{BaseScale, Factorization};
 use crate::skew::{padded_row, SkewedMemory, MAX_PIPELINES};
 use crate::timing::{frame_rate_from_cycles, frame_time_seconds, T_M_SECONDS};
 use crate::warp::{BaseImage, Warp};
@@ -136,6 +136,8 @@ pub struct EmulatorSettings {
     pub arith: Arith,
     /// `N_p`, the hardware pipelines (1 to 64).
     pub pipelines: usize,
+    /// Base-plane rays per voxel, as the shear-warp engine's.
+    pub base_scale: BaseScale,
     #[doc(hidden)]
     pub faults: Faults,
 }
@@ -147,6 +149,7 @@ impl Default for EmulatorSettings {
             mip: true,
             arith: Arith::F32,
             pipelines: 4,
+            base_scale: BaseScale::Auto,
             faults: Faults::default(),
         }
     }
@@ -855,7 +858,7 @@ pub fn render(
     progress: &(dyn Fn(u64, u64) + Sync),
 ) -> Result<(Image, EmulatorCounts)> {
     let volume: &Arc<crate::Volume> = pyramid.base();
-    let f = Factorization::new(volume.dims(), volume.spacing(), camera)?;
+    let f = Factorization::for_view(volume.dims(), volume.spacing(), camera, settings.base_scale)?;
     let warp = Warp::new(&f, camera);
     let needed = warp.needed_columns(f.base_size[0], f.base_size[1]);
     let (base, counts) =

@@ -19,7 +19,7 @@
 use crate::arith::WeightRow;
 use crate::datapath::{LevelGeometry, WeightTable};
 use crate::kernel::MAX_TAPS;
-use crate::shear::{Factorization, POS_FRAC_BITS};
+use crate::shear::Factorization;
 
 /// Where tap `l` of a window comes from.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -180,17 +180,17 @@ pub(crate) fn shear_slice<'t, W: Copy>(
         (k_lo..=k_hi).any(|k| f.position_inside(axis, f.axis_position(p, axis, k)))
     };
     let depth2 = g.slice_depth2(s as i64);
-    let step = (2i64 << POS_FRAC_BITS) + depth2 * f.delta_q;
+    let step = f.ray_numerator_step(depth2);
     // Columns: DDA along u.
     let mut by_slot: Vec<(usize, Column<'t, W>)> = Vec::new();
     let (col_lo, col_hi) = inp.cols;
     if col_lo <= col_hi {
         let (u0, _) = f.base_position(col_lo, 0);
-        let mut x2 = (u0 << (POS_FRAC_BITS + 1)) + depth2 * (f.delta_q * u0 + f.g_q[0]);
+        let mut x2 = f.ray_numerator(u0, 0, depth2);
         for a in col_lo..=col_hi {
             let (u, _) = f.base_position(a, 0);
             if inside_somewhere(u, 0) {
-                let (first, weights) = inp.table.footprint(g.scale_up(x2 >> 1, 0));
+                let (first, weights) = inp.table.footprint(g.scale_up(f.ray_from_numerator(x2), 0));
                 let column = Column {
                     a: a as u32,
                     weights,
@@ -217,11 +217,11 @@ pub(crate) fn shear_slice<'t, W: Copy>(
     // Rows: DDA along v; each ray row completes its j-stage at its last (clamped) tap row.
     let mut by_row: Vec<(usize, RayRow<'t, W>)> = Vec::new();
     let (_, v0) = f.base_position(0, 0);
-    let mut y2 = (v0 << (POS_FRAC_BITS + 1)) + depth2 * (f.delta_q * v0 + f.g_q[1]);
+    let mut y2 = f.ray_numerator(v0, 1, depth2);
     for (b, row) in inp.needed.iter().enumerate().take(f.base_size[1]) {
         let (_, v) = f.base_position(0, b);
         if row.is_some() && inside_somewhere(v, 1) {
-            let (first, weights) = inp.table.footprint(g.scale_up(y2 >> 1, 1));
+            let (first, weights) = inp.table.footprint(g.scale_up(f.ray_from_numerator(y2), 1));
             let done_at = (first + m as i64 - 1).clamp(0, nj as i64 - 1) as usize;
             by_row.push((done_at, (b as u32, first, weights)));
         }
