@@ -6,6 +6,7 @@ use proptest::prelude::*;
 use sampar::arith::{Arith, FixedFormat};
 use sampar::emulator::trace::{trace, TraceSettings};
 use sampar::render::{Engine, RenderSettings};
+use sampar::shear::BaseScale;
 use sampar::{Kernel, Volume, VoxelData, VoxelType};
 
 use crate::common::*;
@@ -160,6 +161,7 @@ proptest! {
         threads in 1usize..=4,
         aniso in any::<bool>(),
         arith in arith_strategy(),
+        scale in prop_oneof![Just(BaseScale::Auto), (1u32..=4).prop_map(BaseScale::Fixed)],
     ) {
         let spacing = if aniso { [0.9, 1.3, 0.7] } else { [1.0; 3] };
         let volume = random_volume(dims, ty, seed, spacing);
@@ -182,8 +184,10 @@ proptest! {
         };
         let mut s_sw = settings(Engine::ShearWarp, kernel, mip, pipelines, threads);
         s_sw.shearwarp.arith = arith;
+        s_sw.shearwarp.base_scale = scale;
         let mut s_em = settings(Engine::Emulator, kernel, mip, pipelines, threads);
         s_em.shearwarp.arith = arith;
+        s_em.shearwarp.base_scale = scale;
         let sw = sampar::render::render(&p, &camera, &tf, &s_sw, &|_, _| {});
         let em = sampar::render::render(&p, &camera, &tf, &s_em, &|_, _| {});
         match (sw, em) {
@@ -208,6 +212,11 @@ proptest! {
                 prop_assert_eq!(sa.samples, sb.samples, "samples composited");
             }
             (Err(a), Err(b)) => prop_assert_eq!(a.to_string(), b.to_string()),
+            // The emulator's one refusal of its own: more rays in a window than its i-stage
+            // serves (tiny volumes, many base rays per voxel), naming the limit and the fix.
+            (Ok(_), Err(b)) if b.to_string().contains("rays per window") => {
+                prop_assert!(b.to_string().contains("lower --base-scale"), "{}", b);
+            }
             (a, b) => prop_assert!(false, "one engine failed: {:?} / {:?}", a.err(), b.err()),
         }
     }

@@ -10,6 +10,7 @@ use sampar::datapath::classifier_for;
 use sampar::output::Image;
 use sampar::procedural::Scene;
 use sampar::render::{self, Engine, RenderSettings, RenderStats};
+use sampar::shear::BaseScale;
 use sampar::transfer::TransferFunction;
 use sampar::{Kernel, Pyramid, Volume};
 
@@ -289,6 +290,7 @@ proptest! {
         lanes in 0usize..3,
         threads in 1usize..=3,
         gapped in any::<bool>(),
+        scale in prop_oneof![Just(BaseScale::Auto), (1u32..=4).prop_map(BaseScale::Fixed)],
     ) {
         let p = pyramid(Scene::Shell.generate([size, size + 3, size + 1]).unwrap());
         let tf = if gapped { gapped_tf() } else { TransferFunction::preset("shell").unwrap() };
@@ -306,6 +308,7 @@ proptest! {
         // Scalar, the best SIMD lanes, or AVX2.
         let mut s = settings(kernel, arith, skip, lanes > 0, threads);
         s.shearwarp.avx2 = lanes == 2;
+        s.shearwarp.base_scale = scale;
         let (image, _) = run(&p, &camera, &tf, &s);
         let reference = oracle(&p, &camera, &tf, &s);
         prop_assert!(same_bits(&image, &reference), "rmse {}", rmse(&image, &reference));

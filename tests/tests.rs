@@ -1,6 +1,7 @@
 //! The one integration-test binary; each module covers one part of the project.
 
 mod arith;
+mod base_scale;
 mod classify;
 mod cli;
 mod common;

@@ -175,6 +175,7 @@ pub fn composite_base_plane<A: Arithmetic>(
         slice_partials: partials,
         voxel_reads: partials * taps2,
         base_size: f.base_size,
+        base_scale: f.base_scale as u32,
         base_rows_composited: needed.iter().filter(|r| r.is_some()).count() as u64,
         principal_axis: f.permutation.axes[2],
         levels_used,

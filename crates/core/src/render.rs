@@ -401,6 +401,7 @@ fn shearwarp_counters(s: &ShearWarpSettings, c: &ShearWarpCounts) -> serde_json:
         "arith": s.arith.name(),
         "principal_axis": axis,
         "base_plane": c.base_size,
+        "base_scale": c.base_scale,
         "base_rows_composited": c.base_rows_composited,
         "skip": s.skip,
         "lanes": c.lanes,

@@ -107,6 +107,8 @@ pub struct ShearWarpCounts {
     pub slice_partials: u64,
     pub voxel_reads: u64,
     pub base_size: [usize; 2],
+    /// Base-plane rays per voxel (`--base-scale`, resolved).
+    pub base_scale: u32,
     pub base_rows_composited: u64,
     pub principal_axis: usize,
     pub levels_used: Vec<u32>,
@@ -389,6 +391,7 @@ fn composite<A: Arithmetic, L: Lanes<A>>(
         .fold((usize::MAX, 0), |(lo, hi), &(a, b)| (lo.min(a), hi.max(b)));
     let mut counts = ShearWarpCounts {
         base_size: f.base_size,
+        base_scale: f.base_scale as u32,
         principal_axis: axis,
         levels_used: levels_used.clone(),
         lanes: L::NAME,

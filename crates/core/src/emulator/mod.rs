@@ -73,7 +73,7 @@ use shear_block::{Ring, ShearInputs, SliceBlock};
 /// their positions clamp to the level's edge (rays that leave the volume within a kernel's
 /// reach of this slice), or where rays lie closer than a voxel of a coarse level. A lane's
 /// i-stage has this many multiply-add chains.
-pub const MAX_WINDOW_COLUMNS: usize = 16;
+pub const MAX_WINDOW_COLUMNS: usize = 32;
 
 /// Level slices one rayon task emulates on its own lanes (after its warm-up).
 pub const SLAB_SLICES: usize = 16;
@@ -243,6 +243,8 @@ pub struct EmulatorCounts {
     pub frame_seconds: f64,
     pub frame_rate_hz: f64,
     pub base_size: [usize; 2],
+    /// Base-plane rays per voxel (`--base-scale`, resolved).
+    pub base_scale: u32,
     pub principal_axis: usize,
 }
 
@@ -657,6 +659,7 @@ fn emulate<A: Arithmetic>(
         memory: skew.footprint(),
         pipelines: n_p,
         base_size: f.base_size,
+        base_scale: f.base_scale as u32,
         principal_axis: f.permutation.axes[2],
         ..Default::default()
     };
@@ -738,9 +741,9 @@ fn emulate<A: Arithmetic>(
                     if let Some(b) = blocks.iter().find(|b| b.max_columns > MAX_WINDOW_COLUMNS) {
                         return Err(Error::InvalidSetting(format!(
                             "the emulator's i-stage serves at most {MAX_WINDOW_COLUMNS} rays per \
-                             window, and this view puts {} in one (level {level}, slice {}); \
-                             use --engine shearwarp",
-                            b.max_columns, b.s
+                             window, and this view puts {} in one (level {level}, slice {}, \
+                             base scale {}); lower --base-scale or use --engine shearwarp",
+                            b.max_columns, b.s, f.base_scale
                         )));
                     }
                     let job = SlabJob {

@@ -1,0 +1,273 @@
+//! Issue 12: the base plane matched to the image (`--base-scale S|auto`). More rays per voxel
+//! buy accuracy against the ray caster; scale 1 is the image from before; both engines keep the
+//! same bits at every scale; `auto` follows its rule.
+
+use glam::DVec3;
+use sampar::camera::Projection;
+use sampar::output::Image;
+use sampar::render::{Engine, RenderSettings};
+use sampar::shear::{auto_base_scale, BaseScale, Factorization, AUTO_BASE_SCALE_CAP};
+use sampar::Kernel;
+
+use crate::common::*;
+
+fn settings(engine: Engine, scale: u32) -> RenderSettings {
+    let mut s = RenderSettings {
+        engine,
+        threads: Some(2),
+        ..Default::default()
+    };
+    s.shearwarp.base_scale = BaseScale::Fixed(scale);
+    s
+}
+
+/// The image moved right by one pixel (the left column repeated): the control of the floors.
+fn shifted(image: &Image) -> Image {
+    let (w, h) = (image.width(), image.height());
+    let mut pixels = image.pixels().to_vec();
+    for y in 0..h {
+        for x in (1..w).rev() {
+            pixels[y * w + x] = image.pixels()[y * w + x - 1];
+        }
+    }
+    Image::from_pixels(w, h, pixels)
+}
+
+#[test]
+fn issue12_base_scale_1_reproduces_the_images_from_before_issue_12() {
+    // tests/golden/*.exr were written by the renderer before issue 12 (one ray per voxel).
+    let dir = TempDir::new("issue12-golden");
+    for (name, extra) in [
+        ("perspective", vec![]),
+        ("parallel", vec!["--parallel"]),
+        ("emulator", vec!["--engine", "emulator"]),
+    ] {
+        let out = dir.path(&format!("{name}.exr"));
+        let mut list = vec![
+            "render",
+            "--scene",
+            "blobs",
+            "--scene-size",
+            "40",
+            "--size",
+            "64,48",
+            "--base-scale",
+            "1",
+            "-o",
+            out.to_str().unwrap(),
+        ];
+        list.extend(extra);
+        sampar_cli::run(args(&list)).unwrap();
+        let golden = Image::read_exr(
+            &std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join(format!("tests/golden/issue12_base_scale_1_{name}.exr")),
+        )
+        .unwrap();
+        let now = Image::read_exr(&out).unwrap();
+        assert!(
+            same_bits(&golden, &now),
+            "{name}: rmse {}",
+            rmse(&golden, &now)
+        );
+    }
+}
+
+#[test]
+fn issue12_psnr_rises_with_the_base_scale_and_a_one_pixel_shift_breaks_the_floors() {
+    // A magnified view: 40^3 blobs at 160^2, perspective and parallel.
+    let p = pyramid(smooth_blobs([40, 36, 44], [1.0; 3]));
+    let tf = smooth_tf();
+    let centre = DVec3::from_array(p.base().centre());
+    let cameras = [
+        camera_at(
+            centre + DVec3::new(20.0, 14.0, 95.0),
+            centre,
+            Projection::Perspective { fov_deg: 30.0 },
+            160,
+        ),
+        view(p.base(), DVec3::new(-0.3, 0.2, 1.0), true, 160),
+    ];
+    // Floors (dB) per scale, about 2 dB under what was measured (47.8, 59.2, 64.5 perspective;
+    // 56.0, 66.6, 69.8 parallel).
+    let floors = [[45.5, 57.0, 62.0], [54.0, 64.5, 67.5]];
+    for (camera, floor) in cameras.iter().zip(floors) {
+        let reference = reference(&p, camera, &tf);
+        let db: Vec<f64> = (1..=3)
+            .map(|s| {
+                psnr(
+                    &render_with(&p, camera, &tf, &settings(Engine::ShearWarp, s)),
+                    &reference,
+                )
+            })
+            .collect();
+        for (s, (&d, f)) in db.iter().zip(floor).enumerate() {
+            assert!(
+                d > f,
+                "scale {}: {d:.1} dB under its floor {f}: {db:?}",
+                s + 1
+            );
+        }
+        assert!(db[1] > db[0] + 6.0 && db[2] > db[1] + 2.0, "gains: {db:?}");
+        // The control: the scale-3 image shifted by one pixel falls below even scale 1's floor.
+        let best = render_with(&p, camera, &tf, &settings(Engine::ShearWarp, 3));
+        let moved = psnr(&shifted(&best), &reference);
+        assert!(
+            moved < db[0] - 1.0,
+            "a one-pixel shift keeps {moved:.1} dB: {db:?}"
+        );
+    }
+}
+
+#[test]
+fn issue12_emulator_and_oracle_keep_the_bits_at_every_scale() {
+    let p = pyramid(smooth_blobs([20, 18, 22], [1.0, 1.2, 0.9]));
+    let tf = smooth_tf();
+    let centre = DVec3::from_array(p.base().centre());
+    let cameras = [
+        camera_at(
+            centre + DVec3::new(6.0, -4.0, 26.0),
+            centre,
+            Projection::Perspective { fov_deg: 60.0 },
+            40,
+        ),
+        view(p.base(), DVec3::new(0.5, 1.0, -0.2), true, 40),
+    ];
+    for camera in &cameras {
+        for scale in 1..=4 {
+            for kernel in [Kernel::Lagrange2, Kernel::Lagrange3] {
+                let mut sw = settings(Engine::ShearWarp, scale);
+                sw.shearwarp.kernel = kernel;
+                let mut em = sw;
+                em.engine = Engine::Emulator;
+                let (a, sa) = sampar::render::render(&p, camera, &tf, &sw, &|_, _| {}).unwrap();
+                let (b, sb) = sampar::render::render(&p, camera, &tf, &em, &|_, _| {}).unwrap();
+                assert!(
+                    same_bits(&a, &b),
+                    "scale {scale} {kernel:?}: emulator differs"
+                );
+                assert_eq!(sa.samples, sb.samples);
+                assert_eq!(sb.engine_counters["base_scale"], scale);
+                let classifier =
+                    sampar::datapath::classifier_for(&tf, p.base().value_range(), &sw.shearwarp);
+                let oracle = sampar::ray_order::render(&p, &classifier, camera, &sw.shearwarp)
+                    .unwrap()
+                    .0;
+                assert!(
+                    same_bits(&a, &oracle),
+                    "scale {scale} {kernel:?}: oracle differs"
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn issue12_the_base_plane_and_the_mip_levels_follow_the_scale() {
+    let volume = smooth_blobs([48, 40, 40], [1.0; 3]);
+    let centre = DVec3::from_array(volume.centre());
+    let camera = camera_at(
+        centre + DVec3::new(3.0, -2.0, -32.0),
+        centre,
+        Projection::Perspective { fov_deg: 75.0 },
+        96,
+    );
+    let f1 = Factorization::new(volume.dims(), volume.spacing(), &camera).unwrap();
+    for s in 2..=4u32 {
+        let f =
+            Factorization::with_base_scale(volume.dims(), volume.spacing(), &camera, s).unwrap();
+        // About S times the pixels per axis (each rounded out by a pixel or two of margin).
+        for a in 0..2 {
+            let (n1, n) = (f1.base_size[a] as i64, f.base_size[a] as i64);
+            assert!(
+                (n - s as i64 * n1).abs() <= 3 * s as i64,
+                "axis {a}: {n} vs {s} x {n1}"
+            );
+        }
+        // A base pixel spans M_k / S voxels: level L starts where M_k reaches S 2^L.
+        for k in 0..f.dims[2] as i64 {
+            let m = 1.0 + k as f64 / f.k0();
+            let want = (m / s as f64).log2().floor().max(0.0) as u32;
+            let got = f.level_of_slice(k, 8);
+            // (Exact but at a power of two, where the fixed-point M_k decides.)
+            let near = ((m / s as f64).log2() - (m / s as f64).log2().round()).abs() < 1e-6;
+            assert!(got == want || near, "k {k}: level {got}, want {want}");
+        }
+        // The same ray at slice k: base position S u in the scaled plane, u in the plain one.
+        for k in [0i64, 7, 39] {
+            for u in [-3i64, 0, 5, 17] {
+                let x1 = f1.axis_position(u, 0, k);
+                let x = f.axis_position(u * s as i64, 0, k);
+                assert!((x - x1).abs() <= 1, "k {k} u {u}: {x} vs {x1}");
+            }
+        }
+    }
+}
+
+#[test]
+fn issue12_auto_picks_the_smallest_scale_that_matches_the_image() {
+    let volume = smooth_blobs([64, 64, 64], [1.0; 3]);
+    let dims = volume.dims();
+    let sp = volume.spacing();
+    // Parallel, the view 64 voxels high: 32 px is 2 voxels a pixel (1), 64 px 1 (1), 100 px
+    // 0.64 (2), 200 px 0.32 (4), 1000 px past the cap.
+    for (px, want) in [
+        (32, 1),
+        (64, 1),
+        (100, 2),
+        (200, 4),
+        (1000, AUTO_BASE_SCALE_CAP),
+    ] {
+        let camera = sampar::camera::Camera::new(
+            DVec3::new(31.5, 31.5, 200.0),
+            DVec3::new(31.5, 31.5, 31.5),
+            DVec3::Y,
+            Projection::Parallel { scale: 32.0 },
+            px,
+            px,
+        )
+        .unwrap();
+        assert_eq!(auto_base_scale(dims, sp, &camera).unwrap(), want, "{px} px");
+    }
+    // Perspective: the pixel at the centre's distance against M_c voxels.
+    let eye = DVec3::new(31.5, 31.5, 31.5 + 160.0);
+    for (px, picked) in [(64usize, 1), (128, 2), (160, 3), (256, 4), (512, 4)] {
+        let camera = sampar::camera::Camera::new(
+            eye,
+            DVec3::new(31.5, 31.5, 31.5),
+            DVec3::Y,
+            Projection::Perspective { fov_deg: 30.0 },
+            px,
+            px,
+        )
+        .unwrap();
+        let pixel = 2.0 * 160.0 * 15f64.to_radians().tan() / px as f64;
+        // k0: the eye to the face's voxel centres (z = 63), M_c at slice 31.5.
+        let m = 1.0 + 31.5 / (191.5 - 63.0);
+        let want = ((m / pixel).ceil() as u32).clamp(1, AUTO_BASE_SCALE_CAP);
+        assert_eq!(want, picked, "the rule at {px} px");
+        assert_eq!(auto_base_scale(dims, sp, &camera).unwrap(), want, "{px} px");
+    }
+}
+
+#[test]
+fn issue12_bad_base_scales_are_refused_with_the_fix() {
+    for bad in ["0", "9", "two", "2.5"] {
+        let err = fails(
+            &["render", "--base-scale", bad, "-o", "/dev/null"],
+            &["--base-scale"],
+        );
+        assert!(err.contains("auto"), "{err}");
+    }
+    fails(
+        &[
+            "render",
+            "--engine",
+            "raycast",
+            "--base-scale",
+            "2",
+            "-o",
+            "/dev/null",
+        ],
+        &["--base-scale applies to --engine shearwarp and emulator"],
+    );
+}
