@@ -26,6 +26,7 @@ use sampar::camera::Camera;
 use sampar::procedural::Scene;
 use sampar::pyramid::Pyramid;
 use sampar::render::{self, Engine, RenderSettings, Renderer};
+use sampar::shear::BaseScale;
 use sampar::shearwarp::ShearWarpSettings;
 use sampar::transfer::TransferFunction;
 use sampar::Kernel;
@@ -46,6 +47,8 @@ fn emulator(c: &mut Criterion) {
             shearwarp: ShearWarpSettings {
                 kernel: Kernel::Lagrange2,
                 mip: true,
+                // The paper's base plane, as the figures in the README were measured.
+                base_scale: BaseScale::Fixed(1),
                 ..Default::default()
             },
             pipelines: PIPELINES,

@@ -23,6 +23,7 @@ use sampar::camera::{Camera, Projection};
 use sampar::procedural::Scene;
 use sampar::pyramid::Pyramid;
 use sampar::render::{RenderSettings, Renderer};
+use sampar::shear::BaseScale;
 use sampar::transfer::TransferFunction;
 
 const N: usize = 256;
@@ -70,18 +71,28 @@ fn frame(c: &mut Criterion) {
             .sample_size(20)
             .warm_up_time(Duration::from_secs(1))
             .measurement_time(Duration::from_secs(3));
-        for skip in [true, false] {
+        // The paper's base plane with skipping on and off, and the default matched base plane
+        // (`--base-scale auto`, issue 12) with skipping on.
+        for (skip, scale) in [
+            (true, BaseScale::Fixed(1)),
+            (false, BaseScale::Fixed(1)),
+            (true, BaseScale::Auto),
+        ] {
             for threads in [1, 2] {
                 let mut settings = RenderSettings {
                     threads: Some(threads),
                     ..Default::default()
                 };
                 settings.shearwarp.skip = skip;
+                settings.shearwarp.base_scale = scale;
                 let renderer = Renderer::new(&pyramid, &tf, &settings).expect("renderer");
                 renderer.prepare(camera).expect("prepare");
                 let (_, stats) = renderer.render(camera, &|_, _| {}).expect("render");
                 group.throughput(Throughput::Elements(stats.samples));
-                let id = format!("{}/{threads}", if skip { "skip" } else { "noskip" });
+                let id = match scale {
+                    BaseScale::Auto => format!("auto/{threads}"),
+                    _ => format!("{}/{threads}", if skip { "skip" } else { "noskip" }),
+                };
                 group.bench_function(BenchmarkId::from_parameter(id), |b| {
                     b.iter(|| black_box(renderer.render(camera, &|_, _| {}).expect("render")))
                 });

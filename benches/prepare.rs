@@ -33,6 +33,9 @@ fn prepare(c: &mut Criterion) {
         ("x", DVec3::new(1.0, 0.3, 0.2)),
     ] {
         let camera = Camera::framing(&volume, Some(dir), false, 30.0, 512, 512).expect("camera");
+        // The paper's base plane, as the README's figures were measured.
+        let mut settings = RenderSettings::default();
+        settings.shearwarp.base_scale = sampar::shear::BaseScale::Fixed(1);
         group.bench_function(BenchmarkId::new(axis, 1), |b| {
             b.iter_batched(
                 || {
@@ -43,8 +46,7 @@ fn prepare(c: &mut Criterion) {
                     p
                 },
                 |pyramid| {
-                    let renderer =
-                        Renderer::new(&pyramid, &tf, &RenderSettings::default()).expect("renderer");
+                    let renderer = Renderer::new(&pyramid, &tf, &settings).expect("renderer");
                     renderer.prepare(&camera).expect("prepare");
                     black_box(renderer.prepared().copy_bytes());
                 },

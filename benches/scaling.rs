@@ -21,6 +21,7 @@ use sampar::camera::Camera;
 use sampar::procedural::Scene;
 use sampar::pyramid::Pyramid;
 use sampar::render::{Engine, RenderSettings, Renderer};
+use sampar::shear::BaseScale;
 use sampar::shearwarp::ShearWarpSettings;
 use sampar::transfer::TransferFunction;
 use sampar::Kernel;
@@ -41,6 +42,7 @@ fn settings(engine: Engine, threads: Option<usize>) -> RenderSettings {
         shearwarp: ShearWarpSettings {
             kernel: Kernel::Lagrange2,
             mip: false,
+            base_scale: BaseScale::Fixed(1),
             ..Default::default()
         },
         pipelines: 4,

@@ -21,6 +21,7 @@ use sampar::camera::Camera;
 use sampar::procedural::Scene;
 use sampar::pyramid::Pyramid;
 use sampar::render::{Engine, RenderSettings, Renderer};
+use sampar::shear::BaseScale;
 use sampar::shearwarp::ShearWarpSettings;
 use sampar::transfer::TransferFunction;
 use sampar::Kernel;
@@ -66,6 +67,7 @@ fn shearwarp(c: &mut Criterion) {
                 shearwarp: ShearWarpSettings {
                     kernel,
                     mip: *mip,
+                    base_scale: BaseScale::Fixed(1),
                     ..Default::default()
                 },
                 ..Default::default()
