@@ -133,7 +133,7 @@ fn issue12_emulator_and_oracle_keep_the_bits_at_every_scale() {
         view(p.base(), DVec3::new(0.5, 1.0, -0.2), true, 40),
     ];
     for camera in &cameras {
-        for scale in 1..=4 {
+        for scale in [1, 2, 3, 4, 5, 8] {
             for kernel in [Kernel::Lagrange2, Kernel::Lagrange3] {
                 let mut sw = settings(Engine::ShearWarp, scale);
                 sw.shearwarp.kernel = kernel;
@@ -192,12 +192,30 @@ fn issue12_the_base_plane_and_the_mip_levels_follow_the_scale() {
             let near = ((m / s as f64).log2() - (m / s as f64).log2().round()).abs() < 1e-6;
             assert!(got == want || near, "k {k}: level {got}, want {want}");
         }
-        // The same ray at slice k: base position S u in the scaled plane, u in the plain one.
+        // The same ray at slice k (and at half depths): base position S u in the scaled
+        // plane is u in the plain one, to the bit, on both axes.
         for k in [0i64, 7, 39] {
             for u in [-3i64, 0, 5, 17] {
-                let x1 = f1.axis_position(u, 0, k);
-                let x = f.axis_position(u * s as i64, 0, k);
-                assert!((x - x1).abs() <= 1, "k {k} u {u}: {x} vs {x1}");
+                for axis in 0..2 {
+                    let x1 = f1.axis_position(u, axis, k);
+                    assert_eq!(f.axis_position(u * s as i64, axis, k), x1, "k {k} u {u}");
+                    for depth2 in [2 * k, 2 * k + 1] {
+                        assert_eq!(
+                            f.ray_axis_position(u * s as i64, axis, depth2),
+                            f1.ray_axis_position(u, axis, depth2),
+                            "depth2 {depth2} u {u}"
+                        );
+                    }
+                }
+                // And the inside test, which skips the division, agrees with the positions.
+                let inside = |f: &Factorization, u: i64, k: i64| {
+                    let [x, y] = f.sample_position(u, u, k);
+                    f.position_inside(0, x) && f.position_inside(1, y)
+                };
+                for du in 0..s as i64 {
+                    let us = u * s as i64 + du;
+                    assert_eq!(f.sample_inside(us, us, k), inside(&f, us, k), "{us} {k}");
+                }
             }
         }
     }
@@ -270,4 +288,41 @@ fn issue12_bad_base_scales_are_refused_with_the_fix() {
         ],
         &["--base-scale applies to --engine shearwarp and emulator"],
     );
+}
+
+#[test]
+fn issue12_the_emulators_auto_takes_the_densest_scale_its_i_stage_holds() {
+    // A near, very wide view of a small volume: auto asks for 4 rays per voxel, and the rays
+    // that pile up in one window there pass the i-stage's 32.
+    let p = pyramid(sampar::procedural::Scene::Blobs.generate([32; 3]).unwrap());
+    let tf = sampar::transfer::TransferFunction::preset("blobs").unwrap();
+    let camera = sampar::camera::Camera::new(
+        DVec3::new(-3.0, 31.5, 31.5),
+        DVec3::new(15.5, 15.5, 15.5),
+        DVec3::Y,
+        Projection::Perspective { fov_deg: 150.0 },
+        256,
+        256,
+    )
+    .unwrap();
+    let mut auto = settings(Engine::ShearWarp, 1);
+    auto.shearwarp.base_scale = BaseScale::Auto;
+    auto.shearwarp.kernel = Kernel::Sinc { taps: 4 };
+    let (_, sw) = sampar::render::render(&p, &camera, &tf, &auto, &|_, _| {}).unwrap();
+    let mut em = auto;
+    em.engine = Engine::Emulator;
+    let (image, emulated) = sampar::render::render(&p, &camera, &tf, &em, &|_, _| {}).unwrap();
+    let (s_sw, s_em) = (
+        sw.engine_counters["base_scale"].as_u64().unwrap() as u32,
+        emulated.engine_counters["base_scale"].as_u64().unwrap() as u32,
+    );
+    assert!(s_em < s_sw, "auto: shear-warp {s_sw}, emulator {s_em}");
+    // The scale the emulator refuses is refused when asked for, and the one it took gives the
+    // direct engine's bits.
+    em.shearwarp.base_scale = BaseScale::Fixed(s_sw);
+    let err = sampar::render::render(&p, &camera, &tf, &em, &|_, _| {}).unwrap_err();
+    assert!(err.to_string().contains("lower --base-scale"), "{err}");
+    let mut direct = auto;
+    direct.shearwarp.base_scale = BaseScale::Fixed(s_em);
+    assert!(same_bits(&image, &render_with(&p, &camera, &tf, &direct)));
 }

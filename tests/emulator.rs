@@ -188,8 +188,19 @@ proptest! {
         let mut s_em = settings(Engine::Emulator, kernel, mip, pipelines, threads);
         s_em.shearwarp.arith = arith;
         s_em.shearwarp.base_scale = scale;
-        let sw = sampar::render::render(&p, &camera, &tf, &s_sw, &|_, _| {});
+        let mut sw = sampar::render::render(&p, &camera, &tf, &s_sw, &|_, _| {});
         let em = sampar::render::render(&p, &camera, &tf, &s_em, &|_, _| {});
+        // Where the emulator's `auto` had to take a lower scale (its i-stage holds at most 32
+        // rays a window), compare with the direct engine at that scale.
+        if let (Ok((_, sa)), Ok((_, sb))) = (&sw, &em) {
+            let (a, b) = (&sa.engine_counters["base_scale"], &sb.engine_counters["base_scale"]);
+            if a != b {
+                prop_assert_eq!(scale, BaseScale::Auto);
+                prop_assert!(b.as_u64() < a.as_u64(), "{} then {}", a, b);
+                s_sw.shearwarp.base_scale = BaseScale::Fixed(b.as_u64().unwrap() as u32);
+                sw = sampar::render::render(&p, &camera, &tf, &s_sw, &|_, _| {});
+            }
+        }
         match (sw, em) {
             (Ok((a, sa)), Ok((b, sb))) => {
                 prop_assert!(same_bits(&a, &b), "images differ: rmse {}", rmse(&a, &b));
@@ -214,7 +225,10 @@ proptest! {
             (Err(a), Err(b)) => prop_assert_eq!(a.to_string(), b.to_string()),
             // The emulator's one refusal of its own: more rays in a window than its i-stage
             // serves (tiny volumes, many base rays per voxel), naming the limit and the fix.
-            (Ok(_), Err(b)) if b.to_string().contains("rays per window") => {
+            (Ok(_), Err(b))
+                if matches!(scale, BaseScale::Fixed(s) if s > 1)
+                    && b.to_string().contains("rays per window") =>
+            {
                 prop_assert!(b.to_string().contains("lower --base-scale"), "{}", b);
             }
             (a, b) => prop_assert!(false, "one engine failed: {:?} / {:?}", a.err(), b.err()),

@@ -754,6 +754,7 @@ fn render_command(a: &RenderArgs) -> Result<(), CliError> {
             "step": settings.raycast.step, "spp": settings.raycast.spp,
             "kernel": settings.shearwarp.kernel.to_string(), "mip": settings.shearwarp.mip,
             "skip": settings.shearwarp.skip, "simd": settings.shearwarp.simd,
+            "base_scale": settings.shearwarp.base_scale.name(),
             "transfer_function_unit": tf.unit(),
             "scene": scene.map(|_| a.input.scene.clone().unwrap_or_else(|| "blobs".into())),
         });

@@ -79,6 +79,8 @@ pub fn sweep(
             ..Default::default()
         };
         s.shearwarp.arith = arith;
+        // The arithmetic on the paper's base plane, as the README's figures were measured.
+        s.shearwarp.base_scale = crate::shear::BaseScale::Fixed(1);
         Ok(render::render(pyramid, camera, tf, &s, &|_, _| {})?.0)
     };
     let float = image_with(Arith::F32)?;

@@ -16,7 +16,8 @@
 //! - **scale-up** (§4.2, §4.5): the grid of mip level `L = floor(log2 M_k)` (Eq. 6),
 //!   `D = 2^L`; a normalized position `x` is level position `(x - (D - 1)/2) / D`.
 //! - **compositing** (§4.2): the floor of the scale-up position: the grid of taps, and for
-//!   `k = 0` the base-plane pixel grid (one pixel per voxel of slice 0).
+//!   `k = 0` the base-plane pixel grid (one pixel per voxel of slice 0 in the paper; `S` per
+//!   voxel and axis with `--base-scale S`, base positions then counting `1/S` voxels).
 //!
 //! Positions are computed in fixed point with [`POS_FRAC_BITS`] fraction bits (`docs/datapath.md`):
 //! the shear parameters are rounded once, here, and every sample position is then an exact
@@ -298,7 +299,7 @@ impl Factorization {
     }
 
     /// `M_k = 1 + k / k0` (Eq. 2) in position units: how many slice-`k` voxels one base-plane
-    /// pixel spans per axis.
+    /// pixel spans per axis at base scale 1 (`M_k / S` at scale `S`).
     #[inline]
     pub fn magnification_q(&self, k: i64) -> i64 {
         POS_ONE + k * self.delta_q
@@ -347,8 +348,18 @@ impl Factorization {
     /// the box of voxel centres, where the field does.
     #[inline]
     pub fn sample_inside(&self, u: i64, v: i64, k: i64) -> bool {
-        let [x, y] = self.sample_position(u, v, k);
-        self.position_inside(0, x) && self.position_inside(1, y)
+        let s = self.base_scale;
+        if s == 1 {
+            let [x, y] = self.sample_position(u, v, k);
+            return self.position_inside(0, x) && self.position_inside(1, y);
+        }
+        // floor(n / S) on [0, top] exactly when n is on [0, S (top + 1) - 1]: no division.
+        let inside = |p: i64, axis: usize| {
+            let n = p * (POS_ONE + k * self.delta_q) + k * s * self.g_q[axis];
+            let top = (((self.dims[axis] as i64 - 1) << POS_FRAC_BITS) + 1) * s - 1;
+            (0..=top).contains(&n)
+        };
+        inside(u, 0) && inside(v, 1)
     }
 
     /// The opacity exponents `(full, half)` of the ray through `(u, v)`: its world step length

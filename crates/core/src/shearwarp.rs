@@ -557,7 +557,7 @@ fn table_overshoot<A: Arithmetic>(arith: &A, table: &WeightTable<A::W>) -> f64 {
 
 /// The base pixels (as indices `0 .. n`, base origin `origin`) whose rays at slice `k` lie on
 /// the box of voxel centres along `axis` (0: columns, 1: rows), or `None`. The position
-/// `p (2^24 + k delta) + k g` is increasing in `p`, so the set is an interval.
+/// `floor((p (2^24 + k delta) + k S g) / S)` is increasing in `p`, so the set is an interval.
 fn inside_range(
     f: &Factorization,
     axis: usize,
@@ -591,7 +591,7 @@ fn inside_range(
 }
 
 /// The sample slices `k` at which the ray through base position `p` (`u` or `v`) lies on the
-/// box of voxel centres along `axis`: `p 2^24 + k (delta p + g)` is affine in `k`.
+/// box of voxel centres along `axis`: `p 2^24 + k (delta p + S g)` (over `S`) is affine in `k`.
 fn inside_slices(f: &Factorization, axis: usize, p: i64) -> (i64, i64) {
     // (With S rays per voxel: floor((a + k slope) / S) on [0, top'] as in `inside_range`.)
     let scale = f.base_scale as i128;

@@ -14,7 +14,8 @@ use crate::camera::{Camera, Projection};
 use crate::output::Image;
 use crate::shear::Factorization;
 
-/// The base-plane image: premultiplied RGBA, one pixel per voxel of slice 0.
+/// The base-plane image: premultiplied RGBA, `S x S` pixels per voxel of slice 0 (`S` the base
+/// scale, 1 in the paper).
 #[derive(Clone, Debug, PartialEq)]
 pub struct BaseImage {
     pub width: usize,

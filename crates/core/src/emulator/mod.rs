@@ -74,6 +74,8 @@ use shear_block::{Ring, ShearInputs, SliceBlock};
 /// reach of this slice), or where rays lie closer than a voxel of a coarse level. A lane's
 /// i-stage has this many multiply-add chains.
 pub const MAX_WINDOW_COLUMNS: usize = 32;
+/// The words of the refusal of a view with more than [`MAX_WINDOW_COLUMNS`] rays in a window.
+const WINDOW_LIMIT: &str = "rays per window";
 
 /// Level slices one rayon task emulates on its own lanes (after its warm-up).
 pub const SLAB_SLICES: usize = 16;
@@ -740,8 +742,8 @@ fn emulate<A: Arithmetic>(
                         .collect();
                     if let Some(b) = blocks.iter().find(|b| b.max_columns > MAX_WINDOW_COLUMNS) {
                         return Err(Error::InvalidSetting(format!(
-                            "the emulator's i-stage serves at most {MAX_WINDOW_COLUMNS} rays per \
-                             window, and this view puts {} in one (level {level}, slice {}, \
+                            "the emulator's i-stage serves at most {MAX_WINDOW_COLUMNS} {WINDOW_LIMIT}, \
+                             and this view puts {} in one (level {level}, slice {}, \
                              base scale {}); lower --base-scale or use --engine shearwarp",
                             b.max_columns, b.s, f.base_scale
                         )));
@@ -861,10 +863,27 @@ pub fn render(
     progress: &(dyn Fn(u64, u64) + Sync),
 ) -> Result<(Image, EmulatorCounts)> {
     let volume: &Arc<crate::Volume> = pyramid.base();
-    let f = Factorization::for_view(volume.dims(), volume.spacing(), camera, settings.base_scale)?;
-    let warp = Warp::new(&f, camera);
-    let needed = warp.needed_columns(f.base_size[0], f.base_size[1]);
-    let (base, counts) =
-        composite_base_plane(&f, pyramid, classifier, settings, &needed, progress)?;
-    Ok((warp.warp(&base), counts))
+    let (dims, spacing) = (volume.dims(), volume.spacing());
+    let mut scale = settings.base_scale.resolve(dims, spacing, camera)?;
+    loop {
+        let f = Factorization::with_base_scale(dims, spacing, camera, scale)?;
+        let warp = Warp::new(&f, camera);
+        let needed = warp.needed_columns(f.base_size[0], f.base_size[1]);
+        match composite_base_plane(&f, pyramid, classifier, settings, &needed, progress) {
+            // `auto` asks for the base plane matched to the image; where the i-stage cannot
+            // hold that many rays in a window, it takes the densest one it can (the counters
+            // report which: render the shear-warp engine at that scale for the same bits).
+            Err(Error::InvalidSetting(m))
+                if settings.base_scale == BaseScale::Auto
+                    && scale > 1
+                    && m.contains(WINDOW_LIMIT) =>
+            {
+                scale -= 1;
+            }
+            result => {
+                let (base, counts) = result?;
+                return Ok((warp.warp(&base), counts));
+            }
+        }
+    }
 }
