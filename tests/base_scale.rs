@@ -6,7 +6,9 @@ use glam::DVec3;
 use sampar::camera::Projection;
 use sampar::output::Image;
 use sampar::render::{Engine, RenderSettings};
-use sampar::shear::{auto_base_scale, BaseScale, Factorization, AUTO_BASE_SCALE_CAP};
+use sampar::shear::{
+    auto_base_scale, BaseScale, Factorization, AUTO_BASE_PIXELS, AUTO_BASE_SCALE_CAP,
+};
 use sampar::Kernel;
 
 use crate::common::*;
@@ -325,4 +327,29 @@ fn issue12_the_emulators_auto_takes_the_densest_scale_its_i_stage_holds() {
     let mut direct = auto;
     direct.shearwarp.base_scale = BaseScale::Fixed(s_em);
     assert!(same_bits(&image, &render_with(&p, &camera, &tf, &direct)));
+}
+
+#[test]
+fn issue12_auto_keeps_the_base_plane_within_its_stated_size() {
+    // A wide slab seen up close at 2048 px: the rule asks for the cap, the base plane allows
+    // less. (Only the factorization runs: no volume is allocated.)
+    let dims = [1500, 1400, 8];
+    let sp = [1.0; 3];
+    let camera = sampar::camera::Camera::new(
+        DVec3::new(749.5, 699.5, 1300.0),
+        DVec3::new(749.5, 699.5, 3.5),
+        DVec3::Y,
+        Projection::Perspective { fov_deg: 60.0 },
+        2048,
+        2048,
+    )
+    .unwrap();
+    let s = auto_base_scale(dims, sp, &camera).unwrap();
+    let f1 = Factorization::new(dims, sp, &camera).unwrap();
+    let pixels = |s: u32| f1.base_size[0] * f1.base_size[1] * (s * s) as usize;
+    assert!(s > 1 && s < AUTO_BASE_SCALE_CAP, "picked {s}");
+    assert!(pixels(s) <= AUTO_BASE_PIXELS && pixels(s + 1) > AUTO_BASE_PIXELS);
+    // The image pixel is 1300 tan(30 deg) 2 / 2048 = 0.73 voxels: 4 is what it would want.
+    let pixel = 2.0 * (1300.0 - 3.5) * 30f64.to_radians().tan() / 2048.0;
+    assert!((1.0 / pixel).ceil() as u32 >= AUTO_BASE_SCALE_CAP - 2);
 }
