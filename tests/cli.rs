@@ -550,3 +550,43 @@ fn issue11_trace_prints_table_1_and_refuses_bad_sizes() {
     fails(&["trace", "--slices", "5"], &["--slices 5", "4 slices"]);
     fails(&["trace", "--kernel", "cubic"], &["cubic"]);
 }
+
+/// Issue 17 (part 3): a float volume with NaN marking "no data" renders with `--nan`, and
+/// without it the refusal names the flag.
+#[test]
+fn issue17_nan_marked_volumes_render_with_the_nan_flag() {
+    let dir = crate::common::TempDir::new("cli-nan");
+    let raw = dir.path("v_16x16x16_float32.raw");
+    let v: Vec<f32> = (0..4096)
+        .map(|n| {
+            if n % 16 < 3 {
+                f32::NAN
+            } else {
+                (n % 97) as f32 / 97.0
+            }
+        })
+        .collect();
+    std::fs::write(
+        &raw,
+        v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>(),
+    )
+    .unwrap();
+    let out = dir.path("out.exr");
+    let (raw_s, out_s) = (raw.to_str().unwrap(), out.to_str().unwrap());
+    crate::common::fails(
+        &["render", raw_s, "--size", "32,32", "-o", out_s],
+        &["--nan"],
+    );
+    assert!(!out.exists(), "no output on refusal");
+    for policy in ["min", "max", "0.25", "-1"] {
+        run(crate::common::args(&[
+            "render", raw_s, "--size", "32,32", "--nan", policy, "-o", out_s,
+        ]))
+        .unwrap();
+        assert!(out.exists(), "--nan {policy}");
+    }
+    crate::common::fails(
+        &["render", raw_s, "--nan", "lots", "-o", out_s],
+        &["--nan", "min, max or a finite number"],
+    );
+}

@@ -33,6 +33,7 @@ fn raw_opts(ty: VoxelType, big_endian: bool) -> RawOptions {
         dtype: Some(ty),
         spacing: Some(SPACING),
         big_endian,
+        ..Default::default()
     }
 }
 
@@ -329,6 +330,88 @@ fn raw_nan_rejected() {
         "{e}"
     );
     assert!(e.to_string().contains("NaN"), "{e}");
+    assert!(
+        e.to_string().contains("--nan"),
+        "the message names the fix: {e}"
+    );
+}
+
+/// Issue 17 (part 3): `--nan VALUE|min|max` maps NaN and infinities in every format.
+#[test]
+fn issue17_non_finite_voxels_are_mapped_by_nan_in_every_format() {
+    use sampar_core::volume::NonFinite;
+    let dir = TempDir::new("nan-map");
+    let mut v: Vec<f32> = (0..60).map(|i| i as f32 - 10.0).collect();
+    v[7] = f32::NAN;
+    v[8] = f32::INFINITY;
+    v[30] = f32::NEG_INFINITY;
+    let raw = dir.path("v_5x4x3_float32.raw");
+    std::fs::write(
+        &raw,
+        v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>(),
+    )
+    .unwrap();
+    let finite = Volume::new([5, 4, 3], [1.0; 3], VoxelData::F32(vec![0.0; 60])).unwrap();
+    let nrrd = dir.path("v.nrrd");
+    let nii = dir.path("v.nii");
+    for (policy, to) in [
+        (NonFinite::Value(-3.5), -3.5f32),
+        (NonFinite::Min, -10.0),
+        (NonFinite::Max, 49.0),
+    ] {
+        let opts = RawOptions {
+            non_finite: policy,
+            ..Default::default()
+        };
+        let vol = sampar_core::io::load(&raw, &opts).unwrap();
+        let VoxelData::F32(got) = vol.data() else {
+            panic!("f32 data")
+        };
+        for (n, (&a, &b)) in got.iter().zip(&v).enumerate() {
+            let want = if b.is_finite() { b } else { to };
+            assert_eq!(a, want, "{policy:?} voxel {n}");
+        }
+        // NRRD and NIfTI of the same data (written through a finite copy, then patched) map
+        // alike.
+        sampar_core::io::write_nrrd(&nrrd, &finite, false, false).unwrap();
+        sampar_core::io::write_nifti(&nii, &finite).unwrap();
+        for file in [&nrrd, &nii] {
+            let mut bytes = std::fs::read(file).unwrap();
+            let data_at = bytes.len() - 60 * 4;
+            for (n, x) in v.iter().enumerate() {
+                bytes[data_at + 4 * n..data_at + 4 * n + 4].copy_from_slice(&x.to_le_bytes());
+            }
+            std::fs::write(file, &bytes).unwrap();
+            assert!(sampar_core::io::load(file, &RawOptions::default()).is_err());
+            let vol = sampar_core::io::load(file, &opts).unwrap();
+            let VoxelData::F32(got) = vol.data() else {
+                panic!("f32 data")
+            };
+            assert_eq!(got[7], to, "{file:?} {policy:?}");
+            assert_eq!(got[30], to, "{file:?} {policy:?}");
+            assert_eq!(got[9], v[9], "{file:?}");
+        }
+    }
+    // All non-finite: min and max have nothing to take, a value still works.
+    std::fs::write(
+        &raw,
+        [f32::NAN; 60]
+            .iter()
+            .flat_map(|x| x.to_le_bytes())
+            .collect::<Vec<u8>>(),
+    )
+    .unwrap();
+    let min = RawOptions {
+        non_finite: NonFinite::Min,
+        ..Default::default()
+    };
+    let e = sampar_core::io::load(&raw, &min).unwrap_err();
+    assert!(e.to_string().contains("--nan VALUE"), "{e}");
+    // Bad values are refused with the forms that work.
+    for bad in ["nan", "inf", "lots"] {
+        let e = NonFinite::parse(bad).unwrap_err();
+        assert!(e.to_string().contains("min, max or a finite number"), "{e}");
+    }
 }
 
 // ---------------------------------------------------------------- NRRD

@@ -28,6 +28,7 @@ use sampar_core::render::{self, Engine, RenderSettings};
 use sampar_core::shear::BaseScale;
 use sampar_core::shearwarp::ShearWarpSettings;
 use sampar_core::transfer::TransferFunction;
+use sampar_core::volume::NonFinite;
 use sampar_core::{Kernel, Pyramid};
 use sampar_core::{Volume, VoxelType};
 
@@ -120,6 +121,10 @@ pub(crate) struct VolumeArgs {
     /// Raw files: big-endian data.
     #[arg(long)]
     big_endian: bool,
+    /// NaN and infinities in float data (how many images mark "no data"): map them to VALUE,
+    /// or to the least (min) or greatest (max) finite voxel. Default: refuse the volume.
+    #[arg(long, allow_hyphen_values = true)]
+    nan: Option<String>,
     /// The largest volume to load, in voxels. Default: 40 % of the memory this process may
     /// use (the least of the machine's memory, the cgroup limit and `ulimit -v`) in bytes;
     /// also `SAMPAR_MAX_VOXELS`.
@@ -356,6 +361,10 @@ pub(crate) fn load_input(a: &VolumeArgs) -> Result<Input, CliError> {
                 dtype,
                 spacing: a.spacing.map(|s| s.to_array()),
                 big_endian: a.big_endian,
+                non_finite: match &a.nan {
+                    Some(s) => NonFinite::parse(s)?,
+                    None => NonFinite::Refuse,
+                },
             };
             let mut volume = io::load(path, &raw)?;
             if let Some(s) = a.spacing {

@@ -67,7 +67,8 @@ pub enum Error {
     /// A non-finite value in a float volume.
     #[error(
         "the volume holds a non-finite value ({value}) at voxel ({i}, {j}, {k}); \
-         replace NaN and infinities before rendering"
+         give --nan VALUE, --nan min or --nan max to map NaN and infinities to a value \
+         (images often mark \"no data\" with NaN), or replace them before rendering"
     )]
     NonFinite {
         i: usize,

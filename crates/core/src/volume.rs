@@ -232,6 +232,63 @@ pub struct Volume {
     data: VoxelData,
 }
 
+/// What to do with NaN and infinities in a float volume (`--nan`).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub enum NonFinite {
+    /// Refuse the volume, naming the first such voxel (the default).
+    #[default]
+    Refuse,
+    /// Map them to this value.
+    Value(f32),
+    /// Map them to the least finite voxel.
+    Min,
+    /// Map them to the greatest finite voxel.
+    Max,
+}
+
+impl NonFinite {
+    /// Parses `min`, `max` or a finite number.
+    pub fn parse(s: &str) -> Result<NonFinite> {
+        match s.to_ascii_lowercase().as_str() {
+            "min" => Ok(NonFinite::Min),
+            "max" => Ok(NonFinite::Max),
+            t => match t.parse::<f32>() {
+                Ok(v) if v.is_finite() => Ok(NonFinite::Value(v)),
+                _ => Err(Error::InvalidSetting(format!(
+                    "--nan {s:?}: say min, max or a finite number to map NaN and infinities to"
+                ))),
+            },
+        }
+    }
+
+    /// Maps the non-finite voxels of `data` by this rule and returns how many there were
+    /// (`Refuse` leaves them for [`Volume::new`] to refuse). Integer data has none.
+    pub fn apply(self, data: &mut VoxelData) -> Result<u64> {
+        let VoxelData::F32(v) = data else {
+            return Ok(0);
+        };
+        let finite = || v.iter().copied().filter(|x| x.is_finite());
+        let to = match self {
+            NonFinite::Refuse => return Ok(0),
+            NonFinite::Value(x) => x,
+            NonFinite::Min => finite().fold(f32::INFINITY, f32::min),
+            NonFinite::Max => finite().fold(f32::NEG_INFINITY, f32::max),
+        };
+        if !to.is_finite() {
+            return Err(Error::InvalidSetting(
+                "--nan min or max: the volume has no finite voxel to take the value from; give                  --nan VALUE"
+                    .into(),
+            ));
+        }
+        let mut n = 0;
+        for x in v.iter_mut().filter(|x| !x.is_finite()) {
+            *x = to;
+            n += 1;
+        }
+        Ok(n)
+    }
+}
+
 impl Volume {
     /// Makes a volume, checking that the data fills `dims` exactly, that spacings are finite and
     /// positive, and that a float volume holds no NaN or infinity.

@@ -14,7 +14,7 @@ use std::fs::File;
 use std::io::{BufWriter, Read, Write};
 use std::path::Path;
 
-use crate::volume::checked_voxel_count;
+use crate::volume::{checked_voxel_count, NonFinite};
 use crate::{Error, Result, Volume, VoxelData, VoxelType};
 
 pub use self::nifti::{read_nifti, write_nifti};
@@ -31,6 +31,9 @@ pub struct RawOptions {
     pub dtype: Option<VoxelType>,
     pub spacing: Option<[f64; 3]>,
     pub big_endian: bool,
+    /// NaN and infinities in float data: refused (the default) or mapped (`--nan`), for every
+    /// format.
+    pub non_finite: NonFinite,
 }
 
 /// The file extensions [`load`] understands, for messages.
@@ -77,8 +80,8 @@ pub fn load(path: &Path, raw: &RawOptions) -> Result<Volume> {
     };
     let vol = match kind_of(path) {
         Some(Kind::Raw) => return read_raw(path, raw).map_err(named),
-        Some(Kind::Nrrd) => read_nrrd(path).map_err(named)?,
-        Some(Kind::Nifti) => read_nifti(path).map_err(named)?,
+        Some(Kind::Nrrd) => nrrd::read_nrrd_with(path, raw.non_finite).map_err(named)?,
+        Some(Kind::Nifti) => nifti::read_nifti_with(path, raw.non_finite).map_err(named)?,
         None => {
             return Err(Error::Unsupported {
                 path: path.to_path_buf(),
@@ -241,11 +244,23 @@ pub(crate) fn volume_from_bytes(
     ty: VoxelType,
     bytes: Vec<u8>,
     big_endian: bool,
+    non_finite: NonFinite,
 ) -> Result<Volume> {
     let data = match ty {
         VoxelType::U8 => VoxelData::U8(bytes),
         _ => VoxelData::from_bytes(ty, &bytes, big_endian),
     };
+    volume_mapping(dims, spacing, data, non_finite)
+}
+
+/// [`Volume::new`] after mapping non-finite voxels by `non_finite`.
+pub(crate) fn volume_mapping(
+    dims: [usize; 3],
+    spacing: [f64; 3],
+    mut data: VoxelData,
+    non_finite: NonFinite,
+) -> Result<Volume> {
+    non_finite.apply(&mut data)?;
     Volume::new(dims, spacing, data)
 }
 

@@ -1,6 +1,7 @@
 //! NIfTI-1 single files (`.nii`, `.nii.gz`). The header is parsed by the `nifti` crate; the voxel
 //! data are read here so that their size is checked before anything is allocated.
 
+use crate::volume::NonFinite;
 use std::io::{BufReader, Read, Write};
 use std::path::Path;
 
@@ -73,6 +74,11 @@ fn unsupported(path: &Path, reason: impl Into<String>) -> Error {
 /// are written in. The orientation (qform/sform) is ignored: voxel `(i, j, k)` is at
 /// `(i*sx, j*sy, k*sz)`.
 pub fn read_nifti(path: &Path) -> Result<Volume> {
+    read_nifti_with(path, NonFinite::Refuse)
+}
+
+/// [`read_nifti`] with non-finite voxels refused or mapped by `non_finite` (`--nan`).
+pub fn read_nifti_with(path: &Path, non_finite: NonFinite) -> Result<Volume> {
     let (file, file_len) = super::open_regular(path)?;
     let gz = is_gz(path);
     let bad = |reason: String| Error::BadHeader {
@@ -247,7 +253,7 @@ pub fn read_nifti(path: &Path) -> Result<Volume> {
         }
     });
     let big_endian = header.endianness == Endianness::Big;
-    volume_from_bytes(dims, spacing, ty, bytes, big_endian)
+    volume_from_bytes(dims, spacing, ty, bytes, big_endian, non_finite)
 }
 
 /// The 348-byte NIfTI-1 header (little-endian) of `vol`, plus the 4-byte extension flag.

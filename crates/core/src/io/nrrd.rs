@@ -1,6 +1,7 @@
 //! NRRD (`NRRD0001`..`NRRD0005`): attached (`.nrrd`) or detached (`.nhdr` + data file) headers,
 //! encodings raw, gzip and ascii. Parser written from the format's description.
 
+use crate::volume::NonFinite;
 use std::fs::File;
 use std::io::{BufRead, BufReader, Read, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
@@ -456,6 +457,11 @@ fn skip_lines(r: &mut impl BufRead, n: u64, path: &Path) -> Result<u64> {
 
 /// Reads a NRRD volume (`.nrrd` with attached data, or `.nhdr` with a `data file:`).
 pub fn read_nrrd(path: &Path) -> Result<Volume> {
+    read_nrrd_with(path, NonFinite::Refuse)
+}
+
+/// [`read_nrrd`] with non-finite voxels refused or mapped by `non_finite` (`--nan`).
+pub fn read_nrrd_with(path: &Path, non_finite: NonFinite) -> Result<Volume> {
     let h = read_header(path)?;
     let (count, expected) = checked_sizes(h.dims.map(|d| d as u64), h.ty)?;
     let what = format!("{}, {:?} encoding", describe(h.dims, h.ty), h.encoding).to_lowercase();
@@ -550,10 +556,10 @@ pub fn read_nrrd(path: &Path) -> Result<Volume> {
             let skip = h.byte_skip as u64;
             skip_bytes(&mut reader, skip, expected, &data_path, &what, "file ends")?;
             let data = read_ascii(reader, h.ty, count, &data_path, &what)?;
-            return Volume::new(h.dims, h.spacing, data);
+            return super::volume_mapping(h.dims, h.spacing, data, non_finite);
         }
     };
-    volume_from_bytes(h.dims, h.spacing, h.ty, bytes, h.big_endian)
+    volume_from_bytes(h.dims, h.spacing, h.ty, bytes, h.big_endian, non_finite)
 }
 
 /// Reads `count` whitespace-separated numbers of type `ty`.

@@ -43,7 +43,7 @@ pub fn read_raw(path: &Path, opts: &RawOptions) -> Result<Volume> {
     }
     let bytes = read_exactly(std::io::BufReader::new(file), expected, path, &what)?;
     let spacing = opts.spacing.unwrap_or([1.0; 3]);
-    volume_from_bytes(dims, spacing, ty, bytes, opts.big_endian)
+    volume_from_bytes(dims, spacing, ty, bytes, opts.big_endian, opts.non_finite)
 }
 
 /// Writes the voxels of `vol` as a raw file (file order z, y, x), little- or big-endian. The
