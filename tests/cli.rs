@@ -589,4 +589,15 @@ fn issue17_nan_marked_volumes_render_with_the_nan_flag() {
         &["render", raw_s, "--nan", "lots", "-o", out_s],
         &["--nan", "min, max or a finite number"],
     );
+    // info counts them (3 of every 16 voxels) instead of refusing the file.
+    let v = sampar::io::load(
+        &raw,
+        &sampar::io::RawOptions {
+            non_finite: sampar::volume::NonFinite::Min,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    assert_eq!(v.non_finite_mapped(), 768);
+    run(crate::common::args(&["info", raw_s])).unwrap();
 }

@@ -412,9 +412,10 @@ fn issue_10_nan_errors_name_the_file_and_shape_messages_agree_in_number() {
     let mut bytes = 1.0f32.to_le_bytes().to_vec();
     bytes.extend_from_slice(&f32::NAN.to_le_bytes());
     std::fs::write(&nan, bytes).unwrap();
+    // (`render`: since issue 17 `info` describes such a file and counts its NaN voxels.)
     fails(
-        &["info", nan.to_str().unwrap()],
-        &["nan_2x1x1_float32.raw", "non-finite"],
+        &["render", nan.to_str().unwrap(), "-o", "/dev/null"],
+        &["nan_2x1x1_float32.raw", "non-finite", "--nan"],
     );
     let no_type = dir.path("vol_2x1x1.raw");
     std::fs::write(&no_type, [0u8; 2]).unwrap();

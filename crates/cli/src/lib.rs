@@ -97,7 +97,7 @@ enum Command {
 }
 
 /// How to get the volume: a file (raw, NRRD, NIfTI) or a built-in scene.
-#[derive(Args, Debug)]
+#[derive(Args, Clone, Debug)]
 pub(crate) struct VolumeArgs {
     /// Volume file: .raw (with --dims/--dtype or a name like ct_256x256x128_uint8.raw),
     /// .nrrd/.nhdr, .nii/.nii.gz. Without it, the built-in scene is rendered.
@@ -368,7 +368,7 @@ pub(crate) fn load_input(a: &VolumeArgs) -> Result<Input, CliError> {
             };
             let mut volume = io::load(path, &raw)?;
             if let Some(s) = a.spacing {
-                volume = Volume::new(volume.dims(), s.to_array(), volume.into_data())?;
+                volume = volume.respaced(s.to_array())?;
             }
             (volume, None)
         }
@@ -822,8 +822,19 @@ fn display(p: &Path) -> String {
 }
 
 fn info_command(a: &InfoArgs) -> Result<(), CliError> {
-    let input = load_input(&a.input)?;
+    // A volume that marks "no data" with NaN is described (as if with --nan min) rather than
+    // refused: how many such voxels there are is what info is asked.
+    let mut input_args = a.input.clone();
+    input_args.nan.get_or_insert_with(|| "min".into());
+    let input = load_input(&input_args)?;
     print!("{}", describe(&input.volume));
+    let mapped = input.volume.non_finite_mapped();
+    if mapped > 0 {
+        println!(
+            "non-finite {mapped} voxels (NaN or infinite), shown as --nan {}; render needs --nan",
+            input_args.nan.as_deref().unwrap_or("min")
+        );
+    }
     Ok(())
 }
 

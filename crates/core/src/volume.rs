@@ -230,6 +230,8 @@ pub struct Volume {
     dims: [usize; 3],
     spacing: [f64; 3],
     data: VoxelData,
+    /// Non-finite voxels a reader mapped by `--nan` ([`NonFinite`]) before making the volume.
+    non_finite_mapped: u64,
 }
 
 /// What to do with NaN and infinities in a float volume (`--nan`).
@@ -290,6 +292,25 @@ impl NonFinite {
 }
 
 impl Volume {
+    /// How many NaN or infinite voxels the reader mapped by `--nan` (0 when none, or when the
+    /// volume was not read with a mapping rule).
+    pub fn non_finite_mapped(&self) -> u64 {
+        self.non_finite_mapped
+    }
+
+    /// Records the voxels a reader mapped.
+    pub(crate) fn with_non_finite_mapped(mut self, n: u64) -> Volume {
+        self.non_finite_mapped = n;
+        self
+    }
+
+    /// The same voxels with another spacing (checked as by [`Volume::new`]), keeping what the
+    /// reader recorded.
+    pub fn respaced(self, spacing: [f64; 3]) -> Result<Volume> {
+        let n = self.non_finite_mapped;
+        Ok(Volume::new(self.dims, spacing, self.data)?.with_non_finite_mapped(n))
+    }
+
     /// Makes a volume, checking that the data fills `dims` exactly, that spacings are finite and
     /// positive, and that a float volume holds no NaN or infinity.
     pub fn new(dims: [usize; 3], spacing: [f64; 3], data: VoxelData) -> Result<Volume> {
@@ -325,6 +346,7 @@ impl Volume {
             dims,
             spacing,
             data,
+            non_finite_mapped: 0,
         })
     }
 

@@ -93,10 +93,7 @@ pub fn load(path: &Path, raw: &RawOptions) -> Result<Volume> {
         }
     };
     match raw.spacing {
-        Some(spacing) => {
-            let dims = vol.dims();
-            Volume::new(dims, spacing, vol.into_data())
-        }
+        Some(spacing) => vol.respaced(spacing),
         None => Ok(vol),
     }
 }
@@ -260,8 +257,8 @@ pub(crate) fn volume_mapping(
     mut data: VoxelData,
     non_finite: NonFinite,
 ) -> Result<Volume> {
-    non_finite.apply(&mut data)?;
-    Volume::new(dims, spacing, data)
+    let mapped = non_finite.apply(&mut data)?;
+    Ok(Volume::new(dims, spacing, data)?.with_non_finite_mapped(mapped))
 }
 
 /// Writes a file whole or not at all, by the output rules of `output::write_atomically`
