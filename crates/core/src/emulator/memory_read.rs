@@ -17,7 +17,7 @@ use crate::volume::VoxelData;
 /// Lane `p`'s position in the row at fold `c` of row `r`: the skewed read schedule.
 #[inline]
 pub fn lane_position(p: usize, r: usize, c: usize, n_p: usize) -> usize {
-    c * n_p + (p + n_p - r % n_p) % n_p
+    lane_position_rotated(p, c, row_rotation(r, n_p), n_p)
 }
 
 /// The rotation of row `r`'s lanes, `(N_p - r mod N_p) mod N_p`: lane `p` reads position
@@ -149,7 +149,6 @@ pub(crate) fn read_cycle<V: Copy + Default>(
     let mut conflicts = 0;
     for (p, read) in out.iter_mut().enumerate().take(n_p) {
         let i = lane_position_rotated(p, c, rotation, n_p);
-        debug_assert_eq!(i, lane_position(p, r, c, n_p));
         if i >= ni {
             *read = Read {
                 position: i,

@@ -293,6 +293,10 @@ impl Schedule {
         let now = self.next;
         self.history[tau % HISTORY] = now;
         self.rotations[tau % HISTORY] = self.next_rotation;
+        debug_assert_eq!(
+            self.next_rotation as usize,
+            row_rotation(self.next.1 as usize, self.n_p as usize)
+        );
         let (mut b, mut r, mut c) = now;
         c += 1;
         if c as usize == self.fold {
