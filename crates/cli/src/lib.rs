@@ -193,6 +193,11 @@ pub(crate) struct RenderArgs {
     /// base-plane pixel at the volume's centre no larger than an image pixel, at most 4.
     #[arg(long)]
     pub(crate) base_scale: Option<String>,
+    /// Shear-warp and emulator: sub-steps per slice step, 1 to 16: the value is taken linear
+    /// along each ray between its samples at consecutive slices and each segment composited in
+    /// N sub-steps (no more volume reads); 1 samples the slices alone (the paper's datapath).
+    #[arg(long, value_parser = parse_preintegrate)]
+    pub(crate) preintegrate: Option<u32>,
     /// Shear-warp: skip samples that cannot change a pixel (empty space, opaque pixels): on or
     /// off. The image is the same bits either way; off shows what skipping buys.
     #[arg(long, value_parser = parse_on_off)]
@@ -275,6 +280,17 @@ fn parse_on_off(text: &str) -> Result<bool, String> {
         "on" | "true" | "yes" => Ok(true),
         "off" | "false" | "no" => Ok(false),
         _ => Err(format!("'{text}': say on or off")),
+    }
+}
+
+/// `--preintegrate N`: 1 to `MAX_PREINTEGRATE`.
+fn parse_preintegrate(text: &str) -> Result<u32, String> {
+    let max = sampar_core::classify::MAX_PREINTEGRATE;
+    match text.parse::<u32>() {
+        Ok(n) if (1..=max).contains(&n) => Ok(n),
+        _ => Err(format!(
+            "'{text}': sub-steps per slice step are a whole number from 1 (off) to {max}"
+        )),
     }
 }
 
@@ -456,6 +472,9 @@ pub(crate) fn settings_for(a: &RenderArgs) -> Result<RenderSettings, CliError> {
                 Some(s) => BaseScale::parse(s)?,
                 None => BaseScale::Auto,
             },
+            preintegrate: a
+                .preintegrate
+                .unwrap_or(ShearWarpSettings::default().preintegrate),
             ..Default::default()
         },
         pipelines: a.pipelines.unwrap_or(4),
@@ -467,7 +486,7 @@ pub(crate) fn settings_for(a: &RenderArgs) -> Result<RenderSettings, CliError> {
 /// The rule for options of one engine (README, "Rendering your data"): an option that the
 /// chosen engine does not use is refused, with the engines it belongs to, rather than ignored.
 fn check_engine_options(a: &RenderArgs, engine: Engine) -> Result<(), CliError> {
-    let given: [(&str, bool, &[Engine]); 9] = [
+    let given: [(&str, bool, &[Engine]); 10] = [
         (
             "--kernel",
             a.kernel.is_some(),
@@ -487,6 +506,11 @@ fn check_engine_options(a: &RenderArgs, engine: Engine) -> Result<(), CliError> 
         (
             "--base-scale",
             a.base_scale.is_some(),
+            &[Engine::ShearWarp, Engine::Emulator],
+        ),
+        (
+            "--preintegrate",
+            a.preintegrate.is_some(),
             &[Engine::ShearWarp, Engine::Emulator],
         ),
         ("--skip", a.skip.is_some(), &[Engine::ShearWarp]),
@@ -764,6 +788,7 @@ fn render_command(a: &RenderArgs) -> Result<(), CliError> {
             "kernel": settings.shearwarp.kernel.to_string(), "mip": settings.shearwarp.mip,
             "skip": settings.shearwarp.skip, "simd": settings.shearwarp.simd,
             "base_scale": settings.shearwarp.base_scale.name(),
+            "preintegrate": settings.shearwarp.preintegrate,
             "transfer_function_unit": tf.unit(),
             "scene": scene.map(|_| a.input.scene.clone().unwrap_or_else(|| "blobs".into())),
         });

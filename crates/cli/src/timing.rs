@@ -59,6 +59,9 @@ pub fn timing_command(a: &TimingArgs) -> Result<(), CliError> {
     if r.base_scale.is_none() {
         settings.shearwarp.base_scale = BaseScale::Fixed(1);
     }
+    if r.preintegrate.is_none() {
+        settings.shearwarp.preintegrate = 1;
+    }
     let pyramid = Pyramid::new(Arc::new(input.volume));
     let (_, stats) = render::render(&pyramid, &camera, &tf, &settings, &|_, _| {})?;
     let c = &stats.engine_counters;

@@ -17,7 +17,7 @@
 //!   accumulated colour have `trans` fraction bits. `T alpha` is rounded once and serves both
 //!   `C += (T alpha) rgb` and `T -= T alpha`, so `C <= 1 - T` holds exactly.
 
-use crate::classify::{Classifier, Composite};
+use crate::classify::{between_f32, Classifier, Composite, SubSteps};
 use crate::kernel::{dot1, Weights, MAX_TAPS};
 use crate::{Error, Result};
 
@@ -184,6 +184,26 @@ pub trait Arithmetic: Sync + Send {
     fn is_opaque(&self, p: &Self::Pixel) -> bool;
     /// Classifies `sample` and composites it with opacity exponent `r`.
     fn composite(&self, p: &mut Self::Pixel, classifier: &Classifier, sample: Self::V, r: f32);
+    /// Value `j` (0-based: `v_{j+1}`) between a ray's samples `prev` and `sample` of
+    /// [`SubSteps`], never beyond either end.
+    fn between(&self, prev: Self::V, sample: Self::V, j: usize, steps: &SubSteps) -> Self::V;
+    /// Composites the values between `prev` and `sample` ([`SubSteps`], not `sample` itself)
+    /// with sub-step exponent `r`, in order.
+    #[inline]
+    fn composite_between(
+        &self,
+        p: &mut Self::Pixel,
+        classifier: &Classifier,
+        prev: Self::V,
+        sample: Self::V,
+        steps: &SubSteps,
+        r: f32,
+    ) {
+        for j in 0..steps.weights().len() {
+            let v = self.between(prev, sample, j, steps);
+            self.composite(p, classifier, v, r);
+        }
+    }
     /// A sample as the `f32` value the classification table reads.
     fn sample_value(&self, v: Self::V) -> f32;
     /// A weight as a number.
@@ -241,6 +261,10 @@ impl Arithmetic for FloatArith {
     fn composite(&self, p: &mut Composite, classifier: &Classifier, sample: f32, r: f32) {
         let (rgb, alpha) = classifier.classify(sample, r);
         p.add(rgb, alpha);
+    }
+    #[inline]
+    fn between(&self, prev: f32, sample: f32, j: usize, steps: &SubSteps) -> f32 {
+        between_f32(prev, sample, steps.weights()[j])
     }
     #[inline]
     fn sample_value(&self, v: f32) -> f32 {
@@ -384,6 +408,12 @@ impl Arithmetic for FixedArith {
             *c += round_shift(ta as i128 * x as i128, cf) as i64;
         }
         p.t = (p.t - ta).max(0);
+    }
+    #[inline]
+    fn between(&self, prev: i64, sample: i64, j: usize, steps: &SubSteps) -> i64 {
+        // prev + floor((sample - prev) (j + 1) / N): integers, exact, between the ends.
+        let d = (sample as i128 - prev as i128) * (j as i128 + 1);
+        (prev as i128 + d.div_euclid(steps.n() as i128)) as i64
     }
     fn weight_value(&self, w: i64) -> f64 {
         w as f64 / (1u64 << self.format.weight) as f64

@@ -321,6 +321,70 @@ pub fn slice_exponent(k: i64, nk: i64, full: f32, half: f32) -> f32 {
     }
 }
 
+/// The most sub-steps per slice step that `--preintegrate` takes.
+pub const MAX_PREINTEGRATE: u32 = 16;
+
+/// The inter-slice sub-samples of `--preintegrate N` (issue 12, `docs/datapath.md` §5b).
+///
+/// Between a ray's samples `p` at slice `k - 1` and `s` at slice `k` the value is taken linear
+/// along the ray, and the segment is integrated in `N` sub-steps of length `l / N` by the
+/// trapezoid rule: the `N - 1` values `v_j = p + (s - p) w_j`, `w_j = j / N` (`j = 1 .. N - 1`),
+/// then `s` itself. Each value is classified and composited as a sample of opacity exponent
+/// `r / N` (`r` the step's), and the slices whose sample stands for half a step
+/// ([`slice_exponent`]) give `s` half of that. `v_j` is computed in `f32` as
+/// `min(max(p + (s - p) w_j, min(p, s)), max(p, s))`, three roundings and a clamp that keeps it
+/// between its ends, so a segment whose ends lie in one transparent core stays in it and
+/// empty-space skipping stays exact. A segment exists only where the ray has a sample at
+/// `k - 1`: a ray entering the box through a side starts with its first slice. `N = 1` is the
+/// plain slice sampling, bit for bit.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SubSteps {
+    n: u32,
+    /// `w_j = j / N` for `j = 1 .. N - 1`, correctly rounded.
+    weights: Vec<f32>,
+}
+
+impl SubSteps {
+    /// `n` sub-steps per slice step, 1 to [`MAX_PREINTEGRATE`] (clamped).
+    pub fn new(n: u32) -> SubSteps {
+        let n = n.clamp(1, MAX_PREINTEGRATE);
+        SubSteps {
+            n,
+            weights: (1..n).map(|j| j as f32 / n as f32).collect(),
+        }
+    }
+
+    /// Sub-steps per slice step.
+    pub fn n(&self) -> u32 {
+        self.n
+    }
+
+    /// True when there are values between the slices (`N > 1`).
+    pub fn between_slices(&self) -> bool {
+        self.n > 1
+    }
+
+    /// `w_j` for `j = 1 .. N - 1`, in order.
+    pub fn weights(&self) -> &[f32] {
+        &self.weights
+    }
+
+    /// The opacity exponents of a ray whose slice step has world length `ell`: of a sub-step,
+    /// `exponent(ell / N)`, and of half of one, `exponent(0.5 (ell / N))` (for `N = 1` those of
+    /// the plain slice step).
+    pub fn exponents(&self, classifier: &Classifier, ell: f64) -> (f32, f32) {
+        let h = ell / self.n as f64;
+        (classifier.exponent(h), classifier.exponent(0.5 * h))
+    }
+}
+
+/// `v_j` of [`SubSteps`] in `f32`: `min(max(p + (s - p) w, min(p, s)), max(p, s))`.
+#[inline(always)]
+pub fn between_f32(p: f32, s: f32, w: f32) -> f32 {
+    let v = p + (s - p) * w;
+    v.max(p.min(s)).min(p.max(s))
+}
+
 /// A pixel being composited front to back: `C += T alpha rgb`, `T *= 1 - alpha`.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Composite {

@@ -476,8 +476,9 @@ fn image_settings(
             shearwarp: ShearWarpSettings {
                 kernel,
                 mip,
-                // The paper's base plane: one ray per voxel of slice 0.
+                // The paper's base plane: one ray per voxel of slice 0, and its slices alone.
                 base_scale: crate::shear::BaseScale::Fixed(1),
+                preintegrate: 1,
                 ..Default::default()
             },
             threads: config.threads,

@@ -81,6 +81,7 @@ pub fn sweep(
         s.shearwarp.arith = arith;
         // The arithmetic on the paper's base plane, as the README's figures were measured.
         s.shearwarp.base_scale = crate::shear::BaseScale::Fixed(1);
+        s.shearwarp.preintegrate = 1;
         Ok(render::render(pyramid, camera, tf, &s, &|_, _| {})?.0)
     };
     let float = image_with(Arith::F32)?;

@@ -9,9 +9,22 @@
 #![allow(clippy::needless_range_loop)]
 
 use crate::arith::{Arithmetic, FloatArith, WeightRow};
-use crate::classify::Classifier;
+use crate::classify::{Classifier, SubSteps};
 use crate::kernel::MAX_TAPS;
 use crate::shearwarp::CHUNK;
+
+/// `prev_at` of a pixel without a sample yet: never `k - 1` of a sample slice.
+const NO_SAMPLE: u32 = u32::MAX;
+
+/// The values between slices that one sample slice composites before its own samples
+/// (`classify::SubSteps`, `--preintegrate N` with `N > 1`): the sub-steps, and per span column
+/// the opacity exponent of a sub-step. A pixel gets them only when it has a sample at the
+/// previous slice (its row state remembers that sample and its slice).
+#[derive(Clone, Copy, Debug)]
+pub struct Segments<'a> {
+    pub steps: &'a SubSteps,
+    pub r: &'a [f32],
+}
 
 /// A voxel row in its stored type, from its first voxel to the end of its level's data.
 #[derive(Clone, Copy, Debug)]
@@ -118,7 +131,10 @@ pub trait Lanes<A: Arithmetic>: Sync {
 
     /// For each chunk set in `work`: the k pass `s = dot(wk, [planes[n][c] for n])` of its
     /// columns in `range`, classification, and compositing with opacity exponent `r[c]` of
-    /// the columns live in `liveness`, which records the pixels that turn opaque.
+    /// the columns live in `liveness`, which records the pixels that turn opaque (after the
+    /// whole slice). With `segments`, each live pixel whose previous sample was at slice
+    /// `liveness.k - 1` first composites the values between that sample and `s`
+    /// (`classify::SubSteps`), and every live pixel remembers `s`.
     /// Returns (samples composited, samples computed).
     #[allow(clippy::too_many_arguments)]
     fn composite_row(
@@ -131,6 +147,7 @@ pub trait Lanes<A: Arithmetic>: Sync {
         r: &[f32],
         range: (usize, usize),
         work: &[u64],
+        segments: Option<Segments<'_>>,
         liveness: Liveness<'_>,
     ) -> (u64, u64);
 
@@ -171,13 +188,25 @@ fn chunk_lanes(c: usize, (lo, hi): (usize, usize), live: &[u64]) -> (u32, u32) {
 #[derive(Clone, Copy, Debug, Default)]
 pub struct Scalar;
 
+/// The pixel state of a band row for [`Scalar`]: the pixels, and each one's last sample and
+/// the slice it was taken at (for [`Segments`]).
+pub struct ScalarRow<P, V> {
+    pixels: Vec<P>,
+    prev: Vec<V>,
+    prev_at: Vec<u32>,
+}
+
 impl<A: Arithmetic> Lanes<A> for Scalar {
-    type Row = Vec<A::Pixel>;
+    type Row = ScalarRow<A::Pixel, A::V>;
     const NAME: &'static str = "scalar";
     const DIRECT: bool = false;
 
-    fn new_row(&self, arith: &A, span: usize) -> Vec<A::Pixel> {
-        vec![arith.new_pixel(); span]
+    fn new_row(&self, arith: &A, span: usize) -> Self::Row {
+        ScalarRow {
+            pixels: vec![arith.new_pixel(); span],
+            prev: vec![A::V::default(); span],
+            prev_at: vec![NO_SAMPLE; span],
+        }
     }
 
     fn partials_row(
@@ -214,15 +243,17 @@ impl<A: Arithmetic> Lanes<A> for Scalar {
     fn composite_row(
         &self,
         arith: &A,
-        row: &mut Vec<A::Pixel>,
+        row: &mut Self::Row,
         planes: &[&[A::V]],
         wk: &WeightRow<A::W>,
         classifier: &Classifier,
         r: &[f32],
         range: (usize, usize),
         work: &[u64],
+        segments: Option<Segments<'_>>,
         mut liveness: Liveness<'_>,
     ) -> (u64, u64) {
+        let k = liveness.k;
         let (mut composited, mut computed) = (0, 0);
         for c in set_bits(work) {
             let (in_range, active) = chunk_lanes(c, range, liveness.live);
@@ -239,7 +270,16 @@ impl<A: Arithmetic> Lanes<A> for Scalar {
                     *bn = plane[col];
                 }
                 let sample = arith.dot(wk.as_slice(), &b[..planes.len()]);
-                let pixel = &mut row[col];
+                let pixel = &mut row.pixels[col];
+                if let Some(seg) = segments {
+                    // The segment from the previous slice's sample, then this sample.
+                    if k > 0 && row.prev_at[col] == k - 1 {
+                        let prev = row.prev[col];
+                        arith.composite_between(pixel, classifier, prev, sample, seg.steps, seg.r[col]);
+                    }
+                    row.prev[col] = sample;
+                    row.prev_at[col] = k;
+                }
                 arith.composite(pixel, classifier, sample, r[col]);
                 if arith.is_opaque(pixel) {
                     opaque |= 1 << q;
@@ -250,8 +290,8 @@ impl<A: Arithmetic> Lanes<A> for Scalar {
         (composited, computed)
     }
 
-    fn rgba(&self, arith: &A, row: &Vec<A::Pixel>, c: usize) -> [f32; 4] {
-        arith.rgba(&row[c])
+    fn rgba(&self, arith: &A, row: &Self::Row, c: usize) -> [f32; 4] {
+        arith.rgba(&row.pixels[c])
     }
 }
 
@@ -283,6 +323,9 @@ pub struct SoaRow {
     green: Vec<f32>,
     blue: Vec<f32>,
     t: Vec<f32>,
+    /// Each pixel's last sample and its slice (for [`Segments`]).
+    prev: Vec<f32>,
+    prev_at: Vec<u32>,
 }
 
 impl SoaRow {
@@ -293,6 +336,8 @@ impl SoaRow {
             green: vec![0.0; span],
             blue: vec![0.0; span],
             t: vec![1.0; span],
+            prev: vec![0.0; span],
+            prev_at: vec![NO_SAMPLE; span],
         }
     }
 
@@ -373,14 +418,23 @@ impl Lanes<FloatArith> for Avx512 {
         r: &[f32],
         range: (usize, usize),
         work: &[u64],
+        segments: Option<Segments<'_>>,
         liveness: Liveness<'_>,
     ) -> (u64, u64) {
         check_composite(row, planes, r, work, &liveness);
+        if let Some(seg) = segments {
+            assert!(seg.r.len() >= row.t.len());
+        }
         #[cfg(target_arch = "x86_64")]
         // SAFETY: an `Avx512` exists only where the CPU has AVX-512F; chunks beyond the span
         // are not read (checked in the loop), and table indices are clamped to the table.
         unsafe {
-            x86::composite_row(row, planes, wk, classifier, r, range, work, liveness)
+            match segments {
+                None => x86::composite_row(row, planes, wk, classifier, r, range, work, liveness),
+                Some(seg) => x86::composite_row_segments(
+                    row, planes, wk, classifier, r, range, work, seg, liveness,
+                ),
+            }
         }
         #[cfg(not(target_arch = "x86_64"))]
         unreachable!("no AVX-512 lanes off x86-64")
@@ -453,13 +507,17 @@ impl Lanes<FloatArith> for Avx2 {
         r: &[f32],
         range: (usize, usize),
         work: &[u64],
+        segments: Option<Segments<'_>>,
         liveness: Liveness<'_>,
     ) -> (u64, u64) {
         check_composite(row, planes, r, work, &liveness);
+        if let Some(seg) = segments {
+            assert!(seg.r.len() >= row.t.len());
+        }
         #[cfg(target_arch = "x86_64")]
         // SAFETY: as for `partials_row`; table indices are clamped to the table.
         unsafe {
-            x86_avx2::composite_row(row, planes, wk, classifier, r, range, work, liveness)
+            x86_avx2::composite_row(row, planes, wk, classifier, r, range, work, segments, liveness)
         }
         #[cfg(not(target_arch = "x86_64"))]
         unreachable!("no AVX2 lanes off x86-64")
@@ -564,6 +622,74 @@ mod x86_avx2 {
         _mm256_castsi256_ps(_mm256_cmpeq_epi32(set, lanes))
     }
 
+    /// The table entries and opacities of eight values `s`, opacity exponents from `r_at`:
+    /// `classify::Classifier::classify` lane by lane.
+    #[target_feature(enable = "avx2,popcnt,bmi1")]
+    #[inline]
+    unsafe fn entry_and_opacity(
+        s: __m256,
+        classifier: &Classifier,
+        r_at: *const f32,
+    ) -> (__m256i, __m256) {
+        let (t0, inv, last) = classifier.entry_params();
+        // The table entry: min(max((s - t0) / h + 1/2, 0), n - 1).
+        let x = _mm256_add_ps(
+            _mm256_mul_ps(_mm256_sub_ps(s, _mm256_set1_ps(t0)), _mm256_set1_ps(inv)),
+            _mm256_set1_ps(0.5),
+        );
+        let x = _mm256_min_ps(_mm256_max_ps(x, _mm256_setzero_ps()), _mm256_set1_ps(last));
+        let e = _mm256_cvttps_epi32(x);
+        let la = _mm256_i32gather_ps::<4>(classifier.la.as_ptr(), e);
+        let nonzero = _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_NEQ_UQ>(la, _mm256_setzero_ps()));
+        let alpha = if nonzero == 0 {
+            _mm256_setzero_ps()
+        } else {
+            one_minus_exp2(_mm256_mul_ps(_mm256_loadu_ps(r_at), la))
+        };
+        (e, alpha)
+    }
+
+    /// Compositing of the lanes `act` (eight bits) at span column `at` with entries `e` and
+    /// opacities `alpha`, if any of them is visible. Returns the lanes that turned opaque.
+    #[target_feature(enable = "avx2,popcnt,bmi1")]
+    #[inline]
+    unsafe fn composite(
+        row: &mut SoaRow,
+        at: usize,
+        e: __m256i,
+        alpha: __m256,
+        classifier: &Classifier,
+        act: u32,
+    ) -> u32 {
+        let visible =
+            _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_NEQ_UQ>(alpha, _mm256_setzero_ps())) as u32
+                & act;
+        if visible == 0 {
+            return 0;
+        }
+        let mask = lane_mask(act);
+        let red = _mm256_i32gather_ps::<4>(classifier.red.as_ptr(), e);
+        let green = _mm256_i32gather_ps::<4>(classifier.green.as_ptr(), e);
+        let blue = _mm256_i32gather_ps::<4>(classifier.blue.as_ptr(), e);
+        let t_ptr = row.t.as_mut_ptr().add(at);
+        let t = _mm256_loadu_ps(t_ptr);
+        let ta = _mm256_mul_ps(t, alpha);
+        for (plane, colour) in [
+            (row.red.as_mut_ptr(), red),
+            (row.green.as_mut_ptr(), green),
+            (row.blue.as_mut_ptr(), blue),
+        ] {
+            let cp = plane.add(at);
+            let old = _mm256_loadu_ps(cp);
+            let sum = _mm256_add_ps(old, _mm256_mul_ps(ta, colour));
+            _mm256_storeu_ps(cp, _mm256_blendv_ps(old, sum, mask));
+        }
+        let t_new = _mm256_mul_ps(t, _mm256_sub_ps(_mm256_set1_ps(1.0), alpha));
+        _mm256_storeu_ps(t_ptr, _mm256_blendv_ps(t, t_new, mask));
+        let dark = _mm256_cmp_ps::<_CMP_LT_OQ>(t_new, _mm256_set1_ps(OPAQUE_TRANSMITTANCE));
+        _mm256_movemask_ps(dark) as u32 & act
+    }
+
     /// `Lanes::composite_row` for AVX2: per chunk, two halves of eight lanes.
     #[target_feature(enable = "avx2,popcnt,bmi1")]
     #[allow(clippy::too_many_arguments)]
@@ -575,10 +701,11 @@ mod x86_avx2 {
         r: &[f32],
         range: (usize, usize),
         work: &[u64],
+        segments: Option<super::Segments<'_>>,
         mut liveness: super::Liveness<'_>,
     ) -> (u64, u64) {
         let span = row.t.len();
-        let (t0, inv, last) = classifier.entry_params();
+        let k = liveness.k;
         let (mut composited, mut computed) = (0, 0);
         for (w, &word) in work.iter().enumerate() {
             let mut bits = word;
@@ -601,52 +728,42 @@ mod x86_avx2 {
                         let b = _mm256_loadu_ps(plane.as_ptr().add(at));
                         s = _mm256_add_ps(s, _mm256_mul_ps(_mm256_set1_ps(wk.w[n]), b));
                     }
-                    // The table entry: min(max((s - t0) / h + 1/2, 0), n - 1).
-                    let x = _mm256_add_ps(
-                        _mm256_mul_ps(_mm256_sub_ps(s, _mm256_set1_ps(t0)), _mm256_set1_ps(inv)),
-                        _mm256_set1_ps(0.5),
-                    );
-                    let x =
-                        _mm256_min_ps(_mm256_max_ps(x, _mm256_setzero_ps()), _mm256_set1_ps(last));
-                    let e = _mm256_cvttps_epi32(x);
-                    let la = _mm256_i32gather_ps::<4>(classifier.la.as_ptr(), e);
-                    let nonzero =
-                        _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_NEQ_UQ>(la, _mm256_setzero_ps()));
-                    let alpha = if nonzero == 0 {
-                        _mm256_setzero_ps()
-                    } else {
-                        one_minus_exp2(_mm256_mul_ps(_mm256_loadu_ps(r.as_ptr().add(at)), la))
-                    };
-                    let visible = _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_NEQ_UQ>(
-                        alpha,
-                        _mm256_setzero_ps(),
-                    )) as u32
-                        & act;
-                    if visible == 0 {
-                        continue;
+                    if let Some(seg) = segments {
+                        // The values between the previous slice's samples and these.
+                        let prev_at =
+                            _mm256_loadu_si256(row.prev_at.as_ptr().add(at) as *const __m256i);
+                        let same = _mm256_cmpeq_epi32(prev_at, _mm256_set1_epi32(k as i32 - 1));
+                        let valid = if k > 0 {
+                            _mm256_movemask_ps(_mm256_castsi256_ps(same)) as u32 & act
+                        } else {
+                            0
+                        };
+                        if valid != 0 {
+                            let p = _mm256_loadu_ps(row.prev.as_ptr().add(at));
+                            let d = _mm256_sub_ps(s, p);
+                            let (lo, hi) = (_mm256_min_ps(p, s), _mm256_max_ps(p, s));
+                            for &wj in seg.steps.weights() {
+                                let v = _mm256_add_ps(p, _mm256_mul_ps(d, _mm256_set1_ps(wj)));
+                                let v = _mm256_min_ps(_mm256_max_ps(v, lo), hi);
+                                let (e, alpha) =
+                                    entry_and_opacity(v, classifier, seg.r.as_ptr().add(at));
+                                opaque |= composite(row, at, e, alpha, classifier, valid)
+                                    << (8 * half);
+                            }
+                        }
+                        let mask = lane_mask(act);
+                        let pp = row.prev.as_mut_ptr().add(at);
+                        _mm256_storeu_ps(pp, _mm256_blendv_ps(_mm256_loadu_ps(pp), s, mask));
+                        let pa = row.prev_at.as_mut_ptr().add(at) as *mut __m256i;
+                        let now = _mm256_blendv_ps(
+                            _mm256_castsi256_ps(_mm256_loadu_si256(pa)),
+                            _mm256_castsi256_ps(_mm256_set1_epi32(k as i32)),
+                            mask,
+                        );
+                        _mm256_storeu_si256(pa, _mm256_castps_si256(now));
                     }
-                    let mask = lane_mask(act);
-                    let red = _mm256_i32gather_ps::<4>(classifier.red.as_ptr(), e);
-                    let green = _mm256_i32gather_ps::<4>(classifier.green.as_ptr(), e);
-                    let blue = _mm256_i32gather_ps::<4>(classifier.blue.as_ptr(), e);
-                    let t_ptr = row.t.as_mut_ptr().add(at);
-                    let t = _mm256_loadu_ps(t_ptr);
-                    let ta = _mm256_mul_ps(t, alpha);
-                    for (plane, colour) in [
-                        (row.red.as_mut_ptr(), red),
-                        (row.green.as_mut_ptr(), green),
-                        (row.blue.as_mut_ptr(), blue),
-                    ] {
-                        let cp = plane.add(at);
-                        let old = _mm256_loadu_ps(cp);
-                        let sum = _mm256_add_ps(old, _mm256_mul_ps(ta, colour));
-                        _mm256_storeu_ps(cp, _mm256_blendv_ps(old, sum, mask));
-                    }
-                    let t_new = _mm256_mul_ps(t, _mm256_sub_ps(_mm256_set1_ps(1.0), alpha));
-                    _mm256_storeu_ps(t_ptr, _mm256_blendv_ps(t, t_new, mask));
-                    let dark =
-                        _mm256_cmp_ps::<_CMP_LT_OQ>(t_new, _mm256_set1_ps(OPAQUE_TRANSMITTANCE));
-                    opaque |= (_mm256_movemask_ps(dark) as u32 & act) << (8 * half);
+                    let (e, alpha) = entry_and_opacity(s, classifier, r.as_ptr().add(at));
+                    opaque |= composite(row, at, e, alpha, classifier, act) << (8 * half);
                 }
                 liveness.turned_opaque(c, opaque);
             }
@@ -834,6 +951,76 @@ mod x86 {
         (composited, computed)
     }
 
+    /// `Lanes::composite_row` for AVX-512 with [`super::Segments`]: per chunk, the k pass, the
+    /// values between the previous slice's samples and these (lanes with a sample there), then
+    /// the samples themselves, as the scalar loop orders them.
+    #[target_feature(enable = "avx512f,popcnt,bmi1,bmi2")]
+    #[allow(clippy::too_many_arguments)]
+    pub(super) unsafe fn composite_row_segments(
+        row: &mut SoaRow,
+        planes: &[&[f32]],
+        wk: &WeightRow<f32>,
+        classifier: &Classifier,
+        r: &[f32],
+        range: (usize, usize),
+        work: &[u64],
+        seg: super::Segments<'_>,
+        mut liveness: super::Liveness<'_>,
+    ) -> (u64, u64) {
+        let span = row.t.len();
+        let k = liveness.k;
+        let (mut composited, mut computed) = (0, 0);
+        let zero = _mm512_setzero_ps();
+        for (w, &word) in work.iter().enumerate() {
+            let mut bits = word;
+            while bits != 0 {
+                let c = w * 64 + bits.trailing_zeros() as usize;
+                bits &= bits - 1;
+                if c * CHUNK >= span {
+                    break;
+                }
+                let (in_range, act) = super::chunk_lanes(c, range, liveness.live);
+                computed += in_range.count_ones() as u64;
+                composited += act.count_ones() as u64;
+                let act = act as u16;
+                if act == 0 {
+                    continue;
+                }
+                let at = c * CHUNK;
+                let s = k_pass(at, planes, wk);
+                let mut opaque = 0u16;
+                let prev_at_ptr = row.prev_at.as_mut_ptr().add(at);
+                let valid = if k > 0 {
+                    let prev_at = _mm512_loadu_si512(prev_at_ptr as *const _);
+                    _mm512_cmpeq_epi32_mask(prev_at, _mm512_set1_epi32(k as i32 - 1)) & act
+                } else {
+                    0
+                };
+                if valid != 0 {
+                    let p = _mm512_loadu_ps(row.prev.as_ptr().add(at));
+                    let d = _mm512_sub_ps(s, p);
+                    let (lo, hi) = (_mm512_min_ps(p, s), _mm512_max_ps(p, s));
+                    for &wj in seg.steps.weights() {
+                        let v = _mm512_add_ps(p, _mm512_mul_ps(d, _mm512_set1_ps(wj)));
+                        let v = _mm512_min_ps(_mm512_max_ps(v, lo), hi);
+                        let (e, alpha) = classify(v, classifier, seg.r.as_ptr().add(at));
+                        if _mm512_cmpneq_ps_mask(alpha, zero) & valid != 0 {
+                            opaque |= composite(row, at, e, alpha, classifier, valid);
+                        }
+                    }
+                }
+                _mm512_mask_storeu_ps(row.prev.as_mut_ptr().add(at), act, s);
+                _mm512_mask_storeu_epi32(prev_at_ptr as *mut _, act, _mm512_set1_epi32(k as i32));
+                let (e, alpha) = classify(s, classifier, r.as_ptr().add(at));
+                if _mm512_cmpneq_ps_mask(alpha, zero) & act != 0 {
+                    opaque |= composite(row, at, e, alpha, classifier, act);
+                }
+                liveness.turned_opaque(c, opaque as u32);
+            }
+        }
+        (composited, computed)
+    }
+
     /// 32 voxels of `row` from voxel `from`, as two vectors of `f32` (exact for every type).
     #[target_feature(enable = "avx512f,popcnt,bmi1,bmi2")]
     #[inline]
@@ -936,11 +1123,25 @@ mod x86 {
         classifier: &Classifier,
         r: &[f32],
     ) -> (__m512i, __m512) {
+        classify(k_pass(at, planes, wk), classifier, r.as_ptr().add(at))
+    }
+
+    /// The k pass of the chunk at span column `at`: its samples.
+    #[target_feature(enable = "avx512f,popcnt,bmi1,bmi2")]
+    #[inline]
+    unsafe fn k_pass(at: usize, planes: &[&[f32]], wk: &WeightRow<f32>) -> __m512 {
         let mut s = _mm512_setzero_ps();
         for (n, plane) in planes.iter().enumerate() {
             let b = _mm512_loadu_ps(plane.as_ptr().add(at));
             s = _mm512_add_ps(s, _mm512_mul_ps(_mm512_set1_ps(wk.w[n]), b));
         }
+        s
+    }
+
+    /// The table entries and opacities of sixteen values `s`, opacity exponents from `r_at`.
+    #[target_feature(enable = "avx512f,popcnt,bmi1,bmi2")]
+    #[inline]
+    unsafe fn classify(s: __m512, classifier: &Classifier, r_at: *const f32) -> (__m512i, __m512) {
         // The table entry, clamped to the table: min(max((s - t0) / h + 1/2, 0), n - 1).
         let (t0, inv, last) = classifier.entry_params();
         let x = _mm512_add_ps(
@@ -955,7 +1156,7 @@ mod x86 {
         if _mm512_cmpneq_ps_mask(la, _mm512_setzero_ps()) == 0 {
             return (e, _mm512_setzero_ps());
         }
-        let alpha = one_minus_exp2(_mm512_mul_ps(_mm512_loadu_ps(r.as_ptr().add(at)), la));
+        let alpha = one_minus_exp2(_mm512_mul_ps(_mm512_loadu_ps(r_at), la));
         (e, alpha)
     }
 

@@ -7,7 +7,7 @@ use std::sync::OnceLock;
 use rayon::prelude::*;
 
 use crate::arith::Arithmetic;
-use crate::classify::{slice_exponent, Classifier};
+use crate::classify::{slice_exponent, Classifier, SubSteps};
 use crate::datapath::{sample_at, slice_partial, LevelGeometry, WeightTable};
 use crate::kernel::MAX_TAPS;
 use crate::pyramid::Pyramid;
@@ -115,6 +115,7 @@ pub fn composite_base_plane<A: Arithmetic>(
     let fields = LevelFields::new(pyramid, arith);
     let top = if settings.mip { pyramid.top_level() } else { 0 };
     let nk = f.dims[2] as i64;
+    let steps = SubSteps::new(settings.preintegrate);
     let levels: Vec<u32> = (0..nk).map(|k| f.level_of_slice(k, top)).collect();
     let mut levels_used = levels.clone();
     levels_used.dedup();
@@ -139,9 +140,11 @@ pub fn composite_base_plane<A: Arithmetic>(
             let (mut samples, mut partials) = (0u64, 0u64);
             for (a, out) in row.iter_mut().enumerate().take(hi + 1).skip(lo) {
                 let (u, v) = f.base_position(a, b);
-                let (r_full, r_half) = f.step_exponents(classifier, u, v);
+                let (r_full, r_half) = f.step_exponents(classifier, u, v, &steps);
                 let mut pixel = arith.new_pixel();
                 let mut cache = PartialCache::new();
+                // The ray's last sample and its slice, for the values between slices.
+                let mut prev: Option<(A::V, i64)> = None;
                 for k in 0..nk {
                     let level = levels[k as usize];
                     let field = fields.get(level, f);
@@ -156,6 +159,12 @@ pub fn composite_base_plane<A: Arithmetic>(
                         continue;
                     };
                     samples += 1;
+                    if let Some((p, pk)) = prev.filter(|_| steps.between_slices()) {
+                        if pk == k - 1 {
+                            arith.composite_between(&mut pixel, classifier, p, s, &steps, r_full);
+                        }
+                    }
+                    prev = Some((s, k));
                     let r = slice_exponent(k, nk, r_full, r_half);
                     arith.composite(&mut pixel, classifier, s, r);
                     if arith.is_opaque(&pixel) {

@@ -332,6 +332,7 @@ impl<'a> Renderer<'a> {
                     arith: settings.shearwarp.arith,
                     pipelines: settings.pipelines,
                     base_scale: settings.shearwarp.base_scale,
+                    preintegrate: settings.shearwarp.preintegrate,
                     faults: settings.faults,
                 };
                 emulator::render(pyramid, camera, &self.classifier, &emulator, progress).map(
@@ -341,6 +342,7 @@ impl<'a> Renderer<'a> {
                         counters["kernel"] = settings.shearwarp.kernel.name().into();
                         counters["mip"] = settings.shearwarp.mip.into();
                         counters["arith"] = settings.shearwarp.arith.name().into();
+                        counters["preintegrate"] = settings.shearwarp.preintegrate.into();
                         counters["hardware_cycle_seconds"] = crate::timing::T_M_SECONDS.into();
                         (image, rays, c.samples_composited, counters)
                     },
@@ -402,6 +404,7 @@ fn shearwarp_counters(s: &ShearWarpSettings, c: &ShearWarpCounts) -> serde_json:
         "principal_axis": axis,
         "base_plane": c.base_size,
         "base_scale": c.base_scale,
+        "preintegrate": s.preintegrate,
         "base_rows_composited": c.base_rows_composited,
         "skip": s.skip,
         "lanes": c.lanes,

@@ -370,9 +370,9 @@ impl Factorization {
         classifier: &crate::classify::Classifier,
         u: i64,
         v: i64,
+        steps: &crate::classify::SubSteps,
     ) -> (f32, f32) {
-        let ell = self.step_length(u as f64, v as f64);
-        (classifier.exponent(ell), classifier.exponent(0.5 * ell))
+        steps.exponents(classifier, self.step_length(u as f64, v as f64))
     }
 
     /// The normalized (level-0) position, in position units, of the ray through base-plane

@@ -72,6 +72,9 @@ pub struct ShearWarpSettings {
     pub avx2: bool,
     /// Base-plane rays per voxel (`--base-scale`): `auto` matches the base plane to the image.
     pub base_scale: BaseScale,
+    /// Sub-steps per slice step, the value linear between slices (`--preintegrate`,
+    /// `classify::SubSteps`): 1 samples the slices alone.
+    pub preintegrate: u32,
 }
 
 impl Default for ShearWarpSettings {
@@ -85,6 +88,7 @@ impl Default for ShearWarpSettings {
             simd: true,
             avx2: false,
             base_scale: BaseScale::Auto,
+            preintegrate: 1,
         }
     }
 }

@@ -32,7 +32,7 @@
 //! **Cycles.** The clock counts every emulated cycle: a level's slices take `(px/N_p) ny'`
 //! cycles each (the reads), and the last slice's results drain through the stages before the
 //! FIFOs can be re-sized for the next level (counted as they run). The frame's last composite
-//! comes [`COMPOSITE_CYCLES`] after its last sample.
+//! comes [`composite_cycles`] after its last sample.
 
 pub mod i_stage;
 pub mod j_stage;
@@ -48,7 +48,7 @@ use serde::Serialize;
 
 use crate::arith::{Arith, Arithmetic, FixedArith, FloatArith, WeightRow};
 use crate::camera::Camera;
-use crate::classify::Classifier;
+use crate::classify::{Classifier, SubSteps};
 use crate::datapath::{slice_footprint, WeightTable};
 use crate::delay::{delay_lengths, DelayLengths};
 use crate::kernel::Kernel;
@@ -85,6 +85,14 @@ const GROUP_SLABS: usize = 4;
 
 /// Cycles from a sample leaving the k-stage to its composite: classification, compositing.
 pub const COMPOSITE_CYCLES: u64 = 2;
+
+/// Cycles from a sample leaving the k-stage to its composite with `n` sub-steps per slice
+/// step (`--preintegrate`): the compositing block is a chain of `n` classify-and-composite
+/// units, the `n - 1` values between the previous sample and this one first, one cycle each
+/// after the first, pipelined so that it still takes a sample per cycle.
+pub fn composite_cycles(n: u32) -> u64 {
+    COMPOSITE_CYCLES + n.max(1) as u64 - 1
+}
 
 /// About how many bands of base-plane pixels the samples are sorted into for compositing in
 /// parallel.
@@ -140,6 +148,8 @@ pub struct EmulatorSettings {
     pub pipelines: usize,
     /// Base-plane rays per voxel, as the shear-warp engine's.
     pub base_scale: BaseScale,
+    /// Sub-steps per slice step, as the shear-warp engine's (`classify::SubSteps`).
+    pub preintegrate: u32,
     #[doc(hidden)]
     pub faults: Faults,
 }
@@ -152,6 +162,7 @@ impl Default for EmulatorSettings {
             arith: Arith::F32,
             pipelines: 4,
             base_scale: BaseScale::Auto,
+            preintegrate: 1,
             faults: Faults::default(),
         }
     }
@@ -650,10 +661,14 @@ fn emulate<A: Arithmetic>(
 
     // Per-pixel compositing state and the exponent of its step length (as the direct engine).
     let mut pixels = vec![arith.new_pixel(); bw * bh];
+    let steps = SubSteps::new(settings.preintegrate);
+    let composite_latency = composite_cycles(steps.n());
+    // Each pixel's last sample and its slice, for the values between slices.
+    let mut prev = vec![(A::V::default(), u32::MAX); bw * bh];
     let exponents: Vec<(f32, f32)> = (0..bw * bh)
         .map(|idx| {
             let (u, v) = f.base_position(idx % bw, idx / bw);
-            f.step_exponents(classifier, u, v)
+            f.step_exponents(classifier, u, v, &steps)
         })
         .collect();
     // The columns any row needs: the shear block computes these.
@@ -782,21 +797,33 @@ fn emulate<A: Arithmetic>(
             // Step 6: classification and compositing, in slab order, bands in parallel.
             let results: Vec<(u64, Option<u64>)> = pixels
                 .par_chunks_mut(band_pixels)
+                .zip(prev.par_chunks_mut(band_pixels))
                 .enumerate()
-                .map(|(band, chunk)| {
+                .map(|(band, (chunk, prev))| {
                     let start = band * band_pixels;
                     let (mut composited, mut last) = (0u64, None::<u64>);
                     for sink in sinks {
                         for s in &sink.bands[band] {
-                            let pixel = &mut chunk[s.idx as usize - start];
+                            let at = s.idx as usize - start;
+                            let pixel = &mut chunk[at];
                             if arith.is_opaque(pixel) {
                                 continue;
                             }
                             let (r_full, r_half) = exponents[s.idx as usize];
+                            if steps.between_slices() {
+                                // The segment from the ray's sample at the previous slice.
+                                let (p, pk) = prev[at];
+                                if s.k > 0 && pk == s.k as u32 - 1 {
+                                    arith.composite_between(
+                                        pixel, classifier, p, s.value, &steps, r_full,
+                                    );
+                                }
+                                prev[at] = (s.value, s.k as u32);
+                            }
                             let r = crate::classify::slice_exponent(s.k as i64, nk, r_full, r_half);
                             arith.composite(pixel, classifier, s.value, r);
                             composited += 1;
-                            last = last.max(Some(sink.cycle0 + s.cycle as u64 + COMPOSITE_CYCLES));
+                            last = last.max(Some(sink.cycle0 + s.cycle as u64 + composite_latency));
                         }
                     }
                     (composited, last)
@@ -839,7 +866,7 @@ fn emulate<A: Arithmetic>(
         progress(done as u64 + 1, levels_used.len() as u64);
     }
     // The last samples' classification and compositing.
-    counts.cycles = clock + COMPOSITE_CYCLES;
+    counts.cycles = clock + composite_latency;
     counts.lane_cycles = counts.cycles * n_p as u64;
     counts.last_composite_cycle = last_composite.unwrap_or(0);
     counts.fill_latency = counts

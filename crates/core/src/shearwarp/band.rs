@@ -7,10 +7,10 @@
 
 use super::{Frame, SliceTables, CHUNK, ROW_PAD};
 use crate::arith::Arithmetic;
-use crate::classify::Classifier;
+use crate::classify::{Classifier, SubSteps};
 use crate::datapath::WeightTable;
 use crate::kernel::MAX_TAPS;
-use crate::lanes::{Lanes, Liveness, RowTaps};
+use crate::lanes::{Lanes, Liveness, RowTaps, Segments};
 use crate::prepare::Occupancy;
 use crate::shearwarp::ShearWarpSettings;
 
@@ -78,6 +78,8 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
     }
     // Pixel state, opacity exponents and live bits (one per pixel not yet opaque).
     let mut pixels: Vec<L::Row> = (0..rows).map(|_| lanes.new_row(arith, span)).collect();
+    // With `--preintegrate N` a step is N sub-steps (`classify::SubSteps`).
+    let steps = SubSteps::new(settings.preintegrate);
     let mut r_full = vec![0f32; rows * span];
     let mut r_half = vec![0f32; rows * span];
     for (r, want) in wanted.iter().enumerate() {
@@ -85,10 +87,12 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
         let y2 = frame.row_sq[b0 + r];
         for c in lo..=hi {
             let ell = f.step_length_from(frame.col_sq[c], y2);
-            r_full[r * span + c] = classifier.exponent(ell);
-            r_half[r * span + c] = classifier.exponent(0.5 * ell);
+            (r_full[r * span + c], r_half[r * span + c]) = steps.exponents(classifier, ell);
         }
     }
+    let mut neighbours = steps
+        .between_slices()
+        .then(|| VisibleCache::new(rows, chunk_words));
     let r_zero = vec![0f32; rows * span];
     let mut live = vec![!0u64; rows * words];
     let mut live_chunks = vec![!0u64; rows * chunk_words];
@@ -185,8 +189,8 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
         // Step 4: per row, the chunks to work on, their partial sums, their compositing.
         for b in r_lo..=r_hi {
             let r = b - b0;
-            let Some((lo, hi)) = wanted[r] else { continue };
-            let (lo, hi) = (lo.max(clo), hi.min(chi));
+            let Some(want) = wanted[r] else { continue };
+            let (lo, hi) = (want.0.max(clo), want.1.min(chi));
             if lo > hi {
                 continue;
             }
@@ -202,20 +206,28 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
                 if !any {
                     continue;
                 }
-                if let Some(occupancy) = occupancy {
-                    // The chunks whose footprints, in some weighted level slice, may leave the
-                    // core: the others are empty.
+                if let Some(cache) = neighbours.as_mut() {
+                    // A sample slice composites the segments to its neighbours' samples: a
+                    // chunk is empty when its samples there and here all lie in the core.
                     visible.fill(0);
-                    for n in (0..m).filter(|&n| sl.weighted[n]) {
-                        let t = tables(frame, level, sl.taps[n]);
-                        let j = t.rows[b].0.clamp(0, nj as i64 - 1) as usize;
-                        if t.mirrored {
-                            // The sweeps behind `mark_visible` need rising footprints.
-                            set_bits(&mut visible, c0, c1);
-                        } else {
-                            mark_visible(t, occupancy.row(t.kk, j), c0, c1, &mut visible);
+                    for kk in [k - 1, k, k + 1] {
+                        let v = cache.get(frame, want, kk, b, r, m);
+                        for w in 0..chunk_words {
+                            visible[w] |= v[w];
                         }
                     }
+                    let mut any = false;
+                    for w in 0..chunk_words {
+                        work[w] &= visible[w];
+                        any |= work[w] != 0;
+                    }
+                    if !any {
+                        continue;
+                    }
+                } else if occupancy.is_some() {
+                    // The chunks whose footprints, in some weighted level slice, may leave the
+                    // core: the others are empty.
+                    visible_chunks(frame, want, k, b, m, &mut visible);
                     let mut any = false;
                     for w in 0..chunk_words {
                         work[w] &= visible[w];
@@ -292,6 +304,10 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
             for n in 0..m {
                 planes[n] = &ring[slot_of[n]].b[r * span..(r + 1) * span];
             }
+            let segments = steps.between_slices().then(|| Segments {
+                steps: &steps,
+                r: &r_full[r * span..(r + 1) * span],
+            });
             let (composited, computed) = lanes.composite_row(
                 arith,
                 &mut pixels[r],
@@ -301,6 +317,7 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
                 &r_plane[r * span..(r + 1) * span],
                 (lo, hi),
                 &work,
+                segments,
                 Liveness {
                     live: live_row,
                     chunks: &mut live_chunks[r * chunk_words..(r + 1) * chunk_words],
@@ -342,6 +359,88 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
         }
     }
     counts
+}
+
+/// The chunks of base row `b` (wanted columns `want`) whose samples in sample slice `k` may
+/// leave the transparent core, into `out`: those whose footprints, in some level slice that
+/// the sample weights, start at a set occupancy bit; every chunk in the slice where its level
+/// has no occupancy; none where the slice has no sample in the row (or there is no slice `k`).
+fn visible_chunks<W>(
+    frame: &Frame<'_, '_, W>,
+    want: (usize, usize),
+    k: i64,
+    b: usize,
+    m: usize,
+    out: &mut [u64],
+) {
+    out.fill(0);
+    if k < 0 || k as usize >= frame.slices.len() {
+        return;
+    }
+    let sl = &frame.slices[k as usize];
+    let (Some((clo, chi)), Some((rlo, rhi))) = (sl.cols, sl.rows) else {
+        return;
+    };
+    let (lo, hi) = (want.0.max(clo), want.1.min(chi));
+    if b < rlo || b > rhi || lo > hi {
+        return;
+    }
+    let (c0, c1) = (lo / CHUNK, hi / CHUNK);
+    let level = sl.level as usize;
+    let Some(occupancy) = frame.occupancy[level].as_deref() else {
+        set_bits(out, c0, c1);
+        return;
+    };
+    let nj = frame.geometries[level].dims[1];
+    for n in (0..m).filter(|&n| sl.weighted[n]) {
+        let t = tables(frame, level, sl.taps[n]);
+        let j = t.rows[b].0.clamp(0, nj as i64 - 1) as usize;
+        if t.mirrored {
+            // The sweeps behind `mark_visible` need rising footprints.
+            set_bits(out, c0, c1);
+        } else {
+            mark_visible(t, occupancy.row(t.kk, j), c0, c1, out);
+        }
+    }
+}
+
+/// [`visible_chunks`] of the last three sample slices asked for, per band row: a slice
+/// composited with segments to both neighbours asks for `k - 1`, `k` and `k + 1`, and the next
+/// one for two of them again.
+struct VisibleCache {
+    words: usize,
+    masks: Vec<u64>,
+    slice_of: Vec<[i64; 3]>,
+}
+
+impl VisibleCache {
+    fn new(rows: usize, words: usize) -> VisibleCache {
+        VisibleCache {
+            words,
+            masks: vec![0; rows * 3 * words],
+            slice_of: vec![[i64::MIN; 3]; rows],
+        }
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn get<W>(
+        &mut self,
+        frame: &Frame<'_, '_, W>,
+        want: (usize, usize),
+        k: i64,
+        b: usize,
+        r: usize,
+        m: usize,
+    ) -> &[u64] {
+        let slot = k.rem_euclid(3) as usize;
+        let at = (r * 3 + slot) * self.words;
+        let mask = &mut self.masks[at..at + self.words];
+        if self.slice_of[r][slot] != k {
+            visible_chunks(frame, want, k, b, m, mask);
+            self.slice_of[r][slot] = k;
+        }
+        mask
+    }
 }
 
 fn tables<'f, W>(frame: &'f Frame<'_, '_, W>, level: usize, s: usize) -> &'f SliceTables<W> {
