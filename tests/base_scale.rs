@@ -55,6 +55,8 @@ fn issue12_base_scale_1_reproduces_the_images_from_before_issue_12() {
             "64,48",
             "--base-scale",
             "1",
+            "--preintegrate",
+            "1",
             "-o",
             out.to_str().unwrap(),
         ];

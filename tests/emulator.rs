@@ -26,6 +26,8 @@ fn settings(
     };
     s.shearwarp.kernel = kernel;
     s.shearwarp.mip = mip;
+    // The paper's hardware: its slices alone (sub-steps add N - 1 cycles of compositing).
+    s.shearwarp.preintegrate = 1;
     s
 }
 
@@ -162,6 +164,7 @@ proptest! {
         aniso in any::<bool>(),
         arith in arith_strategy(),
         scale in prop_oneof![Just(BaseScale::Auto), (1u32..=4).prop_map(BaseScale::Fixed)],
+        preintegrate in prop_oneof![Just(1u32), 2u32..=5],
     ) {
         let spacing = if aniso { [0.9, 1.3, 0.7] } else { [1.0; 3] };
         let volume = random_volume(dims, ty, seed, spacing);
@@ -185,9 +188,11 @@ proptest! {
         let mut s_sw = settings(Engine::ShearWarp, kernel, mip, pipelines, threads);
         s_sw.shearwarp.arith = arith;
         s_sw.shearwarp.base_scale = scale;
+        s_sw.shearwarp.preintegrate = preintegrate;
         let mut s_em = settings(Engine::Emulator, kernel, mip, pipelines, threads);
         s_em.shearwarp.arith = arith;
         s_em.shearwarp.base_scale = scale;
+        s_em.shearwarp.preintegrate = preintegrate;
         let mut sw = sampar::render::render(&p, &camera, &tf, &s_sw, &|_, _| {});
         let em = sampar::render::render(&p, &camera, &tf, &s_em, &|_, _| {});
         // Where the emulator's `auto` had to take a lower scale (its i-stage holds at most 32

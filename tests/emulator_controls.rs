@@ -23,6 +23,8 @@ fn settings(engine: Engine, kernel: Kernel, n_p: usize, faults: Faults) -> Rende
         ..Default::default()
     };
     s.shearwarp.kernel = kernel;
+    // The paper's hardware: its slices alone (sub-steps add N - 1 cycles of compositing).
+    s.shearwarp.preintegrate = 1;
     s
 }
 

@@ -175,12 +175,20 @@ fn issue_9_avx2_lanes_give_the_same_bits_as_the_scalar_lanes() {
 fn issue_9_skipping_saves_most_samples_on_empty_data_and_counts_them() {
     let (p, cameras) = shell_views();
     let tf = TransferFunction::preset("shell").unwrap();
-    let (_, s) = run(
-        &p,
-        &cameras[1],
-        &tf,
-        &settings(Kernel::Lagrange2, Arith::F32, true, true, 2),
+    // Sub-steps between slices (issue 12) make a slice next to a visible one worth computing:
+    // with the default 3 skipping saves less (48 % here), with the slices alone more than half.
+    let mut three = settings(Kernel::Lagrange2, Arith::F32, true, true, 2);
+    three.shearwarp.preintegrate = 3;
+    let (_, s3) = run(&p, &cameras[1], &tf, &three);
+    let empty3 = s3.engine_counters["skipped_empty"].as_u64().unwrap();
+    assert!(
+        empty3 > s3.samples * 2 / 5,
+        "skipped {empty3} of {}",
+        s3.samples
     );
+    let mut plain = settings(Kernel::Lagrange2, Arith::F32, true, true, 2);
+    plain.shearwarp.preintegrate = 1;
+    let (_, s) = run(&p, &cameras[1], &tf, &plain);
     let c = &s.engine_counters;
     let samples = s.samples;
     let computed = c["samples_computed"].as_u64().unwrap();
@@ -192,12 +200,8 @@ fn issue_9_skipping_saves_most_samples_on_empty_data_and_counts_them() {
         samples - empty,
         "every datapath sample is computed or skipped"
     );
-    let (_, s_off) = run(
-        &p,
-        &cameras[1],
-        &tf,
-        &settings(Kernel::Lagrange2, Arith::F32, false, true, 2),
-    );
+    plain.shearwarp.skip = false;
+    let (_, s_off) = run(&p, &cameras[1], &tf, &plain);
     assert_eq!(s_off.engine_counters["skipped_empty"], 0);
     assert!(s_off.engine_counters["samples_computed"].as_u64().unwrap() >= samples);
 }
@@ -273,7 +277,7 @@ proptest! {
 
     /// The object-order engine's image is the ray-order oracle's, bit for bit, with skipping
     /// on or off, AVX-512, AVX2 or scalar lanes, 1 to 3 threads, every kernel, both arithmetics, near
-    /// and far eyes (mip levels) and parallel views on every axis.
+    /// and far eyes (mip levels) and parallel views on every axis, base scales and sub-steps.
     #[test]
     fn issue_9_object_order_equals_the_ray_order_oracle(
         size in 6usize..24,
@@ -291,6 +295,7 @@ proptest! {
         threads in 1usize..=3,
         gapped in any::<bool>(),
         scale in prop_oneof![Just(BaseScale::Auto), (1u32..=4).prop_map(BaseScale::Fixed)],
+        preintegrate in prop_oneof![Just(1u32), 2u32..=5],
     ) {
         let p = pyramid(Scene::Shell.generate([size, size + 3, size + 1]).unwrap());
         let tf = if gapped { gapped_tf() } else { TransferFunction::preset("shell").unwrap() };
@@ -309,6 +314,7 @@ proptest! {
         let mut s = settings(kernel, arith, skip, lanes > 0, threads);
         s.shearwarp.avx2 = lanes == 2;
         s.shearwarp.base_scale = scale;
+        s.shearwarp.preintegrate = preintegrate;
         let (image, _) = run(&p, &camera, &tf, &s);
         let reference = oracle(&p, &camera, &tf, &s);
         prop_assert!(same_bits(&image, &reference), "rmse {}", rmse(&image, &reference));

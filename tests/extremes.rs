@@ -274,21 +274,30 @@ fn many_faint_slices_accumulate_without_drift() {
         camera,
         exact,
     } = faint_slab();
-    for engine in ENGINES {
-        let (image, _) = render::render(&p, &camera, &tf, &settings(engine), &|_, _| {}).unwrap();
+    // Shear-warp's `T *= 1 - alpha` rounds `1 - alpha` to a step of 2^-24 at every sample,
+    // the same way for equal opacities: the drift grows with the samples, and `--preintegrate
+    // N` (issue 12) makes N times as many, each N times fainter.
+    for (engine, n) in ENGINES
+        .iter()
+        .map(|&e| (e, 1))
+        .chain([(Engine::ShearWarp, 3), (Engine::ShearWarp, 8)])
+    {
+        let mut s = settings(engine);
+        s.shearwarp.preintegrate = n;
+        let (image, _) = render::render(&p, &camera, &tf, &s, &|_, _| {}).unwrap();
         let a = image.get(1, 1)[3] as f64;
         eprintln!(
-            "FIG 1024 faint slices {engine:?}: alpha error {:.3e}",
+            "FIG 1024 faint slices {engine:?} preintegrate {n}: alpha error {:.3e}",
             a - exact
         );
         let tolerance = if engine == Engine::Raycast {
             1e-6
         } else {
-            2e-5
+            2e-5 * n as f64
         };
         assert!(
             (a - exact).abs() < tolerance,
-            "{engine:?}: alpha {a} vs {exact}"
+            "{engine:?} preintegrate {n}: alpha {a} vs {exact}"
         );
     }
 }

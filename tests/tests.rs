@@ -15,6 +15,7 @@ mod fuzz;
 mod hardening;
 mod io;
 mod kernel;
+mod preintegrate;
 mod pyramid;
 mod raycast;
 mod shearwarp;

@@ -41,7 +41,7 @@ fn quick_run_writes_csv_png_and_svg() {
     assert_eq!(lines[0], CSV_HEADER);
     assert_eq!(
         lines[0],
-        "engine,kernel,mip,step,spp,pipelines,median_seconds,psnr_db,rmse,max_error,pareto,arith,base_scale"
+        "engine,kernel,mip,step,spp,pipelines,median_seconds,psnr_db,rmse,max_error,pareto,arith,base_scale,preintegrate"
     );
     let grid = tradeoff::grid(true, None);
     assert_eq!(lines.len(), 1 + grid.len(), "{csv}");
@@ -56,7 +56,7 @@ fn quick_run_writes_csv_png_and_svg() {
     for (line, start) in lines[1..].iter().zip(expected_starts) {
         assert!(line.starts_with(start), "{line} should start with {start}");
         let fields: Vec<&str> = line.split(',').collect();
-        assert_eq!(fields.len(), 13, "{line}");
+        assert_eq!(fields.len(), 14, "{line}");
         let seconds: f64 = fields[6].parse().unwrap();
         let psnr: f64 = fields[7].parse().unwrap();
         let rmse: f64 = fields[8].parse().unwrap();

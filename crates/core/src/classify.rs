@@ -324,6 +324,11 @@ pub fn slice_exponent(k: i64, nk: i64, full: f32, half: f32) -> f32 {
 /// The most sub-steps per slice step that `--preintegrate` takes.
 pub const MAX_PREINTEGRATE: u32 = 16;
 
+/// Sub-steps per slice step by default (`render`): the knee of the trade on the frame of
+/// issue 12 (`docs/tradeoff.md`: the 256^3 shell at 512^2, 43.7 dB with 1, 52.2 dB with 3, at
+/// 1.7 times the frame time). `paper`, `timing`, `bits` and `trace` use 1.
+pub const DEFAULT_PREINTEGRATE: u32 = 3;
+
 /// The inter-slice sub-samples of `--preintegrate N` (issue 12, `docs/datapath.md` §5b).
 ///
 /// Between a ray's samples `p` at slice `k - 1` and `s` at slice `k` the value is taken linear

@@ -275,7 +275,9 @@ impl<A: Arithmetic> Lanes<A> for Scalar {
                     // The segment from the previous slice's sample, then this sample.
                     if k > 0 && row.prev_at[col] == k - 1 {
                         let prev = row.prev[col];
-                        arith.composite_between(pixel, classifier, prev, sample, seg.steps, seg.r[col]);
+                        arith.composite_between(
+                            pixel, classifier, prev, sample, seg.steps, seg.r[col],
+                        );
                     }
                     row.prev[col] = sample;
                     row.prev_at[col] = k;
@@ -517,7 +519,9 @@ impl Lanes<FloatArith> for Avx2 {
         #[cfg(target_arch = "x86_64")]
         // SAFETY: as for `partials_row`; table indices are clamped to the table.
         unsafe {
-            x86_avx2::composite_row(row, planes, wk, classifier, r, range, work, segments, liveness)
+            x86_avx2::composite_row(
+                row, planes, wk, classifier, r, range, work, segments, liveness,
+            )
         }
         #[cfg(not(target_arch = "x86_64"))]
         unreachable!("no AVX2 lanes off x86-64")
@@ -661,9 +665,9 @@ mod x86_avx2 {
         classifier: &Classifier,
         act: u32,
     ) -> u32 {
-        let visible =
-            _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_NEQ_UQ>(alpha, _mm256_setzero_ps())) as u32
-                & act;
+        let visible = _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_NEQ_UQ>(alpha, _mm256_setzero_ps()))
+            as u32
+            & act;
         if visible == 0 {
             return 0;
         }
@@ -747,8 +751,8 @@ mod x86_avx2 {
                                 let v = _mm256_min_ps(_mm256_max_ps(v, lo), hi);
                                 let (e, alpha) =
                                     entry_and_opacity(v, classifier, seg.r.as_ptr().add(at));
-                                opaque |= composite(row, at, e, alpha, classifier, valid)
-                                    << (8 * half);
+                                opaque |=
+                                    composite(row, at, e, alpha, classifier, valid) << (8 * half);
                             }
                         }
                         let mask = lane_mask(act);

@@ -88,7 +88,7 @@ impl Default for ShearWarpSettings {
             simd: true,
             avx2: false,
             base_scale: BaseScale::Auto,
-            preintegrate: 1,
+            preintegrate: crate::classify::DEFAULT_PREINTEGRATE,
         }
     }
 }

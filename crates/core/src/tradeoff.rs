@@ -37,8 +37,8 @@ use crate::{Error, Result};
 pub const EMULATOR_PIPELINES: usize = 4;
 
 /// The CSV header.
-pub const CSV_HEADER: &str =
-    "engine,kernel,mip,step,spp,pipelines,median_seconds,psnr_db,rmse,max_error,pareto,arith,base_scale";
+pub const CSV_HEADER: &str = "engine,kernel,mip,step,spp,pipelines,median_seconds,psnr_db,rmse,\
+max_error,pareto,arith,base_scale,preintegrate";
 
 // ---------------------------------------------------------------------------------------------
 // The grid
@@ -55,6 +55,13 @@ fn scaled(scale: BaseScale, threads: Option<usize>) -> RenderSettings {
     s
 }
 
+/// Shear-warp lagrange2, mip on, base scale `scale`, with `n` sub-steps per slice step.
+fn preintegrated(scale: BaseScale, n: u32, threads: Option<usize>) -> RenderSettings {
+    let mut s = scaled(scale, threads);
+    s.shearwarp.preintegrate = n;
+    s
+}
+
 fn fixed(kernel: Kernel, mip: bool, arith: Arith, threads: Option<usize>) -> RenderSettings {
     RenderSettings {
         engine: Engine::ShearWarp,
@@ -62,8 +69,9 @@ fn fixed(kernel: Kernel, mip: bool, arith: Arith, threads: Option<usize>) -> Ren
             kernel,
             mip,
             arith,
-            // The knobs other than the base plane are measured on the paper's base plane.
+            // The other knobs are measured on the paper's base plane and slices.
             base_scale: BaseScale::Fixed(1),
+            preintegrate: 1,
             ..Default::default()
         },
         threads,
@@ -78,6 +86,7 @@ fn emulator(threads: Option<usize>) -> RenderSettings {
             kernel: Kernel::Lagrange2,
             mip: true,
             base_scale: BaseScale::Fixed(1),
+            preintegrate: 1,
             ..Default::default()
         },
         pipelines: EMULATOR_PIPELINES,
@@ -103,10 +112,12 @@ fn raycast(step: f64, spp: usize, threads: Option<usize>) -> RenderSettings {
 /// sinc4, each with mip levels on and off; the emulator with lagrange2, mip on, `N_p = 4`; the
 /// ray caster at steps 2, 1 and 0.5 with one ray per pixel and at step 0.5 with 2x2 rays;
 /// shear-warp lagrange2 in fixed point with the default and with narrow widths; shear-warp
-/// lagrange2 with 2, 3 and 4 base-plane rays per voxel and `auto` (21). Every row but the
-/// base-scale ones uses the paper's base plane (scale 1).
+/// lagrange2 with 2, 3 and 4 base-plane rays per voxel and `auto`; shear-warp lagrange2 with
+/// 2 and 4 sub-steps per slice step (`--preintegrate`) at base scale 1, 2, 3 and 4 at `auto`,
+/// and 4 at scale 3 (27). Every
+/// row but those uses the paper's base plane (scale 1) and its slices alone.
 /// Quick: shear-warp nearest and lagrange3 (mip on), the emulator, the ray caster at steps 2
-/// and 1, shear-warp at base scale 2 (6).
+/// and 1, shear-warp at base scale 2, and at scale 1 with 4 sub-steps (7).
 pub fn grid(quick: bool, threads: Option<usize>) -> Vec<RenderSettings> {
     if quick {
         return vec![
@@ -116,6 +127,7 @@ pub fn grid(quick: bool, threads: Option<usize>) -> Vec<RenderSettings> {
             raycast(2.0, 1, threads),
             raycast(1.0, 1, threads),
             scaled(BaseScale::Fixed(2), threads),
+            preintegrated(BaseScale::Fixed(1), 4, threads),
         ];
     }
     let kernels = [
@@ -156,6 +168,15 @@ pub fn grid(quick: bool, threads: Option<usize>) -> Vec<RenderSettings> {
         out.push(scaled(BaseScale::Fixed(scale), threads));
     }
     out.push(scaled(BaseScale::Auto, threads));
+    for (scale, sub_steps) in [
+        (BaseScale::Fixed(1), &[2, 4][..]),
+        (BaseScale::Auto, &[2, 3, 4][..]),
+        (BaseScale::Fixed(3), &[4][..]),
+    ] {
+        for &n in sub_steps {
+            out.push(preintegrated(scale, n, threads));
+        }
+    }
     for step in [2.0, 1.0, 0.5] {
         out.push(raycast(step, 1, threads));
     }
@@ -181,6 +202,8 @@ pub enum Curve {
     ShearWarpFixed,
     /// Shear-warp with more than one base-plane ray per voxel (or `auto`).
     ShearWarpBaseScale,
+    /// Shear-warp with sub-steps between slices (`--preintegrate`), at any base scale.
+    ShearWarpPreintegrate,
     Emulator,
     /// The ray caster with one ray per pixel.
     Raycast,
@@ -193,6 +216,7 @@ impl Curve {
     pub fn of(s: &RenderSettings) -> Curve {
         match s.engine {
             Engine::ShearWarp if s.shearwarp.arith != Arith::F32 => Curve::ShearWarpFixed,
+            Engine::ShearWarp if s.shearwarp.preintegrate > 1 => Curve::ShearWarpPreintegrate,
             Engine::ShearWarp if s.shearwarp.base_scale != BaseScale::Fixed(1) => {
                 Curve::ShearWarpBaseScale
             }
@@ -211,6 +235,7 @@ impl Curve {
             Curve::ShearWarpNoMip => "shear-warp, mip off",
             Curve::ShearWarpFixed => "shear-warp, fixed point",
             Curve::ShearWarpBaseScale => "shear-warp, base scale",
+            Curve::ShearWarpPreintegrate => "shear-warp, sub-steps",
             Curve::Emulator => "emulator, N_p 4",
             Curve::Raycast => "ray caster, 1 ray/px",
             Curve::RaycastSupersampled => "ray caster, 2x2 rays/px",
@@ -223,6 +248,7 @@ impl Curve {
             Curve::ShearWarpNoMip => RGBColor(255, 127, 14),
             Curve::ShearWarpFixed => RGBColor(140, 86, 75),
             Curve::ShearWarpBaseScale => RGBColor(23, 190, 207),
+            Curve::ShearWarpPreintegrate => RGBColor(227, 119, 194),
             Curve::Emulator => RGBColor(44, 160, 44),
             Curve::Raycast => RGBColor(214, 39, 40),
             Curve::RaycastSupersampled => RGBColor(148, 103, 189),
@@ -240,11 +266,12 @@ pub fn label(s: &RenderSettings) -> String {
             if s.raycast.mip { " mip on" } else { "" }
         ),
         Engine::ShearWarp => format!(
-            "shearwarp {} mip {} {} base scale {}",
+            "shearwarp {} mip {} {} base scale {} preintegrate {}",
             s.shearwarp.kernel,
             on_off(s.shearwarp.mip),
             s.shearwarp.arith.name(),
-            s.shearwarp.base_scale.name()
+            s.shearwarp.base_scale.name(),
+            s.shearwarp.preintegrate
         ),
         Engine::Emulator => format!(
             "emulator {} mip {} N_p {}",
@@ -259,6 +286,11 @@ pub fn label(s: &RenderSettings) -> String {
 fn point_label(s: &RenderSettings) -> String {
     match s.engine {
         Engine::Raycast => format!("step {}", s.raycast.step),
+        _ if s.shearwarp.preintegrate > 1 => format!(
+            "S {} N {}",
+            s.shearwarp.base_scale.name(),
+            s.shearwarp.preintegrate
+        ),
         _ if s.shearwarp.base_scale != BaseScale::Fixed(1) => {
             format!("S {}", s.shearwarp.base_scale.name())
         }
@@ -440,7 +472,7 @@ pub fn csv(report: &Report) -> String {
             String::new()
         };
         s.push_str(&format!(
-            "{},{kernel},{},{step},{spp},{pipelines},{:.6},{:.4},{:.6},{:.6},{},{},{}\n",
+            "{},{kernel},{},{step},{spp},{pipelines},{:.6},{:.4},{:.6},{:.6},{},{},{},{}\n",
             st.engine.name(),
             on_off(mip),
             r.median_seconds,
@@ -458,6 +490,11 @@ pub fn csv(report: &Report) -> String {
                 String::new()
             } else {
                 st.shearwarp.base_scale.name()
+            },
+            if st.engine == Engine::Raycast {
+                String::new()
+            } else {
+                st.shearwarp.preintegrate.to_string()
             }
         ));
     }

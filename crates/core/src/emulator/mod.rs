@@ -162,7 +162,7 @@ impl Default for EmulatorSettings {
             arith: Arith::F32,
             pipelines: 4,
             base_scale: BaseScale::Auto,
-            preintegrate: 1,
+            preintegrate: crate::classify::DEFAULT_PREINTEGRATE,
             faults: Faults::default(),
         }
     }

@@ -1,0 +1,436 @@
+//! Issue 12, part 2: `--preintegrate N`, the value taken linear along each ray between its
+//! samples at consecutive slices and every segment composited in `N` sub-steps. Every engine,
+//! lane type and thread count gives the same bits; skipping stays exact where a segment crosses
+//! a visible range between two transparent samples; sub-steps buy accuracy where the slices are
+//! the error; `N = 1` is the plain slice sampling.
+
+use glam::DVec3;
+use proptest::prelude::*;
+use sampar::arith::{Arith, Arithmetic, FixedArith, FixedFormat, FloatArith};
+use sampar::camera::{Camera, Projection};
+use sampar::classify::{between_f32, SubSteps, MAX_PREINTEGRATE};
+use sampar::datapath::classifier_for;
+use sampar::output::Image;
+use sampar::procedural::Scene;
+use sampar::render::{self, Engine, RenderSettings, RenderStats};
+use sampar::shear::BaseScale;
+use sampar::transfer::TransferFunction;
+use sampar::{Kernel, Pyramid, Volume};
+
+use crate::common::*;
+
+fn settings(engine: Engine, n: u32, scale: u32) -> RenderSettings {
+    let mut s = RenderSettings {
+        engine,
+        threads: Some(2),
+        ..Default::default()
+    };
+    s.shearwarp.preintegrate = n;
+    s.shearwarp.base_scale = BaseScale::Fixed(scale);
+    s
+}
+
+fn run(
+    p: &Pyramid,
+    camera: &Camera,
+    tf: &TransferFunction,
+    s: &RenderSettings,
+) -> (Image, RenderStats) {
+    render::render(p, camera, tf, s, &|_, _| {}).unwrap()
+}
+
+fn oracle(p: &Pyramid, camera: &Camera, tf: &TransferFunction, s: &RenderSettings) -> Image {
+    let classifier = classifier_for(tf, p.base().value_range(), &s.shearwarp);
+    sampar::ray_order::render(p, &classifier, camera, &s.shearwarp)
+        .unwrap()
+        .0
+}
+
+/// The image moved right by one pixel (the left column repeated): the control of the floors.
+fn shifted(image: &Image) -> Image {
+    let (w, h) = (image.width(), image.height());
+    let mut pixels = image.pixels().to_vec();
+    for y in 0..h {
+        for x in (1..w).rev() {
+            pixels[y * w + x] = image.pixels()[y * w + x - 1];
+        }
+    }
+    Image::from_pixels(w, h, pixels)
+}
+
+#[test]
+fn issue12_sub_steps_are_j_over_n_and_their_exponents_add_up_to_the_step() {
+    let classifier = classifier_for(
+        &TransferFunction::preset("shell").unwrap(),
+        (0.0, 255.0),
+        &Default::default(),
+    );
+    for n in 1..=MAX_PREINTEGRATE {
+        let steps = SubSteps::new(n);
+        assert_eq!(steps.n(), n);
+        assert_eq!(steps.between_slices(), n > 1);
+        let w = steps.weights();
+        assert_eq!(w.len(), n as usize - 1);
+        for (j, &wj) in w.iter().enumerate() {
+            assert_eq!(wj, (j + 1) as f32 / n as f32);
+            assert!(wj > 0.0 && wj < 1.0);
+        }
+        assert!(w.windows(2).all(|p| p[0] < p[1]));
+        // N sub-steps of a step are the step; half a sub-step is half of one.
+        for ell in [0.37, 1.0, 1.7320508] {
+            let (full, half) = steps.exponents(&classifier, ell);
+            let step = classifier.exponent(ell);
+            assert!(
+                (full * n as f32 - step).abs() <= step * 1e-6,
+                "n {n} ell {ell}"
+            );
+            assert_eq!(half, classifier.exponent(0.5 * ell / n as f64));
+            if n == 1 {
+                assert_eq!((full, half), (step, classifier.exponent(0.5 * ell)));
+            }
+        }
+    }
+    // Out of range: clamped to 1 ..= MAX_PREINTEGRATE.
+    assert_eq!(SubSteps::new(0).n(), 1);
+    assert_eq!(SubSteps::new(1000).n(), MAX_PREINTEGRATE);
+}
+
+proptest! {
+    #![proptest_config(proptest_config(2000))]
+
+    /// A value between two samples never leaves the interval of its ends, in f32 and in fixed
+    /// point: a segment whose ends lie in a transparent core stays in it (skipping is exact).
+    #[test]
+    fn issue12_values_between_slices_stay_between_their_ends(
+        p in -1.0e6f32..1.0e6,
+        s in -1.0e6f32..1.0e6,
+        n in 2u32..=MAX_PREINTEGRATE,
+        pi in -(1i64 << 40)..(1i64 << 40),
+        si in -(1i64 << 40)..(1i64 << 40),
+    ) {
+        let steps = SubSteps::new(n);
+        let (lo, hi) = (p.min(s), p.max(s));
+        let mut last = p;
+        for j in 0..steps.weights().len() {
+            let v = FloatArith.between(p, s, j, &steps);
+            prop_assert_eq!(v, between_f32(p, s, steps.weights()[j]));
+            prop_assert!(v >= lo && v <= hi, "{} outside [{}, {}]", v, lo, hi);
+            // Monotone along the segment.
+            let rising = if s >= p { v >= last } else { v <= last };
+            prop_assert!(rising, "{} after {}", v, last);
+            last = v;
+        }
+        let fixed = FixedArith::new(FixedFormat::default());
+        let (ilo, ihi) = (pi.min(si), pi.max(si));
+        for j in 0..steps.weights().len() {
+            let v = fixed.between(pi, si, j, &steps);
+            prop_assert!(v >= ilo && v <= ihi);
+        }
+        // Exact where the segment is a multiple of N.
+        let d = (si - pi) / n as i64 * n as i64;
+        let v = fixed.between(pi, pi + d, 0, &steps);
+        prop_assert_eq!(v, pi + d / n as i64);
+    }
+}
+
+/// The shell at 32^3 with a close perspective view (mip levels), a far one and a parallel one.
+fn shell_views() -> (Pyramid, Vec<Camera>) {
+    let p = pyramid(Scene::Shell.generate([32, 35, 33]).unwrap());
+    let centre = DVec3::from_array(p.base().centre());
+    let close = camera_at(
+        centre + DVec3::new(5.0, 3.0, 22.0),
+        centre,
+        Projection::Perspective { fov_deg: 70.0 },
+        36,
+    );
+    let far = view(p.base(), DVec3::new(0.4, -0.3, 1.0), false, 36);
+    let parallel = view(p.base(), DVec3::new(-0.35, 1.0, 0.25), true, 36);
+    (p, vec![close, far, parallel])
+}
+
+#[test]
+fn issue12_preintegrate_gives_the_same_bits_in_every_engine_lane_skip_and_thread_count() {
+    let (p, cameras) = shell_views();
+    let tf = TransferFunction::preset("shell").unwrap();
+    let lanes: Vec<(bool, bool)> = [(false, false), (true, false), (true, true)]
+        .into_iter()
+        .filter(|&(simd, avx2)| {
+            !simd
+                || (if avx2 {
+                    sampar::lanes::avx2().is_some()
+                } else {
+                    true
+                })
+        })
+        .collect();
+    for camera in &cameras {
+        for (n, kernel, scale, arith) in [
+            (2, Kernel::Lagrange2, 1, Arith::F32),
+            (3, Kernel::Box3, 2, Arith::F32),
+            (
+                4,
+                Kernel::Lagrange3,
+                1,
+                Arith::Fixed(FixedFormat::default()),
+            ),
+        ] {
+            let mut s = settings(Engine::ShearWarp, n, scale);
+            s.shearwarp.kernel = kernel;
+            s.shearwarp.arith = arith;
+            let (image, stats) = run(&p, camera, &tf, &s);
+            assert_eq!(stats.engine_counters["preintegrate"], n);
+            // Not the slice sampling's image: the sub-steps change it.
+            let mut plain = s.clone();
+            plain.shearwarp.preintegrate = 1;
+            assert!(!same_bits(&image, &run(&p, camera, &tf, &plain).0), "n {n}");
+            let reference = oracle(&p, camera, &tf, &s);
+            assert!(
+                same_bits(&image, &reference),
+                "oracle n {n}: rmse {}",
+                rmse(&image, &reference)
+            );
+            for &(simd, avx2) in &lanes {
+                for skip in [false, true] {
+                    for threads in [1, 3] {
+                        let mut t = s.clone();
+                        (t.shearwarp.simd, t.shearwarp.avx2, t.shearwarp.skip) = (simd, avx2, skip);
+                        t.threads = Some(threads);
+                        let (other, _) = run(&p, camera, &tf, &t);
+                        assert!(
+                            same_bits(&image, &other),
+                            "n {n} simd {simd} avx2 {avx2} skip {skip} threads {threads}: rmse {}",
+                            rmse(&image, &other)
+                        );
+                    }
+                }
+            }
+            let mut e = s.clone();
+            e.engine = Engine::Emulator;
+            let (emulated, _) = run(&p, camera, &tf, &e);
+            assert!(
+                same_bits(&image, &emulated),
+                "emulator n {n}: rmse {}",
+                rmse(&image, &emulated)
+            );
+        }
+    }
+}
+
+/// The control case of exact skipping with sub-steps: slices alternating between the two
+/// transparent ends of a transfer function whose middle is visible, sampled on the slices
+/// (nearest and lagrange2 read each slice alone in a parallel view down z). Every sample is
+/// transparent and in a core, but the segments between them cross the visible middle: a skip
+/// that looked at a slice's own samples only, not its neighbours', would lose them.
+#[test]
+fn issue12_segments_between_transparent_samples_of_different_ends_are_not_skipped() {
+    let v = Volume::from_fn_f32(
+        [16, 16, 16],
+        [1.0; 3],
+        |_, _, k| if k % 4 < 2 { 0.0 } else { 250.0 },
+    )
+    .unwrap();
+    let p = pyramid(v);
+    // Transparent below 50 and above 200, visible in between.
+    let tf = TransferFunction::new(
+        vec![
+            [50.0, 0.0, 0.0, 0.0, 0.0],
+            [125.0, 1.0, 1.0, 1.0, 0.5],
+            [200.0, 0.0, 0.0, 0.0, 0.0],
+        ],
+        1.0,
+    )
+    .unwrap();
+    let camera = camera_at(
+        DVec3::new(7.5, 7.5, -40.0),
+        DVec3::new(7.5, 7.5, 7.5),
+        Projection::Parallel { scale: 10.0 },
+        24,
+    );
+    for kernel in [Kernel::Nearest, Kernel::Lagrange2] {
+        let alpha = |image: &Image| image.pixels().iter().map(|q| q[3]).fold(0.0f32, f32::max);
+        let mut plain = settings(Engine::ShearWarp, 1, 1);
+        plain.shearwarp.kernel = kernel;
+        assert_eq!(
+            alpha(&run(&p, &camera, &tf, &plain).0),
+            0.0,
+            "{kernel:?}: the slices alone are transparent"
+        );
+        let mut s = plain.clone();
+        s.shearwarp.preintegrate = 4;
+        let (on, stats) = run(&p, &camera, &tf, &s);
+        assert!(
+            alpha(&on) > 0.5,
+            "{kernel:?}: the segments are visible: alpha {}",
+            alpha(&on)
+        );
+        let mut off = s.clone();
+        off.shearwarp.skip = false;
+        assert!(
+            same_bits(&on, &run(&p, &camera, &tf, &off).0),
+            "{kernel:?}: skipping changed the image"
+        );
+        let mut scalar = s.clone();
+        scalar.shearwarp.simd = false;
+        assert!(
+            same_bits(&on, &run(&p, &camera, &tf, &scalar).0),
+            "{kernel:?}: scalar lanes"
+        );
+        // Slice 0 alone is skipped: it and its one neighbour are 0, its segment transparent.
+        // Every other slice has a neighbour of the other end.
+        assert_eq!(
+            stats.engine_counters["skipped_empty"].as_u64().unwrap(),
+            stats.samples / 16,
+            "{kernel:?}"
+        );
+    }
+}
+
+/// Where the whole volume is empty but a few slices, skipping with sub-steps still skips the
+/// empty runs (a slice is worked only where it or a neighbour may be visible).
+#[test]
+fn issue12_skipping_with_sub_steps_still_skips_empty_space() {
+    let v = Volume::from_fn_f32(
+        [32, 32, 32],
+        [1.0; 3],
+        |_, _, k| if k == 16 { 125.0 } else { 0.0 },
+    )
+    .unwrap();
+    let p = pyramid(v);
+    let tf = TransferFunction::new(
+        vec![
+            [50.0, 0.0, 0.0, 0.0, 0.0],
+            [125.0, 1.0, 1.0, 1.0, 0.5],
+            [200.0, 0.0, 0.0, 0.0, 0.0],
+        ],
+        1.0,
+    )
+    .unwrap();
+    let camera = view(p.base(), DVec3::new(0.1, 0.2, -1.0), false, 32);
+    let (on, stats) = run(&p, &camera, &tf, &settings(Engine::ShearWarp, 4, 1));
+    let mut off = settings(Engine::ShearWarp, 4, 1);
+    off.shearwarp.skip = false;
+    assert!(same_bits(&on, &run(&p, &camera, &tf, &off).0));
+    let samples = stats.samples as f64;
+    let skipped = stats.engine_counters["skipped_empty"].as_u64().unwrap() as f64;
+    assert!(skipped > 0.7 * samples, "skipped {skipped} of {samples}");
+}
+
+#[test]
+fn issue12_sub_steps_raise_the_psnr_against_the_ray_caster() {
+    // The shell's surfaces cut by the slices, magnified: the slice spacing is the error.
+    let p = pyramid(Scene::Shell.generate([48; 3]).unwrap());
+    let tf = TransferFunction::preset("shell").unwrap();
+    let centre = DVec3::from_array(p.base().centre());
+    let camera = camera_at(
+        centre + DVec3::new(40.0, 35.0, 100.0),
+        centre,
+        Projection::Perspective { fov_deg: 30.0 },
+        96,
+    );
+    let reference = reference(&p, &camera, &tf);
+    let db = |n: u32| {
+        psnr(
+            &run(&p, &camera, &tf, &settings(Engine::ShearWarp, n, 2)).0,
+            &reference,
+        )
+    };
+    let (one, two, four) = (db(1), db(2), db(4));
+    // Floors 0.5 dB under the measured 35.81, 38.89, 39.72 dB; a one-pixel shift breaks them.
+    let msg = format!("PSNR at N 1, 2, 4: {one:.2}, {two:.2}, {four:.2} dB");
+    assert!(
+        one > 35.3 && two > 38.4 && four > 39.2 && four > two,
+        "{msg}"
+    );
+    let shifted_db = psnr(
+        &shifted(&run(&p, &camera, &tf, &settings(Engine::ShearWarp, 4, 2)).0),
+        &reference,
+    );
+    assert!(
+        shifted_db < 35.0,
+        "the control: a one-pixel shift gives {shifted_db:.2} dB; {msg}"
+    );
+}
+
+#[test]
+fn issue12_the_emulator_composites_sub_steps_in_a_chain_of_n_units() {
+    // Its last composite comes N - 1 cycles later; the reads and stages are as before.
+    let p = pyramid(smooth_blobs([12, 10, 14], [1.0; 3]));
+    let tf = smooth_tf();
+    let camera = view(p.base(), DVec3::new(0.2, 0.1, 1.0), false, 20);
+    let cycles = |n: u32| {
+        let (_, s) = run(&p, &camera, &tf, &settings(Engine::Emulator, n, 1));
+        let c = &s.engine_counters;
+        (
+            c["cycles"].as_u64().unwrap(),
+            c["fill_latency"].as_u64().unwrap(),
+            c["last_read_cycle"].as_u64().unwrap(),
+        )
+    };
+    let (c1, f1, r1) = cycles(1);
+    for n in [2, 5] {
+        let (c, f, r) = cycles(n);
+        assert_eq!(r, r1, "n {n}: the reads");
+        assert_eq!(c, c1 + n as u64 - 1, "n {n}: cycles");
+        assert_eq!(f, f1 + n as u64 - 1, "n {n}: fill latency");
+    }
+    assert_eq!(
+        sampar::emulator::composite_cycles(1),
+        sampar::emulator::COMPOSITE_CYCLES
+    );
+}
+
+#[test]
+fn issue12_preintegrate_flag_is_checked_and_reported() {
+    for bad in ["0", "17", "two", "2.5"] {
+        fails(
+            &[
+                "render",
+                "--scene",
+                "blobs",
+                "--scene-size",
+                "8",
+                "--preintegrate",
+                bad,
+            ],
+            &["--preintegrate", "1 (off) to 16"],
+        );
+    }
+    fails(
+        &[
+            "render",
+            "--scene",
+            "blobs",
+            "--scene-size",
+            "8",
+            "--engine",
+            "raycast",
+            "--preintegrate",
+            "2",
+        ],
+        &["--preintegrate applies to --engine shearwarp and emulator"],
+    );
+    let dir = TempDir::new("issue12-preintegrate-stats");
+    let stats = dir.path("s.json");
+    let out = dir.path("a.exr");
+    sampar_cli::run(args(&[
+        "render",
+        "--scene",
+        "blobs",
+        "--scene-size",
+        "16",
+        "--size",
+        "24,24",
+        "--preintegrate",
+        "3",
+        "--quiet",
+        "-o",
+        out.to_str().unwrap(),
+        "--stats",
+        stats.to_str().unwrap(),
+    ]))
+    .unwrap();
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&stats).unwrap()).unwrap();
+    assert_eq!(json["settings"]["preintegrate"], 3);
+    assert_eq!(json["engine_counters"]["preintegrate"], 3);
+}
