@@ -49,6 +49,7 @@ fn emulator(c: &mut Criterion) {
                 mip: true,
                 // The paper's base plane, as the figures in the README were measured.
                 base_scale: BaseScale::Fixed(1),
+                preintegrate: 1,
                 ..Default::default()
             },
             pipelines: PIPELINES,

@@ -5,10 +5,14 @@
 //! The scene is `Scene::Shell` at 256^3 (u8, mostly empty, its `shell` preset), 512x512, eye
 //! 2.5 volume widths from the centre along (0.45, 0.35, 1), fov 30, lagrange2 with mip levels:
 //!
-//! - `frame/perspective/{skip,noskip}/{1,2}`: that view;
-//! - `frame/parallel/{skip,noskip}/{1,2}`: the same direction in parallel, framing the volume;
-//! - `frame/close/{skip,noskip}/{1,2}`: an eye 0.15 widths from the front face with fov 60, so
-//!   deep slices read mip levels 1-3.
+//! - `frame/perspective/{skip,noskip,auto,default}/{1,2}`: that view;
+//! - `frame/parallel/...`: the same direction in parallel, framing the volume;
+//! - `frame/close/...`: an eye 0.15 widths from the front face with fov 60, so deep slices read
+//!   mip levels 1-3.
+//!
+//! `skip` and `noskip` are the paper's base plane and slices (`--base-scale 1 --preintegrate 1`)
+//! with skipping on and off; `auto` the matched base plane with the slices alone; `default`
+//! what `render` does with no flags (the matched base plane and 3 sub-steps per slice step).
 //!
 //! The last number is the thread count. Throughput is the datapath's samples per frame, so
 //! criterion's rate is samples/s (its inverse, per thread, is the ns per sample).
@@ -20,6 +24,7 @@ use std::time::Duration;
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
 use glam::DVec3;
 use sampar::camera::{Camera, Projection};
+use sampar::classify::DEFAULT_PREINTEGRATE;
 use sampar::procedural::Scene;
 use sampar::pyramid::Pyramid;
 use sampar::render::{RenderSettings, Renderer};
@@ -71,12 +76,14 @@ fn frame(c: &mut Criterion) {
             .sample_size(20)
             .warm_up_time(Duration::from_secs(1))
             .measurement_time(Duration::from_secs(3));
-        // The paper's base plane with skipping on and off, and the default matched base plane
-        // (`--base-scale auto`, issue 12) with skipping on.
-        for (skip, scale) in [
-            (true, BaseScale::Fixed(1)),
-            (false, BaseScale::Fixed(1)),
-            (true, BaseScale::Auto),
+        // The paper's base plane and slices with skipping on and off, the matched base plane
+        // (`--base-scale auto`, issue 12) with skipping on, and the default: that base plane
+        // with sub-steps between the slices (`--preintegrate`).
+        for (id, skip, scale, sub_steps) in [
+            ("skip", true, BaseScale::Fixed(1), 1),
+            ("noskip", false, BaseScale::Fixed(1), 1),
+            ("auto", true, BaseScale::Auto, 1),
+            ("default", true, BaseScale::Auto, DEFAULT_PREINTEGRATE),
         ] {
             for threads in [1, 2] {
                 let mut settings = RenderSettings {
@@ -85,14 +92,12 @@ fn frame(c: &mut Criterion) {
                 };
                 settings.shearwarp.skip = skip;
                 settings.shearwarp.base_scale = scale;
+                settings.shearwarp.preintegrate = sub_steps;
                 let renderer = Renderer::new(&pyramid, &tf, &settings).expect("renderer");
                 renderer.prepare(camera).expect("prepare");
                 let (_, stats) = renderer.render(camera, &|_, _| {}).expect("render");
                 group.throughput(Throughput::Elements(stats.samples));
-                let id = match scale {
-                    BaseScale::Auto => format!("auto/{threads}"),
-                    _ => format!("{}/{threads}", if skip { "skip" } else { "noskip" }),
-                };
+                let id = format!("{id}/{threads}");
                 group.bench_function(BenchmarkId::from_parameter(id), |b| {
                     b.iter(|| black_box(renderer.render(camera, &|_, _| {}).expect("render")))
                 });

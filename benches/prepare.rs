@@ -36,6 +36,7 @@ fn prepare(c: &mut Criterion) {
         // The paper's base plane, as the README's figures were measured.
         let mut settings = RenderSettings::default();
         settings.shearwarp.base_scale = sampar::shear::BaseScale::Fixed(1);
+        settings.shearwarp.preintegrate = 1;
         group.bench_function(BenchmarkId::new(axis, 1), |b| {
             b.iter_batched(
                 || {

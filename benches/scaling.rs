@@ -43,6 +43,7 @@ fn settings(engine: Engine, threads: Option<usize>) -> RenderSettings {
             kernel: Kernel::Lagrange2,
             mip: false,
             base_scale: BaseScale::Fixed(1),
+            preintegrate: 1,
             ..Default::default()
         },
         pipelines: 4,

@@ -68,6 +68,7 @@ fn shearwarp(c: &mut Criterion) {
                     kernel,
                     mip: *mip,
                     base_scale: BaseScale::Fixed(1),
+                    preintegrate: 1,
                     ..Default::default()
                 },
                 ..Default::default()

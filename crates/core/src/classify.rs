@@ -104,6 +104,9 @@ pub struct Classifier {
     pub(crate) blue: Vec<f32>,
     /// `log2(1 - a)` of each entry: 0 for `a = 0`, [`LA_OPAQUE`] for `a = 1`.
     pub(crate) la: Vec<f32>,
+    /// The same entries interleaved, `[r, g, b, la]` each (16 bytes: one vector load per lane
+    /// where gathers are slow).
+    pub(crate) entries: Vec<[f32; 4]>,
     /// `visible_before[e]`: entries before `e` with `la != 0`.
     visible_before: Vec<u32>,
     /// `1 / unit`, applied to step lengths.
@@ -157,6 +160,7 @@ impl Classifier {
             inv_step: (1.0 / step) as f32,
             last: (n - 1) as f32,
             red: Vec::with_capacity(n),
+            entries: Vec::with_capacity(n),
             green: Vec::with_capacity(n),
             blue: Vec::with_capacity(n),
             la: Vec::with_capacity(n),
@@ -180,6 +184,8 @@ impl Classifier {
                 (1.0 - rgba[3]).log2() as f32
             };
             c.la.push(la);
+            c.entries
+                .push([rgba[0] as f32, rgba[1] as f32, rgba[2] as f32, la]);
             c.visible_before.push(visible);
             visible += (la != 0.0) as u32;
         }

@@ -626,15 +626,48 @@ mod x86_avx2 {
         _mm256_castsi256_ps(_mm256_cmpeq_epi32(set, lanes))
     }
 
-    /// The table entries and opacities of eight values `s`, opacity exponents from `r_at`:
+    /// Colour and opacity of eight samples, for compositing.
+    #[derive(Clone, Copy)]
+    struct Classified {
+        red: __m256,
+        green: __m256,
+        blue: __m256,
+        alpha: __m256,
+    }
+
+    /// Entries `e` of the interleaved table (`Classifier::entries`, `[r, g, b, la]`): one
+    /// 16-byte load per lane and a 4x4 transpose per half, cheaper than four gathers on CPUs
+    /// whose gathers are microcoded. `e` lies in the table (clamped by the caller).
+    #[target_feature(enable = "avx2,popcnt,bmi1")]
+    #[inline]
+    unsafe fn lookup(e: __m256i, entries: &[[f32; 4]]) -> (__m256, __m256, __m256, __m256) {
+        let mut idx = [0i32; 8];
+        _mm256_storeu_si256(idx.as_mut_ptr() as *mut __m256i, e);
+        let p = entries.as_ptr() as *const f32;
+        let row = |a: usize, b: usize| {
+            _mm256_insertf128_ps::<1>(
+                _mm256_castps128_ps256(_mm_loadu_ps(p.add(idx[a] as usize * 4))),
+                _mm_loadu_ps(p.add(idx[b] as usize * 4)),
+            )
+        };
+        let (r0, r1, r2, r3) = (row(0, 4), row(1, 5), row(2, 6), row(3, 7));
+        let t0 = _mm256_castps_pd(_mm256_unpacklo_ps(r0, r1));
+        let t1 = _mm256_castps_pd(_mm256_unpackhi_ps(r0, r1));
+        let t2 = _mm256_castps_pd(_mm256_unpacklo_ps(r2, r3));
+        let t3 = _mm256_castps_pd(_mm256_unpackhi_ps(r2, r3));
+        (
+            _mm256_castpd_ps(_mm256_unpacklo_pd(t0, t2)),
+            _mm256_castpd_ps(_mm256_unpackhi_pd(t0, t2)),
+            _mm256_castpd_ps(_mm256_unpacklo_pd(t1, t3)),
+            _mm256_castpd_ps(_mm256_unpackhi_pd(t1, t3)),
+        )
+    }
+
+    /// Colour and opacity of eight values `s`, opacity exponents from `r_at`:
     /// `classify::Classifier::classify` lane by lane.
     #[target_feature(enable = "avx2,popcnt,bmi1")]
     #[inline]
-    unsafe fn entry_and_opacity(
-        s: __m256,
-        classifier: &Classifier,
-        r_at: *const f32,
-    ) -> (__m256i, __m256) {
+    unsafe fn classify(s: __m256, classifier: &Classifier, r_at: *const f32) -> Classified {
         let (t0, inv, last) = classifier.entry_params();
         // The table entry: min(max((s - t0) / h + 1/2, 0), n - 1).
         let x = _mm256_add_ps(
@@ -643,45 +676,41 @@ mod x86_avx2 {
         );
         let x = _mm256_min_ps(_mm256_max_ps(x, _mm256_setzero_ps()), _mm256_set1_ps(last));
         let e = _mm256_cvttps_epi32(x);
-        let la = _mm256_i32gather_ps::<4>(classifier.la.as_ptr(), e);
+        let (red, green, blue, la) = lookup(e, &classifier.entries);
         let nonzero = _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_NEQ_UQ>(la, _mm256_setzero_ps()));
         let alpha = if nonzero == 0 {
             _mm256_setzero_ps()
         } else {
             one_minus_exp2(_mm256_mul_ps(_mm256_loadu_ps(r_at), la))
         };
-        (e, alpha)
+        Classified {
+            red,
+            green,
+            blue,
+            alpha,
+        }
     }
 
-    /// Compositing of the lanes `act` (eight bits) at span column `at` with entries `e` and
-    /// opacities `alpha`, if any of them is visible. Returns the lanes that turned opaque.
+    /// Compositing of the lanes `act` (eight bits) at span column `at`, if any of them is
+    /// visible. Returns the lanes that turned opaque.
     #[target_feature(enable = "avx2,popcnt,bmi1")]
     #[inline]
-    unsafe fn composite(
-        row: &mut SoaRow,
-        at: usize,
-        e: __m256i,
-        alpha: __m256,
-        classifier: &Classifier,
-        act: u32,
-    ) -> u32 {
-        let visible = _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_NEQ_UQ>(alpha, _mm256_setzero_ps()))
-            as u32
-            & act;
+    unsafe fn composite(row: &mut SoaRow, at: usize, q: &Classified, act: u32) -> u32 {
+        let alpha = q.alpha;
+        let visible =
+            _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_NEQ_UQ>(alpha, _mm256_setzero_ps())) as u32
+                & act;
         if visible == 0 {
             return 0;
         }
         let mask = lane_mask(act);
-        let red = _mm256_i32gather_ps::<4>(classifier.red.as_ptr(), e);
-        let green = _mm256_i32gather_ps::<4>(classifier.green.as_ptr(), e);
-        let blue = _mm256_i32gather_ps::<4>(classifier.blue.as_ptr(), e);
         let t_ptr = row.t.as_mut_ptr().add(at);
         let t = _mm256_loadu_ps(t_ptr);
         let ta = _mm256_mul_ps(t, alpha);
         for (plane, colour) in [
-            (row.red.as_mut_ptr(), red),
-            (row.green.as_mut_ptr(), green),
-            (row.blue.as_mut_ptr(), blue),
+            (row.red.as_mut_ptr(), q.red),
+            (row.green.as_mut_ptr(), q.green),
+            (row.blue.as_mut_ptr(), q.blue),
         ] {
             let cp = plane.add(at);
             let old = _mm256_loadu_ps(cp);
@@ -749,10 +778,8 @@ mod x86_avx2 {
                             for &wj in seg.steps.weights() {
                                 let v = _mm256_add_ps(p, _mm256_mul_ps(d, _mm256_set1_ps(wj)));
                                 let v = _mm256_min_ps(_mm256_max_ps(v, lo), hi);
-                                let (e, alpha) =
-                                    entry_and_opacity(v, classifier, seg.r.as_ptr().add(at));
-                                opaque |=
-                                    composite(row, at, e, alpha, classifier, valid) << (8 * half);
+                                let q = classify(v, classifier, seg.r.as_ptr().add(at));
+                                opaque |= composite(row, at, &q, valid) << (8 * half);
                             }
                         }
                         let mask = lane_mask(act);
@@ -766,8 +793,8 @@ mod x86_avx2 {
                         );
                         _mm256_storeu_si256(pa, _mm256_castps_si256(now));
                     }
-                    let (e, alpha) = entry_and_opacity(s, classifier, r.as_ptr().add(at));
-                    opaque |= composite(row, at, e, alpha, classifier, act) << (8 * half);
+                    let q = classify(s, classifier, r.as_ptr().add(at));
+                    opaque |= composite(row, at, &q, act) << (8 * half);
                 }
                 liveness.turned_opaque(c, opaque);
             }
