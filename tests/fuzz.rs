@@ -2,8 +2,8 @@
 //! child process under a 4 GiB address-space limit, and a property test of every reader on
 //! arbitrary bytes.
 //!
-//! The seeds are small files in `tests/seeds/` (raw; NRRD raw, gzip, ascii and detached; NIfTI
-//! `.nii` and `.nii.gz`). Every mutant (bit flips, truncations, inserted and deleted bytes,
+//! The seeds are small files in `tests/seeds/` (raw; NRRD raw, gzip, ascii and detached, and a
+//! 4D one; NIfTI-1 `.nii` and `.nii.gz`, NIfTI-2 3D and 4D). Every mutant (bit flips, truncations, inserted and deleted bytes,
 //! header fields set to extreme values, corrupted gzip streams) must load as a valid volume or
 //! fail with a one-line message that is not a Debug dump; every sixth also goes through
 //! `sampar-cli render`, which must write a whole image or fail with status 2 and leave nothing.
@@ -29,7 +29,15 @@ const SEEDS: &[&str] = &[
     "seed.nii",
     "seed.nii.gz",
     "seed_u8.nii",
+    "seed2.nii",
+    "seed4d.nii",
+    "time.nrrd",
 ];
+
+/// Seeds holding several volumes along a fourth axis: read with `--timepoint 1`.
+fn timepoint_of(name: &str) -> Option<usize> {
+    (name == "seed4d.nii" || name == "time.nrrd").then_some(1)
+}
 
 /// Mutants per seed (CI-sized; `SAMPAR_FUZZ_CASES` runs more).
 const CASES: usize = 600;
@@ -142,6 +150,36 @@ fn mutate(name: &str, seed: &[u8], n: usize) -> Vec<u8> {
             out.extend_from_slice(&payload);
             b = out;
         }
+        3 | 4 if name == "seed2.nii" || name == "seed4d.nii" => {
+            // NIfTI-2: dim[0..5], datatype, bitpix, pixdim[1], vox_offset.
+            let fields: [(usize, usize); 9] = [
+                (16, 8),
+                (24, 8),
+                (32, 8),
+                (40, 8),
+                (48, 8),
+                (12, 2),
+                (14, 2),
+                (112, 8),
+                (168, 8),
+            ];
+            let (at, len) = fields[rng.below(fields.len())];
+            let values: [u64; 9] = [
+                0,
+                1,
+                9,
+                0x8000,
+                u64::MAX,
+                i64::MAX as u64,
+                1 << 40,
+                2000,
+                0x7FF8_0000_0000_0000,
+            ];
+            let v = values[rng.below(values.len())].to_le_bytes();
+            if at + len <= b.len() {
+                b[at..at + len].copy_from_slice(&v[..len]);
+            }
+        }
         3 | 4 if name.ends_with(".nii") => {
             // dim[0..3], datatype, bitpix, pixdim[1], vox_offset.
             let fields: [(usize, usize); 7] = [
@@ -224,7 +262,11 @@ fn fuzz(cases: usize) -> Vec<String> {
             std::fs::write(case.join(name), mutate(name, &seed, n)).unwrap();
             let path = case.join(target);
             let what = format!("{name} mutant {n}");
-            match catch_unwind(AssertUnwindSafe(|| io::load(&path, &RawOptions::default()))) {
+            let opts = RawOptions {
+                timepoint: timepoint_of(name),
+                ..Default::default()
+            };
+            match catch_unwind(AssertUnwindSafe(|| io::load(&path, &opts))) {
                 Err(_) => failures.push(format!("{what}: the reader panicked")),
                 Ok(Ok(v)) => {
                     let dims = v.dims();
@@ -241,7 +283,7 @@ fn fuzz(cases: usize) -> Vec<String> {
             if n % 6 == 0 {
                 rendered += 1;
                 let out = case.join("out.exr");
-                let args = [
+                let mut args = vec![
                     "sampar-cli",
                     "render",
                     path.to_str().unwrap(),
@@ -251,6 +293,9 @@ fn fuzz(cases: usize) -> Vec<String> {
                     out.to_str().unwrap(),
                     "-q",
                 ];
+                if timepoint_of(name).is_some() {
+                    args.extend(["--timepoint", "1"]);
+                }
                 match catch_unwind(AssertUnwindSafe(|| sampar_cli::run(args))) {
                     Err(_) => failures.push(format!("{what}: render panicked")),
                     Ok(Ok(())) => match sampar::output::Image::read_exr(&out) {

@@ -180,7 +180,7 @@ fn issue12_preintegrate_gives_the_same_bits_in_every_engine_lane_skip_and_thread
             let (image, stats) = run(&p, camera, &tf, &s);
             assert_eq!(stats.engine_counters["preintegrate"], n);
             // Not the slice sampling's image: the sub-steps change it.
-            let mut plain = s.clone();
+            let mut plain = s;
             plain.shearwarp.preintegrate = 1;
             assert!(!same_bits(&image, &run(&p, camera, &tf, &plain).0), "n {n}");
             let reference = oracle(&p, camera, &tf, &s);
@@ -192,7 +192,7 @@ fn issue12_preintegrate_gives_the_same_bits_in_every_engine_lane_skip_and_thread
             for &(simd, avx2) in &lanes {
                 for skip in [false, true] {
                     for threads in [1, 3] {
-                        let mut t = s.clone();
+                        let mut t = s;
                         (t.shearwarp.simd, t.shearwarp.avx2, t.shearwarp.skip) = (simd, avx2, skip);
                         t.threads = Some(threads);
                         let (other, _) = run(&p, camera, &tf, &t);
@@ -204,7 +204,7 @@ fn issue12_preintegrate_gives_the_same_bits_in_every_engine_lane_skip_and_thread
                     }
                 }
             }
-            let mut e = s.clone();
+            let mut e = s;
             e.engine = Engine::Emulator;
             let (emulated, _) = run(&p, camera, &tf, &e);
             assert!(
@@ -255,7 +255,7 @@ fn issue12_segments_between_transparent_samples_of_different_ends_are_not_skippe
             0.0,
             "{kernel:?}: the slices alone are transparent"
         );
-        let mut s = plain.clone();
+        let mut s = plain;
         s.shearwarp.preintegrate = 4;
         let (on, stats) = run(&p, &camera, &tf, &s);
         assert!(
@@ -263,13 +263,13 @@ fn issue12_segments_between_transparent_samples_of_different_ends_are_not_skippe
             "{kernel:?}: the segments are visible: alpha {}",
             alpha(&on)
         );
-        let mut off = s.clone();
+        let mut off = s;
         off.shearwarp.skip = false;
         assert!(
             same_bits(&on, &run(&p, &camera, &tf, &off).0),
             "{kernel:?}: skipping changed the image"
         );
-        let mut scalar = s.clone();
+        let mut scalar = s;
         scalar.shearwarp.simd = false;
         assert!(
             same_bits(&on, &run(&p, &camera, &tf, &scalar).0),

@@ -11,6 +11,7 @@ mod emulator_controls;
 mod engine;
 mod experiments;
 mod extremes;
+mod formats4d;
 mod fuzz;
 mod hardening;
 mod io;

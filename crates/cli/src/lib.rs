@@ -125,6 +125,11 @@ pub(crate) struct VolumeArgs {
     /// or to the least (min) or greatest (max) finite voxel. Default: refuse the volume.
     #[arg(long, allow_hyphen_values = true)]
     nan: Option<String>,
+    /// 4D NIfTI and NRRD files (fMRI, time series): the 3D volume to read, 0-based along the
+    /// fourth, non-spatial axis (NIfTI's fourth dimension; NRRD's axis whose kind is not
+    /// domain or space). Default: refuse a file holding more than one, saying how many.
+    #[arg(long)]
+    timepoint: Option<usize>,
     /// The largest volume to load, in voxels. Default: 40 % of the memory this process may
     /// use (the least of the machine's memory, the cgroup limit and `ulimit -v`) in bytes;
     /// also `SAMPAR_MAX_VOXELS`.
@@ -381,6 +386,7 @@ pub(crate) fn load_input(a: &VolumeArgs) -> Result<Input, CliError> {
                     Some(s) => NonFinite::parse(s)?,
                     None => NonFinite::Refuse,
                 },
+                timepoint: a.timepoint,
             };
             let mut volume = io::load(path, &raw)?;
             if let Some(s) = a.spacing {
@@ -389,6 +395,12 @@ pub(crate) fn load_input(a: &VolumeArgs) -> Result<Input, CliError> {
             (volume, None)
         }
         None => {
+            if let Some(t) = a.timepoint.filter(|&t| t > 0) {
+                return Err(CliError::Core(sampar_core::Error::InvalidSetting(format!(
+                    "--timepoint {t} picks a volume of a 4D NIfTI or NRRD file; the built-in \
+                     scenes are 3D: drop it"
+                ))));
+            }
             let scene = Scene::parse(a.scene.as_deref().unwrap_or("blobs"))?;
             let n = a.scene_size;
             let spacing = a.spacing.map_or([1.0; 3], |s| s.to_array());
@@ -851,8 +863,18 @@ fn info_command(a: &InfoArgs) -> Result<(), CliError> {
     // refused: how many such voxels there are is what info is asked.
     let mut input_args = a.input.clone();
     input_args.nan.get_or_insert_with(|| "min".into());
+    // Of a 4D file the first volume, unless another is asked for; the count is printed.
+    input_args.timepoint.get_or_insert(0);
     let input = load_input(&input_args)?;
     print!("{}", describe(&input.volume));
+    let (t, count) = input.volume.time_point();
+    if count > 1 {
+        println!(
+            "volumes   {count} along the fourth axis; shown: --timepoint {t} (render needs \
+             --timepoint N, 0 to {})",
+            count - 1
+        );
+    }
     let mapped = input.volume.non_finite_mapped();
     if mapped > 0 {
         println!(

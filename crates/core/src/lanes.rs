@@ -697,9 +697,9 @@ mod x86_avx2 {
     #[inline]
     unsafe fn composite(row: &mut SoaRow, at: usize, q: &Classified, act: u32) -> u32 {
         let alpha = q.alpha;
-        let visible =
-            _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_NEQ_UQ>(alpha, _mm256_setzero_ps())) as u32
-                & act;
+        let visible = _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_NEQ_UQ>(alpha, _mm256_setzero_ps()))
+            as u32
+            & act;
         if visible == 0 {
             return 0;
         }

@@ -232,6 +232,9 @@ pub struct Volume {
     data: VoxelData,
     /// Non-finite voxels a reader mapped by `--nan` ([`NonFinite`]) before making the volume.
     non_finite_mapped: u64,
+    /// The volume's index along a 4D file's fourth (non-spatial) axis, and how many volumes
+    /// that axis holds (`--timepoint`; `(0, 1)` for a 3D file).
+    time_point: (usize, usize),
 }
 
 /// What to do with NaN and infinities in a float volume (`--nan`).
@@ -304,11 +307,25 @@ impl Volume {
         self
     }
 
+    /// Which volume of its file this is: `(index, count)` along a 4D file's fourth axis
+    /// (`--timepoint`), `(0, 1)` for a 3D file.
+    pub fn time_point(&self) -> (usize, usize) {
+        self.time_point
+    }
+
+    /// Records which volume of a 4D file this is.
+    pub(crate) fn with_time_point(mut self, index: usize, count: usize) -> Volume {
+        self.time_point = (index, count);
+        self
+    }
+
     /// The same voxels with another spacing (checked as by [`Volume::new`]), keeping what the
     /// reader recorded.
     pub fn respaced(self, spacing: [f64; 3]) -> Result<Volume> {
-        let n = self.non_finite_mapped;
-        Ok(Volume::new(self.dims, spacing, self.data)?.with_non_finite_mapped(n))
+        let (n, (t, count)) = (self.non_finite_mapped, self.time_point);
+        Ok(Volume::new(self.dims, spacing, self.data)?
+            .with_non_finite_mapped(n)
+            .with_time_point(t, count))
     }
 
     /// Makes a volume, checking that the data fills `dims` exactly, that spacings are finite and
@@ -347,6 +364,7 @@ impl Volume {
             spacing,
             data,
             non_finite_mapped: 0,
+            time_point: (0, 1),
         })
     }
 

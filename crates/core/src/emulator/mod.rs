@@ -813,12 +813,12 @@ fn emulate<A: Arithmetic>(
                             if steps.between_slices() {
                                 // The segment from the ray's sample at the previous slice.
                                 let (p, pk) = prev[at];
-                                if s.k > 0 && pk == s.k as u32 - 1 {
+                                if s.k > 0 && pk == s.k - 1 {
                                     arith.composite_between(
                                         pixel, classifier, p, s.value, &steps, r_full,
                                     );
                                 }
-                                prev[at] = (s.value, s.k as u32);
+                                prev[at] = (s.value, s.k);
                             }
                             let r = crate::classify::slice_exponent(s.k as i64, nk, r_full, r_half);
                             arith.composite(pixel, classifier, s.value, r);

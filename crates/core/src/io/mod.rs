@@ -34,11 +34,15 @@ pub struct RawOptions {
     /// NaN and infinities in float data: refused (the default) or mapped (`--nan`), for every
     /// format.
     pub non_finite: NonFinite,
+    /// Which 3D volume of a 4D NIfTI or NRRD file to read (`--timepoint`, 0-based along the
+    /// fourth, non-spatial axis). `None` reads a 3D file, or a 4D one holding a single volume,
+    /// and refuses one holding more, naming `--timepoint` and how many it holds.
+    pub timepoint: Option<usize>,
 }
 
 /// The file extensions [`load`] understands, for messages.
 const SUPPORTED: &str =
-    ".raw, .bin, .dat, .vol (raw), .nrrd, .nhdr (NRRD), .nii, .nii.gz (NIfTI-1)";
+    ".raw, .bin, .dat, .vol (raw), .nrrd, .nhdr (NRRD), .nii, .nii.gz (NIfTI-1 and NIfTI-2)";
 
 /// The kind of file a name denotes.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -79,9 +83,17 @@ pub fn load(path: &Path, raw: &RawOptions) -> Result<Volume> {
         other => other,
     };
     let vol = match kind_of(path) {
-        Some(Kind::Raw) => return read_raw(path, raw).map_err(named),
-        Some(Kind::Nrrd) => nrrd::read_nrrd_with(path, raw.non_finite).map_err(named)?,
-        Some(Kind::Nifti) => nifti::read_nifti_with(path, raw.non_finite).map_err(named)?,
+        Some(Kind::Raw) => {
+            // A raw file is one 3D volume: --timepoint may only name it.
+            time_point(path, raw.timepoint, 1, "")?;
+            return read_raw(path, raw).map_err(named);
+        }
+        Some(Kind::Nrrd) => {
+            nrrd::read_nrrd_with(path, raw.non_finite, raw.timepoint).map_err(named)?
+        }
+        Some(Kind::Nifti) => {
+            nifti::read_nifti_with(path, raw.non_finite, raw.timepoint).map_err(named)?
+        }
         None => {
             return Err(Error::Unsupported {
                 path: path.to_path_buf(),
@@ -232,6 +244,37 @@ pub(crate) fn read_exactly(
         });
     }
     Ok(buf)
+}
+
+/// The volume to read of a file that holds `count` along its fourth axis (`axis`, a
+/// description for messages), as `--timepoint` (`timepoint`) asks: refused, naming the flag and
+/// the count, when the file holds several and none was asked for, or when the one asked for is
+/// not there.
+pub(crate) fn time_point(
+    path: &Path,
+    timepoint: Option<usize>,
+    count: u64,
+    axis: &str,
+) -> Result<usize> {
+    let unsupported = |reason: String| Error::Unsupported {
+        path: path.to_path_buf(),
+        reason,
+    };
+    match timepoint {
+        None if count <= 1 => Ok(0),
+        None => Err(unsupported(format!(
+            "the file holds {count} 3D volumes along its {axis}; choose one with --timepoint N              (0 to {})",
+            count - 1
+        ))),
+        Some(t) if (t as u64) < count.max(1) => Ok(t),
+        Some(t) if count <= 1 => Err(unsupported(format!(
+            "--timepoint {t}: the file holds a single 3D volume; drop --timepoint (or give 0)"
+        ))),
+        Some(t) => Err(unsupported(format!(
+            "--timepoint {t}: the file holds {count} volumes along its {axis}, numbered 0 to {}",
+            count - 1
+        ))),
+    }
 }
 
 /// Makes a volume from decoded bytes (`dims` already checked against `bytes.len()`).

@@ -15,6 +15,8 @@ const SUPPORTED_TYPES: &str = "uint8 (2), int16 (4), uint16 (512) and float32 (1
 
 /// The size of a NIfTI-1 header and of the extension flag that follows it in a `.nii` file.
 const HEADER_BYTES: u64 = 348;
+/// Bytes of a NIfTI-2 header.
+const NIFTI2_HEADER_BYTES: u64 = 540;
 const DATA_OFFSET: u64 = 352;
 
 fn is_gz(path: &Path) -> bool {
@@ -66,19 +68,126 @@ fn unsupported(path: &Path, reason: impl Into<String>) -> Error {
     }
 }
 
-/// Reads a NIfTI-1 volume (`.nii`, or `.nii.gz` gzip-compressed).
+/// Reads a NIfTI-1 or NIfTI-2 volume (`.nii`, or `.nii.gz` gzip-compressed).
 ///
-/// Types uint8, int16, uint16 and float32; 3D (or 4D and up with every extra size 1). The spacing
-/// is `|pixdim[1..4]|`, with 0 or non-finite values replaced by 1. `scl_slope`/`scl_inter` are
-/// NOT applied: the voxels keep their stored (raw data) units, which is what transfer functions
-/// are written in. The orientation (qform/sform) is ignored: voxel `(i, j, k)` is at
-/// `(i*sx, j*sy, k*sz)`.
+/// Types uint8, int16, uint16 and float32; 3D, or 4D and up with the fourth axis (time) picked by
+/// [`read_nifti_with`] and every further size 1. The spacing is `|pixdim[1..4]|`, with 0 or
+/// non-finite values replaced by 1. `scl_slope`/`scl_inter` are NOT applied: the voxels keep
+/// their stored (raw data) units, which is what transfer functions are written in. The
+/// orientation (qform/sform) is ignored: voxel `(i, j, k)` is at `(i*sx, j*sy, k*sz)`.
 pub fn read_nifti(path: &Path) -> Result<Volume> {
-    read_nifti_with(path, NonFinite::Refuse)
+    read_nifti_with(path, NonFinite::Refuse, None)
 }
 
-/// [`read_nifti`] with non-finite voxels refused or mapped by `non_finite` (`--nan`).
-pub fn read_nifti_with(path: &Path, non_finite: NonFinite) -> Result<Volume> {
+/// What the reader uses of a NIfTI-1 or NIfTI-2 header.
+struct Header {
+    /// `dim[0 ..= 7]`: the rank, then the sizes.
+    dim: [i64; 8],
+    datatype: i16,
+    pixdim: [f64; 8],
+    vox_offset: f64,
+    big_endian: bool,
+    /// Bytes of the header itself (348 or 540): where the stream stands after it.
+    len: u64,
+}
+
+/// The NIfTI-1 header in `raw` (its byte order shown by `sizeof_hdr`, already checked).
+fn nifti1_header(path: &Path, raw: &[u8]) -> Result<Header> {
+    let bad = |reason: String| Error::BadHeader {
+        path: path.to_path_buf(),
+        reason,
+    };
+    // dim[0] in the byte order that sizeof_hdr shows (the nifti crate guesses the order from
+    // dim[0] itself, so a corrupt dim[0] would otherwise read as a byte-swapped header).
+    let little = i32::from_le_bytes([raw[0], raw[1], raw[2], raw[3]]) == 348;
+    let rank = if little {
+        i16::from_le_bytes([raw[40], raw[41]])
+    } else {
+        i16::from_be_bytes([raw[40], raw[41]])
+    };
+    if !(1..=7).contains(&rank) {
+        return Err(bad(format!(
+            "dim[0] is {rank}, but a NIfTI-1 file has 1 to 7 dimensions; the header is corrupt"
+        )));
+    }
+    let header = NiftiHeader::from_reader(raw).map_err(|e| {
+        bad(format!(
+            "cannot read the NIfTI-1 header ({e}); the header is corrupt"
+        ))
+    })?;
+    if header.magic != *b"n+1\0" {
+        return Err(unsupported(
+            path,
+            "only single-file NIfTI-1 (.nii, magic n+1) is supported, this is a header/image pair \
+             (.hdr + .img, magic ni1); convert it to a single .nii file",
+        ));
+    }
+    Ok(Header {
+        dim: header.dim.map(|d| d as i16 as i64),
+        datatype: header.datatype,
+        pixdim: header.pixdim.map(|p| p as f64),
+        vox_offset: header.vox_offset as f64,
+        big_endian: header.endianness == Endianness::Big,
+        len: HEADER_BYTES,
+    })
+}
+
+/// The NIfTI-2 header in `raw` (540 bytes; the byte order shown by `sizeof_hdr`). Its fields
+/// are NIfTI-1's, widened: `int64` sizes and offset, `double` spacings (the format's
+/// `nifti_2_header`, offsets in bytes: magic 4, datatype 12, dim 16, pixdim 104, vox_offset 168).
+fn nifti2_header(path: &Path, raw: &[u8]) -> Result<Header> {
+    let little = i32::from_le_bytes([raw[0], raw[1], raw[2], raw[3]]) == 540;
+    let bytes = |at: usize, n: usize| -> [u8; 8] {
+        let mut b = [0u8; 8];
+        b[..n].copy_from_slice(&raw[at..at + n]);
+        if !little {
+            b[..n].reverse();
+        }
+        b
+    };
+    let i64_at = |at: usize| i64::from_le_bytes(bytes(at, 8));
+    let f64_at = |at: usize| f64::from_le_bytes(bytes(at, 8));
+    let i16_at = |at: usize| {
+        let b = bytes(at, 2);
+        i16::from_le_bytes([b[0], b[1]])
+    };
+    match &raw[4..12] {
+        b"n+2\0\r\n\x1a\n" => {}
+        b"ni2\0\r\n\x1a\n" => {
+            return Err(unsupported(
+                path,
+                "only single-file NIfTI-2 (.nii, magic n+2) is supported, this is a header/image \
+                 pair (.hdr + .img, magic ni2); convert it to a single .nii file",
+            ))
+        }
+        m => {
+            return Err(Error::BadHeader {
+                path: path.to_path_buf(),
+                reason: format!(
+                    "the NIfTI-2 magic is {m:?}, not \"n+2\\0\\r\\n\\x1a\\n\"; the header is \
+                     corrupt (or the file was converted as text, which breaks its line ends)"
+                ),
+            })
+        }
+    }
+    Ok(Header {
+        dim: std::array::from_fn(|n| i64_at(16 + 8 * n)),
+        datatype: i16_at(12),
+        pixdim: std::array::from_fn(|n| f64_at(104 + 8 * n)),
+        vox_offset: i64_at(168) as f64,
+        big_endian: !little,
+        len: NIFTI2_HEADER_BYTES,
+    })
+}
+
+/// [`read_nifti`] with non-finite voxels refused or mapped by `non_finite` (`--nan`), and the
+/// volume at index `timepoint` of a 4D file (`--timepoint`; `None` refuses a file holding more
+/// than one, naming the flag).
+pub fn read_nifti_with(
+    path: &Path,
+    non_finite: NonFinite,
+    timepoint: Option<usize>,
+) -> Result<Volume> {
     let (file, file_len) = super::open_regular(path)?;
     let gz = is_gz(path);
     let bad = |reason: String| Error::BadHeader {
@@ -105,67 +214,52 @@ pub fn read_nifti_with(path: &Path, non_finite: NonFinite) -> Result<Volume> {
         Box::new(file)
     };
 
-    // The 348 header bytes, read here so that a short file says so.
-    let mut raw = [0u8; HEADER_BYTES as usize];
-    let got = read_up_to(&mut stream, &mut raw).map_err(|e| {
+    // The header: 348 bytes (NIfTI-1) or 540 (NIfTI-2), read here so that a short file says so.
+    let mut raw = [0u8; NIFTI2_HEADER_BYTES as usize];
+    let truncated = |got: usize, need: u64, version: &str| {
+        bad(format!(
+            "the file is truncated: a {version} header has {need} bytes, this {} has {got}",
+            if gz { "stream" } else { "file" }
+        ))
+    };
+    let read_err = |e: std::io::Error| {
         bad(format!(
             "cannot read the NIfTI header: {}",
             crate::output::io_reason(&e)
         ))
-    })?;
-    if got < raw.len() {
-        return Err(bad(format!(
-            "the file is truncated: a NIfTI-1 header has {HEADER_BYTES} bytes, this {} has {got}",
-            if gz { "stream" } else { "file" }
-        )));
+    };
+    let got = read_up_to(&mut stream, &mut raw[..HEADER_BYTES as usize]).map_err(read_err)?;
+    if got < HEADER_BYTES as usize {
+        return Err(truncated(got, HEADER_BYTES, "NIfTI-1"));
     }
     // sizeof_hdr first, to tell NIfTI-2 (540) from NIfTI-1 (348) in either byte order.
     let sizeof_hdr = i32::from_le_bytes([raw[0], raw[1], raw[2], raw[3]]);
-    if sizeof_hdr == 540 || sizeof_hdr.swap_bytes() == 540 {
-        return Err(unsupported(
-            path,
-            "NIfTI-2 files are not supported; convert to NIfTI-1 (e.g. with nibabel or `fslchfiletype NIFTI`)",
-        ));
-    }
-    if sizeof_hdr != 348 && sizeof_hdr.swap_bytes() != 348 {
-        return Err(bad(format!(
-            "not a NIfTI-1 file: the header size field is {sizeof_hdr}, not 348; check the file \
-             or its extension"
-        )));
-    }
-    // dim[0] in the byte order that sizeof_hdr shows (the nifti crate guesses the order from
-    // dim[0] itself, so a corrupt dim[0] would otherwise read as a byte-swapped header).
-    let little = sizeof_hdr == 348;
-    let rank = if little {
-        i16::from_le_bytes([raw[40], raw[41]])
+    let header = if sizeof_hdr == 540 || sizeof_hdr.swap_bytes() == 540 {
+        let more = &mut raw[HEADER_BYTES as usize..];
+        let got = read_up_to(&mut stream, more).map_err(read_err)?;
+        if got < more.len() {
+            return Err(truncated(
+                HEADER_BYTES as usize + got,
+                NIFTI2_HEADER_BYTES,
+                "NIfTI-2",
+            ));
+        }
+        nifti2_header(path, &raw)?
+    } else if sizeof_hdr == 348 || sizeof_hdr.swap_bytes() == 348 {
+        nifti1_header(path, &raw[..HEADER_BYTES as usize])?
     } else {
-        i16::from_be_bytes([raw[40], raw[41]])
-    };
-    if !(1..=7).contains(&rank) {
         return Err(bad(format!(
-            "dim[0] is {rank}, but a NIfTI-1 file has 1 to 7 dimensions; the header is corrupt"
+            "not a NIfTI file: the header size field is {sizeof_hdr}, not 348 (NIfTI-1) or 540 \
+             (NIfTI-2); check the file or its extension"
         )));
-    }
-    let header = NiftiHeader::from_reader(raw.as_slice()).map_err(|e| {
-        bad(format!(
-            "cannot read the NIfTI-1 header ({e}); the header is corrupt"
-        ))
-    })?;
-
-    if header.magic != *b"n+1\0" {
-        return Err(unsupported(
-            path,
-            "only single-file NIfTI-1 (.nii, magic n+1) is supported, this is a header/image pair \
-             (.hdr + .img, magic ni1); convert it to a single .nii file",
-        ));
-    }
+    };
 
     // The dimensions before the type: a corrupt dim[] is the problem to name first.
-    let dim = header.dim.map(|d| d as i16);
+    let dim = header.dim;
     let rank = dim[0];
     if !(1..=7).contains(&rank) {
         return Err(bad(format!(
-            "dim[0] is {rank}, but a NIfTI-1 file has 1 to 7 dimensions; the header is corrupt"
+            "dim[0] is {rank}, but a NIfTI file has 1 to 7 dimensions; the header is corrupt"
         )));
     }
     let rank = rank as usize;
@@ -175,17 +269,27 @@ pub fn read_nifti_with(path: &Path, non_finite: NonFinite) -> Result<Volume> {
             dim[a]
         )));
     }
-    let extra = dim.get(4..=rank.min(7)).unwrap_or(&[]);
-    if rank < 3 || extra.iter().any(|&d| d != 1) {
-        let shown = dim.get(1..=rank).unwrap_or(&[]);
+    let shown = &dim[1..=rank];
+    if rank < 3 {
         return Err(unsupported(
             path,
             format!(
-                "only 3D NIfTI volumes are supported (4D and up only with every extra size 1), \
-                 this one has {rank} dimension(s) with sizes {shown:?}; extract a 3D volume first"
+                "only 3D and 4D NIfTI volumes are supported, this one has {rank} dimension(s) \
+                 with sizes {shown:?}"
             ),
         ));
     }
+    if dim[5..=rank.max(4)].iter().any(|&d| d != 1) {
+        return Err(unsupported(
+            path,
+            format!(
+                "this NIfTI file has {rank} dimensions with sizes {shown:?}: beyond the fourth \
+                 (time) every size must be 1; extract a 3D or 4D volume first"
+            ),
+        ));
+    }
+    let count = if rank >= 4 { dim[4] as u64 } else { 1 };
+    let t = super::time_point(path, timepoint, count, "fourth (time) dimension")?;
 
     let ty = match header.datatype {
         2 => VoxelType::U8,
@@ -208,52 +312,72 @@ pub fn read_nifti_with(path: &Path, non_finite: NonFinite) -> Result<Volume> {
     let (_, expected) = checked_sizes(dims64, ty)?;
     let dims = dims64.map(|d| d as usize);
     let what = describe(dims, ty);
+    let all = expected.checked_mul(count).ok_or_else(|| {
+        bad(format!(
+            "{count} volumes of {expected} bytes overflow a 64-bit size; the header is corrupt"
+        ))
+    })?;
 
     let offset = header.vox_offset;
-    if !offset.is_finite() || offset < HEADER_BYTES as f32 || offset.fract() != 0.0 {
+    let least = header.len + 4;
+    if !offset.is_finite() || offset < header.len as f64 || offset.fract() != 0.0 {
         return Err(Error::BadHeader {
             path: path.to_path_buf(),
             reason: format!(
-                "vox_offset is {offset}, it must be a whole number >= 348 (352 for a .nii); the \
-                 header is corrupt"
+                "vox_offset is {offset}, it must be a whole number >= {} ({least} for a .nii); \
+                 the header is corrupt",
+                header.len
             ),
         });
     }
     let offset = offset as u64;
     if !gz {
         let actual = file_len.saturating_sub(offset);
-        if actual != expected {
+        if actual != all {
+            let what = if count > 1 {
+                format!("{count} volumes of {what}")
+            } else {
+                what
+            };
             return Err(Error::SizeMismatch {
                 path: path.to_path_buf(),
-                expected,
+                expected: all,
                 actual,
                 what,
             });
         }
     }
-    let skip = offset - HEADER_BYTES;
+    // To the volume asked for: past the rest of the header and the volumes before it.
+    let skip = offset - header.len + t as u64 * expected;
     let skipped = std::io::copy(&mut (&mut stream).take(skip), &mut std::io::sink())
         .map_err(|e| Error::io(path, e))?;
     if skipped != skip {
         return Err(Error::SizeMismatch {
             path: path.to_path_buf(),
-            expected,
-            actual: 0,
-            what: format!("{what}; the file ends before vox_offset {offset}"),
+            expected: all,
+            actual: skipped.saturating_sub(offset - header.len),
+            what: format!("{what}; the file ends before volume {t} at vox_offset {offset}"),
         });
     }
-    let bytes = read_exactly(stream, expected, path, &what)?;
+    // The last volume must end the stream; one before it is followed by the others.
+    let bytes = if t as u64 + 1 >= count {
+        read_exactly(stream, expected, path, &what)?
+    } else {
+        read_exactly(stream.take(expected), expected, path, &what)?
+    };
 
     let spacing = [1, 2, 3].map(|a| {
-        let s = (header.pixdim[a] as f64).abs();
+        let s = header.pixdim[a].abs();
         if s.is_finite() && s > 0.0 {
             s
         } else {
             1.0
         }
     });
-    let big_endian = header.endianness == Endianness::Big;
-    volume_from_bytes(dims, spacing, ty, bytes, big_endian, non_finite)
+    Ok(
+        volume_from_bytes(dims, spacing, ty, bytes, header.big_endian, non_finite)?
+            .with_time_point(t, count as usize),
+    )
 }
 
 /// The 348-byte NIfTI-1 header (little-endian) of `vol`, plus the 4-byte extension flag.

@@ -37,6 +37,9 @@ struct Header {
     line_skip: u64,
     /// Length in bytes of the header, including the blank line that ends it.
     header_len: u64,
+    /// A 4D file's non-spatial axis: its index, its size and its kind (for messages), and the
+    /// four sizes.
+    fourth: Option<(usize, u64, String, [u64; 4])>,
 }
 
 fn bad(path: &Path, reason: impl Into<String>) -> Error {
@@ -143,6 +146,7 @@ fn parse_header(path: &Path, lines: &[String], header_len: u64) -> Result<Header
     let mut sizes: Option<(usize, String, Vec<u64>)> = None;
     let mut spacings: Option<(usize, String, Vec<f64>)> = None;
     let mut directions: Option<(usize, String, Vec<f64>)> = None;
+    let mut kinds: Option<(usize, String, Vec<String>)> = None;
     let mut big_endian = false;
     let mut encoding = Encoding::Raw;
     let mut data_file = None;
@@ -288,7 +292,14 @@ fn parse_header(path: &Path, lines: &[String], header_len: u64) -> Result<Header
                     bad_line(path, n, line, "line skip must be a whole number >= 0")
                 })?;
             }
-            _ => {} // other fields (space, kinds, centers, ...) do not change the voxels
+            "kinds" => {
+                let v = value
+                    .split_whitespace()
+                    .map(|k| k.to_ascii_lowercase())
+                    .collect();
+                kinds = Some((n, line.clone(), v));
+            }
+            _ => {} // other fields (space, centers, ...) do not change the voxels
         }
     }
 
@@ -321,21 +332,67 @@ fn parse_header(path: &Path, lines: &[String], header_len: u64) -> Result<Header
             ),
         ));
     }
-    // Which axes are the volume's: all three, or the last three behind a size-1 axis.
-    let first = match dimension {
-        3 => 0,
-        4 if sizes.first() == Some(&1) => 1,
+    // Which axes are the volume's: all three, or the three spatial ones of four. An axis is
+    // spatial when its kind is `domain` or `space` (`time`, `list`, `vector`, ... are not),
+    // or without kinds when it has a space direction (not `none`); without either, a leading
+    // size-1 axis is the extra one.
+    let (axes, fourth) = match dimension {
+        3 => ([0, 1, 2], None),
+        4 => {
+            let extra: Vec<usize> = if let Some((kn, kline, k)) = &kinds {
+                if k.len() != 4 {
+                    return Err(bad_line(
+                        path,
+                        *kn,
+                        kline,
+                        &format!(
+                            "{} kinds are given but the dimension is 4; give one per axis",
+                            k.len()
+                        ),
+                    ));
+                }
+                (0..4)
+                    .filter(|&a| !matches!(k[a].as_str(), "domain" | "space"))
+                    .collect()
+            } else if let Some((_, _, v)) = directions.as_ref().filter(|d| d.2.len() == 4) {
+                (0..4).filter(|&a| v[a].is_nan()).collect()
+            } else if sizes[0] == 1 {
+                vec![0]
+            } else {
+                Vec::new()
+            };
+            let [a] = extra[..] else {
+                return Err(unsupported(
+                    path,
+                    format!(
+                        "this 4D NRRD (sizes {sizes:?}) needs exactly one non-spatial axis to \
+                         pick a 3D volume from, and {} of its axes are non-spatial; say which \
+                         with a `kinds:` line (e.g. `kinds: domain domain domain time`)",
+                        extra.len()
+                    ),
+                ));
+            };
+            let kind = kinds
+                .as_ref()
+                .map_or("none".to_string(), |k| k.2[a].clone());
+            let others: Vec<usize> = (0..4).filter(|&b| b != a).collect();
+            let all = [sizes[0], sizes[1], sizes[2], sizes[3]];
+            (
+                [others[0], others[1], others[2]],
+                Some((a, sizes[a], kind, all)),
+            )
+        }
         _ => {
             return Err(unsupported(
                 path,
                 format!(
-                    "only 3D NRRD volumes are supported (dimension 3, or 4 with a leading size-1 \
-                     axis), this one has dimension {dimension} with sizes {sizes:?}; extract a 3D volume first"
+                    "only 3D and 4D NRRD volumes are supported, this one has dimension \
+                     {dimension} with sizes {sizes:?}; extract a 3D volume first"
                 ),
             ))
         }
     };
-    let d = |a: usize| sizes.get(first + a).copied().unwrap_or(0);
+    let d = |a: usize| sizes.get(axes[a]).copied().unwrap_or(0);
     let dims64 = [d(0), d(1), d(2)];
     // Check before converting to usize, so huge values are reported rather than truncated.
     checked_sizes(dims64, ty)?;
@@ -355,7 +412,7 @@ fn parse_header(path: &Path, lines: &[String], header_len: u64) -> Result<Header
             ));
         }
         for (a, s) in spacing.iter_mut().enumerate() {
-            *s = v.get(first + a).copied().unwrap_or(f64::NAN);
+            *s = v.get(axes[a]).copied().unwrap_or(f64::NAN);
         }
     } else if let Some((n, line, v)) = &spacings {
         if v.len() != dimension {
@@ -370,7 +427,7 @@ fn parse_header(path: &Path, lines: &[String], header_len: u64) -> Result<Header
             ));
         }
         for (a, s) in spacing.iter_mut().enumerate() {
-            *s = v.get(first + a).copied().unwrap_or(f64::NAN);
+            *s = v.get(axes[a]).copied().unwrap_or(f64::NAN);
         }
     }
     // Unknown (nan, none), zero or infinite spacings fall back to 1; signs are dropped.
@@ -399,6 +456,7 @@ fn parse_header(path: &Path, lines: &[String], header_len: u64) -> Result<Header
         byte_skip,
         line_skip,
         header_len,
+        fourth,
     })
 }
 
@@ -457,14 +515,48 @@ fn skip_lines(r: &mut impl BufRead, n: u64, path: &Path) -> Result<u64> {
 
 /// Reads a NRRD volume (`.nrrd` with attached data, or `.nhdr` with a `data file:`).
 pub fn read_nrrd(path: &Path) -> Result<Volume> {
-    read_nrrd_with(path, NonFinite::Refuse)
+    read_nrrd_with(path, NonFinite::Refuse, None)
 }
 
-/// [`read_nrrd`] with non-finite voxels refused or mapped by `non_finite` (`--nan`).
-pub fn read_nrrd_with(path: &Path, non_finite: NonFinite) -> Result<Volume> {
+/// [`read_nrrd`] with non-finite voxels refused or mapped by `non_finite` (`--nan`), and of a
+/// 4D file the volume at index `timepoint` along its non-spatial axis (`--timepoint`; `None`
+/// refuses a file holding more than one, naming the flag).
+pub fn read_nrrd_with(
+    path: &Path,
+    non_finite: NonFinite,
+    timepoint: Option<usize>,
+) -> Result<Volume> {
     let h = read_header(path)?;
-    let (count, expected) = checked_sizes(h.dims.map(|d| d as u64), h.ty)?;
-    let what = format!("{}, {:?} encoding", describe(h.dims, h.ty), h.encoding).to_lowercase();
+    let (count3, expected3) = checked_sizes(h.dims.map(|d| d as u64), h.ty)?;
+    // A 4D file is read whole, then its volume picked out (its axis may be any of the four).
+    let volumes = h.fourth.as_ref().map_or(1, |f| f.1);
+    let t = match &h.fourth {
+        Some((a, n, kind, _)) => {
+            super::time_point(path, timepoint, *n, &format!("axis {a} (kind {kind})"))?
+        }
+        None => super::time_point(path, timepoint, 1, "")?,
+    };
+    let overflow = || Error::BadHeader {
+        path: path.to_path_buf(),
+        reason: format!("{volumes} volumes of {expected3} bytes overflow a 64-bit size"),
+    };
+    let count = count3.checked_mul(volumes as usize).ok_or_else(overflow)?;
+    let expected = expected3.checked_mul(volumes).ok_or_else(overflow)?;
+    let what = if volumes > 1 {
+        format!("{volumes} volumes of ")
+    } else {
+        String::new()
+    };
+    let what = format!(
+        "{what}{}, {:?} encoding",
+        describe(h.dims, h.ty),
+        h.encoding
+    )
+    .to_lowercase();
+    let pick = |bytes: Vec<u8>| match &h.fourth {
+        Some((a, _, _, sizes)) if volumes > 1 => pick_volume(&bytes, *sizes, *a, t, h.ty.size()),
+        _ => bytes,
+    };
 
     // Where the data lives.
     let (data_path, start) = match &h.data_file {
@@ -556,10 +648,43 @@ pub fn read_nrrd_with(path: &Path, non_finite: NonFinite) -> Result<Volume> {
             let skip = h.byte_skip as u64;
             skip_bytes(&mut reader, skip, expected, &data_path, &what, "file ends")?;
             let data = read_ascii(reader, h.ty, count, &data_path, &what)?;
-            return super::volume_mapping(h.dims, h.spacing, data, non_finite);
+            let data = if volumes > 1 {
+                VoxelData::from_bytes(h.ty, &pick(data.to_bytes(false)), false)
+            } else {
+                data
+            };
+            return Ok(super::volume_mapping(h.dims, h.spacing, data, non_finite)?
+                .with_time_point(t, volumes as usize));
         }
     };
-    volume_from_bytes(h.dims, h.spacing, h.ty, bytes, h.big_endian, non_finite)
+    Ok(volume_from_bytes(
+        h.dims,
+        h.spacing,
+        h.ty,
+        pick(bytes),
+        h.big_endian,
+        non_finite,
+    )?
+    .with_time_point(t, volumes as usize))
+}
+
+/// Volume `t` along axis `axis` of 4D data of `sizes` (axis 0 fastest) with elements of `size`
+/// bytes: the other three axes in their order.
+fn pick_volume(bytes: &[u8], sizes: [u64; 4], axis: usize, t: usize, size: usize) -> Vec<u8> {
+    let n = sizes.map(|s| s as usize);
+    let stride = [1, n[0], n[0] * n[1], n[0] * n[1] * n[2]];
+    let o: Vec<usize> = (0..4).filter(|&a| a != axis).collect();
+    let mut out = Vec::with_capacity(n[o[0]] * n[o[1]] * n[o[2]] * size);
+    for k in 0..n[o[2]] {
+        for j in 0..n[o[1]] {
+            let row = t * stride[axis] + j * stride[o[1]] + k * stride[o[2]];
+            for i in 0..n[o[0]] {
+                let e = row + i * stride[o[0]];
+                out.extend_from_slice(&bytes[e * size..(e + 1) * size]);
+            }
+        }
+    }
+    out
 }
 
 /// Reads `count` whitespace-separated numbers of type `ty`.
