@@ -272,6 +272,7 @@ fn same_bits_on_any_thread_count() {
                 step: 0.5,
                 spp: 2,
                 mip: false,
+                ..Default::default()
             },
             ..Default::default()
         };
@@ -313,6 +314,7 @@ fn supersampling_averages_sub_rays() {
         step: 0.5,
         spp: 2,
         mip: false,
+        ..Default::default()
     };
     let (image, _) = raycast::render(&pyr(&volume), &camera, &tf, &settings, &|_, _| {}).unwrap();
     let hi = DVec3::from_array(volume.extent());

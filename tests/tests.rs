@@ -16,6 +16,7 @@ mod fuzz;
 mod hardening;
 mod io;
 mod kernel;
+mod modes;
 mod preintegrate;
 mod pyramid;
 mod raycast;

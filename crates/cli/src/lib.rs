@@ -21,6 +21,7 @@ use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 
 use sampar_core::arith::Arith;
 use sampar_core::camera::{Camera, Projection};
+use sampar_core::classify::ProjectionMode;
 use sampar_core::io::{self, RawOptions};
 use sampar_core::procedural::Scene;
 use sampar_core::raycast::RaycastSettings;
@@ -181,11 +182,20 @@ pub(crate) struct RenderArgs {
     /// Taps per axis of the sinc kernel.
     #[arg(long)]
     kernel_size: Option<usize>,
-    /// Sample from the mip pyramid: on or off. Shear-warp (default on) picks the level per
+    /// Sample from the mip-map pyramid: on or off. Shear-warp (default on) picks the level per
     /// slice (Eq. 2, 6; parallel views need none above 0); the ray caster (default off) per
     /// sample from the pixel footprint.
     #[arg(long, value_parser = parse_on_off)]
-    mip: Option<bool>,
+    pyramid: Option<bool>,
+    /// Renamed to --pyramid (kept to say so: users of VTK, ParaView or 3D Slicer read --mip
+    /// as maximum intensity projection, which is --mode mip).
+    #[arg(long, hide = true)]
+    mip: Option<String>,
+    /// What a ray makes of its samples: composite (default; emission-absorption), mip, minip
+    /// or average (the maximum, minimum or mean value along the ray, coloured by the transfer
+    /// function, opacity 1 where the ray meets the volume). Every engine.
+    #[arg(long)]
+    mode: Option<String>,
     /// Datapath arithmetic of shear-warp and the emulator: f32, fixed (default widths),
     /// fixed:WEIGHT,ACC (fraction bits), or fixed:weight=12,acc=12,accbits=40,voxel=8,color=12,trans=16.
     #[arg(long)]
@@ -466,16 +476,29 @@ fn progress_bar(rows: u64) -> ProgressBar {
 
 /// The engine settings the flags select.
 pub(crate) fn settings_for(a: &RenderArgs) -> Result<RenderSettings, CliError> {
+    if a.mip.is_some() {
+        return Err(CliError::Core(sampar_core::Error::InvalidSetting(
+            "--mip was renamed to --pyramid (the mip-map levels, on or off); for maximum \
+             intensity projection use --mode mip"
+                .into(),
+        )));
+    }
+    let mode = match &a.mode {
+        Some(m) => ProjectionMode::parse(m)?,
+        None => ProjectionMode::Composite,
+    };
     Ok(RenderSettings {
         engine: a.engine.parse::<Engine>()?,
         raycast: RaycastSettings {
             step: a.step.unwrap_or(0.5),
             spp: a.spp.unwrap_or(1),
-            mip: a.mip.unwrap_or(false),
+            mip: a.pyramid.unwrap_or(false),
+            mode,
         },
         shearwarp: ShearWarpSettings {
             kernel: Kernel::parse(a.kernel.as_deref().unwrap_or("lagrange2"), a.kernel_size)?,
-            mip: a.mip.unwrap_or(true),
+            mip: a.pyramid.unwrap_or(true),
+            mode,
             arith: Arith::parse(a.arith.as_deref().unwrap_or("f32"))?,
             skip: a.skip.unwrap_or(true),
             simd: a.simd.is_none_or(|s| s.0),
@@ -797,7 +820,13 @@ fn render_command(a: &RenderArgs) -> Result<(), CliError> {
         });
         json["settings"] = serde_json::json!({
             "step": settings.raycast.step, "spp": settings.raycast.spp,
-            "kernel": settings.shearwarp.kernel.to_string(), "mip": settings.shearwarp.mip,
+            "kernel": settings.shearwarp.kernel.to_string(),
+            "pyramid": if settings.engine == Engine::Raycast {
+                settings.raycast.mip
+            } else {
+                settings.shearwarp.mip
+            },
+            "mode": settings.shearwarp.mode.name(),
             "skip": settings.shearwarp.skip, "simd": settings.shearwarp.simd,
             "base_scale": settings.shearwarp.base_scale.name(),
             "preintegrate": settings.shearwarp.preintegrate,

@@ -69,7 +69,7 @@ pub fn timing_command(a: &TimingArgs) -> Result<(), CliError> {
     let fill = c["fill_latency"].as_u64().unwrap_or(0);
     let [nx, ny, nz] = stats.dims;
     println!(
-        "\nScene: {nx}x{ny}x{nz} {}, {} view, kernel {}, mip {}, N_p = {}",
+        "\nScene: {nx}x{ny}x{nz} {}, {} view, kernel {}, pyramid {}, N_p = {}",
         stats.voxel_type,
         stats.camera.projection,
         settings.shearwarp.kernel,

@@ -396,6 +396,98 @@ pub fn between_f32(p: f32, s: f32, w: f32) -> f32 {
     v.max(p.min(s)).min(p.max(s))
 }
 
+/// What a ray's samples make of its pixel (`--mode`, issue 13): front-to-back compositing, or
+/// the maximum, minimum or mean of the sampled value, mapped through the transfer function's
+/// colour at the end with opacity 1 where the ray has a sample (`CONVENTIONS.md`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum ProjectionMode {
+    #[default]
+    Composite,
+    /// Maximum intensity projection.
+    Mip,
+    /// Minimum intensity projection.
+    Minip,
+    /// The mean of the value along the ray (the trapezoid rule over its samples).
+    Average,
+}
+
+impl ProjectionMode {
+    /// `composite`, `mip`, `minip` or `average`.
+    pub fn parse(s: &str) -> crate::Result<ProjectionMode> {
+        match s.to_ascii_lowercase().as_str() {
+            "composite" => Ok(ProjectionMode::Composite),
+            "mip" | "max" => Ok(ProjectionMode::Mip),
+            "minip" | "min" => Ok(ProjectionMode::Minip),
+            "average" | "mean" => Ok(ProjectionMode::Average),
+            _ => Err(crate::Error::InvalidSetting(format!(
+                "--mode {s:?}: say composite, mip, minip or average"
+            ))),
+        }
+    }
+
+    /// The name `parse` reads.
+    pub fn name(self) -> &'static str {
+        match self {
+            ProjectionMode::Composite => "composite",
+            ProjectionMode::Mip => "mip",
+            ProjectionMode::Minip => "minip",
+            ProjectionMode::Average => "average",
+        }
+    }
+}
+
+/// The weight of sample slice `k` of `nk` in [`ProjectionMode::Average`]: the trapezoid rule,
+/// as the opacity exponents ([`slice_exponent`]): half at the first and last slices (exact for a
+/// value linear between slices), 1 for a volume one slice thick.
+#[inline]
+pub fn slice_weight(k: i64, nk: i64) -> f32 {
+    if nk > 1 && (k == 0 || k == nk - 1) {
+        0.5
+    } else {
+        1.0
+    }
+}
+
+/// A pixel of a projection mode other than compositing: the running maximum, minimum or
+/// weighted sum of its samples, and their total weight (0 before the first).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Projected {
+    pub acc: f32,
+    pub weight: f32,
+}
+
+impl Projected {
+    /// Adds sample value `v` of weight `w` (`f32`, in this order): `acc = v` for the first
+    /// sample of `mip` and `minip`, then `max(acc, v)` or `min(acc, v)`; `acc = acc + w v` for
+    /// `average`; `weight = weight + w`.
+    #[inline(always)]
+    pub fn add(&mut self, mode: ProjectionMode, v: f32, w: f32) {
+        let first = self.weight == 0.0;
+        self.acc = match mode {
+            ProjectionMode::Mip if !first => self.acc.max(v),
+            ProjectionMode::Minip if !first => self.acc.min(v),
+            ProjectionMode::Average => self.acc + w * v,
+            _ => v,
+        };
+        self.weight += w;
+    }
+
+    /// The pixel, premultiplied: the colour of the table entry of the value (for `average`,
+    /// `acc / weight`, one correctly rounded division) with opacity 1, or transparent black for
+    /// a ray without samples.
+    pub fn rgba(&self, mode: ProjectionMode, classifier: &Classifier) -> [f32; 4] {
+        if self.weight == 0.0 {
+            return [0.0; 4];
+        }
+        let v = match mode {
+            ProjectionMode::Average => self.acc / self.weight,
+            _ => self.acc,
+        };
+        let (rgb, _) = classifier.classify(v, 0.0);
+        [rgb[0], rgb[1], rgb[2], 1.0]
+    }
+}
+
 /// A pixel being composited front to back: `C += T alpha rgb`, `T *= 1 - alpha`.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Composite {

@@ -443,6 +443,7 @@ pub fn reference_settings(config: &PaperConfig) -> RenderSettings {
             step: REFERENCE_STEP,
             spp: config.reference_spp(),
             mip: false,
+            ..Default::default()
         },
         shearwarp: ShearWarpSettings::default(),
         threads: config.threads,
@@ -490,6 +491,7 @@ fn image_settings(
                 step: step_for_samples(camera, pyramid, samples_per_edge * e.edge as f64)?,
                 spp: 1,
                 mip: true,
+                ..Default::default()
             },
             shearwarp: ShearWarpSettings::default(),
             threads: config.threads,

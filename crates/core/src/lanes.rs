@@ -9,7 +9,7 @@
 #![allow(clippy::needless_range_loop)]
 
 use crate::arith::{Arithmetic, FloatArith, WeightRow};
-use crate::classify::{Classifier, SubSteps};
+use crate::classify::{Classifier, Projected, ProjectionMode, SubSteps};
 use crate::kernel::MAX_TAPS;
 use crate::shearwarp::CHUNK;
 
@@ -153,6 +153,25 @@ pub trait Lanes<A: Arithmetic>: Sync {
 
     /// Premultiplied RGBA of span column `c`.
     fn rgba(&self, arith: &A, row: &Self::Row, c: usize) -> [f32; 4];
+
+    /// For each chunk set in `work`: the k pass of its columns in `range`, and the sample's
+    /// value (`Arithmetic::sample_value`) added with weight `w` to the pixel's [`Projected`]
+    /// of `mode` (not [`ProjectionMode::Composite`]). Returns the samples computed.
+    #[allow(clippy::too_many_arguments)]
+    fn project_row(
+        &self,
+        arith: &A,
+        row: &mut Self::Row,
+        planes: &[&[A::V]],
+        wk: &WeightRow<A::W>,
+        mode: ProjectionMode,
+        w: f32,
+        range: (usize, usize),
+        work: &[u64],
+    ) -> u64;
+
+    /// The projected state of span column `c`.
+    fn projected(&self, row: &Self::Row, c: usize) -> Projected;
 }
 
 /// The chunks set in `words`, ascending.
@@ -169,17 +188,24 @@ fn set_bits(words: &[u64]) -> impl Iterator<Item = usize> + '_ {
     })
 }
 
+/// The lanes of chunk `c` that lie in `lo ..= hi`.
+#[inline]
+fn range_lanes(c: usize, (lo, hi): (usize, usize)) -> u32 {
+    let at = c * CHUNK;
+    let a = lo.saturating_sub(at).min(CHUNK);
+    let b = (hi + 1).saturating_sub(at).min(CHUNK);
+    if a >= b {
+        0
+    } else {
+        (((1u64 << b) - 1) & !((1u64 << a) - 1)) as u32
+    }
+}
+
 /// The lanes of chunk `c` that lie in `lo ..= hi`, and those of them live in `live`.
 #[inline]
 fn chunk_lanes(c: usize, (lo, hi): (usize, usize), live: &[u64]) -> (u32, u32) {
     let at = c * CHUNK;
-    let a = lo.saturating_sub(at).min(CHUNK);
-    let b = (hi + 1).saturating_sub(at).min(CHUNK);
-    let range = if a >= b {
-        0
-    } else {
-        (((1u64 << b) - 1) & !((1u64 << a) - 1)) as u32
-    };
+    let range = range_lanes(c, (lo, hi));
     let live = ((live[at / 64] >> (at % 64)) & 0xFFFF) as u32;
     (range, range & live)
 }
@@ -194,6 +220,8 @@ pub struct ScalarRow<P, V> {
     pixels: Vec<P>,
     prev: Vec<V>,
     prev_at: Vec<u32>,
+    /// The pixels of a projection mode.
+    proj: Vec<Projected>,
 }
 
 impl<A: Arithmetic> Lanes<A> for Scalar {
@@ -206,6 +234,7 @@ impl<A: Arithmetic> Lanes<A> for Scalar {
             pixels: vec![arith.new_pixel(); span],
             prev: vec![A::V::default(); span],
             prev_at: vec![NO_SAMPLE; span],
+            proj: vec![Projected::default(); span],
         }
     }
 
@@ -295,6 +324,41 @@ impl<A: Arithmetic> Lanes<A> for Scalar {
     fn rgba(&self, arith: &A, row: &Self::Row, c: usize) -> [f32; 4] {
         arith.rgba(&row.pixels[c])
     }
+
+    fn project_row(
+        &self,
+        arith: &A,
+        row: &mut Self::Row,
+        planes: &[&[A::V]],
+        wk: &WeightRow<A::W>,
+        mode: ProjectionMode,
+        w: f32,
+        range: (usize, usize),
+        work: &[u64],
+    ) -> u64 {
+        let mut computed = 0;
+        for c in set_bits(work) {
+            let in_range = range_lanes(c, range);
+            computed += in_range.count_ones() as u64;
+            let mut bits = in_range;
+            while bits != 0 {
+                let q = bits.trailing_zeros() as usize;
+                bits &= bits - 1;
+                let col = c * CHUNK + q;
+                let mut b = [A::V::default(); MAX_TAPS];
+                for (bn, plane) in b.iter_mut().zip(planes) {
+                    *bn = plane[col];
+                }
+                let sample = arith.dot(wk.as_slice(), &b[..planes.len()]);
+                row.proj[col].add(mode, arith.sample_value(sample), w);
+            }
+        }
+        computed
+    }
+
+    fn projected(&self, row: &Self::Row, c: usize) -> Projected {
+        row.proj[c]
+    }
 }
 
 /// The AVX-512 loops, when this machine has them.
@@ -328,6 +392,9 @@ pub struct SoaRow {
     /// Each pixel's last sample and its slice (for [`Segments`]).
     prev: Vec<f32>,
     prev_at: Vec<u32>,
+    /// The pixels of a projection mode ([`Projected`]).
+    acc: Vec<f32>,
+    weight: Vec<f32>,
 }
 
 impl SoaRow {
@@ -340,6 +407,8 @@ impl SoaRow {
             t: vec![1.0; span],
             prev: vec![0.0; span],
             prev_at: vec![NO_SAMPLE; span],
+            acc: vec![0.0; span],
+            weight: vec![0.0; span],
         }
     }
 
@@ -375,6 +444,51 @@ fn check_composite(
     assert!(r.len() >= span && planes.iter().all(|p| p.len() >= span));
     assert!(work.len() * 64 * CHUNK >= span && liveness.live.len() * 64 >= span);
     assert!(liveness.opaque_at.len() >= span);
+}
+
+/// `Lanes::project_row` on a structure-of-arrays row, eight lanes at a time in portable code
+/// that the compiler vectorizes (the k pass, then the mode's update, as `Projected::add`): the
+/// projection modes do no classification per sample, so they need no intrinsics.
+#[allow(clippy::too_many_arguments)]
+fn project_soa(
+    row: &mut SoaRow,
+    planes: &[&[f32]],
+    wk: &WeightRow<f32>,
+    mode: ProjectionMode,
+    w: f32,
+    range: (usize, usize),
+    work: &[u64],
+) -> u64 {
+    let span = row.t.len();
+    assert!(planes.iter().all(|p| p.len() >= span));
+    let mut computed = 0;
+    for c in set_bits(work) {
+        if c * CHUNK >= span {
+            break;
+        }
+        let in_range = range_lanes(c, range);
+        computed += in_range.count_ones() as u64;
+        let at = c * CHUNK;
+        let mut s = [0f32; CHUNK];
+        for (n, plane) in planes.iter().enumerate() {
+            let wn = wk.w[n];
+            for (q, sq) in s.iter_mut().enumerate() {
+                *sq += wn * plane[at + q];
+            }
+        }
+        for (q, &v) in s.iter().enumerate() {
+            if in_range & (1 << q) != 0 {
+                let mut p = Projected {
+                    acc: row.acc[at + q],
+                    weight: row.weight[at + q],
+                };
+                p.add(mode, v, w);
+                row.acc[at + q] = p.acc;
+                row.weight[at + q] = p.weight;
+            }
+        }
+    }
+    computed
 }
 
 /// Floats a vector load of taps may read past a chunk's first tap (`band::ROW_SLACK`).
@@ -444,6 +558,27 @@ impl Lanes<FloatArith> for Avx512 {
 
     fn rgba(&self, _arith: &FloatArith, row: &SoaRow, c: usize) -> [f32; 4] {
         row.rgba(c)
+    }
+
+    fn project_row(
+        &self,
+        _arith: &FloatArith,
+        row: &mut SoaRow,
+        planes: &[&[f32]],
+        wk: &WeightRow<f32>,
+        mode: ProjectionMode,
+        w: f32,
+        range: (usize, usize),
+        work: &[u64],
+    ) -> u64 {
+        project_soa(row, planes, wk, mode, w, range, work)
+    }
+
+    fn projected(&self, row: &SoaRow, c: usize) -> Projected {
+        Projected {
+            acc: row.acc[c],
+            weight: row.weight[c],
+        }
     }
 }
 
@@ -529,6 +664,27 @@ impl Lanes<FloatArith> for Avx2 {
 
     fn rgba(&self, _arith: &FloatArith, row: &SoaRow, c: usize) -> [f32; 4] {
         row.rgba(c)
+    }
+
+    fn project_row(
+        &self,
+        _arith: &FloatArith,
+        row: &mut SoaRow,
+        planes: &[&[f32]],
+        wk: &WeightRow<f32>,
+        mode: ProjectionMode,
+        w: f32,
+        range: (usize, usize),
+        work: &[u64],
+    ) -> u64 {
+        project_soa(row, planes, wk, mode, w, range, work)
+    }
+
+    fn projected(&self, row: &SoaRow, c: usize) -> Projected {
+        Projected {
+            acc: row.acc[c],
+            weight: row.weight[c],
+        }
     }
 }
 

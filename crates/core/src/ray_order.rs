@@ -7,7 +7,9 @@ use std::sync::OnceLock;
 use rayon::prelude::*;
 
 use crate::arith::Arithmetic;
-use crate::classify::{slice_exponent, Classifier, SubSteps};
+use crate::classify::{
+    slice_exponent, slice_weight, Classifier, Projected, ProjectionMode, SubSteps,
+};
 use crate::datapath::{sample_at, slice_partial, LevelGeometry, WeightTable};
 use crate::kernel::MAX_TAPS;
 use crate::pyramid::Pyramid;
@@ -116,6 +118,7 @@ pub fn composite_base_plane<A: Arithmetic>(
     let top = if settings.mip { pyramid.top_level() } else { 0 };
     let nk = f.dims[2] as i64;
     let steps = SubSteps::new(settings.preintegrate);
+    let mode = settings.mode;
     let levels: Vec<u32> = (0..nk).map(|k| f.level_of_slice(k, top)).collect();
     let mut levels_used = levels.clone();
     levels_used.dedup();
@@ -145,6 +148,7 @@ pub fn composite_base_plane<A: Arithmetic>(
                 let mut cache = PartialCache::new();
                 // The ray's last sample and its slice, for the values between slices.
                 let mut prev: Option<(A::V, i64)> = None;
+                let mut projected = Projected::default();
                 for k in 0..nk {
                     let level = levels[k as usize];
                     let field = fields.get(level, f);
@@ -159,6 +163,10 @@ pub fn composite_base_plane<A: Arithmetic>(
                         continue;
                     };
                     samples += 1;
+                    if mode != ProjectionMode::Composite {
+                        projected.add(mode, arith.sample_value(s), slice_weight(k, nk));
+                        continue;
+                    }
                     if let Some((p, pk)) = prev.filter(|_| steps.between_slices()) {
                         if pk == k - 1 {
                             arith.composite_between(&mut pixel, classifier, p, s, &steps, r_full);
@@ -171,7 +179,11 @@ pub fn composite_base_plane<A: Arithmetic>(
                         break;
                     }
                 }
-                *out = arith.rgba(&pixel);
+                *out = if mode == ProjectionMode::Composite {
+                    arith.rgba(&pixel)
+                } else {
+                    projected.rgba(mode, classifier)
+                };
             }
             progress(1, bh as u64);
             (samples, partials)

@@ -12,6 +12,7 @@ use glam::DVec3;
 use rayon::prelude::*;
 
 use crate::camera::{Camera, Projection, Ray};
+use crate::classify::ProjectionMode;
 use crate::output::Image;
 use crate::pyramid::Pyramid;
 use crate::transfer::{opacity_for_length, TransferFunction};
@@ -36,6 +37,8 @@ pub struct RaycastSettings {
     /// The paper's comparison renderer with mip levels (§6, Fig. 10f): each sample reads the
     /// level `floor(log2 M)` of its pixel footprint `M` (in voxels), trilinearly.
     pub mip: bool,
+    /// Compositing, or a maximum, minimum or mean intensity projection (`--mode`).
+    pub mode: ProjectionMode,
 }
 
 impl Default for RaycastSettings {
@@ -44,6 +47,7 @@ impl Default for RaycastSettings {
             step: 0.5,
             spp: 1,
             mip: false,
+            mode: ProjectionMode::Composite,
         }
     }
 }
@@ -205,6 +209,45 @@ pub fn cast_ray_in(
     ([c[0], c[1], c[2], 1.0 - t], taken)
 }
 
+/// A projection mode's pixel for one ray (`f64`): the maximum, minimum or mean of the field at
+/// the midpoints of the equal steps of [`cast_ray_in`] (the midpoint rule for the mean), its
+/// colour from the transfer function itself, opacity 1; transparent black for a ray that
+/// misses the box or meets it in a single point. Returns the pixel and the samples taken.
+pub fn project_ray_in(
+    fields: &Fields,
+    bounds: (DVec3, DVec3),
+    tf: &TransferFunction,
+    ray: &Ray,
+    step: f64,
+    mode: ProjectionMode,
+) -> ([f64; 4], u64) {
+    let (lo, hi) = bounds;
+    let Some((t0, t1)) = ray.clip_to_box(lo, hi) else {
+        return ([0.0; 4], 0);
+    };
+    let length = t1 - t0;
+    if length <= 0.0 {
+        return ([0.0; 4], 0);
+    }
+    let n = (length / step).ceil().max(1.0) as u64;
+    let d = length / n as f64;
+    let (mut max, mut min, mut sum) = (f64::NEG_INFINITY, f64::INFINITY, 0.0);
+    for s in 0..n {
+        let t_s = t0 + (s as f64 + 0.5) * d;
+        let v = fields.at(t_s).sample(ray.origin + ray.dir * t_s);
+        max = max.max(v);
+        min = min.min(v);
+        sum += v;
+    }
+    let v = match mode {
+        ProjectionMode::Mip => max,
+        ProjectionMode::Minip => min,
+        _ => sum / n as f64,
+    };
+    let rgba = tf.evaluate(v);
+    ([rgba[0], rgba[1], rgba[2], 1.0], n)
+}
+
 /// Renders the base of `pyramid` with the ray caster (and its levels, with `settings.mip`).
 /// `progress(done, total)` is called as rows finish.
 pub fn render(
@@ -281,8 +324,13 @@ pub fn render(
                     for a in 0..spp {
                         let x = px as f64 + (a as f64 + 0.5) / spp as f64;
                         let y = py as f64 + (b as f64 + 0.5) / spp as f64;
-                        let (rgba, n) =
-                            cast_ray_in(&fields, bounds, tf, &camera.ray_at(x, y), step);
+                        let ray = camera.ray_at(x, y);
+                        let (rgba, n) = match settings.mode {
+                            ProjectionMode::Composite => {
+                                cast_ray_in(&fields, bounds, tf, &ray, step)
+                            }
+                            mode => project_ray_in(&fields, bounds, tf, &ray, step, mode),
+                        };
                         counts.samples += n;
                         counts.rays += 1;
                         for ch in 0..4 {

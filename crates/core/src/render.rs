@@ -321,7 +321,8 @@ impl<'a> Renderer<'a> {
                 .map(|(image, c)| {
                     let counters = serde_json::json!({
                         "step": settings.raycast.step, "spp": settings.raycast.spp,
-                        "mip": settings.raycast.mip, "levels_built": pyramid.levels_built(),
+                        "pyramid": settings.raycast.mip, "mode": settings.raycast.mode.name(),
+                        "levels_built": pyramid.levels_built(),
                     });
                     (image, c.rays, c.samples, counters)
                 }),
@@ -333,6 +334,7 @@ impl<'a> Renderer<'a> {
                     pipelines: settings.pipelines,
                     base_scale: settings.shearwarp.base_scale,
                     preintegrate: settings.shearwarp.preintegrate,
+                    mode: settings.shearwarp.mode,
                     faults: settings.faults,
                 };
                 emulator::render(pyramid, camera, &self.classifier, &emulator, progress).map(
@@ -340,7 +342,8 @@ impl<'a> Renderer<'a> {
                         let rays = c.base_size[0] as u64 * c.base_size[1] as u64;
                         let mut counters = serde_json::to_value(&c).expect("counters serialise");
                         counters["kernel"] = settings.shearwarp.kernel.name().into();
-                        counters["mip"] = settings.shearwarp.mip.into();
+                        counters["pyramid"] = settings.shearwarp.mip.into();
+                        counters["mode"] = settings.shearwarp.mode.name().into();
                         counters["arith"] = settings.shearwarp.arith.name().into();
                         counters["preintegrate"] = settings.shearwarp.preintegrate.into();
                         counters["hardware_cycle_seconds"] = crate::timing::T_M_SECONDS.into();
@@ -399,7 +402,8 @@ fn shearwarp_counters(s: &ShearWarpSettings, c: &ShearWarpCounts) -> serde_json:
     let axis = ["x", "y", "z"][c.principal_axis];
     serde_json::json!({
         "kernel": s.kernel.name(),
-        "mip": s.mip,
+        "pyramid": s.mip,
+        "mode": s.mode.name(),
         "arith": s.arith.name(),
         "principal_axis": axis,
         "base_plane": c.base_size,

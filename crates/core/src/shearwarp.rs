@@ -30,7 +30,7 @@ use rayon::prelude::*;
 
 use crate::arith::{Arith, Arithmetic, FixedArith, FloatArith};
 use crate::camera::Camera;
-use crate::classify::Classifier;
+use crate::classify::{Classifier, ProjectionMode};
 use crate::datapath::{LevelGeometry, WeightTable};
 use crate::kernel::{Kernel, MAX_TAPS};
 use crate::lanes::{self, Lanes};
@@ -75,6 +75,16 @@ pub struct ShearWarpSettings {
     /// Sub-steps per slice step, the value linear between slices (`--preintegrate`,
     /// `classify::SubSteps`): 1 samples the slices alone.
     pub preintegrate: u32,
+    /// Compositing, or a maximum, minimum or mean intensity projection (`--mode`).
+    pub mode: ProjectionMode,
+}
+
+impl ShearWarpSettings {
+    /// True when samples may be skipped: `skip` on, and compositing (the projection modes need
+    /// every sample: a skipped sample could hold the maximum).
+    pub fn skips(&self) -> bool {
+        self.skip && self.mode == ProjectionMode::Composite
+    }
 }
 
 impl Default for ShearWarpSettings {
@@ -89,6 +99,7 @@ impl Default for ShearWarpSettings {
             avx2: false,
             base_scale: BaseScale::Auto,
             preintegrate: crate::classify::DEFAULT_PREINTEGRATE,
+            mode: ProjectionMode::Composite,
         }
     }
 }
@@ -347,7 +358,7 @@ pub fn prepare_view(
     let axis = f.permutation.axes[2];
     for &l in &used {
         prepared.slice_level(axis, l);
-        if settings.skip {
+        if settings.skips() {
             match settings.arith {
                 Arith::F32 => {
                     let table = WeightTable::new(settings.kernel, &FloatArith);
@@ -450,7 +461,7 @@ fn composite<A: Arithmetic, L: Lanes<A>>(
         .collect();
     let occupancy: Vec<Option<std::sync::Arc<Occupancy>>> = (0..=top)
         .map(|l| {
-            (settings.skip && levels_used.contains(&l))
+            (settings.skips() && levels_used.contains(&l))
                 .then(|| occupancy_for(arith, &table, prepared, classifier, axis, l))
                 .flatten()
         })

@@ -102,6 +102,7 @@ fn raycast(step: f64, spp: usize, threads: Option<usize>) -> RenderSettings {
             step,
             spp,
             mip: false,
+            ..Default::default()
         },
         threads,
         ..Default::default()

@@ -48,7 +48,7 @@ use serde::Serialize;
 
 use crate::arith::{Arith, Arithmetic, FixedArith, FloatArith, WeightRow};
 use crate::camera::Camera;
-use crate::classify::{Classifier, SubSteps};
+use crate::classify::{slice_weight, Classifier, Projected, ProjectionMode, SubSteps};
 use crate::datapath::{slice_footprint, WeightTable};
 use crate::delay::{delay_lengths, DelayLengths};
 use crate::kernel::Kernel;
@@ -150,6 +150,8 @@ pub struct EmulatorSettings {
     pub base_scale: BaseScale,
     /// Sub-steps per slice step, as the shear-warp engine's (`classify::SubSteps`).
     pub preintegrate: u32,
+    /// Compositing or a projection mode, as the shear-warp engine's.
+    pub mode: ProjectionMode,
     #[doc(hidden)]
     pub faults: Faults,
 }
@@ -163,6 +165,7 @@ impl Default for EmulatorSettings {
             pipelines: 4,
             base_scale: BaseScale::Auto,
             preintegrate: crate::classify::DEFAULT_PREINTEGRATE,
+            mode: ProjectionMode::Composite,
             faults: Faults::default(),
         }
     }
@@ -662,9 +665,17 @@ fn emulate<A: Arithmetic>(
     // Per-pixel compositing state and the exponent of its step length (as the direct engine).
     let mut pixels = vec![arith.new_pixel(); bw * bh];
     let steps = SubSteps::new(settings.preintegrate);
-    let composite_latency = composite_cycles(steps.n());
-    // Each pixel's last sample and its slice, for the values between slices.
+    // The compositing block's latency: a chain of N units, or the projection block's one.
+    let composite_latency = if settings.mode == ProjectionMode::Composite {
+        composite_cycles(steps.n())
+    } else {
+        COMPOSITE_CYCLES
+    };
+    // Each pixel's last sample and its slice, for the values between slices; the pixels of a
+    // projection mode.
     let mut prev = vec![(A::V::default(), u32::MAX); bw * bh];
+    let mode = settings.mode;
+    let mut projected = vec![Projected::default(); bw * bh];
     let exponents: Vec<(f32, f32)> = (0..bw * bh)
         .map(|idx| {
             let (u, v) = f.base_position(idx % bw, idx / bw);
@@ -798,8 +809,9 @@ fn emulate<A: Arithmetic>(
             let results: Vec<(u64, Option<u64>)> = pixels
                 .par_chunks_mut(band_pixels)
                 .zip(prev.par_chunks_mut(band_pixels))
+                .zip(projected.par_chunks_mut(band_pixels))
                 .enumerate()
-                .map(|(band, (chunk, prev))| {
+                .map(|(band, ((chunk, prev), projected))| {
                     let start = band * band_pixels;
                     let (mut composited, mut last) = (0u64, None::<u64>);
                     for sink in sinks {
@@ -810,6 +822,15 @@ fn emulate<A: Arithmetic>(
                                 continue;
                             }
                             let (r_full, r_half) = exponents[s.idx as usize];
+                            if mode != ProjectionMode::Composite {
+                                // The projection block: the mode's update, no classification.
+                                let w = slice_weight(s.k as i64, nk);
+                                projected[at].add(mode, arith.sample_value(s.value), w);
+                                composited += 1;
+                                last = last
+                                    .max(Some(sink.cycle0 + s.cycle as u64 + composite_latency));
+                                continue;
+                            }
                             if steps.between_slices() {
                                 // The segment from the ray's sample at the previous slice.
                                 let (p, pk) = prev[at];
@@ -878,7 +899,11 @@ fn emulate<A: Arithmetic>(
     for (b, row) in needed.iter().enumerate() {
         if let Some((lo, hi)) = row {
             for a in *lo..=*hi {
-                base.pixels[b * bw + a] = arith.rgba(&pixels[b * bw + a]);
+                base.pixels[b * bw + a] = if mode == ProjectionMode::Composite {
+                    arith.rgba(&pixels[b * bw + a])
+                } else {
+                    projected[b * bw + a].rgba(mode, classifier)
+                };
             }
         }
     }

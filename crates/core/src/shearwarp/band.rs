@@ -7,7 +7,7 @@
 
 use super::{Frame, SliceTables, CHUNK, ROW_PAD};
 use crate::arith::Arithmetic;
-use crate::classify::{Classifier, SubSteps};
+use crate::classify::{slice_weight, Classifier, ProjectionMode, SubSteps};
 use crate::datapath::WeightTable;
 use crate::kernel::MAX_TAPS;
 use crate::lanes::{Lanes, Liveness, RowTaps, Segments};
@@ -69,6 +69,8 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
     let nk = f.dims[2] as i64;
     let [bw, _] = f.base_size;
     let mut counts = BandCounts::default();
+    let skip = settings.skips();
+    let mode = settings.mode;
     // The band's rows that the warp reads, in span columns.
     let wanted: Vec<Option<(usize, usize)>> = (0..rows)
         .map(|r| frame.needed[b0 + r].map(|(lo, hi)| (lo - frame.col_lo, hi - frame.col_lo)))
@@ -197,7 +199,7 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
             let live_row = &mut live[r * words..(r + 1) * words];
             let (c0, c1) = (lo / CHUNK, hi / CHUNK);
             set_range(&mut work, c0, c1);
-            if settings.skip {
+            if skip {
                 let mut any = false;
                 for w in 0..chunk_words {
                     work[w] &= live_chunks[r * chunk_words + w];
@@ -304,6 +306,22 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
             for n in 0..m {
                 planes[n] = &ring[slot_of[n]].b[r * span..(r + 1) * span];
             }
+            if mode != ProjectionMode::Composite {
+                // A projection mode: every sample, no classification until the end.
+                let computed = lanes.project_row(
+                    arith,
+                    &mut pixels[r],
+                    &planes[..m],
+                    wk,
+                    mode,
+                    slice_weight(k, nk),
+                    (lo, hi),
+                    &work,
+                );
+                counts.composited += computed;
+                counts.computed += computed;
+                continue;
+            }
             let segments = steps.between_slices().then(|| Segments {
                 steps: &steps,
                 r: &r_full[r * span..(r + 1) * span],
@@ -343,19 +361,23 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
             }
             let stop = opaque_at[r * span + c].min(k1 as u32) as i64;
             counts.samples += (stop - k0 + 1) as u64;
-            if settings.skip {
+            if skip {
                 counts.skipped_opaque += (k1 - stop) as u64;
             }
         }
     }
-    if settings.skip {
+    if skip {
         counts.skipped_empty = counts.samples - counts.composited;
     }
     // The band's pixels into the base plane.
     for (r, want) in wanted.iter().enumerate() {
         let Some((lo, hi)) = *want else { continue };
         for c in lo..=hi {
-            out[r * bw + frame.col_lo + c] = lanes.rgba(arith, &pixels[r], c);
+            out[r * bw + frame.col_lo + c] = if mode == ProjectionMode::Composite {
+                lanes.rgba(arith, &pixels[r], c)
+            } else {
+                lanes.projected(&pixels[r], c).rgba(mode, classifier)
+            };
         }
     }
     counts
