@@ -38,6 +38,7 @@ fn raycast(c: &mut Criterion) {
                 step: 0.5,
                 spp: 1,
                 mip: false,
+                ..Default::default()
             },
             threads: Some(threads),
             ..Default::default()
