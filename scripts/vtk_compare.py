@@ -20,7 +20,7 @@ coordinates, the field on the box of voxel centres, premultiplied RGBA over tran
    Both are premultiplied already (VTK composites premultiplied colour and blends its image with
    GL_ONE, GL_ONE_MINUS_SRC_ALPHA, so over a transparent black background RGB = C, A = 1 - T).
    PSNR (peak 1) = 10 log10(1 / MSE), the MSE over all pixels and the 4 channels, against
-   sampar's f64 ray-cast reference (--engine raycast --step 0.25 --spp 4 --mip off); the same
+   sampar's f64 ray-cast reference (--engine raycast --step 0.25 --spp 4 --pyramid off); the same
    code scores sampar's default shear-warp frame and its plain one (--base-scale 1
    --preintegrate 1).
 2. Speed. Wall time of vtkRenderWindow.Render() (best and median of --reps renders after a
@@ -75,7 +75,7 @@ FOV = 30.0
 FRAME = ["--size", f"{W},{H}", "--eye", ",".join(map(str, EYE))]
 SCENE = ["--scene", "shell", "--scene-size", str(N)]
 RAW_NAME = f"shell_{N}x{N}x{N}_uint8.raw"
-REFERENCE = ["--engine", "raycast", "--step", "0.25", "--spp", "4", "--mip", "off"]
+REFERENCE = ["--engine", "raycast", "--step", "0.25", "--spp", "4", "--pyramid", "off"]
 SAMPAR_VARIANTS = {"default": [], "plain": ["--base-scale", "1", "--preintegrate", "1"]}
 
 DUMP_TOML = """[package]
