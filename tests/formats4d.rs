@@ -207,7 +207,10 @@ fn issue17_4d_nifti_reads_the_volume_asked_for_and_refuses_without_timepoint() {
         for (name, bytes) in files {
             let p = write(&dir, name, &bytes);
             let e = load(&p, None).unwrap_err();
-            unsupported(&e, &["3 3D volumes", "--timepoint N", "0 to 2"]);
+            unsupported(
+                &e,
+                &["3 3D volumes", "choose one with --timepoint N (0 to 2)"],
+            );
             for (t, want) in frames.iter().enumerate() {
                 let got = load(&p, Some(t)).unwrap();
                 assert_same(&got, want, &format!("{name} t {t}"));
@@ -231,6 +234,29 @@ fn issue17_4d_nifti_reads_the_volume_asked_for_and_refuses_without_timepoint() {
                 ..
             }
         ) && e.to_string().contains("3 volumes"),
+        "{e}"
+    );
+    // A compressed file one volume short is caught after the volume asked for, too.
+    let p = write(&dir, "short.nii.gz", &gzip(&bytes[..bytes.len() - N]));
+    let e = load(&p, Some(0)).unwrap_err();
+    assert!(
+        matches!(
+            e,
+            Error::SizeMismatch {
+                expected: 180,
+                actual: 120,
+                ..
+            }
+        ),
+        "{e}"
+    );
+    // An offset past any file (NIfTI-1 stores it as f32) is refused, never wrapped.
+    let mut far = nifti1_4d(&dir, &frames);
+    far[108..112].copy_from_slice(&1.0e30f32.to_le_bytes());
+    let p = write(&dir, "far.nii.gz", &gzip(&far));
+    let e = load(&p, Some(2)).unwrap_err();
+    assert!(
+        matches!(e, Error::BadHeader { .. }) && e.to_string().contains("vox_offset"),
         "{e}"
     );
     // Beyond the fourth dimension every size must be 1.
@@ -394,6 +420,25 @@ fn issue17_4d_nrrd_picks_along_the_axis_its_kinds_call_non_spatial() {
     unsupported(
         &read_nrrd(&p).unwrap_err(),
         &["2 of its axes are non-spatial"],
+    );
+    // A non-spatial axis of size 0 holds nothing.
+    let p = nrrd(
+        &dir,
+        "zero.nrrd",
+        &[
+            "type: short",
+            "dimension: 4",
+            "endian: little",
+            "encoding: raw",
+            "sizes: 5 4 3 0",
+            "kinds: domain domain domain time",
+        ],
+        &[],
+    );
+    let e = read_nrrd(&p).unwrap_err();
+    assert!(
+        matches!(e, Error::BadHeader { .. }) && e.to_string().contains("at least 1"),
+        "{e}"
     );
     // A leading size-1 axis without kinds is still one volume, as before.
     let one = frames[0].data().to_bytes(false);

@@ -324,6 +324,11 @@ fn issue13_mip_flag_is_renamed_and_mode_is_checked_and_reported() {
         ],
     );
     assert!(!msg.contains("unexpected argument"), "{msg}");
+    // Bare, as VTK users type it.
+    fails(
+        &["render", "--scene", "blobs", "--scene-size", "8", "--mip"],
+        &["renamed to --pyramid", "--mode mip"],
+    );
     fails(
         &[
             "render",

@@ -189,7 +189,7 @@ pub(crate) struct RenderArgs {
     pyramid: Option<bool>,
     /// Renamed to --pyramid (kept to say so: users of VTK, ParaView or 3D Slicer read --mip
     /// as maximum intensity projection, which is --mode mip).
-    #[arg(long, hide = true)]
+    #[arg(long, hide = true, num_args = 0..=1, default_missing_value = "")]
     mip: Option<String>,
     /// What a ray makes of its samples: composite (default; emission-absorption), mip, minip
     /// or average (the maximum, minimum or mean value along the ray, coloured by the transfer

@@ -263,7 +263,8 @@ pub(crate) fn time_point(
     match timepoint {
         None if count <= 1 => Ok(0),
         None => Err(unsupported(format!(
-            "the file holds {count} 3D volumes along its {axis}; choose one with --timepoint N              (0 to {})",
+            "the file holds {count} 3D volumes along its {axis}; choose one with \
+             --timepoint N (0 to {})",
             count - 1
         ))),
         Some(t) if (t as u64) < count.max(1) => Ok(t),

@@ -230,7 +230,12 @@ pub fn read_nifti_with(
     };
     let got = read_up_to(&mut stream, &mut raw[..HEADER_BYTES as usize]).map_err(read_err)?;
     if got < HEADER_BYTES as usize {
-        return Err(truncated(got, HEADER_BYTES, "NIfTI-1"));
+        let size = (got >= 4).then(|| i32::from_le_bytes([raw[0], raw[1], raw[2], raw[3]]));
+        return Err(match size {
+            Some(540) => truncated(got, NIFTI2_HEADER_BYTES, "NIfTI-2"),
+            Some(n) if n.swap_bytes() == 540 => truncated(got, NIFTI2_HEADER_BYTES, "NIfTI-2"),
+            _ => truncated(got, HEADER_BYTES, "NIfTI-1"),
+        });
     }
     // sizeof_hdr first, to tell NIfTI-2 (540) from NIfTI-1 (348) in either byte order.
     let sizeof_hdr = i32::from_le_bytes([raw[0], raw[1], raw[2], raw[3]]);
@@ -320,7 +325,13 @@ pub fn read_nifti_with(
 
     let offset = header.vox_offset;
     let least = header.len + 4;
-    if !offset.is_finite() || offset < header.len as f64 || offset.fract() != 0.0 {
+    // At most 2^53: beyond it an f32 or f64 offset is no longer a whole number of bytes that
+    // any file holds.
+    if !offset.is_finite()
+        || offset < header.len as f64
+        || offset.fract() != 0.0
+        || offset > (1u64 << 53) as f64
+    {
         return Err(Error::BadHeader {
             path: path.to_path_buf(),
             reason: format!(
@@ -347,8 +358,15 @@ pub fn read_nifti_with(
             });
         }
     }
-    // To the volume asked for: past the rest of the header and the volumes before it.
-    let skip = offset - header.len + t as u64 * expected;
+    // To the volume asked for: past the rest of the header and the volumes before it (at most
+    // `all` bytes past the offset, both bounded above).
+    let skip = (offset - header.len)
+        .checked_add(t as u64 * expected)
+        .ok_or_else(|| {
+            bad(format!(
+                "vox_offset {offset} and {count} volumes overflow a 64-bit size"
+            ))
+        })?;
     let skipped = std::io::copy(&mut (&mut stream).take(skip), &mut std::io::sink())
         .map_err(|e| Error::io(path, e))?;
     if skipped != skip {
@@ -359,11 +377,24 @@ pub fn read_nifti_with(
             what: format!("{what}; the file ends before volume {t} at vox_offset {offset}"),
         });
     }
-    // The last volume must end the stream; one before it is followed by the others.
+    // The volume, then (for one before the last) the rest of the volumes must be there too:
+    // a compressed stream has no length to check up front.
     let bytes = if t as u64 + 1 >= count {
         read_exactly(stream, expected, path, &what)?
     } else {
-        read_exactly(stream.take(expected), expected, path, &what)?
+        let bytes = read_exactly((&mut stream).take(expected), expected, path, &what)?;
+        let rest = all - (t as u64 + 1) * expected;
+        let after = std::io::copy(&mut (&mut stream).take(rest + 1), &mut std::io::sink())
+            .map_err(|e| Error::io(path, e))?;
+        if after != rest {
+            return Err(Error::SizeMismatch {
+                path: path.to_path_buf(),
+                expected: all,
+                actual: (t as u64 + 1) * expected + after,
+                what: format!("{count} volumes of {what}"),
+            });
+        }
+        bytes
     };
 
     let spacing = [1, 2, 3].map(|a| {

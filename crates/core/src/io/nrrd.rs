@@ -339,6 +339,26 @@ fn parse_header(path: &Path, lines: &[String], header_len: u64) -> Result<Header
     let (axes, fourth) = match dimension {
         3 => ([0, 1, 2], None),
         4 => {
+            if let Some((dn, dline, v)) = directions.as_ref().filter(|d| d.2.len() != 4) {
+                return Err(bad_line(
+                    path,
+                    *dn,
+                    dline,
+                    &format!(
+                        "{} space directions are given but the dimension is 4; give one per axis \
+                         (`none` for the non-spatial one)",
+                        v.len()
+                    ),
+                ));
+            }
+            if sizes.contains(&0) {
+                return Err(bad_line(
+                    path,
+                    sn,
+                    &sline,
+                    "every size must be at least 1; the header is corrupt",
+                ));
+            }
             let extra: Vec<usize> = if let Some((kn, kline, k)) = &kinds {
                 if k.len() != 4 {
                     return Err(bad_line(
@@ -536,12 +556,21 @@ pub fn read_nrrd_with(
         }
         None => super::time_point(path, timepoint, 1, "")?,
     };
-    let overflow = || Error::BadHeader {
-        path: path.to_path_buf(),
-        reason: format!("{volumes} volumes of {expected3} bytes overflow a 64-bit size"),
+    // The whole file is read: all its volumes must fit the volume limit, checked before any
+    // allocation (as one volume `volumes` times as deep).
+    let (count, expected) = if volumes > 1 {
+        let d = h.dims.map(|d| d as u64);
+        let deep = d[2].checked_mul(volumes).ok_or_else(|| Error::BadHeader {
+            path: path.to_path_buf(),
+            reason: format!(
+                "{volumes} volumes of {} slices overflow a 64-bit size",
+                d[2]
+            ),
+        })?;
+        checked_sizes([d[0], d[1], deep], h.ty)?
+    } else {
+        (count3, expected3)
     };
-    let count = count3.checked_mul(volumes as usize).ok_or_else(overflow)?;
-    let expected = expected3.checked_mul(volumes).ok_or_else(overflow)?;
     let what = if volumes > 1 {
         format!("{volumes} volumes of ")
     } else {
