@@ -531,3 +531,41 @@ fn issue17_cli_renders_a_timepoint_and_info_counts_them() {
         &["--timepoint 1", "single 3D volume"],
     );
 }
+
+#[test]
+fn issue13_nifti_rescale_slope_and_intercept_are_applied() {
+    let dir = TempDir::new("issue13-scl");
+    let v = frame(VoxelType::I16, 0);
+    let expect = |slope: f64, inter: f64| -> Vec<f32> {
+        (0..N)
+            .map(|n| (v.data().get_f32(n) as f64 * slope + inter) as f32)
+            .collect()
+    };
+    // NIfTI-1: scl_slope at 112, scl_inter at 116 (f32).
+    let one = dir.path("ct.nii");
+    write_nifti(&one, &v).unwrap();
+    let mut b1 = std::fs::read(&one).unwrap();
+    b1[112..116].copy_from_slice(&2.0f32.to_le_bytes());
+    b1[116..120].copy_from_slice(&(-1024.0f32).to_le_bytes());
+    let got = read_nifti(&write(&dir, "ct1.nii", &b1)).unwrap();
+    assert_eq!(got.voxel_type(), VoxelType::F32);
+    assert_eq!(got.data(), &VoxelData::F32(expect(2.0, -1024.0)));
+    // NIfTI-2: at 176 and 184 (f64), big-endian, gzip.
+    let mut b2 = nifti2(std::slice::from_ref(&v), [3, 5, 4, 3, 1, 1, 1, 1], true);
+    let mut put = |at: usize, x: f64| {
+        let mut b = x.to_le_bytes();
+        b.reverse();
+        b2[at..at + 8].copy_from_slice(&b);
+    };
+    put(176, 0.5);
+    put(184, 3.25);
+    let got = read_nifti(&write(&dir, "ct2.nii.gz", &gzip(&b2))).unwrap();
+    assert_eq!(got.data(), &VoxelData::F32(expect(0.5, 3.25)));
+    // Slope 0 (unset) and slope 1 with intercept 0 leave the stored type and values.
+    for (slope, inter) in [(0.0f32, 5.0f32), (1.0, 0.0)] {
+        b1[112..116].copy_from_slice(&slope.to_le_bytes());
+        b1[116..120].copy_from_slice(&inter.to_le_bytes());
+        let got = read_nifti(&write(&dir, "raw.nii", &b1)).unwrap();
+        assert_same(&got, &v, &format!("slope {slope} inter {inter}"));
+    }
+}

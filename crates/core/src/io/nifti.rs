@@ -9,7 +9,7 @@ use ::nifti::{Endianness, NiftiHeader};
 use flate2::read::MultiGzDecoder;
 
 use super::{checked_sizes, describe, read_exactly, volume_from_bytes, write_atomic, write_gzip};
-use crate::{Error, Result, Volume, VoxelType};
+use crate::{Error, Result, Volume, VoxelData, VoxelType};
 
 const SUPPORTED_TYPES: &str = "uint8 (2), int16 (4), uint16 (512) and float32 (16)";
 
@@ -72,8 +72,9 @@ fn unsupported(path: &Path, reason: impl Into<String>) -> Error {
 ///
 /// Types uint8, int16, uint16 and float32; 3D, or 4D and up with the fourth axis (time) picked by
 /// [`read_nifti_with`] and every further size 1. The spacing is `|pixdim[1..4]|`, with 0 or
-/// non-finite values replaced by 1. `scl_slope`/`scl_inter` are NOT applied: the voxels keep
-/// their stored (raw data) units, which is what transfer functions are written in. The
+/// non-finite values replaced by 1. `scl_slope`/`scl_inter` are applied (`v scl_slope +
+/// scl_inter` in `f64`, stored as `f32`) unless the slope is 0 or not finite, or they are 1 and
+/// 0: transfer functions see physical units (CT in HU), as `CONVENTIONS.md` says. The
 /// orientation (qform/sform) is ignored: voxel `(i, j, k)` is at `(i*sx, j*sy, k*sz)`.
 pub fn read_nifti(path: &Path) -> Result<Volume> {
     read_nifti_with(path, NonFinite::Refuse, None)
@@ -86,6 +87,8 @@ struct Header {
     datatype: i16,
     pixdim: [f64; 8],
     vox_offset: f64,
+    /// `scl_slope` and `scl_inter`.
+    scale: (f64, f64),
     big_endian: bool,
     /// Bytes of the header itself (348 or 540): where the stream stands after it.
     len: u64,
@@ -127,6 +130,7 @@ fn nifti1_header(path: &Path, raw: &[u8]) -> Result<Header> {
         datatype: header.datatype,
         pixdim: header.pixdim.map(|p| p as f64),
         vox_offset: header.vox_offset as f64,
+        scale: (header.scl_slope as f64, header.scl_inter as f64),
         big_endian: header.endianness == Endianness::Big,
         len: HEADER_BYTES,
     })
@@ -175,6 +179,7 @@ fn nifti2_header(path: &Path, raw: &[u8]) -> Result<Header> {
         datatype: i16_at(12),
         pixdim: std::array::from_fn(|n| f64_at(104 + 8 * n)),
         vox_offset: i64_at(168) as f64,
+        scale: (f64_at(176), f64_at(184)),
         big_endian: !little,
         len: NIFTI2_HEADER_BYTES,
     })
@@ -405,8 +410,26 @@ pub fn read_nifti_with(
             1.0
         }
     });
+    // The file's rescale to physical units (CT in HU), as CONVENTIONS.md asks of every
+    // transfer function's input: `scl_slope` 0 (or not finite) means none, and so does 1, 0.
+    let (slope, inter) = header.scale;
+    let inter = if inter.is_finite() { inter } else { 0.0 };
+    let rescale = slope.is_finite() && slope != 0.0 && (slope, inter) != (1.0, 0.0);
+    if !rescale {
+        return Ok(
+            volume_from_bytes(dims, spacing, ty, bytes, header.big_endian, non_finite)?
+                .with_time_point(t, count as usize),
+        );
+    }
+    // Rescaled voxels are f32 (in f64, rounded once): check that size against the limit first.
+    checked_sizes(dims64, VoxelType::F32)?;
+    let data = VoxelData::from_bytes(ty, &bytes, header.big_endian);
+    drop(bytes);
+    let values = (0..data.len())
+        .map(|n| (data.get_f32(n) as f64 * slope + inter) as f32)
+        .collect();
     Ok(
-        volume_from_bytes(dims, spacing, ty, bytes, header.big_endian, non_finite)?
+        super::volume_mapping(dims, spacing, VoxelData::F32(values), non_finite)?
             .with_time_point(t, count as usize),
     )
 }
