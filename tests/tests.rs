@@ -25,3 +25,4 @@ mod skew;
 mod timing;
 mod tradeoff;
 mod transfer;
+mod views;

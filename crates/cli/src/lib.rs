@@ -151,9 +151,14 @@ pub(crate) struct RenderArgs {
     /// Point looked at (default: the centre of the volume).
     #[arg(long, value_parser = parse_vec3, allow_hyphen_values = true)]
     target: Option<DVec3>,
-    /// Up vector.
-    #[arg(long, value_parser = parse_vec3, allow_hyphen_values = true, default_value = "0,1,0")]
-    up: DVec3,
+    /// Up vector (default 0,1,0; 0,0,1 for --view +y or -y).
+    #[arg(long, value_parser = parse_vec3, allow_hyphen_values = true)]
+    up: Option<DVec3>,
+    /// Look at the volume from one side, framing it: +x, -x, +y, -y, +z or -z puts the eye on
+    /// that side of the volume's centre (up +y, or +z for the y sides). --eye, --target and
+    /// --up, when given, win.
+    #[arg(long, allow_hyphen_values = true)]
+    view: Option<String>,
     /// Vertical field of view in degrees (perspective).
     #[arg(long, allow_hyphen_values = true)]
     fov: Option<f64>,
@@ -170,6 +175,11 @@ pub(crate) struct RenderArgs {
     /// Default: the scene's preset, or one derived from the data's histogram.
     #[arg(long)]
     tf: Option<String>,
+    /// A radiology window W,L (width, level, in the data's units: HU for CT): a grey ramp
+    /// transfer function over [L - W/2, L + W/2], black and transparent below, white and
+    /// opaque above. Not with --tf.
+    #[arg(long, value_parser = parse_window, allow_hyphen_values = true)]
+    window: Option<(f64, f64)>,
     /// Rendering engine: shearwarp (the paper's algorithm, direct computation), emulator (the
     /// cycle-level pipeline hardware: the same bits as shearwarp, or a clear refusal of a view
     /// its i-stage cannot hold) or raycast (the sample-order reference).
@@ -296,6 +306,12 @@ fn parse_on_off(text: &str) -> Result<bool, String> {
         "off" | "false" | "no" => Ok(false),
         _ => Err(format!("'{text}': say on or off")),
     }
+}
+
+/// `--window W,L`: two numbers.
+fn parse_window(text: &str) -> Result<(f64, f64), String> {
+    let [w, l] = parse_numbers::<2>(text, "numbers WIDTH,LEVEL")?;
+    Ok((w, l))
 }
 
 /// `--preintegrate N`: 1 to `MAX_PREINTEGRATE`.
@@ -430,8 +446,10 @@ pub(crate) fn camera_for(a: &RenderArgs, volume: &Volume) -> Result<Camera, CliE
     let fov = a.fov.unwrap_or(30.0);
     let parallel = a.parallel || a.parallel_scale.is_some();
     let target = a.target.unwrap_or(DVec3::from_array(volume.centre()));
+    // The side of --view: the direction from the target to the eye, and its up.
+    let view = a.view.as_deref().map(axis_view).transpose()?;
     // Frame the volume along the requested (or default) direction, then apply the overrides.
-    let direction = a.eye.map(|e| e - target);
+    let direction = a.eye.map(|e| e - target).or(view.map(|v| v.0));
     let framed = match direction {
         Some(d) if d.length() == 0.0 => None,
         _ => Some(Camera::framing(
@@ -451,10 +469,43 @@ pub(crate) fn camera_for(a: &RenderArgs, volume: &Volume) -> Result<Camera, CliE
         (None, Some(Projection::Parallel { scale })) if parallel => Projection::Parallel { scale },
         _ => Projection::Perspective { fov_deg: fov },
     };
-    Ok(Camera::new(eye, target, a.up, projection, w, h)?)
+    let up = a.up.or(view.map(|v| v.1)).unwrap_or(DVec3::Y);
+    Ok(Camera::new(eye, target, up, projection, w, h)?)
+}
+
+/// `--view +x|-x|+y|-y|+z|-z`: the direction from the target to the eye, and the up vector.
+fn axis_view(name: &str) -> Result<(DVec3, DVec3), CliError> {
+    let v = match name.to_ascii_lowercase().as_str() {
+        "+x" | "x" => (DVec3::X, DVec3::Y),
+        "-x" => (-DVec3::X, DVec3::Y),
+        "+y" | "y" => (DVec3::Y, DVec3::Z),
+        "-y" => (-DVec3::Y, DVec3::Z),
+        "+z" | "z" => (DVec3::Z, DVec3::Y),
+        "-z" => (-DVec3::Z, DVec3::Y),
+        "anterior" | "posterior" | "left" | "right" | "superior" | "inferior" => {
+            return Err(CliError::Core(sampar_core::Error::InvalidSetting(format!(
+                "--view {name}: the anatomical views need the file's orientation, which is not \
+                 read yet; use --view +x, -x, +y, -y, +z or -z (index x spacing axes)"
+            ))))
+        }
+        _ => {
+            return Err(CliError::Core(sampar_core::Error::InvalidSetting(format!(
+                "--view {name:?}: say +x, -x, +y, -y, +z or -z"
+            ))))
+        }
+    };
+    Ok(v)
 }
 
 pub(crate) fn transfer_for(a: &RenderArgs, input: &Input) -> Result<TransferFunction, CliError> {
+    if let Some((w, l)) = a.window {
+        if a.tf.is_some() {
+            return Err(CliError::Core(sampar_core::Error::InvalidSetting(
+                "--window builds the transfer function, and so does --tf: give one of them".into(),
+            )));
+        }
+        return Ok(TransferFunction::window(w, l)?);
+    }
     Ok(match (&a.tf, input.scene) {
         (Some(name), _) => TransferFunction::load(name)?,
         (None, Some(scene)) => TransferFunction::preset(scene.preset())?,

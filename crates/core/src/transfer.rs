@@ -185,6 +185,24 @@ impl TransferFunction {
         Some((lo, hi))
     }
 
+    /// The grey ramp of a radiology window (`--window W,L`, issue 13): black and transparent at
+    /// `L - W/2` and below, white at `L + W/2` and above, colour and opacity rising linearly in
+    /// between (opacity 1 per world unit at the top). Refused unless `W > 0` and both are
+    /// finite.
+    pub fn window(width: f64, level: f64) -> Result<TransferFunction> {
+        if !(width.is_finite() && width > 0.0 && level.is_finite()) {
+            return Err(Error::TransferFunction(format!(
+                "--window {width},{level}: give a finite width above 0 and a finite level \
+                 (e.g. --window 400,40 for soft tissue in HU)"
+            )));
+        }
+        let (lo, hi) = (level - 0.5 * width, level + 0.5 * width);
+        TransferFunction::new(
+            vec![[lo, 0.0, 0.0, 0.0, 0.0], [hi, 1.0, 1.0, 1.0, 1.0]],
+            1.0,
+        )
+    }
+
     /// A transfer function derived from a volume's histogram, so that a bare render of an
     /// unknown file shows its structure: values below Otsu's threshold (background, air) are
     /// transparent; above it the opacity rises to 0.6 at the 99.5th percentile, and the colour

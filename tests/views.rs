@@ -1,0 +1,180 @@
+//! Issue 13, parts 3 and 4 (the parts for any data): `--view +x|-x|+y|-y|+z|-z` puts the eye
+//! on that side framing the volume, explicit camera flags win; `--window W,L` builds the grey
+//! ramp of a radiology window. The anatomical views wait for the orientation reader.
+
+use sampar::transfer::TransferFunction;
+
+use crate::common::*;
+
+/// Renders the shell scene with `extra` flags and returns the camera `--stats` reports and
+/// the image.
+fn render(extra: &[&str]) -> (serde_json::Value, sampar::output::Image) {
+    let dir = TempDir::new("issue13-views");
+    let out = dir.path("v.exr");
+    let stats = dir.path("s.json");
+    let mut list = vec![
+        "render",
+        "--scene",
+        "shell",
+        "--scene-size",
+        "32",
+        "--size",
+        "48,48",
+        "--quiet",
+        "-o",
+        out.to_str().unwrap(),
+        "--stats",
+        stats.to_str().unwrap(),
+    ];
+    list.extend_from_slice(extra);
+    sampar_cli::run(args(&list)).unwrap();
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&stats).unwrap()).unwrap();
+    (
+        json["camera"].clone(),
+        sampar::output::Image::read_exr(&out).unwrap(),
+    )
+}
+
+fn vec3(v: &serde_json::Value) -> [f64; 3] {
+    [0, 1, 2].map(|i| v[i].as_f64().unwrap())
+}
+
+#[test]
+fn issue13_axis_views_put_the_eye_on_that_side_and_frame_the_volume() {
+    let centre = 15.5;
+    for (view, axis, sign, up) in [
+        ("+x", 0, 1.0, [0.0, 1.0, 0.0]),
+        ("-x", 0, -1.0, [0.0, 1.0, 0.0]),
+        ("+y", 1, 1.0, [0.0, 0.0, 1.0]),
+        ("-y", 1, -1.0, [0.0, 0.0, 1.0]),
+        ("+z", 2, 1.0, [0.0, 1.0, 0.0]),
+        ("-z", 2, -1.0, [0.0, 1.0, 0.0]),
+    ] {
+        let (camera, image) = render(&["--view", view]);
+        let eye = vec3(&camera["eye"]);
+        for a in 0..3 {
+            if a == axis {
+                assert!(sign * (eye[a] - centre) > 40.0, "{view}: eye {eye:?}");
+            } else {
+                assert!(
+                    (eye[a] - centre).abs() < 1e-9,
+                    "{view}: eye {eye:?} off the axis"
+                );
+            }
+        }
+        assert_eq!(vec3(&camera["up"]), up, "{view}");
+        // Framed: the volume covers the middle, and the border rows and columns stay empty.
+        let (w, h) = (image.width(), image.height());
+        assert!(
+            image.get(w / 2, h / 2)[3] > 0.0,
+            "{view}: nothing in the middle"
+        );
+        for x in 0..w {
+            assert_eq!(image.get(x, 0)[3], 0.0, "{view}: the top row is not empty");
+            assert_eq!(
+                image.get(x, h - 1)[3],
+                0.0,
+                "{view}: the bottom row is not empty"
+            );
+        }
+    }
+    // Explicit flags win.
+    let (camera, _) = render(&["--view", "+x", "--eye", "15.5,15.5,200", "--up", "1,0,0"]);
+    assert_eq!(vec3(&camera["eye"]), [15.5, 15.5, 200.0]);
+    assert_eq!(vec3(&camera["up"]), [1.0, 0.0, 0.0]);
+    // Bad and not yet possible views.
+    fails(
+        &[
+            "render",
+            "--scene",
+            "blobs",
+            "--scene-size",
+            "8",
+            "--view",
+            "+w",
+        ],
+        &["--view \"+w\"", "+x, -x, +y, -y, +z or -z"],
+    );
+    fails(
+        &[
+            "render",
+            "--scene",
+            "blobs",
+            "--scene-size",
+            "8",
+            "--view",
+            "anterior",
+        ],
+        &["anatomical views need the file's orientation", "--view +x"],
+    );
+}
+
+#[test]
+fn issue13_window_builds_the_grey_ramp_and_is_checked() {
+    let tf = TransferFunction::window(400.0, 40.0).unwrap();
+    assert_eq!(tf.evaluate(-160.0), [0.0; 4]);
+    assert_eq!(tf.evaluate(-1000.0), [0.0; 4]);
+    assert_eq!(tf.evaluate(240.0), [1.0; 4]);
+    assert_eq!(tf.evaluate(3000.0), [1.0; 4]);
+    let mid = tf.evaluate(40.0);
+    assert!(mid.iter().all(|&c| (c - 0.5).abs() < 1e-12), "{mid:?}");
+    for (w, l) in [
+        (0.0, 40.0),
+        (-5.0, 0.0),
+        (f64::NAN, 0.0),
+        (10.0, f64::INFINITY),
+    ] {
+        let e = TransferFunction::window(w, l).unwrap_err();
+        assert!(e.to_string().contains("finite width above 0"), "{e}");
+    }
+    // Through the CLI: the window renders, its edges decide what shows; not with --tf.
+    let (_, wide) = render(&["--window", "255,127.5"]);
+    let (_, above) = render(&["--window", "10,400"]);
+    assert!(
+        wide.pixels().iter().any(|p| p[3] > 0.1),
+        "a window over the data shows it"
+    );
+    assert!(
+        above.pixels().iter().all(|p| p[3] == 0.0),
+        "a window above the data shows nothing"
+    );
+    fails(
+        &[
+            "render",
+            "--scene",
+            "blobs",
+            "--scene-size",
+            "8",
+            "--window",
+            "400,40",
+            "--tf",
+            "mri",
+        ],
+        &["--window builds the transfer function", "give one of them"],
+    );
+    fails(
+        &[
+            "render",
+            "--scene",
+            "blobs",
+            "--scene-size",
+            "8",
+            "--window",
+            "0,40",
+        ],
+        &["--window 0,40", "finite width above 0"],
+    );
+    fails(
+        &[
+            "render",
+            "--scene",
+            "blobs",
+            "--scene-size",
+            "8",
+            "--window",
+            "400",
+        ],
+        &["WIDTH,LEVEL"],
+    );
+}
