@@ -178,3 +178,53 @@ fn issue13_window_builds_the_grey_ramp_and_is_checked() {
         &["WIDTH,LEVEL"],
     );
 }
+
+#[test]
+fn issue13_head_phantom_has_its_ellipsoids_in_hounsfield_units() {
+    use sampar::procedural::{head_value, Scene};
+    // Unit-cube positions: q = 2 p - 1.
+    let at = |q: [f64; 3]| head_value(q.map(|x| 0.5 * (x + 1.0)));
+    assert_eq!(at([0.0, 0.0, 0.0]), 40.0, "brain at the centre");
+    assert_eq!(at([0.0, 0.9, 0.0]), 1000.0, "skull in front (+y anterior)");
+    assert_eq!(at([0.0, 0.0, 0.8]), 1000.0, "skull on top (+z superior)");
+    assert_eq!(at([0.95, 0.95, 0.95]), -1000.0, "air in the corner");
+    assert_eq!(at([0.22, 0.0, 0.0]), 10.0, "the right ventricle (+x)");
+    assert_eq!(at([-0.22, 0.0, 0.0]), 10.0, "the left ventricle");
+    assert_eq!(at([0.0, 0.35, -0.15]), 70.0, "the frontal ellipsoid");
+    assert_eq!(at([0.0, -0.606, 0.0]), 60.0, "a small posterior spot");
+    // The head is longer front to back than side to side: y semi-axis 0.92 against 0.69.
+    assert_eq!(at([0.0, -0.9, 0.0]), 1000.0);
+    assert_eq!(at([0.9, 0.0, 0.0]), -1000.0);
+    let v = Scene::parse("head").unwrap().generate([17; 3]).unwrap();
+    assert_eq!(v.voxel_type(), sampar::VoxelType::I16);
+    assert_eq!(v.value(8, 8, 8), 40.0);
+    let (lo, hi) = v.value_range();
+    assert!(lo == -1000.0 && (1000.0..=1060.0).contains(&hi), "{lo} .. {hi}");
+    // Rendered from the front with its preset: the skull shows.
+    let (_, image) = render_scene("head", &["--view", "+y"]);
+    let (w, h) = (image.width(), image.height());
+    assert!(image.get(w / 2, h / 2)[3] > 0.5, "the skull from the front");
+}
+
+fn render_scene(scene: &str, extra: &[&str]) -> (serde_json::Value, sampar::output::Image) {
+    let dir = TempDir::new("issue13-head");
+    let out = dir.path("v.exr");
+    let mut list = vec![
+        "render",
+        "--scene",
+        scene,
+        "--scene-size",
+        "48",
+        "--size",
+        "48,48",
+        "--quiet",
+        "-o",
+        out.to_str().unwrap(),
+    ];
+    list.extend_from_slice(extra);
+    sampar_cli::run(args(&list)).unwrap();
+    (
+        serde_json::Value::Null,
+        sampar::output::Image::read_exr(&out).unwrap(),
+    )
+}

@@ -27,12 +27,18 @@ pub enum Scene {
     /// and a small cube (255) inside a transparent exterior (0). Most of its volume is empty, as in
     /// most CT and MRI, so it measures what empty-space skipping buys.
     Shell,
+    /// The 3D Shepp-Logan head phantom (the modified ellipsoids of Toft's table, rotations
+    /// about the superior axis only) in Hounsfield units, i16: air -1000 outside, skull
+    /// 1000, brain 40, ventricles 10, denser spots 60-70. World axes as a patient in RAS+:
+    /// +x the patient's right, +y anterior, +z superior (`--view +y` is the anterior view).
+    Head,
 }
 
 impl Scene {
     /// Names accepted by [`Scene::parse`].
-    pub const NAMES: &'static [&'static str] =
-        &["blobs", "constant", "ramp", "checker", "phantom", "shell"];
+    pub const NAMES: &'static [&'static str] = &[
+        "blobs", "constant", "ramp", "checker", "phantom", "shell", "head",
+    ];
 
     /// Parses `blobs`, `constant[:VALUE]`, `ramp`, `checker[:CELL]`, `phantom`.
     pub fn parse(text: &str) -> Result<Scene> {
@@ -51,6 +57,7 @@ impl Scene {
             "ramp" => Scene::Ramp,
             "phantom" => Scene::Phantom,
             "shell" => Scene::Shell,
+            "head" => Scene::Head,
             "constant" => Scene::Constant {
                 value: match arg {
                     Some(a) => a
@@ -76,7 +83,7 @@ impl Scene {
         if arg.is_some()
             && matches!(
                 scene,
-                Scene::Blobs | Scene::Ramp | Scene::Phantom | Scene::Shell
+                Scene::Blobs | Scene::Ramp | Scene::Phantom | Scene::Shell | Scene::Head
             )
         {
             return Err(bad("this scene takes no argument"));
@@ -88,7 +95,7 @@ impl Scene {
     pub fn voxel_type(self) -> VoxelType {
         match self {
             Scene::Blobs | Scene::Checker { .. } | Scene::Shell => VoxelType::U8,
-            Scene::Phantom => VoxelType::I16,
+            Scene::Phantom | Scene::Head => VoxelType::I16,
             Scene::Constant { .. } | Scene::Ramp => VoxelType::F32,
         }
     }
@@ -97,7 +104,7 @@ impl Scene {
     pub fn preset(self) -> &'static str {
         match self {
             Scene::Blobs => "blobs",
-            Scene::Phantom => "ct-bone",
+            Scene::Phantom | Scene::Head => "ct-bone",
             Scene::Shell => "shell",
             _ => "grey-ramp",
         }
@@ -126,6 +133,7 @@ impl Scene {
             }
             Scene::Phantom => phantom_value(p),
             Scene::Shell => shell_value(p),
+            Scene::Head => head_value(p),
         }
     }
 
@@ -226,4 +234,36 @@ fn shell_value(p: [f64; 3]) -> f32 {
     } else {
         v.clamp(0.0, 255.0) as f32
     }
+}
+
+/// The ellipsoids of the head phantom: centre, semi-axes (in `[-1, 1]^3`, x right, y
+/// anterior, z superior), rotation about z in degrees, and the HU each adds.
+const HEAD_ELLIPSOIDS: [([f64; 3], [f64; 3], f64, f64); 10] = [
+    ([0.0, 0.0, 0.0], [0.69, 0.92, 0.81], 0.0, 2000.0),
+    ([0.0, -0.0184, 0.0], [0.6624, 0.874, 0.78], 0.0, -960.0),
+    ([0.22, 0.0, 0.0], [0.11, 0.31, 0.22], -18.0, -30.0),
+    ([-0.22, 0.0, 0.0], [0.16, 0.41, 0.28], 18.0, -30.0),
+    ([0.0, 0.35, -0.15], [0.21, 0.25, 0.41], 0.0, 30.0),
+    ([0.0, 0.1, 0.25], [0.046, 0.046, 0.05], 0.0, 20.0),
+    ([0.0, -0.1, 0.25], [0.046, 0.046, 0.05], 0.0, 20.0),
+    ([-0.08, -0.605, 0.0], [0.046, 0.023, 0.05], 0.0, 20.0),
+    ([0.0, -0.606, 0.0], [0.023, 0.023, 0.02], 0.0, 20.0),
+    ([0.06, -0.605, 0.0], [0.023, 0.046, 0.02], 0.0, 20.0),
+];
+
+/// The head phantom at unit-cube position `p`, in HU: -1000 plus what every ellipsoid that
+/// holds the point adds.
+pub fn head_value(p: [f64; 3]) -> f32 {
+    let q = p.map(|x| 2.0 * x - 1.0);
+    let mut hu = -1000.0;
+    for (c, a, deg, add) in HEAD_ELLIPSOIDS {
+        let (s, co) = deg.to_radians().sin_cos();
+        let (dx, dy, dz) = (q[0] - c[0], q[1] - c[1], q[2] - c[2]);
+        // Into the ellipsoid's own axes: a rotation by -deg about z.
+        let (x, y) = (co * dx + s * dy, -s * dx + co * dy);
+        if (x / a[0]).powi(2) + (y / a[1]).powi(2) + (dz / a[2]).powi(2) <= 1.0 {
+            hu += add;
+        }
+    }
+    hu as f32
 }
