@@ -165,6 +165,7 @@ proptest! {
         arith in arith_strategy(),
         scale in prop_oneof![Just(BaseScale::Auto), (1u32..=4).prop_map(BaseScale::Fixed)],
         preintegrate in prop_oneof![Just(1u32), 2u32..=5],
+        crop in prop::option::of((prop::array::uniform3(-0.2f64..0.5), prop::array::uniform3(0.5f64..1.2))),
     ) {
         let spacing = if aniso { [0.9, 1.3, 0.7] } else { [1.0; 3] };
         let volume = random_volume(dims, ty, seed, spacing);
@@ -193,6 +194,13 @@ proptest! {
         s_em.shearwarp.arith = arith;
         s_em.shearwarp.base_scale = scale;
         s_em.shearwarp.preintegrate = preintegrate;
+        // A crop box overlapping the volume, as fractions of its extent.
+        let crop = crop.map(|(lo, hi)| {
+            let e = p.base().extent();
+            sampar::shear::Crop::new([lo[0] * e[0], hi[0] * e[0], lo[1] * e[1], hi[1] * e[1], lo[2] * e[2], hi[2] * e[2]]).unwrap()
+        });
+        s_sw.shearwarp.crop = crop;
+        s_em.shearwarp.crop = crop;
         let mut sw = sampar::render::render(&p, &camera, &tf, &s_sw, &|_, _| {});
         let em = sampar::render::render(&p, &camera, &tf, &s_em, &|_, _| {});
         // Where the emulator's `auto` had to take a lower scale (its i-stage holds at most 32

@@ -296,6 +296,7 @@ proptest! {
         gapped in any::<bool>(),
         scale in prop_oneof![Just(BaseScale::Auto), (1u32..=4).prop_map(BaseScale::Fixed)],
         preintegrate in prop_oneof![Just(1u32), 2u32..=5],
+        crop in prop::option::of((prop::array::uniform3(-0.2f64..0.5), prop::array::uniform3(0.5f64..1.2))),
     ) {
         let p = pyramid(Scene::Shell.generate([size, size + 3, size + 1]).unwrap());
         let tf = if gapped { gapped_tf() } else { TransferFunction::preset("shell").unwrap() };
@@ -315,7 +316,19 @@ proptest! {
         s.shearwarp.avx2 = lanes == 2;
         s.shearwarp.base_scale = scale;
         s.shearwarp.preintegrate = preintegrate;
-        let (image, _) = run(&p, &camera, &tf, &s);
+        // A crop box overlapping the volume, as fractions of its extent.
+        s.shearwarp.crop = crop.map(|(lo, hi)| {
+            let e = p.base().extent();
+            sampar::shear::Crop::new([lo[0] * e[0], hi[0] * e[0], lo[1] * e[1], hi[1] * e[1], lo[2] * e[2], hi[2] * e[2]]).unwrap()
+        });
+        let image = match render::render(&p, &camera, &tf, &s, &|_, _| {}) {
+            Ok((image, _)) => image,
+            // A crop box between two voxel centres holds no sample: refused, as it should be.
+            Err(e) if s.shearwarp.crop.is_some() && e.to_string().contains("leaves nothing") => {
+                return Ok(());
+            }
+            Err(e) => panic!("{e}"),
+        };
         let reference = oracle(&p, &camera, &tf, &s);
         prop_assert!(same_bits(&image, &reference), "rmse {}", rmse(&image, &reference));
     }

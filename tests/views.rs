@@ -199,7 +199,10 @@ fn issue13_head_phantom_has_its_ellipsoids_in_hounsfield_units() {
     assert_eq!(v.voxel_type(), sampar::VoxelType::I16);
     assert_eq!(v.value(8, 8, 8), 40.0);
     let (lo, hi) = v.value_range();
-    assert!(lo == -1000.0 && (1000.0..=1060.0).contains(&hi), "{lo} .. {hi}");
+    assert!(
+        lo == -1000.0 && (1000.0..=1060.0).contains(&hi),
+        "{lo} .. {hi}"
+    );
     // Rendered from the front with its preset: the skull shows.
     let (_, image) = render_scene("head", &["--view", "+y"]);
     let (w, h) = (image.width(), image.height());
@@ -227,4 +230,201 @@ fn render_scene(scene: &str, extra: &[&str]) -> (serde_json::Value, sampar::outp
         serde_json::Value::Null,
         sampar::output::Image::read_exr(&out).unwrap(),
     )
+}
+
+/// The crop box of issue 13 (`--crop`): samples only inside it, in every engine.
+mod crop {
+    use glam::DVec3;
+    use sampar::camera::{Camera, Projection};
+    use sampar::datapath::classifier_for;
+    use sampar::procedural::Scene;
+    use sampar::render::{self, Engine, RenderSettings};
+    use sampar::shear::{BaseScale, Crop};
+    use sampar::transfer::TransferFunction;
+    use sampar::{Pyramid, Volume};
+
+    use crate::common::*;
+
+    fn settings(engine: Engine, crop: Option<Crop>) -> RenderSettings {
+        let mut s = RenderSettings {
+            engine,
+            threads: Some(2),
+            ..Default::default()
+        };
+        s.shearwarp.crop = crop;
+        s.raycast.crop = crop;
+        s
+    }
+
+    fn run(
+        p: &Pyramid,
+        c: &Camera,
+        tf: &TransferFunction,
+        s: &RenderSettings,
+    ) -> sampar::output::Image {
+        render::render(p, c, tf, s, &|_, _| {}).unwrap().0
+    }
+
+    #[test]
+    fn issue13_crop_gives_the_same_bits_in_every_shear_warp_engine() {
+        let p = pyramid(Scene::Shell.generate([30, 33, 31]).unwrap());
+        let tf = TransferFunction::preset("shell").unwrap();
+        let centre = DVec3::from_array(p.base().centre());
+        let cameras = [
+            camera_at(
+                centre + DVec3::new(5.0, 4.0, 24.0),
+                centre,
+                Projection::Perspective { fov_deg: 60.0 },
+                32,
+            ),
+            view(p.base(), DVec3::new(0.9, 0.3, -0.4), true, 32),
+            view(p.base(), DVec3::new(-0.2, -1.0, 0.3), false, 32),
+        ];
+        let crop = Crop::new([6.5, 22.0, -10.0, 20.25, 4.0, 26.0]).unwrap();
+        for camera in &cameras {
+            for (scale, n) in [(1, 1), (2, 3)] {
+                let mut s = settings(Engine::ShearWarp, Some(crop));
+                s.shearwarp.base_scale = BaseScale::Fixed(scale);
+                s.shearwarp.preintegrate = n;
+                let image = run(&p, camera, &tf, &s);
+                let whole = {
+                    let mut w = s;
+                    w.shearwarp.crop = None;
+                    run(&p, camera, &tf, &w)
+                };
+                assert!(!same_bits(&image, &whole), "the crop changes the image");
+                let classifier = classifier_for(&tf, p.base().value_range(), &s.shearwarp);
+                let oracle = sampar::ray_order::render(&p, &classifier, camera, &s.shearwarp)
+                    .unwrap()
+                    .0;
+                assert!(
+                    same_bits(&image, &oracle),
+                    "oracle: rmse {}",
+                    rmse(&image, &oracle)
+                );
+                for (simd, skip, threads) in [(false, true, 1), (true, false, 3)] {
+                    let mut t = s;
+                    (t.shearwarp.simd, t.shearwarp.skip, t.threads) = (simd, skip, Some(threads));
+                    assert!(
+                        same_bits(&image, &run(&p, camera, &tf, &t)),
+                        "simd {simd} skip {skip}"
+                    );
+                }
+                let mut e = s;
+                e.engine = Engine::Emulator;
+                let emulated = run(&p, camera, &tf, &e);
+                assert!(
+                    same_bits(&image, &emulated),
+                    "emulator: rmse {}",
+                    rmse(&image, &emulated)
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn issue13_crop_hides_what_lies_outside_and_a_box_around_everything_changes_nothing() {
+        // An opaque constant volume seen down -z in parallel, cropped to x >= 12: the pixels
+        // left of x = 12 see nothing.
+        let v = Volume::from_fn_f32([25, 25, 25], [1.0; 3], |_, _, _| 100.0).unwrap();
+        let p = pyramid(v);
+        let tf = TransferFunction::new(vec![[0.0, 1.0, 1.0, 1.0, 1.0]], 1.0).unwrap();
+        let camera = Camera::new(
+            DVec3::new(12.0, 12.0, 80.0),
+            DVec3::new(12.0, 12.0, 12.0),
+            DVec3::Y,
+            Projection::Parallel { scale: 12.5 },
+            25,
+            25,
+        )
+        .unwrap();
+        let crop = Crop::new([12.0, 100.0, -100.0, 100.0, -100.0, 100.0]).unwrap();
+        for engine in [Engine::ShearWarp, Engine::Emulator, Engine::Raycast] {
+            let image = run(&p, &camera, &tf, &settings(engine, Some(crop)));
+            // Pixel x sits on world x (a unit per pixel).
+            for y in [3, 12, 20] {
+                assert_eq!(image.get(5, y)[3], 0.0, "{engine:?}: left of the crop");
+                assert!(image.get(18, y)[3] > 0.99, "{engine:?}: inside the crop");
+            }
+            // A crop box holding the whole volume is no crop at all.
+            let all = Crop::new([-1.0, 30.0, -1.0, 30.0, -1.0, 30.0]).unwrap();
+            let a = run(&p, &camera, &tf, &settings(engine, Some(all)));
+            let b = run(&p, &camera, &tf, &settings(engine, None));
+            assert!(same_bits(&a, &b), "{engine:?}: a crop around everything");
+        }
+    }
+
+    #[test]
+    fn issue13_cropped_shear_warp_agrees_with_the_cropped_ray_caster() {
+        let p = pyramid(smooth_blobs([40, 36, 44], [1.0; 3]));
+        let tf = smooth_tf();
+        let camera = view(p.base(), DVec3::new(0.3, 0.25, 1.0), false, 72);
+        let crop = Crop::new([5.0, 30.0, 0.0, 25.0, 10.0, 40.0]).unwrap();
+        let sw = run(&p, &camera, &tf, &settings(Engine::ShearWarp, Some(crop)));
+        let mut s = settings(Engine::Raycast, Some(crop));
+        s.raycast.step = 0.25;
+        let rc = run(&p, &camera, &tf, &s);
+        let db = psnr(&sw, &rc);
+        // The uncropped image is far from the cropped reference: the crop is what matches.
+        let whole = run(&p, &camera, &tf, &settings(Engine::ShearWarp, None));
+        let control = psnr(&whole, &rc);
+        assert!(
+            db > 40.0 && control < db - 10.0,
+            "cropped {db:.2} dB, uncropped {control:.2} dB"
+        );
+    }
+
+    #[test]
+    fn issue13_bad_crop_boxes_are_refused() {
+        fails(
+            &[
+                "render",
+                "--scene",
+                "blobs",
+                "--scene-size",
+                "8",
+                "--crop",
+                "5,1,0,7,0,7",
+            ],
+            &["X0 <= X1", "world units"],
+        );
+        fails(
+            &[
+                "render",
+                "--scene",
+                "blobs",
+                "--scene-size",
+                "8",
+                "--crop",
+                "100,200,0,7,0,7",
+            ],
+            &["leaves nothing of the volume", "overlaps it"],
+        );
+        fails(
+            &[
+                "render",
+                "--scene",
+                "blobs",
+                "--scene-size",
+                "8",
+                "--engine",
+                "raycast",
+                "--crop",
+                "100,200,0,7,0,7",
+            ],
+            &["leaves nothing of the volume"],
+        );
+        fails(
+            &[
+                "render",
+                "--scene",
+                "blobs",
+                "--scene-size",
+                "8",
+                "--crop",
+                "1,2,3",
+            ],
+            &["X0,X1,Y0,Y1,Z0,Z1"],
+        );
+    }
 }

@@ -26,7 +26,7 @@ use sampar_core::io::{self, RawOptions};
 use sampar_core::procedural::Scene;
 use sampar_core::raycast::RaycastSettings;
 use sampar_core::render::{self, Engine, RenderSettings};
-use sampar_core::shear::BaseScale;
+use sampar_core::shear::{BaseScale, Crop};
 use sampar_core::shearwarp::ShearWarpSettings;
 use sampar_core::transfer::TransferFunction;
 use sampar_core::volume::NonFinite;
@@ -180,6 +180,10 @@ pub(crate) struct RenderArgs {
     /// opaque above. Not with --tf.
     #[arg(long, value_parser = parse_window, allow_hyphen_values = true)]
     window: Option<(f64, f64)>,
+    /// Render only what lies in the world box X0,X1,Y0,Y1,Z0,Z1 (VTK's cropping region), in
+    /// every engine.
+    #[arg(long, value_parser = parse_crop, allow_hyphen_values = true)]
+    crop: Option<[f64; 6]>,
     /// Rendering engine: shearwarp (the paper's algorithm, direct computation), emulator (the
     /// cycle-level pipeline hardware: the same bits as shearwarp, or a clear refusal of a view
     /// its i-stage cannot hold) or raycast (the sample-order reference).
@@ -306,6 +310,11 @@ fn parse_on_off(text: &str) -> Result<bool, String> {
         "off" | "false" | "no" => Ok(false),
         _ => Err(format!("'{text}': say on or off")),
     }
+}
+
+/// `--crop X0,X1,Y0,Y1,Z0,Z1`: six numbers.
+fn parse_crop(text: &str) -> Result<[f64; 6], String> {
+    parse_numbers::<6>(text, "numbers X0,X1,Y0,Y1,Z0,Z1")
 }
 
 /// `--window W,L`: two numbers.
@@ -538,6 +547,7 @@ pub(crate) fn settings_for(a: &RenderArgs) -> Result<RenderSettings, CliError> {
         Some(m) => ProjectionMode::parse(m)?,
         None => ProjectionMode::Composite,
     };
+    let crop = a.crop.map(Crop::new).transpose()?;
     Ok(RenderSettings {
         engine: a.engine.parse::<Engine>()?,
         raycast: RaycastSettings {
@@ -545,11 +555,13 @@ pub(crate) fn settings_for(a: &RenderArgs) -> Result<RenderSettings, CliError> {
             spp: a.spp.unwrap_or(1),
             mip: a.pyramid.unwrap_or(false),
             mode,
+            crop,
         },
         shearwarp: ShearWarpSettings {
             kernel: Kernel::parse(a.kernel.as_deref().unwrap_or("lagrange2"), a.kernel_size)?,
             mip: a.pyramid.unwrap_or(true),
             mode,
+            crop,
             arith: Arith::parse(a.arith.as_deref().unwrap_or("f32"))?,
             skip: a.skip.unwrap_or(true),
             simd: a.simd.is_none_or(|s| s.0),

@@ -215,7 +215,8 @@ pub fn render(
     settings: &ShearWarpSettings,
 ) -> crate::Result<(crate::output::Image, ShearWarpCounts)> {
     let volume = pyramid.base();
-    let f = Factorization::for_view(volume.dims(), volume.spacing(), camera, settings.base_scale)?;
+    let f = Factorization::for_view(volume.dims(), volume.spacing(), camera, settings.base_scale)?
+        .cropped(settings.crop)?;
     let warp = crate::warp::Warp::new(&f, camera);
     let needed = warp.needed_columns(f.base_size[0], f.base_size[1]);
     let (base, counts) = match settings.arith {

@@ -39,6 +39,8 @@ pub struct RaycastSettings {
     pub mip: bool,
     /// Compositing, or a maximum, minimum or mean intensity projection (`--mode`).
     pub mode: ProjectionMode,
+    /// Render only what lies in this world box (`--crop`): the rays are clipped to it.
+    pub crop: Option<crate::shear::Crop>,
 }
 
 impl Default for RaycastSettings {
@@ -48,6 +50,7 @@ impl Default for RaycastSettings {
             spp: 1,
             mip: false,
             mode: ProjectionMode::Composite,
+            crop: None,
         }
     }
 }
@@ -302,7 +305,27 @@ pub fn render(
     } else {
         Fields::Single(&field)
     };
-    let bounds = field.bounds();
+    let bounds = match settings.crop {
+        None => field.bounds(),
+        Some(c) => {
+            let (lo, hi) = field.bounds();
+            let (lo, hi) = (
+                lo.max(DVec3::from_array(c.lo)),
+                hi.min(DVec3::from_array(c.hi)),
+            );
+            if (0..3).any(|a| lo[a] > hi[a]) {
+                return Err(Error::InvalidSetting(format!(
+                    "the crop box {:?} .. {:?} leaves nothing of the volume, whose voxel \
+                     centres span {:?} .. {:?}; give a box that overlaps it",
+                    c.lo,
+                    c.hi,
+                    field.bounds().0.to_array(),
+                    field.bounds().1.to_array()
+                )));
+            }
+            (lo, hi)
+        }
+    };
     let min_spacing = volume
         .spacing()
         .iter()

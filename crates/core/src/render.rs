@@ -335,6 +335,7 @@ impl<'a> Renderer<'a> {
                     base_scale: settings.shearwarp.base_scale,
                     preintegrate: settings.shearwarp.preintegrate,
                     mode: settings.shearwarp.mode,
+                    crop: settings.shearwarp.crop,
                     faults: settings.faults,
                 };
                 emulator::render(pyramid, camera, &self.classifier, &emulator, progress).map(

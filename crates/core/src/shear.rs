@@ -134,6 +134,35 @@ pub struct Factorization {
     /// `S`, base-plane rays per voxel along each in-slice axis at slice 0 (`--base-scale`):
     /// base position `U` is `u = U / S` voxels, so base positions stay integers.
     pub base_scale: i64,
+    /// Where samples exist (the edge rule, `docs/datapath.md` §5): positions `[lo, hi]` in
+    /// position units along `i` and `j`, and sample slices `[lo, hi]` along `k`. The box of
+    /// voxel centres, or its part inside a crop box ([`Factorization::cropped`]).
+    pub inside: [[i64; 2]; 3],
+}
+
+/// A crop box in world units (`--crop`, VTK's cropping region): only what lies inside it is
+/// rendered, in every engine.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Crop {
+    pub lo: [f64; 3],
+    pub hi: [f64; 3],
+}
+
+impl Crop {
+    /// `X0,X1,Y0,Y1,Z0,Z1`, each pair ordered, all finite.
+    pub fn new(v: [f64; 6]) -> Result<Crop> {
+        let crop = Crop {
+            lo: [v[0], v[2], v[4]],
+            hi: [v[1], v[3], v[5]],
+        };
+        if v.iter().any(|x| !x.is_finite()) || (0..3).any(|a| crop.lo[a] > crop.hi[a]) {
+            return Err(Error::InvalidSetting(format!(
+                "--crop {v:?}: give six finite numbers X0,X1,Y0,Y1,Z0,Z1 with X0 <= X1, Y0 <= Y1 \
+                 and Z0 <= Z1 (world units)"
+            )));
+        }
+        Ok(crop)
+    }
 }
 
 impl Factorization {
@@ -240,6 +269,11 @@ impl Factorization {
             base_origin: [0, 0],
             base_size: [0, 0],
             base_scale: base_scale as i64,
+            inside: [
+                [0, (ndims[0] as i64 - 1) << POS_FRAC_BITS],
+                [0, (ndims[1] as i64 - 1) << POS_FRAC_BITS],
+                [0, ndims[2] as i64 - 1],
+            ],
         };
         // Step 3: the base plane: the union of the projected first and last slices, rounded
         // out to whole pixels with one pixel of margin.
@@ -338,10 +372,61 @@ impl Factorization {
         }
     }
 
-    /// The edge rule on one coordinate: `x` lies on the box of voxel centres along `axis`.
+    /// The edge rule on one coordinate: `x` lies on the box of voxel centres (or in the crop
+    /// box) along `axis`.
     #[inline]
     pub fn position_inside(&self, axis: usize, x: i64) -> bool {
-        (0..=((self.dims[axis] as i64 - 1) << POS_FRAC_BITS)).contains(&x)
+        (self.inside[axis][0]..=self.inside[axis][1]).contains(&x)
+    }
+
+    /// True when sample slice `k` lies in the crop box (every slice without one).
+    #[inline]
+    pub fn slice_inside(&self, k: i64) -> bool {
+        (self.inside[2][0]..=self.inside[2][1]).contains(&k)
+    }
+
+    /// The same view with samples only inside `crop` (world units; world = index x spacing):
+    /// along `i` and `j` the positions `[ceil(x0 / s 2^24), floor(x1 / s 2^24)]`, along `k`
+    /// the slices whose voxel centres lie in `[z0, z1]`, each within the box of voxel centres.
+    /// Refused when nothing of the volume is left.
+    pub fn cropped(mut self, crop: Option<Crop>) -> Result<Factorization> {
+        let Some(crop) = crop else {
+            return Ok(self);
+        };
+        let (lo, hi) = (
+            self.permutation.permute(crop.lo),
+            self.permutation.permute(crop.hi),
+        );
+        for a in 0..2 {
+            let top = (self.dims[a] as i64 - 1) << POS_FRAC_BITS;
+            let unit = POS_ONE as f64 / self.spacing[a];
+            // Clamped one past each end, so that a box beyond the volume stays empty.
+            let l = (lo[a] * unit).ceil().clamp(0.0, top as f64 + 1.0) as i64;
+            let h = (hi[a] * unit).floor().clamp(-1.0, top as f64) as i64;
+            self.inside[a] = [l.max(self.inside[a][0]), h.min(self.inside[a][1])];
+        }
+        // Along k: the stored slices in [z0, z1], then in sample order.
+        let n = self.dims[2] as i64;
+        let s = self.spacing[2];
+        let a = ((lo[2] / s).ceil().max(0.0).min(n as f64)) as i64;
+        let b = ((hi[2] / s).floor().max(-1.0).min((n - 1) as f64)) as i64;
+        self.inside[2] = if self.permutation.flip {
+            [n - 1 - b, n - 1 - a]
+        } else {
+            [a, b]
+        };
+        if self.inside.iter().any(|r| r[0] > r[1]) {
+            return Err(Error::InvalidSetting(format!(
+                "the crop box {:?} .. {:?} leaves nothing of the volume, whose voxel centres \
+                 span {:?}; give a box that overlaps it",
+                crop.lo,
+                crop.hi,
+                self.permutation.inverse_permute(
+                    [0, 1, 2].map(|x| (self.dims[x] as f64 - 1.0) * self.spacing[x])
+                )
+            )));
+        }
+        Ok(self)
     }
 
     /// The edge rule (`docs/datapath.md` §5): the sample of `(u, v)` at slice `k` exists only on
@@ -349,15 +434,18 @@ impl Factorization {
     #[inline]
     pub fn sample_inside(&self, u: i64, v: i64, k: i64) -> bool {
         let s = self.base_scale;
+        if !self.slice_inside(k) {
+            return false;
+        }
         if s == 1 {
             let [x, y] = self.sample_position(u, v, k);
             return self.position_inside(0, x) && self.position_inside(1, y);
         }
-        // floor(n / S) on [0, top] exactly when n is on [0, S (top + 1) - 1]: no division.
+        // floor(n / S) on [lo, hi] exactly when n is on [S lo, S (hi + 1) - 1]: no division.
         let inside = |p: i64, axis: usize| {
             let n = p * (POS_ONE + k * self.delta_q) + k * s * self.g_q[axis];
-            let top = (((self.dims[axis] as i64 - 1) << POS_FRAC_BITS) + 1) * s - 1;
-            (0..=top).contains(&n)
+            let [lo, hi] = self.inside[axis];
+            (lo * s..=(hi + 1) * s - 1).contains(&n)
         };
         inside(u, 0) && inside(v, 1)
     }

@@ -38,7 +38,7 @@ use crate::lanes::{self, Lanes};
 mod band;
 use crate::output::Image;
 use crate::prepare::{Occupancy, Prepared, SliceLevel};
-use crate::shear::{BaseScale, Factorization, POS_FRAC_BITS};
+use crate::shear::{BaseScale, Crop, Factorization, POS_FRAC_BITS};
 use crate::warp::{BaseImage, Warp};
 use crate::Result;
 use band::{composite_band, BandCounts};
@@ -77,6 +77,8 @@ pub struct ShearWarpSettings {
     pub preintegrate: u32,
     /// Compositing, or a maximum, minimum or mean intensity projection (`--mode`).
     pub mode: ProjectionMode,
+    /// Render only what lies in this world box (`--crop`).
+    pub crop: Option<Crop>,
 }
 
 impl ShearWarpSettings {
@@ -100,6 +102,7 @@ impl Default for ShearWarpSettings {
             base_scale: BaseScale::Auto,
             preintegrate: crate::classify::DEFAULT_PREINTEGRATE,
             mode: ProjectionMode::Composite,
+            crop: None,
         }
     }
 }
@@ -207,7 +210,8 @@ pub fn render(
     progress: &(dyn Fn(u64, u64) + Sync),
 ) -> Result<(Image, ShearWarpCounts)> {
     let volume = prepared.pyramid().base();
-    let f = Factorization::for_view(volume.dims(), volume.spacing(), camera, settings.base_scale)?;
+    let f = Factorization::for_view(volume.dims(), volume.spacing(), camera, settings.base_scale)?
+        .cropped(settings.crop)?;
     let warp = Warp::new(&f, camera);
     let needed = warp.needed_columns(f.base_size[0], f.base_size[1]);
     let (base, counts) =
@@ -334,7 +338,8 @@ pub fn levels_of_view(
     settings: &ShearWarpSettings,
 ) -> Result<(Factorization, Vec<u32>)> {
     let volume = pyramid.base();
-    let f = Factorization::for_view(volume.dims(), volume.spacing(), camera, settings.base_scale)?;
+    let f = Factorization::for_view(volume.dims(), volume.spacing(), camera, settings.base_scale)?
+        .cropped(settings.crop)?;
     let top = if settings.mip { pyramid.top_level() } else { 0 };
     let mut used: Vec<u32> = (0..f.dims[2] as i64)
         .map(|k| f.level_of_slice(k, top))
@@ -582,14 +587,25 @@ fn inside_range(
 ) -> Option<(usize, usize)> {
     // With S rays per voxel the position is floor((p slope + offset) / S), on [0, top] exactly
     // when p slope + offset is on [0, S top + S - 1].
+    if !f.slice_inside(k) {
+        return None;
+    }
     let scale = f.base_scale as i128;
     let slope = (1i128 << POS_FRAC_BITS) + k as i128 * f.delta_q as i128;
     let offset = k as i128 * scale * f.g_q[axis] as i128;
-    let top = ((((f.dims[axis] as i128) - 1) << POS_FRAC_BITS) + 1) * scale - 1;
-    // p slope + offset in [0, top]: p >= ceil(-offset / slope), p <= floor((top - offset) / slope).
-    let lo = -((offset).div_euclid(slope));
-    let lo = if lo * slope + offset < 0 { lo + 1 } else { lo };
-    let lo = if (lo - 1) * slope + offset >= 0 {
+    // The positions inside (the box of voxel centres, or its crop), times S.
+    let [inside_lo, inside_hi] = f.inside[axis].map(|x| x as i128);
+    let bottom = inside_lo * scale;
+    let top = (inside_hi + 1) * scale - 1;
+    // p slope + offset in [bottom, top]: p >= ceil((bottom - offset) / slope),
+    // p <= floor((top - offset) / slope).
+    let lo = -((offset - bottom).div_euclid(slope));
+    let lo = if lo * slope + offset < bottom {
+        lo + 1
+    } else {
+        lo
+    };
+    let lo = if (lo - 1) * slope + offset >= bottom {
         lo - 1
     } else {
         lo
@@ -610,10 +626,12 @@ fn inside_range(
 fn inside_slices(f: &Factorization, axis: usize, p: i64) -> (i64, i64) {
     // (With S rays per voxel: floor((a + k slope) / S) on [0, top'] as in `inside_range`.)
     let scale = f.base_scale as i128;
-    let a = (p as i128) << POS_FRAC_BITS;
+    let [inside_lo, inside_hi] = f.inside[axis].map(|x| x as i128);
+    // Relative to the bottom of the inside interval (times S), which then starts at 0.
+    let a = ((p as i128) << POS_FRAC_BITS) - inside_lo * scale;
     let slope = f.delta_q as i128 * p as i128 + scale * f.g_q[axis] as i128;
-    let top = ((((f.dims[axis] as i128) - 1) << POS_FRAC_BITS) + 1) * scale - 1;
-    let last = f.dims[2] as i128 - 1;
+    let top = (inside_hi + 1 - inside_lo) * scale - 1;
+    let (first, last) = (f.inside[2][0] as i128, f.inside[2][1] as i128);
     // Floor and ceiling of n / d for any sign of d (div_euclid floors only for d > 0).
     let floor_div = |n: i128, d: i128| {
         if d > 0 {
@@ -634,7 +652,7 @@ fn inside_slices(f: &Factorization, axis: usize, p: i64) -> (i64, i64) {
     } else {
         (ceil_div(top - a, slope), floor_div(-a, slope))
     };
-    let (lo, hi) = (lo.max(0), hi.min(last));
+    let (lo, hi) = (lo.max(first), hi.min(last));
     debug_assert!(lo > hi || f.position_inside(axis, f.axis_position(p, axis, lo as i64)));
     debug_assert!(lo > hi || f.position_inside(axis, f.axis_position(p, axis, hi as i64)));
     (lo as i64, hi as i64)

@@ -152,6 +152,8 @@ pub struct EmulatorSettings {
     pub preintegrate: u32,
     /// Compositing or a projection mode, as the shear-warp engine's.
     pub mode: ProjectionMode,
+    /// The crop box, as the shear-warp engine's.
+    pub crop: Option<crate::shear::Crop>,
     #[doc(hidden)]
     pub faults: Faults,
 }
@@ -166,6 +168,7 @@ impl Default for EmulatorSettings {
             base_scale: BaseScale::Auto,
             preintegrate: crate::classify::DEFAULT_PREINTEGRATE,
             mode: ProjectionMode::Composite,
+            crop: None,
             faults: Faults::default(),
         }
     }
@@ -922,7 +925,8 @@ pub fn render(
     let (dims, spacing) = (volume.dims(), volume.spacing());
     let mut scale = settings.base_scale.resolve(dims, spacing, camera)?;
     loop {
-        let f = Factorization::with_base_scale(dims, spacing, camera, scale)?;
+        let f =
+            Factorization::with_base_scale(dims, spacing, camera, scale)?.cropped(settings.crop)?;
         let warp = Warp::new(&f, camera);
         let needed = warp.needed_columns(f.base_size[0], f.base_size[1]);
         match composite_base_plane(&f, pyramid, classifier, settings, &needed, progress) {
