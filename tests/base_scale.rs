@@ -23,18 +23,6 @@ fn settings(engine: Engine, scale: u32) -> RenderSettings {
     s
 }
 
-/// The image moved right by one pixel (the left column repeated): the control of the floors.
-fn shifted(image: &Image) -> Image {
-    let (w, h) = (image.width(), image.height());
-    let mut pixels = image.pixels().to_vec();
-    for y in 0..h {
-        for x in (1..w).rev() {
-            pixels[y * w + x] = image.pixels()[y * w + x - 1];
-        }
-    }
-    Image::from_pixels(w, h, pixels)
-}
-
 #[test]
 fn issue12_base_scale_1_reproduces_the_images_from_before_issue_12() {
     // tests/golden/*.exr were written by the renderer before issue 12 (one ray per voxel).

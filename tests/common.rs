@@ -168,6 +168,19 @@ pub fn faint_slab() -> FaintSlab {
     }
 }
 
+/// The image moved right by one pixel (the left column repeated): the control of the PSNR
+/// floors, which a one-pixel shift must break.
+pub fn shifted(image: &Image) -> Image {
+    let (w, h) = (image.width(), image.height());
+    let mut pixels = image.pixels().to_vec();
+    for y in 0..h {
+        for x in (1..w).rev() {
+            pixels[y * w + x] = image.pixels()[y * w + x - 1];
+        }
+    }
+    Image::from_pixels(w, h, pixels)
+}
+
 /// A CI-sized proptest configuration: `default` cases, or `PROPTEST_CASES` when set (proptest
 /// reads that variable only for its own default configuration).
 pub fn proptest_config(default: u32) -> proptest::test_runner::Config {

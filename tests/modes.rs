@@ -257,18 +257,6 @@ fn interior_psnr(a: &Image, b: &Image) -> (f64, usize) {
     (10.0 * (3.0 * n as f64 / sum).log10(), n)
 }
 
-/// The image moved right by one pixel (the left column repeated): the control of the floors.
-fn shifted(image: &Image) -> Image {
-    let (w, h) = (image.width(), image.height());
-    let mut pixels = image.pixels().to_vec();
-    for y in 0..h {
-        for x in (1..w).rev() {
-            pixels[y * w + x] = image.pixels()[y * w + x - 1];
-        }
-    }
-    Image::from_pixels(w, h, pixels)
-}
-
 #[test]
 fn issue13_shear_warp_modes_agree_with_the_ray_caster() {
     let blobs = smooth_blobs([40, 36, 44], [1.0; 3]);

@@ -46,18 +46,6 @@ fn oracle(p: &Pyramid, camera: &Camera, tf: &TransferFunction, s: &RenderSetting
         .0
 }
 
-/// The image moved right by one pixel (the left column repeated): the control of the floors.
-fn shifted(image: &Image) -> Image {
-    let (w, h) = (image.width(), image.height());
-    let mut pixels = image.pixels().to_vec();
-    for y in 0..h {
-        for x in (1..w).rev() {
-            pixels[y * w + x] = image.pixels()[y * w + x - 1];
-        }
-    }
-    Image::from_pixels(w, h, pixels)
-}
-
 #[test]
 fn issue12_sub_steps_are_j_over_n_and_their_exponents_add_up_to_the_step() {
     let classifier = classifier_for(

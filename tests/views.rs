@@ -9,31 +9,7 @@ use crate::common::*;
 /// Renders the shell scene with `extra` flags and returns the camera `--stats` reports and
 /// the image.
 fn render(extra: &[&str]) -> (serde_json::Value, sampar::output::Image) {
-    let dir = TempDir::new("issue13-views");
-    let out = dir.path("v.exr");
-    let stats = dir.path("s.json");
-    let mut list = vec![
-        "render",
-        "--scene",
-        "shell",
-        "--scene-size",
-        "32",
-        "--size",
-        "48,48",
-        "--quiet",
-        "-o",
-        out.to_str().unwrap(),
-        "--stats",
-        stats.to_str().unwrap(),
-    ];
-    list.extend_from_slice(extra);
-    sampar_cli::run(args(&list)).unwrap();
-    let json: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&stats).unwrap()).unwrap();
-    (
-        json["camera"].clone(),
-        sampar::output::Image::read_exr(&out).unwrap(),
-    )
+    render_scene("shell", "32", extra)
 }
 
 fn vec3(v: &serde_json::Value) -> [f64; 3] {
@@ -204,30 +180,41 @@ fn issue13_head_phantom_has_its_ellipsoids_in_hounsfield_units() {
         "{lo} .. {hi}"
     );
     // Rendered from the front with its preset: the skull shows.
-    let (_, image) = render_scene("head", &["--view", "+y"]);
+    let (_, image) = render_scene("head", "48", &["--view", "+y"]);
     let (w, h) = (image.width(), image.height());
     assert!(image.get(w / 2, h / 2)[3] > 0.5, "the skull from the front");
 }
 
-fn render_scene(scene: &str, extra: &[&str]) -> (serde_json::Value, sampar::output::Image) {
-    let dir = TempDir::new("issue13-head");
+/// Renders built-in `scene` at `size` voxels with `extra` flags at 48x48; returns the camera
+/// `--stats` reports and the image.
+fn render_scene(
+    scene: &str,
+    size: &str,
+    extra: &[&str],
+) -> (serde_json::Value, sampar::output::Image) {
+    let dir = TempDir::new("issue13-views");
     let out = dir.path("v.exr");
+    let stats = dir.path("s.json");
     let mut list = vec![
         "render",
         "--scene",
         scene,
         "--scene-size",
-        "48",
+        size,
         "--size",
         "48,48",
         "--quiet",
         "-o",
         out.to_str().unwrap(),
+        "--stats",
+        stats.to_str().unwrap(),
     ];
     list.extend_from_slice(extra);
     sampar_cli::run(args(&list)).unwrap();
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&stats).unwrap()).unwrap();
     (
-        serde_json::Value::Null,
+        json["camera"].clone(),
         sampar::output::Image::read_exr(&out).unwrap(),
     )
 }
