@@ -184,3 +184,18 @@ fn the_reference_beats_or_equals_every_configuration() {
     assert_eq!(again.rows[0].rmse, emu.rmse);
     assert_eq!(again.rows[0].max_error, emu.max_error);
 }
+
+#[test]
+fn flags_that_change_every_row_are_refused_not_ignored() {
+    for (flag, value) in [
+        ("--mode", "mip"),
+        ("--crop", "0,5,0,5,0,5"),
+        ("--preintegrate", "2"),
+        ("--base-scale", "2"),
+    ] {
+        crate::common::fails(
+            &["tradeoff", "--quick", "--scene-size", "8", flag, value],
+            &[flag, "does not apply to tradeoff", &format!("drop {flag}")],
+        );
+    }
+}

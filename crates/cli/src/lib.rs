@@ -183,7 +183,7 @@ pub(crate) struct RenderArgs {
     /// Render only what lies in the world box X0,X1,Y0,Y1,Z0,Z1 (VTK's cropping region), in
     /// every engine.
     #[arg(long, value_parser = parse_crop, allow_hyphen_values = true)]
-    crop: Option<[f64; 6]>,
+    pub(crate) crop: Option<[f64; 6]>,
     /// Rendering engine: shearwarp (the paper's algorithm, direct computation), emulator (the
     /// cycle-level pipeline hardware: the same bits as shearwarp, or a clear refusal of a view
     /// its i-stage cannot hold) or raycast (the sample-order reference).
@@ -209,7 +209,7 @@ pub(crate) struct RenderArgs {
     /// or average (the maximum, minimum or mean value along the ray, coloured by the transfer
     /// function, opacity 1 where the ray meets the volume). Every engine.
     #[arg(long)]
-    mode: Option<String>,
+    pub(crate) mode: Option<String>,
     /// Datapath arithmetic of shear-warp and the emulator: f32, fixed (default widths),
     /// fixed:WEIGHT,ACC (fraction bits), or fixed:weight=12,acc=12,accbits=40,voxel=8,color=12,trans=16.
     #[arg(long)]

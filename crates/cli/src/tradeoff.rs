@@ -56,6 +56,22 @@ pub fn tradeoff_command(a: &TradeoffArgs) -> Result<(), CliError> {
         )
         .into());
     }
+    // The grid measures compositing of the whole volume, knob by knob: flags that would
+    // change what every row renders are refused rather than silently ignored.
+    for (flag, given) in [
+        ("--mode", r.mode.is_some()),
+        ("--crop", r.crop.is_some()),
+        ("--preintegrate", r.preintegrate.is_some()),
+        ("--base-scale", r.base_scale.is_some()),
+    ] {
+        if given {
+            return Err(sampar_core::Error::InvalidSetting(format!(
+                "{flag} does not apply to tradeoff: its grid sets the knobs row by row and \
+                 composites the whole volume; drop {flag}"
+            ))
+            .into());
+        }
+    }
     std::fs::create_dir_all(&a.out).map_err(|e| sampar_core::Error::io(&a.out, e))?;
     // The scene, exactly as `render` would set it up.
     let input = load_input(&r.input)?;
