@@ -192,7 +192,10 @@ fn render_scene(
     size: &str,
     extra: &[&str],
 ) -> (serde_json::Value, sampar::output::Image) {
-    let dir = TempDir::new("issue13-views");
+    // A directory of its own per call: the tests of this file run in parallel.
+    static CALLS: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+    let n = CALLS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let dir = TempDir::new(&format!("issue13-views-{n}"));
     let out = dir.path("v.exr");
     let stats = dir.path("s.json");
     let mut list = vec![
