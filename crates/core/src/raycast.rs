@@ -169,6 +169,19 @@ pub fn cast_ray(field: &Field, tf: &TransferFunction, ray: &Ray, step: f64) -> (
     cast_ray_in(&Fields::Single(field), field.bounds(), tf, ray, step)
 }
 
+/// The part of `ray` inside `bounds` cut into `n` equal steps of length `d` no longer than
+/// `step`, from `t0`: `None` when the ray misses the box or meets it in a single point (a flat
+/// box seen edge-on has no length: nothing accumulates).
+fn ray_steps(bounds: (DVec3, DVec3), ray: &Ray, step: f64) -> Option<(f64, u64, f64)> {
+    let (t0, t1) = ray.clip_to_box(bounds.0, bounds.1)?;
+    let length = t1 - t0;
+    if length <= 0.0 {
+        return None;
+    }
+    let n = (length / step).ceil().max(1.0) as u64;
+    Some((t0, n, length / n as f64))
+}
+
 /// [`cast_ray`] over the box `bounds` with the samples taken from `fields`.
 pub fn cast_ray_in(
     fields: &Fields,
@@ -177,18 +190,10 @@ pub fn cast_ray_in(
     ray: &Ray,
     step: f64,
 ) -> ([f64; 4], u64) {
-    let (lo, hi) = bounds;
-    let Some((t0, t1)) = ray.clip_to_box(lo, hi) else {
+    // Step 1: cut the segment into equal steps no longer than `step`.
+    let Some((t0, n, d)) = ray_steps(bounds, ray, step) else {
         return ([0.0; 4], 0);
     };
-    let length = t1 - t0;
-    if length <= 0.0 {
-        // A single point (or a flat box seen edge-on) has no length: nothing accumulates.
-        return ([0.0; 4], 0);
-    }
-    // Step 1: cut the segment into equal steps no longer than `step`.
-    let n = (length / step).ceil().max(1.0) as u64;
-    let d = length / n as f64;
     let unit = tf.unit();
     let (mut c, mut t) = ([0.0f64; 3], 1.0f64);
     let mut taken = 0;
@@ -224,16 +229,9 @@ pub fn project_ray_in(
     step: f64,
     mode: ProjectionMode,
 ) -> ([f64; 4], u64) {
-    let (lo, hi) = bounds;
-    let Some((t0, t1)) = ray.clip_to_box(lo, hi) else {
+    let Some((t0, n, d)) = ray_steps(bounds, ray, step) else {
         return ([0.0; 4], 0);
     };
-    let length = t1 - t0;
-    if length <= 0.0 {
-        return ([0.0; 4], 0);
-    }
-    let n = (length / step).ceil().max(1.0) as u64;
-    let d = length / n as f64;
     let (mut max, mut min, mut sum) = (f64::NEG_INFINITY, f64::INFINITY, 0.0);
     for s in 0..n {
         let t_s = t0 + (s as f64 + 0.5) * d;
