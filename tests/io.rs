@@ -672,7 +672,14 @@ fn nrrd_hand_written_header_features() {
         ],
         &[],
     );
-    assert_same(&vol, &read_nrrd(&p).unwrap());
+    // In storage order with the orientation ignored; placed by it (a reflection in y, taken
+    // out by reversing x: a half turn about z) otherwise.
+    let stored = sampar::io::nrrd::read_nrrd_with(&p, Default::default(), None, false).unwrap();
+    assert_same(&vol, &stored);
+    let placed = read_nrrd(&p).unwrap();
+    let o = placed.orientation().expect("a space");
+    assert_eq!(o.axis_codes(), "LPS");
+    assert_eq!(placed.value(0, 0, 0), vol.value(4, 0, 0));
 
     // byte skip -1: the data are the last bytes of the file.
     let p2 = nrrd_file(

@@ -17,6 +17,7 @@ mod hardening;
 mod io;
 mod kernel;
 mod modes;
+mod orientation;
 mod preintegrate;
 mod pyramid;
 mod raycast;

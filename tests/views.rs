@@ -1,6 +1,6 @@
 //! Issue 13, parts 3 and 4 (the parts for any data): `--view +x|-x|+y|-y|+z|-z` puts the eye
 //! on that side framing the volume, explicit camera flags win; `--window W,L` builds the grey
-//! ramp of a radiology window. The anatomical views wait for the orientation reader.
+//! ramp of a radiology window. The anatomical views of oriented data: `orientation.rs`.
 
 use sampar::transfer::TransferFunction;
 
@@ -82,7 +82,7 @@ fn issue13_axis_views_put_the_eye_on_that_side_and_frame_the_volume() {
             "--view",
             "anterior",
         ],
-        &["anatomical views need the file's orientation", "--view +x"],
+        &["anatomical views need a patient orientation", "--view +x"],
     );
 }
 

@@ -131,6 +131,11 @@ pub(crate) struct VolumeArgs {
     /// domain or space). Default: refuse a file holding more than one, saying how many.
     #[arg(long)]
     timepoint: Option<usize>,
+    /// `file` (the default): place the volume in the patient's RAS+ world (mm) by the file's
+    /// orientation (NIfTI sform, else qform; NRRD space, space directions and space origin).
+    /// `ignore`: index x spacing is the world, the storage order (as raw files always are).
+    #[arg(long, value_parser = parse_orientation)]
+    orientation: Option<bool>,
     /// The largest volume to load, in voxels. Default: 40 % of the memory this process may
     /// use (the least of the machine's memory, the cgroup limit and `ulimit -v`) in bytes;
     /// also `SAMPAR_MAX_VOXELS`.
@@ -312,6 +317,18 @@ fn parse_on_off(text: &str) -> Result<bool, String> {
     }
 }
 
+/// `--orientation file|ignore` as "use the file's".
+fn parse_orientation(text: &str) -> Result<bool, String> {
+    match text {
+        "file" => Ok(true),
+        "ignore" => Ok(false),
+        _ => Err(format!(
+            "'{text}': say file (place the volume by the file's orientation) or ignore (index x \
+             spacing)"
+        )),
+    }
+}
+
 /// `--crop X0,X1,Y0,Y1,Z0,Z1`: six numbers.
 fn parse_crop(text: &str) -> Result<[f64; 6], String> {
     parse_numbers::<6>(text, "numbers X0,X1,Y0,Y1,Z0,Z1")
@@ -422,6 +439,7 @@ pub(crate) fn load_input(a: &VolumeArgs) -> Result<Input, CliError> {
                     None => NonFinite::Refuse,
                 },
                 timepoint: a.timepoint,
+                ignore_orientation: a.orientation == Some(false),
             };
             let mut volume = io::load(path, &raw)?;
             if let Some(s) = a.spacing {
@@ -440,6 +458,11 @@ pub(crate) fn load_input(a: &VolumeArgs) -> Result<Input, CliError> {
             let n = a.scene_size;
             let spacing = a.spacing.map_or([1.0; 3], |s| s.to_array());
             let volume = scene.generate_as([n, n, n], spacing, scene.voxel_type())?;
+            let volume = if a.orientation == Some(false) {
+                volume.with_orientation(None)
+            } else {
+                volume
+            };
             (volume, Some(scene))
         }
     };
@@ -450,19 +473,34 @@ pub(crate) fn load_input(a: &VolumeArgs) -> Result<Input, CliError> {
     })
 }
 
+/// The camera the flags ask for. Its numbers (`--eye`, `--target`, `--up`, `--view`) are in the
+/// volume's world: the patient's RAS+ millimetres for an oriented volume, index × spacing
+/// otherwise (`CONVENTIONS.md`, "Orientation"); the camera returned is in the native frame the
+/// engines render in, moved there by the orientation's rigid motion.
 pub(crate) fn camera_for(a: &RenderArgs, volume: &Volume) -> Result<Camera, CliError> {
     let [w, h] = a.size;
     let fov = a.fov.unwrap_or(30.0);
     let parallel = a.parallel || a.parallel_scale.is_some();
-    let target = a.target.unwrap_or(DVec3::from_array(volume.centre()));
-    // The side of --view: the direction from the target to the eye, and its up.
-    let view = a.view.as_deref().map(axis_view).transpose()?;
+    let orientation = volume.orientation();
+    let anatomical = orientation.is_some_and(|o| o.is_anatomical());
+    // The volume in its world: the box's centre moves with the orientation, its radius stays.
+    let (native_centre, radius) = sampar_core::camera::bounding_sphere(volume);
+    let centre = orientation.map_or(native_centre, |o| o.world_from_native_point(native_centre));
+    let target = a.target.unwrap_or(centre);
+    // The side of --view: the direction from the target to the eye, and its up. Oriented
+    // (anatomical) data are seen from the front by default.
+    let view = match a.view.as_deref() {
+        Some(name) => Some(named_view(name, anatomical)?),
+        None if anatomical && a.eye.is_none() => Some(named_view("anterior", true)?),
+        None => None,
+    };
     // Frame the volume along the requested (or default) direction, then apply the overrides.
     let direction = a.eye.map(|e| e - target).or(view.map(|v| v.0));
     let framed = match direction {
         Some(d) if d.length() == 0.0 => None,
-        _ => Some(Camera::framing(
-            volume,
+        _ => Some(Camera::framing_sphere(
+            centre,
+            radius,
             direction,
             parallel,
             fov,
@@ -478,12 +516,29 @@ pub(crate) fn camera_for(a: &RenderArgs, volume: &Volume) -> Result<Camera, CliE
         (None, Some(Projection::Parallel { scale })) if parallel => Projection::Parallel { scale },
         _ => Projection::Perspective { fov_deg: fov },
     };
-    let up = a.up.or(view.map(|v| v.1)).unwrap_or(DVec3::Y);
-    Ok(Camera::new(eye, target, up, projection, w, h)?)
+    // Up: given, else the view's, else superior for patient data (anterior when looking along
+    // the body's axis), else +y.
+    let along_z = direction.is_some_and(|d| d.normalize_or_zero().cross(DVec3::Z).length() < 1e-6);
+    let default_up = if anatomical && !along_z {
+        DVec3::Z
+    } else {
+        DVec3::Y
+    };
+    let up = a.up.or(view.map(|v| v.1)).unwrap_or(default_up);
+    let world = Camera::new(eye, target, up, projection, w, h)?;
+    Ok(match orientation {
+        Some(o) => world.moved(
+            |p| o.native_from_world_point(p),
+            |v| o.native_from_world_vector(v),
+        )?,
+        None => world,
+    })
 }
 
-/// `--view +x|-x|+y|-y|+z|-z`: the direction from the target to the eye, and the up vector.
-fn axis_view(name: &str) -> Result<(DVec3, DVec3), CliError> {
+/// `--view`: the direction from the target to the eye, and the up vector, in the world.
+/// `+x|-x|+y|-y|+z|-z` for any volume; the anatomical names for oriented (RAS+) data, as
+/// `CONVENTIONS.md` states them (side views superior up, the axial ones anterior up).
+fn named_view(name: &str, anatomical: bool) -> Result<(DVec3, DVec3), CliError> {
     let v = match name.to_ascii_lowercase().as_str() {
         "+x" | "x" => (DVec3::X, DVec3::Y),
         "-x" => (-DVec3::X, DVec3::Y),
@@ -491,15 +546,28 @@ fn axis_view(name: &str) -> Result<(DVec3, DVec3), CliError> {
         "-y" => (-DVec3::Y, DVec3::Z),
         "+z" | "z" => (DVec3::Z, DVec3::Y),
         "-z" => (-DVec3::Z, DVec3::Y),
-        "anterior" | "posterior" | "left" | "right" | "superior" | "inferior" => {
-            return Err(CliError::Core(sampar_core::Error::InvalidSetting(format!(
-                "--view {name}: the anatomical views need the file's orientation, which is not \
-                 read yet; use --view +x, -x, +y, -y, +z or -z (index x spacing axes)"
-            ))))
+        view @ ("anterior" | "posterior" | "left" | "right" | "superior" | "inferior") => {
+            if !anatomical {
+                return Err(CliError::Core(sampar_core::Error::InvalidSetting(format!(
+                    "--view {name}: the anatomical views need a patient orientation, and this \
+                     volume has none (a raw file, a NRRD without `space`, a NIfTI without \
+                     sform or qform, a non-anatomical NRRD space, or --orientation ignore); \
+                     use --view +x, -x, +y, -y, +z or -z"
+                ))));
+            }
+            match view {
+                "anterior" => (DVec3::Y, DVec3::Z),
+                "posterior" => (-DVec3::Y, DVec3::Z),
+                "right" => (DVec3::X, DVec3::Z),
+                "left" => (-DVec3::X, DVec3::Z),
+                "superior" => (DVec3::Z, DVec3::Y),
+                _ => (-DVec3::Z, DVec3::Y),
+            }
         }
         _ => {
             return Err(CliError::Core(sampar_core::Error::InvalidSetting(format!(
-                "--view {name:?}: say +x, -x, +y, -y, +z or -z"
+                "--view {name:?}: say +x, -x, +y, -y, +z or -z, or for oriented data \
+                 anterior, posterior, left, right, superior or inferior"
             ))))
         }
     };
@@ -535,7 +603,7 @@ fn progress_bar(rows: u64) -> ProgressBar {
 }
 
 /// The engine settings the flags select.
-pub(crate) fn settings_for(a: &RenderArgs) -> Result<RenderSettings, CliError> {
+pub(crate) fn settings_for(a: &RenderArgs, volume: &Volume) -> Result<RenderSettings, CliError> {
     if a.mip.is_some() {
         return Err(CliError::Core(sampar_core::Error::InvalidSetting(
             "--mip was renamed to --pyramid (the mip-map levels, on or off); for maximum \
@@ -547,7 +615,23 @@ pub(crate) fn settings_for(a: &RenderArgs) -> Result<RenderSettings, CliError> {
         Some(m) => ProjectionMode::parse(m)?,
         None => ProjectionMode::Composite,
     };
-    let crop = a.crop.map(Crop::new).transpose()?;
+    // The crop box is in the world; the engines clip in the native frame.
+    let crop = match (a.crop, volume.orientation()) {
+        (Some(world), Some(o)) => {
+            Crop::new(world)?;
+            let native = o.native_box(world).ok_or_else(|| {
+                CliError::Core(sampar_core::Error::InvalidSetting(format!(
+                    "--crop {world:?}: this volume lies oblique in its world ({}), so a world \
+                     box is not a box of its voxels; give --orientation ignore to crop (and \
+                     view) it in index x spacing",
+                    o.source()
+                )))
+            })?;
+            Some(Crop::new(native)?)
+        }
+        (Some(world), None) => Some(Crop::new(world)?),
+        (None, _) => None,
+    };
     Ok(RenderSettings {
         engine: a.engine.parse::<Engine>()?,
         raycast: RaycastSettings {
@@ -793,7 +877,7 @@ fn render_command(a: &RenderArgs) -> Result<(), CliError> {
     let tf = transfer_for(a, &input)?;
     let scene = input.scene;
     let load_seconds = input.load_seconds;
-    let settings = settings_for(a)?;
+    let settings = settings_for(a, &input.volume)?;
     check_engine_options(a, settings.engine)?;
     // Step 3: render, with a progress bar for anything that lasts over a second: over the
     // rows of one frame, or over the frames.
@@ -881,6 +965,19 @@ fn render_command(a: &RenderArgs) -> Result<(), CliError> {
             "render_seconds": frame_seconds.iter().sum::<f64>(),
             "write_seconds": write_seconds,
         });
+        // The camera above is in the volume's native frame; an oriented volume's world too.
+        if let Some(o) = pyramid.level(0).orientation() {
+            let world = |p: glam::DVec3| o.world_from_native_point(p).to_array();
+            let r = o.rotation();
+            json["orientation"] = serde_json::json!({
+                "source": o.source(),
+                "axes": o.axis_codes(),
+                "anatomical": o.is_anatomical(),
+                "world_eye": world(camera.eye()),
+                "world_target": world(camera.target()),
+                "world_up": (r * camera.up()).to_array(),
+            });
+        }
         json["settings"] = serde_json::json!({
             "step": settings.raycast.step, "spp": settings.raycast.spp,
             "kernel": settings.shearwarp.kernel.to_string(),
@@ -988,7 +1085,38 @@ pub fn describe(v: &Volume) -> String {
     let _ = writeln!(s, "dims      {nx} x {ny} x {nz} ({} voxels)", v.len());
     let _ = writeln!(s, "type      {}", v.voxel_type());
     let _ = writeln!(s, "spacing   {sx} x {sy} x {sz}");
-    let _ = writeln!(s, "extent    {:?} (world box of voxel centres)", v.extent());
+    match v.orientation() {
+        Some(o) => {
+            let (centre, _) = sampar_core::camera::bounding_sphere(v);
+            let world = |p: glam::DVec3| {
+                let p = o.world_from_native_point(p);
+                format!("({:.3}, {:.3}, {:.3})", p.x, p.y, p.z)
+            };
+            let _ = writeln!(
+                s,
+                "extent    {:?} (box of voxel centres, along the voxel axes)",
+                v.extent()
+            );
+            let _ = writeln!(
+                s,
+                "orientation {}: voxel axes point {}{}; voxel 0,0,0 at {}, centre at {}{}",
+                o.source(),
+                o.axis_codes(),
+                if o.is_anatomical() { " (RAS+ mm)" } else { "" },
+                world(glam::DVec3::ZERO),
+                world(centre),
+                if o.signed_permutation().is_some() {
+                    ""
+                } else {
+                    ", oblique"
+                }
+            );
+        }
+        None => {
+            let _ = writeln!(s, "extent    {:?} (world box of voxel centres)", v.extent());
+            let _ = writeln!(s, "orientation none: world = index x spacing");
+        }
+    }
     let _ = writeln!(s, "range     {lo} .. {hi}");
     let full = v.histogram(256);
     let _ = writeln!(

@@ -53,7 +53,7 @@ pub fn timing_command(a: &TimingArgs) -> Result<(), CliError> {
     let input = load_input(&r.input)?;
     let camera = camera_for(r, &input.volume)?;
     let tf = transfer_for(r, &input)?;
-    let mut settings = settings_for(r)?;
+    let mut settings = settings_for(r, &input.volume)?;
     settings.engine = Engine::Emulator;
     // The paper's hardware: one ray per voxel of slice 0, unless asked otherwise.
     if r.base_scale.is_none() {

@@ -124,14 +124,28 @@ impl Camera {
         width: usize,
         height: usize,
     ) -> Result<Camera> {
+        let (centre, radius) = bounding_sphere(volume);
+        Camera::framing_sphere(centre, radius, direction, parallel, fov_deg, width, height)
+    }
+
+    /// [`Camera::framing`] of the sphere at `centre` of `radius` (a volume placed in a world
+    /// by its orientation keeps its radius and moves its centre).
+    pub fn framing_sphere(
+        centre: DVec3,
+        radius: f64,
+        direction: Option<DVec3>,
+        parallel: bool,
+        fov_deg: f64,
+        width: usize,
+        height: usize,
+    ) -> Result<Camera> {
         if !parallel {
             check_projection(Projection::Perspective { fov_deg })?;
         }
         if let Some(d) = direction {
             check_magnitude(&[d])?;
         }
-        let target = DVec3::from_array(volume.centre());
-        let radius = (0.5 * DVec3::from_array(volume.extent()).length()).max(0.5);
+        let target = centre;
         // The default view sits clearly inside the +z principal region (away from the 45 degree
         // boundaries where shear-warp changes axis), a little above and to the right.
         let dir = direction
@@ -171,6 +185,24 @@ impl Camera {
                 height,
             )
         }
+    }
+
+    /// This camera in another frame, moved by the rigid motion whose point and vector maps
+    /// are `point` and `vector` (the projection and image size unchanged): e.g. a camera given
+    /// in a patient's world into the volume's native frame.
+    pub fn moved(
+        &self,
+        point: impl Fn(DVec3) -> DVec3,
+        vector: impl Fn(DVec3) -> DVec3,
+    ) -> Result<Camera> {
+        Camera::new(
+            point(self.eye),
+            point(self.target),
+            vector(self.up),
+            self.projection,
+            self.width,
+            self.height,
+        )
     }
 
     pub fn eye(&self) -> DVec3 {
@@ -294,4 +326,12 @@ impl Ray {
         }
         (t0 <= t1 && t1.is_finite() && t0.is_finite()).then_some((t0, t1))
     }
+}
+
+/// The centre of a volume's box of voxel centres in its native frame, and the radius of the
+/// sphere about it that holds the box (at least half a unit, for a single voxel).
+pub fn bounding_sphere(volume: &Volume) -> (DVec3, f64) {
+    let centre = DVec3::from_array(volume.centre());
+    let radius = (0.5 * DVec3::from_array(volume.extent()).length()).max(0.5);
+    (centre, radius)
 }

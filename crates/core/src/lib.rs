@@ -47,6 +47,7 @@ pub mod io;
 pub mod kernel;
 pub mod lanes;
 pub mod memory;
+pub mod orientation;
 pub mod output;
 pub mod prepare;
 pub mod procedural;

@@ -165,7 +165,11 @@ impl Scene {
             VoxelType::I16 => VoxelData::I16(values.iter().map(|&v| v.round() as i16).collect()),
             VoxelType::F32 => VoxelData::F32(values),
         };
-        Volume::new(dims, spacing, data)
+        // The head is made in the patient's axes (x right, y anterior, z superior): it is an
+        // oriented volume whose world is its native frame, so anatomical views apply.
+        let orientation = (self == Scene::Head)
+            .then(|| crate::orientation::Orientation::identity_ras("built-in head (RAS+)"));
+        Ok(Volume::new(dims, spacing, data)?.with_orientation(orientation))
     }
 }
 

@@ -2,6 +2,7 @@
 //!
 //! Voxel `(i, j, k)` sits at world `(i*sx, j*sy, k*sz)` (`docs/conventions.md`).
 
+use crate::orientation::Orientation;
 use crate::{Error, Result};
 
 /// The smallest and largest spacing a volume may have, in world units per voxel: beyond them
@@ -235,6 +236,9 @@ pub struct Volume {
     /// The volume's index along a 4D file's fourth (non-spatial) axis, and how many volumes
     /// that axis holds (`--timepoint`; `(0, 1)` for a 3D file).
     time_point: (usize, usize),
+    /// Where the file placed the volume in the patient's world (`None`: world = native, index ×
+    /// spacing).
+    orientation: Option<Orientation>,
 }
 
 /// What to do with NaN and infinities in a float volume (`--nan`).
@@ -319,13 +323,27 @@ impl Volume {
         self
     }
 
+    /// Where the file placed the volume in the patient's world ([`crate::orientation`]);
+    /// `None` when world = native (index × spacing).
+    pub fn orientation(&self) -> Option<&Orientation> {
+        self.orientation.as_ref()
+    }
+
+    /// The volume placed by `orientation` (or in its native frame, `None`).
+    pub fn with_orientation(mut self, orientation: Option<Orientation>) -> Volume {
+        self.orientation = orientation;
+        self
+    }
+
     /// The same voxels with another spacing (checked as by [`Volume::new`]), keeping what the
-    /// reader recorded.
+    /// reader recorded (its orientation's rotation and origin too).
     pub fn respaced(self, spacing: [f64; 3]) -> Result<Volume> {
         let (n, (t, count)) = (self.non_finite_mapped, self.time_point);
+        let orientation = self.orientation;
         Ok(Volume::new(self.dims, spacing, self.data)?
             .with_non_finite_mapped(n)
-            .with_time_point(t, count))
+            .with_time_point(t, count)
+            .with_orientation(orientation))
     }
 
     /// Makes a volume, checking that the data fills `dims` exactly, that spacings are finite and
@@ -365,6 +383,7 @@ impl Volume {
             data,
             non_finite_mapped: 0,
             time_point: (0, 1),
+            orientation: None,
         })
     }
 

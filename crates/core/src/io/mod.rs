@@ -6,9 +6,9 @@
 //! announces, and never panics on file contents. What each reader accepts and refuses is
 //! described in `docs/formats.md`.
 
-mod nifti;
-mod nrrd;
-mod raw;
+pub mod nifti;
+pub mod nrrd;
+pub mod raw;
 
 use std::fs::File;
 use std::io::{BufWriter, Read, Write};
@@ -38,7 +38,14 @@ pub struct RawOptions {
     /// fourth, non-spatial axis). `None` reads a 3D file, or a 4D one holding a single volume,
     /// and refuses one holding more, naming `--timepoint` and how many it holds.
     pub timepoint: Option<usize>,
+    /// `--orientation ignore`: index × spacing as the world for every file, the file's
+    /// orientation (NIfTI sform/qform, NRRD `space`) unread.
+    pub ignore_orientation: bool,
 }
+
+/// The way out named by an error about a file's orientation.
+pub(crate) const IGNORE: &str =
+    "give --orientation ignore to render it in index x spacing (storage order) instead";
 
 /// The file extensions [`load`] understands, for messages.
 const SUPPORTED: &str =
@@ -89,10 +96,14 @@ pub fn load(path: &Path, raw: &RawOptions) -> Result<Volume> {
             return read_raw(path, raw).map_err(named);
         }
         Some(Kind::Nrrd) => {
-            nrrd::read_nrrd_with(path, raw.non_finite, raw.timepoint).map_err(named)?
+            let use_orientation = !raw.ignore_orientation;
+            nrrd::read_nrrd_with(path, raw.non_finite, raw.timepoint, use_orientation)
+                .map_err(named)?
         }
         Some(Kind::Nifti) => {
-            nifti::read_nifti_with(path, raw.non_finite, raw.timepoint).map_err(named)?
+            let use_orientation = !raw.ignore_orientation;
+            nifti::read_nifti_with(path, raw.non_finite, raw.timepoint, use_orientation)
+                .map_err(named)?
         }
         None => {
             return Err(Error::Unsupported {

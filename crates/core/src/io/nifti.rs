@@ -8,8 +8,12 @@ use std::path::Path;
 use ::nifti::{Endianness, NiftiHeader};
 use flate2::read::MultiGzDecoder;
 
-use super::{checked_sizes, describe, read_exactly, volume_from_bytes, write_atomic, write_gzip};
+use super::{
+    checked_sizes, describe, read_exactly, volume_from_bytes, write_atomic, write_gzip, IGNORE,
+};
+use crate::orientation::quaternion_rotation;
 use crate::{Error, Result, Volume, VoxelData, VoxelType};
+use glam::DVec3;
 
 const SUPPORTED_TYPES: &str = "uint8 (2), int16 (4), uint16 (512) and float32 (16)";
 
@@ -74,10 +78,12 @@ fn unsupported(path: &Path, reason: impl Into<String>) -> Error {
 /// [`read_nifti_with`] and every further size 1. The spacing is `|pixdim[1..4]|`, with 0 or
 /// non-finite values replaced by 1. `scl_slope`/`scl_inter` are applied (`v scl_slope +
 /// scl_inter` in `f64`, stored as `f32`) unless the slope is 0 or not finite, or they are 1 and
-/// 0: transfer functions see physical units (CT in HU), as `CONVENTIONS.md` says. The
-/// orientation (qform/sform) is ignored: voxel `(i, j, k)` is at `(i*sx, j*sy, k*sz)`.
+/// 0: transfer functions see physical units (CT in HU), as `CONVENTIONS.md` says. The sform
+/// (when its code is set, else the qform) places the volume in the RAS+ world
+/// ([`crate::orientation`]): the spacing is then the affine's column lengths, and a reflection
+/// reverses the voxels along x. Without either, voxel `(i, j, k)` is at `(i*sx, j*sy, k*sz)`.
 pub fn read_nifti(path: &Path) -> Result<Volume> {
-    read_nifti_with(path, NonFinite::Refuse, None)
+    read_nifti_with(path, NonFinite::Refuse, None, true)
 }
 
 /// What the reader uses of a NIfTI-1 or NIfTI-2 header.
@@ -92,6 +98,37 @@ struct Header {
     big_endian: bool,
     /// Bytes of the header itself (348 or 540): where the stream stands after it.
     len: u64,
+    /// `qform_code`, `quatern_b, c, d` and `qoffset_x, y, z`.
+    qform: (i32, [f64; 3], [f64; 3]),
+    /// `sform_code` and `srow_x, y, z`.
+    sform: (i32, [[f64; 4]; 3]),
+}
+
+impl Header {
+    /// The voxel-to-world affine (columns, origin) and where it came from: the sform when its
+    /// code is set, else the qform, else none (NIfTI's "method 1": no orientation).
+    fn affine(&self, spacing: [f64; 3]) -> Option<([DVec3; 3], DVec3, String)> {
+        let (scode, srow) = self.sform;
+        let (qcode, quatern, qoffset) = self.qform;
+        if scode > 0 {
+            let columns = [0, 1, 2].map(|a| DVec3::new(srow[0][a], srow[1][a], srow[2][a]));
+            let origin = DVec3::new(srow[0][3], srow[1][3], srow[2][3]);
+            Some((columns, origin, format!("NIfTI sform (code {scode})")))
+        } else if qcode > 0 {
+            let rotation = quaternion_rotation(quatern[0], quatern[1], quatern[2]);
+            // pixdim[0] is qfac: -1 flips the third axis (a left-handed storage order).
+            let qfac = if self.pixdim[0] < 0.0 { -1.0 } else { 1.0 };
+            let step = [spacing[0], spacing[1], spacing[2] * qfac];
+            let columns = [0, 1, 2].map(|a| rotation.col(a) * step[a]);
+            Some((
+                columns,
+                DVec3::from_array(qoffset),
+                format!("NIfTI qform (code {qcode})"),
+            ))
+        } else {
+            None
+        }
+    }
 }
 
 /// The NIfTI-1 header in `raw` (its byte order shown by `sizeof_hdr`, already checked).
@@ -133,12 +170,22 @@ fn nifti1_header(path: &Path, raw: &[u8]) -> Result<Header> {
         scale: (header.scl_slope as f64, header.scl_inter as f64),
         big_endian: header.endianness == Endianness::Big,
         len: HEADER_BYTES,
+        qform: (
+            header.qform_code as i32,
+            [header.quatern_b, header.quatern_c, header.quatern_d].map(f64::from),
+            [header.quatern_x, header.quatern_y, header.quatern_z].map(f64::from),
+        ),
+        sform: (
+            header.sform_code as i32,
+            [header.srow_x, header.srow_y, header.srow_z].map(|r| r.map(f64::from)),
+        ),
     })
 }
 
 /// The NIfTI-2 header in `raw` (540 bytes; the byte order shown by `sizeof_hdr`). Its fields
 /// are NIfTI-1's, widened: `int64` sizes and offset, `double` spacings (the format's
-/// `nifti_2_header`, offsets in bytes: magic 4, datatype 12, dim 16, pixdim 104, vox_offset 168).
+/// `nifti_2_header`, offsets in bytes: magic 4, datatype 12, dim 16, pixdim 104, vox_offset 168,
+/// scl 176, qform/sform codes 344, quatern 352, qoffset 376, srow 400).
 fn nifti2_header(path: &Path, raw: &[u8]) -> Result<Header> {
     let little = i32::from_le_bytes([raw[0], raw[1], raw[2], raw[3]]) == 540;
     let bytes = |at: usize, n: usize| -> [u8; 8] {
@@ -154,6 +201,10 @@ fn nifti2_header(path: &Path, raw: &[u8]) -> Result<Header> {
     let i16_at = |at: usize| {
         let b = bytes(at, 2);
         i16::from_le_bytes([b[0], b[1]])
+    };
+    let i32_at = |at: usize| {
+        let b = bytes(at, 4);
+        i32::from_le_bytes([b[0], b[1], b[2], b[3]])
     };
     match &raw[4..12] {
         b"n+2\0\r\n\x1a\n" => {}
@@ -182,16 +233,28 @@ fn nifti2_header(path: &Path, raw: &[u8]) -> Result<Header> {
         scale: (f64_at(176), f64_at(184)),
         big_endian: !little,
         len: NIFTI2_HEADER_BYTES,
+        // qform_code 344, sform_code 348, quatern_b..d 352, qoffset_x..z 376, srow_x..z 400.
+        qform: (
+            i32_at(344),
+            [0, 1, 2].map(|n| f64_at(352 + 8 * n)),
+            [0, 1, 2].map(|n| f64_at(376 + 8 * n)),
+        ),
+        sform: (
+            i32_at(348),
+            [0, 1, 2].map(|r| [0, 1, 2, 3].map(|c| f64_at(400 + 32 * r + 8 * c))),
+        ),
     })
 }
 
 /// [`read_nifti`] with non-finite voxels refused or mapped by `non_finite` (`--nan`), and the
 /// volume at index `timepoint` of a 4D file (`--timepoint`; `None` refuses a file holding more
-/// than one, naming the flag).
+/// than one, naming the flag), placed in the world by its sform or qform when `orientation` is
+/// true ([`crate::orientation`]; false is `--orientation ignore`: index × pixdim).
 pub fn read_nifti_with(
     path: &Path,
     non_finite: NonFinite,
     timepoint: Option<usize>,
+    orientation: bool,
 ) -> Result<Volume> {
     let (file, file_len) = super::open_regular(path)?;
     let gz = is_gz(path);
@@ -415,23 +478,26 @@ pub fn read_nifti_with(
     let (slope, inter) = header.scale;
     let inter = if inter.is_finite() { inter } else { 0.0 };
     let rescale = slope.is_finite() && slope != 0.0 && (slope, inter) != (1.0, 0.0);
-    if !rescale {
-        return Ok(
-            volume_from_bytes(dims, spacing, ty, bytes, header.big_endian, non_finite)?
-                .with_time_point(t, count as usize),
-        );
-    }
-    // Rescaled voxels are f32 (in f64, rounded once): check that size against the limit first.
-    checked_sizes(dims64, VoxelType::F32)?;
-    let data = VoxelData::from_bytes(ty, &bytes, header.big_endian);
-    drop(bytes);
-    let values = (0..data.len())
-        .map(|n| (data.get_f32(n) as f64 * slope + inter) as f32)
-        .collect();
-    Ok(
+    let volume = if rescale {
+        // Rescaled voxels are f32 (in f64, rounded once): check that size against the limit.
+        checked_sizes(dims64, VoxelType::F32)?;
+        let data = VoxelData::from_bytes(ty, &bytes, header.big_endian);
+        drop(bytes);
+        let values = (0..data.len())
+            .map(|n| (data.get_f32(n) as f64 * slope + inter) as f32)
+            .collect();
         super::volume_mapping(dims, spacing, VoxelData::F32(values), non_finite)?
-            .with_time_point(t, count as usize),
-    )
+    } else {
+        volume_from_bytes(dims, spacing, ty, bytes, header.big_endian, non_finite)?
+    }
+    .with_time_point(t, count as usize);
+    match header.affine(spacing).filter(|_| orientation) {
+        Some((columns, origin, source)) => {
+            crate::orientation::orient(volume, columns, origin, true, &source)
+                .map_err(|reason| bad(format!("{source}: {reason}; {IGNORE}")))
+        }
+        None => Ok(volume),
+    }
 }
 
 /// The 348-byte NIfTI-1 header (little-endian) of `vol`, plus the 4-byte extension flag.
@@ -479,15 +545,20 @@ fn header_bytes(path: &Path, vol: &Volume) -> Result<Vec<u8>> {
     put(108, &(DATA_OFFSET as f32).to_le_bytes()); // vox_offset
     put(112, &1.0f32.to_le_bytes()); // scl_slope
     put(148, b"sampar");
-    put(254, &1i16.to_le_bytes()); // sform_code: scanner
-    let srow: [[f32; 4]; 3] = [
-        [sp[0], 0.0, 0.0, 0.0],
-        [0.0, sp[1], 0.0, 0.0],
-        [0.0, 0.0, sp[2], 0.0],
-    ];
-    for (r, row) in srow.iter().enumerate() {
-        for (c, v) in row.iter().enumerate() {
-            put(280 + 16 * r + 4 * c, &v.to_le_bytes());
+    // An oriented volume keeps its place in an sform (code 1, scanner); without one both codes
+    // stay 0, NIfTI's "no orientation", so that reading the file back gives index x pixdim.
+    if let Some(o) = vol.orientation() {
+        put(254, &1i16.to_le_bytes()); // sform_code
+                                       // Column c of the affine is the world step of one voxel along axis c; the fourth is
+                                       // the origin.
+        let spacing = vol.spacing();
+        let r = o.rotation();
+        let columns = [0, 1, 2].map(|c| r.col(c) * spacing[c]);
+        let affine = [columns[0], columns[1], columns[2], o.origin()];
+        for (c, column) in affine.iter().enumerate() {
+            for (row, v) in column.to_array().iter().enumerate() {
+                put(280 + 16 * row + 4 * c, &(*v as f32).to_le_bytes());
+            }
         }
     }
     put(344, b"n+1\0");
@@ -496,7 +567,8 @@ fn header_bytes(path: &Path, vol: &Volume) -> Result<Vec<u8>> {
 }
 
 /// Writes a single-file NIfTI-1 (`.nii`, or gzip-compressed when the name ends in `.gz`),
-/// little-endian, with `pixdim` and an sform holding the spacing (stored as f32), `scl_slope` 1.
+/// little-endian, with `pixdim` holding the spacing (stored as f32), `scl_slope` 1, and an sform
+/// holding the volume's orientation when it has one (else no orientation: both codes 0).
 /// The file is written whole or not at all.
 pub fn write_nifti(path: &Path, vol: &Volume) -> Result<()> {
     let mut bytes = header_bytes(path, vol)?;

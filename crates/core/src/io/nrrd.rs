@@ -8,8 +8,11 @@ use std::path::{Path, PathBuf};
 
 use flate2::read::MultiGzDecoder;
 
-use super::{checked_sizes, describe, read_exactly, volume_from_bytes, write_atomic, write_gzip};
+use super::{
+    checked_sizes, describe, read_exactly, volume_from_bytes, write_atomic, write_gzip, IGNORE,
+};
 use crate::{Error, Result, Volume, VoxelData, VoxelType};
+use glam::{DMat3, DVec3};
 
 /// The longest header the reader accepts (a real one is a few hundred bytes).
 const MAX_HEADER_BYTES: u64 = 1 << 20;
@@ -40,6 +43,10 @@ struct Header {
     /// A 4D file's non-spatial axis: its index, its size and its kind (for messages), and the
     /// four sizes.
     fourth: Option<(usize, u64, String, [u64; 4])>,
+    /// The voxel-to-world affine of a file with a `space` and `space directions`: the world
+    /// steps of the three spatial axes and the origin, in RAS+ ([`crate::orientation`]), the
+    /// `space` named, and whether that space is anatomical.
+    affine: Option<([DVec3; 3], DVec3, String, bool)>,
 }
 
 fn bad(path: &Path, reason: impl Into<String>) -> Error {
@@ -146,6 +153,9 @@ fn parse_header(path: &Path, lines: &[String], header_len: u64) -> Result<Header
     let mut sizes: Option<(usize, String, Vec<u64>)> = None;
     let mut spacings: Option<(usize, String, Vec<f64>)> = None;
     let mut directions: Option<(usize, String, Vec<f64>)> = None;
+    let mut direction_vectors: Vec<Option<Vec<f64>>> = Vec::new();
+    let mut space: Option<(usize, String, String)> = None;
+    let mut space_origin: Option<(usize, String, Vec<f64>)> = None;
     let mut kinds: Option<(usize, String, Vec<String>)> = None;
     let mut big_endian = false;
     let mut encoding = Encoding::Raw;
@@ -228,7 +238,32 @@ fn parse_header(path: &Path, lines: &[String], header_len: u64) -> Result<Header
                         "space directions must be vectors like (1,0,0) or `none`, separated by spaces",
                     )
                 })?;
-                directions = Some((n, line.clone(), v));
+                let lengths = v
+                    .iter()
+                    .map(|d| {
+                        d.as_ref()
+                            .map_or(f64::NAN, |d| d.iter().map(|x| x * x).sum::<f64>().sqrt())
+                    })
+                    .collect();
+                directions = Some((n, line.clone(), lengths));
+                direction_vectors = v;
+            }
+            "space" => space = Some((n, line.clone(), value.to_ascii_lowercase())),
+            "space origin" => {
+                let v = parse_directions(value)
+                    .and_then(|v| match &v[..] {
+                        [Some(o)] => Some(o.clone()),
+                        _ => None,
+                    })
+                    .ok_or_else(|| {
+                        bad_line(
+                            path,
+                            n,
+                            line,
+                            "the space origin must be one vector like (0,0,0)",
+                        )
+                    })?;
+                space_origin = Some((n, line.clone(), v));
             }
             "endian" => {
                 big_endian = match value.to_ascii_lowercase().as_str() {
@@ -299,7 +334,7 @@ fn parse_header(path: &Path, lines: &[String], header_len: u64) -> Result<Header
                     .collect();
                 kinds = Some((n, line.clone(), v));
             }
-            _ => {} // other fields (space, centers, ...) do not change the voxels
+            _ => {} // other fields (centers, units, ...) do not change the voxels
         }
     }
 
@@ -458,6 +493,50 @@ fn parse_header(path: &Path, lines: &[String], header_len: u64) -> Result<Header
         }
     }
 
+    let affine = match &space {
+        Some((n, line, name)) if !direction_vectors.is_empty() => {
+            let (to_ras, anatomical) = space_frame(name).ok_or_else(|| {
+                bad_line(
+                    path,
+                    *n,
+                    line,
+                    "unknown space; NRRD names right-anterior-superior (RAS), \
+                     left-anterior-superior (LAS), left-posterior-superior (LPS), their -time \
+                     forms, scanner-xyz, 3D-right-handed and 3D-left-handed",
+                )
+            })?;
+            let (dn, dline, _) = directions.as_ref().expect("vectors come with their line");
+            let vector = |v: &[f64]| -> Option<DVec3> {
+                (v.len() >= 3).then(|| to_ras * DVec3::new(v[0], v[1], v[2]))
+            };
+            let columns = axes.map(|a| direction_vectors.get(a).cloned().flatten());
+            let columns = columns.map(|c| c.as_deref().and_then(vector));
+            let [Some(c0), Some(c1), Some(c2)] = columns else {
+                return Err(bad_line(
+                    path,
+                    *dn,
+                    dline,
+                    "each spatial axis needs a direction vector of at least 3 numbers (`none` \
+                     only for a non-spatial axis)",
+                ));
+            };
+            let origin = match &space_origin {
+                Some((on, oline, o)) => vector(o).ok_or_else(|| {
+                    bad_line(
+                        path,
+                        *on,
+                        oline,
+                        "the space origin needs at least 3 numbers",
+                    )
+                })?,
+                None => DVec3::ZERO,
+            };
+            let source = format!("NRRD space {name}");
+            Some(([c0, c1, c2], origin, source, anatomical))
+        }
+        _ => None,
+    };
+
     if byte_skip == -1 && encoding != Encoding::Raw {
         return Err(bad(
             path,
@@ -477,31 +556,43 @@ fn parse_header(path: &Path, lines: &[String], header_len: u64) -> Result<Header
         line_skip,
         header_len,
         fourth,
+        affine,
     })
 }
 
-/// `(1,0,0) (0,2,0) none` -> the lengths of the vectors, `NaN` for `none`.
-fn parse_directions(value: &str) -> Option<Vec<f64>> {
+/// A NRRD `space`: the matrix that takes its coordinates to RAS+ (LPS negates x and y, LAS
+/// negates x), and whether its axes are the patient's; `None` for an unknown name.
+fn space_frame(name: &str) -> Option<(DMat3, bool)> {
+    let name = name.strip_suffix("-time").unwrap_or(name);
+    let diag = |x: f64, y: f64| DMat3::from_diagonal(DVec3::new(x, y, 1.0));
+    match name {
+        "right-anterior-superior" | "ras" | "rast" => Some((diag(1.0, 1.0), true)),
+        "left-anterior-superior" | "las" | "last" => Some((diag(-1.0, 1.0), true)),
+        "left-posterior-superior" | "lps" | "lpst" => Some((diag(-1.0, -1.0), true)),
+        "scanner-xyz" | "3d-right-handed" | "3d-left-handed" => Some((DMat3::IDENTITY, false)),
+        _ => None,
+    }
+}
+
+/// `(1,0,0) (0,2,0) none` -> the vectors, `None` for `none`.
+fn parse_directions(value: &str) -> Option<Vec<Option<Vec<f64>>>> {
     let mut out = Vec::new();
     let mut rest = value.trim();
     while !rest.is_empty() {
         if let Some(after) = rest.strip_prefix('(') {
             let close = after.find(')')?;
             let inner = after.get(..close)?;
-            let mut sum = 0.0f64;
-            let mut count = 0;
-            for c in inner.split(',') {
-                let x: f64 = c.trim().parse().ok()?;
-                sum += x * x;
-                count += 1;
-            }
-            if count == 0 {
+            let v = inner
+                .split(',')
+                .map(|c| c.trim().parse::<f64>().ok())
+                .collect::<Option<Vec<f64>>>()?;
+            if v.is_empty() {
                 return None;
             }
-            out.push(sum.sqrt());
+            out.push(Some(v));
             rest = after.get(close + 1..)?.trim_start();
         } else if rest.len() >= 4 && rest.get(..4)?.eq_ignore_ascii_case("none") {
-            out.push(f64::NAN);
+            out.push(None);
             rest = rest.get(4..)?.trim_start();
         } else {
             return None;
@@ -535,18 +626,41 @@ fn skip_lines(r: &mut impl BufRead, n: u64, path: &Path) -> Result<u64> {
 
 /// Reads a NRRD volume (`.nrrd` with attached data, or `.nhdr` with a `data file:`).
 pub fn read_nrrd(path: &Path) -> Result<Volume> {
-    read_nrrd_with(path, NonFinite::Refuse, None)
+    read_nrrd_with(path, NonFinite::Refuse, None, true)
 }
 
 /// [`read_nrrd`] with non-finite voxels refused or mapped by `non_finite` (`--nan`), and of a
 /// 4D file the volume at index `timepoint` along its non-spatial axis (`--timepoint`; `None`
-/// refuses a file holding more than one, naming the flag).
+/// refuses a file holding more than one, naming the flag), placed in the world by its `space`,
+/// `space directions` and `space origin` when `orientation` is true ([`crate::orientation`];
+/// false is `--orientation ignore`: index × spacing).
 pub fn read_nrrd_with(
     path: &Path,
     non_finite: NonFinite,
     timepoint: Option<usize>,
+    orientation: bool,
 ) -> Result<Volume> {
     let h = read_header(path)?;
+    let volume = read_voxels(path, &h, non_finite, timepoint)?;
+    match h.affine.filter(|_| orientation) {
+        Some((columns, origin, source, anatomical)) => crate::orientation::orient(
+            volume, columns, origin, anatomical, &source,
+        )
+        .map_err(|reason| Error::BadHeader {
+            path: path.to_path_buf(),
+            reason: format!("{source}: {reason}; {IGNORE}"),
+        }),
+        None => Ok(volume),
+    }
+}
+
+/// The voxels of the file whose header is `h`.
+fn read_voxels(
+    path: &Path,
+    h: &Header,
+    non_finite: NonFinite,
+    timepoint: Option<usize>,
+) -> Result<Volume> {
     let (count3, expected3) = checked_sizes(h.dims.map(|d| d as u64), h.ty)?;
     // A 4D file is read whole, then its volume picked out (its axis may be any of the four).
     let volumes = h.fourth.as_ref().map_or(1, |f| f.1);
@@ -807,9 +921,29 @@ fn nrrd_type(ty: VoxelType) -> &'static str {
 pub fn write_nrrd(path: &Path, vol: &Volume, detached: bool, gzip: bool) -> Result<()> {
     let [nx, ny, nz] = vol.dims();
     let [sx, sy, sz] = vol.spacing();
+    // An oriented volume keeps its place: a RAS space, one direction per axis and the origin.
+    let geometry = match vol.orientation() {
+        Some(o) => {
+            let v = |p: DVec3| format!("({:?},{:?},{:?})", p.x, p.y, p.z);
+            let r = o.rotation();
+            let space = if o.is_anatomical() {
+                "right-anterior-superior"
+            } else {
+                "3D-right-handed"
+            };
+            format!(
+                "space: {space}\nspace directions: {} {} {}\nspace origin: {}\n",
+                v(r.col(0) * sx),
+                v(r.col(1) * sy),
+                v(r.col(2) * sz),
+                v(o.origin())
+            )
+        }
+        None => format!("spacings: {sx:?} {sy:?} {sz:?}\n"),
+    };
     let mut header = format!(
         "NRRD0004\n# written by sampar\ntype: {}\ndimension: 3\nsizes: {nx} {ny} {nz}\n\
-         spacings: {sx:?} {sy:?} {sz:?}\nendian: little\nencoding: {}\n",
+         {geometry}endian: little\nencoding: {}\n",
         nrrd_type(vol.voxel_type()),
         if gzip { "gzip" } else { "raw" },
     );
