@@ -21,6 +21,7 @@ mod orientation;
 mod preintegrate;
 mod pyramid;
 mod raycast;
+mod shading;
 mod shearwarp;
 mod skew;
 mod timing;

@@ -171,16 +171,27 @@ fn issue13_head_phantom_has_its_ellipsoids_in_hounsfield_units() {
     // The head is longer front to back than side to side: y semi-axis 0.92 against 0.69.
     assert_eq!(at([0.0, -0.9, 0.0]), 1000.0);
     assert_eq!(at([0.9, 0.0, 0.0]), -1000.0);
-    let v = Scene::parse("head").unwrap().generate([17; 3]).unwrap();
+    // The voxels record partial volume: far from every surface the value, across one a ramp
+    // one voxel wide (no staircase for shading to light).
+    use sampar::procedural::head_value_partial;
+    let partial = |q: [f64; 3], voxel: f64| head_value_partial(q.map(|x| 0.5 * (x + 1.0)), voxel);
+    assert_eq!(partial([0.0, 0.0, 0.0], 0.05), 40.0);
+    assert_eq!(partial([0.95, 0.95, 0.95], 0.05), -1000.0);
+    // Across the skull's outer surface at x = 0.69: air, half, bone (+2000 over -1000).
+    assert_eq!(partial([0.75, 0.0, 0.0], 0.05), -1000.0);
+    assert_eq!(partial([0.69, 0.0, 0.0], 0.05), 0.0);
+    assert_eq!(partial([0.67, 0.0, 0.0], 0.01), 1000.0);
+    let v = Scene::parse("head").unwrap().generate([33; 3]).unwrap();
     assert_eq!(v.voxel_type(), sampar::VoxelType::I16);
-    assert_eq!(v.value(8, 8, 8), 40.0);
+    assert_eq!(v.value(16, 16, 16), 40.0);
     let (lo, hi) = v.value_range();
     assert!(
-        lo == -1000.0 && (1000.0..=1060.0).contains(&hi),
+        // The skull is thinner than a voxel of 33: partial volume keeps it a little under 1000.
+        lo == -1000.0 && (900.0..=1060.0).contains(&hi),
         "{lo} .. {hi}"
     );
     // Rendered from the front with its preset: the skull shows.
-    let (_, image) = render_scene("head", "48", &["--view", "+y"]);
+    let (_, image) = render_scene("head", "96", &["--view", "+y"]);
     let (w, h) = (image.width(), image.height());
     assert!(image.get(w / 2, h / 2)[3] > 0.5, "the skull from the front");
 }

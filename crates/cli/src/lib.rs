@@ -26,6 +26,7 @@ use sampar_core::io::{self, RawOptions};
 use sampar_core::procedural::Scene;
 use sampar_core::raycast::RaycastSettings;
 use sampar_core::render::{self, Engine, RenderSettings};
+use sampar_core::shade::Shading;
 use sampar_core::shear::{BaseScale, Crop};
 use sampar_core::shearwarp::ShearWarpSettings;
 use sampar_core::transfer::TransferFunction;
@@ -232,6 +233,22 @@ pub(crate) struct RenderArgs {
     /// N sub-steps (no more volume reads); 1 samples the slices alone (the paper's datapath).
     #[arg(long, value_parser = parse_preintegrate)]
     pub(crate) preintegrate: Option<u32>,
+    /// Gradient shading, on or off (default: the transfer function's "shade", else off):
+    /// post-classification Phong with a headlight (CONVENTIONS.md). Shear-warp and raycast.
+    #[arg(long, value_parser = parse_on_off)]
+    pub(crate) shade: Option<bool>,
+    /// With shading: the ambient coefficient ka (default 0.1).
+    #[arg(long, allow_hyphen_values = true)]
+    ambient: Option<f32>,
+    /// With shading: the diffuse coefficient kd (default 0.7).
+    #[arg(long, allow_hyphen_values = true)]
+    diffuse: Option<f32>,
+    /// With shading: the specular coefficient ks (default 0.2).
+    #[arg(long, allow_hyphen_values = true)]
+    specular: Option<f32>,
+    /// With shading: the specular power p, a whole number 1 to 128 (default 10).
+    #[arg(long)]
+    specular_power: Option<u32>,
     /// Shear-warp: skip samples that cannot change a pixel (empty space, opaque pixels): on or
     /// off. The image is the same bits either way; off shows what skipping buys.
     #[arg(long, value_parser = parse_on_off)]
@@ -603,7 +620,11 @@ fn progress_bar(rows: u64) -> ProgressBar {
 }
 
 /// The engine settings the flags select.
-pub(crate) fn settings_for(a: &RenderArgs, volume: &Volume) -> Result<RenderSettings, CliError> {
+pub(crate) fn settings_for(
+    a: &RenderArgs,
+    volume: &Volume,
+    tf: &TransferFunction,
+) -> Result<RenderSettings, CliError> {
     if a.mip.is_some() {
         return Err(CliError::Core(sampar_core::Error::InvalidSetting(
             "--mip was renamed to --pyramid (the mip-map levels, on or off); for maximum \
@@ -632,6 +653,7 @@ pub(crate) fn settings_for(a: &RenderArgs, volume: &Volume) -> Result<RenderSett
         (Some(world), None) => Some(Crop::new(world)?),
         (None, _) => None,
     };
+    let shading = shading_for(a, tf)?;
     Ok(RenderSettings {
         engine: a.engine.parse::<Engine>()?,
         raycast: RaycastSettings {
@@ -640,6 +662,7 @@ pub(crate) fn settings_for(a: &RenderArgs, volume: &Volume) -> Result<RenderSett
             mip: a.pyramid.unwrap_or(false),
             mode,
             crop,
+            shading,
         },
         shearwarp: ShearWarpSettings {
             kernel: Kernel::parse(a.kernel.as_deref().unwrap_or("lagrange2"), a.kernel_size)?,
@@ -657,12 +680,45 @@ pub(crate) fn settings_for(a: &RenderArgs, volume: &Volume) -> Result<RenderSett
             preintegrate: a
                 .preintegrate
                 .unwrap_or(ShearWarpSettings::default().preintegrate),
+            shading,
             ..Default::default()
         },
         pipelines: a.pipelines.unwrap_or(4),
         threads: a.threads,
         ..Default::default()
     })
+}
+
+/// The shading the flags and the transfer function ask for: `--shade` wins over the transfer
+/// function's `"shade"`; the coefficients only with shading on.
+pub(crate) fn shading_for(
+    a: &RenderArgs,
+    tf: &TransferFunction,
+) -> Result<Option<Shading>, CliError> {
+    let on = a.shade.or(tf.shade()).unwrap_or(false);
+    let given = [
+        ("--ambient", a.ambient.is_some()),
+        ("--diffuse", a.diffuse.is_some()),
+        ("--specular", a.specular.is_some()),
+        ("--specular-power", a.specular_power.is_some()),
+    ];
+    if !on {
+        if let Some((flag, _)) = given.iter().find(|g| g.1) {
+            return Err(CliError::Core(sampar_core::Error::InvalidSetting(format!(
+                "{flag} sets a shading coefficient, but shading is off; give --shade on"
+            ))));
+        }
+        return Ok(None);
+    }
+    let d = Shading::default();
+    let shading = Shading {
+        ambient: a.ambient.unwrap_or(d.ambient),
+        diffuse: a.diffuse.unwrap_or(d.diffuse),
+        specular: a.specular.unwrap_or(d.specular),
+        power: a.specular_power.unwrap_or(d.power),
+    };
+    shading.check()?;
+    Ok(Some(shading))
 }
 
 /// The rule for options of one engine (README, "Rendering your data"): an option that the
@@ -877,7 +933,7 @@ fn render_command(a: &RenderArgs) -> Result<(), CliError> {
     let tf = transfer_for(a, &input)?;
     let scene = input.scene;
     let load_seconds = input.load_seconds;
-    let settings = settings_for(a, &input.volume)?;
+    let settings = settings_for(a, &input.volume, &tf)?;
     check_engine_options(a, settings.engine)?;
     // Step 3: render, with a progress bar for anything that lasts over a second: over the
     // rows of one frame, or over the frames.
@@ -990,6 +1046,10 @@ fn render_command(a: &RenderArgs) -> Result<(), CliError> {
             "skip": settings.shearwarp.skip, "simd": settings.shearwarp.simd,
             "base_scale": settings.shearwarp.base_scale.name(),
             "preintegrate": settings.shearwarp.preintegrate,
+            "shade": settings.shearwarp.shading.map(|s| serde_json::json!({
+                "ambient": s.ambient, "diffuse": s.diffuse, "specular": s.specular,
+                "specular_power": s.power,
+            })),
             "transfer_function_unit": tf.unit(),
             "scene": scene.map(|_| a.input.scene.clone().unwrap_or_else(|| "blobs".into())),
         });

@@ -53,7 +53,13 @@ pub fn timing_command(a: &TimingArgs) -> Result<(), CliError> {
     let input = load_input(&r.input)?;
     let camera = camera_for(r, &input.volume)?;
     let tf = transfer_for(r, &input)?;
-    let mut settings = settings_for(r, &input.volume)?;
+    let mut settings = settings_for(r, &input.volume, &tf)?;
+    // The emulator has no gradient stages: a transfer function's "shade" is not followed here
+    // (`--shade on` is, and refused by the emulator with its reason).
+    if r.shade.is_none() {
+        settings.shearwarp.shading = None;
+        settings.raycast.shading = None;
+    }
     settings.engine = Engine::Emulator;
     // The paper's hardware: one ray per voxel of slice 0, unless asked otherwise.
     if r.base_scale.is_none() {

@@ -63,6 +63,7 @@ pub fn tradeoff_command(a: &TradeoffArgs) -> Result<(), CliError> {
         ("--crop", r.crop.is_some()),
         ("--preintegrate", r.preintegrate.is_some()),
         ("--base-scale", r.base_scale.is_some()),
+        ("--shade", r.shade.is_some()),
     ] {
         if given {
             return Err(sampar_core::Error::InvalidSetting(format!(
@@ -87,6 +88,15 @@ pub fn tradeoff_command(a: &TradeoffArgs) -> Result<(), CliError> {
         )?;
     }
     let tf = transfer_for(r, &input)?;
+    if tf.shade() == Some(true) {
+        return Err(sampar_core::Error::InvalidSetting(
+            "the transfer function turns shading on (\"shade\": true), which the tradeoff grid \
+             does not measure yet; give --tf with a function without it (e.g. ct-bone for \
+             ct-bone-shaded)"
+                .into(),
+        )
+        .into());
+    }
     let [nx, ny, nz] = input.volume.dims();
     let name = match (&r.input.volume, &r.input.scene) {
         (Some(path), _) => path.file_name().map_or_else(

@@ -11,6 +11,7 @@
 use crate::arith::{Arithmetic, FloatArith, WeightRow};
 use crate::classify::{Classifier, Projected, ProjectionMode, SubSteps};
 use crate::kernel::MAX_TAPS;
+use crate::shade::Shading;
 use crate::shearwarp::CHUNK;
 
 /// `prev_at` of a pixel without a sample yet: never `k - 1` of a sample slice.
@@ -104,6 +105,16 @@ impl Liveness<'_> {
     }
 }
 
+/// What a shaded row needs besides the planes: the Phong coefficients, the square of the flat
+/// threshold (`shade::flat_threshold2`, as `f32`), and per span column the unit vector from
+/// the samples to the eye.
+#[derive(Clone, Copy)]
+pub struct ShadeRow<'a> {
+    pub shading: &'a Shading,
+    pub flat2: f32,
+    pub lights: &'a [[f32; 3]],
+}
+
 /// The inner loops of the engine in arithmetic `A`.
 pub trait Lanes<A: Arithmetic>: Sync {
     /// The pixel state of one band row (colour and transmittance of every span column).
@@ -149,6 +160,29 @@ pub trait Lanes<A: Arithmetic>: Sync {
         work: &[u64],
         segments: Option<Segments<'_>>,
         liveness: Liveness<'_>,
+    ) -> (u64, u64);
+
+    /// [`Lanes::composite_row`] with gradient shading (`shade.rs`): `gradient[a]` are the
+    /// planes of gradient component `a`, combined by the same k pass as the value, and
+    /// `shade.lights[c]` the unit vector to the eye of column `c`. Each composited value
+    /// (sub-steps included, their gradient taken between the samples' like the value) has its
+    /// colour shaded by `shade::lit`. The scalar lanes implement it; shaded renders run on
+    /// them (`shearwarp::composite_base_plane`).
+    #[allow(clippy::too_many_arguments)]
+    fn composite_row_shaded(
+        &self,
+        arith: &A,
+        row: &mut Self::Row,
+        planes: &[&[A::V]],
+        gradient: [&[&[A::V]]; 3],
+        wk: &WeightRow<A::W>,
+        classifier: &Classifier,
+        r: &[f32],
+        range: (usize, usize),
+        work: &[u64],
+        segments: Option<Segments<'_>>,
+        liveness: Liveness<'_>,
+        shade: ShadeRow<'_>,
     ) -> (u64, u64);
 
     /// Premultiplied RGBA of span column `c`.
@@ -219,6 +253,8 @@ pub struct Scalar;
 pub struct ScalarRow<P, V> {
     pixels: Vec<P>,
     prev: Vec<V>,
+    /// The last sample's gradient (shaded renders with sub-steps).
+    prev_gradient: Vec<[V; 3]>,
     prev_at: Vec<u32>,
     /// The pixels of a projection mode.
     proj: Vec<Projected>,
@@ -233,6 +269,7 @@ impl<A: Arithmetic> Lanes<A> for Scalar {
         ScalarRow {
             pixels: vec![arith.new_pixel(); span],
             prev: vec![A::V::default(); span],
+            prev_gradient: vec![[A::V::default(); 3]; span],
             prev_at: vec![NO_SAMPLE; span],
             proj: vec![Projected::default(); span],
         }
@@ -312,6 +349,78 @@ impl<A: Arithmetic> Lanes<A> for Scalar {
                     row.prev_at[col] = k;
                 }
                 arith.composite(pixel, classifier, sample, r[col]);
+                if arith.is_opaque(pixel) {
+                    opaque |= 1 << q;
+                }
+            }
+            liveness.turned_opaque(c, opaque);
+        }
+        (composited, computed)
+    }
+
+    fn composite_row_shaded(
+        &self,
+        arith: &A,
+        row: &mut Self::Row,
+        planes: &[&[A::V]],
+        gradient: [&[&[A::V]]; 3],
+        wk: &WeightRow<A::W>,
+        classifier: &Classifier,
+        r: &[f32],
+        range: (usize, usize),
+        work: &[u64],
+        segments: Option<Segments<'_>>,
+        mut liveness: Liveness<'_>,
+        shade: ShadeRow<'_>,
+    ) -> (u64, u64) {
+        let k = liveness.k;
+        let (mut composited, mut computed) = (0, 0);
+        let k_pass = |planes: &[&[A::V]], col: usize| {
+            let mut b = [A::V::default(); MAX_TAPS];
+            for (bn, plane) in b.iter_mut().zip(planes) {
+                *bn = plane[col];
+            }
+            arith.dot(wk.as_slice(), &b[..planes.len()])
+        };
+        let lit_of = |g: [A::V; 3], l: [f32; 3]| {
+            crate::shade::lit(
+                g.map(|x| arith.sample_value(x)),
+                l,
+                shade.flat2,
+                shade.shading,
+            )
+        };
+        for c in set_bits(work) {
+            let (in_range, active) = chunk_lanes(c, range, liveness.live);
+            computed += in_range.count_ones() as u64;
+            composited += active.count_ones() as u64;
+            let mut opaque = 0;
+            let mut bits = active;
+            while bits != 0 {
+                let q = bits.trailing_zeros() as usize;
+                bits &= bits - 1;
+                let col = c * CHUNK + q;
+                let sample = k_pass(planes, col);
+                let g = gradient.map(|p| k_pass(p, col));
+                let l = shade.lights[col];
+                let pixel = &mut row.pixels[col];
+                if let Some(seg) = segments {
+                    // The segment from the previous slice's sample, its gradient between the
+                    // two samples' as the value is, then this sample.
+                    if k > 0 && row.prev_at[col] == k - 1 {
+                        let (prev, prev_g) = (row.prev[col], row.prev_gradient[col]);
+                        for j in 0..seg.steps.weights().len() {
+                            let v = arith.between(prev, sample, j, seg.steps);
+                            let gj =
+                                [0, 1, 2].map(|a| arith.between(prev_g[a], g[a], j, seg.steps));
+                            arith.composite_lit(pixel, classifier, v, seg.r[col], lit_of(gj, l));
+                        }
+                    }
+                    row.prev[col] = sample;
+                    row.prev_gradient[col] = g;
+                    row.prev_at[col] = k;
+                }
+                arith.composite_lit(pixel, classifier, sample, r[col], lit_of(g, l));
                 if arith.is_opaque(pixel) {
                     opaque |= 1 << q;
                 }
@@ -556,6 +665,24 @@ impl Lanes<FloatArith> for Avx512 {
         unreachable!("no AVX-512 lanes off x86-64")
     }
 
+    fn composite_row_shaded(
+        &self,
+        _arith: &FloatArith,
+        _row: &mut SoaRow,
+        _planes: &[&[f32]],
+        _gradient: [&[&[f32]]; 3],
+        _wk: &WeightRow<f32>,
+        _classifier: &Classifier,
+        _r: &[f32],
+        _range: (usize, usize),
+        _work: &[u64],
+        _segments: Option<Segments<'_>>,
+        _liveness: Liveness<'_>,
+        _shade: ShadeRow<'_>,
+    ) -> (u64, u64) {
+        unreachable!("shaded renders run on the scalar lanes (shearwarp::composite_base_plane)")
+    }
+
     fn rgba(&self, _arith: &FloatArith, row: &SoaRow, c: usize) -> [f32; 4] {
         row.rgba(c)
     }
@@ -660,6 +787,24 @@ impl Lanes<FloatArith> for Avx2 {
         }
         #[cfg(not(target_arch = "x86_64"))]
         unreachable!("no AVX2 lanes off x86-64")
+    }
+
+    fn composite_row_shaded(
+        &self,
+        _arith: &FloatArith,
+        _row: &mut SoaRow,
+        _planes: &[&[f32]],
+        _gradient: [&[&[f32]]; 3],
+        _wk: &WeightRow<f32>,
+        _classifier: &Classifier,
+        _r: &[f32],
+        _range: (usize, usize),
+        _work: &[u64],
+        _segments: Option<Segments<'_>>,
+        _liveness: Liveness<'_>,
+        _shade: ShadeRow<'_>,
+    ) -> (u64, u64) {
+        unreachable!("shaded renders run on the scalar lanes (shearwarp::composite_base_plane)")
     }
 
     fn rgba(&self, _arith: &FloatArith, row: &SoaRow, c: usize) -> [f32; 4] {

@@ -55,6 +55,7 @@ pub mod pyramid;
 pub mod ray_order;
 pub mod raycast;
 pub mod render;
+pub mod shade;
 pub mod shear;
 pub mod shearwarp;
 pub mod skew;

@@ -104,7 +104,8 @@ impl Scene {
     pub fn preset(self) -> &'static str {
         match self {
             Scene::Blobs => "blobs",
-            Scene::Phantom | Scene::Head => "ct-bone",
+            Scene::Phantom => "ct-bone",
+            Scene::Head => "ct-bone-shaded",
             Scene::Shell => "shell",
             _ => "grey-ramp",
         }
@@ -133,7 +134,13 @@ impl Scene {
             }
             Scene::Phantom => phantom_value(p),
             Scene::Shell => shell_value(p),
-            Scene::Head => head_value(p),
+            Scene::Head => {
+                // Partial volume, as a scanner records it: each voxel one voxel wide.
+                let voxel = (0..3)
+                    .map(|a| 2.0 / (dims[a].max(2) - 1) as f64)
+                    .fold(0.0, f64::max);
+                head_value_partial(p, voxel)
+            }
         }
     }
 
@@ -268,6 +275,35 @@ pub fn head_value(p: [f64; 3]) -> f32 {
         if (x / a[0]).powi(2) + (y / a[1]).powi(2) + (dz / a[2]).powi(2) <= 1.0 {
             hu += add;
         }
+    }
+    hu as f32
+}
+
+/// The head phantom as a voxel `voxel` wide (in the `[-1, 1]` units of the ellipsoids)
+/// records it: each ellipsoid adds its HU times the fraction of the voxel it covers, taken
+/// from the (first-order) signed distance to its surface, `(r - 1) / |grad r|`, and ramping
+/// over one voxel. Far from every surface it is [`head_value`]; its edges are not staircases,
+/// so that gradient shading shows the surfaces rather than the voxel grid.
+pub fn head_value_partial(p: [f64; 3], voxel: f64) -> f32 {
+    let q = p.map(|x| 2.0 * x - 1.0);
+    let mut hu = -1000.0;
+    for (c, a, deg, add) in HEAD_ELLIPSOIDS {
+        let (s, co) = deg.to_radians().sin_cos();
+        let (dx, dy, dz) = (q[0] - c[0], q[1] - c[1], q[2] - c[2]);
+        let (x, y) = (co * dx + s * dy, -s * dx + co * dy);
+        let e = [x, y, dz];
+        let r = (0..3).map(|i| (e[i] / a[i]).powi(2)).sum::<f64>().sqrt();
+        let grad = (0..3)
+            .map(|i| (e[i] / (a[i] * a[i])).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        let distance = if grad > 0.0 {
+            (r - 1.0) * r / grad
+        } else {
+            -a.iter().cloned().fold(f64::INFINITY, f64::min)
+        };
+        let covered = (0.5 - distance / voxel).clamp(0.0, 1.0);
+        hu += add * covered;
     }
     hu as f32
 }

@@ -214,6 +214,12 @@ pub fn render(
     camera: &crate::camera::Camera,
     settings: &ShearWarpSettings,
 ) -> crate::Result<(crate::output::Image, ShearWarpCounts)> {
+    if settings.shading.is_some() {
+        return Err(crate::Error::InvalidSetting(
+            "the ray-order datapath does not shade; render shaded with the shear-warp engine"
+                .into(),
+        ));
+    }
     let volume = pyramid.base();
     let f = Factorization::for_view(volume.dims(), volume.spacing(), camera, settings.base_scale)?
         .cropped(settings.crop)?;

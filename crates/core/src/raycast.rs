@@ -15,6 +15,7 @@ use crate::camera::{Camera, Projection, Ray};
 use crate::classify::ProjectionMode;
 use crate::output::Image;
 use crate::pyramid::Pyramid;
+use crate::shade::{flat_threshold2, lit_f64, Shading};
 use crate::transfer::{opacity_for_length, TransferFunction};
 use crate::volume::Volume;
 use crate::{Error, Result};
@@ -41,6 +42,8 @@ pub struct RaycastSettings {
     pub mode: ProjectionMode,
     /// Render only what lies in this world box (`--crop`): the rays are clipped to it.
     pub crop: Option<crate::shear::Crop>,
+    /// Gradient shading (`--shade`, `shade.rs`), the same model in `f64`.
+    pub shading: Option<Shading>,
 }
 
 impl Default for RaycastSettings {
@@ -51,6 +54,7 @@ impl Default for RaycastSettings {
             mip: false,
             mode: ProjectionMode::Composite,
             crop: None,
+            shading: None,
         }
     }
 }
@@ -136,6 +140,71 @@ impl Field {
     }
 }
 
+impl Field {
+    /// The gradient at voxel `(i, j, k)` (`shade.rs`: central differences in world units,
+    /// one-sided at the faces, 0 along an axis of one voxel), in `f64`.
+    fn voxel_gradient(&self, p: [usize; 3]) -> [f64; 3] {
+        let (nx, nxy) = (self.dims[0], self.dims[0] * self.dims[1]);
+        let at = |q: [usize; 3]| self.values[q[0] + nx * q[1] + nxy * q[2]] as f64;
+        std::array::from_fn(|a| {
+            let n = self.dims[a];
+            if n < 2 {
+                return 0.0;
+            }
+            let with = |x: usize| {
+                let mut q = p;
+                q[a] = x;
+                at(q)
+            };
+            let c = p[a];
+            let s = self.spacing[a];
+            if c == 0 {
+                (with(1) - with(0)) / s
+            } else if c == n - 1 {
+                (with(n - 1) - with(n - 2)) / s
+            } else {
+                (with(c + 1) - with(c - 1)) / (2.0 * s)
+            }
+        })
+    }
+
+    /// The gradient at world position `p`: the voxel gradients interpolated trilinearly, as
+    /// [`Field::sample`] interpolates the values.
+    pub fn gradient(&self, p: DVec3) -> [f64; 3] {
+        let q = (p - self.origin) / self.spacing;
+        let mut base = [0usize; 3];
+        let mut frac = [0f64; 3];
+        let mut next = [0usize; 3];
+        for a in 0..3 {
+            let n = self.dims[a];
+            let x = q[a].clamp(0.0, (n - 1) as f64);
+            let i = (x.floor() as usize).min(n.saturating_sub(2));
+            base[a] = i;
+            frac[a] = x - i as f64;
+            next[a] = (i + 1).min(n - 1);
+        }
+        let corner = |di: bool, dj: bool, dk: bool| {
+            let pick = |a: usize, up: bool| if up { next[a] } else { base[a] };
+            self.voxel_gradient([pick(0, di), pick(1, dj), pick(2, dk)])
+        };
+        let lerp =
+            |a: [f64; 3], b: [f64; 3], t: f64| std::array::from_fn(|c| a[c] + (b[c] - a[c]) * t);
+        let (fx, fy, fz) = (frac[0], frac[1], frac[2]);
+        let c00 = lerp(corner(false, false, false), corner(true, false, false), fx);
+        let c10 = lerp(corner(false, true, false), corner(true, true, false), fx);
+        let c01 = lerp(corner(false, false, true), corner(true, false, true), fx);
+        let c11 = lerp(corner(false, true, true), corner(true, true, true), fx);
+        lerp(lerp(c00, c10, fy), lerp(c01, c11, fy), fz)
+    }
+}
+
+/// A ray caster's shading: the coefficients and the square of the flat threshold.
+#[derive(Clone, Copy, Debug)]
+pub struct RayShade {
+    pub shading: Shading,
+    pub flat2: f64,
+}
+
 /// Where a ray's samples come from: one field, or the mip level of each sample's footprint.
 pub enum Fields<'a> {
     Single(&'a Field),
@@ -166,7 +235,7 @@ impl Fields<'_> {
 
 /// Composites one ray front to back; returns premultiplied RGBA and the number of samples.
 pub fn cast_ray(field: &Field, tf: &TransferFunction, ray: &Ray, step: f64) -> ([f64; 4], u64) {
-    cast_ray_in(&Fields::Single(field), field.bounds(), tf, ray, step)
+    cast_ray_in(&Fields::Single(field), field.bounds(), tf, ray, step, None)
 }
 
 /// The part of `ray` inside `bounds` cut into `n` equal steps of length `d` no longer than
@@ -182,13 +251,16 @@ fn ray_steps(bounds: (DVec3, DVec3), ray: &Ray, step: f64) -> Option<(f64, u64, 
     Some((t0, n, length / n as f64))
 }
 
-/// [`cast_ray`] over the box `bounds` with the samples taken from `fields`.
+/// [`cast_ray`] over the box `bounds` with the samples taken from `fields`, shaded by `shade`
+/// (the light `l = -dir / |dir|`: from the sample back along the ray to the eye, or `-f` in
+/// parallel).
 pub fn cast_ray_in(
     fields: &Fields,
     bounds: (DVec3, DVec3),
     tf: &TransferFunction,
     ray: &Ray,
     step: f64,
+    shade: Option<&RayShade>,
 ) -> ([f64; 4], u64) {
     // Step 1: cut the segment into equal steps no longer than `step`.
     let Some((t0, n, d)) = ray_steps(bounds, ray, step) else {
@@ -201,9 +273,17 @@ pub fn cast_ray_in(
     for s in 0..n {
         let t_s = t0 + (s as f64 + 0.5) * d;
         let p = ray.origin + ray.dir * t_s;
-        let rgba = tf.evaluate(fields.at(t_s).sample(p));
+        let field = fields.at(t_s);
+        let mut rgba = tf.evaluate(field.sample(p));
         taken += 1;
         let alpha = opacity_for_length(rgba[3], d, unit);
+        if let Some(sh) = shade.filter(|_| alpha > 0.0) {
+            let l = (-ray.dir.normalize()).to_array();
+            let (a, s) = lit_f64(field.gradient(p), l, sh.flat2, &sh.shading);
+            for ch in rgba.iter_mut().take(3) {
+                *ch = *ch * a + s;
+            }
+        }
         if alpha > 0.0 {
             for ch in 0..3 {
                 c[ch] += t * alpha * rgba[ch];
@@ -330,6 +410,10 @@ pub fn render(
         .cloned()
         .fold(f64::INFINITY, f64::min);
     let step = settings.step * min_spacing;
+    let shade = settings.shading.map(|shading| RayShade {
+        shading,
+        flat2: flat_threshold2(volume.value_range()),
+    });
     let (w, h) = (camera.width(), camera.height());
     let spp = settings.spp;
     let mut image = Image::new(w, h);
@@ -348,7 +432,7 @@ pub fn render(
                         let ray = camera.ray_at(x, y);
                         let (rgba, n) = match settings.mode {
                             ProjectionMode::Composite => {
-                                cast_ray_in(&fields, bounds, tf, &ray, step)
+                                cast_ray_in(&fields, bounds, tf, &ray, step, shade.as_ref())
                             }
                             mode => project_ray_in(&fields, bounds, tf, &ray, step, mode),
                         };

@@ -5,7 +5,7 @@ use std::time::Instant;
 use serde::Serialize;
 
 use crate::camera::{Camera, Projection};
-use crate::classify::Classifier;
+use crate::classify::{Classifier, ProjectionMode};
 use crate::datapath::classifier_for;
 use crate::emulator::{self, EmulatorSettings};
 use crate::output::Image;
@@ -175,6 +175,29 @@ impl<'a> Renderer<'a> {
                 MAX_THREADS_PER_CORE * cores
             )));
         }
+        for shading in [settings.shearwarp.shading, settings.raycast.shading]
+            .into_iter()
+            .flatten()
+        {
+            shading.check()?;
+            if settings.engine == Engine::Emulator {
+                return Err(Error::InvalidSetting(
+                    "shading is on (--shade on, or the transfer function's \"shade\": true), but \
+                     the emulator has no gradient stages yet: render shaded with --engine \
+                     shearwarp (or raycast), or give --shade off"
+                        .into(),
+                ));
+            }
+            if settings.shearwarp.mode != ProjectionMode::Composite
+                || settings.raycast.mode != ProjectionMode::Composite
+            {
+                return Err(Error::InvalidSetting(
+                    "--shade on lights the composited colour; the projection modes (--mode mip, \
+                     minip, average) have none to light: drop --shade or use --mode composite"
+                        .into(),
+                ));
+            }
+        }
         let mut builder = rayon::ThreadPoolBuilder::new();
         if let Some(n) = settings.threads {
             builder = builder.num_threads(n);
@@ -251,6 +274,13 @@ impl<'a> Renderer<'a> {
                     && self.prepared.copy_bytes() == 0
                 {
                     copy = voxel_bytes + voxel_bytes / 7;
+                }
+                // Shading keeps three f32 gradient components of every level it reads.
+                if self.settings.engine == Engine::ShearWarp
+                    && self.settings.shearwarp.shading.is_some()
+                {
+                    let gradients = 12 * volume.len() as u64;
+                    copy += gradients + gradients / 7;
                 }
             }
         }

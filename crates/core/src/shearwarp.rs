@@ -34,6 +34,7 @@ use crate::classify::{Classifier, ProjectionMode};
 use crate::datapath::{LevelGeometry, WeightTable};
 use crate::kernel::{Kernel, MAX_TAPS};
 use crate::lanes::{self, Lanes};
+use crate::shade::Shading;
 
 mod band;
 use crate::output::Image;
@@ -79,6 +80,8 @@ pub struct ShearWarpSettings {
     pub mode: ProjectionMode,
     /// Render only what lies in this world box (`--crop`).
     pub crop: Option<Crop>,
+    /// Gradient shading (`--shade`, `shade.rs`); `None` composites the classified colour.
+    pub shading: Option<Shading>,
 }
 
 impl ShearWarpSettings {
@@ -103,6 +106,7 @@ impl Default for ShearWarpSettings {
             preintegrate: crate::classify::DEFAULT_PREINTEGRATE,
             mode: ProjectionMode::Composite,
             crop: None,
+            shading: None,
         }
     }
 }
@@ -186,6 +190,10 @@ struct Frame<'a, 'p, W> {
     taps: usize,
     geometries: Vec<LevelGeometry>,
     levels: Vec<Option<&'p SliceLevel<'p>>>,
+    /// Per level, with shading: its gradient components in slice order.
+    gradients: Vec<Option<[&'p SliceLevel<'p>; 3]>>,
+    /// With shading: the coefficients and the square of the flat threshold.
+    shade: Option<(Shading, f32)>,
     occupancy: Vec<Option<std::sync::Arc<Occupancy>>>,
     /// `tables[level][s]`.
     tables: Vec<Vec<Option<SliceTables<W>>>>,
@@ -230,7 +238,8 @@ pub fn composite_base_plane(
 ) -> (BaseImage, ShearWarpCounts) {
     match settings.arith {
         Arith::F32 => {
-            let simd = settings.simd && !classifier.is_exact();
+            // Shading runs on the scalar lanes (the SIMD lanes have no gradient stages).
+            let simd = settings.simd && !classifier.is_exact() && settings.shading.is_none();
             let a = FloatArith;
             match (
                 lanes::avx512().filter(|_| simd && !settings.avx2),
@@ -363,6 +372,11 @@ pub fn prepare_view(
     let axis = f.permutation.axes[2];
     for &l in &used {
         prepared.slice_level(axis, l);
+        if settings.shading.is_some() && settings.mode == ProjectionMode::Composite {
+            for g in 0..3 {
+                prepared.gradient_level(axis, l, g);
+            }
+        }
         if settings.skips() {
             match settings.arith {
                 Arith::F32 => {
@@ -503,6 +517,16 @@ fn composite<A: Arithmetic, L: Lanes<A>>(
                 .collect()
         })
         .collect();
+    let shading = settings
+        .shading
+        .filter(|_| settings.mode == ProjectionMode::Composite);
+    let gradients = (0..=top)
+        .map(|l| {
+            (shading.is_some() && levels_used.contains(&l))
+                .then(|| [0, 1, 2].map(|g| prepared.gradient_level(axis, l, g)))
+        })
+        .collect();
+    let flat2 = crate::shade::flat_threshold2(prepared.value_range()) as f32;
     let frame = Frame {
         f,
         needed,
@@ -511,6 +535,8 @@ fn composite<A: Arithmetic, L: Lanes<A>>(
         taps: m,
         geometries,
         levels: data_levels,
+        gradients,
+        shade: shading.map(|s| (s, flat2)),
         occupancy,
         tables,
         slices,

@@ -19,6 +19,10 @@ pub struct TransferFunction {
     points: Vec<[f64; 5]>,
     #[serde(default = "default_unit")]
     unit: f64,
+    /// `"shade": true` or `false`: whether renders with it are lit (`shade.rs`); `--shade` on
+    /// the command line wins. Absent: off.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    shade: Option<bool>,
 }
 
 fn default_unit() -> f64 {
@@ -29,6 +33,10 @@ fn default_unit() -> f64 {
 const PRESETS: &[(&str, &str)] = &[
     ("blobs", include_str!("../../../assets/tf/blobs.json")),
     ("ct-bone", include_str!("../../../assets/tf/ct-bone.json")),
+    (
+        "ct-bone-shaded",
+        include_str!("../../../assets/tf/ct-bone-shaded.json"),
+    ),
     ("ct-skin", include_str!("../../../assets/tf/ct-skin.json")),
     (
         "grey-ramp",
@@ -73,10 +81,26 @@ impl TransferFunction {
                 "unit must be a finite length > 0, not {unit}"
             )));
         }
-        Ok(TransferFunction { points, unit })
+        Ok(TransferFunction {
+            points,
+            unit,
+            shade: None,
+        })
     }
 
-    /// Parses the JSON form `{"points": [[value, r, g, b, a], ...], "unit": 1.0}`; other keys
+    /// The transfer function's own say on shading (`"shade"` in its JSON), if any.
+    pub fn shade(&self) -> Option<bool> {
+        self.shade
+    }
+
+    /// The same function with `"shade"` set.
+    pub fn with_shade(mut self, shade: Option<bool>) -> TransferFunction {
+        self.shade = shade;
+        self
+    }
+
+    /// Parses the JSON form `{"points": [[value, r, g, b, a], ...], "unit": 1.0, "shade":
+    /// false}` (`unit` and `shade` optional); other keys
     /// (such as `"description"`) are ignored.
     pub fn from_json(text: &str) -> Result<TransferFunction> {
         let raw: TransferFunction = serde_json::from_str(text).map_err(|e| {
@@ -84,7 +108,7 @@ impl TransferFunction {
                 "not a transfer function JSON ({e}); expected {{\"points\": [[value, r, g, b, a], ...], \"unit\": 1.0}}"
             ))
         })?;
-        TransferFunction::new(raw.points, raw.unit)
+        Ok(TransferFunction::new(raw.points, raw.unit)?.with_shade(raw.shade))
     }
 
     /// Loads a JSON file, or a preset when `name_or_path` is one of [`TransferFunction::preset_names`]

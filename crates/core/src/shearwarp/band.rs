@@ -10,8 +10,10 @@ use crate::arith::Arithmetic;
 use crate::classify::{slice_weight, Classifier, ProjectionMode, SubSteps};
 use crate::datapath::WeightTable;
 use crate::kernel::MAX_TAPS;
-use crate::lanes::{Lanes, Liveness, RowTaps, Segments};
+use crate::lanes::{Lanes, Liveness, RowTaps, Segments, ShadeRow};
 use crate::prepare::Occupancy;
+use crate::prepare::SliceLevel;
+use crate::shear::Factorization;
 use crate::shearwarp::ShearWarpSettings;
 
 /// Floats of slack after each converted row, so vector loads of 32 taps stay in it.
@@ -107,16 +109,30 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
         .iter()
         .rposition(Option::is_some)
         .expect("a wanted row");
-    let mut ring: Vec<Entry<A::V>> = (0..m)
-        .map(|_| Entry {
-            key: None,
-            jlo: 0,
-            scratch: Vec::new(),
-            converted: Vec::new(),
-            b: vec![A::V::default(); rows * span],
-            done: vec![0; rows * chunk_words],
+    // One ring per field: the value, and with shading the three gradient components, whose
+    // entries hold the same level slices (the keys live in the value's ring).
+    let fields = if frame.shade.is_some() { 4 } else { 1 };
+    let mut rings: Vec<Vec<Entry<A::V>>> = (0..fields)
+        .map(|_| {
+            (0..m)
+                .map(|_| Entry {
+                    key: None,
+                    jlo: 0,
+                    scratch: Vec::new(),
+                    converted: Vec::new(),
+                    b: vec![A::V::default(); rows * span],
+                    done: vec![0; rows * chunk_words],
+                })
+                .collect()
         })
         .collect();
+    // With shading, per band pixel the unit vector from its ray's samples to the eye.
+    let lights: Vec<[f32; 3]> = match frame.shade {
+        Some(_) => (0..rows * span)
+            .map(|n| light(f, frame.col_lo + n % span, b0 + n / span))
+            .collect(),
+        None => Vec::new(),
+    };
     let mut slot_of = [0usize; MAX_TAPS];
     let mut work = vec![0u64; chunk_words];
     let mut need = vec![0u64; chunk_words];
@@ -138,21 +154,19 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
         // Step 3: the ring holds the level slices of this sample slice's k pass.
         for n in 0..m {
             let key = (sl.level, sl.taps[n]);
-            if let Some(e) = ring.iter().position(|e| e.key == Some(key)) {
+            if let Some(e) = rings[0].iter().position(|e| e.key == Some(key)) {
                 slot_of[n] = e;
                 continue;
             }
             let free = (0..m)
                 .find(|&e| {
-                    ring[e]
+                    rings[0][e]
                         .key
                         .is_none_or(|(l, s)| l != sl.level || !sl.taps[..m].contains(&s))
                         && !slot_of[..n].contains(&e)
                 })
                 .expect("a free ring entry");
             let t = tables(frame, level, sl.taps[n]);
-            let e = &mut ring[free];
-            e.key = Some(key);
             // The rows this band's footprints read in this level slice. First tap rows are
             // monotone in the base row but may fall: a coarse level slice centred in front of
             // the base plane (`k_offset < 0`) and behind a near eye sees the rays mirrored.
@@ -163,12 +177,16 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
                 });
             let jlo = first_lo.clamp(0, nj as i64 - 1) as usize;
             let jhi = (first_hi + m as i64 - 1).clamp(0, nj as i64 - 1) as usize;
-            e.jlo = jlo;
-            e.converted.clear();
-            e.converted.resize(jhi + 1 - jlo, false);
-            e.scratch
-                .resize(e.converted.len() * row_len, A::V::default());
-            e.done.fill(0);
+            for ring in rings.iter_mut() {
+                let e = &mut ring[free];
+                e.key = Some(key);
+                e.jlo = jlo;
+                e.converted.clear();
+                e.converted.resize(jhi + 1 - jlo, false);
+                e.scratch
+                    .resize(e.converted.len() * row_len, A::V::default());
+                e.done.fill(0);
+            }
             // The next level slice along the walk comes soon: ask for its rows now.
             let next = if f.permutation.flip {
                 t.kk.checked_sub(1)
@@ -240,72 +258,39 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
                     }
                 }
             }
-            // The partial sums of the worked chunks in each level slice read, computed once.
+            // The partial sums of the worked chunks in each level slice read, computed once,
+            // of each field.
             for n in 0..m {
-                let entry = &mut ring[slot_of[n]];
-                let done = &mut entry.done[r * chunk_words..(r + 1) * chunk_words];
-                let mut any = false;
-                for w in 0..chunk_words {
-                    need[w] = work[w] & !done[w];
-                    done[w] |= need[w];
-                    any |= need[w] != 0;
-                }
-                if !any {
-                    continue;
-                }
                 let t = tables(frame, level, sl.taps[n]);
-                let (fj, wrow) = t.rows[b];
-                let mut js = [0usize; MAX_TAPS];
-                for (mm, j) in js[..m].iter_mut().enumerate() {
-                    *j = (fj + mm as i64).clamp(0, nj as i64 - 1) as usize;
+                for (field, ring) in rings.iter_mut().enumerate() {
+                    let data = match field {
+                        0 => data,
+                        g => frame.gradients[level].expect("gradients prepared")[g - 1],
+                    };
+                    let entry = &mut ring[slot_of[n]];
+                    let computed = row_partials(
+                        arith,
+                        lanes,
+                        table,
+                        entry,
+                        data,
+                        t,
+                        (b, r),
+                        (span, chunk_words, m, nj, row_len),
+                        &work,
+                        &mut need,
+                    );
+                    counts.partials += computed * CHUNK as u64;
                 }
-                let mut raw = [data.raw_row(t.kk, js[0]); MAX_TAPS];
-                for mm in 1..m {
-                    raw[mm] = data.raw_row(t.kk, js[mm]);
-                }
-                let wj = &table.rows()[wrow as usize];
-                let ni = data.dims[0];
-                let b_row = &mut entry.b[r * span..(r + 1) * span];
-                // First what the stored voxels serve directly, then the rest from rows
-                // converted (once) with their edge copies.
-                let taps = |rows| RowTaps {
-                    rows,
-                    raw: &raw[..m],
-                    ni,
-                    idx: &t.idx,
-                    chunk_idx: &t.chunk_idx,
-                    w: &t.w,
-                    stride: span,
-                    wj,
-                };
-                let mut computed = 0;
-                if L::DIRECT {
-                    computed += lanes.partials_row(arith, &taps(&[]), &mut need, b_row);
-                }
-                if need.iter().any(|&w| w != 0) {
-                    let mut row_at = [0usize; MAX_TAPS];
-                    for (mm, at_m) in row_at[..m].iter_mut().enumerate() {
-                        let slot = js[mm] - entry.jlo;
-                        if !entry.converted[slot] {
-                            let dst = &mut entry.scratch[slot * row_len..(slot + 1) * row_len];
-                            data.row_into(t.kk, js[mm], ROW_PAD, dst, |v| arith.voxel(v));
-                            entry.converted[slot] = true;
-                        }
-                        *at_m = slot * row_len;
-                    }
-                    let mut row_refs: [&[A::V]; MAX_TAPS] = [&[]; MAX_TAPS];
-                    for mm in 0..m {
-                        row_refs[mm] = &entry.scratch[row_at[mm]..row_at[mm] + row_len];
-                    }
-                    computed += lanes.partials_row(arith, &taps(&row_refs[..m]), &mut need, b_row);
-                    debug_assert!(need.iter().all(|&w| w == 0));
-                }
-                counts.partials += computed * CHUNK as u64;
             }
-            let mut planes: [&[A::V]; MAX_TAPS] = [&[]; MAX_TAPS];
-            for n in 0..m {
-                planes[n] = &ring[slot_of[n]].b[r * span..(r + 1) * span];
-            }
+            let plane_of = |field: usize| {
+                let mut planes: [&[A::V]; MAX_TAPS] = [&[]; MAX_TAPS];
+                for n in 0..m {
+                    planes[n] = &rings[field][slot_of[n]].b[r * span..(r + 1) * span];
+                }
+                planes
+            };
+            let planes = plane_of(0);
             if mode != ProjectionMode::Composite {
                 // A projection mode: every sample, no classification until the end.
                 let computed = lanes.project_row(
@@ -326,23 +311,48 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
                 steps: &steps,
                 r: &r_full[r * span..(r + 1) * span],
             });
-            let (composited, computed) = lanes.composite_row(
-                arith,
-                &mut pixels[r],
-                &planes[..m],
-                wk,
-                classifier,
-                &r_plane[r * span..(r + 1) * span],
-                (lo, hi),
-                &work,
-                segments,
-                Liveness {
-                    live: live_row,
-                    chunks: &mut live_chunks[r * chunk_words..(r + 1) * chunk_words],
-                    opaque_at: &mut opaque_at[r * span..(r + 1) * span],
-                    k: k as u32,
-                },
-            );
+            let liveness = Liveness {
+                live: live_row,
+                chunks: &mut live_chunks[r * chunk_words..(r + 1) * chunk_words],
+                opaque_at: &mut opaque_at[r * span..(r + 1) * span],
+                k: k as u32,
+            };
+            let r_row = &r_plane[r * span..(r + 1) * span];
+            let (composited, computed) = match &frame.shade {
+                Some((shading, flat2)) => {
+                    let g = [plane_of(1), plane_of(2), plane_of(3)];
+                    lanes.composite_row_shaded(
+                        arith,
+                        &mut pixels[r],
+                        &planes[..m],
+                        [&g[0][..m], &g[1][..m], &g[2][..m]],
+                        wk,
+                        classifier,
+                        r_row,
+                        (lo, hi),
+                        &work,
+                        segments,
+                        liveness,
+                        ShadeRow {
+                            shading,
+                            flat2: *flat2,
+                            lights: &lights[r * span..(r + 1) * span],
+                        },
+                    )
+                }
+                None => lanes.composite_row(
+                    arith,
+                    &mut pixels[r],
+                    &planes[..m],
+                    wk,
+                    classifier,
+                    r_row,
+                    (lo, hi),
+                    &work,
+                    segments,
+                    liveness,
+                ),
+            };
             counts.composited += composited;
             counts.computed += computed;
         }
@@ -381,6 +391,97 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
         }
     }
     counts
+}
+
+/// The partial sums of one field's level slice (`entry`, of `data`, tables `t`) for the chunks
+/// of band row `r` (base row `b`) set in `work` that it has not computed yet: first what the
+/// stored voxels serve directly, then the rest from rows converted (once) with their edge
+/// copies. Returns the chunks computed.
+#[allow(clippy::too_many_arguments)]
+fn row_partials<A: Arithmetic, L: Lanes<A>>(
+    arith: &A,
+    lanes: &L,
+    table: &WeightTable<A::W>,
+    entry: &mut Entry<A::V>,
+    data: &SliceLevel<'_>,
+    t: &SliceTables<A::W>,
+    (b, r): (usize, usize),
+    (span, chunk_words, m, nj, row_len): (usize, usize, usize, usize, usize),
+    work: &[u64],
+    need: &mut [u64],
+) -> u64 {
+    let done = &mut entry.done[r * chunk_words..(r + 1) * chunk_words];
+    let mut any = false;
+    for w in 0..chunk_words {
+        need[w] = work[w] & !done[w];
+        done[w] |= need[w];
+        any |= need[w] != 0;
+    }
+    if !any {
+        return 0;
+    }
+    let (fj, wrow) = t.rows[b];
+    let mut js = [0usize; MAX_TAPS];
+    for (mm, j) in js[..m].iter_mut().enumerate() {
+        *j = (fj + mm as i64).clamp(0, nj as i64 - 1) as usize;
+    }
+    let mut raw = [data.raw_row(t.kk, js[0]); MAX_TAPS];
+    for mm in 1..m {
+        raw[mm] = data.raw_row(t.kk, js[mm]);
+    }
+    let wj = &table.rows()[wrow as usize];
+    let ni = data.dims[0];
+    let b_row = &mut entry.b[r * span..(r + 1) * span];
+    let taps = |rows| RowTaps {
+        rows,
+        raw: &raw[..m],
+        ni,
+        idx: &t.idx,
+        chunk_idx: &t.chunk_idx,
+        w: &t.w,
+        stride: span,
+        wj,
+    };
+    let mut computed = 0;
+    if L::DIRECT {
+        computed += lanes.partials_row(arith, &taps(&[]), need, b_row);
+    }
+    if need.iter().any(|&w| w != 0) {
+        let mut row_at = [0usize; MAX_TAPS];
+        for (mm, at_m) in row_at[..m].iter_mut().enumerate() {
+            let slot = js[mm] - entry.jlo;
+            if !entry.converted[slot] {
+                let dst = &mut entry.scratch[slot * row_len..(slot + 1) * row_len];
+                data.row_into(t.kk, js[mm], ROW_PAD, dst, |v| arith.voxel(v));
+                entry.converted[slot] = true;
+            }
+            *at_m = slot * row_len;
+        }
+        let mut row_refs: [&[A::V]; MAX_TAPS] = [&[]; MAX_TAPS];
+        for mm in 0..m {
+            row_refs[mm] = &entry.scratch[row_at[mm]..row_at[mm] + row_len];
+        }
+        computed += lanes.partials_row(arith, &taps(&row_refs[..m]), need, b_row);
+        debug_assert!(need.iter().all(|&w| w == 0));
+    }
+    computed
+}
+
+/// The unit vector from the samples of base pixel `(a, b)` to the eye, in object axes and
+/// world units (`shade.rs`): the ray's direction reversed. The rays of a perspective base
+/// plane all leave the eye, so it is the same at every sample of the ray; in parallel it is
+/// `-f`. In `f64`, rounded to `f32` once.
+fn light(f: &Factorization, a: usize, b: usize) -> [f32; 3] {
+    let (u, v) = f.base_position(a, b);
+    let step = f.ray_step(u as f64, v as f64);
+    let p = f.permutation;
+    let mut d = [0.0f64; 3];
+    d[p.axes[0]] = step.x;
+    d[p.axes[1]] = step.y;
+    d[p.axes[2]] = if p.flip { -step.z } else { step.z };
+    let spacing = p.inverse_permute(f.spacing);
+    let world = glam::DVec3::from_array([0, 1, 2].map(|i| d[i] * spacing[i]));
+    (-world.normalize()).to_array().map(|x| x as f32)
 }
 
 /// The chunks of base row `b` (wanted columns `want`) whose samples in sample slice `k` may
