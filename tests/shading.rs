@@ -188,39 +188,65 @@ fn issue13_shaded_shear_warp_agrees_with_the_shaded_ray_caster() {
         );
         assert!(control < floor, "the shift control passes: {control:.1} dB");
         assert!(off < floor, "the unshaded image passes: {off:.1} dB");
+        // Fixed point shades through the same steps (its gradient in the voxel format).
+        let mut fixed = shaded(Engine::ShearWarp, Shading::default());
+        fixed.shearwarp.arith = sampar::arith::Arith::parse("fixed").unwrap();
+        let fx = render_with(&pyramid, &camera, &tf, &fixed);
+        let db = psnr(&fx, &sw);
+        assert!(db > 60.0, "{direction}: fixed point {db:.1} dB against f32");
     }
 }
 
 #[test]
-fn issue13_shaded_renders_have_the_same_bits_with_any_threads_and_skipping() {
-    let v = smooth_blobs([30, 26, 34], [1.0; 3]);
+fn issue13_shaded_renders_have_the_same_bits_in_every_lane_thread_count_and_skip_setting() {
+    use sampar::Kernel;
+    let v = smooth_blobs([30, 26, 34], [1.0, 1.2, 0.9]);
     let tf = smooth_tf();
     let pyramid = pyramid(v.clone());
-    let camera = view(&v, DVec3::new(0.2, -0.5, 1.0), false, 48);
-    let base = shaded(Engine::ShearWarp, Shading::default());
-    let first = render_with(&pyramid, &camera, &tf, &base);
-    for (threads, skip, simd, preintegrate) in [
-        (Some(1), true, true, 3),
-        (Some(3), false, true, 3),
-        (None, true, false, 3),
+    for (direction, parallel, kernel, preintegrate) in [
+        (DVec3::new(0.2, -0.5, 1.0), false, Kernel::Lagrange2, 3),
+        (DVec3::new(-1.0, 0.3, 0.2), true, Kernel::Lagrange3, 1),
+        (DVec3::new(0.1, 1.0, -0.4), false, Kernel::Nearest, 4),
     ] {
-        let mut s = base;
-        s.threads = threads;
-        s.shearwarp.skip = skip;
-        s.shearwarp.simd = simd;
-        s.shearwarp.preintegrate = preintegrate;
-        let image = render_with(&pyramid, &camera, &tf, &s);
-        assert!(
-            same_bits(&image, &first),
-            "threads {threads:?}, skip {skip}, simd {simd}: other bits"
-        );
+        let camera = view(&v, direction, parallel, 40);
+        let mut base = shaded(Engine::ShearWarp, Shading::default());
+        base.shearwarp.kernel = kernel;
+        base.shearwarp.preintegrate = preintegrate;
+        // The portable scalar lanes are the reference.
+        let mut scalar = base;
+        scalar.shearwarp.simd = false;
+        let first = render_with(&pyramid, &camera, &tf, &scalar);
+        for (threads, skip, simd, avx2) in [
+            (Some(1), true, true, false),
+            (Some(3), false, true, true),
+            (None, false, false, false),
+        ] {
+            let mut s = base;
+            s.threads = threads;
+            s.shearwarp.skip = skip;
+            s.shearwarp.simd = simd;
+            s.shearwarp.avx2 = avx2;
+            let image = render_with(&pyramid, &camera, &tf, &s);
+            assert!(
+                same_bits(&image, &first),
+                "{direction} {kernel:?} N {preintegrate}: threads {threads:?}, skip {skip}, \
+                 simd {simd}, avx2 {avx2}: other bits than the scalar lanes"
+            );
+        }
     }
     // Sub-steps shade too, and change the picture.
-    let mut one = base;
+    let camera = view(&v, DVec3::new(0.2, -0.5, 1.0), false, 40);
+    let three = render_with(
+        &pyramid,
+        &camera,
+        &tf,
+        &shaded(Engine::ShearWarp, Shading::default()),
+    );
+    let mut one = shaded(Engine::ShearWarp, Shading::default());
     one.shearwarp.preintegrate = 1;
     assert!(!same_bits(
         &render_with(&pyramid, &camera, &tf, &one),
-        &first
+        &three
     ));
 }
 

@@ -185,15 +185,16 @@ pub trait Arithmetic: Sync + Send {
     fn is_opaque(&self, p: &Self::Pixel) -> bool;
     /// Classifies `sample` and composites it with opacity exponent `r`.
     fn composite(&self, p: &mut Self::Pixel, classifier: &Classifier, sample: Self::V, r: f32);
-    /// [`Arithmetic::composite`] with the classified colour shaded by `lit` (`shade.rs`):
-    /// `c' = c a + s` in `f32`, opacity unchanged.
+    /// [`Arithmetic::composite`] with the classified colour shaded by `lit()` (`shade.rs`):
+    /// `c' = c a + s` in `f32`, opacity unchanged. `lit` is evaluated only for a sample with
+    /// opacity above 0 (a transparent one adds nothing whatever its colour).
     fn composite_lit(
         &self,
         p: &mut Self::Pixel,
         classifier: &Classifier,
         sample: Self::V,
         r: f32,
-        lit: Lit,
+        lit: impl FnOnce() -> Lit,
     );
     /// Value `j` (0-based: `v_{j+1}`) between a ray's samples `prev` and `sample` of
     /// [`SubSteps`], never beyond either end.
@@ -280,10 +281,12 @@ impl Arithmetic for FloatArith {
         classifier: &Classifier,
         sample: f32,
         r: f32,
-        lit: Lit,
+        lit: impl FnOnce() -> Lit,
     ) {
         let (rgb, alpha) = classifier.classify(sample, r);
-        p.add(lit.apply(rgb), alpha);
+        if alpha > 0.0 {
+            p.add(lit().apply(rgb), alpha);
+        }
     }
     #[inline]
     fn between(&self, prev: f32, sample: f32, j: usize, steps: &SubSteps) -> f32 {
@@ -419,7 +422,7 @@ impl Arithmetic for FixedArith {
             < (1u64 << self.format.trans) as f64 * crate::classify::OPAQUE_TRANSMITTANCE as f64
     }
     fn composite(&self, p: &mut FixedPixel, classifier: &Classifier, sample: i64, r: f32) {
-        self.composite_lit(p, classifier, sample, r, Lit::UNSHADED);
+        self.composite_lit(p, classifier, sample, r, || Lit::UNSHADED);
     }
     fn composite_lit(
         &self,
@@ -427,12 +430,12 @@ impl Arithmetic for FixedArith {
         classifier: &Classifier,
         sample: i64,
         r: f32,
-        lit: Lit,
+        lit: impl FnOnce() -> Lit,
     ) {
         let cf = self.format.color;
         let (rgb, alpha) = classifier.classify(self.sample_value(sample), r);
         // Unshaded, `c 1 + 0` is `c` exactly: the same bits as before shading existed.
-        let rgb = lit.apply(rgb);
+        let rgb = if alpha > 0.0 { lit().apply(rgb) } else { rgb };
         let q = rgb.map(|c| quantize(c as f64, cf).clamp(0, 1i64 << cf));
         let alpha = quantize(alpha as f64, cf).clamp(0, 1i64 << cf);
         if alpha == 0 {

@@ -9,7 +9,7 @@
 #![allow(clippy::needless_range_loop)]
 
 use crate::arith::{Arithmetic, FloatArith, WeightRow};
-use crate::classify::{Classifier, Projected, ProjectionMode, SubSteps};
+use crate::classify::{Classifier, Composite, Projected, ProjectionMode, SubSteps};
 use crate::kernel::MAX_TAPS;
 use crate::shade::Shading;
 use crate::shearwarp::CHUNK;
@@ -107,12 +107,13 @@ impl Liveness<'_> {
 
 /// What a shaded row needs besides the planes: the Phong coefficients, the square of the flat
 /// threshold (`shade::flat_threshold2`, as `f32`), and per span column the unit vector from
-/// the samples to the eye.
+/// the samples to the eye, in object axes.
 #[derive(Clone, Copy)]
 pub struct ShadeRow<'a> {
     pub shading: &'a Shading,
     pub flat2: f32,
-    pub lights: &'a [[f32; 3]],
+    /// The x, y and z components, one slice each (for vector loads).
+    pub lights: [&'a [f32]; 3],
 }
 
 /// The inner loops of the engine in arithmetic `A`.
@@ -166,8 +167,8 @@ pub trait Lanes<A: Arithmetic>: Sync {
     /// planes of gradient component `a`, combined by the same k pass as the value, and
     /// `shade.lights[c]` the unit vector to the eye of column `c`. Each composited value
     /// (sub-steps included, their gradient taken between the samples' like the value) has its
-    /// colour shaded by `shade::lit`. The scalar lanes implement it; shaded renders run on
-    /// them (`shearwarp::composite_base_plane`).
+    /// colour shaded by `shade::lit`. Every lane type runs the same scalar step per pixel
+    /// (`ShadedLanes`); the SIMD lanes bring their vector partial sums.
     #[allow(clippy::too_many_arguments)]
     fn composite_row_shaded(
         &self,
@@ -242,6 +243,152 @@ fn chunk_lanes(c: usize, (lo, hi): (usize, usize), live: &[u64]) -> (u32, u32) {
     let range = range_lanes(c, (lo, hi));
     let live = ((live[at / 64] >> (at % 64)) & 0xFFFF) as u32;
     (range, range & live)
+}
+
+/// A pixel's memory of its last sample, for [`Segments`].
+struct LaneState<V> {
+    prev: V,
+    prev_gradient: [V; 3],
+    prev_at: u32,
+}
+
+/// The inputs of [`Lanes::composite_row_shaded`], and its per-lane step, shared by every
+/// lane type: the shaded datapath is the same scalar code whatever holds the pixels, so its
+/// bits are the same in every lane.
+struct ShadedLanes<'a, 'b, V, W> {
+    planes: &'a [&'b [V]],
+    gradient: [&'a [&'b [V]]; 3],
+    wk: &'a WeightRow<W>,
+    classifier: &'a Classifier,
+    r: &'a [f32],
+    segments: Option<Segments<'a>>,
+    shade: ShadeRow<'a>,
+}
+
+/// One pixel's shaded step: composites its sample (and the segment before it) and says
+/// whether the pixel turned opaque.
+type ShadedStep<'s, P, V> = dyn FnMut(&mut P, &mut LaneState<V>) -> bool + 's;
+
+impl<V: Copy + Default, W: Copy> ShadedLanes<'_, '_, V, W> {
+    /// For each live column in `range` of the chunks set in `work`: `lane(col, step)` hands
+    /// the column's pixel and state to `step`. Returns (composited, computed).
+    fn run<A: Arithmetic<V = V, W = W>>(
+        &self,
+        arith: &A,
+        range: (usize, usize),
+        work: &[u64],
+        mut liveness: Liveness<'_>,
+        mut lane: impl FnMut(usize, &mut ShadedStep<'_, A::Pixel, V>) -> bool,
+    ) -> (u64, u64) {
+        let k = liveness.k;
+        let (mut composited, mut computed) = (0, 0);
+        let k_pass = |planes: &[&[V]], col: usize| {
+            let mut b = [V::default(); MAX_TAPS];
+            for (bn, plane) in b.iter_mut().zip(planes) {
+                *bn = plane[col];
+            }
+            arith.dot(self.wk.as_slice(), &b[..planes.len()])
+        };
+        let shade = self.shade;
+        let lit_of = |g: [V; 3], l: [f32; 3]| {
+            crate::shade::lit(
+                g.map(|x| arith.sample_value(x)),
+                l,
+                shade.flat2,
+                shade.shading,
+            )
+        };
+        for c in set_bits(work) {
+            let (in_range, active) = chunk_lanes(c, range, liveness.live);
+            computed += in_range.count_ones() as u64;
+            composited += active.count_ones() as u64;
+            let mut opaque = 0;
+            let mut bits = active;
+            while bits != 0 {
+                let q = bits.trailing_zeros() as usize;
+                bits &= bits - 1;
+                let col = c * CHUNK + q;
+                let sample = k_pass(self.planes, col);
+                let g = self.gradient.map(|p| k_pass(p, col));
+                let l = shade.lights.map(|c| c[col]);
+                let mut step = |pixel: &mut A::Pixel, state: &mut LaneState<V>| {
+                    if let Some(seg) = self.segments {
+                        // The segment from the previous slice's sample, its gradient between
+                        // the two samples' as the value is, then this sample.
+                        if k > 0 && state.prev_at == k - 1 {
+                            let (prev, prev_g) = (state.prev, state.prev_gradient);
+                            for j in 0..seg.steps.weights().len() {
+                                let v = arith.between(prev, sample, j, seg.steps);
+                                let gj =
+                                    [0, 1, 2].map(|a| arith.between(prev_g[a], g[a], j, seg.steps));
+                                arith.composite_lit(pixel, self.classifier, v, seg.r[col], || {
+                                    lit_of(gj, l)
+                                });
+                            }
+                        }
+                        state.prev = sample;
+                        state.prev_gradient = g;
+                        state.prev_at = k;
+                    }
+                    arith.composite_lit(pixel, self.classifier, sample, self.r[col], || {
+                        lit_of(g, l)
+                    });
+                    arith.is_opaque(pixel)
+                };
+                if lane(col, &mut step) {
+                    opaque |= 1 << q;
+                }
+            }
+            liveness.turned_opaque(c, opaque);
+        }
+        (composited, computed)
+    }
+}
+
+/// [`Lanes::composite_row_shaded`] on a structure-of-arrays row: the shared scalar step, lane
+/// by lane (the partial sums before it ran in the vector lanes).
+#[allow(clippy::too_many_arguments)]
+fn composite_shaded_soa(
+    row: &mut SoaRow,
+    planes: &[&[f32]],
+    gradient: [&[&[f32]]; 3],
+    wk: &WeightRow<f32>,
+    classifier: &Classifier,
+    r: &[f32],
+    range: (usize, usize),
+    work: &[u64],
+    segments: Option<Segments<'_>>,
+    liveness: Liveness<'_>,
+    shade: ShadeRow<'_>,
+) -> (u64, u64) {
+    let lanes = ShadedLanes {
+        planes,
+        gradient,
+        wk,
+        classifier,
+        r,
+        segments,
+        shade,
+    };
+    lanes.run(&FloatArith, range, work, liveness, |col, step| {
+        let mut pixel = Composite {
+            c: [row.red[col], row.green[col], row.blue[col]],
+            t: row.t[col],
+        };
+        let mut state = LaneState {
+            prev: row.prev[col],
+            prev_gradient: row.prev_gradient.each_ref().map(|g| g[col]),
+            prev_at: row.prev_at[col],
+        };
+        let opaque = step(&mut pixel, &mut state);
+        [row.red[col], row.green[col], row.blue[col]] = pixel.c;
+        row.t[col] = pixel.t;
+        (row.prev[col], row.prev_at[col]) = (state.prev, state.prev_at);
+        for (g, v) in row.prev_gradient.iter_mut().zip(state.prev_gradient) {
+            g[col] = v;
+        }
+        opaque
+    })
 }
 
 /// Lane by lane, through the [`Arithmetic`] trait: every arithmetic, any machine.
@@ -370,64 +517,29 @@ impl<A: Arithmetic> Lanes<A> for Scalar {
         range: (usize, usize),
         work: &[u64],
         segments: Option<Segments<'_>>,
-        mut liveness: Liveness<'_>,
+        liveness: Liveness<'_>,
         shade: ShadeRow<'_>,
     ) -> (u64, u64) {
-        let k = liveness.k;
-        let (mut composited, mut computed) = (0, 0);
-        let k_pass = |planes: &[&[A::V]], col: usize| {
-            let mut b = [A::V::default(); MAX_TAPS];
-            for (bn, plane) in b.iter_mut().zip(planes) {
-                *bn = plane[col];
-            }
-            arith.dot(wk.as_slice(), &b[..planes.len()])
+        let lanes = ShadedLanes {
+            planes,
+            gradient,
+            wk,
+            classifier,
+            r,
+            segments,
+            shade,
         };
-        let lit_of = |g: [A::V; 3], l: [f32; 3]| {
-            crate::shade::lit(
-                g.map(|x| arith.sample_value(x)),
-                l,
-                shade.flat2,
-                shade.shading,
-            )
-        };
-        for c in set_bits(work) {
-            let (in_range, active) = chunk_lanes(c, range, liveness.live);
-            computed += in_range.count_ones() as u64;
-            composited += active.count_ones() as u64;
-            let mut opaque = 0;
-            let mut bits = active;
-            while bits != 0 {
-                let q = bits.trailing_zeros() as usize;
-                bits &= bits - 1;
-                let col = c * CHUNK + q;
-                let sample = k_pass(planes, col);
-                let g = gradient.map(|p| k_pass(p, col));
-                let l = shade.lights[col];
-                let pixel = &mut row.pixels[col];
-                if let Some(seg) = segments {
-                    // The segment from the previous slice's sample, its gradient between the
-                    // two samples' as the value is, then this sample.
-                    if k > 0 && row.prev_at[col] == k - 1 {
-                        let (prev, prev_g) = (row.prev[col], row.prev_gradient[col]);
-                        for j in 0..seg.steps.weights().len() {
-                            let v = arith.between(prev, sample, j, seg.steps);
-                            let gj =
-                                [0, 1, 2].map(|a| arith.between(prev_g[a], g[a], j, seg.steps));
-                            arith.composite_lit(pixel, classifier, v, seg.r[col], lit_of(gj, l));
-                        }
-                    }
-                    row.prev[col] = sample;
-                    row.prev_gradient[col] = g;
-                    row.prev_at[col] = k;
-                }
-                arith.composite_lit(pixel, classifier, sample, r[col], lit_of(g, l));
-                if arith.is_opaque(pixel) {
-                    opaque |= 1 << q;
-                }
-            }
-            liveness.turned_opaque(c, opaque);
-        }
-        (composited, computed)
+        lanes.run(arith, range, work, liveness, |col, step| {
+            let mut state = LaneState {
+                prev: row.prev[col],
+                prev_gradient: row.prev_gradient[col],
+                prev_at: row.prev_at[col],
+            };
+            let opaque = step(&mut row.pixels[col], &mut state);
+            (row.prev[col], row.prev_gradient[col], row.prev_at[col]) =
+                (state.prev, state.prev_gradient, state.prev_at);
+            opaque
+        })
     }
 
     fn rgba(&self, arith: &A, row: &Self::Row, c: usize) -> [f32; 4] {
@@ -500,6 +612,8 @@ pub struct SoaRow {
     t: Vec<f32>,
     /// Each pixel's last sample and its slice (for [`Segments`]).
     prev: Vec<f32>,
+    /// The last sample's gradient, a component per vector (shaded renders with sub-steps).
+    prev_gradient: [Vec<f32>; 3],
     prev_at: Vec<u32>,
     /// The pixels of a projection mode ([`Projected`]).
     acc: Vec<f32>,
@@ -515,6 +629,7 @@ impl SoaRow {
             blue: vec![0.0; span],
             t: vec![1.0; span],
             prev: vec![0.0; span],
+            prev_gradient: std::array::from_fn(|_| vec![0.0; span]),
             prev_at: vec![NO_SAMPLE; span],
             acc: vec![0.0; span],
             weight: vec![0.0; span],
@@ -668,19 +783,21 @@ impl Lanes<FloatArith> for Avx512 {
     fn composite_row_shaded(
         &self,
         _arith: &FloatArith,
-        _row: &mut SoaRow,
-        _planes: &[&[f32]],
-        _gradient: [&[&[f32]]; 3],
-        _wk: &WeightRow<f32>,
-        _classifier: &Classifier,
-        _r: &[f32],
-        _range: (usize, usize),
-        _work: &[u64],
-        _segments: Option<Segments<'_>>,
-        _liveness: Liveness<'_>,
-        _shade: ShadeRow<'_>,
+        row: &mut SoaRow,
+        planes: &[&[f32]],
+        gradient: [&[&[f32]]; 3],
+        wk: &WeightRow<f32>,
+        classifier: &Classifier,
+        r: &[f32],
+        range: (usize, usize),
+        work: &[u64],
+        segments: Option<Segments<'_>>,
+        liveness: Liveness<'_>,
+        shade: ShadeRow<'_>,
     ) -> (u64, u64) {
-        unreachable!("shaded renders run on the scalar lanes (shearwarp::composite_base_plane)")
+        composite_shaded_soa(
+            row, planes, gradient, wk, classifier, r, range, work, segments, liveness, shade,
+        )
     }
 
     fn rgba(&self, _arith: &FloatArith, row: &SoaRow, c: usize) -> [f32; 4] {
@@ -792,19 +909,30 @@ impl Lanes<FloatArith> for Avx2 {
     fn composite_row_shaded(
         &self,
         _arith: &FloatArith,
-        _row: &mut SoaRow,
-        _planes: &[&[f32]],
-        _gradient: [&[&[f32]]; 3],
-        _wk: &WeightRow<f32>,
-        _classifier: &Classifier,
-        _r: &[f32],
-        _range: (usize, usize),
-        _work: &[u64],
-        _segments: Option<Segments<'_>>,
-        _liveness: Liveness<'_>,
-        _shade: ShadeRow<'_>,
+        row: &mut SoaRow,
+        planes: &[&[f32]],
+        gradient: [&[&[f32]]; 3],
+        wk: &WeightRow<f32>,
+        classifier: &Classifier,
+        r: &[f32],
+        range: (usize, usize),
+        work: &[u64],
+        segments: Option<Segments<'_>>,
+        liveness: Liveness<'_>,
+        shade: ShadeRow<'_>,
     ) -> (u64, u64) {
-        unreachable!("shaded renders run on the scalar lanes (shearwarp::composite_base_plane)")
+        check_composite(row, planes, r, work, &liveness);
+        assert!(gradient
+            .iter()
+            .all(|g| g.len() == planes.len() && g.iter().all(|p| p.len() >= row.t.len())));
+        assert!(shade.lights.iter().all(|l| l.len() >= row.t.len()));
+        // SAFETY: `avx2()` made this value only where the CPU has AVX2; the lengths the
+        // kernel relies on are checked above.
+        unsafe {
+            x86_avx2::composite_row_shaded(
+                row, planes, gradient, wk, classifier, r, range, work, segments, liveness, shade,
+            )
+        }
     }
 
     fn rgba(&self, _arith: &FloatArith, row: &SoaRow, c: usize) -> [f32; 4] {
@@ -1095,6 +1223,171 @@ mod x86_avx2 {
                         _mm256_storeu_si256(pa, _mm256_castps_si256(now));
                     }
                     let q = classify(s, classifier, r.as_ptr().add(at));
+                    opaque |= composite(row, at, &q, act) << (8 * half);
+                }
+                liveness.turned_opaque(c, opaque);
+            }
+        }
+        (composited, computed)
+    }
+
+    /// The shading of eight samples with gradient `g` seen along `l` (`shade::lit`, lane by
+    /// lane in the same order): `(a, s)`, `(1, 0)` where `|g|^2 <= flat2` or is not finite.
+    #[target_feature(enable = "avx2,popcnt,bmi1")]
+    #[inline]
+    unsafe fn lit(
+        g: [__m256; 3],
+        l: [__m256; 3],
+        flat2: f32,
+        shading: &crate::shade::Shading,
+    ) -> (__m256, __m256) {
+        let m = _mm256_add_ps(
+            _mm256_add_ps(_mm256_mul_ps(g[0], g[0]), _mm256_mul_ps(g[1], g[1])),
+            _mm256_mul_ps(g[2], g[2]),
+        );
+        // Shaded where m > flat2 (ordered: not NaN) and m < infinity.
+        let shaded = _mm256_and_ps(
+            _mm256_cmp_ps::<_CMP_GT_OQ>(m, _mm256_set1_ps(flat2)),
+            _mm256_cmp_ps::<_CMP_LT_OQ>(m, _mm256_set1_ps(f32::INFINITY)),
+        );
+        let len = _mm256_sqrt_ps(m);
+        let n = g.map(|c| _mm256_div_ps(c, len));
+        let dot = _mm256_add_ps(
+            _mm256_add_ps(_mm256_mul_ps(n[0], l[0]), _mm256_mul_ps(n[1], l[1])),
+            _mm256_mul_ps(n[2], l[2]),
+        );
+        let abs = _mm256_and_ps(dot, _mm256_castsi256_ps(_mm256_set1_epi32(0x7fff_ffff)));
+        // min(|dot|, 1), 1 for NaN as f32::min gives.
+        let d = _mm256_min_ps(abs, _mm256_set1_ps(1.0));
+        let mut dp = d;
+        for _ in 1..shading.power {
+            dp = _mm256_mul_ps(dp, d);
+        }
+        let a = _mm256_add_ps(
+            _mm256_set1_ps(shading.ambient),
+            _mm256_mul_ps(_mm256_set1_ps(shading.diffuse), d),
+        );
+        let s = _mm256_mul_ps(_mm256_set1_ps(shading.specular), dp);
+        (
+            _mm256_blendv_ps(_mm256_set1_ps(1.0), a, shaded),
+            _mm256_blendv_ps(_mm256_setzero_ps(), s, shaded),
+        )
+    }
+
+    /// `c' = c a + s` of the classified colours.
+    #[target_feature(enable = "avx2,popcnt,bmi1")]
+    #[inline]
+    unsafe fn lighted(q: Classified, (a, s): (__m256, __m256)) -> Classified {
+        let shade = |c| _mm256_add_ps(_mm256_mul_ps(c, a), s);
+        Classified {
+            red: shade(q.red),
+            green: shade(q.green),
+            blue: shade(q.blue),
+            alpha: q.alpha,
+        }
+    }
+
+    /// `Lanes::composite_row_shaded` for AVX2: `composite_row` with the gradient's k pass and
+    /// sub-steps, and every classified colour lit (`shade::lit`), per chunk two halves of
+    /// eight lanes.
+    #[target_feature(enable = "avx2,popcnt,bmi1")]
+    #[allow(clippy::too_many_arguments)]
+    pub(super) unsafe fn composite_row_shaded(
+        row: &mut SoaRow,
+        planes: &[&[f32]],
+        gradient: [&[&[f32]]; 3],
+        wk: &WeightRow<f32>,
+        classifier: &Classifier,
+        r: &[f32],
+        range: (usize, usize),
+        work: &[u64],
+        segments: Option<super::Segments<'_>>,
+        mut liveness: super::Liveness<'_>,
+        shade: super::ShadeRow<'_>,
+    ) -> (u64, u64) {
+        let span = row.t.len();
+        let k = liveness.k;
+        let (mut composited, mut computed) = (0, 0);
+        let k_pass = |planes: &[&[f32]], at: usize| {
+            let mut s = _mm256_setzero_ps();
+            for (n, plane) in planes.iter().enumerate() {
+                let b = _mm256_loadu_ps(plane.as_ptr().add(at));
+                s = _mm256_add_ps(s, _mm256_mul_ps(_mm256_set1_ps(wk.w[n]), b));
+            }
+            s
+        };
+        for (w, &word) in work.iter().enumerate() {
+            let mut bits = word;
+            while bits != 0 {
+                let c = w * 64 + bits.trailing_zeros() as usize;
+                bits &= bits - 1;
+                if c * CHUNK >= span {
+                    break;
+                }
+                let (in_range, active) = super::chunk_lanes(c, range, liveness.live);
+                computed += in_range.count_ones() as u64;
+                composited += active.count_ones() as u64;
+                let mut opaque = 0u32;
+                for half in 0..2 {
+                    let at = c * CHUNK + 8 * half;
+                    let act = (active >> (8 * half)) & 0xFF;
+                    if act == 0 {
+                        continue;
+                    }
+                    // The k passes of the value and of the gradient, and the light.
+                    let s = k_pass(planes, at);
+                    let g = gradient.map(|p| k_pass(p, at));
+                    let l = shade.lights.map(|c| _mm256_loadu_ps(c.as_ptr().add(at)));
+                    if let Some(seg) = segments {
+                        // The values and gradients between the previous slice's samples and
+                        // these.
+                        let prev_at =
+                            _mm256_loadu_si256(row.prev_at.as_ptr().add(at) as *const __m256i);
+                        let same = _mm256_cmpeq_epi32(prev_at, _mm256_set1_epi32(k as i32 - 1));
+                        let valid = if k > 0 {
+                            _mm256_movemask_ps(_mm256_castsi256_ps(same)) as u32 & act
+                        } else {
+                            0
+                        };
+                        let mask = lane_mask(act);
+                        if valid != 0 {
+                            let between = |p: __m256, s: __m256, wj: f32| {
+                                let v = _mm256_add_ps(
+                                    p,
+                                    _mm256_mul_ps(_mm256_sub_ps(s, p), _mm256_set1_ps(wj)),
+                                );
+                                _mm256_min_ps(
+                                    _mm256_max_ps(v, _mm256_min_ps(p, s)),
+                                    _mm256_max_ps(p, s),
+                                )
+                            };
+                            let p = _mm256_loadu_ps(row.prev.as_ptr().add(at));
+                            let pg = [0, 1, 2]
+                                .map(|a| _mm256_loadu_ps(row.prev_gradient[a].as_ptr().add(at)));
+                            for &wj in seg.steps.weights() {
+                                let v = between(p, s, wj);
+                                let gj = [0, 1, 2].map(|a| between(pg[a], g[a], wj));
+                                let q = classify(v, classifier, seg.r.as_ptr().add(at));
+                                let q = lighted(q, lit(gj, l, shade.flat2, shade.shading));
+                                opaque |= composite(row, at, &q, valid) << (8 * half);
+                            }
+                        }
+                        let pp = row.prev.as_mut_ptr().add(at);
+                        _mm256_storeu_ps(pp, _mm256_blendv_ps(_mm256_loadu_ps(pp), s, mask));
+                        for (a, ga) in g.iter().enumerate() {
+                            let gp = row.prev_gradient[a].as_mut_ptr().add(at);
+                            _mm256_storeu_ps(gp, _mm256_blendv_ps(_mm256_loadu_ps(gp), *ga, mask));
+                        }
+                        let pa = row.prev_at.as_mut_ptr().add(at) as *mut __m256i;
+                        let now = _mm256_blendv_ps(
+                            _mm256_castsi256_ps(_mm256_loadu_si256(pa)),
+                            _mm256_castsi256_ps(_mm256_set1_epi32(k as i32)),
+                            mask,
+                        );
+                        _mm256_storeu_si256(pa, _mm256_castps_si256(now));
+                    }
+                    let q = classify(s, classifier, r.as_ptr().add(at));
+                    let q = lighted(q, lit(g, l, shade.flat2, shade.shading));
                     opaque |= composite(row, at, &q, act) << (8 * half);
                 }
                 liveness.turned_opaque(c, opaque);

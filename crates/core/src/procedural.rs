@@ -285,11 +285,19 @@ pub fn head_value(p: [f64; 3]) -> f32 {
 /// over one voxel. Far from every surface it is [`head_value`]; its edges are not staircases,
 /// so that gradient shading shows the surfaces rather than the voxel grid.
 pub fn head_value_partial(p: [f64; 3], voxel: f64) -> f32 {
+    // The rotations' sines and cosines, once.
+    static TRIG: std::sync::OnceLock<[(f64, f64); 10]> = std::sync::OnceLock::new();
+    let trig =
+        TRIG.get_or_init(|| HEAD_ELLIPSOIDS.map(|(_, _, deg, _)| deg.to_radians().sin_cos()));
     let q = p.map(|x| 2.0 * x - 1.0);
     let mut hu = -1000.0;
-    for (c, a, deg, add) in HEAD_ELLIPSOIDS {
-        let (s, co) = deg.to_radians().sin_cos();
+    for ((c, a, _, add), &(s, co)) in HEAD_ELLIPSOIDS.iter().zip(trig) {
         let (dx, dy, dz) = (q[0] - c[0], q[1] - c[1], q[2] - c[2]);
+        // Beyond the ellipsoid's bounding sphere and a voxel: it covers nothing here.
+        let reach = a[0].max(a[1]).max(a[2]) + voxel;
+        if dx * dx + dy * dy + dz * dz > reach * reach {
+            continue;
+        }
         let (x, y) = (co * dx + s * dy, -s * dx + co * dy);
         let e = [x, y, dz];
         let r = (0..3).map(|i| (e[i] / a[i]).powi(2)).sum::<f64>().sqrt();
@@ -303,7 +311,7 @@ pub fn head_value_partial(p: [f64; 3], voxel: f64) -> f32 {
             -a.iter().cloned().fold(f64::INFINITY, f64::min)
         };
         let covered = (0.5 - distance / voxel).clamp(0.0, 1.0);
-        hu += add * covered;
+        hu += *add * covered;
     }
     hu as f32
 }

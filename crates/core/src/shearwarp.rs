@@ -238,8 +238,7 @@ pub fn composite_base_plane(
 ) -> (BaseImage, ShearWarpCounts) {
     match settings.arith {
         Arith::F32 => {
-            // Shading runs on the scalar lanes (the SIMD lanes have no gradient stages).
-            let simd = settings.simd && !classifier.is_exact() && settings.shading.is_none();
+            let simd = settings.simd && !classifier.is_exact();
             let a = FloatArith;
             match (
                 lanes::avx512().filter(|_| simd && !settings.avx2),

@@ -127,12 +127,15 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
         })
         .collect();
     // With shading, per band pixel the unit vector from its ray's samples to the eye.
-    let lights: Vec<[f32; 3]> = match frame.shade {
-        Some(_) => (0..rows * span)
-            .map(|n| light(f, frame.col_lo + n % span, b0 + n / span))
-            .collect(),
-        None => Vec::new(),
-    };
+    let mut lights: [Vec<f32>; 3] = Default::default();
+    if frame.shade.is_some() {
+        for n in 0..rows * span {
+            let l = light(f, frame.col_lo + n % span, b0 + n / span);
+            for (c, x) in lights.iter_mut().zip(l) {
+                c.push(x);
+            }
+        }
+    }
     let mut slot_of = [0usize; MAX_TAPS];
     let mut work = vec![0u64; chunk_words];
     let mut need = vec![0u64; chunk_words];
@@ -336,7 +339,7 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
                         ShadeRow {
                             shading,
                             flat2: *flat2,
-                            lights: &lights[r * span..(r + 1) * span],
+                            lights: lights.each_ref().map(|c| &c[r * span..(r + 1) * span]),
                         },
                     )
                 }
