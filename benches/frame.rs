@@ -12,7 +12,8 @@
 //!
 //! `skip` and `noskip` are the paper's base plane and slices (`--base-scale 1 --preintegrate 1`)
 //! with skipping on and off; `auto` the matched base plane with the slices alone; `default`
-//! what `render` does with no flags (the matched base plane and 3 sub-steps per slice step).
+//! what `render` does with no flags (the matched base plane and 3 sub-steps per slice step);
+//! `shaded` that with gradient shading on (`--shade on`, its default coefficients).
 //!
 //! The last number is the thread count. Throughput is the datapath's samples per frame, so
 //! criterion's rate is samples/s (its inverse, per thread, is the ns per sample).
@@ -28,6 +29,7 @@ use sampar::classify::DEFAULT_PREINTEGRATE;
 use sampar::procedural::Scene;
 use sampar::pyramid::Pyramid;
 use sampar::render::{RenderSettings, Renderer};
+use sampar::shade::Shading;
 use sampar::shear::BaseScale;
 use sampar::transfer::TransferFunction;
 
@@ -79,11 +81,18 @@ fn frame(c: &mut Criterion) {
         // The paper's base plane and slices with skipping on and off, the matched base plane
         // (`--base-scale auto`, issue 12) with skipping on, and the default: that base plane
         // with sub-steps between the slices (`--preintegrate`).
-        for (id, skip, scale, sub_steps) in [
-            ("skip", true, BaseScale::Fixed(1), 1),
-            ("noskip", false, BaseScale::Fixed(1), 1),
-            ("auto", true, BaseScale::Auto, 1),
-            ("default", true, BaseScale::Auto, DEFAULT_PREINTEGRATE),
+        for (id, skip, scale, sub_steps, shade) in [
+            ("skip", true, BaseScale::Fixed(1), 1, false),
+            ("noskip", false, BaseScale::Fixed(1), 1, false),
+            ("auto", true, BaseScale::Auto, 1, false),
+            (
+                "default",
+                true,
+                BaseScale::Auto,
+                DEFAULT_PREINTEGRATE,
+                false,
+            ),
+            ("shaded", true, BaseScale::Auto, DEFAULT_PREINTEGRATE, true),
         ] {
             for threads in [1, 2] {
                 let mut settings = RenderSettings {
@@ -93,6 +102,7 @@ fn frame(c: &mut Criterion) {
                 settings.shearwarp.skip = skip;
                 settings.shearwarp.base_scale = scale;
                 settings.shearwarp.preintegrate = sub_steps;
+                settings.shearwarp.shading = shade.then(Shading::default);
                 let renderer = Renderer::new(&pyramid, &tf, &settings).expect("renderer");
                 renderer.prepare(camera).expect("prepare");
                 let (_, stats) = renderer.render(camera, &|_, _| {}).expect("render");

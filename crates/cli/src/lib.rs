@@ -105,7 +105,7 @@ pub(crate) struct VolumeArgs {
     /// .nrrd/.nhdr, .nii/.nii.gz. Without it, the built-in scene is rendered.
     volume: Option<PathBuf>,
     /// Built-in scene when no file is given: blobs (the default), constant[:V], ramp,
-    /// checker[:CELL], phantom.
+    /// checker[:CELL], phantom, shell, head (the Shepp-Logan head in HU, oriented RAS+).
     #[arg(long)]
     scene: Option<String>,
     /// Voxels per axis of the built-in scene.
@@ -151,17 +151,20 @@ pub(crate) struct RenderArgs {
     /// Output OpenEXR file (RGBA f32, premultiplied, ZIP).
     #[arg(short, long, default_value = "out.exr")]
     output: PathBuf,
-    /// Eye position X,Y,Z in world units (default: framing the whole volume).
+    /// Eye position X,Y,Z in world units: the patient's RAS+ mm for oriented data, else index x
+    /// spacing (default: framing the whole volume).
     #[arg(long, value_parser = parse_vec3, allow_hyphen_values = true)]
     eye: Option<DVec3>,
     /// Point looked at (default: the centre of the volume).
     #[arg(long, value_parser = parse_vec3, allow_hyphen_values = true)]
     target: Option<DVec3>,
-    /// Up vector (default 0,1,0; 0,0,1 for --view +y or -y).
+    /// Up vector (default 0,1,0; 0,0,1 for --view +y or -y and for oriented data).
     #[arg(long, value_parser = parse_vec3, allow_hyphen_values = true)]
     up: Option<DVec3>,
     /// Look at the volume from one side, framing it: +x, -x, +y, -y, +z or -z puts the eye on
-    /// that side of the volume's centre (up +y, or +z for the y sides). --eye, --target and
+    /// that side of the volume's centre in the world (up +y, or +z for the y sides); for
+    /// oriented data also anterior, posterior, left, right (superior up), superior, inferior
+    /// (anterior up); oriented data are seen from the front by default. --eye, --target and
     /// --up, when given, win.
     #[arg(long, allow_hyphen_values = true)]
     view: Option<String>,
@@ -177,7 +180,8 @@ pub(crate) struct RenderArgs {
     /// Image size W,H in pixels.
     #[arg(long, value_parser = parse_size, default_value = "512,512")]
     size: [usize; 2],
-    /// Transfer function: a JSON file or a preset (blobs, ct-bone, ct-skin, grey-ramp, mri).
+    /// Transfer function: a JSON file or a preset (blobs, ct-bone, ct-bone-shaded, ct-brain,
+    /// ct-skin, grey-ramp, mri, shell).
     /// Default: the scene's preset, or one derived from the data's histogram.
     #[arg(long)]
     tf: Option<String>,

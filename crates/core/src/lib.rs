@@ -32,6 +32,12 @@
 //! - Front-to-back emission-absorption: `C += T alpha rgb`, `T *= 1 - alpha`; images are
 //!   premultiplied linear RGBA with `A = 1 - T`.
 //!
+//! - A file with an orientation (NIfTI sform/qform, NRRD `space`) places the volume in the
+//!   patient's RAS+ world (mm); the engines render in its native frame, index × spacing, with
+//!   the camera moved there rigidly ([`orientation`]).
+//! - Shading (`shade`) is Phong with a headlight on the gradient of the data, lighting the
+//!   classified colour before compositing.
+//!
 //! The full statement is `docs/conventions.md`.
 
 pub mod arith;

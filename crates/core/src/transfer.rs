@@ -37,6 +37,7 @@ const PRESETS: &[(&str, &str)] = &[
         "ct-bone-shaded",
         include_str!("../../../assets/tf/ct-bone-shaded.json"),
     ),
+    ("ct-brain", include_str!("../../../assets/tf/ct-brain.json")),
     ("ct-skin", include_str!("../../../assets/tf/ct-skin.json")),
     (
         "grey-ramp",
