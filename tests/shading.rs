@@ -44,8 +44,17 @@ fn issue13_gradients_are_central_differences_in_world_units() {
     assert_eq!((face.a, face.s), (0.1 + 0.7, 0.2));
     let edge = lit([3.0, 0.0, 0.0], [0.0, 0.0, 1.0], 0.0, &s);
     assert_eq!((edge.a, edge.s), (0.1, 0.0));
-    let flat = lit([1e-7, 0.0, 0.0], [0.0, 0.0, 1.0], 1e-12, &s);
+    let flat = lit([1e-7, 0.0, 0.0], [0.0, 0.0, 1.0], 1e-6, &s);
     assert_eq!((flat.a, flat.s), (1.0, 0.0));
+    let zero = lit([0.0; 3], [0.0, 0.0, 1.0], 0.0, &s);
+    assert_eq!((zero.a, zero.s), (1.0, 0.0));
+    // At the extremes: no square overflows (1e30) or underflows (1e-30); not finite: unlit.
+    for scale in [1e30f32, 1e-30] {
+        let big = lit([0.0, 0.0, -3.0 * scale], [0.0, 0.0, 1.0], 0.0, &s);
+        assert_eq!((big.a, big.s), (0.1 + 0.7, 0.2), "|g| ~ {scale}");
+    }
+    let inf = lit([f32::INFINITY, 0.0, 1.0], [0.0, 0.0, 1.0], 0.0, &s);
+    assert_eq!((inf.a, inf.s), (1.0, 0.0));
     // d^p by repeated multiplication: p = 3 at d = 0.5 is 0.125.
     let half = lit(
         [1.0, 0.0, 3f32.sqrt()],
@@ -100,6 +109,45 @@ fn issue13_a_planar_ramp_is_shaded_by_its_known_constant_factor_from_every_side(
             assert!(
                 (got - expected).abs() < 2e-4,
                 "{engine:?} from {direction}: RGB/A {got}, the closed form {expected} (d = {d})"
+            );
+        }
+    }
+}
+
+#[test]
+fn issue13_shading_holds_at_tiny_spacings_where_a_naive_gradient_square_overflows() {
+    // v = 2i + 3j - k in index units at spacing 1e-20: the gradient is about 1e20 per world
+    // unit, whose square overflows f32; the scaled datapath still gives the closed form.
+    let s = 1e-20;
+    let dims = [20, 22, 18];
+    let v = Volume::from_fn_f32(dims, [s; 3], |i, j, k| (2 * i + 3 * j) as f32 - k as f32).unwrap();
+    let (lo, hi) = v.value_range();
+    // Opacity per voxel, not per world unit (the volume is 2e-19 units across).
+    let tf = TransferFunction::new(
+        vec![[lo, 0.5, 0.5, 0.5, 0.02], [hi, 0.5, 0.5, 0.5, 0.02]],
+        s,
+    )
+    .unwrap();
+    let pyramid = pyramid(v);
+    let n = DVec3::new(2.0, 3.0, -1.0).normalize();
+    let centre = DVec3::new(9.5, 10.5, 8.5) * s;
+    for direction in [DVec3::Z, DVec3::new(-0.4, 1.0, 0.3)] {
+        let camera = camera_at(
+            centre + direction.normalize() * 80.0 * s,
+            centre,
+            Projection::Parallel { scale: 5.0 * s },
+            16,
+        );
+        let d = n.dot(-camera.forward()).abs();
+        let expected = 0.5 * (0.1 + 0.7 * d) + 0.2 * d.powi(10);
+        for engine in [Engine::ShearWarp, Engine::Raycast] {
+            let image = render_with(&pyramid, &camera, &tf, &shaded(engine, Shading::default()));
+            let p = image.get(8, 8);
+            assert!(p[3] > 0.0, "{engine:?}: nothing rendered");
+            let got = p[0] as f64 / p[3] as f64;
+            assert!(
+                (got - expected).abs() < 2e-4,
+                "{engine:?} {direction}: {got}, the closed form {expected}"
             );
         }
     }

@@ -67,7 +67,9 @@ impl Camera {
         }
         check_magnitude(&[eye, target, up])?;
         let view = target - eye;
-        if view.length() <= 1e-12 * (1.0 + eye.length().max(target.length())) {
+        // Relative to the positions, so that a scene of any scale (spacings down to 1e-30)
+        // can be looked at.
+        if view.length() <= 1e-12 * eye.length().max(target.length()) {
             return Err(Error::Camera(format!(
                 "eye {eye} equals target {target}; move the eye away from the target"
             )));

@@ -106,12 +106,12 @@ impl Liveness<'_> {
 }
 
 /// What a shaded row needs besides the planes: the Phong coefficients, the square of the flat
-/// threshold (`shade::flat_threshold2`, as `f32`), and per span column the unit vector from
+/// threshold (`shade::flat_threshold`, as `f32`), and per span column the unit vector from
 /// the samples to the eye, in object axes.
 #[derive(Clone, Copy)]
 pub struct ShadeRow<'a> {
     pub shading: &'a Shading,
-    pub flat2: f32,
+    pub flat: f32,
     /// The x, y and z components, one slice each (for vector loads).
     pub lights: [&'a [f32]; 3],
 }
@@ -294,7 +294,7 @@ impl<V: Copy + Default, W: Copy> ShadedLanes<'_, '_, V, W> {
             crate::shade::lit(
                 g.map(|x| arith.sample_value(x)),
                 l,
-                shade.flat2,
+                shade.flat,
                 shade.shading,
             )
         };
@@ -1232,31 +1232,46 @@ mod x86_avx2 {
     }
 
     /// The shading of eight samples with gradient `g` seen along `l` (`shade::lit`, lane by
-    /// lane in the same order): `(a, s)`, `(1, 0)` where `|g|^2 <= flat2` or is not finite.
+    /// lane in the same order): `(a, s)`, `(1, 0)` where `|g| <= flat` or is not finite.
     #[target_feature(enable = "avx2,popcnt,bmi1")]
     #[inline]
     unsafe fn lit(
         g: [__m256; 3],
         l: [__m256; 3],
-        flat2: f32,
+        flat: f32,
         shading: &crate::shade::Shading,
     ) -> (__m256, __m256) {
+        let abs_mask = _mm256_castsi256_ps(_mm256_set1_epi32(0x7fff_ffff));
+        let ga = g.map(|c| _mm256_and_ps(c, abs_mask));
+        // max(|gx|, max(|gy|, |gz|)): as f32::max where every component is finite (the
+        // other lanes are not shaded).
+        let big = _mm256_max_ps(ga[0], _mm256_max_ps(ga[1], ga[2]));
+        let h = g.map(|c| _mm256_div_ps(c, big));
         let m = _mm256_add_ps(
-            _mm256_add_ps(_mm256_mul_ps(g[0], g[0]), _mm256_mul_ps(g[1], g[1])),
-            _mm256_mul_ps(g[2], g[2]),
-        );
-        // Shaded where m > flat2 (ordered: not NaN) and m < infinity.
-        let shaded = _mm256_and_ps(
-            _mm256_cmp_ps::<_CMP_GT_OQ>(m, _mm256_set1_ps(flat2)),
-            _mm256_cmp_ps::<_CMP_LT_OQ>(m, _mm256_set1_ps(f32::INFINITY)),
+            _mm256_add_ps(_mm256_mul_ps(h[0], h[0]), _mm256_mul_ps(h[1], h[1])),
+            _mm256_mul_ps(h[2], h[2]),
         );
         let len = _mm256_sqrt_ps(m);
-        let n = g.map(|c| _mm256_div_ps(c, len));
+        // Shaded where every component is finite and big len > flat (ordered: a zero gradient
+        // gives NaN, not shaded).
+        let inf = _mm256_set1_ps(f32::INFINITY);
+        let finite = _mm256_and_ps(
+            _mm256_cmp_ps::<_CMP_LT_OQ>(ga[0], inf),
+            _mm256_and_ps(
+                _mm256_cmp_ps::<_CMP_LT_OQ>(ga[1], inf),
+                _mm256_cmp_ps::<_CMP_LT_OQ>(ga[2], inf),
+            ),
+        );
+        let shaded = _mm256_and_ps(
+            _mm256_cmp_ps::<_CMP_GT_OQ>(_mm256_mul_ps(big, len), _mm256_set1_ps(flat)),
+            finite,
+        );
+        let n = h.map(|c| _mm256_div_ps(c, len));
         let dot = _mm256_add_ps(
             _mm256_add_ps(_mm256_mul_ps(n[0], l[0]), _mm256_mul_ps(n[1], l[1])),
             _mm256_mul_ps(n[2], l[2]),
         );
-        let abs = _mm256_and_ps(dot, _mm256_castsi256_ps(_mm256_set1_epi32(0x7fff_ffff)));
+        let abs = _mm256_and_ps(dot, abs_mask);
         // min(|dot|, 1), 1 for NaN as f32::min gives.
         let d = _mm256_min_ps(abs, _mm256_set1_ps(1.0));
         let mut dp = d;
@@ -1368,7 +1383,7 @@ mod x86_avx2 {
                                 let v = between(p, s, wj);
                                 let gj = [0, 1, 2].map(|a| between(pg[a], g[a], wj));
                                 let q = classify(v, classifier, seg.r.as_ptr().add(at));
-                                let q = lighted(q, lit(gj, l, shade.flat2, shade.shading));
+                                let q = lighted(q, lit(gj, l, shade.flat, shade.shading));
                                 opaque |= composite(row, at, &q, valid) << (8 * half);
                             }
                         }
@@ -1387,7 +1402,7 @@ mod x86_avx2 {
                         _mm256_storeu_si256(pa, _mm256_castps_si256(now));
                     }
                     let q = classify(s, classifier, r.as_ptr().add(at));
-                    let q = lighted(q, lit(g, l, shade.flat2, shade.shading));
+                    let q = lighted(q, lit(g, l, shade.flat, shade.shading));
                     opaque |= composite(row, at, &q, act) << (8 * half);
                 }
                 liveness.turned_opaque(c, opaque);

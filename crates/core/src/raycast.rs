@@ -15,7 +15,7 @@ use crate::camera::{Camera, Projection, Ray};
 use crate::classify::ProjectionMode;
 use crate::output::Image;
 use crate::pyramid::Pyramid;
-use crate::shade::{flat_threshold2, lit_f64, Shading};
+use crate::shade::{flat_threshold, lit_f64, Shading};
 use crate::transfer::{opacity_for_length, TransferFunction};
 use crate::volume::Volume;
 use crate::{Error, Result};
@@ -198,11 +198,11 @@ impl Field {
     }
 }
 
-/// A ray caster's shading: the coefficients and the square of the flat threshold.
+/// A ray caster's shading: the coefficients and the flat threshold.
 #[derive(Clone, Copy, Debug)]
 pub struct RayShade {
     pub shading: Shading,
-    pub flat2: f64,
+    pub flat: f64,
 }
 
 /// Where a ray's samples come from: one field, or the mip level of each sample's footprint.
@@ -279,7 +279,7 @@ pub fn cast_ray_in(
         let alpha = opacity_for_length(rgba[3], d, unit);
         if let Some(sh) = shade.filter(|_| alpha > 0.0) {
             let l = (-ray.dir.normalize()).to_array();
-            let (a, s) = lit_f64(field.gradient(p), l, sh.flat2, &sh.shading);
+            let (a, s) = lit_f64(field.gradient(p), l, sh.flat, &sh.shading);
             for ch in rgba.iter_mut().take(3) {
                 *ch = *ch * a + s;
             }
@@ -412,7 +412,7 @@ pub fn render(
     let step = settings.step * min_spacing;
     let shade = settings.shading.map(|shading| RayShade {
         shading,
-        flat2: flat_threshold2(volume.value_range()),
+        flat: flat_threshold(volume.value_range()),
     });
     let (w, h) = (camera.width(), camera.height());
     let spp = settings.spp;

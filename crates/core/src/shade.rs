@@ -6,6 +6,8 @@
 //!   ([`gradient_component`]).
 //! - At a sample the gradient is interpolated with the kernel and taps of the value.
 //! - `n = g / |g|`; below `1e-6` of the value range per world unit the sample is unshaded.
+//!   The gradient is scaled by its largest component first, so that no square overflows or
+//!   underflows whatever the spacing (down to `1e-30`) and the values.
 //! - `l` points from the sample to the eye (perspective: along the ray, back to the eye) or is
 //!   `-f` (parallel); `d = |n · l|`.
 //! - `c' = c (ka + kd d) + ks d^p`, opacity unchanged.
@@ -103,19 +105,28 @@ impl Lit {
 }
 
 /// The shading of a sample with interpolated gradient `g` seen along unit `l` (both in the
-/// same frame), unshaded when `|g|^2 <= flat2` ([`flat_threshold2`]).
+/// same frame), unshaded when `|g| <= flat` ([`flat_threshold`]) or `|g|` is not finite.
 ///
-/// Order: `m = (gx gx + gy gy) + gz gz`; `len = sqrt(m)`; `n = g / len` per component;
+/// Order: unshaded unless every component is finite; `big = max(|gx|, max(|gy|, |gz|))`;
+/// `h = g / big` per component (so that no square below over- or underflows);
+/// `m = (hx hx + hy hy) + hz hz`; `len = sqrt(m)`; unshaded unless `big len > flat` (a zero
+/// gradient gives `0 / 0`, NaN, and is unshaded); `n = h / len` per component;
 /// `dot = (nx lx + ny ly) + nz lz`; `d = min(|dot|, 1)`; `a = ka + kd d`;
 /// `d^p = ((d d) d) ...`; `s = ks d^p`.
 #[inline]
-pub fn lit(g: [f32; 3], l: [f32; 3], flat2: f32, shading: &Shading) -> Lit {
-    let m = (g[0] * g[0] + g[1] * g[1]) + g[2] * g[2];
-    if m <= flat2 || !m.is_finite() {
+pub fn lit(g: [f32; 3], l: [f32; 3], flat: f32, shading: &Shading) -> Lit {
+    // Every component finite (a gradient that overflowed, or its NaN, is not lit).
+    if !g.iter().all(|x| x.abs() < f32::INFINITY) {
         return Lit::UNSHADED;
     }
+    let big = g[0].abs().max(g[1].abs().max(g[2].abs()));
+    let h = [g[0] / big, g[1] / big, g[2] / big];
+    let m = (h[0] * h[0] + h[1] * h[1]) + h[2] * h[2];
     let len = m.sqrt();
-    let n = [g[0] / len, g[1] / len, g[2] / len];
+    if !(big * len > flat) {
+        return Lit::UNSHADED;
+    }
+    let n = [h[0] / len, h[1] / len, h[2] / len];
     let dot = (n[0] * l[0] + n[1] * l[1]) + n[2] * l[2];
     let d = dot.abs().min(1.0);
     let mut dp = d;
@@ -129,13 +140,17 @@ pub fn lit(g: [f32; 3], l: [f32; 3], flat2: f32, shading: &Shading) -> Lit {
 }
 
 /// [`lit`] in `f64` (the ray caster's model), returning `(a, s)`.
-pub fn lit_f64(g: [f64; 3], l: [f64; 3], flat2: f64, shading: &Shading) -> (f64, f64) {
-    let m = (g[0] * g[0] + g[1] * g[1]) + g[2] * g[2];
-    if m <= flat2 || !m.is_finite() {
+pub fn lit_f64(g: [f64; 3], l: [f64; 3], flat: f64, shading: &Shading) -> (f64, f64) {
+    if !g.iter().all(|x| x.abs() < f64::INFINITY) {
         return (1.0, 0.0);
     }
-    let len = m.sqrt();
-    let dot = (g[0] * l[0] + g[1] * l[1] + g[2] * l[2]) / len;
+    let big = g[0].abs().max(g[1].abs().max(g[2].abs()));
+    let h = g.map(|x| x / big);
+    let len = ((h[0] * h[0] + h[1] * h[1]) + h[2] * h[2]).sqrt();
+    if !(big * len > flat) {
+        return (1.0, 0.0);
+    }
+    let dot = (h[0] * l[0] + h[1] * l[1] + h[2] * l[2]) / len;
     let d = dot.abs().min(1.0);
     let mut dp = d;
     for _ in 1..shading.power {
@@ -147,11 +162,10 @@ pub fn lit_f64(g: [f64; 3], l: [f64; 3], flat2: f64, shading: &Shading) -> (f64,
     )
 }
 
-/// The square of the flat-gradient threshold of a volume whose values span `range`:
-/// `(1e-6 (hi - lo))^2`, in `f64`.
-pub fn flat_threshold2(range: (f64, f64)) -> f64 {
-    let t = FLAT_FRACTION * (range.1 - range.0);
-    t * t
+/// The flat-gradient threshold of a volume whose values span `range`: `1e-6 (hi - lo)` per
+/// world unit, in `f64`.
+pub fn flat_threshold(range: (f64, f64)) -> f64 {
+    FLAT_FRACTION * (range.1 - range.0)
 }
 
 /// Component `axis` of the gradient of `volume` at every voxel centre, in object order, in

@@ -192,7 +192,7 @@ struct Frame<'a, 'p, W> {
     levels: Vec<Option<&'p SliceLevel<'p>>>,
     /// Per level, with shading: its gradient components in slice order.
     gradients: Vec<Option<[&'p SliceLevel<'p>; 3]>>,
-    /// With shading: the coefficients and the square of the flat threshold.
+    /// With shading: the coefficients and the flat threshold.
     shade: Option<(Shading, f32)>,
     occupancy: Vec<Option<std::sync::Arc<Occupancy>>>,
     /// `tables[level][s]`.
@@ -525,7 +525,7 @@ fn composite<A: Arithmetic, L: Lanes<A>>(
                 .then(|| [0, 1, 2].map(|g| prepared.gradient_level(axis, l, g)))
         })
         .collect();
-    let flat2 = crate::shade::flat_threshold2(prepared.value_range()) as f32;
+    let flat = crate::shade::flat_threshold(prepared.value_range()) as f32;
     let frame = Frame {
         f,
         needed,
@@ -535,7 +535,7 @@ fn composite<A: Arithmetic, L: Lanes<A>>(
         geometries,
         levels: data_levels,
         gradients,
-        shade: shading.map(|s| (s, flat2)),
+        shade: shading.map(|s| (s, flat)),
         occupancy,
         tables,
         slices,

@@ -322,7 +322,7 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
             };
             let r_row = &r_plane[r * span..(r + 1) * span];
             let (composited, computed) = match &frame.shade {
-                Some((shading, flat2)) => {
+                Some((shading, flat)) => {
                     let g = [plane_of(1), plane_of(2), plane_of(3)];
                     lanes.composite_row_shaded(
                         arith,
@@ -338,7 +338,7 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
                         liveness,
                         ShadeRow {
                             shading,
-                            flat2: *flat2,
+                            flat: *flat,
                             lights: lights.each_ref().map(|c| &c[r * span..(r + 1) * span]),
                         },
                     )
