@@ -123,7 +123,8 @@ pub fn lit(g: [f32; 3], l: [f32; 3], flat: f32, shading: &Shading) -> Lit {
     let h = [g[0] / big, g[1] / big, g[2] / big];
     let m = (h[0] * h[0] + h[1] * h[1]) + h[2] * h[2];
     let len = m.sqrt();
-    if !(big * len > flat) {
+    let size = big * len;
+    if size.is_nan() || size <= flat {
         return Lit::UNSHADED;
     }
     let n = [h[0] / len, h[1] / len, h[2] / len];
@@ -147,7 +148,8 @@ pub fn lit_f64(g: [f64; 3], l: [f64; 3], flat: f64, shading: &Shading) -> (f64, 
     let big = g[0].abs().max(g[1].abs().max(g[2].abs()));
     let h = g.map(|x| x / big);
     let len = ((h[0] * h[0] + h[1] * h[1]) + h[2] * h[2]).sqrt();
-    if !(big * len > flat) {
+    let size = big * len;
+    if size.is_nan() || size <= flat {
         return (1.0, 0.0);
     }
     let dot = (h[0] * l[0] + h[1] * l[1] + h[2] * l[2]) / len;
