@@ -3,7 +3,8 @@
 //! arbitrary bytes.
 //!
 //! The seeds are small files in `tests/seeds/` (raw; NRRD raw, gzip, ascii and detached, and a
-//! 4D one; NIfTI-1 `.nii` and `.nii.gz`, NIfTI-2 3D and 4D). Every mutant (bit flips, truncations, inserted and deleted bytes,
+//! 4D one; NIfTI-1 `.nii` and `.nii.gz`, NIfTI-2 3D and 4D; DICOM explicit little endian with a
+//! rescale, and RLE lossless). Every mutant (bit flips, truncations, inserted and deleted bytes,
 //! header fields set to extreme values, corrupted gzip streams) must load as a valid volume or
 //! fail with a one-line message that is not a Debug dump; every sixth also goes through
 //! `sampar-cli render`, which must write a whole image or fail with status 2 and leave nothing.
@@ -32,6 +33,8 @@ const SEEDS: &[&str] = &[
     "seed2.nii",
     "seed4d.nii",
     "time.nrrd",
+    "seed.dcm",
+    "seed_rle.dcm",
 ];
 
 /// Seeds holding several volumes along a fourth axis: read with `--timepoint 1`.
@@ -386,10 +389,12 @@ proptest! {
             Just(b"NRRD0004\ntype: float\ndimension: 3\nsizes: 2 2 2\nencoding: gzip\n\n".to_vec()),
             Just({ let mut h = vec![0u8; 4]; h[..4].copy_from_slice(&348i32.to_le_bytes()); h }),
             Just(vec![0x1f, 0x8b, 8, 0, 0, 0, 0, 0, 0, 3]),
+            // A DICOM preamble and magic, then a meta group element header.
+            Just({ let mut h = vec![0u8; 128]; h.extend_from_slice(b"DICM\x02\x00\x10\x00UI"); h }),
         ],
         ext in prop_oneof![
             Just("x_2x2x2_uint8.raw"), Just("x.nrrd"), Just("x.nhdr"), Just("x.nii"),
-            Just("x.nii.gz")
+            Just("x.nii.gz"), Just("x.dcm")
         ],
     ) {
         let dir = TempDir::new(&format!("arb-{}", ext.replace('.', "-")));

@@ -362,9 +362,10 @@ fn issue_10_a_data_file_that_is_a_directory_or_a_device_says_so() {
         &["/dev/zero", "character device"],
     );
     assert!(!m.contains("holds 0 bytes"), "{m}");
+    // A folder is a DICOM series (issue 17): this one holds none.
     fails(
         &["info", dir.0.to_str().unwrap()],
-        &["unknown volume file extension"],
+        &["holds no DICOM image", "a volume file (.raw"],
     );
     let as_raw = dir.path("adir2_2x2x2_uint8.raw");
     std::fs::create_dir(&as_raw).unwrap();

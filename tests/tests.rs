@@ -6,6 +6,7 @@ mod classify;
 mod cli;
 mod common;
 mod delay;
+mod dicom;
 mod emulator;
 mod emulator_controls;
 mod engine;

@@ -137,6 +137,10 @@ pub(crate) struct VolumeArgs {
     /// `ignore`: index x spacing is the world, the storage order (as raw files always are).
     #[arg(long, value_parser = parse_orientation)]
     orientation: Option<bool>,
+    /// DICOM: of a folder holding several series, the SeriesInstanceUID of the one to read
+    /// (without it such a folder is refused with the list of its series).
+    #[arg(long)]
+    series: Option<String>,
     /// The largest volume to load, in voxels. Default: 40 % of the memory this process may
     /// use (the least of the machine's memory, the cgroup limit and `ulimit -v`) in bytes;
     /// also `SAMPAR_MAX_VOXELS`.
@@ -461,6 +465,7 @@ pub(crate) fn load_input(a: &VolumeArgs) -> Result<Input, CliError> {
                 },
                 timepoint: a.timepoint,
                 ignore_orientation: a.orientation == Some(false),
+                series: a.series.clone(),
             };
             let mut volume = io::load(path, &raw)?;
             if let Some(s) = a.spacing {
@@ -1118,6 +1123,17 @@ fn info_command(a: &InfoArgs) -> Result<(), CliError> {
     input_args.nan.get_or_insert_with(|| "min".into());
     // Of a 4D file the first volume, unless another is asked for; the count is printed.
     input_args.timepoint.get_or_insert(0);
+    // A DICOM folder: its series first (the one read, and any others beside it).
+    if let Some(path) = input_args
+        .volume
+        .as_ref()
+        .filter(|p| p.is_dir() || sampar_core::io::dicom::is_dicom_file(p))
+    {
+        println!(
+            "series   {}",
+            sampar_core::io::dicom::describe_series(path)?
+        );
+    }
     let input = load_input(&input_args)?;
     print!("{}", describe(&input.volume));
     let (t, count) = input.volume.time_point();

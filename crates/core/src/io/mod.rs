@@ -6,6 +6,8 @@
 //! announces, and never panics on file contents. What each reader accepts and refuses is
 //! described in `docs/formats.md`.
 
+pub mod dicom;
+mod dicom_check;
 pub mod nifti;
 pub mod nrrd;
 pub mod raw;
@@ -41,6 +43,8 @@ pub struct RawOptions {
     /// `--orientation ignore`: index × spacing as the world for every file, the file's
     /// orientation (NIfTI sform/qform, NRRD `space`) unread.
     pub ignore_orientation: bool,
+    /// Of a DICOM folder holding several series, the SeriesInstanceUID to read (`--series`).
+    pub series: Option<String>,
 }
 
 /// The way out named by an error about a file's orientation.
@@ -49,7 +53,9 @@ pub(crate) const IGNORE: &str =
 
 /// The file extensions [`load`] understands, for messages.
 const SUPPORTED: &str =
-    ".raw, .bin, .dat, .vol (raw), .nrrd, .nhdr (NRRD), .nii, .nii.gz (NIfTI-1 and NIfTI-2)";
+    ".raw, .bin, .dat, .vol (raw), .nrrd, .nhdr (NRRD), .nii, .nii.gz (NIfTI-1 and \
+     NIfTI-2), a DICOM folder or one of its files (.dcm, or any name starting with the DICOM \
+     preamble)";
 
 /// The kind of file a name denotes.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -57,10 +63,24 @@ enum Kind {
     Raw,
     Nrrd,
     Nifti,
+    Dicom,
 }
 
 fn kind_of(path: &Path) -> Option<Kind> {
     let name = path.file_name()?.to_string_lossy().to_ascii_lowercase();
+    let volume_file = [
+        ".nii", ".nii.gz", ".nrrd", ".nhdr", ".raw", ".bin", ".dat", ".vol",
+    ]
+    .iter()
+    .any(|e| name.ends_with(e));
+    // A folder is a DICOM series, unless it is named like a volume file (then it is refused
+    // as not a regular file).
+    if path.is_dir() && !volume_file {
+        return Some(Kind::Dicom);
+    }
+    if [".dcm", ".dicom", ".ima"].iter().any(|e| name.ends_with(e)) {
+        return Some(Kind::Dicom);
+    }
     if name.ends_with(".nii") || name.ends_with(".nii.gz") {
         Some(Kind::Nifti)
     } else if name.ends_with(".nrrd") || name.ends_with(".nhdr") {
@@ -70,6 +90,9 @@ fn kind_of(path: &Path) -> Option<Kind> {
         .any(|e| name.ends_with(e))
     {
         Some(Kind::Raw)
+    } else if dicom::is_dicom_file(path) {
+        // Scanners name their files IM0001, 1.2.840..., without an extension.
+        Some(Kind::Dicom)
     } else {
         None
     }
@@ -79,7 +102,7 @@ fn kind_of(path: &Path) -> Option<Kind> {
 /// Unknown extension: error naming the supported ones.
 pub fn load(path: &Path, raw: &RawOptions) -> Result<Volume> {
     // The file itself first: a missing file is "no such file", not an unknown shape.
-    if kind_of(path).is_some() {
+    if kind_of(path).is_some_and(|k| k != Kind::Dicom || !path.is_dir()) {
         open_regular(path)?;
     }
     let named = |e: Error| match e {
@@ -99,6 +122,16 @@ pub fn load(path: &Path, raw: &RawOptions) -> Result<Volume> {
             let use_orientation = !raw.ignore_orientation;
             nrrd::read_nrrd_with(path, raw.non_finite, raw.timepoint, use_orientation)
                 .map_err(named)?
+        }
+        Some(Kind::Dicom) => {
+            time_point(path, raw.timepoint, 1, "")?;
+            dicom::read_dicom_with(
+                path,
+                raw.non_finite,
+                raw.series.as_deref(),
+                !raw.ignore_orientation,
+            )
+            .map_err(named)?
         }
         Some(Kind::Nifti) => {
             let use_orientation = !raw.ignore_orientation;

@@ -1,0 +1,336 @@
+//! What the DICOM reader does itself before and beside dicom-rs, so that a corrupt file is an
+//! error and never a crash: [`check_structure`] walks the element structure of a file in
+//! memory and refuses any length that reaches past what holds it (dicom-rs allocates what a
+//! length says before reading), and [`decode_rle`] decodes RLE lossless frames with every
+//! offset and run bounds-checked (dicom-rs's decoder indexes without checks).
+
+use dicom_core::dictionary::{DataDictionary, DataDictionaryEntry, VirtualVr};
+use dicom_core::{Tag, VR};
+use dicom_dictionary_std::StandardDataDictionary;
+
+/// How deep sequences may nest (real files nest a few levels; the parser recurses).
+const MAX_DEPTH: usize = 32;
+
+/// How the data set after the file meta group is encoded.
+#[derive(Clone, Copy, PartialEq)]
+enum Encoding {
+    ExplicitLittle,
+    ExplicitBig,
+    ImplicitLittle,
+}
+
+const ITEM: Tag = Tag(0xFFFE, 0xE000);
+const ITEM_END: Tag = Tag(0xFFFE, 0xE00D);
+const SEQUENCE_END: Tag = Tag(0xFFFE, 0xE0DD);
+const UNDEFINED: u32 = 0xFFFF_FFFF;
+
+struct Walker<'a> {
+    bytes: &'a [u8],
+    encoding: Encoding,
+}
+
+impl Walker<'_> {
+    fn u16_at(&self, at: usize, big: bool) -> Option<u16> {
+        let b: [u8; 2] = self.bytes.get(at..at + 2)?.try_into().ok()?;
+        Some(if big {
+            u16::from_be_bytes(b)
+        } else {
+            u16::from_le_bytes(b)
+        })
+    }
+
+    fn u32_at(&self, at: usize, big: bool) -> Option<u32> {
+        let b: [u8; 4] = self.bytes.get(at..at + 4)?.try_into().ok()?;
+        Some(if big {
+            u32::from_be_bytes(b)
+        } else {
+            u32::from_le_bytes(b)
+        })
+    }
+
+    /// The element header at `at`: tag, VR (explicit encodings), value length and where the
+    /// value starts.
+    fn header(
+        &self,
+        at: usize,
+        encoding: Encoding,
+    ) -> Result<(Tag, Option<VR>, u32, usize), String> {
+        let big = encoding == Encoding::ExplicitBig;
+        let short = || format!("the file ends inside the element header at byte {at}");
+        let group = self.u16_at(at, big).ok_or_else(short)?;
+        let element = self.u16_at(at + 2, big).ok_or_else(short)?;
+        let tag = Tag(group, element);
+        // Items and delimiters have no VR in any encoding.
+        if group == 0xFFFE || encoding == Encoding::ImplicitLittle {
+            let len = self.u32_at(at + 4, big).ok_or_else(short)?;
+            return Ok((tag, None, len, at + 8));
+        }
+        let vr_bytes: [u8; 2] = self
+            .bytes
+            .get(at + 4..at + 6)
+            .ok_or_else(short)?
+            .try_into()
+            .map_err(|_| short())?;
+        let vr = VR::from_binary(vr_bytes);
+        let long = matches!(
+            vr,
+            Some(
+                VR::OB
+                    | VR::OD
+                    | VR::OF
+                    | VR::OL
+                    | VR::OV
+                    | VR::OW
+                    | VR::SQ
+                    | VR::SV
+                    | VR::UC
+                    | VR::UN
+                    | VR::UR
+                    | VR::UT
+                    | VR::UV
+            )
+        );
+        if long {
+            let len = self.u32_at(at + 8, big).ok_or_else(short)?;
+            Ok((tag, vr, len, at + 12))
+        } else {
+            let len = self.u16_at(at + 6, big).ok_or_else(short)? as u32;
+            Ok((tag, vr, len, at + 8))
+        }
+    }
+
+    /// Walks the elements from `at` to `end` (or to an item delimiter when `delimited`), at
+    /// nesting `depth`; returns where it stopped.
+    fn data_set(
+        &self,
+        mut at: usize,
+        end: usize,
+        delimited: bool,
+        depth: usize,
+    ) -> Result<usize, String> {
+        if depth > MAX_DEPTH {
+            return Err(format!(
+                "sequences nest deeper than {MAX_DEPTH} levels at byte {at}"
+            ));
+        }
+        while at < end {
+            let (tag, vr, len, value) = self.header(at, self.encoding)?;
+            if tag == ITEM_END {
+                if !delimited {
+                    return Err(format!("an item delimiter outside an item at byte {at}"));
+                }
+                return Ok(value);
+            }
+            let sequence = vr == Some(VR::SQ)
+                || (vr.is_none()
+                    && (len == UNDEFINED
+                        || StandardDataDictionary
+                            .by_tag(tag)
+                            .is_some_and(|e| e.vr() == VirtualVr::Exact(VR::SQ))))
+                || (vr == Some(VR::UN) && len == UNDEFINED);
+            if len == UNDEFINED {
+                if !sequence && tag != Tag(0x7FE0, 0x0010) {
+                    return Err(format!(
+                        "element {tag} at byte {at} has an undefined length but is not a \
+                         sequence or encapsulated pixel data"
+                    ));
+                }
+                at = self.items(value, end, depth + 1, sequence)?;
+                continue;
+            }
+            let stop = value
+                .checked_add(len as usize)
+                .filter(|&s| s <= end)
+                .ok_or_else(|| {
+                    format!(
+                        "element {tag} at byte {at} claims {len} bytes, and {} remain",
+                        end.saturating_sub(value)
+                    )
+                })?;
+            if sequence {
+                self.items(value, stop, depth + 1, true)?;
+            }
+            at = stop;
+        }
+        if delimited {
+            return Err("the file ends inside an item (no item delimiter)".into());
+        }
+        Ok(at)
+    }
+
+    /// The items of a sequence (or the fragments of encapsulated pixel data, `data_sets`
+    /// false) from `at` to `end`, or to a sequence delimiter.
+    fn items(
+        &self,
+        mut at: usize,
+        end: usize,
+        depth: usize,
+        data_sets: bool,
+    ) -> Result<usize, String> {
+        if depth > MAX_DEPTH {
+            return Err(format!(
+                "sequences nest deeper than {MAX_DEPTH} levels at byte {at}"
+            ));
+        }
+        while at < end {
+            let (tag, _, len, value) = self.header(at, self.encoding)?;
+            if tag == SEQUENCE_END {
+                return Ok(value);
+            }
+            if tag != ITEM {
+                return Err(format!("expected an item at byte {at}, found {tag}"));
+            }
+            if len == UNDEFINED {
+                if !data_sets {
+                    return Err(format!(
+                        "a pixel data fragment of undefined length at byte {at}"
+                    ));
+                }
+                at = self.data_set(value, end, true, depth + 1)?;
+                continue;
+            }
+            let stop = value
+                .checked_add(len as usize)
+                .filter(|&s| s <= end)
+                .ok_or_else(|| {
+                    format!(
+                        "an item at byte {at} claims {len} bytes, and {} remain",
+                        end.saturating_sub(value)
+                    )
+                })?;
+            if data_sets {
+                self.data_set(value, stop, false, depth + 1)?;
+            }
+            at = stop;
+        }
+        Ok(at)
+    }
+}
+
+/// Checks that every length in the DICOM file `bytes` (preamble, `DICM`, meta group, data
+/// set) stays inside what holds it, and returns the transfer syntax UID. A deflated data set
+/// is inflated (to at most `inflate_limit` bytes) and walked too.
+pub fn check_structure(bytes: &[u8], inflate_limit: u64) -> Result<String, String> {
+    if bytes.len() < 132 || &bytes[128..132] != b"DICM" {
+        return Err("not a DICOM file (no `DICM` at byte 128)".into());
+    }
+    // The file meta group: explicit VR little endian, group 0002.
+    let meta = Walker {
+        bytes,
+        encoding: Encoding::ExplicitLittle,
+    };
+    let mut at = 132;
+    let mut syntax = None;
+    while at + 4 <= bytes.len() && meta.u16_at(at, false) == Some(0x0002) {
+        let (tag, _, len, value) = meta.header(at, Encoding::ExplicitLittle)?;
+        let stop = value
+            .checked_add(len as usize)
+            .filter(|&s| s <= bytes.len() && len != UNDEFINED)
+            .ok_or_else(|| format!("meta element {tag} at byte {at} claims {len} bytes"))?;
+        if tag == Tag(0x0002, 0x0010) {
+            syntax = Some(
+                String::from_utf8_lossy(&bytes[value..stop])
+                    .trim_end_matches(['\0', ' '])
+                    .to_string(),
+            );
+        }
+        at = stop;
+    }
+    let syntax = syntax.ok_or("the file meta group has no TransferSyntaxUID")?;
+    let encoding = match syntax.as_str() {
+        "1.2.840.10008.1.2" => Encoding::ImplicitLittle,
+        "1.2.840.10008.1.2.2" => Encoding::ExplicitBig,
+        _ => Encoding::ExplicitLittle,
+    };
+    if syntax == "1.2.840.10008.1.2.1.99" {
+        // Deflated explicit VR little endian: inflate, within the limit, and walk that.
+        use std::io::Read;
+        let mut inflated = Vec::new();
+        flate2::read::DeflateDecoder::new(&bytes[at..])
+            .take(inflate_limit + 1)
+            .read_to_end(&mut inflated)
+            .map_err(|e| format!("its deflated data set does not inflate ({e})"))?;
+        if inflated.len() as u64 > inflate_limit {
+            return Err(format!(
+                "its deflated data set inflates to more than {inflate_limit} bytes"
+            ));
+        }
+        let walker = Walker {
+            bytes: &inflated,
+            encoding,
+        };
+        walker.data_set(0, inflated.len(), false, 0)?;
+        return Ok(syntax);
+    }
+    let walker = Walker { bytes, encoding };
+    walker.data_set(at, bytes.len(), false, 0)?;
+    Ok(syntax)
+}
+
+/// Decodes one RLE lossless frame (PS3.5 annex G) of `pixels` samples of `bytes_per_sample`
+/// (1 or 2) bytes into little-endian bytes, checking every offset and run.
+pub fn decode_rle(frame: &[u8], pixels: usize, bytes_per_sample: usize) -> Result<Vec<u8>, String> {
+    let word = |n: usize| -> Option<u32> {
+        Some(u32::from_le_bytes(
+            frame.get(4 * n..4 * n + 4)?.try_into().ok()?,
+        ))
+    };
+    let segments = word(0).ok_or("an RLE frame shorter than its 64-byte header")? as usize;
+    if segments != bytes_per_sample {
+        return Err(format!(
+            "an RLE frame of {segments} segments, where {bytes_per_sample} byte(s) per pixel \
+             need {bytes_per_sample}"
+        ));
+    }
+    let mut out = vec![0u8; pixels * bytes_per_sample];
+    for s in 0..segments {
+        let start = word(1 + s).unwrap_or(0) as usize;
+        let stop = if s + 1 < segments {
+            word(2 + s).unwrap_or(0) as usize
+        } else {
+            frame.len()
+        };
+        if start < 64 || start > stop || stop > frame.len() {
+            return Err(format!(
+                "RLE segment {s} runs from byte {start} to {stop} of a {}-byte frame",
+                frame.len()
+            ));
+        }
+        // Segment 0 holds the most significant bytes: byte `bytes_per_sample - 1 - s` of each
+        // little-endian sample.
+        let lane = bytes_per_sample - 1 - s;
+        let seg = &frame[start..stop];
+        let (mut i, mut n) = (0usize, 0usize);
+        while i < seg.len() && n < pixels {
+            let h = seg[i] as i8;
+            i += 1;
+            if h >= 0 {
+                let run = h as usize + 1;
+                let lit = seg
+                    .get(i..i + run)
+                    .ok_or_else(|| format!("RLE segment {s}: a literal run past its end"))?;
+                for &b in lit.iter().take(pixels - n) {
+                    out[n * bytes_per_sample + lane] = b;
+                    n += 1;
+                }
+                i += run;
+            } else if h != -128 {
+                let run = 1 - h as isize;
+                let b = *seg
+                    .get(i)
+                    .ok_or_else(|| format!("RLE segment {s}: a repeat run past its end"))?;
+                for _ in 0..(run as usize).min(pixels - n) {
+                    out[n * bytes_per_sample + lane] = b;
+                    n += 1;
+                }
+                i += 1;
+            }
+        }
+        if n < pixels {
+            return Err(format!(
+                "RLE segment {s} holds {n} of the frame's {pixels} pixels"
+            ));
+        }
+    }
+    Ok(out)
+}
