@@ -17,6 +17,7 @@ const EXPLICIT_LE: &str = "1.2.840.10008.1.2.1";
 const IMPLICIT_LE: &str = "1.2.840.10008.1.2";
 const EXPLICIT_BE: &str = "1.2.840.10008.1.2.2";
 const RLE: &str = "1.2.840.10008.1.2.5";
+const DEFLATE: &str = "1.2.840.10008.1.2.1.99";
 const JPEG_2000: &str = "1.2.840.10008.1.2.4.90";
 const CT_IMAGE: &str = "1.2.840.10008.5.1.4.1.1.2";
 
@@ -336,7 +337,7 @@ fn issue17_transfer_syntaxes_read_alike_and_one_without_a_decoder_is_named() {
         write_series(&dir, &axial(3, 0.0, 2.0));
         load(&dir.0).unwrap()
     };
-    for ts in [IMPLICIT_LE, EXPLICIT_BE, RLE] {
+    for ts in [IMPLICIT_LE, EXPLICIT_BE, RLE, DEFLATE] {
         let dir = TempDir::new(&format!("issue17-dicom-ts-{ts}"));
         let mut slices = axial(3, 0.0, 2.0);
         for s in &mut slices {
@@ -495,7 +496,37 @@ fn issue17_a_multi_frame_file_is_one_volume() {
     assert_eq!(v.dims(), [5, 4, 4]);
     assert_eq!(v.data(), reference.data());
     assert_eq!(v.spacing(), reference.spacing());
-    let _ = dicom_value!(Strs, ["unused"]);
+    // A legacy multi-frame (RT dose): one position, GridFrameOffsetVector along the normal.
+    let dose = TempDir::new("issue17-dicom-dose");
+    let mut obj = header(first, "1.2.826.0.1.3680043.2.3.2");
+    obj.put(DataElement::new(
+        tags::NUMBER_OF_FRAMES,
+        VR::IS,
+        PrimitiveValue::from("4"),
+    ));
+    obj.put(DataElement::new(
+        tags::GRID_FRAME_OFFSET_VECTOR,
+        VR::DS,
+        dicom_value!(Strs, ["0", "1.5", "3", "4.5"]),
+    ));
+    let pixels: Vec<u16> = slices.iter().flat_map(|s| words(&s.pixels, 16)).collect();
+    obj.put(DataElement::new(
+        tags::PIXEL_DATA,
+        VR::OW,
+        PrimitiveValue::U16(pixels.into()),
+    ));
+    let meta = FileMetaTableBuilder::new()
+        .transfer_syntax(EXPLICIT_LE)
+        .media_storage_sop_class_uid(CT_IMAGE)
+        .media_storage_sop_instance_uid("1.2.826.0.1.3680043.2.3.2");
+    obj.with_meta(meta)
+        .unwrap()
+        .write_to_file(dose.path("dose.dcm"))
+        .unwrap();
+    let v = load(&dose.path("dose.dcm")).unwrap();
+    assert_eq!(v.data(), reference.data());
+    assert_eq!(v.spacing(), reference.spacing());
+    assert_eq!(v.orientation(), reference.orientation());
 }
 
 #[test]
