@@ -41,7 +41,7 @@ fn quick_run_writes_csv_png_and_svg() {
     assert_eq!(lines[0], CSV_HEADER);
     assert_eq!(
         lines[0],
-        "engine,kernel,mip,step,spp,pipelines,median_seconds,psnr_db,rmse,max_error,pareto,arith,base_scale,preintegrate"
+        "engine,kernel,mip,step,spp,pipelines,median_seconds,psnr_db,rmse,max_error,pareto,arith,base_scale,preintegrate,shade"
     );
     let grid = tradeoff::grid(true, None);
     assert_eq!(lines.len(), 1 + grid.len(), "{csv}");
@@ -56,7 +56,8 @@ fn quick_run_writes_csv_png_and_svg() {
     for (line, start) in lines[1..].iter().zip(expected_starts) {
         assert!(line.starts_with(start), "{line} should start with {start}");
         let fields: Vec<&str> = line.split(',').collect();
-        assert_eq!(fields.len(), 14, "{line}");
+        assert_eq!(fields.len(), 15, "{line}");
+        assert_eq!(fields[14], "off", "{line}");
         let seconds: f64 = fields[6].parse().unwrap();
         let psnr: f64 = fields[7].parse().unwrap();
         let rmse: f64 = fields[8].parse().unwrap();
@@ -197,5 +198,36 @@ fn flags_that_change_every_row_are_refused_not_ignored() {
             &["tradeoff", "--quick", "--scene-size", "8", flag, value],
             &[flag, "does not apply to tradeoff", &format!("drop {flag}")],
         );
+    }
+}
+
+#[test]
+fn issue13_shaded_tradeoff_lights_every_row_and_its_reference() {
+    let dir = TempDir::new("tradeoff-shaded");
+    let out = dir.path("out");
+    let out_s = out.to_string_lossy().into_owned();
+    run(args(&[
+        "tradeoff",
+        "--quick",
+        "--scene-size",
+        "24",
+        "--size",
+        "32,32",
+        "--quiet",
+        "--shade",
+        "on",
+        "--out",
+        &out_s,
+    ]))
+    .unwrap();
+    let csv = std::fs::read_to_string(out.join("tradeoff.csv")).unwrap();
+    let rows: Vec<&str> = csv.lines().skip(1).collect();
+    // The quick grid without the emulator (it does not shade), every row lit.
+    assert_eq!(rows.len(), tradeoff::grid(true, None).len() - 1, "{csv}");
+    for line in &rows {
+        assert!(!line.starts_with("emulator"), "{line}");
+        assert!(line.ends_with(",on"), "{line}");
+        let db: f64 = line.split(',').nth(7).unwrap().parse().unwrap();
+        assert!(db > 20.0, "{line}: against a shaded reference");
     }
 }

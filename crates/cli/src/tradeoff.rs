@@ -63,7 +63,6 @@ pub fn tradeoff_command(a: &TradeoffArgs) -> Result<(), CliError> {
         ("--crop", r.crop.is_some()),
         ("--preintegrate", r.preintegrate.is_some()),
         ("--base-scale", r.base_scale.is_some()),
-        ("--shade", r.shade.is_some()),
     ] {
         if given {
             return Err(sampar_core::Error::InvalidSetting(format!(
@@ -88,15 +87,9 @@ pub fn tradeoff_command(a: &TradeoffArgs) -> Result<(), CliError> {
         )?;
     }
     let tf = transfer_for(r, &input)?;
-    if tf.shade() == Some(true) {
-        return Err(sampar_core::Error::InvalidSetting(
-            "the transfer function turns shading on (\"shade\": true), which the tradeoff grid \
-             does not measure yet; give --tf with a function without it (e.g. ct-bone for \
-             ct-bone-shaded)"
-                .into(),
-        )
-        .into());
-    }
+    // Shading (`--shade on`, or the transfer function's "shade"): the whole grid and its
+    // reference lit alike, so that its cost and error are measured knob by knob.
+    let shading = crate::shading_for(r, &tf)?;
     let [nx, ny, nz] = input.volume.dims();
     let name = match (&r.input.volume, &r.input.scene) {
         (Some(path), _) => path.file_name().map_or_else(
@@ -109,6 +102,10 @@ pub fn tradeoff_command(a: &TradeoffArgs) -> Result<(), CliError> {
     let pyramid = Pyramid::new(Arc::new(input.volume));
     let configs = tradeoff::grid(a.quick, r.threads);
     let reference = tradeoff::reference_settings(a.quick, r.threads);
+    let (configs, reference) = match shading {
+        Some(s) => tradeoff::shaded(configs, reference, s),
+        None => (configs, reference),
+    };
     // Progress: one tick per render.
     let show = !r.quiet && std::io::stderr().is_terminal();
     let bar = ProgressBar::with_draw_target(
@@ -136,9 +133,10 @@ pub fn tradeoff_command(a: &TradeoffArgs) -> Result<(), CliError> {
     bar.finish_and_clear();
     let report = report?;
     let title = format!(
-        "{name} {nx}x{ny}x{nz}, {}x{} px: error against time",
+        "{name} {nx}x{ny}x{nz}, {}x{} px{}: error against time",
         camera.width(),
-        camera.height()
+        camera.height(),
+        if shading.is_some() { ", shaded" } else { "" }
     );
     tradeoff::write_outputs(&report, &a.out, &title)?;
     print!("{}", tradeoff::csv(&report));

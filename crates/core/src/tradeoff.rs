@@ -28,6 +28,7 @@ use crate::output::{write_atomically, Image};
 use crate::pyramid::Pyramid;
 use crate::raycast::RaycastSettings;
 use crate::render::{self, Engine, RenderSettings};
+use crate::shade::Shading;
 use crate::shear::BaseScale;
 use crate::shearwarp::ShearWarpSettings;
 use crate::transfer::TransferFunction;
@@ -38,7 +39,7 @@ pub const EMULATOR_PIPELINES: usize = 4;
 
 /// The CSV header.
 pub const CSV_HEADER: &str = "engine,kernel,mip,step,spp,pipelines,median_seconds,psnr_db,rmse,\
-max_error,pareto,arith,base_scale,preintegrate";
+max_error,pareto,arith,base_scale,preintegrate,shade";
 
 // ---------------------------------------------------------------------------------------------
 // The grid
@@ -183,6 +184,28 @@ pub fn grid(quick: bool, threads: Option<usize>) -> Vec<RenderSettings> {
     }
     out.push(raycast(0.5, 2, threads));
     out
+}
+
+/// `configs` and `reference` with gradient shading `shading` on (`--shade on`): every
+/// configuration and the reference lit alike, the emulator's rows dropped (it does not shade).
+pub fn shaded(
+    configs: Vec<RenderSettings>,
+    reference: RenderSettings,
+    shading: Shading,
+) -> (Vec<RenderSettings>, RenderSettings) {
+    let light = |mut s: RenderSettings| {
+        s.shearwarp.shading = Some(shading);
+        s.raycast.shading = Some(shading);
+        s
+    };
+    (
+        configs
+            .into_iter()
+            .filter(|s| s.engine != Engine::Emulator)
+            .map(light)
+            .collect(),
+        light(reference),
+    )
 }
 
 /// The reference: the `paper` command's (ray caster in `f64`, step 0.25 voxel, no mip levels,
@@ -473,7 +496,7 @@ pub fn csv(report: &Report) -> String {
             String::new()
         };
         s.push_str(&format!(
-            "{},{kernel},{},{step},{spp},{pipelines},{:.6},{:.4},{:.6},{:.6},{},{},{},{}\n",
+            "{},{kernel},{},{step},{spp},{pipelines},{:.6},{:.4},{:.6},{:.6},{},{},{},{},{}\n",
             st.engine.name(),
             on_off(mip),
             r.median_seconds,
@@ -496,7 +519,8 @@ pub fn csv(report: &Report) -> String {
                 String::new()
             } else {
                 st.shearwarp.preintegrate.to_string()
-            }
+            },
+            on_off(st.shearwarp.shading.or(st.raycast.shading).is_some())
         ));
     }
     s
