@@ -493,3 +493,32 @@ fn issue13_orientation_round_trips_through_the_writers_and_info_prints_it() {
     assert!(back.orientation().is_none());
     assert!(sampar_cli::describe(&back).contains("orientation none"));
 }
+
+#[test]
+fn issue13_a_nifti_affine_in_metres_or_microns_is_placed_in_millimetres() {
+    let dir = TempDir::new("issue13-orient-units");
+    let v = Volume::from_fn_f32([3, 2, 2], [1.0; 3], |i, _, _| i as f32).unwrap();
+    for (code, per_mm) in [(1u8, 1e-3), (2, 1.0), (3, 1e3), (0, 1.0)] {
+        let path = dir.path(&format!("u{code}.nii"));
+        let columns = [
+            DVec3::X * 0.5 * per_mm,
+            DVec3::Y * 2.0 * per_mm,
+            DVec3::Z * per_mm,
+        ];
+        write_nifti_sform(&path, &v, columns, DVec3::new(10.0, 0.0, 0.0) * per_mm);
+        let mut bytes = std::fs::read(&path).unwrap();
+        bytes[123] = code; // xyzt_units: metre 1, mm 2, micron 3, unknown 0
+        std::fs::write(&path, bytes).unwrap();
+        let back = io::load(&path, &RawOptions::default()).unwrap();
+        let s = back.spacing();
+        assert!(
+            (s[0] - 0.5).abs() < 1e-6 && (s[1] - 2.0).abs() < 1e-6 && (s[2] - 1.0).abs() < 1e-6,
+            "units {code}: spacing {s:?} mm"
+        );
+        let origin = back.orientation().unwrap().origin();
+        assert!(
+            (origin.x - 10.0).abs() < 1e-4,
+            "units {code}: origin {origin}"
+        );
+    }
+}

@@ -102,12 +102,31 @@ struct Header {
     qform: (i32, [f64; 3], [f64; 3]),
     /// `sform_code` and `srow_x, y, z`.
     sform: (i32, [[f64; 4]; 3]),
+    /// `xyzt_units`: its low three bits are the spatial unit.
+    units: i32,
 }
 
 impl Header {
     /// The voxel-to-world affine (columns, origin) and where it came from: the sform when its
     /// code is set, else the qform, else none (NIfTI's "method 1": no orientation).
     fn affine(&self, spacing: [f64; 3]) -> Option<([DVec3; 3], DVec3, String)> {
+        let mm = self.millimetres_per_unit();
+        self.affine_in_units(spacing)
+            .map(|(c, o, s)| (c.map(|v| v * mm), o * mm, s))
+    }
+
+    /// Millimetres per unit of the affine (`xyzt_units & 7`: 1 metre, 2 mm, 3 micron; 0, the
+    /// unknown unit, is taken as mm), so that the world is in mm as `CONVENTIONS.md` says.
+    fn millimetres_per_unit(&self) -> f64 {
+        match self.units & 7 {
+            1 => 1000.0,
+            3 => 0.001,
+            _ => 1.0,
+        }
+    }
+
+    /// The affine in the file's own units.
+    fn affine_in_units(&self, spacing: [f64; 3]) -> Option<([DVec3; 3], DVec3, String)> {
         let (scode, srow) = self.sform;
         let (qcode, quatern, qoffset) = self.qform;
         if scode > 0 {
@@ -179,6 +198,7 @@ fn nifti1_header(path: &Path, raw: &[u8]) -> Result<Header> {
             header.sform_code as i32,
             [header.srow_x, header.srow_y, header.srow_z].map(|r| r.map(f64::from)),
         ),
+        units: header.xyzt_units as i32,
     })
 }
 
@@ -243,6 +263,7 @@ fn nifti2_header(path: &Path, raw: &[u8]) -> Result<Header> {
             i32_at(348),
             [0, 1, 2].map(|r| [0, 1, 2, 3].map(|c| f64_at(400 + 32 * r + 8 * c))),
         ),
+        units: i32_at(500),
     })
 }
 
@@ -544,6 +565,7 @@ fn header_bytes(path: &Path, vol: &Volume) -> Result<Vec<u8>> {
     }
     put(108, &(DATA_OFFSET as f32).to_le_bytes()); // vox_offset
     put(112, &1.0f32.to_le_bytes()); // scl_slope
+    put(123, &[2]); // xyzt_units: mm
     put(148, b"sampar");
     // An oriented volume keeps its place in an sform (code 1, scanner); without one both codes
     // stay 0, NIfTI's "no orientation", so that reading the file back gives index x pixdim.
