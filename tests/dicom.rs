@@ -614,3 +614,74 @@ fn issue17_a_series_renders_like_the_same_volume_as_raw_and_in_patient_orientati
         "{listing}"
     );
 }
+
+#[test]
+fn issue17_review_a_tilted_gantry_huge_frame_counts_and_high_bit() {
+    // Slices that drift sideways as they advance (a tilted gantry) are a sheared grid: refused
+    // with the way out, which reads them in index x spacing.
+    let dir = TempDir::new("issue17-dicom-tilt");
+    let mut slices = axial(4, 0.0, 2.0);
+    for (k, s) in slices.iter_mut().enumerate() {
+        s.position[1] += 0.7 * k as f64;
+    }
+    write_series(&dir, &slices);
+    let e = load(&dir.0).unwrap_err().to_string();
+    assert!(
+        e.contains("not 90") && e.contains("--orientation ignore"),
+        "{e}"
+    );
+    assert!(load_with(&dir.0, |o| o.ignore_orientation = true).is_ok());
+    // NumberOfFrames far beyond the data: an error, not an allocation.
+    let dir = TempDir::new("issue17-dicom-frames");
+    let s = &axial(1, 0.0, 1.0)[0];
+    let mut obj = header(s, "1.2.826.0.1.3680043.2.4.1");
+    obj.put(DataElement::new(
+        tags::NUMBER_OF_FRAMES,
+        VR::IS,
+        PrimitiveValue::from("999999999999"),
+    ));
+    obj.put(DataElement::new(
+        tags::PIXEL_DATA,
+        VR::OW,
+        PrimitiveValue::U16(words(&s.pixels, 16).into()),
+    ));
+    let meta = FileMetaTableBuilder::new()
+        .transfer_syntax(EXPLICIT_LE)
+        .media_storage_sop_class_uid(CT_IMAGE)
+        .media_storage_sop_instance_uid("1.2.826.0.1.3680043.2.4.1");
+    obj.with_meta(meta)
+        .unwrap()
+        .write_to_file(dir.path("many.dcm"))
+        .unwrap();
+    let e = load(&dir.path("many.dcm")).unwrap_err().to_string();
+    assert!(e.contains("999999999999"), "{e}");
+    // 12 bits stored at the top of the word (HighBit 15): shifted down, then sign-extended.
+    let dir = TempDir::new("issue17-dicom-highbit");
+    let mut slices = axial(2, 0.0, 1.0);
+    for s in &mut slices {
+        s.bits_stored = 16; // written whole, the header then says 12 bits ending at bit 15
+        for p in &mut s.pixels {
+            *p = ((*p as i16 as i32) << 4) & 0xFFFF;
+        }
+        s.pixels[0] = (-5i32 << 4) & 0xFFFF;
+    }
+    for (k, s) in slices.iter().enumerate() {
+        let path = dir.path(&format!("{k}.dcm"));
+        write_slice(&path, s);
+        let mut obj = dicom_object::open_file(&path).unwrap();
+        obj.put(DataElement::new(
+            tags::BITS_STORED,
+            VR::US,
+            PrimitiveValue::from(12u16),
+        ));
+        obj.put(DataElement::new(
+            tags::HIGH_BIT,
+            VR::US,
+            PrimitiveValue::from(15u16),
+        ));
+        obj.write_to_file(&path).unwrap();
+    }
+    let v = load(&dir.0).unwrap();
+    assert_eq!(v.value(0, 0, 0), -5.0);
+    assert_eq!(v.value(3, 2, 1), expected(1, 2, 3));
+}

@@ -427,6 +427,20 @@ fn issue13_anatomical_views_of_oriented_data() {
         assert!(image.get(24, 24)[3] > 0.0, "{view}: nothing in the middle");
         assert!((0..48).all(|x| image.get(x, 0)[3] == 0.0 && image.get(x, 47)[3] == 0.0));
     }
+    // With --target, the view's eye lies on its side of the target, not of the centre.
+    let (_, stats) = render(
+        &dir,
+        "las.nii",
+        None,
+        &["--view", "anterior", "--target", "5,10,8"],
+    );
+    let eye: Vec<f64> = (0..3)
+        .map(|i| stats["orientation"]["world_eye"][i].as_f64().unwrap())
+        .collect();
+    assert!(
+        (eye[0] - 5.0).abs() < 1e-9 && (eye[2] - 8.0).abs() < 1e-9 && eye[1] > 40.0,
+        "{eye:?}"
+    );
     // The anterior view sees the patient's right on the image's left.
     let (image, _) = render(&dir, "las.nii", None, &["--view", "anterior"]);
     let (mirror, _) = render(

@@ -524,8 +524,9 @@ pub(crate) fn camera_for(a: &RenderArgs, volume: &Volume) -> Result<Camera, CliE
     let direction = a.eye.map(|e| e - target).or(view.map(|v| v.0));
     let framed = match direction {
         Some(d) if d.length() == 0.0 => None,
+        // Framed about the target: a view's eye lies on its side of the point looked at.
         _ => Some(Camera::framing_sphere(
-            centre,
+            target,
             radius,
             direction,
             parallel,

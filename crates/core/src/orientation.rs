@@ -247,10 +247,18 @@ fn reversed_x(volume: Volume) -> Volume {
         .with_time_point(t, count)
 }
 
-/// The rotation of a NIfTI qform: its quaternion `(b, c, d)` (with `a = sqrt(1 - b² - c² - d²)`),
+/// The rotation of a NIfTI qform: its quaternion `(b, c, d)` (with `a = sqrt(1 - b² - c² - d²)`;
+/// a longer `(b, c, d)` scaled to unit length with `a = 0`),
 /// as the NIfTI-1 standard writes it (`nifti1.h`, "METHOD 2").
 pub fn quaternion_rotation(b: f64, c: f64, d: f64) -> DMat3 {
-    let a = (1.0 - (b * b + c * c + d * d)).max(0.0).sqrt();
+    // As nifti1_io: (b, c, d) longer than 1 is scaled to unit length, with a = 0.
+    let norm2 = b * b + c * c + d * d;
+    let (b, c, d, a) = if norm2 > 1.0 {
+        let n = norm2.sqrt();
+        (b / n, c / n, d / n, 0.0)
+    } else {
+        (b, c, d, (1.0 - norm2).sqrt())
+    };
     DMat3::from_cols(
         DVec3::new(
             a * a + b * b - c * c - d * d,

@@ -60,9 +60,10 @@ struct Header {
     /// RescaleSlope and RescaleIntercept of each frame.
     rescale: Vec<(f64, f64)>,
     frames: usize,
-    /// BitsAllocated, BitsStored and PixelRepresentation (1: signed).
+    /// BitsAllocated, BitsStored, HighBit and PixelRepresentation (1: signed).
     bits: i64,
     bits_stored: i64,
+    high_bit: i64,
     signed: bool,
     /// The transfer syntax UID.
     syntax: String,
@@ -213,7 +214,10 @@ fn read_header(path: &Path) -> Result<Option<Header>> {
             format!("Rows {rows} and Columns {columns} must both be 1 to 65535"),
         ));
     }
-    let frames = whole(&obj, tags::NUMBER_OF_FRAMES).unwrap_or(1).max(1) as usize;
+    let frames = whole(&obj, tags::NUMBER_OF_FRAMES).unwrap_or(1).max(1) as u64;
+    // Bounded before anything is allocated for the frames: the volume they make must fit.
+    checked_sizes([columns as u64, rows as u64, frames], VoxelType::U8)?;
+    let frames = frames as usize;
     // Multi-frame: the functional groups (enhanced objects), else the top level.
     let shared = item(&obj, tags::SHARED_FUNCTIONAL_GROUPS_SEQUENCE);
     let per_frame = items(&obj, tags::PER_FRAME_FUNCTIONAL_GROUPS_SEQUENCE);
@@ -236,7 +240,7 @@ fn read_header(path: &Path) -> Result<Option<Header>> {
     let top_rescale = rescale_of(&obj).unwrap_or((1.0, 0.0));
     let mut positions = Vec::with_capacity(frames);
     let mut rescale = Vec::with_capacity(frames);
-    if frames > 1 && !per_frame.is_empty() {
+    if !per_frame.is_empty() {
         if per_frame.len() != frames {
             return Err(bad(
                 path,
@@ -270,8 +274,17 @@ fn read_header(path: &Path) -> Result<Option<Header>> {
             ));
         }
         let normal = orientation.map(|[r, c]| r.cross(c));
+        // Offsets from the first frame when the first is 0; else positions along the normal
+        // themselves (PS3.3 C.8.8.3.2).
+        let relative = offsets[0] == 0.0;
         for o in offsets {
-            positions.push(origin.zip(normal).map(|(p, n)| p + n * o));
+            positions.push(origin.zip(normal).map(|(p, n)| {
+                if relative {
+                    p + n * o
+                } else {
+                    p + n * (o - p.dot(n))
+                }
+            }));
             rescale.push(top_rescale);
         }
     } else {
@@ -291,6 +304,7 @@ fn read_header(path: &Path) -> Result<Option<Header>> {
         frames,
         bits: whole(&obj, tags::BITS_ALLOCATED).unwrap_or(16),
         bits_stored: whole(&obj, tags::BITS_STORED).unwrap_or(16),
+        high_bit: whole(&obj, tags::HIGH_BIT).unwrap_or(-1),
         signed: whole(&obj, tags::PIXEL_REPRESENTATION) == Some(1),
         syntax,
     }))
@@ -581,10 +595,17 @@ fn frame_values(
             ),
         ));
     }
+    // The stored bits end at HighBit (BitsStored - 1 when it is missing or out of range).
     let stored = (h.bits_stored.clamp(1, bits)) as u32;
+    let high = if (stored as i64 - 1..bits).contains(&h.high_bit) {
+        h.high_bit as u32
+    } else {
+        stored - 1
+    };
+    let shift = high + 1 - stored;
     let signed = h.signed;
     let sign = |raw: u32| -> f64 {
-        let raw = raw & ((1u64 << stored) - 1) as u32;
+        let raw = (raw >> shift) & ((1u64 << stored) - 1) as u32;
         if signed && (raw >> (stored - 1)) & 1 == 1 {
             raw as f64 - (1u64 << stored) as f64
         } else {
@@ -717,11 +738,17 @@ pub fn read_dicom_with(
     }
     // LPS to RAS+: x and y negated.
     let ras = |v: DVec3| DVec3::new(-v.x, -v.y, v.z);
+    // The slice step from the positions themselves, not the normal: a tilted gantry's slices
+    // drift sideways, which `orient` then refuses as a sheared grid.
     let normal = axes[0].cross(axes[1]);
+    let step = match slices.len() {
+        0 | 1 => normal * spacing[2],
+        n => (slices[n - 1].position - slices[0].position) / (n - 1) as f64,
+    };
     let columns = [
         ras(axes[0] * spacing[0]),
         ras(axes[1] * spacing[1]),
-        ras(normal * spacing[2]),
+        ras(step),
     ];
     let origin = ras(slices[0].position);
     crate::orientation::orient(volume, columns, origin, true, "DICOM (LPS)")

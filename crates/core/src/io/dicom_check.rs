@@ -26,7 +26,6 @@ const UNDEFINED: u32 = 0xFFFF_FFFF;
 
 struct Walker<'a> {
     bytes: &'a [u8],
-    encoding: Encoding,
 }
 
 impl Walker<'_> {
@@ -72,27 +71,30 @@ impl Walker<'_> {
             .try_into()
             .map_err(|_| short())?;
         let vr = VR::from_binary(vr_bytes);
-        let long = matches!(
-            vr,
-            Some(
-                VR::OB
-                    | VR::OD
-                    | VR::OF
-                    | VR::OL
-                    | VR::OV
-                    | VR::OW
-                    | VR::SQ
-                    | VR::SV
-                    | VR::UC
-                    | VR::UN
-                    | VR::UR
-                    | VR::UT
-                    | VR::UV
-            )
-        );
+        // An unknown VR is read as UN, as dicom-rs reads it: 2 reserved bytes and a 4-byte
+        // length.
+        let long = vr.is_none()
+            || matches!(
+                vr,
+                Some(
+                    VR::OB
+                        | VR::OD
+                        | VR::OF
+                        | VR::OL
+                        | VR::OV
+                        | VR::OW
+                        | VR::SQ
+                        | VR::SV
+                        | VR::UC
+                        | VR::UN
+                        | VR::UR
+                        | VR::UT
+                        | VR::UV
+                )
+            );
         if long {
             let len = self.u32_at(at + 8, big).ok_or_else(short)?;
-            Ok((tag, vr, len, at + 12))
+            Ok((tag, vr.or(Some(VR::UN)), len, at + 12))
         } else {
             let len = self.u16_at(at + 6, big).ok_or_else(short)? as u32;
             Ok((tag, vr, len, at + 8))
@@ -107,6 +109,7 @@ impl Walker<'_> {
         end: usize,
         delimited: bool,
         depth: usize,
+        encoding: Encoding,
     ) -> Result<usize, String> {
         if depth > MAX_DEPTH {
             return Err(format!(
@@ -114,7 +117,7 @@ impl Walker<'_> {
             ));
         }
         while at < end {
-            let (tag, vr, len, value) = self.header(at, self.encoding)?;
+            let (tag, vr, len, value) = self.header(at, encoding)?;
             if tag == ITEM_END {
                 if !delimited {
                     return Err(format!("an item delimiter outside an item at byte {at}"));
@@ -135,7 +138,13 @@ impl Walker<'_> {
                          sequence or encapsulated pixel data"
                     ));
                 }
-                at = self.items(value, end, depth + 1, sequence)?;
+                // An undefined-length UN holds implicit VR little endian (PS3.5 6.2.2).
+                let inner = if vr == Some(VR::UN) {
+                    Encoding::ImplicitLittle
+                } else {
+                    encoding
+                };
+                at = self.items(value, end, depth + 1, sequence, inner)?;
                 continue;
             }
             let stop = value
@@ -148,7 +157,7 @@ impl Walker<'_> {
                     )
                 })?;
             if sequence {
-                self.items(value, stop, depth + 1, true)?;
+                self.items(value, stop, depth + 1, true, encoding)?;
             }
             at = stop;
         }
@@ -166,6 +175,7 @@ impl Walker<'_> {
         end: usize,
         depth: usize,
         data_sets: bool,
+        encoding: Encoding,
     ) -> Result<usize, String> {
         if depth > MAX_DEPTH {
             return Err(format!(
@@ -173,7 +183,7 @@ impl Walker<'_> {
             ));
         }
         while at < end {
-            let (tag, _, len, value) = self.header(at, self.encoding)?;
+            let (tag, _, len, value) = self.header(at, encoding)?;
             if tag == SEQUENCE_END {
                 return Ok(value);
             }
@@ -186,7 +196,7 @@ impl Walker<'_> {
                         "a pixel data fragment of undefined length at byte {at}"
                     ));
                 }
-                at = self.data_set(value, end, true, depth + 1)?;
+                at = self.data_set(value, end, true, depth + 1, encoding)?;
                 continue;
             }
             let stop = value
@@ -199,7 +209,7 @@ impl Walker<'_> {
                     )
                 })?;
             if data_sets {
-                self.data_set(value, stop, false, depth + 1)?;
+                self.data_set(value, stop, false, depth + 1, encoding)?;
             }
             at = stop;
         }
@@ -215,10 +225,7 @@ pub fn check_structure(bytes: &[u8], inflate_limit: u64) -> Result<String, Strin
         return Err("not a DICOM file (no `DICM` at byte 128)".into());
     }
     // The file meta group: explicit VR little endian, group 0002.
-    let meta = Walker {
-        bytes,
-        encoding: Encoding::ExplicitLittle,
-    };
+    let meta = Walker { bytes };
     let mut at = 132;
     let mut syntax = None;
     while at + 4 <= bytes.len() && meta.u16_at(at, false) == Some(0x0002) {
@@ -255,15 +262,12 @@ pub fn check_structure(bytes: &[u8], inflate_limit: u64) -> Result<String, Strin
                 "its deflated data set inflates to more than {inflate_limit} bytes"
             ));
         }
-        let walker = Walker {
-            bytes: &inflated,
-            encoding,
-        };
-        walker.data_set(0, inflated.len(), false, 0)?;
+        let walker = Walker { bytes: &inflated };
+        walker.data_set(0, inflated.len(), false, 0, encoding)?;
         return Ok(syntax);
     }
-    let walker = Walker { bytes, encoding };
-    walker.data_set(at, bytes.len(), false, 0)?;
+    let walker = Walker { bytes };
+    walker.data_set(at, bytes.len(), false, 0, encoding)?;
     Ok(syntax)
 }
 

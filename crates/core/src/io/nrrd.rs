@@ -569,7 +569,9 @@ fn space_frame(name: &str) -> Option<(DMat3, bool)> {
         "right-anterior-superior" | "ras" | "rast" => Some((diag(1.0, 1.0), true)),
         "left-anterior-superior" | "las" | "last" => Some((diag(-1.0, 1.0), true)),
         "left-posterior-superior" | "lps" | "lpst" => Some((diag(-1.0, -1.0), true)),
-        "scanner-xyz" | "3d-right-handed" | "3d-left-handed" => Some((DMat3::IDENTITY, false)),
+        "scanner-xyz" | "3d-right-handed" => Some((DMat3::IDENTITY, false)),
+        // A left-handed frame into a right-handed one: z turned round.
+        "3d-left-handed" => Some((DMat3::from_diagonal(DVec3::new(1.0, 1.0, -1.0)), false)),
         _ => None,
     }
 }
