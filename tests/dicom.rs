@@ -170,10 +170,15 @@ fn write_slice(path: &Path, s: &Slice) {
             ));
         }
     }
+    write_object(obj, s.transfer_syntax, &uid, path);
+}
+
+/// Writes `obj` as a DICOM file of `syntax`, SOP instance `uid`, at `path`.
+fn write_object(obj: InMemDicomObject, syntax: &str, uid: &str, path: &Path) {
     let meta = FileMetaTableBuilder::new()
-        .transfer_syntax(s.transfer_syntax)
+        .transfer_syntax(syntax)
         .media_storage_sop_class_uid(CT_IMAGE)
-        .media_storage_sop_instance_uid(uid.as_str());
+        .media_storage_sop_instance_uid(uid);
     obj.with_meta(meta).unwrap().write_to_file(path).unwrap();
 }
 
@@ -481,14 +486,12 @@ fn issue17_a_multi_frame_file_is_one_volume() {
         VR::OW,
         PrimitiveValue::U16(pixels.into()),
     ));
-    let meta = FileMetaTableBuilder::new()
-        .transfer_syntax(EXPLICIT_LE)
-        .media_storage_sop_class_uid(CT_IMAGE)
-        .media_storage_sop_instance_uid("1.2.826.0.1.3680043.2.3.1");
-    obj.with_meta(meta)
-        .unwrap()
-        .write_to_file(dir.path("enhanced.dcm"))
-        .unwrap();
+    write_object(
+        obj,
+        EXPLICIT_LE,
+        "1.2.826.0.1.3680043.2.3.1",
+        &dir.path("enhanced.dcm"),
+    );
     let v = load(&dir.path("enhanced.dcm")).unwrap();
     let series = TempDir::new("issue17-dicom-multiframe-ref");
     write_series(&series, &slices);
@@ -515,14 +518,12 @@ fn issue17_a_multi_frame_file_is_one_volume() {
         VR::OW,
         PrimitiveValue::U16(pixels.into()),
     ));
-    let meta = FileMetaTableBuilder::new()
-        .transfer_syntax(EXPLICIT_LE)
-        .media_storage_sop_class_uid(CT_IMAGE)
-        .media_storage_sop_instance_uid("1.2.826.0.1.3680043.2.3.2");
-    obj.with_meta(meta)
-        .unwrap()
-        .write_to_file(dose.path("dose.dcm"))
-        .unwrap();
+    write_object(
+        obj,
+        EXPLICIT_LE,
+        "1.2.826.0.1.3680043.2.3.2",
+        &dose.path("dose.dcm"),
+    );
     let v = load(&dose.path("dose.dcm")).unwrap();
     assert_eq!(v.data(), reference.data());
     assert_eq!(v.spacing(), reference.spacing());
@@ -645,14 +646,12 @@ fn issue17_review_a_tilted_gantry_huge_frame_counts_and_high_bit() {
         VR::OW,
         PrimitiveValue::U16(words(&s.pixels, 16).into()),
     ));
-    let meta = FileMetaTableBuilder::new()
-        .transfer_syntax(EXPLICIT_LE)
-        .media_storage_sop_class_uid(CT_IMAGE)
-        .media_storage_sop_instance_uid("1.2.826.0.1.3680043.2.4.1");
-    obj.with_meta(meta)
-        .unwrap()
-        .write_to_file(dir.path("many.dcm"))
-        .unwrap();
+    write_object(
+        obj,
+        EXPLICIT_LE,
+        "1.2.826.0.1.3680043.2.4.1",
+        &dir.path("many.dcm"),
+    );
     let e = load(&dir.path("many.dcm")).unwrap_err().to_string();
     assert!(e.contains("999999999999"), "{e}");
     // 12 bits stored at the top of the word (HighBit 15): shifted down, then sign-extended.

@@ -24,6 +24,36 @@ const ITEM_END: Tag = Tag(0xFFFE, 0xE00D);
 const SEQUENCE_END: Tag = Tag(0xFFFE, 0xE0DD);
 const UNDEFINED: u32 = 0xFFFF_FFFF;
 
+/// Refuses nesting deeper than [`MAX_DEPTH`].
+fn check_depth(depth: usize, at: usize) -> Result<(), String> {
+    if depth > MAX_DEPTH {
+        return Err(format!(
+            "sequences nest deeper than {MAX_DEPTH} levels at byte {at}"
+        ));
+    }
+    Ok(())
+}
+
+/// Where a value of `len` bytes starting at `value` ends, if that is no later than `end`;
+/// `what()` names the element or item for the message.
+fn value_end(
+    value: usize,
+    len: u32,
+    end: usize,
+    what: impl Fn() -> String,
+) -> Result<usize, String> {
+    value
+        .checked_add(len as usize)
+        .filter(|&s| s <= end)
+        .ok_or_else(|| {
+            format!(
+                "{} claims {len} bytes, and {} remain",
+                what(),
+                end.saturating_sub(value)
+            )
+        })
+}
+
 struct Walker<'a> {
     bytes: &'a [u8],
 }
@@ -111,11 +141,7 @@ impl Walker<'_> {
         depth: usize,
         encoding: Encoding,
     ) -> Result<usize, String> {
-        if depth > MAX_DEPTH {
-            return Err(format!(
-                "sequences nest deeper than {MAX_DEPTH} levels at byte {at}"
-            ));
-        }
+        check_depth(depth, at)?;
         while at < end {
             let (tag, vr, len, value) = self.header(at, encoding)?;
             if tag == ITEM_END {
@@ -147,15 +173,7 @@ impl Walker<'_> {
                 at = self.items(value, end, depth + 1, sequence, inner)?;
                 continue;
             }
-            let stop = value
-                .checked_add(len as usize)
-                .filter(|&s| s <= end)
-                .ok_or_else(|| {
-                    format!(
-                        "element {tag} at byte {at} claims {len} bytes, and {} remain",
-                        end.saturating_sub(value)
-                    )
-                })?;
+            let stop = value_end(value, len, end, || format!("element {tag} at byte {at}"))?;
             if sequence {
                 self.items(value, stop, depth + 1, true, encoding)?;
             }
@@ -177,11 +195,7 @@ impl Walker<'_> {
         data_sets: bool,
         encoding: Encoding,
     ) -> Result<usize, String> {
-        if depth > MAX_DEPTH {
-            return Err(format!(
-                "sequences nest deeper than {MAX_DEPTH} levels at byte {at}"
-            ));
-        }
+        check_depth(depth, at)?;
         while at < end {
             let (tag, _, len, value) = self.header(at, encoding)?;
             if tag == SEQUENCE_END {
@@ -199,15 +213,7 @@ impl Walker<'_> {
                 at = self.data_set(value, end, true, depth + 1, encoding)?;
                 continue;
             }
-            let stop = value
-                .checked_add(len as usize)
-                .filter(|&s| s <= end)
-                .ok_or_else(|| {
-                    format!(
-                        "an item at byte {at} claims {len} bytes, and {} remain",
-                        end.saturating_sub(value)
-                    )
-                })?;
+            let stop = value_end(value, len, end, || format!("an item at byte {at}"))?;
             if data_sets {
                 self.data_set(value, stop, false, depth + 1, encoding)?;
             }
