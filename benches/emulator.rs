@@ -8,7 +8,7 @@
 //! - `emulator/256/<engine>/<threads>`: a 256^3 volume, a 512x512 image.
 //!
 //! `<engine>` is `emulator` or `shearwarp`, `<threads>` 1 or 2. The throughput of every case is
-//! the emulated hardware's lane-cycles for the frame (`engine_counters["lane_cycles"]` of one
+//! the emulated hardware's lane-cycles for the frame (`engine_counters.emulator().counts.lane_cycles` of one
 //! untimed emulator render: the cycles the emulator counted, times `N_p`), so the emulator's line
 //! reads as emulated lane-cycles per second and the ratio of two lines' throughputs is the ratio
 //! of their times. The
@@ -64,9 +64,12 @@ fn emulator(c: &mut Criterion) {
             &|_, _| {},
         )
         .expect("render");
-        let lane_cycles = stats.engine_counters["lane_cycles"]
-            .as_u64()
-            .expect("the emulator counts lane-cycles");
+        let lane_cycles = stats
+            .engine_counters
+            .emulator()
+            .expect("the emulator counts lane-cycles")
+            .counts
+            .lane_cycles;
 
         let mut group = c.benchmark_group(format!("emulator/{n}"));
         group

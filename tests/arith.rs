@@ -8,7 +8,7 @@ use sampar::Kernel;
 use crate::common::*;
 
 fn wide() -> FixedFormat {
-    sampar::fixedpoint::wide_format()
+    sampar::lab::fixedpoint::wide_format()
 }
 
 fn with(arith: Arith, engine: Engine) -> RenderSettings {
@@ -190,10 +190,10 @@ fn faint_slices_in_fixed_point() {
 
 #[test]
 fn bits_sweep_finds_the_smallest_widths() {
-    let sweeps = sampar::fixedpoint::reference_scenes(16, 24, Some(2)).unwrap();
+    let sweeps = sampar::lab::fixedpoint::reference_scenes(16, 24, Some(2)).unwrap();
     assert_eq!(sweeps.len(), 3);
     for sw in &sweeps {
-        assert_eq!(sw.weight.len(), sampar::fixedpoint::BITS.len());
+        assert_eq!(sw.weight.len(), sampar::lab::fixedpoint::BITS.len());
         assert!(sw.f32_db.is_finite());
         // At 24 bits everything is within the tolerance of f32.
         assert!(sw.weight.last().unwrap().1 >= sw.f32_db - 0.5);
@@ -210,6 +210,6 @@ fn bits_sweep_finds_the_smallest_widths() {
         "{:?}",
         unit.acc
     );
-    let table = sampar::fixedpoint::format_table(&sweeps);
+    let table = sampar::lab::fixedpoint::format_table(&sweeps);
     assert!(table.contains("Smallest widths within 0.5 dB of f32"));
 }

@@ -138,7 +138,7 @@ fn issue12_emulator_and_oracle_keep_the_bits_at_every_scale() {
                     "scale {scale} {kernel:?}: emulator differs"
                 );
                 assert_eq!(sa.samples, sb.samples);
-                assert_eq!(sb.engine_counters["base_scale"], scale);
+                assert_eq!(sb.engine_counters.base_scale(), Some(scale));
                 let classifier =
                     sampar::datapath::classifier_for(&tf, p.base().value_range(), &sw.shearwarp);
                 let oracle = sampar::ray_order::render(&p, &classifier, camera, &sw.shearwarp)
@@ -305,8 +305,8 @@ fn issue12_the_emulators_auto_takes_the_densest_scale_its_i_stage_holds() {
     em.engine = Engine::Emulator;
     let (image, emulated) = sampar::render::render(&p, &camera, &tf, &em, &|_, _| {}).unwrap();
     let (s_sw, s_em) = (
-        sw.engine_counters["base_scale"].as_u64().unwrap() as u32,
-        emulated.engine_counters["base_scale"].as_u64().unwrap() as u32,
+        sw.engine_counters.base_scale().unwrap(),
+        emulated.engine_counters.base_scale().unwrap(),
     );
     assert!(s_em < s_sw, "auto: shear-warp {s_sw}, emulator {s_em}");
     // The scale the emulator refuses is refused when asked for, and the one it took gives the

@@ -10,26 +10,21 @@ use sampar::render::{self, Engine, RenderSettings};
 use sampar::transfer::TransferFunction;
 use sampar::{Pyramid, Volume};
 
-/// PSNR in dB of `a` against reference `b` over all four channels, peak 1.
+/// PSNR in dB of `a` against reference `b` over all four channels, peak 1
+/// (`sampar::metrics::psnr`, which refuses images of different sizes).
 pub fn psnr(a: &Image, b: &Image) -> f64 {
-    let mse = rmse(a, b).powi(2);
-    if mse == 0.0 {
-        f64::INFINITY
-    } else {
-        10.0 * (1.0 / mse).log10()
-    }
+    sampar::metrics::psnr(a, b).expect("images of one size")
 }
 
-/// Root-mean-square difference over all four channels.
+/// Root-mean-square difference over all four channels (`sampar::metrics::rmse`).
 pub fn rmse(a: &Image, b: &Image) -> f64 {
-    assert_eq!((a.width(), a.height()), (b.width(), b.height()));
-    let mut sum = 0.0;
-    for (p, q) in a.pixels().iter().zip(b.pixels()) {
-        for c in 0..4 {
-            sum += (p[c] as f64 - q[c] as f64).powi(2);
-        }
-    }
-    (sum / (4 * a.pixels().len()) as f64).sqrt()
+    sampar::metrics::rmse(a, b).expect("images of one size")
+}
+
+/// A frame's engine counters as the `--stats` file writes them (`docs/stats.md`), for tests
+/// that walk its fields by name.
+pub fn counters_json(stats: &sampar::render::RenderStats) -> serde_json::Value {
+    serde_json::to_value(&stats.engine_counters).expect("counters serialise")
 }
 
 /// True when both images hold the same bits.

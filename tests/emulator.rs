@@ -206,20 +206,24 @@ proptest! {
         // Where the emulator's `auto` had to take a lower scale (its i-stage holds at most 32
         // rays a window), compare with the direct engine at that scale.
         if let (Ok((_, sa)), Ok((_, sb))) = (&sw, &em) {
-            let (a, b) = (&sa.engine_counters["base_scale"], &sb.engine_counters["base_scale"]);
+            let (a, b) = (
+                sa.engine_counters.base_scale().unwrap(),
+                sb.engine_counters.base_scale().unwrap(),
+            );
             if a != b {
                 prop_assert_eq!(scale, BaseScale::Auto);
-                prop_assert!(b.as_u64() < a.as_u64(), "{} then {}", a, b);
-                s_sw.shearwarp.base_scale = BaseScale::Fixed(b.as_u64().unwrap() as u32);
+                prop_assert!(b < a, "{} then {}", a, b);
+                s_sw.shearwarp.base_scale = BaseScale::Fixed(b);
                 sw = sampar::render::render(&p, &camera, &tf, &s_sw, &|_, _| {});
             }
         }
         match (sw, em) {
             (Ok((a, sa)), Ok((b, sb))) => {
                 prop_assert!(same_bits(&a, &b), "images differ: rmse {}", rmse(&a, &b));
-                prop_assert_eq!(sb.engine_counters["conflicts"].as_u64(), Some(0));
+                let counters = crate::common::counters_json(&sb);
+                prop_assert_eq!(counters["conflicts"].as_u64(), Some(0));
                 // Every ray completes, and no FIFO holds more words than its length.
-                for l in sb.engine_counters["levels"].as_array().unwrap() {
+                for l in counters["levels"].as_array().unwrap() {
                     prop_assert_eq!(l["k_join_unfinished"].as_u64(), Some(0));
                     for (occ, len) in [
                         ("j_delay", "j_delay"),
@@ -399,7 +403,7 @@ fn cube_without_mip_takes_v3_over_np_cycles_plus_the_drain() {
             &|_, _| {},
         )
         .unwrap();
-        let c = &stats.engine_counters;
+        let c = &crate::common::counters_json(&stats);
         let fill = c["fill_latency"].as_u64().unwrap();
         let drain = c["levels"][0]["drain_cycles"].as_u64().unwrap();
         let padded = v.div_ceil(n_p) * n_p;
@@ -441,7 +445,8 @@ fn fifo_depths_follow_table_2_per_level() {
         &|_, _| {},
     )
     .unwrap();
-    let levels = stats.engine_counters["levels"].as_array().unwrap();
+    let counters = crate::common::counters_json(&stats);
+    let levels = counters["levels"].as_array().unwrap();
     assert!(levels.len() >= 3, "a close eye uses several levels");
     for l in levels {
         let d = 1usize << l["level"].as_u64().unwrap();
@@ -481,7 +486,7 @@ fn emulator_counts_do_not_depend_on_threads() {
             &|_, _| {},
         )
         .unwrap();
-        (image, stats.engine_counters)
+        (image, crate::common::counters_json(&stats))
     };
     let (a, ca) = run(1);
     assert!(

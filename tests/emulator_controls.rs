@@ -55,7 +55,7 @@ fn emulate(
         &|_, _| {},
     )
     .unwrap();
-    (image, stats.engine_counters)
+    (image, crate::common::counters_json(&stats))
 }
 
 #[test]
@@ -310,7 +310,7 @@ fn issue11_many_slabs_and_groups_stay_exact_on_any_thread_count() {
                     sampar::render::render(&p, &camera, &tf, &s, &|_, _| {}).unwrap();
                 let case = format!("{kernel:?} parallel={parallel} threads={threads}");
                 assert!(same_bits(&reference, &image), "{case}");
-                let c = stats.engine_counters;
+                let c = crate::common::counters_json(&stats);
                 let slices: u64 = c["levels"]
                     .as_array()
                     .unwrap()

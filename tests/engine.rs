@@ -136,7 +136,7 @@ fn issue_9_simd_and_scalar_lanes_give_the_same_bits() {
                     &settings(kernel, Arith::F32, skip, false, 1),
                 );
                 assert!(same_bits(&simd, &scalar), "{kernel:?} skip={skip}");
-                assert_eq!(ss.engine_counters["lanes"], "scalar");
+                assert_eq!(ss.engine_counters.shear_warp().unwrap().lanes, "scalar");
                 assert_eq!(st.samples, ss.samples);
             }
         }
@@ -164,7 +164,7 @@ fn issue_9_avx2_lanes_give_the_same_bits_as_the_scalar_lanes() {
                     &settings(kernel, Arith::F32, skip, false, 1),
                 );
                 assert!(same_bits(&narrow, &scalar), "{kernel:?} skip={skip}");
-                assert_eq!(sn.engine_counters["lanes"], "avx2");
+                assert_eq!(sn.engine_counters.shear_warp().unwrap().lanes, "avx2");
                 assert_eq!(sn.samples, ss.samples);
             }
         }
@@ -180,7 +180,7 @@ fn issue_9_skipping_saves_most_samples_on_empty_data_and_counts_them() {
     let mut three = settings(Kernel::Lagrange2, Arith::F32, true, true, 2);
     three.shearwarp.preintegrate = 3;
     let (_, s3) = run(&p, &cameras[1], &tf, &three);
-    let empty3 = s3.engine_counters["skipped_empty"].as_u64().unwrap();
+    let empty3 = s3.engine_counters.shear_warp().unwrap().skipped_empty;
     assert!(
         empty3 > s3.samples * 2 / 5,
         "skipped {empty3} of {}",
@@ -189,10 +189,9 @@ fn issue_9_skipping_saves_most_samples_on_empty_data_and_counts_them() {
     let mut plain = settings(Kernel::Lagrange2, Arith::F32, true, true, 2);
     plain.shearwarp.preintegrate = 1;
     let (_, s) = run(&p, &cameras[1], &tf, &plain);
-    let c = &s.engine_counters;
+    let c = s.engine_counters.shear_warp().unwrap();
     let samples = s.samples;
-    let computed = c["samples_computed"].as_u64().unwrap();
-    let empty = c["skipped_empty"].as_u64().unwrap();
+    let (computed, empty) = (c.samples_computed, c.skipped_empty);
     assert!(empty > samples / 2, "skipped {empty} of {samples}");
     assert!(computed < samples / 2, "computed {computed} of {samples}");
     assert_eq!(
@@ -202,8 +201,8 @@ fn issue_9_skipping_saves_most_samples_on_empty_data_and_counts_them() {
     );
     plain.shearwarp.skip = false;
     let (_, s_off) = run(&p, &cameras[1], &tf, &plain);
-    assert_eq!(s_off.engine_counters["skipped_empty"], 0);
-    assert!(s_off.engine_counters["samples_computed"].as_u64().unwrap() >= samples);
+    assert_eq!(s_off.engine_counters.shear_warp().unwrap().skipped_empty, 0);
+    assert!(s_off.engine_counters.shear_warp().unwrap().samples_computed >= samples);
 }
 
 /// The control case for exact skipping: slices that alternate between the two transparent
@@ -356,9 +355,11 @@ fn issue_9_one_renderer_renders_many_views_as_single_renders_do() {
             let (b, _) = run(&p, &camera, &tf, &s);
             assert!(same_bits(&a, &b), "{d:?} parallel={parallel}");
             axes.insert(
-                stats.engine_counters["principal_axis"]
-                    .as_str()
+                stats
+                    .engine_counters
+                    .shear_warp()
                     .unwrap()
+                    .principal_axis
                     .to_string(),
             );
         }

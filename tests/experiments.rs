@@ -3,7 +3,8 @@
 
 use std::path::PathBuf;
 
-use sampar::experiments::{self, max_abs_error, psnr, rmse, PaperConfig};
+use sampar::lab::experiments::{self, PaperConfig};
+use sampar::metrics::{max_abs_error, psnr, rmse};
 use sampar::output::Image;
 
 fn temp_dir(name: &str) -> PathBuf {

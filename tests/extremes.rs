@@ -239,7 +239,10 @@ fn degenerate_and_thin_volumes() {
                 render::render(&p, &camera, &tf, &settings(Engine::ShearWarp), &|_, _| {}).unwrap();
             assert_sane(&em, &format!("{dims:?}"));
             assert!(same_bits(&em, &sw), "{dims:?} N_p={n_p}");
-            assert_eq!(stats.engine_counters["conflicts"], 0);
+            assert_eq!(
+                stats.engine_counters.emulator().unwrap().counts.conflicts,
+                0
+            );
             if dims.contains(&1) {
                 // A flat box has no thickness along that axis: the ray caster sees nothing.
                 let (rc, _) =

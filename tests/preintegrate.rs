@@ -166,7 +166,7 @@ fn issue12_preintegrate_gives_the_same_bits_in_every_engine_lane_skip_and_thread
             s.shearwarp.kernel = kernel;
             s.shearwarp.arith = arith;
             let (image, stats) = run(&p, camera, &tf, &s);
-            assert_eq!(stats.engine_counters["preintegrate"], n);
+            assert_eq!(stats.engine_counters.shear_warp().unwrap().preintegrate, n);
             // Not the slice sampling's image: the sub-steps change it.
             let mut plain = s;
             plain.shearwarp.preintegrate = 1;
@@ -266,7 +266,7 @@ fn issue12_segments_between_transparent_samples_of_different_ends_are_not_skippe
         // Slice 0 alone is skipped: it and its one neighbour are 0, its segment transparent.
         // Every other slice has a neighbour of the other end.
         assert_eq!(
-            stats.engine_counters["skipped_empty"].as_u64().unwrap(),
+            stats.engine_counters.shear_warp().unwrap().skipped_empty,
             stats.samples / 16,
             "{kernel:?}"
         );
@@ -299,7 +299,7 @@ fn issue12_skipping_with_sub_steps_still_skips_empty_space() {
     off.shearwarp.skip = false;
     assert!(same_bits(&on, &run(&p, &camera, &tf, &off).0));
     let samples = stats.samples as f64;
-    let skipped = stats.engine_counters["skipped_empty"].as_u64().unwrap() as f64;
+    let skipped = stats.engine_counters.shear_warp().unwrap().skipped_empty as f64;
     assert!(skipped > 0.7 * samples, "skipped {skipped} of {samples}");
 }
 
@@ -347,12 +347,8 @@ fn issue12_the_emulator_composites_sub_steps_in_a_chain_of_n_units() {
     let camera = view(p.base(), DVec3::new(0.2, 0.1, 1.0), false, 20);
     let cycles = |n: u32| {
         let (_, s) = run(&p, &camera, &tf, &settings(Engine::Emulator, n, 1));
-        let c = &s.engine_counters;
-        (
-            c["cycles"].as_u64().unwrap(),
-            c["fill_latency"].as_u64().unwrap(),
-            c["last_read_cycle"].as_u64().unwrap(),
-        )
+        let c = &s.engine_counters.emulator().unwrap().counts;
+        (c.cycles, c.fill_latency, c.last_read_cycle)
     };
     let (c1, f1, r1) = cycles(1);
     for n in [2, 5] {

@@ -239,19 +239,16 @@ fn mip_levels_follow_the_depth_and_keep_the_image_close() {
     let mut settings = sw(Kernel::Lagrange2, true);
     settings.shearwarp.base_scale = sampar::shear::BaseScale::Fixed(1);
     let (image, stats) = sampar::render::render(&p, &camera, &tf, &settings, &|_, _| {}).unwrap();
-    let used: Vec<u64> = stats.engine_counters["levels_used"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|l| l.as_u64().unwrap())
-        .collect();
+    let used = &stats.engine_counters.shear_warp().unwrap().levels_used;
     assert!(used.len() >= 3 && used[0] == 0, "levels used: {used:?}");
-    let built = stats.engine_counters["levels_built"]
-        .as_array()
+    let built = stats
+        .engine_counters
+        .shear_warp()
         .unwrap()
+        .levels_built
         .len();
     assert_eq!(
-        built as u64,
+        built as u32,
         *used.last().unwrap(),
         "only the levels the view needs are built"
     );

@@ -25,6 +25,7 @@ mod raycast;
 mod shading;
 mod shearwarp;
 mod skew;
+mod stats;
 mod timing;
 mod tradeoff;
 mod transfer;

@@ -4,9 +4,9 @@
 use std::sync::Arc;
 
 use sampar::camera::Camera;
+use sampar::lab::tradeoff::{self, median, pareto_front, CSV_HEADER};
 use sampar::procedural::Scene;
 use sampar::render::Engine;
-use sampar::tradeoff::{self, median, pareto_front, CSV_HEADER};
 use sampar::transfer::TransferFunction;
 use sampar::Pyramid;
 use sampar_cli::run;

@@ -2,7 +2,7 @@
 
 use clap::Args;
 
-use sampar_core::fixedpoint::{format_table, reference_scenes};
+use sampar_lab::fixedpoint::{format_table, reference_scenes};
 
 use crate::CliError;
 

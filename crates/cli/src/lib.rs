@@ -11,6 +11,7 @@ use std::time::Instant;
 
 mod bits;
 mod paper;
+mod stats_file;
 mod timing;
 mod trace;
 mod tradeoff;
@@ -102,7 +103,8 @@ enum Command {
 #[derive(Args, Clone, Debug)]
 pub(crate) struct VolumeArgs {
     /// Volume file: .raw (with --dims/--dtype or a name like ct_256x256x128_uint8.raw),
-    /// .nrrd/.nhdr, .nii/.nii.gz. Without it, the built-in scene is rendered.
+    /// .nrrd/.nhdr, .nii/.nii.gz, or a DICOM folder or .dcm file. Without it, the built-in
+    /// scene of --scene is used (rendered by `render`, described by `info`).
     volume: Option<PathBuf>,
     /// Built-in scene when no file is given: blobs (the default), constant[:V], ramp,
     /// checker[:CELL], phantom, shell, head (the Shepp-Logan head in HU, oriented RAS+).
@@ -242,7 +244,7 @@ pub(crate) struct RenderArgs {
     #[arg(long, value_parser = parse_preintegrate)]
     pub(crate) preintegrate: Option<u32>,
     /// Gradient shading, on or off (default: the transfer function's "shade", else off):
-    /// post-classification Phong with a headlight (CONVENTIONS.md). Shear-warp and raycast.
+    /// post-classification Phong with a headlight (docs/conventions.md). Shear-warp and raycast.
     #[arg(long, value_parser = parse_on_off)]
     pub(crate) shade: Option<bool>,
     /// With shading: the ambient coefficient ka (default 0.1).
@@ -501,7 +503,7 @@ pub(crate) fn load_input(a: &VolumeArgs) -> Result<Input, CliError> {
 
 /// The camera the flags ask for. Its numbers (`--eye`, `--target`, `--up`, `--view`) are in the
 /// volume's world: the patient's RAS+ millimetres for an oriented volume, index × spacing
-/// otherwise (`CONVENTIONS.md`, "Orientation"); the camera returned is in the native frame the
+/// otherwise (`docs/conventions.md`, "Orientation"); the camera returned is in the native frame the
 /// engines render in, moved there by the orientation's rigid motion.
 pub(crate) fn camera_for(a: &RenderArgs, volume: &Volume) -> Result<Camera, CliError> {
     let [w, h] = a.size;
@@ -564,7 +566,7 @@ pub(crate) fn camera_for(a: &RenderArgs, volume: &Volume) -> Result<Camera, CliE
 
 /// `--view`: the direction from the target to the eye, and the up vector, in the world.
 /// `+x|-x|+y|-y|+z|-z` for any volume; the anatomical names for oriented (RAS+) data, as
-/// `CONVENTIONS.md` states them (side views superior up, the axial ones anterior up).
+/// `docs/conventions.md` states them (side views superior up, the axial ones anterior up).
 fn named_view(name: &str, anatomical: bool) -> Result<(DVec3, DVec3), CliError> {
     let v = match name.to_ascii_lowercase().as_str() {
         "+x" | "x" => (DVec3::X, DVec3::Y),
@@ -1019,68 +1021,62 @@ fn render_command(a: &RenderArgs) -> Result<(), CliError> {
         }
         write_seconds += write_start.elapsed().as_secs_f64();
     }
-    let stats = &frames[0];
     let prepare_seconds = renderer.prepare_seconds();
     if let Some(path) = &a.stats {
-        let mut json = serde_json::to_value(stats).expect("stats serialise");
-        json["prepare_seconds"] = prepare_seconds.into();
-        json["frame_render_seconds"] = frame_seconds.clone().into();
-        json["timings"] = serde_json::json!({
-            "load_seconds": load_seconds,
-            "prepare_seconds": prepare_seconds,
-            "render_seconds": frame_seconds.iter().sum::<f64>(),
-            "write_seconds": write_seconds,
-        });
-        // The camera above is in the volume's native frame; an oriented volume's world too.
-        if let Some(o) = pyramid.level(0).orientation() {
+        let mut frame = frames[0].clone();
+        frame.prepare_seconds = prepare_seconds;
+        // The camera in the frame is in the volume's native frame; an oriented volume's world
+        // too.
+        let orientation = pyramid.level(0).orientation().map(|o| {
             let world = |p: glam::DVec3| o.world_from_native_point(p).to_array();
-            let r = o.rotation();
-            json["orientation"] = serde_json::json!({
-                "source": o.source(),
-                "axes": o.axis_codes(),
-                "anatomical": o.is_anatomical(),
-                "world_eye": world(camera.eye()),
-                "world_target": world(camera.target()),
-                "world_up": (r * camera.up()).to_array(),
-            });
-        }
-        json["settings"] = serde_json::json!({
-            "step": settings.raycast.step, "spp": settings.raycast.spp,
-            "kernel": settings.shearwarp.kernel.to_string(),
-            "pyramid": if settings.engine == Engine::Raycast {
-                settings.raycast.mip
-            } else {
-                settings.shearwarp.mip
-            },
-            "mode": settings.shearwarp.mode.name(),
-            "skip": settings.shearwarp.skip, "simd": settings.shearwarp.simd,
-            "base_scale": settings.shearwarp.base_scale.name(),
-            "preintegrate": settings.shearwarp.preintegrate,
-            "shade": settings.shearwarp.shading.map(|s| serde_json::json!({
-                "ambient": s.ambient, "diffuse": s.diffuse, "specular": s.specular,
-                "specular_power": s.power,
-            })),
-            "transfer_function_unit": tf.unit(),
-            "scene": scene.map(|_| a.input.scene.clone().unwrap_or_else(|| "blobs".into())),
+            stats_file::OrientationStats {
+                source: o.source().to_string(),
+                axes: o.axis_codes(),
+                anatomical: o.is_anatomical(),
+                world_eye: world(camera.eye()),
+                world_target: world(camera.target()),
+                world_up: (o.rotation() * camera.up()).to_array(),
+            }
         });
-        if many {
-            json["frames"] = frames
-                .iter()
-                .map(|s| {
-                    serde_json::json!({
-                        "camera": s.camera, "render_seconds": s.render_seconds,
-                        "samples": s.samples, "engine_counters": s.engine_counters,
-                    })
-                })
-                .collect::<Vec<_>>()
-                .into();
-        }
-        let text = serde_json::to_string_pretty(&json).expect("json");
-        sampar_core::output::write_atomically(path, |f| {
-            use std::io::Write;
-            f.write_all(text.as_bytes()).map_err(|e| e.to_string())
-        })?;
+        let file = stats_file::StatsFile {
+            frame,
+            frame_render_seconds: frame_seconds.clone(),
+            timings: stats_file::Timings {
+                load_seconds,
+                prepare_seconds,
+                render_seconds: frame_seconds.iter().sum::<f64>(),
+                write_seconds,
+            },
+            orientation,
+            settings: stats_file::SettingsStats {
+                step: settings.raycast.step,
+                spp: settings.raycast.spp,
+                kernel: settings.shearwarp.kernel.to_string(),
+                pyramid: if settings.engine == Engine::Raycast {
+                    settings.raycast.mip
+                } else {
+                    settings.shearwarp.mip
+                },
+                mode: settings.shearwarp.mode.name(),
+                skip: settings.shearwarp.skip,
+                simd: settings.shearwarp.simd,
+                base_scale: settings.shearwarp.base_scale.name(),
+                preintegrate: settings.shearwarp.preintegrate,
+                shade: settings.shearwarp.shading.map(|s| stats_file::ShadeStats {
+                    ambient: s.ambient,
+                    diffuse: s.diffuse,
+                    specular: s.specular,
+                    specular_power: s.power,
+                }),
+                transfer_function_unit: tf.unit(),
+                scene: scene.map(|_| a.input.scene.clone().unwrap_or_else(|| "blobs".into())),
+            },
+            frames: many.then(|| frames.iter().map(stats_file::FrameStats::of).collect()),
+        };
+        let text = serde_json::to_string_pretty(&file).expect("the stats serialise");
+        sampar_core::output::write_bytes_atomically(path, text.as_bytes())?;
     }
+    let stats = &frames[0];
     if !a.quiet {
         let mean = frame_seconds.iter().sum::<f64>() / frame_seconds.len() as f64;
         let what = if orbit {

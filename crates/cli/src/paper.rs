@@ -1,11 +1,11 @@
 //! `sampar-cli paper`: the paper's Fig. 10 experiments on procedural stand-ins, with their
-//! error table against supersampled ray-cast references (`sampar_core::experiments`).
+//! error table against supersampled ray-cast references (`sampar_lab::experiments`).
 
 use std::path::PathBuf;
 
 use clap::Args;
 
-use sampar_core::experiments::{self, PaperConfig};
+use sampar_lab::experiments::{self, PaperConfig};
 
 /// Arguments of `sampar-cli paper`.
 #[derive(Args, Debug)]

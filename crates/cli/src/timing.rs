@@ -70,9 +70,12 @@ pub fn timing_command(a: &TimingArgs) -> Result<(), CliError> {
     }
     let pyramid = Pyramid::new(Arc::new(input.volume));
     let (_, stats) = render::render(&pyramid, &camera, &tf, &settings, &|_, _| {})?;
-    let c = &stats.engine_counters;
-    let cycles = c["cycles"].as_u64().unwrap_or(0);
-    let fill = c["fill_latency"].as_u64().unwrap_or(0);
+    let c = &stats
+        .engine_counters
+        .emulator()
+        .expect("the emulator rendered")
+        .counts;
+    let (cycles, fill) = (c.cycles, c.fill_latency);
     let [nx, ny, nz] = stats.dims;
     println!(
         "\nScene: {nx}x{ny}x{nz} {}, {} view, kernel {}, pyramid {}, N_p = {}",
@@ -86,39 +89,31 @@ pub fn timing_command(a: &TimingArgs) -> Result<(), CliError> {
         "  cycles per frame     {cycles}, counted per emulated cycle (fill latency {fill}: last \
          read to last composite)"
     );
-    if let Some(levels) = c["levels"].as_array() {
-        for l in levels {
-            let occ = &l["fifo_max_occupancy"];
-            println!(
-                "    level {}: {} slices of {:?}, {} voxels read, {} cycles ({} draining); delay \
-                 length / most words held: j-delay {}/{}, k-delay {}/{}, left-folding {}/{}, \
-                 folding {}/{}; join {} rays",
-                l["level"],
-                l["slices"],
-                l["dims"]
-                    .as_array()
-                    .map(|d| d
-                        .iter()
-                        .map(|x| x.as_u64().unwrap_or(0))
-                        .collect::<Vec<_>>())
-                    .unwrap_or_default(),
-                l["voxels_read"],
-                l["cycles"],
-                l["drain_cycles"],
-                l["j_delay"],
-                occ["j_delay"],
-                l["k_delay"],
-                occ["k_delay"],
-                l["left_folding_delay"],
-                occ["left_folding_delay"],
-                l["folding_delay"],
-                occ["folding_delay"],
-                l["k_join_max_rays"]
-            );
-        }
+    for l in &c.levels {
+        let occ = &l.fifo_max_occupancy;
+        println!(
+            "    level {}: {} slices of {:?}, {} voxels read, {} cycles ({} draining); delay \
+             length / most words held: j-delay {}/{}, k-delay {}/{}, left-folding {}/{}, \
+             folding {}/{}; join {} rays",
+            l.level,
+            l.slices,
+            l.dims,
+            l.voxels_read,
+            l.cycles,
+            l.drain_cycles,
+            l.j_delay,
+            occ.j_delay,
+            l.k_delay,
+            occ.k_delay,
+            l.left_folding_delay,
+            occ.left_folding_delay,
+            l.folding_delay,
+            occ.folding_delay,
+            l.k_join_max_rays
+        );
     }
-    println!("  memory conflicts     {}", c["conflicts"]);
-    println!("  samples composited   {}", c["samples_composited"]);
+    println!("  memory conflicts     {}", c.conflicts);
+    println!("  samples composited   {}", c.samples_composited);
     let seconds = frame_time_seconds(cycles, t_m);
     println!(
         "  hardware frame time  {:.3} ms at T_m = {} ns: {:.1} frames/s",

@@ -1,5 +1,5 @@
 //! `sampar-cli tradeoff`: the speed/accuracy trade of every knob, measured on one scene and
-//! plotted (`sampar_core::tradeoff`).
+//! plotted (`sampar_lab::tradeoff`).
 
 use std::io::IsTerminal;
 use std::path::PathBuf;
@@ -10,8 +10,8 @@ use clap::Args;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 
 use sampar_core::camera::Camera;
-use sampar_core::tradeoff;
 use sampar_core::Pyramid;
+use sampar_lab::tradeoff;
 
 use crate::{camera_for, load_input, transfer_for, CliError, RenderArgs};
 

@@ -22,6 +22,25 @@ use crate::kernel::{dot1, Weights, MAX_TAPS};
 use crate::shade::Lit;
 use crate::{Error, Result};
 
+/// Runs `$body` with `$a` bound to the datapath of `$arith` (an [`Arith`]): `&FloatArith` or
+/// `&FixedArith` of its widths. The one place the two arithmetics are told apart for code that
+/// is generic over [`Arithmetic`].
+macro_rules! with_arith {
+    ($arith:expr, |$a:ident| $body:expr) => {
+        match $arith {
+            $crate::arith::Arith::F32 => {
+                let $a = &$crate::arith::FloatArith;
+                $body
+            }
+            $crate::arith::Arith::Fixed(format) => {
+                let $a = &$crate::arith::FixedArith::new(format);
+                $body
+            }
+        }
+    };
+}
+pub(crate) use with_arith;
+
 /// The arithmetic the user asks for (`--arith`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
 pub enum Arith {

@@ -19,15 +19,23 @@ pub const MAX_IMAGE_PIXELS: usize = 1 << 28;
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Projection {
     /// Perspective with a vertical field of view in degrees, in `(0, 180)`.
-    Perspective { fov_deg: f64 },
+    Perspective {
+        /// The vertical field of view, in degrees.
+        fov_deg: f64,
+    },
     /// Parallel with `scale` = half the view height in world units (VTK's parallel scale).
-    Parallel { scale: f64 },
+    Parallel {
+        /// Half the view height, in world units.
+        scale: f64,
+    },
 }
 
 /// A ray: `origin + t * dir` with `dir` of unit length, seen for `t` in `[t_min, +inf)`.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Ray {
+    /// Where the ray starts (the eye, or a point on the image plane for parallel).
     pub origin: DVec3,
+    /// Its direction, of unit length.
     pub dir: DVec3,
     /// 0 for perspective (only what lies in front of the eye), `-inf` for parallel (whole line).
     pub t_min: f64,
@@ -207,21 +215,27 @@ impl Camera {
         )
     }
 
+    /// The eye (world).
     pub fn eye(&self) -> DVec3 {
         self.eye
     }
+    /// The point looked at (world).
     pub fn target(&self) -> DVec3 {
         self.target
     }
+    /// The up vector as given (world).
     pub fn up(&self) -> DVec3 {
         self.up
     }
+    /// Perspective or parallel, with its parameter.
     pub fn projection(&self) -> Projection {
         self.projection
     }
+    /// Image width in pixels.
     pub fn width(&self) -> usize {
         self.width
     }
+    /// Image height in pixels.
     pub fn height(&self) -> usize {
         self.height
     }

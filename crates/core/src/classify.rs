@@ -398,7 +398,7 @@ pub fn between_f32(p: f32, s: f32, w: f32) -> f32 {
 
 /// What a ray's samples make of its pixel (`--mode`, issue 13): front-to-back compositing, or
 /// the maximum, minimum or mean of the sampled value, mapped through the transfer function's
-/// colour at the end with opacity 1 where the ray has a sample (`CONVENTIONS.md`).
+/// colour at the end with opacity 1 where the ray has a sample (`docs/conventions.md`).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum ProjectionMode {
     #[default]

@@ -8,21 +8,32 @@ pub enum Error {
     /// An operating-system error on a named file (said in words, never as a dump).
     #[error("{path}: {}", crate::output::io_reason(source))]
     Io {
+        /// The file.
         path: PathBuf,
+        /// What the operating system said.
         #[source]
         source: std::io::Error,
     },
     /// Volume dimensions that describe no volume (zero, or a product that overflows).
     #[error("invalid volume dimensions {dims:?}: {reason}")]
-    InvalidDims { dims: Vec<u64>, reason: String },
+    InvalidDims {
+        /// The dimensions given.
+        dims: Vec<u64>,
+        /// Why they describe no volume.
+        reason: String,
+    },
     /// A volume larger than the library will allocate.
     #[error(
         "a volume of {dims:?} {dtype} voxels needs {bytes} bytes, more than the limit of {limit}"
     )]
     TooLarge {
+        /// The volume's dimensions.
         dims: [usize; 3],
+        /// Its voxel type.
         dtype: &'static str,
+        /// The bytes it needs.
         bytes: u128,
+        /// The limit, and where it comes from.
         limit: String,
     },
     /// A data file whose length disagrees with its header or flags.
@@ -31,9 +42,13 @@ pub enum Error {
          check --dims and --dtype, or the header"
     )]
     SizeMismatch {
+        /// The data file.
         path: PathBuf,
+        /// The bytes the header or flags call for.
         expected: u64,
+        /// The bytes the file holds.
         actual: u64,
+        /// What the expected size was computed from.
         what: String,
     },
     /// A raw file whose dimensions or voxel type are given neither by options nor by its name.
@@ -42,7 +57,12 @@ pub enum Error {
          u8|u16|i16|f32, or name the file like name_256x256x128_uint8.raw",
         if missing.contains(" and ") { "are" } else { "is" }
     )]
-    RawShapeUnknown { path: PathBuf, missing: String },
+    RawShapeUnknown {
+        /// The raw file.
+        path: PathBuf,
+        /// What is missing: the dimensions, the voxel type or both.
+        missing: String,
+    },
     /// A detached NRRD header whose data file cannot be opened.
     #[error(
         "{header}: its data file {data} cannot be opened ({}); put the data file beside \
@@ -50,8 +70,11 @@ pub enum Error {
         crate::output::io_reason(source)
     )]
     DataFile {
+        /// The header.
         header: PathBuf,
+        /// The data file it names.
         data: PathBuf,
+        /// What the operating system said.
         #[source]
         source: std::io::Error,
     },
@@ -60,10 +83,20 @@ pub enum Error {
     UnknownDtype(String),
     /// A volume file whose header cannot be read.
     #[error("{path}: {reason}")]
-    BadHeader { path: PathBuf, reason: String },
+    BadHeader {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong with its header.
+        reason: String,
+    },
     /// A file format or feature the readers do not support.
     #[error("{path}: {reason}")]
-    Unsupported { path: PathBuf, reason: String },
+    Unsupported {
+        /// The file.
+        path: PathBuf,
+        /// What it uses that is not supported, and what to do.
+        reason: String,
+    },
     /// A non-finite value in a float volume.
     #[error(
         "the volume holds a non-finite value ({value}) at voxel ({i}, {j}, {k}); \
@@ -71,9 +104,13 @@ pub enum Error {
          (images often mark \"no data\" with NaN), or replace them before rendering"
     )]
     NonFinite {
+        /// The voxel's x index.
         i: usize,
+        /// Its y index.
         j: usize,
+        /// Its z index.
         k: usize,
+        /// The value (NaN or an infinity).
         value: f32,
     },
     /// A bad spacing.
@@ -93,7 +130,12 @@ pub enum Error {
     InvalidSetting(String),
     /// Writing an output file failed; nothing was left at `path`.
     #[error("cannot write {path}: {reason}")]
-    Output { path: PathBuf, reason: String },
+    Output {
+        /// The output path.
+        path: PathBuf,
+        /// Why it could not be written.
+        reason: String,
+    },
 }
 
 /// The library's result type.

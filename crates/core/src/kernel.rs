@@ -50,13 +50,18 @@ pub enum Kernel {
     /// Three taps of equal weight 1/3: the paper's 3x3x3 box filter, which blurs (anti-aliasing).
     Box3,
     /// A Lanczos-windowed sinc of `taps` taps (`2 ..= MAX_TAPS`), window half-width `taps / 2`.
-    Sinc { taps: usize },
+    Sinc {
+        /// The taps, `2 ..= MAX_TAPS`.
+        taps: usize,
+    },
 }
 
 /// The weights of one 1D pass: `w[..len]` are the `M` tap weights, the rest zero.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Weights {
+    /// The tap weights, zero past `len`.
     pub w: [f32; MAX_TAPS],
+    /// `M`, the taps in use.
     pub len: usize,
 }
 

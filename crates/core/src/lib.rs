@@ -40,38 +40,67 @@
 //!
 //! The full statement is `docs/conventions.md`.
 
-pub mod arith;
+#![deny(missing_docs)]
+
+// ---------------------------------------------------------------------------------------------
+// The public API: load, describe, render, measure, write.
+// ---------------------------------------------------------------------------------------------
+
 pub mod camera;
-pub mod classify;
-pub mod datapath;
-pub mod delay;
-pub mod emulator;
+pub mod counters;
 pub mod error;
-pub mod experiments;
-pub mod fixedpoint;
 pub mod io;
 pub mod kernel;
-pub mod lanes;
-pub mod memory;
+pub mod metrics;
 pub mod orientation;
 pub mod output;
-pub mod prepare;
 pub mod procedural;
 pub mod pyramid;
-pub mod ray_order;
-pub mod raycast;
 pub mod render;
-pub mod shade;
-pub mod shear;
-pub mod shearwarp;
-pub mod skew;
+pub mod settings;
 pub mod timing;
-pub mod tradeoff;
 pub mod transfer;
 pub mod volume;
+
+// ---------------------------------------------------------------------------------------------
+// Internals: the blocks of the paper and the engines' inner loops. They stay reachable for the
+// integration tests, the benches and the CLI's `trace`, but are not API: hidden from the docs,
+// with no stability promise. What a user needs from them is re-exported by `settings`.
+// ---------------------------------------------------------------------------------------------
+
+#[doc(hidden)]
+pub mod arith;
+#[doc(hidden)]
+pub mod classify;
+#[doc(hidden)]
+pub mod datapath;
+#[doc(hidden)]
+pub mod delay;
+#[doc(hidden)]
+pub mod emulator;
+#[doc(hidden)]
+pub mod lanes;
+#[doc(hidden)]
+pub mod memory;
+#[doc(hidden)]
+pub mod prepare;
+#[doc(hidden)]
+pub mod ray_order;
+#[doc(hidden)]
+pub mod raycast;
+#[doc(hidden)]
+pub mod shade;
+#[doc(hidden)]
+pub mod shear;
+#[doc(hidden)]
+pub mod shearwarp;
+#[doc(hidden)]
+pub mod skew;
+#[doc(hidden)]
 pub mod warp;
 
 pub use error::{Error, Result};
 pub use kernel::{Kernel, Weights, MAX_TAPS};
 pub use pyramid::Pyramid;
+pub use render::{Engine, RenderSettings, RenderStats, Renderer};
 pub use volume::{Volume, VoxelData, VoxelType};

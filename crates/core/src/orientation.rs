@@ -1,4 +1,4 @@
-//! Orientation: where a volume's voxels sit in the patient's world (`CONVENTIONS.md`,
+//! Orientation: where a volume's voxels sit in the patient's world (`docs/conventions.md`,
 //! "Orientation").
 //!
 //! The engines render in the volume's *native* frame, index × spacing: voxel `(i, j, k)` at

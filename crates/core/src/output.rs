@@ -3,7 +3,8 @@
 //! Every file is written whole or not at all: the bytes go to a temporary file beside the
 //! target, which is renamed over it only once it is complete (`docs/conventions.md`, "Output").
 
-use std::io::Write;
+use std::fs::File;
+use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
 use crate::{Error, Result};
@@ -40,15 +41,19 @@ impl Image {
         }
     }
 
+    /// Width in pixels.
     pub fn width(&self) -> usize {
         self.width
     }
+    /// Height in pixels.
     pub fn height(&self) -> usize {
         self.height
     }
+    /// The pixels, row-major from the top row: premultiplied linear RGBA.
     pub fn pixels(&self) -> &[[f32; 4]] {
         &self.pixels
     }
+    /// The pixels, to change.
     pub fn pixels_mut(&mut self) -> &mut [[f32; 4]] {
         &mut self.pixels
     }
@@ -73,14 +78,15 @@ impl Image {
             line_order: LineOrder::Increasing,
         };
         let image = exr::image::Image::from_encoded_channels((w, h), encoding, channels);
-        write_atomically(path, |file| {
-            let mut buffer = std::io::Cursor::new(Vec::new());
-            image
-                .write()
-                .to_buffered(&mut buffer)
-                .map_err(|e| e.to_string())?;
-            file.write_all(buffer.get_ref()).map_err(|e| e.to_string())
-        })
+        let mut buffer = std::io::Cursor::new(Vec::new());
+        image
+            .write()
+            .to_buffered(&mut buffer)
+            .map_err(|e| Error::Output {
+                path: path.to_path_buf(),
+                reason: e.to_string(),
+            })?;
+        write_bytes_atomically(path, buffer.get_ref())
     }
 
     /// Reads an RGBA OpenEXR file (for tests and comparisons).
@@ -114,14 +120,8 @@ impl Image {
 
     /// Writes a PNG preview: the image over `background` (linear RGB), sRGB 8-bit.
     pub fn write_png(&self, path: &Path, background: [f32; 3]) -> Result<()> {
-        use image::ImageEncoder;
         let bytes = self.to_srgb8(background);
-        let (w, h) = (self.width as u32, self.height as u32);
-        write_atomically(path, |file| {
-            image::codecs::png::PngEncoder::new(file)
-                .write_image(&bytes, w, h, image::ExtendedColorType::Rgb8)
-                .map_err(|e| e.to_string())
-        })
+        write_png_rgb8(path, &bytes, self.width as u32, self.height as u32)
     }
 }
 
@@ -314,26 +314,32 @@ fn parent_dir(path: &Path) -> PathBuf {
     }
 }
 
-/// Writes through `fill` to `path` whole or not at all ([`resolve_output`]): for a file, into a
-/// temporary file beside the (symlink-followed) target, renamed onto it once complete, and on
-/// any failure the temporary file is removed and the target left as it was; for a character
+/// Writes through `fill` to `path` whole or not at all ([`resolve_output`]): the one way every
+/// output of the project is written. For a file, into a temporary file beside the
+/// (symlink-followed) target, buffered, flushed and synced, then renamed onto it; on any
+/// failure the temporary file is removed and the target left as it was. For a character
 /// device, directly.
 pub fn write_atomically(
     path: &Path,
-    fill: impl FnOnce(&mut std::fs::File) -> std::result::Result<(), String>,
+    fill: impl FnOnce(&mut BufWriter<File>) -> std::io::Result<()>,
 ) -> Result<()> {
     let target = resolve_output(path)?;
     let fail = |reason: String| Error::Output {
         path: path.to_path_buf(),
         reason,
     };
+    let write = |file: File| -> std::io::Result<File> {
+        let mut w = BufWriter::new(file);
+        fill(&mut w)?;
+        w.into_inner().map_err(|e| e.into_error())
+    };
     let p = match target {
         OutputTarget::Device(p) => {
-            let mut file = std::fs::OpenOptions::new()
+            let file = std::fs::OpenOptions::new()
                 .write(true)
                 .open(&p)
                 .map_err(|e| fail(io_reason(&e)))?;
-            return fill(&mut file).map_err(fail);
+            return write(file).map(drop).map_err(|e| fail(io_reason(&e)));
         }
         OutputTarget::File(p) => p,
     };
@@ -346,9 +352,28 @@ pub fn write_atomically(
         let _ = std::fs::remove_file(&tmp);
         fail(reason)
     };
-    let mut file = std::fs::File::create(&tmp).map_err(|e| fail_tmp(io_reason(&e)))?;
-    fill(&mut file).map_err(fail_tmp)?;
+    let file = File::create(&tmp).map_err(|e| fail_tmp(io_reason(&e)))?;
+    let file = write(file).map_err(|e| fail_tmp(io_reason(&e)))?;
     file.sync_all().map_err(|e| fail_tmp(io_reason(&e)))?;
     drop(file);
     std::fs::rename(&tmp, &p).map_err(|e| fail_tmp(io_reason(&e)))
+}
+
+/// Writes `bytes` to `path` whole or not at all ([`write_atomically`]).
+pub fn write_bytes_atomically(path: &Path, bytes: &[u8]) -> Result<()> {
+    write_atomically(path, |w| w.write_all(bytes))
+}
+
+/// Writes 8-bit RGB pixels (row-major, `width x height`) as a PNG, whole or not at all.
+pub fn write_png_rgb8(path: &Path, rgb: &[u8], width: u32, height: u32) -> Result<()> {
+    use image::ImageEncoder;
+    write_atomically(path, |w| {
+        image::codecs::png::PngEncoder::new_with_quality(
+            w,
+            image::codecs::png::CompressionType::Best,
+            image::codecs::png::FilterType::Adaptive,
+        )
+        .write_image(rgb, width, height, image::ExtendedColorType::Rgb8)
+        .map_err(std::io::Error::other)
+    })
 }

@@ -15,11 +15,17 @@ pub enum Scene {
     /// shear, a flipped axis or a transposed permutation show), u8. The default scene.
     Blobs,
     /// Every voxel `value`: the closed-form transmittance scene.
-    Constant { value: f32 },
+    Constant {
+        /// The value of every voxel.
+        value: f32,
+    },
     /// `value = i + 2 j + 3 k`, linear, so trilinear interpolation reproduces it exactly.
     Ramp,
     /// An opaque checkerboard of cubic cells `cell` voxels wide: 200 and 100 alternating, u8.
-    Checker { cell: usize },
+    Checker {
+        /// Voxels per cell edge.
+        cell: usize,
+    },
     /// A CT-like engine-block phantom in Hounsfield units, i16: metal block (1500 HU) with
     /// bores and a cavity of air (-1000 HU) in water (0 HU), off-centre.
     Phantom,

@@ -225,25 +225,16 @@ pub fn render(
         .cropped(settings.crop)?;
     let warp = crate::warp::Warp::new(&f, camera);
     let needed = warp.needed_columns(f.base_size[0], f.base_size[1]);
-    let (base, counts) = match settings.arith {
-        crate::arith::Arith::F32 => composite_base_plane(
-            &crate::arith::FloatArith,
+    let (base, counts) = crate::arith::with_arith!(settings.arith, |arith| {
+        composite_base_plane(
+            arith,
             &f,
             pyramid,
             classifier,
             settings,
             &needed,
             &|_, _| {},
-        ),
-        crate::arith::Arith::Fixed(format) => composite_base_plane(
-            &crate::arith::FixedArith::new(format),
-            &f,
-            pyramid,
-            classifier,
-            settings,
-            &needed,
-            &|_, _| {},
-        ),
-    };
+        )
+    });
     Ok((warp.warp(&base), counts))
 }

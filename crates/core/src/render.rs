@@ -6,13 +6,16 @@ use serde::Serialize;
 
 use crate::camera::{Camera, Projection};
 use crate::classify::{Classifier, ProjectionMode};
+use crate::counters::{
+    EmulatorCounters, EngineCounters, RaycastCounters, ShearWarpCounters, STATS_SCHEMA,
+};
 use crate::datapath::classifier_for;
 use crate::emulator::{self, EmulatorSettings};
 use crate::output::Image;
 use crate::prepare::Prepared;
 use crate::pyramid::Pyramid;
 use crate::raycast::{self, RaycastSettings};
-use crate::shearwarp::{self, ShearWarpCounts, ShearWarpSettings};
+use crate::shearwarp::{self, ShearWarpSettings};
 use crate::transfer::TransferFunction;
 use crate::volume::Volume;
 use crate::{Error, Result};
@@ -57,7 +60,9 @@ impl std::str::FromStr for Engine {
 /// the transfer function).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct RenderSettings {
+    /// Which engine computes the image.
     pub engine: Engine,
+    /// The ray caster's step, rays per pixel, mip levels, mode and shading.
     pub raycast: RaycastSettings,
     /// Kernel and mip of the shear-warp engine and the emulator.
     pub shearwarp: ShearWarpSettings,
@@ -83,37 +88,55 @@ impl Default for RenderSettings {
     }
 }
 
-/// What a render did, for `--stats`.
+/// What a render did: the `--stats` file's frame fields (`docs/stats.md`).
 #[derive(Clone, Debug, Serialize)]
 pub struct RenderStats {
+    /// The layout version of these fields ([`STATS_SCHEMA`]).
+    pub schema: u32,
+    /// The engine's name: `shearwarp`, `emulator` or `raycast`.
     pub engine: &'static str,
+    /// Worker threads of the frame.
     pub threads: usize,
     /// The frame: camera to finished image (no loading, one-time preparation or writing).
     pub render_seconds: f64,
     /// One-time work kept across frames (value range, slice-ordered levels, labels).
     pub prepare_seconds: f64,
+    /// Base-plane rays (shear-warp, emulator) or rays cast (ray caster).
     pub rays: u64,
+    /// Samples of the datapath.
     pub samples: u64,
+    /// `samples / render_seconds`.
     pub samples_per_second: f64,
+    /// The volume's voxels along x, y, z.
     pub dims: [usize; 3],
+    /// Its spacing.
     pub spacing: [f64; 3],
+    /// Its voxel type's name.
     pub voxel_type: &'static str,
+    /// The camera of the frame.
     pub camera: CameraStats,
-    /// Engine-specific counters (kernel, levels, base plane, ...).
-    pub engine_counters: serde_json::Value,
+    /// Engine-specific counters (kernel, levels, base plane, ...), typed by engine.
+    pub engine_counters: EngineCounters,
 }
 
 /// The camera as the stats file records it.
 #[derive(Clone, Debug, Serialize)]
 pub struct CameraStats {
+    /// The eye, in the volume's native frame.
     pub eye: [f64; 3],
+    /// The target.
     pub target: [f64; 3],
+    /// The up vector.
     pub up: [f64; 3],
+    /// `perspective` or `parallel`.
     pub projection: &'static str,
+    /// The vertical field of view in degrees (perspective).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub fov_deg: Option<f64>,
+    /// Half the view height (parallel).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub parallel_scale: Option<f64>,
+    /// Image width and height.
     pub size: [usize; 2],
 }
 
@@ -349,36 +372,21 @@ impl<'a> Renderer<'a> {
         let (image, rays, samples, counters) = self.pool.install(|| match settings.engine {
             Engine::Raycast => raycast::render(pyramid, camera, tf, &settings.raycast, progress)
                 .map(|(image, c)| {
-                    let counters = serde_json::json!({
-                        "step": settings.raycast.step, "spp": settings.raycast.spp,
-                        "pyramid": settings.raycast.mip, "mode": settings.raycast.mode.name(),
-                        "levels_built": pyramid.levels_built(),
-                    });
-                    (image, c.rays, c.samples, counters)
+                    let counters = RaycastCounters::new(&settings.raycast, pyramid.levels_built());
+                    (image, c.rays, c.samples, EngineCounters::Raycast(counters))
                 }),
             Engine::Emulator => {
                 let emulator = EmulatorSettings {
-                    kernel: settings.shearwarp.kernel,
-                    mip: settings.shearwarp.mip,
-                    arith: settings.shearwarp.arith,
+                    datapath: settings.shearwarp,
                     pipelines: settings.pipelines,
-                    base_scale: settings.shearwarp.base_scale,
-                    preintegrate: settings.shearwarp.preintegrate,
-                    mode: settings.shearwarp.mode,
-                    crop: settings.shearwarp.crop,
                     faults: settings.faults,
                 };
                 emulator::render(pyramid, camera, &self.classifier, &emulator, progress).map(
                     |(image, c)| {
                         let rays = c.base_size[0] as u64 * c.base_size[1] as u64;
-                        let mut counters = serde_json::to_value(&c).expect("counters serialise");
-                        counters["kernel"] = settings.shearwarp.kernel.name().into();
-                        counters["pyramid"] = settings.shearwarp.mip.into();
-                        counters["mode"] = settings.shearwarp.mode.name().into();
-                        counters["arith"] = settings.shearwarp.arith.name().into();
-                        counters["preintegrate"] = settings.shearwarp.preintegrate.into();
-                        counters["hardware_cycle_seconds"] = crate::timing::T_M_SECONDS.into();
-                        (image, rays, c.samples_composited, counters)
+                        let samples = c.samples_composited;
+                        let counters = EmulatorCounters::new(&settings.shearwarp, c);
+                        (image, rays, samples, EngineCounters::Emulator(counters))
                     },
                 )
             }
@@ -391,12 +399,14 @@ impl<'a> Renderer<'a> {
             )
             .map(|(image, c)| {
                 let rays = c.base_size[0] as u64 * c.base_size[1] as u64;
-                let counters = shearwarp_counters(&settings.shearwarp, &c);
-                (image, rays, c.samples, counters)
+                let samples = c.samples;
+                let counters = ShearWarpCounters::new(&settings.shearwarp, c);
+                (image, rays, samples, EngineCounters::ShearWarp(counters))
             }),
         })?;
         let seconds = start.elapsed().as_secs_f64();
         let stats = RenderStats {
+            schema: STATS_SCHEMA,
             engine: settings.engine.name(),
             threads: self.pool.current_num_threads(),
             render_seconds: seconds,
@@ -427,29 +437,4 @@ pub fn render(
     let renderer = Renderer::new(pyramid, tf, settings)?;
     renderer.prepare(camera)?;
     renderer.render(camera, progress)
-}
-
-fn shearwarp_counters(s: &ShearWarpSettings, c: &ShearWarpCounts) -> serde_json::Value {
-    let axis = ["x", "y", "z"][c.principal_axis];
-    serde_json::json!({
-        "kernel": s.kernel.name(),
-        "pyramid": s.mip,
-        "mode": s.mode.name(),
-        "arith": s.arith.name(),
-        "principal_axis": axis,
-        "base_plane": c.base_size,
-        "base_scale": c.base_scale,
-        "preintegrate": s.preintegrate,
-        "base_rows_composited": c.base_rows_composited,
-        "skip": s.skip,
-        "lanes": c.lanes,
-        "samples_computed": c.samples_computed,
-        "skipped_empty": c.skipped_empty,
-        "skipped_opaque": c.skipped_opaque,
-        "slice_partials": c.slice_partials,
-        "voxel_reads": c.voxel_reads,
-        "levels_used": c.levels_used,
-        "levels_built": c.levels_built,
-        "pyramid_overhead_bytes": c.pyramid_overhead_bytes,
-    })
 }

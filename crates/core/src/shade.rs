@@ -1,4 +1,4 @@
-//! Gradient shading (`CONVENTIONS.md`, "Shading"): post-classification Phong with a headlight.
+//! Gradient shading (`docs/conventions.md`, "Shading"): post-classification Phong with a headlight.
 //!
 //! - The gradient at each voxel centre is the central difference of the scalar in world units,
 //!   `(v[i+1] - v[i-1]) / (2 s_x)`, one-sided `(v[1] - v[0]) / s_x` at the faces, 0 along an

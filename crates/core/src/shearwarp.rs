@@ -28,7 +28,7 @@
 
 use rayon::prelude::*;
 
-use crate::arith::{Arith, Arithmetic, FixedArith, FloatArith};
+use crate::arith::{with_arith, Arith, Arithmetic, FixedArith, FloatArith};
 use crate::camera::Camera;
 use crate::classify::{Classifier, ProjectionMode};
 use crate::datapath::{LevelGeometry, WeightTable};
@@ -377,17 +377,10 @@ pub fn prepare_view(
             }
         }
         if settings.skips() {
-            match settings.arith {
-                Arith::F32 => {
-                    let table = WeightTable::new(settings.kernel, &FloatArith);
-                    occupancy_for(&FloatArith, &table, prepared, classifier, axis, l);
-                }
-                Arith::Fixed(format) => {
-                    let arith = FixedArith::new(format);
-                    let table = WeightTable::new(settings.kernel, &arith);
-                    occupancy_for(&arith, &table, prepared, classifier, axis, l);
-                }
-            }
+            with_arith!(settings.arith, |arith| {
+                let table = WeightTable::new(settings.kernel, arith);
+                occupancy_for(arith, &table, prepared, classifier, axis, l);
+            })
         }
     }
     Ok(())

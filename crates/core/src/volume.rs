@@ -8,14 +8,19 @@ use crate::{Error, Result};
 /// The smallest and largest spacing a volume may have, in world units per voxel: beyond them
 /// the world box of a large volume, or products of lengths, leave `f64`'s comfortable range.
 pub const MIN_SPACING: f64 = 1e-30;
+/// See [`MIN_SPACING`].
 pub const MAX_SPACING: f64 = 1e30;
 
 /// A voxel's scalar type.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum VoxelType {
+    /// Unsigned 8 bits.
     U8,
+    /// Unsigned 16 bits.
     U16,
+    /// Signed 16 bits (CT in Hounsfield units).
     I16,
+    /// 32-bit float.
     F32,
 }
 
@@ -72,9 +77,13 @@ impl std::str::FromStr for VoxelType {
 /// The voxels themselves, in one of the four scalar types.
 #[derive(Clone, Debug, PartialEq)]
 pub enum VoxelData {
+    /// Unsigned 8-bit voxels.
     U8(Vec<u8>),
+    /// Unsigned 16-bit voxels.
     U16(Vec<u16>),
+    /// Signed 16-bit voxels.
     I16(Vec<i16>),
+    /// 32-bit float voxels.
     F32(Vec<f32>),
 }
 
@@ -514,8 +523,11 @@ impl Volume {
 /// Counts of voxel values in equal bins over `[lo, hi]`.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Histogram {
+    /// The low end of the first bin.
     pub lo: f64,
+    /// The high end of the last bin.
     pub hi: f64,
+    /// Voxels per bin.
     pub counts: Vec<u64>,
 }
 

@@ -46,15 +46,15 @@ use std::sync::Arc;
 use rayon::prelude::*;
 use serde::Serialize;
 
-use crate::arith::{Arith, Arithmetic, FixedArith, FloatArith, WeightRow};
+use crate::arith::{with_arith, Arithmetic, WeightRow};
 use crate::camera::Camera;
 use crate::classify::{slice_weight, Classifier, Projected, ProjectionMode, SubSteps};
 use crate::datapath::{slice_footprint, WeightTable};
 use crate::delay::{delay_lengths, DelayLengths};
-use crate::kernel::Kernel;
 use crate::output::Image;
 use crate::pyramid::Pyramid;
 use crate::shear::{BaseScale, Factorization};
+use crate::shearwarp::ShearWarpSettings;
 use crate::skew::{padded_row, SkewedMemory, MAX_PIPELINES};
 use crate::timing::{frame_rate_from_cycles, frame_time_seconds, T_M_SECONDS};
 use crate::warp::{BaseImage, Warp};
@@ -137,23 +137,16 @@ pub struct Faults {
     pub skip_neighbour: bool,
 }
 
-/// Settings of the emulator.
+/// Settings of the emulator: the datapath it emulates (the shear-warp engine's settings, of
+/// which it uses the kernel, mip levels, arithmetic, base scale, sub-steps, mode and crop; the
+/// hardware has no skipping, and no gradient stages, so `skip` and `simd` change nothing and
+/// shading is refused by the renderer), and its hardware.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct EmulatorSettings {
-    pub kernel: Kernel,
-    pub mip: bool,
-    /// The datapath's arithmetic, as the shear-warp engine's.
-    pub arith: Arith,
+    /// What is computed, as the shear-warp engine computes it.
+    pub datapath: ShearWarpSettings,
     /// `N_p`, the hardware pipelines (1 to 64).
     pub pipelines: usize,
-    /// Base-plane rays per voxel, as the shear-warp engine's.
-    pub base_scale: BaseScale,
-    /// Sub-steps per slice step, as the shear-warp engine's (`classify::SubSteps`).
-    pub preintegrate: u32,
-    /// Compositing or a projection mode, as the shear-warp engine's.
-    pub mode: ProjectionMode,
-    /// The crop box, as the shear-warp engine's.
-    pub crop: Option<crate::shear::Crop>,
     #[doc(hidden)]
     pub faults: Faults,
 }
@@ -161,14 +154,8 @@ pub struct EmulatorSettings {
 impl Default for EmulatorSettings {
     fn default() -> Self {
         EmulatorSettings {
-            kernel: Kernel::Lagrange2,
-            mip: true,
-            arith: Arith::F32,
+            datapath: ShearWarpSettings::default(),
             pipelines: 4,
-            base_scale: BaseScale::Auto,
-            preintegrate: crate::classify::DEFAULT_PREINTEGRATE,
-            mode: ProjectionMode::Composite,
-            crop: None,
             faults: Faults::default(),
         }
     }
@@ -605,7 +592,7 @@ pub(crate) fn run_slab<D: Datapath>(
     c
 }
 
-/// The emulated frame: the base-plane image and the counters, in `settings.arith`.
+/// The emulated frame: the base-plane image and the counters, in `settings.datapath.arith`.
 pub fn composite_base_plane(
     f: &Factorization,
     pyramid: &Pyramid,
@@ -614,26 +601,9 @@ pub fn composite_base_plane(
     needed: &[Option<(usize, usize)>],
     progress: &(dyn Fn(u64, u64) + Sync),
 ) -> Result<(BaseImage, EmulatorCounts)> {
-    match settings.arith {
-        Arith::F32 => emulate(
-            &FloatArith,
-            f,
-            pyramid,
-            classifier,
-            settings,
-            needed,
-            progress,
-        ),
-        Arith::Fixed(format) => emulate(
-            &FixedArith::new(format),
-            f,
-            pyramid,
-            classifier,
-            settings,
-            needed,
-            progress,
-        ),
-    }
+    with_arith!(settings.datapath.arith, |arith| emulate(
+        arith, f, pyramid, classifier, settings, needed, progress
+    ))
 }
 
 /// A sample slice of a level: (k, first level slice, last level slice, weights).
@@ -655,9 +625,13 @@ fn emulate<A: Arithmetic>(
             "--pipelines {n_p} must be between 1 and {MAX_PIPELINES}"
         )));
     }
-    let table = WeightTable::new(settings.kernel, arith);
+    let table = WeightTable::new(settings.datapath.kernel, arith);
     let m = table.taps();
-    let top = if settings.mip { pyramid.top_level() } else { 0 };
+    let top = if settings.datapath.mip {
+        pyramid.top_level()
+    } else {
+        0
+    };
     let nk = f.dims[2] as i64;
     let levels: Vec<u32> = (0..nk).map(|k| f.level_of_slice(k, top)).collect();
     let mut levels_used = levels.clone();
@@ -667,9 +641,9 @@ fn emulate<A: Arithmetic>(
 
     // Per-pixel compositing state and the exponent of its step length (as the direct engine).
     let mut pixels = vec![arith.new_pixel(); bw * bh];
-    let steps = SubSteps::new(settings.preintegrate);
+    let steps = SubSteps::new(settings.datapath.preintegrate);
     // The compositing block's latency: a chain of N units, or the projection block's one.
-    let composite_latency = if settings.mode == ProjectionMode::Composite {
+    let composite_latency = if settings.datapath.mode == ProjectionMode::Composite {
         composite_cycles(steps.n())
     } else {
         COMPOSITE_CYCLES
@@ -677,7 +651,7 @@ fn emulate<A: Arithmetic>(
     // Each pixel's last sample and its slice, for the values between slices; the pixels of a
     // projection mode.
     let mut prev = vec![(A::V::default(), u32::MAX); bw * bh];
-    let mode = settings.mode;
+    let mode = settings.datapath.mode;
     let mut projected = vec![Projected::default(); bw * bh];
     let exponents: Vec<(f32, f32)> = (0..bw * bh)
         .map(|idx| {
@@ -923,10 +897,13 @@ pub fn render(
 ) -> Result<(Image, EmulatorCounts)> {
     let volume: &Arc<crate::Volume> = pyramid.base();
     let (dims, spacing) = (volume.dims(), volume.spacing());
-    let mut scale = settings.base_scale.resolve(dims, spacing, camera)?;
+    let mut scale = settings
+        .datapath
+        .base_scale
+        .resolve(dims, spacing, camera)?;
     loop {
-        let f =
-            Factorization::with_base_scale(dims, spacing, camera, scale)?.cropped(settings.crop)?;
+        let f = Factorization::with_base_scale(dims, spacing, camera, scale)?
+            .cropped(settings.datapath.crop)?;
         let warp = Warp::new(&f, camera);
         let needed = warp.needed_columns(f.base_size[0], f.base_size[1]);
         match composite_base_plane(&f, pyramid, classifier, settings, &needed, progress) {
@@ -934,7 +911,7 @@ pub fn render(
             // hold that many rays in a window, it takes the densest one it can (the counters
             // report which: render the shear-warp engine at that scale for the same bits).
             Err(Error::InvalidSetting(m))
-                if settings.base_scale == BaseScale::Auto
+                if settings.datapath.base_scale == BaseScale::Auto
                     && scale > 1
                     && m.contains(WINDOW_LIMIT) =>
             {

@@ -180,35 +180,22 @@ pub(crate) fn shear_slice<'t, W: Copy>(
         (k_lo..=k_hi).any(|k| f.position_inside(axis, f.axis_position(p, axis, k)))
     };
     let depth2 = g.slice_depth2(s as i64);
-    let step = f.ray_numerator_step(depth2);
     // Columns: DDA along u.
     let mut by_slot: Vec<(usize, Column<'t, W>)> = Vec::new();
     let (col_lo, col_hi) = inp.cols;
-    if col_lo <= col_hi {
-        let (u0, _) = f.base_position(col_lo, 0);
-        let mut x2 = f.ray_numerator(u0, 0, depth2);
-        for a in col_lo..=col_hi {
-            let (u, _) = f.base_position(a, 0);
-            if inside_somewhere(u, 0) {
-                let (first, weights) = inp.table.footprint(g.scale_up(f.ray_from_numerator(x2), 0));
-                let column = Column {
-                    a: a as u32,
-                    weights,
-                    src: ring.sources(first),
-                };
-                by_slot.push((ring.slot_of(first), column));
-            }
-            x2 += step;
+    dda(f, 0, depth2, col_lo..col_hi + 1, |a, u, x2| {
+        if inside_somewhere(u, 0) {
+            let (first, weights) = inp.table.footprint(g.scale_up(f.ray_from_numerator(x2), 0));
+            let column = Column {
+                a: a as u32,
+                weights,
+                src: ring.sources(first),
+            };
+            by_slot.push((ring.slot_of(first), column));
         }
-    }
+    });
     by_slot.sort_by_key(|&(w, c)| (w, c.a));
-    let mut slot_start = vec![0u32; ring.px + 1];
-    for &(w, _) in &by_slot {
-        slot_start[w + 1] += 1;
-    }
-    for w in 0..ring.px {
-        slot_start[w + 1] += slot_start[w];
-    }
+    let slot_start = bucket_starts(by_slot.iter().map(|&(w, _)| w), ring.px);
     let max_columns = (0..ring.px)
         .map(|w| (slot_start[w + 1] - slot_start[w]) as usize)
         .max()
@@ -216,25 +203,16 @@ pub(crate) fn shear_slice<'t, W: Copy>(
     let columns = by_slot.into_iter().map(|(_, c)| c).collect();
     // Rows: DDA along v; each ray row completes its j-stage at its last (clamped) tap row.
     let mut by_row: Vec<(usize, RayRow<'t, W>)> = Vec::new();
-    let (_, v0) = f.base_position(0, 0);
-    let mut y2 = f.ray_numerator(v0, 1, depth2);
-    for (b, row) in inp.needed.iter().enumerate().take(f.base_size[1]) {
-        let (_, v) = f.base_position(0, b);
-        if row.is_some() && inside_somewhere(v, 1) {
+    let rows_needed = inp.needed.len().min(f.base_size[1]);
+    dda(f, 1, depth2, 0..rows_needed, |b, v, y2| {
+        if inp.needed[b].is_some() && inside_somewhere(v, 1) {
             let (first, weights) = inp.table.footprint(g.scale_up(f.ray_from_numerator(y2), 1));
             let done_at = (first + m as i64 - 1).clamp(0, nj as i64 - 1) as usize;
             by_row.push((done_at, (b as u32, first, weights)));
         }
-        y2 += step;
-    }
+    });
     by_row.sort_by_key(|&(r, (b, ..))| (r, b));
-    let mut row_start = vec![0u32; nj + 1];
-    for &(r, _) in &by_row {
-        row_start[r + 1] += 1;
-    }
-    for r in 0..nj {
-        row_start[r + 1] += row_start[r];
-    }
+    let row_start = bucket_starts(by_row.iter().map(|&(r, _)| r), nj);
     let rows = by_row.into_iter().map(|(_, r)| r).collect();
     // The k-stage: the sample slices whose last (clamped) level slice is s.
     let fires = inp
@@ -278,4 +256,46 @@ pub(crate) fn paper_slice<'t, W>(
         fires: Vec::new(),
         max_columns: 1,
     }
+}
+
+/// The shear block's DDA along base axis `axis` (0: u, 1: v) over the base indices `range`:
+/// `visit(index, base position, ray numerator)`, the numerator stepped by one increment per
+/// index (no multiply per ray), exactly the direct engine's `ray_numerator` of each position.
+fn dda(
+    f: &Factorization,
+    axis: usize,
+    depth2: i64,
+    range: std::ops::Range<usize>,
+    mut visit: impl FnMut(usize, i64, i64),
+) {
+    if range.is_empty() {
+        return;
+    }
+    let position = |i: usize| {
+        let (u, v) = if axis == 0 {
+            f.base_position(i, 0)
+        } else {
+            f.base_position(0, i)
+        };
+        [u, v][axis]
+    };
+    let step = f.ray_numerator_step(depth2);
+    let mut numerator = f.ray_numerator(position(range.start), axis, depth2);
+    for i in range {
+        visit(i, position(i), numerator);
+        numerator += step;
+    }
+}
+
+/// Where each bucket starts in a list sorted by bucket: `starts[b]..starts[b + 1]` holds the
+/// entries of bucket `b` (of `buckets`), counted from their `keys`.
+fn bucket_starts(keys: impl Iterator<Item = usize>, buckets: usize) -> Vec<u32> {
+    let mut starts = vec![0u32; buckets + 1];
+    for k in keys {
+        starts[k + 1] += 1;
+    }
+    for b in 0..buckets {
+        starts[b + 1] += starts[b];
+    }
+    starts
 }

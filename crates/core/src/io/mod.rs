@@ -13,7 +13,7 @@ pub mod nrrd;
 pub mod raw;
 
 use std::fs::File;
-use std::io::{BufWriter, Read, Write};
+use std::io::{Read, Write};
 use std::path::Path;
 
 use crate::volume::{checked_voxel_count, NonFinite};
@@ -29,9 +29,13 @@ pub use self::raw::{read_raw, write_raw};
 /// [`load`]; `dims`, `dtype` and `big_endian` only concern raw files.
 #[derive(Clone, Debug, Default)]
 pub struct RawOptions {
+    /// A raw file's voxels along x, y, z (`--dims`).
     pub dims: Option<[usize; 3]>,
+    /// A raw file's voxel type (`--dtype`).
     pub dtype: Option<VoxelType>,
+    /// The spacing, overriding a header's (`--spacing`).
     pub spacing: Option<[f64; 3]>,
+    /// A raw file is big-endian (`--big-endian`).
     pub big_endian: bool,
     /// NaN and infinities in float data: refused (the default) or mapped (`--nan`), for every
     /// format.
@@ -347,19 +351,6 @@ pub(crate) fn volume_mapping(
 ) -> Result<Volume> {
     let mapped = non_finite.apply(&mut data)?;
     Ok(Volume::new(dims, spacing, data)?.with_non_finite_mapped(mapped))
-}
-
-/// Writes a file whole or not at all, by the output rules of `output::write_atomically`
-/// (temporary file and rename, symlinks followed, devices written through).
-pub(crate) fn write_atomic(
-    path: &Path,
-    write: impl FnOnce(&mut BufWriter<File>) -> std::io::Result<()>,
-) -> Result<()> {
-    crate::output::write_atomically(path, |file| {
-        let mut w = BufWriter::new(file.try_clone().map_err(|e| crate::output::io_reason(&e))?);
-        write(&mut w).map_err(|e| crate::output::io_reason(&e))?;
-        w.flush().map_err(|e| crate::output::io_reason(&e))
-    })
 }
 
 /// Writes `bytes` gzip-compressed to `w`.

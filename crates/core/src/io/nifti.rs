@@ -8,9 +8,7 @@ use std::path::Path;
 use ::nifti::{Endianness, NiftiHeader};
 use flate2::read::MultiGzDecoder;
 
-use super::{
-    checked_sizes, describe, read_exactly, volume_from_bytes, write_atomic, write_gzip, IGNORE,
-};
+use super::{checked_sizes, describe, read_exactly, volume_from_bytes, write_gzip, IGNORE};
 use crate::orientation::quaternion_rotation;
 use crate::{Error, Result, Volume, VoxelData, VoxelType};
 use glam::DVec3;
@@ -78,7 +76,7 @@ fn unsupported(path: &Path, reason: impl Into<String>) -> Error {
 /// [`read_nifti_with`] and every further size 1. The spacing is `|pixdim[1..4]|`, with 0 or
 /// non-finite values replaced by 1. `scl_slope`/`scl_inter` are applied (`v scl_slope +
 /// scl_inter` in `f64`, stored as `f32`) unless the slope is 0 or not finite, or they are 1 and
-/// 0: transfer functions see physical units (CT in HU), as `CONVENTIONS.md` says. The sform
+/// 0: transfer functions see physical units (CT in HU), as `docs/conventions.md` says. The sform
 /// (when its code is set, else the qform) places the volume in the RAS+ world
 /// ([`crate::orientation`]): the spacing is then the affine's column lengths, and a reflection
 /// reverses the voxels along x. Without either, voxel `(i, j, k)` is at `(i*sx, j*sy, k*sz)`.
@@ -116,7 +114,7 @@ impl Header {
     }
 
     /// Millimetres per unit of the affine (`xyzt_units & 7`: 1 metre, 2 mm, 3 micron; 0, the
-    /// unknown unit, is taken as mm), so that the world is in mm as `CONVENTIONS.md` says.
+    /// unknown unit, is taken as mm), so that the world is in mm as `docs/conventions.md` says.
     fn millimetres_per_unit(&self) -> f64 {
         match self.units & 7 {
             1 => 1000.0,
@@ -494,7 +492,7 @@ pub fn read_nifti_with(
             1.0
         }
     });
-    // The file's rescale to physical units (CT in HU), as CONVENTIONS.md asks of every
+    // The file's rescale to physical units (CT in HU), as docs/conventions.md asks of every
     // transfer function's input: `scl_slope` 0 (or not finite) means none, and so does 1, 0.
     let (slope, inter) = header.scale;
     let inter = if inter.is_finite() { inter } else { 0.0 };
@@ -596,8 +594,8 @@ pub fn write_nifti(path: &Path, vol: &Volume) -> Result<()> {
     let mut bytes = header_bytes(path, vol)?;
     bytes.extend_from_slice(&vol.data().to_bytes(false));
     if is_gz(path) {
-        write_atomic(path, |w| write_gzip(w, &bytes))
+        crate::output::write_atomically(path, |w| write_gzip(w, &bytes))
     } else {
-        write_atomic(path, |w| w.write_all(&bytes))
+        crate::output::write_atomically(path, |w| w.write_all(&bytes))
     }
 }

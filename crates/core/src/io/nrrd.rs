@@ -8,9 +8,7 @@ use std::path::{Path, PathBuf};
 
 use flate2::read::MultiGzDecoder;
 
-use super::{
-    checked_sizes, describe, read_exactly, volume_from_bytes, write_atomic, write_gzip, IGNORE,
-};
+use super::{checked_sizes, describe, read_exactly, volume_from_bytes, write_gzip, IGNORE};
 use crate::{Error, Result, Volume, VoxelData, VoxelType};
 use glam::{DMat3, DVec3};
 
@@ -976,11 +974,11 @@ pub fn write_nrrd(path: &Path, vol: &Volume, detached: bool, gzip: bool) -> Resu
             });
         }
         header.push_str(&format!("data file: {data_name}\n"));
-        write_atomic(&data_path, write_data)?;
-        write_atomic(path, |w| w.write_all(header.as_bytes()))
+        crate::output::write_atomically(&data_path, write_data)?;
+        crate::output::write_atomically(path, |w| w.write_all(header.as_bytes()))
     } else {
         header.push('\n');
-        write_atomic(path, |w| {
+        crate::output::write_atomically(path, |w| {
             w.write_all(header.as_bytes())?;
             write_data(w)
         })

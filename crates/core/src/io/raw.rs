@@ -3,8 +3,8 @@
 use std::io::Write;
 use std::path::Path;
 
+use super::RawOptions;
 use super::{checked_sizes, describe, parse_raw_file_name, read_exactly, volume_from_bytes};
-use super::{write_atomic, RawOptions};
 use crate::{Error, Result, Volume};
 
 /// Reads a raw volume. Dims and type come from `opts`, else from the file name (see
@@ -51,5 +51,5 @@ pub fn read_raw(path: &Path, opts: &RawOptions) -> Result<Volume> {
 /// the first two. The file is written whole or not at all.
 pub fn write_raw(path: &Path, vol: &Volume, big_endian: bool) -> Result<()> {
     let bytes = vol.data().to_bytes(big_endian);
-    write_atomic(path, |w| w.write_all(&bytes))
+    crate::output::write_atomically(path, |w| w.write_all(&bytes))
 }

@@ -12,14 +12,14 @@ use std::sync::Arc;
 
 use glam::DVec3;
 
-use crate::arith::{Arith, FixedFormat};
-use crate::camera::Camera;
-use crate::experiments::psnr;
-use crate::output::Image;
-use crate::procedural::Scene;
-use crate::render::{self, Engine, RenderSettings};
-use crate::transfer::TransferFunction;
-use crate::{Pyramid, Result, Volume};
+use sampar_core::arith::{Arith, FixedFormat};
+use sampar_core::camera::Camera;
+use sampar_core::metrics::psnr;
+use sampar_core::output::Image;
+use sampar_core::procedural::Scene;
+use sampar_core::render::{self, Engine, RenderSettings};
+use sampar_core::transfer::TransferFunction;
+use sampar_core::{Pyramid, Result, Volume};
 
 /// The widths that are not being swept: wide enough not to limit the result.
 pub fn wide_format() -> FixedFormat {
@@ -39,7 +39,9 @@ pub const TOLERANCE_DB: f64 = 0.5;
 /// The sweep of one scene.
 #[derive(Clone, Debug)]
 pub struct SceneSweep {
+    /// The scene's name.
     pub name: String,
+    /// PSNR of the `f32` datapath against the reference.
     pub f32_db: f64,
     /// `(bits, PSNR against the reference, PSNR against the f32 image)` with the weight
     /// fraction bits swept.
@@ -48,6 +50,7 @@ pub struct SceneSweep {
     pub acc: Vec<(u32, f64, f64)>,
     /// The smallest widths within [`TOLERANCE_DB`] of `f32` (or `None` if none is).
     pub min_weight: Option<u32>,
+    /// The same for the accumulator fraction bits.
     pub min_acc: Option<u32>,
     /// The PSNR with both smallest widths at once.
     pub combined_db: Option<f64>,
@@ -80,7 +83,7 @@ pub fn sweep(
         };
         s.shearwarp.arith = arith;
         // The arithmetic on the paper's base plane, as the README's figures were measured.
-        s.shearwarp.base_scale = crate::shear::BaseScale::Fixed(1);
+        s.shearwarp.base_scale = sampar_core::shear::BaseScale::Fixed(1);
         s.shearwarp.preintegrate = 1;
         Ok(render::render(pyramid, camera, tf, &s, &|_, _| {})?.0)
     };

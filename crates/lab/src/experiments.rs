@@ -1,5 +1,4 @@
-//! The paper's experiments (§6, Fig. 10) on procedural stand-ins, their reference images and the
-//! image metrics that compare them.
+//! The paper's experiments (§6, Fig. 10) on procedural stand-ins, and their reference images.
 //!
 //! Fig. 10 shows six images: (a) an opaque cube, 2x2x2 Lagrange, perspective; (b) an opaque
 //! checker cube with nearest neighbour and no mip levels (aliased) and (c) the same with the
@@ -10,89 +9,32 @@
 //!
 //! The reference of every image is the ray caster (`f64` arithmetic, trilinear field) with
 //! `spp x spp` rays per pixel, a step of 0.25 voxel and no mip levels: the closest the project
-//! gets to the exact integral of `docs/conventions.md`. [`psnr`], [`rmse`] and
-//! [`max_abs_error`] compare two images over all four premultiplied channels.
+//! gets to the exact integral of `docs/conventions.md`. The metrics of `sampar_core::metrics`
+//! compare two images over all four premultiplied channels.
 
 use std::path::Path;
 use std::sync::Arc;
 
 use glam::DVec3;
 
-use crate::camera::{Camera, Projection};
-use crate::kernel::Kernel;
-use crate::output::{write_atomically, Image};
-use crate::procedural::Scene;
-use crate::pyramid::Pyramid;
-use crate::raycast::RaycastSettings;
-use crate::render::{self, Engine, RenderSettings};
-use crate::shearwarp::ShearWarpSettings;
-use crate::transfer::TransferFunction;
-use crate::{Error, Result};
+use sampar_core::camera::{Camera, Projection};
+use sampar_core::kernel::Kernel;
+use sampar_core::metrics::{max_abs_error, psnr, rmse};
+use sampar_core::output::{write_bytes_atomically, Image};
+
+use crate::on_off;
+use sampar_core::procedural::Scene;
+use sampar_core::pyramid::Pyramid;
+use sampar_core::raycast::RaycastSettings;
+use sampar_core::render::{self, Engine, RenderSettings};
+use sampar_core::shearwarp::ShearWarpSettings;
+use sampar_core::transfer::TransferFunction;
+use sampar_core::{Error, Result};
 
 /// Step of the reference ray caster, in voxels.
 pub const REFERENCE_STEP: f64 = 0.25;
 /// Background of the PNG previews (linear RGB): the CLI's default dark grey.
 pub const PNG_BACKGROUND: [f32; 3] = [0.1, 0.1, 0.12];
-
-// ---------------------------------------------------------------------------------------------
-// Metrics
-// ---------------------------------------------------------------------------------------------
-
-fn check_same_size(a: &Image, b: &Image) -> Result<()> {
-    if (a.width(), a.height()) != (b.width(), b.height()) {
-        return Err(Error::InvalidSetting(format!(
-            "cannot compare a {}x{} image with a {}x{} one; render both at the same size",
-            a.width(),
-            a.height(),
-            b.width(),
-            b.height()
-        )));
-    }
-    Ok(())
-}
-
-/// Root-mean-square difference over the R, G, B and A channels of every pixel (premultiplied
-/// linear values, as stored). Refuses images of different sizes.
-pub fn rmse(image: &Image, reference: &Image) -> Result<f64> {
-    check_same_size(image, reference)?;
-    let n = 4 * image.pixels().len();
-    if n == 0 {
-        return Ok(0.0);
-    }
-    let sum: f64 = image
-        .pixels()
-        .iter()
-        .zip(reference.pixels())
-        .map(|(p, q)| {
-            (0..4)
-                .map(|c| (p[c] as f64 - q[c] as f64).powi(2))
-                .sum::<f64>()
-        })
-        .sum();
-    Ok((sum / n as f64).sqrt())
-}
-
-/// Peak signal-to-noise ratio in dB with peak 1 over R, G, B and A: `10 log10(1 / MSE)`;
-/// infinite for identical images.
-pub fn psnr(image: &Image, reference: &Image) -> Result<f64> {
-    let mse = rmse(image, reference)?.powi(2);
-    Ok(if mse == 0.0 {
-        f64::INFINITY
-    } else {
-        10.0 * (1.0 / mse).log10()
-    })
-}
-
-/// The largest absolute difference of any channel of any pixel.
-pub fn max_abs_error(image: &Image, reference: &Image) -> Result<f64> {
-    check_same_size(image, reference)?;
-    Ok(image
-        .pixels()
-        .iter()
-        .zip(reference.pixels())
-        .flat_map(|(p, q)| (0..4).map(move |c| (p[c] as f64 - q[c] as f64).abs()))
-        .fold(0.0, f64::max))
-}
 
 // ---------------------------------------------------------------------------------------------
 // The experiments as data
@@ -144,15 +86,21 @@ impl PaperConfig {
 pub enum CameraSpec {
     /// [`Camera::framing`]: the whole volume in view from `direction`.
     Framing {
+        /// From the target towards the eye.
         direction: [f64; 3],
+        /// Vertical field of view in degrees (perspective).
         fov_deg: f64,
+        /// Parallel projection instead of perspective.
         parallel: bool,
     },
     /// Eye and target given as fractions of the volume's extent (`0` and `1` are the first and
     /// last voxel centres on each axis), perspective with `fov_deg`, up `+y`.
     Placed {
+        /// The eye, in fractions of the extent.
         eye: [f64; 3],
+        /// The target, in fractions of the extent.
         target: [f64; 3],
+        /// Vertical field of view in degrees.
         fov_deg: f64,
     },
 }
@@ -196,11 +144,19 @@ impl CameraSpec {
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Method {
     /// The shear-warp renderer with `kernel`, on mip levels when `mip`.
-    ShearWarp { kernel: Kernel, mip: bool },
+    ShearWarp {
+        /// The resampling kernel.
+        kernel: Kernel,
+        /// Slices resampled from mip levels.
+        mip: bool,
+    },
     /// The ray caster with mip levels from the pixel footprint (Fig. 10f), with as many samples
     /// along the ray through the centre pixel as `samples_per_edge` per volume edge voxel
     /// (the paper's 258 slices for a 256^3 volume: 258/256).
-    RaycastMip { samples_per_edge: f64 },
+    RaycastMip {
+        /// Samples along the centre ray per volume edge voxel.
+        samples_per_edge: f64,
+    },
 }
 
 /// One image of Fig. 10.
@@ -216,8 +172,11 @@ pub struct Experiment {
     pub scene_name: String,
     /// Voxels per axis.
     pub edge: usize,
+    /// Where the camera is.
     pub camera: CameraSpec,
+    /// The transfer function.
     pub tf: TransferFunction,
+    /// How the image is computed.
     pub method: Method,
 }
 
@@ -401,23 +360,36 @@ pub fn experiments(config: &PaperConfig) -> Vec<Experiment> {
 /// One rendered experiment with its reference and errors.
 #[derive(Clone, Debug)]
 pub struct Outcome {
+    /// What was rendered.
     pub experiment: Experiment,
+    /// The camera, resolved against the volume.
     pub camera: Camera,
+    /// The engine's settings.
     pub settings: RenderSettings,
+    /// The experiment's image.
     pub image: Image,
+    /// The ray-cast reference of the same view.
     pub reference: Image,
+    /// PSNR of the image against the reference, in dB.
     pub psnr: f64,
+    /// RMSE of the image against the reference.
     pub rmse: f64,
+    /// The largest channel difference.
     pub max_abs_error: f64,
+    /// The image's frame time.
     pub render_seconds: f64,
+    /// The reference's frame time.
     pub reference_seconds: f64,
+    /// Samples the image's engine took.
     pub samples: u64,
 }
 
 /// All six outcomes and the run's sizes.
 #[derive(Clone, Debug)]
 pub struct Report {
+    /// The sizes the run used.
     pub config: PaperConfig,
+    /// Images a to f, in order.
     pub outcomes: Vec<Outcome>,
 }
 
@@ -478,7 +450,7 @@ fn image_settings(
                 kernel,
                 mip,
                 // The paper's base plane: one ray per voxel of slice 0, and its slices alone.
-                base_scale: crate::shear::BaseScale::Fixed(1),
+                base_scale: sampar_core::shear::BaseScale::Fixed(1),
                 preintegrate: 1,
                 ..Default::default()
             },
@@ -593,14 +565,6 @@ fn projection_name(c: &Camera) -> &'static str {
     }
 }
 
-fn on_off(b: bool) -> &'static str {
-    if b {
-        "on"
-    } else {
-        "off"
-    }
-}
-
 /// The sentence that states the measured anti-aliasing margin.
 pub fn margin_sentence(report: &Report) -> String {
     match report.aliasing_margin_db() {
@@ -689,35 +653,42 @@ pub fn table_markdown(report: &Report) -> String {
 
 /// The error table as CSV (one header line, one line per image).
 pub fn table_csv(report: &Report) -> String {
-    let mut s = String::from(
-        "image,scene,edge,engine,kernel,mip,projection,psnr_db,rmse,max_abs_error,render_seconds,reference_seconds\n",
-    );
+    /// One line of `table.csv`.
+    #[derive(serde::Serialize)]
+    struct CsvRow<'a> {
+        image: char,
+        scene: &'a str,
+        edge: usize,
+        engine: &'a str,
+        kernel: &'a str,
+        mip: &'a str,
+        projection: &'a str,
+        psnr_db: f64,
+        rmse: f64,
+        max_abs_error: f64,
+        render_seconds: f64,
+        reference_seconds: f64,
+    }
+    let mut w = csv::Writer::from_writer(Vec::new());
     for o in &report.outcomes {
         let e = &o.experiment;
-        s.push_str(&format!(
-            "{},{},{},{},{},{},{},{:.4},{:.6},{:.6},{:.4},{:.4}\n",
-            e.id,
-            e.scene_name,
-            e.edge,
-            e.engine_name(),
-            e.kernel_name(),
-            on_off(e.mip()),
-            projection_name(&o.camera),
-            o.psnr,
-            o.rmse,
-            o.max_abs_error,
-            o.render_seconds,
-            o.reference_seconds
-        ));
+        w.serialize(CsvRow {
+            image: e.id,
+            scene: &e.scene_name,
+            edge: e.edge,
+            engine: e.engine_name(),
+            kernel: &e.kernel_name(),
+            mip: on_off(e.mip()),
+            projection: projection_name(&o.camera),
+            psnr_db: o.psnr,
+            rmse: o.rmse,
+            max_abs_error: o.max_abs_error,
+            render_seconds: o.render_seconds,
+            reference_seconds: o.reference_seconds,
+        })
+        .expect("CSV into memory");
     }
-    s
-}
-
-fn write_text(path: &Path, text: &str) -> Result<()> {
-    write_atomically(path, |f| {
-        use std::io::Write;
-        f.write_all(text.as_bytes()).map_err(|e| e.to_string())
-    })
+    String::from_utf8(w.into_inner().expect("CSV into memory")).expect("CSV is UTF-8")
 }
 
 /// Writes `fig10X.exr`, `fig10X.png`, `fig10X-ref.png`, `table.md` and `table.csv` into `dir`
@@ -731,6 +702,6 @@ pub fn write_report(report: &Report, dir: &Path) -> Result<()> {
         o.reference
             .write_png(&dir.join(format!("{stem}-ref.png")), PNG_BACKGROUND)?;
     }
-    write_text(&dir.join("table.md"), &table_markdown(report))?;
-    write_text(&dir.join("table.csv"), &table_csv(report))
+    write_bytes_atomically(&dir.join("table.md"), table_markdown(report).as_bytes())?;
+    write_bytes_atomically(&dir.join("table.csv"), table_csv(report).as_bytes())
 }
