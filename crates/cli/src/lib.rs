@@ -9,6 +9,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Instant;
 
+pub mod bindings;
 mod bits;
 mod paper;
 mod stats_file;
@@ -604,6 +605,15 @@ fn named_view(name: &str, anatomical: bool) -> Result<(DVec3, DVec3), CliError> 
 }
 
 pub(crate) fn transfer_for(a: &RenderArgs, input: &Input) -> Result<TransferFunction, CliError> {
+    transfer_for_volume(a, &input.volume, input.scene)
+}
+
+/// [`transfer_for`] of a volume and the scene it was made from, if any.
+pub(crate) fn transfer_for_volume(
+    a: &RenderArgs,
+    volume: &Volume,
+    scene: Option<Scene>,
+) -> Result<TransferFunction, CliError> {
     if let Some((w, l)) = a.window {
         if a.tf.is_some() {
             return Err(CliError::Core(sampar_core::Error::InvalidSetting(
@@ -612,10 +622,10 @@ pub(crate) fn transfer_for(a: &RenderArgs, input: &Input) -> Result<TransferFunc
         }
         return Ok(TransferFunction::window(w, l)?);
     }
-    Ok(match (&a.tf, input.scene) {
+    Ok(match (&a.tf, scene) {
         (Some(name), _) => TransferFunction::load(name)?,
         (None, Some(scene)) => TransferFunction::preset(scene.preset())?,
-        (None, None) => TransferFunction::from_histogram(&input.volume),
+        (None, None) => TransferFunction::from_histogram(volume),
     })
 }
 
@@ -735,7 +745,7 @@ pub(crate) fn shading_for(
 
 /// The rule for options of one engine (README, "Rendering your data"): an option that the
 /// chosen engine does not use is refused, with the engines it belongs to, rather than ignored.
-fn check_engine_options(a: &RenderArgs, engine: Engine) -> Result<(), CliError> {
+pub(crate) fn check_engine_options(a: &RenderArgs, engine: Engine) -> Result<(), CliError> {
     let given: [(&str, bool, &[Engine]); 10] = [
         (
             "--kernel",

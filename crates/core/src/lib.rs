@@ -2,23 +2,53 @@
 //!
 //! Volume rendering by the shear-warp method with the parallel pipeline convolution of Ogata,
 //! Ohkami, Pfister, Lauer and Dohi ("A Parallel Pipeline Convolution for Perspective Projection
-//! in Real-Time Volume Rendering", J. ITE 54(9), 2000), and the sample-order ray caster that is
-//! the project's ground truth.
+//! in Real-Time Volume Rendering", J. ITE 54(9), 2000), the cycle-level emulator of its
+//! hardware, and the sample-order ray caster that is the project's ground truth.
+//!
+//! ## The API in one example
+//!
+//! Load a volume (here a built-in scene; [`io::load`] reads raw, NRRD, NIfTI and DICOM), build
+//! a camera and a transfer function, prepare a [`Renderer`] once and render many cameras with
+//! it, read the engine's counters, write the image:
 //!
 //! ```
 //! use std::sync::Arc;
-//! use sampar_core::{camera::Camera, procedural::Scene, pyramid::Pyramid, render};
+//! use sampar_core::camera::Camera;
+//! use sampar_core::procedural::Scene;
+//! use sampar_core::settings::{Engine, RenderSettings};
 //! use sampar_core::transfer::TransferFunction;
+//! use sampar_core::{Pyramid, Renderer};
 //!
 //! let volume = Scene::Blobs.generate([32, 32, 32])?;
-//! let camera = Camera::framing(&volume, None, false, 30.0, 64, 48)?;
 //! let tf = TransferFunction::preset("blobs")?;
+//! let settings = RenderSettings { engine: Engine::ShearWarp, ..Default::default() };
 //! let pyramid = Pyramid::new(Arc::new(volume));
-//! let (image, stats) = render::render(&pyramid, &camera, &tf, &Default::default(), &|_, _| {})?;
-//! assert_eq!((image.width(), image.height()), (64, 48));
-//! assert!(stats.samples > 0);
+//! let renderer = Renderer::new(&pyramid, &tf, &settings)?;
+//! for direction in [[0.0, 0.0, 1.0], [1.0, 0.0, 1.0], [1.0, 0.0, 0.0]] {
+//!     let camera = Camera::framing(pyramid.base(), Some(direction.into()), false, 30.0, 64, 48)?;
+//!     renderer.prepare(&camera)?; // one-time work for this view direction, kept
+//!     let (image, stats) = renderer.render(&camera, &|_, _| {})?;
+//!     assert_eq!((image.width(), image.height()), (64, 48));
+//!     let counters = stats.engine_counters.shear_warp().expect("shear-warp rendered");
+//!     assert!(counters.samples_computed <= stats.samples);
+//! #   let _ = image;
+//! }
+//! # let dir = std::env::temp_dir().join(format!("sampar-doc-{}", std::process::id()));
+//! # std::fs::create_dir_all(&dir).unwrap();
+//! let camera = Camera::framing(pyramid.base(), None, false, 30.0, 64, 48)?;
+//! let (image, _) = renderer.render(&camera, &|_, _| {})?;
+//! image.write_exr(&dir.join("blobs.exr"))?; // whole or not at all
+//! # std::fs::remove_dir_all(&dir).unwrap();
 //! # Ok::<(), sampar_core::Error>(())
 //! ```
+//!
+//! The modules of the public API: [`volume`], [`io`] and [`procedural`] (volumes), [`camera`],
+//! [`transfer`], [`settings`] (every knob of every engine), [`render`] ([`Renderer`]),
+//! [`counters`], [`output`] (images and atomic writes), [`metrics`], [`orientation`],
+//! [`pyramid`], [`kernel`] and [`timing`] (the hardware's frame time, Eq. 10-12). The blocks of
+//! the paper (`pyramid`, `skew`, `shear`, `warp`, `kernel`, `delay`, `emulator`) and the
+//! engines' inner loops are internals: reachable, for the tests, benches and the CLI, but hidden
+//! from these docs and without a stability promise.
 //!
 //! ## Conventions, stated once
 //!

@@ -315,7 +315,7 @@ impl Volume {
     }
 
     /// Records the voxels a reader mapped.
-    pub(crate) fn with_non_finite_mapped(mut self, n: u64) -> Volume {
+    pub fn with_non_finite_mapped(mut self, n: u64) -> Volume {
         self.non_finite_mapped = n;
         self
     }

@@ -102,8 +102,24 @@ fn kind_of(path: &Path) -> Option<Kind> {
     }
 }
 
-/// Loads any supported file, dispatching on the extension: .raw/.bin/.dat/.vol (raw), .nrrd/.nhdr, .nii/.nii.gz.
-/// Unknown extension: error naming the supported ones.
+/// Loads any supported file, dispatching on the extension: .raw/.bin/.dat/.vol (raw),
+/// .nrrd/.nhdr, .nii/.nii.gz, .dcm or a folder (DICOM; files without an extension are sniffed
+/// for the DICOM preamble). Unknown extension: an error naming the supported ones. `raw` holds
+/// the options a file cannot say (`--dims`, `--dtype`, ...), and those that override it.
+///
+/// ```
+/// use sampar_core::io::{load, write_nrrd, RawOptions};
+/// use sampar_core::procedural::Scene;
+///
+/// let dir = std::env::temp_dir().join(format!("sampar-load-{}", std::process::id()));
+/// std::fs::create_dir_all(&dir).unwrap();
+/// let path = dir.join("ramp.nrrd");
+/// write_nrrd(&path, &Scene::Ramp.generate([4, 3, 2])?, false, false)?;
+/// let volume = load(&path, &RawOptions::default())?;
+/// assert_eq!(volume.dims(), [4, 3, 2]);
+/// # std::fs::remove_dir_all(&dir).unwrap();
+/// # Ok::<(), sampar_core::Error>(())
+/// ```
 pub fn load(path: &Path, raw: &RawOptions) -> Result<Volume> {
     // The file itself first: a missing file is "no such file", not an unknown shape.
     if kind_of(path).is_some_and(|k| k != Kind::Dicom || !path.is_dir()) {
