@@ -16,8 +16,8 @@ use std::sync::Arc;
 use glam::DVec3;
 use numpy::ndarray::Array3;
 use numpy::{
-    dtype, IntoPyArray, PyArray3, PyArrayDescrMethods, PyReadonlyArray3,
-    PyUntypedArray, PyUntypedArrayMethods,
+    dtype, IntoPyArray, PyArray3, PyArrayDescrMethods, PyReadonlyArray3, PyUntypedArray,
+    PyUntypedArrayMethods,
 };
 use pyo3::exceptions::{PyOSError, PyTypeError, PyValueError};
 use pyo3::prelude::*;
@@ -35,8 +35,10 @@ use sampar_core::{Pyramid, VoxelData};
 // Errors: the CLI's messages, with its flags written as keywords
 // ---------------------------------------------------------------------------------------------
 
-/// `text` with every `--flag-name VALUE` written `flag_name=VALUE` (and a bare `--flag-name`
-/// as `flag_name=`), so that a message names what a Python caller types.
+/// `text` with every `--flag-name VALUE` written `flag_name=VALUE`, and a flag that is named
+/// without a value written `flag_name`, so that a message names what a Python caller types.
+/// A word after a flag is its value when it looks like one: a number, a quoted string, an
+/// upper-case placeholder (`VALUE`, `NX,NY,NZ`), or a word that ends the clause (`--shade on,`).
 pub fn keywords_for_flags(text: &str) -> String {
     let mut out = String::with_capacity(text.len());
     let bytes = text.as_bytes();
@@ -53,20 +55,39 @@ pub fn keywords_for_flags(text: &str) -> String {
             continue;
         }
         let name_end = (i + 2..bytes.len())
-            .find(|&j| !(bytes[j].is_ascii_lowercase() || bytes[j].is_ascii_digit() || bytes[j] == b'-'))
+            .find(|&j| {
+                !(bytes[j].is_ascii_lowercase() || bytes[j].is_ascii_digit() || bytes[j] == b'-')
+            })
             .unwrap_or(bytes.len());
         out.push_str(&text[i + 2..name_end].replace('-', "_"));
-        out.push('=');
         i = name_end;
-        // "--flag VALUE": the value follows the '=' directly.
-        if bytes.get(i) == Some(&b' ')
-            && bytes
-                .get(i + 1)
-                .is_some_and(|&c| c != b'-' && c != b'(' && !c.is_ascii_whitespace())
-            && !text[i + 1..].starts_with("or ")
-            && !text[i + 1..].starts_with("and ")
-        {
-            i += 1;
+        if bytes.get(i) == Some(&b' ') {
+            let rest = &text[i + 1..];
+            let word_end = rest.find(' ').unwrap_or(rest.len());
+            let word = &rest[..word_end];
+            let first = word.chars().next().unwrap_or(' ');
+            let placeholder = !word.is_empty()
+                && word
+                    .chars()
+                    .all(|c| c.is_ascii_uppercase() || c.is_ascii_digit() || ",|_.".contains(c))
+                && word.chars().any(|c| c.is_ascii_uppercase());
+            let after = rest[word_end..].trim_start();
+            let ends_clause = word.ends_with([',', ';', ':', '.', ')'])
+                || word_end == rest.len()
+                || after.starts_with("or ")
+                || after.starts_with("and ");
+            let value = first.is_ascii_digit()
+                || first == '"'
+                || first == '\''
+                || (first == '-' && word[1..].starts_with(|c: char| c.is_ascii_digit()))
+                || placeholder
+                || (ends_clause && !word.starts_with("--") && first.is_ascii_alphanumeric());
+            if value {
+                out.push('=');
+                i += 1;
+            }
+        } else if bytes.get(i) == Some(&b'=') {
+            // Already "--flag=value".
         }
     }
     out
@@ -243,7 +264,10 @@ impl Volume {
         let untyped = array.cast::<PyUntypedArray>().map_err(|_| {
             PyTypeError::new_err(format!(
                 "expected a numpy array, got {}; pass numpy.asarray(data)",
-                array.get_type().name().map_or("?".into(), |n| n.to_string())
+                array
+                    .get_type()
+                    .name()
+                    .map_or("?".into(), |n| n.to_string())
             ))
         })?;
         if untyped.ndim() != 3 {
@@ -632,8 +656,7 @@ impl TransferFunction {
             .into_iter()
             .map(|(v, r, g, b, a)| [v, r, g, b, a])
             .collect();
-        let inner =
-            sampar_core::transfer::TransferFunction::new(points, unit).map_err(core_err)?;
+        let inner = sampar_core::transfer::TransferFunction::new(points, unit).map_err(core_err)?;
         Ok(TransferFunction { inner })
     }
 
@@ -749,9 +772,7 @@ fn resolve(
     flags.extend(flags_of(options, &[])?);
     let tf = match tf {
         Some(t) => t.inner.clone(),
-        None => {
-            bindings::transfer_function(&volume.inner, volume.scene, &flags).map_err(raise)?
-        }
+        None => bindings::transfer_function(&volume.inner, volume.scene, &flags).map_err(raise)?,
     };
     let settings = bindings::settings(&volume.inner, &tf, &flags).map_err(raise)?;
     Ok((tf, settings))
@@ -935,13 +956,25 @@ mod tests {
         );
         assert_eq!(
             keywords_for_flags("give --shade on, or drop --ambient"),
-            "give shade=on, or drop ambient="
+            "give shade=on, or drop ambient"
+        );
+        assert_eq!(
+            keywords_for_flags("--step applies to --engine raycast, not to --engine shearwarp;"),
+            "step applies to engine=raycast, not to engine=shearwarp;"
+        );
+        assert_eq!(
+            keywords_for_flags("give --nan VALUE, --nan min or --dims NX,NY,NZ --dtype u8"),
+            "give nan=VALUE, nan=min or dims=NX,NY,NZ dtype=u8"
+        );
+        assert_eq!(
+            keywords_for_flags("--mode \"foo\": say"),
+            "mode=\"foo\": say"
         );
         assert_eq!(
             keywords_for_flags("--base-scale 9 is out of range (1 to 8)"),
             "base_scale=9 is out of range (1 to 8)"
         );
-        assert_eq!(keywords_for_flags("a-b --x"), "a-b x=");
+        assert_eq!(keywords_for_flags("a-b --x"), "a-b x");
         assert_eq!(keywords_for_flags("no flags — here"), "no flags — here");
     }
 }
