@@ -29,4 +29,5 @@ mod stats;
 mod timing;
 mod tradeoff;
 mod transfer;
+mod view;
 mod views;

@@ -99,3 +99,11 @@ pub fn settings(
     check_engine_options(&a, settings.engine)?;
     Ok(settings)
 }
+
+/// The first line of `e`'s message, without the `error: ` prefix: what a binding or a page
+/// shows.
+pub fn one_line(e: &CliError) -> String {
+    let text = e.to_string();
+    let line = text.lines().next().unwrap_or_default();
+    line.strip_prefix("error: ").unwrap_or(line).to_string()
+}

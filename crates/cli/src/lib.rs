@@ -16,6 +16,7 @@ mod stats_file;
 mod timing;
 mod trace;
 mod tradeoff;
+pub mod view;
 
 use clap::{Args, Parser, Subcommand};
 use glam::DVec3;
@@ -98,6 +99,8 @@ enum Command {
     Tradeoff(Box<tradeoff::TradeoffArgs>),
     /// Print the emulator's i-stage registers cycle by cycle, as the paper's Table 1.
     Trace(trace::TraceArgs),
+    /// Serve an interactive viewer to the browser: drag to turn the volume.
+    View(Box<view::ViewArgs>),
 }
 
 /// How to get the volume: a file (raw, NRRD, NIfTI) or a built-in scene.
@@ -412,6 +415,7 @@ where
         Command::Bits(a) => bits::bits_command(&a),
         Command::Tradeoff(a) => tradeoff::tradeoff_command(&a),
         Command::Trace(a) => trace::trace_command(&a),
+        Command::View(a) => view::view_command(&a),
     }
 }
 

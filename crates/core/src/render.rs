@@ -1,5 +1,6 @@
 //! One entry point for every engine: settings, thread pool, timing and counters.
 
+use std::sync::Arc;
 use std::time::Instant;
 
 use serde::Serialize;
@@ -165,7 +166,7 @@ pub const MAX_THREADS_PER_CORE: usize = 8;
 /// thread pool, the classification table and everything prepared for earlier views
 /// ([`Prepared`]), so that many frames (`render --orbit`, `--repeat`) share them.
 pub struct Renderer<'a> {
-    prepared: Prepared<'a>,
+    prepared: Arc<Prepared<'a>>,
     tf: TransferFunction,
     settings: RenderSettings,
     classifier: Classifier,
@@ -182,6 +183,45 @@ impl<'a> Renderer<'a> {
         tf: &TransferFunction,
         settings: &RenderSettings,
     ) -> Result<Renderer<'a>> {
+        let pool = Self::pool(settings)?;
+        let start = Instant::now();
+        let prepared = Arc::new(pool.install(|| Prepared::new(pyramid)));
+        let seconds = start.elapsed().as_secs_f64();
+        Ok(Self::with_pool(prepared, tf, settings, pool, seconds))
+    }
+
+    /// A renderer for another transfer function or other settings that shares what `prepared`
+    /// holds (slice-ordered levels, gradients, and the occupancy of every transfer function
+    /// seen, each made on first use): only what depends on the transfer function is made anew.
+    pub fn with_prepared(
+        prepared: Arc<Prepared<'a>>,
+        tf: &TransferFunction,
+        settings: &RenderSettings,
+    ) -> Result<Renderer<'a>> {
+        let pool = Self::pool(settings)?;
+        Ok(Self::with_pool(prepared, tf, settings, pool, 0.0))
+    }
+
+    fn with_pool(
+        prepared: Arc<Prepared<'a>>,
+        tf: &TransferFunction,
+        settings: &RenderSettings,
+        pool: rayon::ThreadPool,
+        prepare_seconds: f64,
+    ) -> Renderer<'a> {
+        let classifier = classifier_for(tf, prepared.value_range(), &settings.shearwarp);
+        Renderer {
+            prepared,
+            tf: tf.clone(),
+            settings: *settings,
+            classifier,
+            pool,
+            prepare_seconds: std::sync::atomic::AtomicU64::new(prepare_seconds.to_bits()),
+        }
+    }
+
+    /// Checks the settings and starts the thread pool.
+    fn pool(settings: &RenderSettings) -> Result<rayon::ThreadPool> {
         if settings.threads == Some(0) {
             return Err(Error::InvalidSetting(
                 "--threads 0: give at least one thread".into(),
@@ -225,22 +265,9 @@ impl<'a> Renderer<'a> {
         if let Some(n) = settings.threads {
             builder = builder.num_threads(n);
         }
-        let pool = builder
+        builder
             .build()
-            .map_err(|e| Error::InvalidSetting(format!("cannot start worker threads: {e}")))?;
-        let start = Instant::now();
-        let prepared = pool.install(|| Prepared::new(pyramid));
-        let classifier = classifier_for(tf, prepared.value_range(), &settings.shearwarp);
-        Ok(Renderer {
-            prepared,
-            tf: tf.clone(),
-            settings: *settings,
-            classifier,
-            pool,
-            prepare_seconds: std::sync::atomic::AtomicU64::new(
-                start.elapsed().as_secs_f64().to_bits(),
-            ),
-        })
+            .map_err(|e| Error::InvalidSetting(format!("cannot start worker threads: {e}")))
     }
 
     /// Builds what a view from `camera` needs that no camera changes (slice-ordered levels,
@@ -345,8 +372,8 @@ impl<'a> Renderer<'a> {
         )
     }
 
-    /// The prepared data.
-    pub fn prepared(&self) -> &Prepared<'a> {
+    /// The prepared data, to share with [`Renderer::with_prepared`].
+    pub fn prepared(&self) -> &Arc<Prepared<'a>> {
         &self.prepared
     }
 

@@ -1,0 +1,843 @@
+//! `sampar-cli view`: an interactive viewer in the browser.
+//!
+//! A local HTTP server (axum on tokio: the best-kept async server with WebSockets in the Rust
+//! ecosystem) serves one page, embedded in the binary, and streams frames to it over a
+//! WebSocket (`protocol`). The volume is loaded and prepared once; each combination of
+//! transfer function and settings gets a renderer that shares the prepared data (slice
+//! copies, gradients, occupancy), so a change of transfer function rebuilds only what depends
+//! on it. Each page has its own camera; only its newest request is rendered (a request not yet
+//! started is replaced by a newer one); renders from every page wait in one first-come queue.
+//! Every image the page sees is what `sampar-cli render` makes of the same flags, and the page
+//! shows that command line.
+
+pub mod protocol;
+
+use std::collections::HashMap;
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Instant;
+
+use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade};
+use axum::extract::{Path as UrlPath, State};
+use axum::http::{header, StatusCode};
+use axum::response::{Html, IntoResponse, Response};
+use axum::routing::get;
+use axum::Router;
+use clap::Args;
+use tokio::sync::{mpsc, watch, Semaphore};
+
+use sampar_core::camera::{Camera, Projection};
+use sampar_core::counters::EngineCounters;
+use sampar_core::prepare::Prepared;
+use sampar_core::procedural::Scene;
+use sampar_core::render::Renderer;
+use sampar_core::transfer::TransferFunction;
+use sampar_core::{Pyramid, Volume};
+
+use crate::{bindings, load_input, CliError, RenderArgs};
+use protocol::{CameraMessage, ClientMessage, FrameHeader, Quality, ServerMessage, ViewSettings};
+
+/// The page: HTML, CSS and JavaScript in one file, no build step and nothing from a CDN.
+const PAGE: &str = include_str!("page.html");
+
+/// Renderers kept (one per transfer function and settings), the oldest dropped first.
+const RENDERERS_KEPT: usize = 8;
+
+/// The named views a page can pick.
+const VIEWS: [&str; 12] = [
+    "anterior",
+    "posterior",
+    "left",
+    "right",
+    "superior",
+    "inferior",
+    "+x",
+    "-x",
+    "+y",
+    "-y",
+    "+z",
+    "-z",
+];
+
+/// Arguments of `sampar-cli view`: the volume and render flags of `render` (their values are
+/// the page's starting controls), and where to listen.
+#[derive(Args, Debug)]
+pub struct ViewArgs {
+    /// TCP port to listen on (0: any free port).
+    #[arg(long, default_value_t = 8080)]
+    port: u16,
+    /// Address to listen on: loopback by default, so only this machine (or an SSH tunnel) can
+    /// connect; 0.0.0.0 listens on every interface.
+    #[arg(long, default_value = "127.0.0.1")]
+    bind: std::net::IpAddr,
+    /// Directory the page's "save" writes EXR and PNG files into (created if missing).
+    #[arg(long, default_value = "sampar-view")]
+    save_dir: PathBuf,
+    #[command(flatten)]
+    render: RenderArgs,
+}
+
+/// What every connection shares.
+struct Shared {
+    volume: &'static Volume,
+    scene: Option<Scene>,
+    prepared: Arc<Prepared<'static>>,
+    /// `render` flags that select the volume (`[FILE] --dims ...` or `--scene ...`).
+    volume_flags: Vec<String>,
+    /// Render flags from the command line that the page has no control for.
+    fixed_flags: Vec<String>,
+    initial: ViewSettings,
+    size: [u32; 2],
+    renderers: Mutex<Vec<(String, Arc<Renderer<'static>>)>>,
+    /// Transfer functions pages loaded: name to the JSON file written for `--tf`.
+    loaded: Mutex<HashMap<String, PathBuf>>,
+    /// One render at a time, in the order asked (tokio's semaphore is fair).
+    queue: Semaphore,
+    save_dir: PathBuf,
+    /// Files the server wrote and serves: name to path (nothing else is served).
+    saved: Mutex<HashMap<String, PathBuf>>,
+    counter: AtomicU64,
+}
+
+/// Quotes a flag value for a shell when it needs it.
+fn shell_word(w: &str) -> String {
+    if !w.is_empty()
+        && w.chars()
+            .all(|c| c.is_ascii_alphanumeric() || "-_.,/+:=".contains(c))
+    {
+        w.to_string()
+    } else {
+        format!("'{}'", w.replace('\'', "'\\''"))
+    }
+}
+
+/// The flags of `v` as `render` takes them.
+fn volume_flags(v: &crate::VolumeArgs) -> Vec<String> {
+    let mut f = Vec::new();
+    let mut push = |flag: &str, value: Option<String>| {
+        if let Some(value) = value {
+            f.push(flag.to_string());
+            f.push(value);
+        }
+    };
+    match &v.volume {
+        Some(_) => {
+            push(
+                "--dims",
+                v.dims.map(|d| format!("{},{},{}", d[0], d[1], d[2])),
+            );
+            push("--dtype", v.dtype.clone());
+        }
+        None => {
+            push(
+                "--scene",
+                Some(v.scene.clone().unwrap_or_else(|| "blobs".into())),
+            );
+            push("--scene-size", Some(v.scene_size.to_string()));
+        }
+    }
+    push(
+        "--spacing",
+        v.spacing.map(|s| format!("{},{},{}", s.x, s.y, s.z)),
+    );
+    push("--nan", v.nan.clone());
+    push("--timepoint", v.timepoint.map(|t| t.to_string()));
+    push(
+        "--orientation",
+        v.orientation
+            .map(|o| if o { "file" } else { "ignore" }.to_string()),
+    );
+    push("--series", v.series.clone());
+    push("--max-voxels", v.max_voxels.map(|m| m.to_string()));
+    if v.big_endian {
+        f.push("--big-endian".into());
+    }
+    if let Some(path) = &v.volume {
+        f.insert(0, path.to_string_lossy().into_owned());
+    }
+    f
+}
+
+/// The command line's render flags that the page does not set.
+fn fixed_flags(a: &RenderArgs) -> Vec<String> {
+    let on_off = |b: bool| if b { "on" } else { "off" }.to_string();
+    let list: [(&str, Option<String>); 15] = [
+        ("--kernel-size", a.kernel_size.map(|k| k.to_string())),
+        ("--pyramid", a.pyramid.map(on_off)),
+        ("--arith", a.arith.clone()),
+        ("--pipelines", a.pipelines.map(|p| p.to_string())),
+        ("--preintegrate", a.preintegrate.map(|p| p.to_string())),
+        ("--ambient", a.ambient.map(|x| x.to_string())),
+        ("--diffuse", a.diffuse.map(|x| x.to_string())),
+        ("--specular", a.specular.map(|x| x.to_string())),
+        ("--specular-power", a.specular_power.map(|x| x.to_string())),
+        ("--skip", a.skip.map(on_off)),
+        (
+            "--simd",
+            a.simd.map(|(on, avx2)| match (on, avx2) {
+                (false, _) => "off".to_string(),
+                (true, true) => "avx2".to_string(),
+                (true, false) => "on".to_string(),
+            }),
+        ),
+        ("--step", a.step.map(|x| x.to_string())),
+        ("--spp", a.spp.map(|x| x.to_string())),
+        ("--threads", a.threads.map(|x| x.to_string())),
+        (
+            "--crop",
+            a.crop.map(|c| {
+                c.iter()
+                    .map(|x| x.to_string())
+                    .collect::<Vec<_>>()
+                    .join(",")
+            }),
+        ),
+    ];
+    let mut f = Vec::new();
+    for (flag, value) in list {
+        if let Some(v) = value {
+            f.push(flag.to_string());
+            f.push(v);
+        }
+    }
+    if let Some((w, l)) = a.window {
+        f.extend(["--window".to_string(), format!("{w},{l}")]);
+    }
+    f
+}
+
+impl Shared {
+    /// The flags of a request's settings (without the camera).
+    fn settings_flags(&self, s: &ViewSettings) -> Result<Vec<String>, String> {
+        let mut f = self.fixed_flags.clone();
+        f.extend(["--engine".to_string(), s.engine.clone()]);
+        let frame_engine = s.engine != "raycast";
+        if frame_engine {
+            f.extend(["--kernel".to_string(), s.kernel.clone()]);
+            f.extend(["--base-scale".to_string(), s.base_scale.clone()]);
+        }
+        f.extend(["--mode".to_string(), s.mode.clone()]);
+        f.extend([
+            "--shade".to_string(),
+            if s.shade { "on" } else { "off" }.to_string(),
+        ]);
+        match s.tf.as_str() {
+            "auto" => {}
+            name if name.starts_with("loaded-") => {
+                let loaded = self.loaded.lock().expect("loaded transfer functions");
+                let path = loaded.get(name).ok_or_else(|| {
+                    format!("no transfer function '{name}' was loaded; load its JSON first")
+                })?;
+                f.extend(["--tf".to_string(), path.to_string_lossy().into_owned()]);
+            }
+            preset => {
+                if !TransferFunction::preset_names().contains(&preset) {
+                    return Err(format!(
+                        "unknown transfer function '{preset}'; presets: {}",
+                        TransferFunction::preset_names().join(", ")
+                    ));
+                }
+                f.extend(["--tf".to_string(), preset.to_string()]);
+            }
+        }
+        Ok(f)
+    }
+
+    /// The renderer of `flags`, made on first use (sharing the prepared data) and kept.
+    fn renderer(&self, flags: &[String]) -> Result<Arc<Renderer<'static>>, CliError> {
+        let key = flags.join("\u{1f}");
+        if let Some((_, r)) = self
+            .renderers
+            .lock()
+            .expect("renderers")
+            .iter()
+            .find(|(k, _)| *k == key)
+        {
+            return Ok(r.clone());
+        }
+        let tf = bindings::transfer_function(self.volume, self.scene, flags)?;
+        let settings = bindings::settings(self.volume, &tf, flags)?;
+        let renderer = Arc::new(Renderer::with_prepared(
+            self.prepared.clone(),
+            &tf,
+            &settings,
+        )?);
+        let mut kept = self.renderers.lock().expect("renderers");
+        kept.push((key, renderer.clone()));
+        if kept.len() > RENDERERS_KEPT {
+            kept.remove(0);
+        }
+        Ok(renderer)
+    }
+
+    /// A camera message as `render` flags at `size`.
+    fn camera_flags(c: &CameraMessage, size: [u32; 2]) -> Vec<String> {
+        let v = |p: [f64; 3]| format!("{},{},{}", p[0], p[1], p[2]);
+        let mut f = vec![
+            "--eye".to_string(),
+            v(c.eye),
+            "--target".into(),
+            v(c.target),
+            "--up".into(),
+            v(c.up),
+            "--size".into(),
+            format!("{},{}", size[0], size[1]),
+        ];
+        match (c.fov, c.parallel_scale) {
+            (_, Some(s)) => f.extend(["--parallel-scale".to_string(), s.to_string()]),
+            (Some(fov), None) => f.extend(["--fov".to_string(), fov.to_string()]),
+            (None, None) => {}
+        }
+        f
+    }
+
+    /// The world camera message of a native camera.
+    fn message_of(&self, c: &Camera) -> CameraMessage {
+        let (eye, target, up) = match self.volume.orientation() {
+            Some(o) => (
+                o.world_from_native_point(c.eye()),
+                o.world_from_native_point(c.target()),
+                o.rotation() * c.up(),
+            ),
+            None => (c.eye(), c.target(), c.up()),
+        };
+        let (fov, parallel_scale) = match c.projection() {
+            Projection::Perspective { fov_deg } => (Some(fov_deg), None),
+            Projection::Parallel { scale } => (None, Some(scale)),
+        };
+        CameraMessage {
+            eye: eye.to_array(),
+            target: target.to_array(),
+            up: up.to_array(),
+            fov,
+            parallel_scale,
+        }
+    }
+
+    /// The command line that renders `flags` (settings and camera) to `output`.
+    fn command_line(&self, flags: &[String], output: &str) -> String {
+        std::iter::once("sampar-cli render".to_string())
+            .chain(self.volume_flags.iter().map(|w| shell_word(w)))
+            .chain(flags.iter().map(|w| shell_word(w)))
+            .chain(["-o".to_string(), shell_word(output)])
+            .collect::<Vec<_>>()
+            .join(" ")
+    }
+}
+
+/// A request ready to render.
+#[derive(Clone)]
+struct Request {
+    id: u64,
+    camera: CameraMessage,
+    size: [u32; 2],
+    quality: Quality,
+    settings: ViewSettings,
+}
+
+/// Renders `req` (waiting its turn in the queue): the image and its frame header.
+async fn render(
+    shared: &Arc<Shared>,
+    req: &Request,
+) -> Result<(sampar_core::output::Image, FrameHeader, Vec<String>), String> {
+    protocol::check_render(&req.camera, req.size)?;
+    let size = match req.quality {
+        Quality::Full => req.size,
+        Quality::Interactive => req.size.map(|s| s.div_ceil(2)),
+    };
+    let settings_flags = shared.settings_flags(&req.settings)?;
+    let mut flags = settings_flags.clone();
+    flags.extend(Shared::camera_flags(&req.camera, size));
+    let full_flags = {
+        let mut f = settings_flags;
+        f.extend(Shared::camera_flags(&req.camera, req.size));
+        f
+    };
+    let _turn = shared
+        .queue
+        .acquire()
+        .await
+        .map_err(|_| "the server is stopping".to_string())?;
+    let job = shared.clone();
+    let id = req.id;
+    let quality = req.quality;
+    let result = tokio::task::spawn_blocking(move || {
+        let camera = bindings::camera(job.volume, &flags)?;
+        let renderer = job.renderer(&flags)?;
+        renderer.prepare(&camera)?;
+        let start = Instant::now();
+        let (image, stats) = renderer.render(&camera, &|_, _| {})?;
+        Ok::<_, CliError>((image, stats, start.elapsed().as_secs_f64()))
+    })
+    .await
+    .map_err(|e| format!("the render stopped: {e}"))?;
+    let (image, stats, seconds) = result.map_err(|e| crate::bindings::one_line(&e))?;
+    let (skipped_fraction, cycles, hardware_fps) = match &stats.engine_counters {
+        EngineCounters::ShearWarp(c) => (
+            Some(c.skipped_empty as f64 / (stats.samples.max(1)) as f64),
+            None,
+            None,
+        ),
+        EngineCounters::Emulator(c) => (None, Some(c.counts.cycles), Some(c.counts.frame_rate_hz)),
+        EngineCounters::Raycast(_) => (None, None, None),
+    };
+    let header = FrameHeader {
+        id,
+        width: image.width() as u32,
+        height: image.height() as u32,
+        quality,
+        render_ms: seconds * 1e3,
+        engine: stats.engine,
+        samples: stats.samples,
+        skipped_fraction,
+        cycles,
+        hardware_fps,
+        cli: shared.command_line(&full_flags, "view.exr"),
+    };
+    Ok((image, header, full_flags))
+}
+
+/// The frame as one binary message: header length, header, sRGB RGBA pixels.
+fn frame_message(image: &sampar_core::output::Image, header: &FrameHeader) -> Vec<u8> {
+    let json = serde_json::to_vec(header).expect("the header serialises");
+    let rgb = image.to_srgb8([0.1, 0.1, 0.12]);
+    let mut out = Vec::with_capacity(4 + json.len() + rgb.len() / 3 * 4);
+    out.extend_from_slice(&(json.len() as u32).to_le_bytes());
+    out.extend_from_slice(&json);
+    for p in rgb.chunks_exact(3) {
+        out.extend_from_slice(&[p[0], p[1], p[2], 255]);
+    }
+    out
+}
+
+fn text(m: &ServerMessage) -> Message {
+    Message::Text(serde_json::to_string(m).expect("messages serialise").into())
+}
+
+fn error(message: impl Into<String>) -> Message {
+    text(&ServerMessage::Error {
+        message: message.into(),
+    })
+}
+
+/// One page's connection: a reader of its messages, a renderer of its newest request, and a
+/// writer; they end when the page goes.
+async fn connection(socket: WebSocket, shared: Arc<Shared>) {
+    use futures_util::{SinkExt, StreamExt};
+    let (mut sink, mut stream) = socket.split();
+    let (out_tx, mut out_rx) = mpsc::channel::<Message>(16);
+    let (req_tx, mut req_rx) = watch::channel::<Option<Request>>(None);
+    let (save_tx, mut save_rx) = mpsc::channel::<()>(4);
+
+    // The writer.
+    let writer = tokio::spawn(async move {
+        while let Some(m) = out_rx.recv().await {
+            if sink.send(m).await.is_err() {
+                break;
+            }
+        }
+    });
+
+    // The hello: the default framing camera and the controls.
+    let hello = {
+        let flags = Shared::camera_flags_default(shared.size);
+        match bindings::camera(shared.volume, &flags) {
+            Ok(c) => text(&ServerMessage::Hello {
+                camera: shared.message_of(&c),
+                settings: shared.initial.clone(),
+                size: shared.size,
+                presets: TransferFunction::preset_names(),
+                views: VIEWS.to_vec(),
+                volume: crate::describe(shared.volume),
+            }),
+            Err(e) => error(bindings::one_line(&e)),
+        }
+    };
+    let _ = out_tx.send(hello).await;
+
+    // The renderer of the newest request.
+    let render_out = out_tx.clone();
+    let render_shared = shared.clone();
+    let renderer = tokio::spawn(async move {
+        let mut last_full: Option<(sampar_core::output::Image, Vec<String>)> = None;
+        loop {
+            tokio::select! {
+                changed = req_rx.changed() => {
+                    if changed.is_err() {
+                        break;
+                    }
+                    let Some(req) = req_rx.borrow_and_update().clone() else { continue };
+                    match render(&render_shared, &req).await {
+                        Ok((image, header, flags)) => {
+                            let bytes = frame_message(&image, &header);
+                            if req.quality == Quality::Full {
+                                last_full = Some((image, flags));
+                            }
+                            if render_out.send(Message::Binary(bytes.into())).await.is_err() {
+                                break;
+                            }
+                        }
+                        Err(m) => {
+                            let _ = render_out.send(error(m)).await;
+                        }
+                    }
+                }
+                asked = save_rx.recv() => {
+                    if asked.is_none() {
+                        break;
+                    }
+                    let reply = match &last_full {
+                        None => error("nothing to save yet: wait for a full-quality frame"),
+                        Some((image, flags)) => save(&render_shared, image, flags),
+                    };
+                    let _ = render_out.send(reply).await;
+                }
+            }
+        }
+    });
+
+    // The reader.
+    while let Some(Ok(message)) = stream.next().await {
+        let text_in = match message {
+            Message::Text(t) => t.to_string(),
+            Message::Close(_) => break,
+            Message::Binary(_) => {
+                let _ = out_tx.send(error("send JSON text messages")).await;
+                continue;
+            }
+            _ => continue,
+        };
+        let parsed: Result<ClientMessage, _> = serde_json::from_str(&text_in);
+        match parsed {
+            Err(e) => {
+                let _ = out_tx
+                    .send(error(format!(
+                        "a message the viewer does not understand: {e}"
+                    )))
+                    .await;
+            }
+            Ok(ClientMessage::Render {
+                id,
+                camera,
+                size,
+                quality,
+                settings,
+            }) => {
+                req_tx.send_replace(Some(Request {
+                    id,
+                    camera,
+                    size,
+                    quality,
+                    settings,
+                }));
+            }
+            Ok(ClientMessage::View {
+                name,
+                parallel,
+                size,
+            }) => {
+                let mut flags = Shared::camera_flags_default(size);
+                if let Some(n) = &name {
+                    flags.extend(["--view".to_string(), n.clone()]);
+                }
+                if parallel {
+                    flags.push("--parallel".into());
+                }
+                let reply = if size.iter().any(|&s| s == 0 || s > protocol::MAX_SIDE) {
+                    error(format!("size {}x{} is out of range", size[0], size[1]))
+                } else {
+                    match bindings::camera(shared.volume, &flags) {
+                        Ok(c) => text(&ServerMessage::Camera {
+                            camera: shared.message_of(&c),
+                        }),
+                        Err(e) => error(bindings::one_line(&e)),
+                    }
+                };
+                let _ = out_tx.send(reply).await;
+            }
+            Ok(ClientMessage::TransferFunction { json }) => {
+                let reply = load_tf(&shared, &json);
+                let _ = out_tx.send(reply).await;
+            }
+            Ok(ClientMessage::Save) => {
+                let _ = save_tx.send(()).await;
+            }
+        }
+    }
+    drop(req_tx);
+    drop(save_tx);
+    let _ = renderer.await;
+    drop(out_tx);
+    let _ = writer.await;
+}
+
+impl Shared {
+    /// `--size W,H` alone: the default framing.
+    fn camera_flags_default(size: [u32; 2]) -> Vec<String> {
+        vec!["--size".to_string(), format!("{},{}", size[0], size[1])]
+    }
+}
+
+/// Checks a transfer function the page sent and keeps it as a JSON file for `--tf`.
+fn load_tf(shared: &Shared, json: &str) -> Message {
+    if json.len() > 1 << 20 {
+        return error("the transfer function's JSON is over 1 MiB");
+    }
+    if let Err(e) = TransferFunction::from_json(json) {
+        return error(e.to_string());
+    }
+    let n = shared.counter.fetch_add(1, Ordering::Relaxed);
+    let name = format!("loaded-{n}");
+    let path = shared.save_dir.join(format!("tf-{n}.json"));
+    if let Err(e) = sampar_core::output::write_bytes_atomically(&path, json.as_bytes()) {
+        return error(e.to_string());
+    }
+    shared
+        .loaded
+        .lock()
+        .expect("loaded transfer functions")
+        .insert(name.clone(), path);
+    text(&ServerMessage::TransferFunction { name })
+}
+
+/// Writes the last full-quality frame as `view-N.exr` and `.png`, and says where.
+fn save(shared: &Shared, image: &sampar_core::output::Image, flags: &[String]) -> Message {
+    let n = shared.counter.fetch_add(1, Ordering::Relaxed);
+    let (exr_name, png_name) = (format!("view-{n}.exr"), format!("view-{n}.png"));
+    let (exr, png) = (
+        shared.save_dir.join(&exr_name),
+        shared.save_dir.join(&png_name),
+    );
+    if let Err(e) = image
+        .write_exr(&exr)
+        .and_then(|()| image.write_png(&png, [0.1, 0.1, 0.12]))
+    {
+        return error(e.to_string());
+    }
+    let mut saved = shared.saved.lock().expect("saved files");
+    saved.insert(exr_name.clone(), exr.clone());
+    saved.insert(png_name.clone(), png);
+    text(&ServerMessage::Saved {
+        exr: format!("/saved/{exr_name}"),
+        png: format!("/saved/{png_name}"),
+        path: exr.to_string_lossy().into_owned(),
+        cli: shared.command_line(flags, &exr.to_string_lossy()),
+    })
+}
+
+async fn page() -> Html<&'static str> {
+    Html(PAGE)
+}
+
+async fn websocket(ws: WebSocketUpgrade, State(shared): State<Arc<Shared>>) -> Response {
+    ws.max_message_size(2 << 20)
+        .on_upgrade(move |socket| connection(socket, shared))
+}
+
+/// A file the server saved, by its exact name; nothing else.
+async fn saved(UrlPath(name): UrlPath<String>, State(shared): State<Arc<Shared>>) -> Response {
+    let path = shared
+        .saved
+        .lock()
+        .expect("saved files")
+        .get(&name)
+        .cloned();
+    let Some(path) = path else {
+        return (StatusCode::NOT_FOUND, "not a file this viewer saved").into_response();
+    };
+    match tokio::fs::read(&path).await {
+        Ok(bytes) => {
+            let kind = if name.ends_with(".png") {
+                "image/png"
+            } else {
+                "image/x-exr"
+            };
+            (
+                [
+                    (header::CONTENT_TYPE, kind.to_string()),
+                    (
+                        header::CONTENT_DISPOSITION,
+                        format!("attachment; filename=\"{name}\""),
+                    ),
+                ],
+                bytes,
+            )
+                .into_response()
+        }
+        Err(_) => (StatusCode::NOT_FOUND, "the file is gone").into_response(),
+    }
+}
+
+/// Loads and prepares the volume, binds, and returns the server ready to run.
+pub struct Server {
+    listener: tokio::net::TcpListener,
+    app: Router,
+}
+
+impl Server {
+    /// Where it listens.
+    pub fn address(&self) -> SocketAddr {
+        self.listener.local_addr().expect("a bound listener")
+    }
+
+    /// Serves until the process ends.
+    pub async fn run(self) -> std::io::Result<()> {
+        axum::serve(self.listener, self.app).await
+    }
+}
+
+/// Loads the volume, prepares it and binds the listener (on the runtime of the caller).
+pub async fn bind(a: &ViewArgs) -> Result<Server, CliError> {
+    let input = load_input(&a.render.input)?;
+    let tf = crate::transfer_for(&a.render, &input)?;
+    let settings = crate::settings_for(&a.render, &input.volume, &tf)?;
+    crate::check_engine_options(&a.render, settings.engine)?;
+    let [w, h] = a.render.size;
+    let size = [w as u32, h as u32];
+    protocol::check_render(
+        &CameraMessage {
+            eye: [0.0, 0.0, 1.0],
+            target: [0.0; 3],
+            up: [0.0, 1.0, 0.0],
+            fov: Some(30.0),
+            parallel_scale: None,
+        },
+        size,
+    )
+    .map_err(|m| CliError::Core(sampar_core::Error::InvalidSetting(format!("--size: {m}"))))?;
+    std::fs::create_dir_all(&a.save_dir).map_err(|e| {
+        CliError::Core(sampar_core::Error::Io {
+            path: a.save_dir.clone(),
+            source: e,
+        })
+    })?;
+    // The volume and its prepared data live as long as the server.
+    let scene = input.scene;
+    let pyramid: &'static Pyramid = Box::leak(Box::new(Pyramid::new(Arc::new(input.volume))));
+    let volume: &'static Volume = pyramid.base();
+    let first = Renderer::new(pyramid, &tf, &settings)?;
+    let initial = ViewSettings {
+        engine: settings.engine.name().to_string(),
+        tf: a.render.tf.clone().unwrap_or_else(|| "auto".into()),
+        shade: settings.shearwarp.shading.is_some(),
+        mode: settings.shearwarp.mode.name().to_string(),
+        kernel: settings.shearwarp.kernel.to_string(),
+        base_scale: settings.shearwarp.base_scale.name(),
+    };
+    let shared = Arc::new(Shared {
+        volume,
+        scene,
+        prepared: first.prepared().clone(),
+        volume_flags: volume_flags(&a.render.input),
+        fixed_flags: fixed_flags(&a.render),
+        initial,
+        size,
+        renderers: Mutex::new(Vec::new()),
+        loaded: Mutex::new(HashMap::new()),
+        queue: Semaphore::new(1),
+        save_dir: a.save_dir.clone(),
+        saved: Mutex::new(HashMap::new()),
+        counter: AtomicU64::new(0),
+    });
+    let app = Router::new()
+        .route("/", get(page))
+        .route("/ws", get(websocket))
+        .route("/saved/{name}", get(saved))
+        .with_state(shared);
+    let listener = tokio::net::TcpListener::bind((a.bind, a.port))
+        .await
+        .map_err(|e| {
+            CliError::Core(sampar_core::Error::InvalidSetting(format!(
+                "cannot listen on {}:{}: {e}; give another --port (0 picks a free one)",
+                a.bind, a.port
+            )))
+        })?;
+    Ok(Server { listener, app })
+}
+
+/// `sampar-cli view`: prints the URL and serves until interrupted.
+pub fn view_command(a: &ViewArgs) -> Result<(), CliError> {
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .map_err(|e| {
+            CliError::Core(sampar_core::Error::InvalidSetting(format!(
+                "cannot start the server's threads: {e}"
+            )))
+        })?;
+    runtime.block_on(async {
+        let server = bind(a).await?;
+        let addr = server.address();
+        let host = if addr.ip().is_unspecified() {
+            "127.0.0.1".to_string()
+        } else {
+            addr.ip().to_string()
+        };
+        println!("sampar-cli view: open http://{host}:{}/", addr.port());
+        if addr.ip().is_loopback() {
+            println!(
+                "  listening on loopback only (this machine); from elsewhere: ssh -L {p}:localhost:{p} this-host, or give --bind 0.0.0.0",
+                p = addr.port()
+            );
+        } else {
+            println!("  listening on {addr}: every machine that can reach it can connect");
+        }
+        server.run().await.map_err(|e| {
+            CliError::Core(sampar_core::Error::InvalidSetting(format!("the server stopped: {e}")))
+        })
+    })
+}
+
+/// `view`'s flags alone.
+#[derive(clap::Parser, Debug)]
+#[command(name = "sampar-cli view", no_binary_name = true)]
+struct ViewFlags {
+    #[command(flatten)]
+    view: ViewArgs,
+}
+
+/// For tests and measurements: parses `view`'s flags (as after `sampar-cli view`), loads and
+/// binds, and serves on a thread of its own for as long as the process runs. Returns the
+/// address it listens on (`--port 0` picks a free port).
+pub fn spawn(flags: &[String]) -> Result<SocketAddr, CliError> {
+    use clap::Parser;
+    let args = ViewFlags::try_parse_from(flags)
+        .map_err(CliError::Usage)?
+        .view;
+    // A thread of its own with its own runtime, so that a caller on a runtime can call this.
+    let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        let runtime = match tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(2)
+            .enable_all()
+            .build()
+        {
+            Ok(r) => r,
+            Err(e) => {
+                let _ = ready_tx.send(Err(CliError::Core(sampar_core::Error::InvalidSetting(
+                    format!("cannot start the server's threads: {e}"),
+                ))));
+                return;
+            }
+        };
+        runtime.block_on(async move {
+            match bind(&args).await {
+                Ok(server) => {
+                    let _ = ready_tx.send(Ok(server.address()));
+                    let _ = server.run().await;
+                }
+                Err(e) => {
+                    let _ = ready_tx.send(Err(e));
+                }
+            }
+        });
+    });
+    ready_rx.recv().unwrap_or_else(|_| {
+        Err(CliError::Core(sampar_core::Error::InvalidSetting(
+            "the server's thread ended before it listened".into(),
+        )))
+    })
+}
