@@ -2,6 +2,7 @@
 
 mod arith;
 mod base_scale;
+mod browser;
 mod classify;
 mod cli;
 mod common;
@@ -30,4 +31,5 @@ mod timing;
 mod tradeoff;
 mod transfer;
 mod view;
+mod view_browser;
 mod views;

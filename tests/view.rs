@@ -132,6 +132,24 @@ fn issue16_a_page_gets_its_frames_at_full_and_interactive_size() {
         send(&mut ws, emulated.to_string()).await;
         let (h, _) = next_frame(&mut ws).await;
         assert!(h["cycles"].as_u64().unwrap() > 0 && h["hardware_fps"].as_f64().unwrap() > 0.0);
+        // Every kernel of the page's list, sinc4 as `--kernel sinc --kernel-size 4`.
+        for (k, kernel) in ["nearest", "lagrange2", "lagrange3", "box3", "sinc4"]
+            .iter()
+            .enumerate()
+        {
+            let mut m: Value =
+                serde_json::from_str(&render_message(10 + k as u64, &hello, "full")).unwrap();
+            m["settings"]["kernel"] = (*kernel).into();
+            send(&mut ws, m.to_string()).await;
+            let (h, _) = next_frame(&mut ws).await;
+            let cli = h["cli"].as_str().unwrap();
+            let expected = if *kernel == "sinc4" {
+                "--kernel sinc --kernel-size 4".to_string()
+            } else {
+                format!("--kernel {kernel}")
+            };
+            assert!(cli.contains(&expected), "{cli}");
+        }
     });
 }
 
@@ -334,4 +352,23 @@ fn issue16_the_server_serves_its_page_and_nothing_else() {
     ] {
         assert_eq!(http_get(path).0, 404, "{path}");
     }
+}
+
+#[test]
+fn issue16_view_refuses_what_does_not_apply_and_a_busy_port() {
+    for flag in [["--orbit", "3"], ["--stats", "s.json"], ["--png", "a.png"]] {
+        let flags: Vec<String> = ["--port", "0", "--scene-size", "8", flag[0], flag[1]]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
+        let e = sampar_cli::view::spawn(&flags).unwrap_err();
+        assert!(e.to_string().contains("does not apply to view"), "{e}");
+    }
+    let taken = server().port().to_string();
+    let flags: Vec<String> = ["--port", &taken, "--scene-size", "8"]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+    let e = sampar_cli::view::spawn(&flags).unwrap_err();
+    assert!(e.to_string().contains("another --port"), "{e}");
 }

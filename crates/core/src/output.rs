@@ -108,11 +108,13 @@ impl Image {
 
     /// The image over an opaque background, sRGB-encoded to 8 bits per channel.
     pub fn to_srgb8(&self, background: [f32; 3]) -> Vec<u8> {
+        let thresholds = srgb_thresholds();
         let mut out = Vec::with_capacity(self.pixels.len() * 3);
         for p in &self.pixels {
             for c in 0..3 {
                 let linear = p[c] + (1.0 - p[3]) * background[c];
-                out.push(srgb_encode(linear));
+                // [`srgb_encode`] by its thresholds: the same byte, without a `powf`.
+                out.push(thresholds.partition_point(|&t| t <= linear) as u8);
             }
         }
         out
@@ -123,6 +125,29 @@ impl Image {
         let bytes = self.to_srgb8(background);
         write_png_rgb8(path, &bytes, self.width as u32, self.height as u32)
     }
+}
+
+/// `t[b - 1]`: the least linear `f32` that [`srgb_encode`] takes to `b` or more, for `b` in
+/// 1..=255, found by bisection over the bit patterns of `[0, 1]` (whose order is the floats'
+/// order) once per process. [`srgb_encode`] is non-decreasing, so the number of thresholds at
+/// or below `x` is its byte.
+fn srgb_thresholds() -> &'static [f32; 255] {
+    static T: std::sync::OnceLock<[f32; 255]> = std::sync::OnceLock::new();
+    T.get_or_init(|| {
+        std::array::from_fn(|i| {
+            let b = i as u8 + 1;
+            let (mut lo, mut hi) = (0u32, 1f32.to_bits());
+            while lo < hi {
+                let mid = lo + (hi - lo) / 2;
+                if srgb_encode(f32::from_bits(mid)) >= b {
+                    hi = mid;
+                } else {
+                    lo = mid + 1;
+                }
+            }
+            f32::from_bits(lo)
+        })
+    })
 }
 
 /// Linear to sRGB, 8 bits, rounded.
@@ -376,4 +401,33 @@ pub fn write_png_rgb8(path: &Path, rgb: &[u8], width: u32, height: u32) -> Resul
         .write_image(rgb, width, height, image::ExtendedColorType::Rgb8)
         .map_err(std::io::Error::other)
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn srgb_thresholds_give_srgb_encode_bit_for_bit() {
+        let t = srgb_thresholds();
+        let by_threshold = |x: f32| t.partition_point(|&v| v <= x) as u8;
+        let mut x = -0.01f32;
+        while x < 1.02 {
+            assert_eq!(by_threshold(x), srgb_encode(x), "{x}");
+            x += 1.0 / 65536.0;
+        }
+        // Every threshold and its neighbours.
+        for &v in t.iter() {
+            for y in [
+                f32::from_bits(v.to_bits() - 1),
+                v,
+                f32::from_bits(v.to_bits() + 1),
+            ] {
+                assert_eq!(by_threshold(y), srgb_encode(y), "{y}");
+            }
+        }
+        for y in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY, 0.0, 1.0, 2.0] {
+            assert_eq!(by_threshold(y), srgb_encode(y), "{y}");
+        }
+    }
 }

@@ -163,8 +163,8 @@ fn volume_flags(v: &crate::VolumeArgs) -> Vec<String> {
 /// The command line's render flags that the page does not set.
 fn fixed_flags(a: &RenderArgs) -> Vec<String> {
     let on_off = |b: bool| if b { "on" } else { "off" }.to_string();
-    let list: [(&str, Option<String>); 15] = [
-        ("--kernel-size", a.kernel_size.map(|k| k.to_string())),
+    // (The kernel and its size are the page's: `sinc4` is `--kernel sinc --kernel-size 4`.)
+    let list: [(&str, Option<String>); 14] = [
         ("--pyramid", a.pyramid.map(on_off)),
         ("--arith", a.arith.clone()),
         ("--pipelines", a.pipelines.map(|p| p.to_string())),
@@ -215,7 +215,15 @@ impl Shared {
         f.extend(["--engine".to_string(), s.engine.clone()]);
         let frame_engine = s.engine != "raycast";
         if frame_engine {
-            f.extend(["--kernel".to_string(), s.kernel.clone()]);
+            match s.kernel.strip_prefix("sinc") {
+                Some(taps) if !taps.is_empty() => f.extend([
+                    "--kernel".to_string(),
+                    "sinc".into(),
+                    "--kernel-size".into(),
+                    taps.to_string(),
+                ]),
+                _ => f.extend(["--kernel".to_string(), s.kernel.clone()]),
+            }
             f.extend(["--base-scale".to_string(), s.base_scale.clone()]);
         }
         f.extend(["--mode".to_string(), s.mode.clone()]);
@@ -245,7 +253,8 @@ impl Shared {
         Ok(f)
     }
 
-    /// The renderer of `flags`, made on first use (sharing the prepared data) and kept.
+    /// The renderer of the settings `flags` (no camera), made on first use (sharing the
+    /// prepared data) and kept.
     fn renderer(&self, flags: &[String]) -> Result<Arc<Renderer<'static>>, CliError> {
         let key = flags.join("\u{1f}");
         if let Some((_, r)) = self
@@ -351,7 +360,7 @@ async fn render(
     let mut flags = settings_flags.clone();
     flags.extend(Shared::camera_flags(&req.camera, size));
     let full_flags = {
-        let mut f = settings_flags;
+        let mut f = settings_flags.clone();
         f.extend(Shared::camera_flags(&req.camera, req.size));
         f
     };
@@ -365,7 +374,8 @@ async fn render(
     let quality = req.quality;
     let result = tokio::task::spawn_blocking(move || {
         let camera = bindings::camera(job.volume, &flags)?;
-        let renderer = job.renderer(&flags)?;
+        // Keyed by the settings alone: every camera of one setting shares the renderer.
+        let renderer = job.renderer(&settings_flags)?;
         renderer.prepare(&camera)?;
         let start = Instant::now();
         let (image, stats) = renderer.render(&camera, &|_, _| {})?;
@@ -690,6 +700,19 @@ impl Server {
 
 /// Loads the volume, prepares it and binds the listener (on the runtime of the caller).
 pub async fn bind(a: &ViewArgs) -> Result<Server, CliError> {
+    for (flag, given) in [
+        ("--orbit", a.render.orbit.is_some()),
+        ("--repeat", a.render.repeat.is_some()),
+        ("--png", a.render.png.is_some()),
+        ("--stats", a.render.stats.is_some()),
+    ] {
+        if given {
+            return Err(CliError::Core(sampar_core::Error::InvalidSetting(format!(
+                "{flag} is a flag of render's outputs and does not apply to view; drop it (the \
+                 page saves views with its save button)"
+            ))));
+        }
+    }
     let input = load_input(&a.render.input)?;
     let tf = crate::transfer_for(&a.render, &input)?;
     let settings = crate::settings_for(&a.render, &input.volume, &tf)?;
