@@ -15,8 +15,8 @@ fn main() {
     let dir = std::env::temp_dir().join(format!("sampar-view-bench-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let frames = 40;
-    println!("| setting | frames/s | median latency (ms) |");
-    println!("| --- | --- | --- |");
+    println!("| setting | frames/s | median latency (ms) | while dragging (half size): frames/s | latency (ms) |");
+    println!("| --- | --- | --- | --- | --- |");
     let settings: [(&str, &[&str]); 3] = [
         ("default (base scale auto, 3 sub-steps)", &[]),
         ("--preintegrate 1", &["--preintegrate", "1"]),
@@ -59,10 +59,16 @@ fn main() {
                 .execute_async(&format!("const done = arguments[0]; window.sampar.orbitBenchmark({frames}, 9).then(done);"), vec![])
                 .await
                 .unwrap();
+            let dragging = client
+                .execute_async(&format!("const done = arguments[0]; window.sampar.orbitBenchmark({frames}, 9, 'interactive').then(done);"), vec![])
+                .await
+                .unwrap();
             println!(
-                "| {name} | {:.1} | {:.1} |",
+                "| {name} | {:.1} | {:.1} | {:.1} | {:.1} |",
                 result["fps"].as_f64().unwrap(),
-                result["latency_ms"].as_f64().unwrap()
+                result["latency_ms"].as_f64().unwrap(),
+                dragging["fps"].as_f64().unwrap(),
+                dragging["latency_ms"].as_f64().unwrap()
             );
             if k == 0 {
                 if let Ok(path) = std::env::var("SAMPAR_VIEW_SCREENSHOT") {

@@ -372,3 +372,38 @@ fn issue16_view_refuses_what_does_not_apply_and_a_busy_port() {
     let e = sampar_cli::view::spawn(&flags).unwrap_err();
     assert!(e.to_string().contains("another --port"), "{e}");
 }
+
+#[test]
+fn issue16_other_sites_and_other_host_names_are_refused() {
+    // A page of another site may not open the viewer's WebSocket.
+    runtime().block_on(async {
+        use tokio_tungstenite::tungstenite::client::IntoClientRequest;
+        let mut request = format!("ws://{}/ws", server())
+            .into_client_request()
+            .unwrap();
+        request
+            .headers_mut()
+            .insert("Origin", "http://evil.example".parse().unwrap());
+        let refused = tokio_tungstenite::connect_async(request).await;
+        assert!(refused.is_err(), "a foreign origin was let in");
+        // The page's own origin is.
+        let mut request = format!("ws://{}/ws", server())
+            .into_client_request()
+            .unwrap();
+        let origin = format!("http://{}", server());
+        request
+            .headers_mut()
+            .insert("Origin", origin.parse().unwrap());
+        assert!(tokio_tungstenite::connect_async(request).await.is_ok());
+    });
+    // A DNS name that points at loopback (rebinding) gets nothing.
+    let mut s = std::net::TcpStream::connect(server()).unwrap();
+    write!(
+        s,
+        "GET / HTTP/1.1\r\nHost: evil.example\r\nConnection: close\r\n\r\n"
+    )
+    .unwrap();
+    let mut reply = String::new();
+    s.read_to_string(&mut reply).unwrap();
+    assert!(reply.starts_with("HTTP/1.1 403"), "{reply}");
+}

@@ -107,3 +107,44 @@ pub fn one_line(e: &CliError) -> String {
     let line = text.lines().next().unwrap_or_default();
     line.strip_prefix("error: ").unwrap_or(line).to_string()
 }
+
+/// A camera as its flags give it: in the volume's world, perspective (`fov`) or parallel
+/// (`parallel_scale`).
+#[derive(Clone, Debug, PartialEq)]
+pub struct WorldCamera {
+    /// The eye.
+    pub eye: [f64; 3],
+    /// The point looked at.
+    pub target: [f64; 3],
+    /// The up vector.
+    pub up: [f64; 3],
+    /// The vertical field of view in degrees, for a perspective camera.
+    pub fov: Option<f64>,
+    /// Half the view height, for a parallel camera.
+    pub parallel_scale: Option<f64>,
+}
+
+/// The world camera of a camera in `volume`'s native frame (what [`camera`] returns), moved
+/// back by the volume's orientation: what `--eye`, `--target` and `--up` would say.
+pub fn world_camera(volume: &Volume, native: &Camera) -> WorldCamera {
+    use sampar_core::camera::Projection;
+    let (eye, target, up) = match volume.orientation() {
+        Some(o) => (
+            o.world_from_native_point(native.eye()),
+            o.world_from_native_point(native.target()),
+            o.rotation() * native.up(),
+        ),
+        None => (native.eye(), native.target(), native.up()),
+    };
+    let (fov, parallel_scale) = match native.projection() {
+        Projection::Perspective { fov_deg } => (Some(fov_deg), None),
+        Projection::Parallel { scale } => (None, Some(scale)),
+    };
+    WorldCamera {
+        eye: eye.to_array(),
+        target: target.to_array(),
+        up: up.to_array(),
+        fov,
+        parallel_scale,
+    }
+}

@@ -577,6 +577,15 @@ pub use crate::plot::PLOT_SIZE;
 /// black line through ringed points, a legend by colour on the right.
 fn scatter(report: &Report, title: &str) -> ScatterPlot {
     let curves = Curve::ALL;
+    // A row equal to its reference (RMSE 0) sits at the floor of the axis, half the least
+    // positive RMSE, rather than stretching a log axis over hundreds of decades.
+    let floor = report
+        .rows
+        .iter()
+        .map(|r| r.rmse)
+        .filter(|&e| e > 0.0)
+        .fold(f64::INFINITY, f64::min)
+        / 2.0;
     ScatterPlot {
         title: title.to_string(),
         x_desc: "median time per frame (s), log scale".into(),
@@ -595,7 +604,7 @@ fn scatter(report: &Report, title: &str) -> ScatterPlot {
             .iter()
             .map(|r| Point {
                 x: r.median_seconds,
-                y: r.rmse.max(1e-300),
+                y: if r.rmse > 0.0 { r.rmse } else { floor },
                 series: curves
                     .iter()
                     .position(|&c| c == Curve::of(&r.settings))

@@ -180,8 +180,9 @@ fn flag_text(value: &Bound<'_, PyAny>) -> PyResult<String> {
     if let Ok(s) = value.extract::<String>() {
         return Ok(s);
     }
-    if value.is_instance_of::<PyTuple>() || value.is_instance_of::<pyo3::types::PyList>() {
-        let parts: PyResult<Vec<String>> = value.try_iter()?.map(|v| flag_text(&v?)).collect();
+    // Any other iterable (a tuple, a list, a numpy array): its items joined by commas.
+    if let Ok(items) = value.try_iter() {
+        let parts: PyResult<Vec<String>> = items.map(|v| flag_text(&v?)).collect();
         return Ok(parts?.join(","));
     }
     Ok(value.str()?.to_string())
@@ -221,8 +222,8 @@ fn flags_of(options: Option<&Bound<'_, PyDict>>, allowed: &[&str]) -> PyResult<V
             continue;
         }
         if flag.takes_value {
-            flags.push(format!("--{long}"));
-            flags.push(flag_text(&value)?);
+            // `--flag=value`, so that a negative number is read as the value.
+            flags.push(format!("--{long}={}", flag_text(&value)?));
         } else if value.extract::<bool>()? {
             flags.push(format!("--{long}"));
         }
@@ -550,24 +551,13 @@ impl Camera {
         }
         let native = bindings::camera(&volume.inner, &flags).map_err(raise)?;
         // Back into the world the keywords of Camera are in.
-        let (eye, target, up) = match volume.inner.orientation() {
-            Some(o) => (
-                o.world_from_native_point(native.eye()),
-                o.world_from_native_point(native.target()),
-                o.rotation() * native.up(),
-            ),
-            None => (native.eye(), native.target(), native.up()),
-        };
-        let (fov, parallel_scale) = match native.projection() {
-            sampar_core::camera::Projection::Perspective { fov_deg } => (Some(fov_deg), None),
-            sampar_core::camera::Projection::Parallel { scale } => (None, Some(scale)),
-        };
+        let w = bindings::world_camera(&volume.inner, &native);
         Ok(Camera {
-            eye: eye.to_array(),
-            target: target.to_array(),
-            up: up.to_array(),
-            fov,
-            parallel_scale,
+            eye: w.eye,
+            target: w.target,
+            up: w.up,
+            fov: w.fov,
+            parallel_scale: w.parallel_scale,
         })
     }
 

@@ -28,7 +28,7 @@ use axum::Router;
 use clap::Args;
 use tokio::sync::{mpsc, watch, Semaphore};
 
-use sampar_core::camera::{Camera, Projection};
+use sampar_core::camera::Camera;
 use sampar_core::counters::EngineCounters;
 use sampar_core::prepare::Prepared;
 use sampar_core::procedural::Scene;
@@ -44,6 +44,12 @@ const PAGE: &str = include_str!("page.html");
 
 /// Renderers kept (one per transfer function and settings), the oldest dropped first.
 const RENDERERS_KEPT: usize = 8;
+/// Pages connected at once; more get "503 Service Unavailable".
+const MAX_CONNECTIONS: usize = 32;
+/// Transfer functions the pages may load (the same JSON twice is kept once).
+const MAX_LOADED: usize = 64;
+/// Views the pages may save in one run of the server.
+const MAX_SAVES: usize = 1000;
 
 /// The named views a page can pick.
 const VIEWS: [&str; 12] = [
@@ -82,17 +88,29 @@ pub struct ViewArgs {
 /// What every connection shares.
 struct Shared {
     volume: &'static Volume,
+    /// What `sampar-cli info` says of the volume (made once: it reads every voxel).
+    description: String,
+    /// The camera flags of the command line (`--eye`, `--view`, `--fov`, ...), without the size.
+    start_camera: Vec<String>,
+    /// The preview's background, linear RGB (`--background`).
+    background: [f32; 3],
+    /// Listening on loopback: requests must then name a loopback host (DNS rebinding).
+    loopback: bool,
+    connections: std::sync::atomic::AtomicUsize,
+    saves: std::sync::atomic::AtomicUsize,
     scene: Option<Scene>,
     prepared: Arc<Prepared<'static>>,
     /// `render` flags that select the volume (`[FILE] --dims ...` or `--scene ...`).
     volume_flags: Vec<String>,
-    /// Render flags from the command line that the page has no control for.
-    fixed_flags: Vec<String>,
+    /// Render flags from the command line that the page has no control for, with the engines
+    /// they apply to.
+    fixed_flags: Vec<(String, String, &'static [&'static str])>,
     initial: ViewSettings,
     size: [u32; 2],
     renderers: Mutex<Vec<(String, Arc<Renderer<'static>>)>>,
-    /// Transfer functions pages loaded: name to the JSON file written for `--tf`.
+    /// Transfer functions loaded: name to the JSON file for `--tf`, and the JSON texts seen.
     loaded: Mutex<HashMap<String, PathBuf>>,
+    loaded_texts: Mutex<HashMap<String, String>>,
     /// One render at a time, in the order asked (tokio's semaphore is fair).
     queue: Semaphore,
     save_dir: PathBuf,
@@ -160,20 +178,35 @@ fn volume_flags(v: &crate::VolumeArgs) -> Vec<String> {
     f
 }
 
-/// The command line's render flags that the page does not set.
-fn fixed_flags(a: &RenderArgs) -> Vec<String> {
+/// The command line's render flags that the page does not set, each with the engines it
+/// applies to (so that switching engine in the page drops the others' flags).
+fn fixed_flags(a: &RenderArgs) -> Vec<(String, String, &'static [&'static str])> {
+    const FRAME: &[&str] = &["shearwarp", "emulator"];
+    const ALL: &[&str] = &["shearwarp", "emulator", "raycast"];
     let on_off = |b: bool| if b { "on" } else { "off" }.to_string();
     // (The kernel and its size are the page's: `sinc4` is `--kernel sinc --kernel-size 4`.)
-    let list: [(&str, Option<String>); 14] = [
-        ("--pyramid", a.pyramid.map(on_off)),
-        ("--arith", a.arith.clone()),
-        ("--pipelines", a.pipelines.map(|p| p.to_string())),
-        ("--preintegrate", a.preintegrate.map(|p| p.to_string())),
-        ("--ambient", a.ambient.map(|x| x.to_string())),
-        ("--diffuse", a.diffuse.map(|x| x.to_string())),
-        ("--specular", a.specular.map(|x| x.to_string())),
-        ("--specular-power", a.specular_power.map(|x| x.to_string())),
-        ("--skip", a.skip.map(on_off)),
+    let list: [(&str, Option<String>, &'static [&'static str]); 15] = [
+        ("--pyramid", a.pyramid.map(on_off), ALL),
+        ("--arith", a.arith.clone(), FRAME),
+        (
+            "--pipelines",
+            a.pipelines.map(|p| p.to_string()),
+            &["emulator"],
+        ),
+        (
+            "--preintegrate",
+            a.preintegrate.map(|p| p.to_string()),
+            FRAME,
+        ),
+        ("--ambient", a.ambient.map(|x| x.to_string()), ALL),
+        ("--diffuse", a.diffuse.map(|x| x.to_string()), ALL),
+        ("--specular", a.specular.map(|x| x.to_string()), ALL),
+        (
+            "--specular-power",
+            a.specular_power.map(|x| x.to_string()),
+            ALL,
+        ),
+        ("--skip", a.skip.map(on_off), &["shearwarp"]),
         (
             "--simd",
             a.simd.map(|(on, avx2)| match (on, avx2) {
@@ -181,10 +214,11 @@ fn fixed_flags(a: &RenderArgs) -> Vec<String> {
                 (true, true) => "avx2".to_string(),
                 (true, false) => "on".to_string(),
             }),
+            &["shearwarp"],
         ),
-        ("--step", a.step.map(|x| x.to_string())),
-        ("--spp", a.spp.map(|x| x.to_string())),
-        ("--threads", a.threads.map(|x| x.to_string())),
+        ("--step", a.step.map(|x| x.to_string()), &["raycast"]),
+        ("--spp", a.spp.map(|x| x.to_string()), &["raycast"]),
+        ("--threads", a.threads.map(|x| x.to_string()), ALL),
         (
             "--crop",
             a.crop.map(|c| {
@@ -193,25 +227,97 @@ fn fixed_flags(a: &RenderArgs) -> Vec<String> {
                     .collect::<Vec<_>>()
                     .join(",")
             }),
+            ALL,
+        ),
+        (
+            "--window",
+            a.window.map(|(w, l)| format!("{w},{l}")),
+            // Only while the page's transfer function is `auto` (see settings_flags).
+            ALL,
         ),
     ];
+    list.into_iter()
+        .filter_map(|(flag, value, engines)| value.map(|v| (flag.to_string(), v, engines)))
+        .collect()
+}
+
+/// The command line's camera flags (without `--size`), the page's starting camera.
+fn camera_flags_of(a: &RenderArgs) -> Vec<String> {
+    let v = |p: glam::DVec3| format!("{},{},{}", p.x, p.y, p.z);
     let mut f = Vec::new();
-    for (flag, value) in list {
-        if let Some(v) = value {
-            f.push(flag.to_string());
-            f.push(v);
+    for (flag, value) in [
+        ("--eye", a.eye.map(v)),
+        ("--target", a.target.map(v)),
+        ("--up", a.up.map(v)),
+        ("--view", a.view.clone()),
+        ("--fov", a.fov.map(|x| x.to_string())),
+        ("--parallel-scale", a.parallel_scale.map(|x| x.to_string())),
+    ] {
+        if let Some(value) = value {
+            f.extend([flag.to_string(), value]);
         }
     }
-    if let Some((w, l)) = a.window {
-        f.extend(["--window".to_string(), format!("{w},{l}")]);
+    if a.parallel {
+        f.push("--parallel".into());
     }
     f
+}
+
+/// Whether a `Host` header names this machine: `localhost` or an IP address (a DNS name could
+/// be a rebinding attack on a loopback server).
+fn host_is_local(host: &str) -> bool {
+    let name = match host.rsplit_once(':') {
+        Some((n, port)) if port.chars().all(|c| c.is_ascii_digit()) => n,
+        _ => host,
+    };
+    let name = name.trim_start_matches('[').trim_end_matches(']');
+    name.eq_ignore_ascii_case("localhost") || name.parse::<std::net::IpAddr>().is_ok()
+}
+
+/// Refuses a request whose `Host` is not local on a loopback server, and a WebSocket whose
+/// `Origin` is another site's (browsers let any page open a WebSocket to localhost).
+fn check_request(
+    shared: &Shared,
+    headers: &axum::http::HeaderMap,
+    websocket: bool,
+) -> Result<(), Response> {
+    let host = headers
+        .get(header::HOST)
+        .and_then(|h| h.to_str().ok())
+        .unwrap_or("");
+    if shared.loopback && !host_is_local(host) {
+        return Err((
+            StatusCode::FORBIDDEN,
+            "this viewer answers to localhost only",
+        )
+            .into_response());
+    }
+    if websocket {
+        if let Some(origin) = headers.get(header::ORIGIN) {
+            let origin = origin.to_str().unwrap_or("");
+            if origin != format!("http://{host}") {
+                return Err((
+                    StatusCode::FORBIDDEN,
+                    "a page of another site may not connect to this viewer",
+                )
+                    .into_response());
+            }
+        }
+    }
+    Ok(())
 }
 
 impl Shared {
     /// The flags of a request's settings (without the camera).
     fn settings_flags(&self, s: &ViewSettings) -> Result<Vec<String>, String> {
-        let mut f = self.fixed_flags.clone();
+        let mut f = Vec::new();
+        for (flag, value, engines) in &self.fixed_flags {
+            let applies =
+                engines.contains(&s.engine.as_str()) && (flag != "--window" || s.tf == "auto");
+            if applies {
+                f.extend([flag.clone(), value.clone()]);
+            }
+        }
         f.extend(["--engine".to_string(), s.engine.clone()]);
         let frame_engine = s.engine != "raycast";
         if frame_engine {
@@ -304,24 +410,13 @@ impl Shared {
 
     /// The world camera message of a native camera.
     fn message_of(&self, c: &Camera) -> CameraMessage {
-        let (eye, target, up) = match self.volume.orientation() {
-            Some(o) => (
-                o.world_from_native_point(c.eye()),
-                o.world_from_native_point(c.target()),
-                o.rotation() * c.up(),
-            ),
-            None => (c.eye(), c.target(), c.up()),
-        };
-        let (fov, parallel_scale) = match c.projection() {
-            Projection::Perspective { fov_deg } => (Some(fov_deg), None),
-            Projection::Parallel { scale } => (None, Some(scale)),
-        };
+        let w = bindings::world_camera(self.volume, c);
         CameraMessage {
-            eye: eye.to_array(),
-            target: target.to_array(),
-            up: up.to_array(),
-            fov,
-            parallel_scale,
+            eye: w.eye,
+            target: w.target,
+            up: w.up,
+            fov: w.fov,
+            parallel_scale: w.parallel_scale,
         }
     }
 
@@ -346,11 +441,15 @@ struct Request {
     settings: ViewSettings,
 }
 
-/// Renders `req` (waiting its turn in the queue): the image and its frame header.
-async fn render(
-    shared: &Arc<Shared>,
-    req: &Request,
-) -> Result<(sampar_core::output::Image, FrameHeader, Vec<String>), String> {
+/// What one render gives: the frame message, the image, and the flags that reproduce it.
+struct Rendered {
+    frame: Vec<u8>,
+    image: sampar_core::output::Image,
+    flags: Vec<String>,
+}
+
+/// Renders `req` (the caller holds the queue's permit) on a blocking thread.
+async fn render(shared: &Arc<Shared>, req: &Request) -> Result<Rendered, String> {
     protocol::check_render(&req.camera, req.size)?;
     let size = match req.quality {
         Quality::Full => req.size,
@@ -359,19 +458,10 @@ async fn render(
     let settings_flags = shared.settings_flags(&req.settings)?;
     let mut flags = settings_flags.clone();
     flags.extend(Shared::camera_flags(&req.camera, size));
-    let full_flags = {
-        let mut f = settings_flags.clone();
-        f.extend(Shared::camera_flags(&req.camera, req.size));
-        f
-    };
-    let _turn = shared
-        .queue
-        .acquire()
-        .await
-        .map_err(|_| "the server is stopping".to_string())?;
+    let mut full_flags = settings_flags.clone();
+    full_flags.extend(Shared::camera_flags(&req.camera, req.size));
     let job = shared.clone();
-    let id = req.id;
-    let quality = req.quality;
+    let (id, quality) = (req.id, req.quality);
     let result = tokio::task::spawn_blocking(move || {
         let camera = bindings::camera(job.volume, &flags)?;
         // Keyed by the settings alone: every camera of one setting shares the renderer.
@@ -379,40 +469,52 @@ async fn render(
         renderer.prepare(&camera)?;
         let start = Instant::now();
         let (image, stats) = renderer.render(&camera, &|_, _| {})?;
-        Ok::<_, CliError>((image, stats, start.elapsed().as_secs_f64()))
+        let seconds = start.elapsed().as_secs_f64();
+        let (skipped_fraction, cycles, hardware_fps) = match &stats.engine_counters {
+            EngineCounters::ShearWarp(c) => (
+                Some(c.skipped_empty as f64 / (stats.samples.max(1)) as f64),
+                None,
+                None,
+            ),
+            EngineCounters::Emulator(c) => {
+                (None, Some(c.counts.cycles), Some(c.counts.frame_rate_hz))
+            }
+            EngineCounters::Raycast(_) => (None, None, None),
+        };
+        let header = FrameHeader {
+            id,
+            width: image.width() as u32,
+            height: image.height() as u32,
+            quality,
+            render_ms: seconds * 1e3,
+            engine: stats.engine,
+            samples: stats.samples,
+            skipped_fraction,
+            cycles,
+            hardware_fps,
+            cli: job.command_line(&full_flags, "view.exr"),
+        };
+        let frame = frame_message(&image, &header, job.background);
+        Ok::<_, CliError>(Rendered {
+            frame,
+            image,
+            flags: full_flags,
+        })
     })
     .await
     .map_err(|e| format!("the render stopped: {e}"))?;
-    let (image, stats, seconds) = result.map_err(|e| crate::bindings::one_line(&e))?;
-    let (skipped_fraction, cycles, hardware_fps) = match &stats.engine_counters {
-        EngineCounters::ShearWarp(c) => (
-            Some(c.skipped_empty as f64 / (stats.samples.max(1)) as f64),
-            None,
-            None,
-        ),
-        EngineCounters::Emulator(c) => (None, Some(c.counts.cycles), Some(c.counts.frame_rate_hz)),
-        EngineCounters::Raycast(_) => (None, None, None),
-    };
-    let header = FrameHeader {
-        id,
-        width: image.width() as u32,
-        height: image.height() as u32,
-        quality,
-        render_ms: seconds * 1e3,
-        engine: stats.engine,
-        samples: stats.samples,
-        skipped_fraction,
-        cycles,
-        hardware_fps,
-        cli: shared.command_line(&full_flags, "view.exr"),
-    };
-    Ok((image, header, full_flags))
+    result.map_err(|e| crate::bindings::one_line(&e))
 }
 
-/// The frame as one binary message: header length, header, sRGB RGBA pixels.
-fn frame_message(image: &sampar_core::output::Image, header: &FrameHeader) -> Vec<u8> {
+/// The frame as one binary message: header length, header, sRGB RGBA pixels over
+/// `background`.
+fn frame_message(
+    image: &sampar_core::output::Image,
+    header: &FrameHeader,
+    background: [f32; 3],
+) -> Vec<u8> {
     let json = serde_json::to_vec(header).expect("the header serialises");
-    let rgb = image.to_srgb8([0.1, 0.1, 0.12]);
+    let rgb = image.to_srgb8(background);
     let mut out = Vec::with_capacity(4 + json.len() + rgb.len() / 3 * 4);
     out.extend_from_slice(&(json.len() as u32).to_le_bytes());
     out.extend_from_slice(&json);
@@ -452,7 +554,8 @@ async fn connection(socket: WebSocket, shared: Arc<Shared>) {
 
     // The hello: the default framing camera and the controls.
     let hello = {
-        let flags = Shared::camera_flags_default(shared.size);
+        let mut flags = Shared::camera_flags_default(shared.size);
+        flags.extend(shared.start_camera.iter().cloned());
         match bindings::camera(shared.volume, &flags) {
             Ok(c) => text(&ServerMessage::Hello {
                 camera: shared.message_of(&c),
@@ -460,7 +563,7 @@ async fn connection(socket: WebSocket, shared: Arc<Shared>) {
                 size: shared.size,
                 presets: TransferFunction::preset_names(),
                 views: VIEWS.to_vec(),
-                volume: crate::describe(shared.volume),
+                volume: shared.description.clone(),
             }),
             Err(e) => error(bindings::one_line(&e)),
         }
@@ -471,21 +574,26 @@ async fn connection(socket: WebSocket, shared: Arc<Shared>) {
     let render_out = out_tx.clone();
     let render_shared = shared.clone();
     let renderer = tokio::spawn(async move {
-        let mut last_full: Option<(sampar_core::output::Image, Vec<String>)> = None;
+        let mut last_full: Option<Request> = None;
         loop {
             tokio::select! {
                 changed = req_rx.changed() => {
                     if changed.is_err() {
                         break;
                     }
+                    // Wait for this page's turn, then take its newest request: one that came
+                    // while waiting replaces the one that woke us.
+                    let Ok(_turn) = render_shared.queue.acquire().await else { break };
+                    if req_rx.has_changed().is_err() {
+                        break; // the page left while it waited
+                    }
                     let Some(req) = req_rx.borrow_and_update().clone() else { continue };
                     match render(&render_shared, &req).await {
-                        Ok((image, header, flags)) => {
-                            let bytes = frame_message(&image, &header);
+                        Ok(r) => {
                             if req.quality == Quality::Full {
-                                last_full = Some((image, flags));
+                                last_full = Some(req.clone());
                             }
-                            if render_out.send(Message::Binary(bytes.into())).await.is_err() {
+                            if render_out.send(Message::Binary(r.frame.into())).await.is_err() {
                                 break;
                             }
                         }
@@ -500,7 +608,10 @@ async fn connection(socket: WebSocket, shared: Arc<Shared>) {
                     }
                     let reply = match &last_full {
                         None => error("nothing to save yet: wait for a full-quality frame"),
-                        Some((image, flags)) => save(&render_shared, image, flags),
+                        Some(req) => {
+                            let Ok(_turn) = render_shared.queue.acquire().await else { break };
+                            save(&render_shared, req).await
+                        }
                     };
                     let _ = render_out.send(reply).await;
                 }
@@ -568,7 +679,10 @@ async fn connection(socket: WebSocket, shared: Arc<Shared>) {
                 let _ = out_tx.send(reply).await;
             }
             Ok(ClientMessage::TransferFunction { json }) => {
-                let reply = load_tf(&shared, &json);
+                let job = shared.clone();
+                let reply = tokio::task::spawn_blocking(move || load_tf(&job, &json))
+                    .await
+                    .unwrap_or_else(|e| error(format!("loading stopped: {e}")));
                 let _ = out_tx.send(reply).await;
             }
             Ok(ClientMessage::Save) => {
@@ -598,6 +712,18 @@ fn load_tf(shared: &Shared, json: &str) -> Message {
     if let Err(e) = TransferFunction::from_json(json) {
         return error(e.to_string());
     }
+    let mut texts = shared
+        .loaded_texts
+        .lock()
+        .expect("loaded transfer functions");
+    if let Some(name) = texts.get(json) {
+        return text(&ServerMessage::TransferFunction { name: name.clone() });
+    }
+    if texts.len() >= MAX_LOADED {
+        return error(format!(
+            "{MAX_LOADED} transfer functions are loaded already; restart the viewer for more"
+        ));
+    }
     let n = shared.counter.fetch_add(1, Ordering::Relaxed);
     let name = format!("loaded-{n}");
     let path = shared.save_dir.join(format!("tf-{n}.json"));
@@ -609,45 +735,98 @@ fn load_tf(shared: &Shared, json: &str) -> Message {
         .lock()
         .expect("loaded transfer functions")
         .insert(name.clone(), path);
+    texts.insert(json.to_string(), name.clone());
     text(&ServerMessage::TransferFunction { name })
 }
 
-/// Writes the last full-quality frame as `view-N.exr` and `.png`, and says where.
-fn save(shared: &Shared, image: &sampar_core::output::Image, flags: &[String]) -> Message {
-    let n = shared.counter.fetch_add(1, Ordering::Relaxed);
-    let (exr_name, png_name) = (format!("view-{n}.exr"), format!("view-{n}.png"));
-    let (exr, png) = (
-        shared.save_dir.join(&exr_name),
-        shared.save_dir.join(&png_name),
-    );
-    if let Err(e) = image
-        .write_exr(&exr)
-        .and_then(|()| image.write_png(&png, [0.1, 0.1, 0.12]))
-    {
-        return error(e.to_string());
+/// Renders `req` again (the bits are the same) and writes it as `view-N.exr` and `.png` on a
+/// blocking thread, and says where. Keeping the request rather than its image keeps a page's
+/// memory small.
+async fn save(shared: &Arc<Shared>, req: &Request) -> Message {
+    if shared.saves.fetch_add(1, Ordering::Relaxed) >= MAX_SAVES {
+        return error(format!(
+            "{MAX_SAVES} views were saved already; restart the viewer to save more"
+        ));
     }
-    let mut saved = shared.saved.lock().expect("saved files");
-    saved.insert(exr_name.clone(), exr.clone());
-    saved.insert(png_name.clone(), png);
-    text(&ServerMessage::Saved {
-        exr: format!("/saved/{exr_name}"),
-        png: format!("/saved/{png_name}"),
-        path: exr.to_string_lossy().into_owned(),
-        cli: shared.command_line(flags, &exr.to_string_lossy()),
+    let rendered = match render(shared, req).await {
+        Ok(r) => r,
+        Err(m) => return error(m),
+    };
+    let job = shared.clone();
+    tokio::task::spawn_blocking(move || {
+        let n = job.counter.fetch_add(1, Ordering::Relaxed);
+        let (exr_name, png_name) = (format!("view-{n}.exr"), format!("view-{n}.png"));
+        let (exr, png) = (job.save_dir.join(&exr_name), job.save_dir.join(&png_name));
+        if let Err(e) = rendered
+            .image
+            .write_exr(&exr)
+            .and_then(|()| rendered.image.write_png(&png, job.background))
+        {
+            return error(e.to_string());
+        }
+        let mut saved = job.saved.lock().expect("saved files");
+        saved.insert(exr_name.clone(), exr.clone());
+        saved.insert(png_name.clone(), png);
+        text(&ServerMessage::Saved {
+            exr: format!("/saved/{exr_name}"),
+            png: format!("/saved/{png_name}"),
+            path: exr.to_string_lossy().into_owned(),
+            cli: job.command_line(&rendered.flags, &exr.to_string_lossy()),
+        })
     })
+    .await
+    .unwrap_or_else(|e| error(format!("saving stopped: {e}")))
 }
 
-async fn page() -> Html<&'static str> {
-    Html(PAGE)
+async fn page(headers: axum::http::HeaderMap, State(shared): State<Arc<Shared>>) -> Response {
+    if let Err(refused) = check_request(&shared, &headers, false) {
+        return refused;
+    }
+    Html(PAGE).into_response()
 }
 
-async fn websocket(ws: WebSocketUpgrade, State(shared): State<Arc<Shared>>) -> Response {
+/// A page's count in [`Shared::connections`], given back when the connection ends.
+struct Connected(Arc<Shared>);
+
+impl Drop for Connected {
+    fn drop(&mut self) {
+        self.0.connections.fetch_sub(1, Ordering::Relaxed);
+    }
+}
+
+async fn websocket(
+    ws: WebSocketUpgrade,
+    headers: axum::http::HeaderMap,
+    State(shared): State<Arc<Shared>>,
+) -> Response {
+    if let Err(refused) = check_request(&shared, &headers, true) {
+        return refused;
+    }
+    if shared.connections.fetch_add(1, Ordering::Relaxed) >= MAX_CONNECTIONS {
+        shared.connections.fetch_sub(1, Ordering::Relaxed);
+        return (
+            StatusCode::SERVICE_UNAVAILABLE,
+            format!("{MAX_CONNECTIONS} pages are connected already"),
+        )
+            .into_response();
+    }
+    let connected = Connected(shared.clone());
     ws.max_message_size(2 << 20)
-        .on_upgrade(move |socket| connection(socket, shared))
+        .on_upgrade(move |socket| async move {
+            connection(socket, shared).await;
+            drop(connected);
+        })
 }
 
 /// A file the server saved, by its exact name; nothing else.
-async fn saved(UrlPath(name): UrlPath<String>, State(shared): State<Arc<Shared>>) -> Response {
+async fn saved(
+    UrlPath(name): UrlPath<String>,
+    headers: axum::http::HeaderMap,
+    State(shared): State<Arc<Shared>>,
+) -> Response {
+    if let Err(refused) = check_request(&shared, &headers, false) {
+        return refused;
+    }
     let path = shared
         .saved
         .lock()
@@ -741,16 +920,33 @@ pub async fn bind(a: &ViewArgs) -> Result<Server, CliError> {
     let pyramid: &'static Pyramid = Box::leak(Box::new(Pyramid::new(Arc::new(input.volume))));
     let volume: &'static Volume = pyramid.base();
     let first = Renderer::new(pyramid, &tf, &settings)?;
+    // A transfer function file given on the command line is the page's first loaded one.
+    let mut loaded = HashMap::new();
+    let tf_name = match &a.render.tf {
+        None => "auto".to_string(),
+        Some(t) if TransferFunction::preset_names().contains(&t.as_str()) => t.clone(),
+        Some(path) => {
+            loaded.insert("loaded-file".to_string(), PathBuf::from(path));
+            "loaded-file".to_string()
+        }
+    };
     let initial = ViewSettings {
         engine: settings.engine.name().to_string(),
-        tf: a.render.tf.clone().unwrap_or_else(|| "auto".into()),
+        tf: tf_name,
         shade: settings.shearwarp.shading.is_some(),
         mode: settings.shearwarp.mode.name().to_string(),
         kernel: settings.shearwarp.kernel.to_string(),
         base_scale: settings.shearwarp.base_scale.name(),
     };
+    let bg = a.render.background;
     let shared = Arc::new(Shared {
         volume,
+        description: crate::describe(volume),
+        start_camera: camera_flags_of(&a.render),
+        background: [bg.x as f32, bg.y as f32, bg.z as f32],
+        loopback: a.bind.is_loopback(),
+        connections: std::sync::atomic::AtomicUsize::new(0),
+        saves: std::sync::atomic::AtomicUsize::new(0),
         scene,
         prepared: first.prepared().clone(),
         volume_flags: volume_flags(&a.render.input),
@@ -758,7 +954,8 @@ pub async fn bind(a: &ViewArgs) -> Result<Server, CliError> {
         initial,
         size,
         renderers: Mutex::new(Vec::new()),
-        loaded: Mutex::new(HashMap::new()),
+        loaded: Mutex::new(loaded),
+        loaded_texts: Mutex::new(HashMap::new()),
         queue: Semaphore::new(1),
         save_dir: a.save_dir.clone(),
         saved: Mutex::new(HashMap::new()),

@@ -18,7 +18,8 @@ class Volume:
     `array` is uint8, uint16, int16 or float32, in any layout (C, Fortran, strided): the voxels
     are always copied once, so the array may change afterwards. `spacing` is (sx, sy, sz);
     `affine` a 4x4 voxel-to-world matrix (nibabel's `img.affine`: voxel index (x, y, z) to
-    RAS+ mm), instead of `spacing`. `nan` maps NaN and infinities in float32 data to a value,
+    RAS+ mm), instead of `spacing`. nibabel's arrays are indexed [x, y, z]: pass
+    `np.asarray(img.dataobj).transpose(2, 1, 0)` with its affine. `nan` maps NaN and infinities in float32 data to a value,
     "min" or "max" (they are refused without it).
     """
 
