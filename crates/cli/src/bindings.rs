@@ -109,8 +109,9 @@ pub fn one_line(e: &CliError) -> String {
 }
 
 /// A camera as its flags give it: in the volume's world, perspective (`fov`) or parallel
-/// (`parallel_scale`).
-#[derive(Clone, Debug, PartialEq)]
+/// (`parallel_scale`). Also the viewer's camera message (`view::protocol`).
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct WorldCamera {
     /// The eye.
     pub eye: [f64; 3],

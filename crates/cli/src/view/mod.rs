@@ -410,14 +410,7 @@ impl Shared {
 
     /// The world camera message of a native camera.
     fn message_of(&self, c: &Camera) -> CameraMessage {
-        let w = bindings::world_camera(self.volume, c);
-        CameraMessage {
-            eye: w.eye,
-            target: w.target,
-            up: w.up,
-            fov: w.fov,
-            parallel_scale: w.parallel_scale,
-        }
+        bindings::world_camera(self.volume, c)
     }
 
     /// The command line that renders `flags` (settings and camera) to `output`.

@@ -49,21 +49,9 @@ pub enum ClientMessage {
     Save,
 }
 
-/// The camera of a request: perspective with `fov`, or parallel with `parallel_scale`.
-#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
-#[serde(deny_unknown_fields)]
-pub struct CameraMessage {
-    /// The eye.
-    pub eye: [f64; 3],
-    /// The point looked at.
-    pub target: [f64; 3],
-    /// The up vector.
-    pub up: [f64; 3],
-    /// Vertical field of view in degrees (perspective).
-    pub fov: Option<f64>,
-    /// Half the view height (parallel).
-    pub parallel_scale: Option<f64>,
-}
+/// The camera of a request: perspective with `fov`, or parallel with `parallel_scale`, in the
+/// volume's world.
+pub type CameraMessage = crate::bindings::WorldCamera;
 
 /// Full quality, or the reduced frames rendered while the mouse moves.
 #[derive(Clone, Copy, Debug, Deserialize, Serialize, PartialEq, Eq)]
