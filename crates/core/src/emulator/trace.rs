@@ -3,7 +3,7 @@
 //! voxels are named by their indices streams through the lanes.
 //!
 //! The run is Fig. 5's special case as Table 1 shows it: an axis-aligned view, one window per
-//! lane starting at the lane's own voxel (the shear block of [`super::shear_block::paper_slice`]),
+//! lane starting at the lane's own voxel (the shear block of `shear_block::paper_slice`),
 //! and no selectors, so a window that runs off the row's end shows the raw ring wrapping round
 //! (`(v210, v310, v010)` for pipe 3 at time 5). The values are symbolic: a partial sum is the list
 //! of voxels added so far, `(v310, v010, 0)`. Everything else is the emulator's own code: the
