@@ -1,0 +1,971 @@
+//! The engine's inner loops, for one base row at a time over a bitmask of chunks of [`CHUNK`]
+//! columns (`shearwarp.rs`, Step 4): the in-slice partial sums of the chunks, and their k pass,
+//! classification and compositing. [`Scalar`] runs them lane by lane through the
+//! [`Arithmetic`] trait, for every arithmetic; [`Avx512`] runs the `f32` datapath sixteen lanes
+//! at a time. Both do the same correctly rounded `f32` operations in the same order (no fused
+//! multiply-add), so their images agree bit for bit; tests compare them. The vector kernels
+//! are `x86_avx2` and `x86_avx512`, beside this file.
+
+// The loops index several parallel arrays (weights, taps, pixel planes) by one column.
+#![allow(clippy::needless_range_loop)]
+
+use crate::arith::{Arithmetic, FloatArith, WeightRow};
+use crate::classify::{Classifier, Composite, Projected, ProjectionMode, SubSteps};
+use crate::kernel::MAX_TAPS;
+use crate::shade::Shading;
+use crate::shearwarp::CHUNK;
+
+/// `prev_at` of a pixel without a sample yet: never `k - 1` of a sample slice.
+const NO_SAMPLE: u32 = u32::MAX;
+
+/// The values between slices that one sample slice composites before its own samples
+/// (`classify::SubSteps`, `--preintegrate N` with `N > 1`): the sub-steps, and per span column
+/// the opacity exponent of a sub-step. A pixel gets them only when it has a sample at the
+/// previous slice (its row state remembers that sample and its slice).
+#[derive(Clone, Copy, Debug)]
+pub struct Segments<'a> {
+    pub steps: &'a SubSteps,
+    pub r: &'a [f32],
+}
+
+/// A voxel row in its stored type, from its first voxel to the end of its level's data.
+#[derive(Clone, Copy, Debug)]
+pub enum RawRow<'a> {
+    U8(&'a [u8]),
+    U16(&'a [u16]),
+    I16(&'a [i16]),
+    F32(&'a [f32]),
+}
+
+impl RawRow<'_> {
+    /// Voxels from the row's start to the end of the data.
+    pub fn len(&self) -> usize {
+        match self {
+            RawRow::U8(v) => v.len(),
+            RawRow::U16(v) => v.len(),
+            RawRow::I16(v) => v.len(),
+            RawRow::F32(v) => v.len(),
+        }
+    }
+
+    /// Never empty in use; for clippy's sake.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+}
+
+/// What the i and j passes of one base row in one level slice read.
+pub struct RowTaps<'a, V, W> {
+    /// The `M` voxel rows of the footprint converted to datapath values with `ROW_PAD` edge
+    /// copies on each side (`rows[m]` for tap row `m`), or empty when not converted yet.
+    pub(crate) rows: &'a [&'a [V]],
+    /// The same rows in their stored type, and their length `n_i`.
+    pub(crate) raw: &'a [RawRow<'a>],
+    pub(crate) ni: usize,
+    /// Per span column, the index of its first tap in a converted row.
+    pub(crate) idx: &'a [i32],
+    /// Per chunk, the least and greatest of its columns' `idx`.
+    pub(crate) chunk_idx: &'a [(i32, i32)],
+    /// Per tap `l` and span column `c`, the weight `w[l * stride + c]`.
+    pub(crate) w: &'a [W],
+    pub(crate) stride: usize,
+    /// The row's j weights.
+    pub(crate) wj: &'a WeightRow<W>,
+}
+
+/// Which pixels of a band row are still compositing (early ray termination): a bit per
+/// pixel, a bit per chunk with a live pixel, and the sample slice at which each pixel turned
+/// opaque (`u32::MAX` while live).
+pub struct Liveness<'a> {
+    pub live: &'a mut [u64],
+    pub chunks: &'a mut [u64],
+    pub opaque_at: &'a mut [u32],
+    /// The sample slice being composited.
+    pub k: u32,
+}
+
+impl Liveness<'_> {
+    /// Marks the lanes `opaque` of chunk `c` opaque at this slice, and the chunk dead once none
+    /// of its lanes is live.
+    #[inline]
+    fn turned_opaque(&mut self, c: usize, opaque: u32) {
+        if opaque == 0 {
+            return;
+        }
+        let at = c * CHUNK;
+        self.live[at / 64] &= !((opaque as u64) << (at % 64));
+        if (self.live[at / 64] >> (at % 64)) & 0xFFFF == 0 {
+            self.chunks[c / 64] &= !(1u64 << (c % 64));
+        }
+        let mut bits = opaque;
+        while bits != 0 {
+            let q = bits.trailing_zeros() as usize;
+            bits &= bits - 1;
+            self.opaque_at[at + q] = self.k;
+        }
+    }
+}
+
+/// What a shaded row needs besides the planes: the Phong coefficients, the square of the flat
+/// threshold (`shade::flat_threshold`, as `f32`), and per span column the unit vector from
+/// the samples to the eye, in object axes.
+#[derive(Clone, Copy)]
+pub struct ShadeRow<'a> {
+    pub shading: &'a Shading,
+    pub flat: f32,
+    /// The x, y and z components, one slice each (for vector loads).
+    pub lights: [&'a [f32]; 3],
+}
+
+/// The inner loops of the engine in arithmetic `A`.
+pub trait Lanes<A: Arithmetic>: Sync {
+    /// The pixel state of one band row (colour and transmittance of every span column).
+    type Row: Send;
+    /// Which loops these are (`--stats`).
+    const NAME: &'static str;
+    /// True when [`Lanes::partials_row`] can read interior taps from the stored voxels, so
+    /// rows need converting only for the chunks it leaves.
+    const DIRECT: bool;
+
+    /// A row of `span` transparent pixels.
+    fn new_row(&self, arith: &A, span: usize) -> Self::Row;
+
+    /// The in-slice partial sums of the chunks set in `chunks` into `out` (one per span
+    /// column): for column `c`, `b = dot(wj, [dot(w_c, rows[m][idx[c] ..]) for m])`
+    /// (`docs/datapath.md` §4). Chunks that need the converted rows while `taps.rows` is empty
+    /// are left set in `chunks`, the others cleared. Returns the number of chunks computed.
+    fn partials_row(
+        &self,
+        arith: &A,
+        taps: &RowTaps<'_, A::V, A::W>,
+        chunks: &mut [u64],
+        out: &mut [A::V],
+    ) -> u64;
+
+    /// For each chunk set in `work`: the k pass `s = dot(wk, [planes[n][c] for n])` of its
+    /// columns in `range`, classification, and compositing with opacity exponent `r[c]` of
+    /// the columns live in `liveness`, which records the pixels that turn opaque (after the
+    /// whole slice). With `segments`, each live pixel whose previous sample was at slice
+    /// `liveness.k - 1` first composites the values between that sample and `s`
+    /// (`classify::SubSteps`), and every live pixel remembers `s`.
+    /// Returns (samples composited, samples computed).
+    #[allow(clippy::too_many_arguments)]
+    fn composite_row(
+        &self,
+        arith: &A,
+        row: &mut Self::Row,
+        planes: &[&[A::V]],
+        wk: &WeightRow<A::W>,
+        classifier: &Classifier,
+        r: &[f32],
+        range: (usize, usize),
+        work: &[u64],
+        segments: Option<Segments<'_>>,
+        liveness: Liveness<'_>,
+    ) -> (u64, u64);
+
+    /// [`Lanes::composite_row`] with gradient shading (`shade.rs`): `gradient[a]` are the
+    /// planes of gradient component `a`, combined by the same k pass as the value, and
+    /// `shade.lights[c]` the unit vector to the eye of column `c`. Each composited value
+    /// (sub-steps included, their gradient taken between the samples' like the value) has its
+    /// colour shaded by `shade::lit`. Every lane type runs the same scalar step per pixel
+    /// (`ShadedLanes`); the SIMD lanes bring their vector partial sums.
+    #[allow(clippy::too_many_arguments)]
+    fn composite_row_shaded(
+        &self,
+        arith: &A,
+        row: &mut Self::Row,
+        planes: &[&[A::V]],
+        gradient: [&[&[A::V]]; 3],
+        wk: &WeightRow<A::W>,
+        classifier: &Classifier,
+        r: &[f32],
+        range: (usize, usize),
+        work: &[u64],
+        segments: Option<Segments<'_>>,
+        liveness: Liveness<'_>,
+        shade: ShadeRow<'_>,
+    ) -> (u64, u64);
+
+    /// Premultiplied RGBA of span column `c`.
+    fn rgba(&self, arith: &A, row: &Self::Row, c: usize) -> [f32; 4];
+
+    /// For each chunk set in `work`: the k pass of its columns in `range`, and the sample's
+    /// value (`Arithmetic::sample_value`) added with weight `w` to the pixel's [`Projected`]
+    /// of `mode` (not [`ProjectionMode::Composite`]). Returns the samples computed.
+    #[allow(clippy::too_many_arguments)]
+    fn project_row(
+        &self,
+        arith: &A,
+        row: &mut Self::Row,
+        planes: &[&[A::V]],
+        wk: &WeightRow<A::W>,
+        mode: ProjectionMode,
+        w: f32,
+        range: (usize, usize),
+        work: &[u64],
+    ) -> u64;
+
+    /// The projected state of span column `c`.
+    fn projected(&self, row: &Self::Row, c: usize) -> Projected;
+}
+
+/// The chunks set in `words`, ascending.
+fn set_bits(words: &[u64]) -> impl Iterator<Item = usize> + '_ {
+    words.iter().enumerate().flat_map(|(w, &word)| {
+        let mut bits = word;
+        std::iter::from_fn(move || {
+            (bits != 0).then(|| {
+                let b = bits.trailing_zeros() as usize;
+                bits &= bits - 1;
+                w * 64 + b
+            })
+        })
+    })
+}
+
+/// The lanes of chunk `c` that lie in `lo ..= hi`.
+#[inline]
+fn range_lanes(c: usize, (lo, hi): (usize, usize)) -> u32 {
+    let at = c * CHUNK;
+    let a = lo.saturating_sub(at).min(CHUNK);
+    let b = (hi + 1).saturating_sub(at).min(CHUNK);
+    if a >= b {
+        0
+    } else {
+        (((1u64 << b) - 1) & !((1u64 << a) - 1)) as u32
+    }
+}
+
+/// The lanes of chunk `c` that lie in `lo ..= hi`, and those of them live in `live`.
+#[inline]
+fn chunk_lanes(c: usize, (lo, hi): (usize, usize), live: &[u64]) -> (u32, u32) {
+    let at = c * CHUNK;
+    let range = range_lanes(c, (lo, hi));
+    let live = ((live[at / 64] >> (at % 64)) & 0xFFFF) as u32;
+    (range, range & live)
+}
+
+/// A pixel's memory of its last sample, for [`Segments`].
+struct LaneState<V> {
+    prev: V,
+    prev_gradient: [V; 3],
+    prev_at: u32,
+}
+
+/// The inputs of [`Lanes::composite_row_shaded`], and its per-lane step, shared by every
+/// lane type: the shaded datapath is the same scalar code whatever holds the pixels, so its
+/// bits are the same in every lane.
+struct ShadedLanes<'a, 'b, V, W> {
+    planes: &'a [&'b [V]],
+    gradient: [&'a [&'b [V]]; 3],
+    wk: &'a WeightRow<W>,
+    classifier: &'a Classifier,
+    r: &'a [f32],
+    segments: Option<Segments<'a>>,
+    shade: ShadeRow<'a>,
+}
+
+/// One pixel's shaded step: composites its sample (and the segment before it) and says
+/// whether the pixel turned opaque.
+type ShadedStep<'s, P, V> = dyn FnMut(&mut P, &mut LaneState<V>) -> bool + 's;
+
+impl<V: Copy + Default, W: Copy> ShadedLanes<'_, '_, V, W> {
+    /// For each live column in `range` of the chunks set in `work`: `lane(col, step)` hands
+    /// the column's pixel and state to `step`. Returns (composited, computed).
+    fn run<A: Arithmetic<V = V, W = W>>(
+        &self,
+        arith: &A,
+        range: (usize, usize),
+        work: &[u64],
+        mut liveness: Liveness<'_>,
+        mut lane: impl FnMut(usize, &mut ShadedStep<'_, A::Pixel, V>) -> bool,
+    ) -> (u64, u64) {
+        let k = liveness.k;
+        let (mut composited, mut computed) = (0, 0);
+        let k_pass = |planes: &[&[V]], col: usize| {
+            let mut b = [V::default(); MAX_TAPS];
+            for (bn, plane) in b.iter_mut().zip(planes) {
+                *bn = plane[col];
+            }
+            arith.dot(self.wk.as_slice(), &b[..planes.len()])
+        };
+        let shade = self.shade;
+        let lit_of = |g: [V; 3], l: [f32; 3]| {
+            crate::shade::lit(
+                g.map(|x| arith.sample_value(x)),
+                l,
+                shade.flat,
+                shade.shading,
+            )
+        };
+        for c in set_bits(work) {
+            let (in_range, active) = chunk_lanes(c, range, liveness.live);
+            computed += in_range.count_ones() as u64;
+            composited += active.count_ones() as u64;
+            let mut opaque = 0;
+            let mut bits = active;
+            while bits != 0 {
+                let q = bits.trailing_zeros() as usize;
+                bits &= bits - 1;
+                let col = c * CHUNK + q;
+                let sample = k_pass(self.planes, col);
+                let g = self.gradient.map(|p| k_pass(p, col));
+                let l = shade.lights.map(|c| c[col]);
+                let mut step = |pixel: &mut A::Pixel, state: &mut LaneState<V>| {
+                    if let Some(seg) = self.segments {
+                        // The segment from the previous slice's sample, its gradient between
+                        // the two samples' as the value is, then this sample.
+                        if k > 0 && state.prev_at == k - 1 {
+                            let (prev, prev_g) = (state.prev, state.prev_gradient);
+                            for j in 0..seg.steps.weights().len() {
+                                let v = arith.between(prev, sample, j, seg.steps);
+                                let gj =
+                                    [0, 1, 2].map(|a| arith.between(prev_g[a], g[a], j, seg.steps));
+                                arith.composite_lit(pixel, self.classifier, v, seg.r[col], || {
+                                    lit_of(gj, l)
+                                });
+                            }
+                        }
+                        state.prev = sample;
+                        state.prev_gradient = g;
+                        state.prev_at = k;
+                    }
+                    arith.composite_lit(pixel, self.classifier, sample, self.r[col], || {
+                        lit_of(g, l)
+                    });
+                    arith.is_opaque(pixel)
+                };
+                if lane(col, &mut step) {
+                    opaque |= 1 << q;
+                }
+            }
+            liveness.turned_opaque(c, opaque);
+        }
+        (composited, computed)
+    }
+}
+
+/// [`Lanes::composite_row_shaded`] on a structure-of-arrays row: the shared scalar step, lane
+/// by lane (the partial sums before it ran in the vector lanes).
+#[allow(clippy::too_many_arguments)]
+fn composite_shaded_soa(
+    row: &mut SoaRow,
+    planes: &[&[f32]],
+    gradient: [&[&[f32]]; 3],
+    wk: &WeightRow<f32>,
+    classifier: &Classifier,
+    r: &[f32],
+    range: (usize, usize),
+    work: &[u64],
+    segments: Option<Segments<'_>>,
+    liveness: Liveness<'_>,
+    shade: ShadeRow<'_>,
+) -> (u64, u64) {
+    let lanes = ShadedLanes {
+        planes,
+        gradient,
+        wk,
+        classifier,
+        r,
+        segments,
+        shade,
+    };
+    lanes.run(&FloatArith, range, work, liveness, |col, step| {
+        let mut pixel = Composite {
+            c: [row.red[col], row.green[col], row.blue[col]],
+            t: row.t[col],
+        };
+        let mut state = LaneState {
+            prev: row.prev[col],
+            prev_gradient: row.prev_gradient.each_ref().map(|g| g[col]),
+            prev_at: row.prev_at[col],
+        };
+        let opaque = step(&mut pixel, &mut state);
+        [row.red[col], row.green[col], row.blue[col]] = pixel.c;
+        row.t[col] = pixel.t;
+        (row.prev[col], row.prev_at[col]) = (state.prev, state.prev_at);
+        for (g, v) in row.prev_gradient.iter_mut().zip(state.prev_gradient) {
+            g[col] = v;
+        }
+        opaque
+    })
+}
+
+/// Lane by lane, through the [`Arithmetic`] trait: every arithmetic, any machine.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Scalar;
+
+/// The pixel state of a band row for [`Scalar`]: the pixels, and each one's last sample and
+/// the slice it was taken at (for [`Segments`]).
+pub struct ScalarRow<P, V> {
+    pixels: Vec<P>,
+    prev: Vec<V>,
+    /// The last sample's gradient (shaded renders with sub-steps).
+    prev_gradient: Vec<[V; 3]>,
+    prev_at: Vec<u32>,
+    /// The pixels of a projection mode.
+    proj: Vec<Projected>,
+}
+
+impl<A: Arithmetic> Lanes<A> for Scalar {
+    type Row = ScalarRow<A::Pixel, A::V>;
+    const NAME: &'static str = "scalar";
+    const DIRECT: bool = false;
+
+    fn new_row(&self, arith: &A, span: usize) -> Self::Row {
+        ScalarRow {
+            pixels: vec![arith.new_pixel(); span],
+            prev: vec![A::V::default(); span],
+            prev_gradient: vec![[A::V::default(); 3]; span],
+            prev_at: vec![NO_SAMPLE; span],
+            proj: vec![Projected::default(); span],
+        }
+    }
+
+    fn partials_row(
+        &self,
+        arith: &A,
+        taps: &RowTaps<'_, A::V, A::W>,
+        chunks: &mut [u64],
+        out: &mut [A::V],
+    ) -> u64 {
+        let m = taps.raw.len();
+        if taps.rows.len() < m {
+            return 0;
+        }
+        let mut n = 0;
+        for c in set_bits(chunks) {
+            n += 1;
+            for col in c * CHUNK..(c + 1) * CHUNK {
+                let mut wi = [A::W::default(); MAX_TAPS];
+                for (l, x) in wi[..m].iter_mut().enumerate() {
+                    *x = taps.w[l * taps.stride + col];
+                }
+                let first = taps.idx[col] as usize;
+                let mut a = [A::V::default(); MAX_TAPS];
+                for (am, row) in a[..m].iter_mut().zip(taps.rows) {
+                    *am = arith.dot(&wi[..m], &row[first..first + m]);
+                }
+                out[col] = arith.dot(taps.wj.as_slice(), &a[..m]);
+            }
+        }
+        chunks.fill(0);
+        n
+    }
+
+    fn composite_row(
+        &self,
+        arith: &A,
+        row: &mut Self::Row,
+        planes: &[&[A::V]],
+        wk: &WeightRow<A::W>,
+        classifier: &Classifier,
+        r: &[f32],
+        range: (usize, usize),
+        work: &[u64],
+        segments: Option<Segments<'_>>,
+        mut liveness: Liveness<'_>,
+    ) -> (u64, u64) {
+        let k = liveness.k;
+        let (mut composited, mut computed) = (0, 0);
+        for c in set_bits(work) {
+            let (in_range, active) = chunk_lanes(c, range, liveness.live);
+            computed += in_range.count_ones() as u64;
+            composited += active.count_ones() as u64;
+            let mut opaque = 0;
+            let mut bits = active;
+            while bits != 0 {
+                let q = bits.trailing_zeros() as usize;
+                bits &= bits - 1;
+                let col = c * CHUNK + q;
+                let mut b = [A::V::default(); MAX_TAPS];
+                for (bn, plane) in b.iter_mut().zip(planes) {
+                    *bn = plane[col];
+                }
+                let sample = arith.dot(wk.as_slice(), &b[..planes.len()]);
+                let pixel = &mut row.pixels[col];
+                if let Some(seg) = segments {
+                    // The segment from the previous slice's sample, then this sample.
+                    if k > 0 && row.prev_at[col] == k - 1 {
+                        let prev = row.prev[col];
+                        arith.composite_between(
+                            pixel, classifier, prev, sample, seg.steps, seg.r[col],
+                        );
+                    }
+                    row.prev[col] = sample;
+                    row.prev_at[col] = k;
+                }
+                arith.composite(pixel, classifier, sample, r[col]);
+                if arith.is_opaque(pixel) {
+                    opaque |= 1 << q;
+                }
+            }
+            liveness.turned_opaque(c, opaque);
+        }
+        (composited, computed)
+    }
+
+    fn composite_row_shaded(
+        &self,
+        arith: &A,
+        row: &mut Self::Row,
+        planes: &[&[A::V]],
+        gradient: [&[&[A::V]]; 3],
+        wk: &WeightRow<A::W>,
+        classifier: &Classifier,
+        r: &[f32],
+        range: (usize, usize),
+        work: &[u64],
+        segments: Option<Segments<'_>>,
+        liveness: Liveness<'_>,
+        shade: ShadeRow<'_>,
+    ) -> (u64, u64) {
+        let lanes = ShadedLanes {
+            planes,
+            gradient,
+            wk,
+            classifier,
+            r,
+            segments,
+            shade,
+        };
+        lanes.run(arith, range, work, liveness, |col, step| {
+            let mut state = LaneState {
+                prev: row.prev[col],
+                prev_gradient: row.prev_gradient[col],
+                prev_at: row.prev_at[col],
+            };
+            let opaque = step(&mut row.pixels[col], &mut state);
+            (row.prev[col], row.prev_gradient[col], row.prev_at[col]) =
+                (state.prev, state.prev_gradient, state.prev_at);
+            opaque
+        })
+    }
+
+    fn rgba(&self, arith: &A, row: &Self::Row, c: usize) -> [f32; 4] {
+        arith.rgba(&row.pixels[c])
+    }
+
+    fn project_row(
+        &self,
+        arith: &A,
+        row: &mut Self::Row,
+        planes: &[&[A::V]],
+        wk: &WeightRow<A::W>,
+        mode: ProjectionMode,
+        w: f32,
+        range: (usize, usize),
+        work: &[u64],
+    ) -> u64 {
+        let mut computed = 0;
+        for c in set_bits(work) {
+            let in_range = range_lanes(c, range);
+            computed += in_range.count_ones() as u64;
+            let mut bits = in_range;
+            while bits != 0 {
+                let q = bits.trailing_zeros() as usize;
+                bits &= bits - 1;
+                let col = c * CHUNK + q;
+                let mut b = [A::V::default(); MAX_TAPS];
+                for (bn, plane) in b.iter_mut().zip(planes) {
+                    *bn = plane[col];
+                }
+                let sample = arith.dot(wk.as_slice(), &b[..planes.len()]);
+                row.proj[col].add(mode, arith.sample_value(sample), w);
+            }
+        }
+        computed
+    }
+
+    fn projected(&self, row: &Self::Row, c: usize) -> Projected {
+        row.proj[c]
+    }
+}
+
+/// The AVX-512 loops, when this machine has them.
+pub fn avx512() -> Option<Avx512> {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512f")
+            && std::arch::is_x86_feature_detected!("popcnt")
+            && std::arch::is_x86_feature_detected!("bmi1")
+            && std::arch::is_x86_feature_detected!("bmi2")
+        {
+            return Some(Avx512 { _private: () });
+        }
+    }
+    None
+}
+
+/// Sixteen `f32` lanes with AVX-512 (x86-64 only; with POPCNT and BMI1/2 for the chunk
+/// masks); made only by [`avx512`], on a machine that has the instructions.
+#[derive(Clone, Copy, Debug)]
+pub struct Avx512 {
+    _private: (),
+}
+
+/// The pixel state of a band row in structure-of-arrays form, for vector loads.
+pub struct SoaRow {
+    red: Vec<f32>,
+    green: Vec<f32>,
+    blue: Vec<f32>,
+    t: Vec<f32>,
+    /// Each pixel's last sample and its slice (for [`Segments`]).
+    prev: Vec<f32>,
+    /// The last sample's gradient, a component per vector (shaded renders with sub-steps).
+    prev_gradient: [Vec<f32>; 3],
+    prev_at: Vec<u32>,
+    /// The pixels of a projection mode ([`Projected`]).
+    acc: Vec<f32>,
+    weight: Vec<f32>,
+}
+
+impl SoaRow {
+    /// A row of `span` transparent pixels.
+    fn new(span: usize) -> SoaRow {
+        SoaRow {
+            red: vec![0.0; span],
+            green: vec![0.0; span],
+            blue: vec![0.0; span],
+            t: vec![1.0; span],
+            prev: vec![0.0; span],
+            prev_gradient: std::array::from_fn(|_| vec![0.0; span]),
+            prev_at: vec![NO_SAMPLE; span],
+            acc: vec![0.0; span],
+            weight: vec![0.0; span],
+        }
+    }
+
+    /// Premultiplied RGBA of column `c`.
+    fn rgba(&self, c: usize) -> [f32; 4] {
+        [self.red[c], self.green[c], self.blue[c], 1.0 - self.t[c]]
+    }
+}
+
+/// The lengths the vector `partials_row` kernels rely on: weight and output rows of whole
+/// chunks, chunk bounds for every chunk (those of `idx`: the kernels trust them).
+fn check_partials(taps: &RowTaps<'_, f32, f32>, chunks: &[u64], out: &[f32]) {
+    let (m, span) = (taps.raw.len(), taps.stride);
+    assert!(taps.idx.len() >= span && out.len() >= span && taps.w.len() >= m * span);
+    assert!(span.is_multiple_of(CHUNK) && (1..=MAX_TAPS).contains(&m));
+    assert!(taps.chunk_idx.len() * CHUNK >= span && chunks.len() * 64 * CHUNK >= span);
+    debug_assert!(taps.chunk_idx.iter().enumerate().all(|(c, &(lo, hi))| {
+        let i = &taps.idx[c * CHUNK..(c + 1) * CHUNK];
+        i.iter().all(|&x| x >= lo && x <= hi)
+    }));
+}
+
+/// The lengths the vector `composite_row` kernels rely on: planes, exponents, work and
+/// liveness covering the row's span.
+fn check_composite(
+    row: &SoaRow,
+    planes: &[&[f32]],
+    r: &[f32],
+    work: &[u64],
+    liveness: &Liveness<'_>,
+) {
+    let span = row.t.len();
+    assert!(r.len() >= span && planes.iter().all(|p| p.len() >= span));
+    assert!(work.len() * 64 * CHUNK >= span && liveness.live.len() * 64 >= span);
+    assert!(liveness.opaque_at.len() >= span);
+}
+
+/// `Lanes::project_row` on a structure-of-arrays row, eight lanes at a time in portable code
+/// that the compiler vectorizes (the k pass, then the mode's update, as `Projected::add`): the
+/// projection modes do no classification per sample, so they need no intrinsics.
+#[allow(clippy::too_many_arguments)]
+fn project_soa(
+    row: &mut SoaRow,
+    planes: &[&[f32]],
+    wk: &WeightRow<f32>,
+    mode: ProjectionMode,
+    w: f32,
+    range: (usize, usize),
+    work: &[u64],
+) -> u64 {
+    let span = row.t.len();
+    assert!(planes.iter().all(|p| p.len() >= span));
+    let mut computed = 0;
+    for c in set_bits(work) {
+        if c * CHUNK >= span {
+            break;
+        }
+        let in_range = range_lanes(c, range);
+        computed += in_range.count_ones() as u64;
+        let at = c * CHUNK;
+        let mut s = [0f32; CHUNK];
+        for (n, plane) in planes.iter().enumerate() {
+            let wn = wk.w[n];
+            for (q, sq) in s.iter_mut().enumerate() {
+                *sq += wn * plane[at + q];
+            }
+        }
+        for (q, &v) in s.iter().enumerate() {
+            if in_range & (1 << q) != 0 {
+                let mut p = Projected {
+                    acc: row.acc[at + q],
+                    weight: row.weight[at + q],
+                };
+                p.add(mode, v, w);
+                row.acc[at + q] = p.acc;
+                row.weight[at + q] = p.weight;
+            }
+        }
+    }
+    computed
+}
+
+/// Floats a vector load of taps may read past a chunk's first tap (`band::ROW_SLACK`).
+const TAP_WINDOW: usize = 32;
+
+impl Lanes<FloatArith> for Avx512 {
+    type Row = SoaRow;
+    const NAME: &'static str = "avx512";
+    const DIRECT: bool = true;
+
+    fn new_row(&self, _arith: &FloatArith, span: usize) -> SoaRow {
+        SoaRow::new(span)
+    }
+
+    fn partials_row(
+        &self,
+        _arith: &FloatArith,
+        taps: &RowTaps<'_, f32, f32>,
+        chunks: &mut [u64],
+        out: &mut [f32],
+    ) -> u64 {
+        // Every read stays in bounds: the weight and output rows hold whole chunks, and each
+        // chunk's tap indices are checked against the rows (a tap index is at most
+        // n_i - 1 + PAD and a converted row holds n_i + 2 PAD + TAP_WINDOW values).
+        check_partials(taps, chunks, out);
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: an `Avx512` exists only where the CPU has AVX-512F; every chunk's tap
+        // indices are checked against the rows in the loop before its loads.
+        unsafe {
+            x86_avx512::partials_row(taps, chunks, out)
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        unreachable!("no AVX-512 lanes off x86-64")
+    }
+
+    fn composite_row(
+        &self,
+        _arith: &FloatArith,
+        row: &mut SoaRow,
+        planes: &[&[f32]],
+        wk: &WeightRow<f32>,
+        classifier: &Classifier,
+        r: &[f32],
+        range: (usize, usize),
+        work: &[u64],
+        segments: Option<Segments<'_>>,
+        liveness: Liveness<'_>,
+    ) -> (u64, u64) {
+        check_composite(row, planes, r, work, &liveness);
+        if let Some(seg) = segments {
+            assert!(seg.r.len() >= row.t.len());
+        }
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: an `Avx512` exists only where the CPU has AVX-512F; chunks beyond the span
+        // are not read (checked in the loop), and table indices are clamped to the table.
+        unsafe {
+            match segments {
+                None => {
+                    x86_avx512::composite_row(row, planes, wk, classifier, r, range, work, liveness)
+                }
+                Some(seg) => x86_avx512::composite_row_segments(
+                    row, planes, wk, classifier, r, range, work, seg, liveness,
+                ),
+            }
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        unreachable!("no AVX-512 lanes off x86-64")
+    }
+
+    fn composite_row_shaded(
+        &self,
+        _arith: &FloatArith,
+        row: &mut SoaRow,
+        planes: &[&[f32]],
+        gradient: [&[&[f32]]; 3],
+        wk: &WeightRow<f32>,
+        classifier: &Classifier,
+        r: &[f32],
+        range: (usize, usize),
+        work: &[u64],
+        segments: Option<Segments<'_>>,
+        liveness: Liveness<'_>,
+        shade: ShadeRow<'_>,
+    ) -> (u64, u64) {
+        composite_shaded_soa(
+            row, planes, gradient, wk, classifier, r, range, work, segments, liveness, shade,
+        )
+    }
+
+    fn rgba(&self, _arith: &FloatArith, row: &SoaRow, c: usize) -> [f32; 4] {
+        row.rgba(c)
+    }
+
+    fn project_row(
+        &self,
+        _arith: &FloatArith,
+        row: &mut SoaRow,
+        planes: &[&[f32]],
+        wk: &WeightRow<f32>,
+        mode: ProjectionMode,
+        w: f32,
+        range: (usize, usize),
+        work: &[u64],
+    ) -> u64 {
+        project_soa(row, planes, wk, mode, w, range, work)
+    }
+
+    fn projected(&self, row: &SoaRow, c: usize) -> Projected {
+        Projected {
+            acc: row.acc[c],
+            weight: row.weight[c],
+        }
+    }
+}
+
+/// The AVX2 loops, when this machine has them (for CPUs without AVX-512).
+pub fn avx2() -> Option<Avx2> {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx2")
+            && std::arch::is_x86_feature_detected!("popcnt")
+            && std::arch::is_x86_feature_detected!("bmi1")
+        {
+            return Some(Avx2 { _private: () });
+        }
+    }
+    None
+}
+
+/// Eight `f32` lanes with AVX2 (x86-64 only), each chunk in two halves; made only by
+/// [`avx2`], on a machine that has the instructions. It reads the converted rows by gathers
+/// (no direct reads of the stored voxels).
+#[derive(Clone, Copy, Debug)]
+pub struct Avx2 {
+    _private: (),
+}
+
+impl Lanes<FloatArith> for Avx2 {
+    type Row = SoaRow;
+    const NAME: &'static str = "avx2";
+    const DIRECT: bool = false;
+
+    fn new_row(&self, _arith: &FloatArith, span: usize) -> SoaRow {
+        SoaRow::new(span)
+    }
+
+    fn partials_row(
+        &self,
+        _arith: &FloatArith,
+        taps: &RowTaps<'_, f32, f32>,
+        chunks: &mut [u64],
+        out: &mut [f32],
+    ) -> u64 {
+        check_partials(taps, chunks, out);
+        if taps.rows.len() < taps.raw.len() {
+            return 0;
+        }
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: an `Avx2` exists only where the CPU has AVX2; every chunk's tap indices are
+        // checked against the rows in the loop before its gathers.
+        unsafe {
+            x86_avx2::partials_row(taps, chunks, out)
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        unreachable!("no AVX2 lanes off x86-64")
+    }
+
+    fn composite_row(
+        &self,
+        _arith: &FloatArith,
+        row: &mut SoaRow,
+        planes: &[&[f32]],
+        wk: &WeightRow<f32>,
+        classifier: &Classifier,
+        r: &[f32],
+        range: (usize, usize),
+        work: &[u64],
+        segments: Option<Segments<'_>>,
+        liveness: Liveness<'_>,
+    ) -> (u64, u64) {
+        check_composite(row, planes, r, work, &liveness);
+        if let Some(seg) = segments {
+            assert!(seg.r.len() >= row.t.len());
+        }
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: as for `partials_row`; table indices are clamped to the table.
+        unsafe {
+            x86_avx2::composite_row(
+                row, planes, wk, classifier, r, range, work, segments, liveness,
+            )
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        unreachable!("no AVX2 lanes off x86-64")
+    }
+
+    fn composite_row_shaded(
+        &self,
+        _arith: &FloatArith,
+        row: &mut SoaRow,
+        planes: &[&[f32]],
+        gradient: [&[&[f32]]; 3],
+        wk: &WeightRow<f32>,
+        classifier: &Classifier,
+        r: &[f32],
+        range: (usize, usize),
+        work: &[u64],
+        segments: Option<Segments<'_>>,
+        liveness: Liveness<'_>,
+        shade: ShadeRow<'_>,
+    ) -> (u64, u64) {
+        check_composite(row, planes, r, work, &liveness);
+        assert!(gradient
+            .iter()
+            .all(|g| g.len() == planes.len() && g.iter().all(|p| p.len() >= row.t.len())));
+        assert!(shade.lights.iter().all(|l| l.len() >= row.t.len()));
+        // SAFETY: `avx2()` made this value only where the CPU has AVX2; the lengths the
+        // kernel relies on are checked above.
+        unsafe {
+            x86_avx2::composite_row_shaded(
+                row, planes, gradient, wk, classifier, r, range, work, segments, liveness, shade,
+            )
+        }
+    }
+
+    fn rgba(&self, _arith: &FloatArith, row: &SoaRow, c: usize) -> [f32; 4] {
+        row.rgba(c)
+    }
+
+    fn project_row(
+        &self,
+        _arith: &FloatArith,
+        row: &mut SoaRow,
+        planes: &[&[f32]],
+        wk: &WeightRow<f32>,
+        mode: ProjectionMode,
+        w: f32,
+        range: (usize, usize),
+        work: &[u64],
+    ) -> u64 {
+        project_soa(row, planes, wk, mode, w, range, work)
+    }
+
+    fn projected(&self, row: &SoaRow, c: usize) -> Projected {
+        Projected {
+            acc: row.acc[c],
+            weight: row.weight[c],
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod x86_avx2;
+
+#[cfg(target_arch = "x86_64")]
+mod x86_avx512;

@@ -1,0 +1,446 @@
+//! The AVX2 kernels: the scalar datapath's operations, eight lanes at a time, in the same
+//! order (`classify.rs`, `kernel::dot1`); a chunk of sixteen columns is two halves.
+
+use std::arch::x86_64::*;
+
+use super::{RowTaps, SoaRow};
+use crate::arith::WeightRow;
+use crate::classify::{Classifier, EXP2M1_COEFFS, OPAQUE_TRANSMITTANCE};
+use crate::shearwarp::CHUNK;
+
+/// `Lanes::partials_row` for AVX2, from the converted rows by gathers.
+#[target_feature(enable = "avx2,popcnt,bmi1")]
+pub(super) unsafe fn partials_row(
+    taps: &RowTaps<'_, f32, f32>,
+    chunks: &mut [u64],
+    out: &mut [f32],
+) -> u64 {
+    let m = taps.rows.len();
+    let span = taps.stride;
+    let row_len = taps.rows.iter().map(|r| r.len()).min().unwrap_or(0);
+    let mut n = 0;
+    for w in 0..chunks.len() {
+        let mut bits = chunks[w];
+        while bits != 0 {
+            let c = w * 64 + bits.trailing_zeros() as usize;
+            bits &= bits - 1;
+            chunks[w] &= !(1u64 << (c % 64));
+            if c * CHUNK >= span {
+                continue;
+            }
+            let (lo, hi) = taps.chunk_idx[c];
+            assert!(lo >= 0 && hi as usize + m <= row_len);
+            n += 1;
+            for half in 0..2 {
+                let at = c * CHUNK + 8 * half;
+                let first = _mm256_loadu_si256(taps.idx.as_ptr().add(at) as *const __m256i);
+                let mut b = _mm256_setzero_ps();
+                for (mm, row) in taps.rows.iter().enumerate() {
+                    let mut a = _mm256_setzero_ps();
+                    for l in 0..m {
+                        let i = _mm256_add_epi32(first, _mm256_set1_epi32(l as i32));
+                        let v = _mm256_i32gather_ps::<4>(row.as_ptr(), i);
+                        let wl = _mm256_loadu_ps(taps.w.as_ptr().add(l * taps.stride + at));
+                        a = _mm256_add_ps(a, _mm256_mul_ps(wl, v));
+                    }
+                    b = _mm256_add_ps(b, _mm256_mul_ps(_mm256_set1_ps(taps.wj.w[mm]), a));
+                }
+                _mm256_storeu_ps(out.as_mut_ptr().add(at), b);
+            }
+        }
+    }
+    n
+}
+
+/// `1 - 2^x` lane by lane: `classify::one_minus_exp2`.
+#[target_feature(enable = "avx2,popcnt,bmi1")]
+#[inline]
+unsafe fn one_minus_exp2(x: __m256) -> __m256 {
+    let big = _mm256_cmp_ps::<_CMP_NGE_UQ>(x, _mm256_set1_ps(-126.0));
+    let y = _mm256_add_ps(x, _mm256_set1_ps(0.5));
+    let t = _mm256_cvttps_epi32(y);
+    // Where trunc(y) lies above y, one less: the comparison's all-ones is -1.
+    let above = _mm256_castps_si256(_mm256_cmp_ps::<_CMP_GT_OQ>(_mm256_cvtepi32_ps(t), y));
+    let n = _mm256_add_epi32(t, above);
+    let f = _mm256_sub_ps(x, _mm256_cvtepi32_ps(n));
+    let c = EXP2M1_COEFFS;
+    let mut p = _mm256_set1_ps(c[5]);
+    for &ci in c[..5].iter().rev() {
+        p = _mm256_add_ps(_mm256_mul_ps(p, f), _mm256_set1_ps(ci));
+    }
+    let e = _mm256_mul_ps(f, p);
+    let near = _mm256_sub_ps(_mm256_setzero_ps(), e);
+    let scale = _mm256_castsi256_ps(_mm256_slli_epi32::<23>(_mm256_add_epi32(
+        n,
+        _mm256_set1_epi32(127),
+    )));
+    let one = _mm256_set1_ps(1.0);
+    let far = _mm256_sub_ps(one, _mm256_mul_ps(scale, _mm256_add_ps(one, e)));
+    let zero_n = _mm256_castsi256_ps(_mm256_cmpeq_epi32(n, _mm256_setzero_si256()));
+    let alpha = _mm256_blendv_ps(far, near, zero_n);
+    _mm256_blendv_ps(alpha, one, big)
+}
+
+/// The lanes of `bits` (eight) as a vector mask.
+#[target_feature(enable = "avx2,popcnt,bmi1")]
+#[inline]
+unsafe fn lane_mask(bits: u32) -> __m256 {
+    let lanes = _mm256_setr_epi32(1, 2, 4, 8, 16, 32, 64, 128);
+    let set = _mm256_and_si256(_mm256_set1_epi32(bits as i32), lanes);
+    _mm256_castsi256_ps(_mm256_cmpeq_epi32(set, lanes))
+}
+
+/// Colour and opacity of eight samples, for compositing.
+#[derive(Clone, Copy)]
+struct Classified {
+    red: __m256,
+    green: __m256,
+    blue: __m256,
+    alpha: __m256,
+}
+
+/// Entries `e` of the interleaved table (`Classifier::entries`, `[r, g, b, la]`): one
+/// 16-byte load per lane and a 4x4 transpose per half, cheaper than four gathers on CPUs
+/// whose gathers are microcoded. `e` lies in the table (clamped by the caller).
+#[target_feature(enable = "avx2,popcnt,bmi1")]
+#[inline]
+unsafe fn lookup(e: __m256i, entries: &[[f32; 4]]) -> (__m256, __m256, __m256, __m256) {
+    let mut idx = [0i32; 8];
+    _mm256_storeu_si256(idx.as_mut_ptr() as *mut __m256i, e);
+    let p = entries.as_ptr() as *const f32;
+    let row = |a: usize, b: usize| {
+        _mm256_insertf128_ps::<1>(
+            _mm256_castps128_ps256(_mm_loadu_ps(p.add(idx[a] as usize * 4))),
+            _mm_loadu_ps(p.add(idx[b] as usize * 4)),
+        )
+    };
+    let (r0, r1, r2, r3) = (row(0, 4), row(1, 5), row(2, 6), row(3, 7));
+    let t0 = _mm256_castps_pd(_mm256_unpacklo_ps(r0, r1));
+    let t1 = _mm256_castps_pd(_mm256_unpackhi_ps(r0, r1));
+    let t2 = _mm256_castps_pd(_mm256_unpacklo_ps(r2, r3));
+    let t3 = _mm256_castps_pd(_mm256_unpackhi_ps(r2, r3));
+    (
+        _mm256_castpd_ps(_mm256_unpacklo_pd(t0, t2)),
+        _mm256_castpd_ps(_mm256_unpackhi_pd(t0, t2)),
+        _mm256_castpd_ps(_mm256_unpacklo_pd(t1, t3)),
+        _mm256_castpd_ps(_mm256_unpackhi_pd(t1, t3)),
+    )
+}
+
+/// Colour and opacity of eight values `s`, opacity exponents from `r_at`:
+/// `classify::Classifier::classify` lane by lane.
+#[target_feature(enable = "avx2,popcnt,bmi1")]
+#[inline]
+unsafe fn classify(s: __m256, classifier: &Classifier, r_at: *const f32) -> Classified {
+    let (t0, inv, last) = classifier.entry_params();
+    // The table entry: min(max((s - t0) / h + 1/2, 0), n - 1).
+    let x = _mm256_add_ps(
+        _mm256_mul_ps(_mm256_sub_ps(s, _mm256_set1_ps(t0)), _mm256_set1_ps(inv)),
+        _mm256_set1_ps(0.5),
+    );
+    let x = _mm256_min_ps(_mm256_max_ps(x, _mm256_setzero_ps()), _mm256_set1_ps(last));
+    let e = _mm256_cvttps_epi32(x);
+    let (red, green, blue, la) = lookup(e, &classifier.entries);
+    let nonzero = _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_NEQ_UQ>(la, _mm256_setzero_ps()));
+    let alpha = if nonzero == 0 {
+        _mm256_setzero_ps()
+    } else {
+        one_minus_exp2(_mm256_mul_ps(_mm256_loadu_ps(r_at), la))
+    };
+    Classified {
+        red,
+        green,
+        blue,
+        alpha,
+    }
+}
+
+/// Compositing of the lanes `act` (eight bits) at span column `at`, if any of them is
+/// visible. Returns the lanes that turned opaque.
+#[target_feature(enable = "avx2,popcnt,bmi1")]
+#[inline]
+unsafe fn composite(row: &mut SoaRow, at: usize, q: &Classified, act: u32) -> u32 {
+    let alpha = q.alpha;
+    let visible =
+        _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_NEQ_UQ>(alpha, _mm256_setzero_ps())) as u32 & act;
+    if visible == 0 {
+        return 0;
+    }
+    let mask = lane_mask(act);
+    let t_ptr = row.t.as_mut_ptr().add(at);
+    let t = _mm256_loadu_ps(t_ptr);
+    let ta = _mm256_mul_ps(t, alpha);
+    for (plane, colour) in [
+        (row.red.as_mut_ptr(), q.red),
+        (row.green.as_mut_ptr(), q.green),
+        (row.blue.as_mut_ptr(), q.blue),
+    ] {
+        let cp = plane.add(at);
+        let old = _mm256_loadu_ps(cp);
+        let sum = _mm256_add_ps(old, _mm256_mul_ps(ta, colour));
+        _mm256_storeu_ps(cp, _mm256_blendv_ps(old, sum, mask));
+    }
+    let t_new = _mm256_mul_ps(t, _mm256_sub_ps(_mm256_set1_ps(1.0), alpha));
+    _mm256_storeu_ps(t_ptr, _mm256_blendv_ps(t, t_new, mask));
+    let dark = _mm256_cmp_ps::<_CMP_LT_OQ>(t_new, _mm256_set1_ps(OPAQUE_TRANSMITTANCE));
+    _mm256_movemask_ps(dark) as u32 & act
+}
+
+/// `Lanes::composite_row` for AVX2: per chunk, two halves of eight lanes.
+#[target_feature(enable = "avx2,popcnt,bmi1")]
+#[allow(clippy::too_many_arguments)]
+pub(super) unsafe fn composite_row(
+    row: &mut SoaRow,
+    planes: &[&[f32]],
+    wk: &WeightRow<f32>,
+    classifier: &Classifier,
+    r: &[f32],
+    range: (usize, usize),
+    work: &[u64],
+    segments: Option<super::Segments<'_>>,
+    mut liveness: super::Liveness<'_>,
+) -> (u64, u64) {
+    let span = row.t.len();
+    let k = liveness.k;
+    let (mut composited, mut computed) = (0, 0);
+    for (w, &word) in work.iter().enumerate() {
+        let mut bits = word;
+        while bits != 0 {
+            let c = w * 64 + bits.trailing_zeros() as usize;
+            bits &= bits - 1;
+            if c * CHUNK >= span {
+                break;
+            }
+            let (in_range, active) = super::chunk_lanes(c, range, liveness.live);
+            computed += in_range.count_ones() as u64;
+            composited += active.count_ones() as u64;
+            let mut opaque = 0u32;
+            for half in 0..2 {
+                let at = c * CHUNK + 8 * half;
+                let act = (active >> (8 * half)) & 0xFF;
+                // The k pass.
+                let mut s = _mm256_setzero_ps();
+                for (n, plane) in planes.iter().enumerate() {
+                    let b = _mm256_loadu_ps(plane.as_ptr().add(at));
+                    s = _mm256_add_ps(s, _mm256_mul_ps(_mm256_set1_ps(wk.w[n]), b));
+                }
+                if let Some(seg) = segments {
+                    // The values between the previous slice's samples and these.
+                    let prev_at =
+                        _mm256_loadu_si256(row.prev_at.as_ptr().add(at) as *const __m256i);
+                    let same = _mm256_cmpeq_epi32(prev_at, _mm256_set1_epi32(k as i32 - 1));
+                    let valid = if k > 0 {
+                        _mm256_movemask_ps(_mm256_castsi256_ps(same)) as u32 & act
+                    } else {
+                        0
+                    };
+                    if valid != 0 {
+                        let p = _mm256_loadu_ps(row.prev.as_ptr().add(at));
+                        let d = _mm256_sub_ps(s, p);
+                        let (lo, hi) = (_mm256_min_ps(p, s), _mm256_max_ps(p, s));
+                        for &wj in seg.steps.weights() {
+                            let v = _mm256_add_ps(p, _mm256_mul_ps(d, _mm256_set1_ps(wj)));
+                            let v = _mm256_min_ps(_mm256_max_ps(v, lo), hi);
+                            let q = classify(v, classifier, seg.r.as_ptr().add(at));
+                            opaque |= composite(row, at, &q, valid) << (8 * half);
+                        }
+                    }
+                    let mask = lane_mask(act);
+                    let pp = row.prev.as_mut_ptr().add(at);
+                    _mm256_storeu_ps(pp, _mm256_blendv_ps(_mm256_loadu_ps(pp), s, mask));
+                    let pa = row.prev_at.as_mut_ptr().add(at) as *mut __m256i;
+                    let now = _mm256_blendv_ps(
+                        _mm256_castsi256_ps(_mm256_loadu_si256(pa)),
+                        _mm256_castsi256_ps(_mm256_set1_epi32(k as i32)),
+                        mask,
+                    );
+                    _mm256_storeu_si256(pa, _mm256_castps_si256(now));
+                }
+                let q = classify(s, classifier, r.as_ptr().add(at));
+                opaque |= composite(row, at, &q, act) << (8 * half);
+            }
+            liveness.turned_opaque(c, opaque);
+        }
+    }
+    (composited, computed)
+}
+
+/// The shading of eight samples with gradient `g` seen along `l` (`shade::lit`, lane by
+/// lane in the same order): `(a, s)`, `(1, 0)` where `|g| <= flat` or is not finite.
+#[target_feature(enable = "avx2,popcnt,bmi1")]
+#[inline]
+unsafe fn lit(
+    g: [__m256; 3],
+    l: [__m256; 3],
+    flat: f32,
+    shading: &crate::shade::Shading,
+) -> (__m256, __m256) {
+    let abs_mask = _mm256_castsi256_ps(_mm256_set1_epi32(0x7fff_ffff));
+    let ga = g.map(|c| _mm256_and_ps(c, abs_mask));
+    // max(|gx|, max(|gy|, |gz|)): as f32::max where every component is finite (the
+    // other lanes are not shaded).
+    let big = _mm256_max_ps(ga[0], _mm256_max_ps(ga[1], ga[2]));
+    let h = g.map(|c| _mm256_div_ps(c, big));
+    let m = _mm256_add_ps(
+        _mm256_add_ps(_mm256_mul_ps(h[0], h[0]), _mm256_mul_ps(h[1], h[1])),
+        _mm256_mul_ps(h[2], h[2]),
+    );
+    let len = _mm256_sqrt_ps(m);
+    // Shaded where every component is finite and big len > flat (ordered: a zero gradient
+    // gives NaN, not shaded).
+    let inf = _mm256_set1_ps(f32::INFINITY);
+    let finite = _mm256_and_ps(
+        _mm256_cmp_ps::<_CMP_LT_OQ>(ga[0], inf),
+        _mm256_and_ps(
+            _mm256_cmp_ps::<_CMP_LT_OQ>(ga[1], inf),
+            _mm256_cmp_ps::<_CMP_LT_OQ>(ga[2], inf),
+        ),
+    );
+    let shaded = _mm256_and_ps(
+        _mm256_cmp_ps::<_CMP_GT_OQ>(_mm256_mul_ps(big, len), _mm256_set1_ps(flat)),
+        finite,
+    );
+    let n = h.map(|c| _mm256_div_ps(c, len));
+    let dot = _mm256_add_ps(
+        _mm256_add_ps(_mm256_mul_ps(n[0], l[0]), _mm256_mul_ps(n[1], l[1])),
+        _mm256_mul_ps(n[2], l[2]),
+    );
+    let abs = _mm256_and_ps(dot, abs_mask);
+    // min(|dot|, 1), 1 for NaN as f32::min gives.
+    let d = _mm256_min_ps(abs, _mm256_set1_ps(1.0));
+    let mut dp = d;
+    for _ in 1..shading.power {
+        dp = _mm256_mul_ps(dp, d);
+    }
+    let a = _mm256_add_ps(
+        _mm256_set1_ps(shading.ambient),
+        _mm256_mul_ps(_mm256_set1_ps(shading.diffuse), d),
+    );
+    let s = _mm256_mul_ps(_mm256_set1_ps(shading.specular), dp);
+    (
+        _mm256_blendv_ps(_mm256_set1_ps(1.0), a, shaded),
+        _mm256_blendv_ps(_mm256_setzero_ps(), s, shaded),
+    )
+}
+
+/// `c' = c a + s` of the classified colours.
+#[target_feature(enable = "avx2,popcnt,bmi1")]
+#[inline]
+unsafe fn lighted(q: Classified, (a, s): (__m256, __m256)) -> Classified {
+    let shade = |c| _mm256_add_ps(_mm256_mul_ps(c, a), s);
+    Classified {
+        red: shade(q.red),
+        green: shade(q.green),
+        blue: shade(q.blue),
+        alpha: q.alpha,
+    }
+}
+
+/// `Lanes::composite_row_shaded` for AVX2: `composite_row` with the gradient's k pass and
+/// sub-steps, and every classified colour lit (`shade::lit`), per chunk two halves of
+/// eight lanes.
+#[target_feature(enable = "avx2,popcnt,bmi1")]
+#[allow(clippy::too_many_arguments)]
+pub(super) unsafe fn composite_row_shaded(
+    row: &mut SoaRow,
+    planes: &[&[f32]],
+    gradient: [&[&[f32]]; 3],
+    wk: &WeightRow<f32>,
+    classifier: &Classifier,
+    r: &[f32],
+    range: (usize, usize),
+    work: &[u64],
+    segments: Option<super::Segments<'_>>,
+    mut liveness: super::Liveness<'_>,
+    shade: super::ShadeRow<'_>,
+) -> (u64, u64) {
+    let span = row.t.len();
+    let k = liveness.k;
+    let (mut composited, mut computed) = (0, 0);
+    let k_pass = |planes: &[&[f32]], at: usize| {
+        let mut s = _mm256_setzero_ps();
+        for (n, plane) in planes.iter().enumerate() {
+            let b = _mm256_loadu_ps(plane.as_ptr().add(at));
+            s = _mm256_add_ps(s, _mm256_mul_ps(_mm256_set1_ps(wk.w[n]), b));
+        }
+        s
+    };
+    for (w, &word) in work.iter().enumerate() {
+        let mut bits = word;
+        while bits != 0 {
+            let c = w * 64 + bits.trailing_zeros() as usize;
+            bits &= bits - 1;
+            if c * CHUNK >= span {
+                break;
+            }
+            let (in_range, active) = super::chunk_lanes(c, range, liveness.live);
+            computed += in_range.count_ones() as u64;
+            composited += active.count_ones() as u64;
+            let mut opaque = 0u32;
+            for half in 0..2 {
+                let at = c * CHUNK + 8 * half;
+                let act = (active >> (8 * half)) & 0xFF;
+                if act == 0 {
+                    continue;
+                }
+                // The k passes of the value and of the gradient, and the light.
+                let s = k_pass(planes, at);
+                let g = gradient.map(|p| k_pass(p, at));
+                let l = shade.lights.map(|c| _mm256_loadu_ps(c.as_ptr().add(at)));
+                if let Some(seg) = segments {
+                    // The values and gradients between the previous slice's samples and
+                    // these.
+                    let prev_at =
+                        _mm256_loadu_si256(row.prev_at.as_ptr().add(at) as *const __m256i);
+                    let same = _mm256_cmpeq_epi32(prev_at, _mm256_set1_epi32(k as i32 - 1));
+                    let valid = if k > 0 {
+                        _mm256_movemask_ps(_mm256_castsi256_ps(same)) as u32 & act
+                    } else {
+                        0
+                    };
+                    let mask = lane_mask(act);
+                    if valid != 0 {
+                        let between = |p: __m256, s: __m256, wj: f32| {
+                            let v = _mm256_add_ps(
+                                p,
+                                _mm256_mul_ps(_mm256_sub_ps(s, p), _mm256_set1_ps(wj)),
+                            );
+                            _mm256_min_ps(
+                                _mm256_max_ps(v, _mm256_min_ps(p, s)),
+                                _mm256_max_ps(p, s),
+                            )
+                        };
+                        let p = _mm256_loadu_ps(row.prev.as_ptr().add(at));
+                        let pg = [0, 1, 2]
+                            .map(|a| _mm256_loadu_ps(row.prev_gradient[a].as_ptr().add(at)));
+                        for &wj in seg.steps.weights() {
+                            let v = between(p, s, wj);
+                            let gj = [0, 1, 2].map(|a| between(pg[a], g[a], wj));
+                            let q = classify(v, classifier, seg.r.as_ptr().add(at));
+                            let q = lighted(q, lit(gj, l, shade.flat, shade.shading));
+                            opaque |= composite(row, at, &q, valid) << (8 * half);
+                        }
+                    }
+                    let pp = row.prev.as_mut_ptr().add(at);
+                    _mm256_storeu_ps(pp, _mm256_blendv_ps(_mm256_loadu_ps(pp), s, mask));
+                    for (a, ga) in g.iter().enumerate() {
+                        let gp = row.prev_gradient[a].as_mut_ptr().add(at);
+                        _mm256_storeu_ps(gp, _mm256_blendv_ps(_mm256_loadu_ps(gp), *ga, mask));
+                    }
+                    let pa = row.prev_at.as_mut_ptr().add(at) as *mut __m256i;
+                    let now = _mm256_blendv_ps(
+                        _mm256_castsi256_ps(_mm256_loadu_si256(pa)),
+                        _mm256_castsi256_ps(_mm256_set1_epi32(k as i32)),
+                        mask,
+                    );
+                    _mm256_storeu_si256(pa, _mm256_castps_si256(now));
+                }
+                let q = classify(s, classifier, r.as_ptr().add(at));
+                let q = lighted(q, lit(g, l, shade.flat, shade.shading));
+                opaque |= composite(row, at, &q, act) << (8 * half);
+            }
+            liveness.turned_opaque(c, opaque);
+        }
+    }
+    (composited, computed)
+}
