@@ -719,6 +719,37 @@ fn project_soa(
 /// Floats a vector load of taps may read past a chunk's first tap (`band::ROW_SLACK`).
 const TAP_WINDOW: usize = 32;
 
+/// The [`Lanes`] methods the vector lanes share: both keep a row as a [`SoaRow`], so reading a
+/// pixel and the projection modes (which have no vector kernel) are the same for both.
+macro_rules! soa_row_methods {
+    () => {
+        fn rgba(&self, _arith: &FloatArith, row: &SoaRow, c: usize) -> [f32; 4] {
+            row.rgba(c)
+        }
+
+        fn project_row(
+            &self,
+            _arith: &FloatArith,
+            row: &mut SoaRow,
+            planes: &[&[f32]],
+            wk: &WeightRow<f32>,
+            mode: ProjectionMode,
+            w: f32,
+            range: (usize, usize),
+            work: &[u64],
+        ) -> u64 {
+            project_soa(row, planes, wk, mode, w, range, work)
+        }
+
+        fn projected(&self, row: &SoaRow, c: usize) -> Projected {
+            Projected {
+                acc: row.acc[c],
+                weight: row.weight[c],
+            }
+        }
+    };
+}
+
 impl Lanes<FloatArith> for Avx512 {
     type Row = SoaRow;
     const NAME: &'static str = "avx512";
@@ -803,30 +834,7 @@ impl Lanes<FloatArith> for Avx512 {
         )
     }
 
-    fn rgba(&self, _arith: &FloatArith, row: &SoaRow, c: usize) -> [f32; 4] {
-        row.rgba(c)
-    }
-
-    fn project_row(
-        &self,
-        _arith: &FloatArith,
-        row: &mut SoaRow,
-        planes: &[&[f32]],
-        wk: &WeightRow<f32>,
-        mode: ProjectionMode,
-        w: f32,
-        range: (usize, usize),
-        work: &[u64],
-    ) -> u64 {
-        project_soa(row, planes, wk, mode, w, range, work)
-    }
-
-    fn projected(&self, row: &SoaRow, c: usize) -> Projected {
-        Projected {
-            acc: row.acc[c],
-            weight: row.weight[c],
-        }
-    }
+    soa_row_methods!();
 }
 
 /// The AVX2 loops, when this machine has them (for CPUs without AVX-512).
@@ -938,30 +946,7 @@ impl Lanes<FloatArith> for Avx2 {
         }
     }
 
-    fn rgba(&self, _arith: &FloatArith, row: &SoaRow, c: usize) -> [f32; 4] {
-        row.rgba(c)
-    }
-
-    fn project_row(
-        &self,
-        _arith: &FloatArith,
-        row: &mut SoaRow,
-        planes: &[&[f32]],
-        wk: &WeightRow<f32>,
-        mode: ProjectionMode,
-        w: f32,
-        range: (usize, usize),
-        work: &[u64],
-    ) -> u64 {
-        project_soa(row, planes, wk, mode, w, range, work)
-    }
-
-    fn projected(&self, row: &SoaRow, c: usize) -> Projected {
-        Projected {
-            acc: row.acc[c],
-            weight: row.weight[c],
-        }
-    }
+    soa_row_methods!();
 }
 
 #[cfg(target_arch = "x86_64")]
