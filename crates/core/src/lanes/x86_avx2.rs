@@ -31,15 +31,36 @@ pub(super) unsafe fn partials_row(
             let (lo, hi) = taps.chunk_idx[c];
             assert!(lo >= 0 && hi as usize + m <= row_len);
             n += 1;
+            // The chunk's taps lie in `lo .. hi + m`: where that fits in two vectors, each
+            // tap is a permute of them (the same values a gather reads, for fewer loads).
+            let window = (hi - lo) as usize + m;
+            let permute = window <= 16 && lo as usize + 16 <= row_len;
             for half in 0..2 {
                 let at = c * CHUNK + 8 * half;
                 let first = _mm256_loadu_si256(taps.idx.as_ptr().add(at) as *const __m256i);
+                let rel = _mm256_sub_epi32(first, _mm256_set1_epi32(lo));
                 let mut b = _mm256_setzero_ps();
                 for (mm, row) in taps.rows.iter().enumerate() {
                     let mut a = _mm256_setzero_ps();
+                    let base = row.as_ptr().add(lo as usize);
+                    let (low, high) = if permute {
+                        (_mm256_loadu_ps(base), _mm256_loadu_ps(base.add(8)))
+                    } else {
+                        (_mm256_setzero_ps(), _mm256_setzero_ps())
+                    };
                     for l in 0..m {
-                        let i = _mm256_add_epi32(first, _mm256_set1_epi32(l as i32));
-                        let v = _mm256_i32gather_ps::<4>(row.as_ptr(), i);
+                        let v = if permute {
+                            let i = _mm256_add_epi32(rel, _mm256_set1_epi32(l as i32));
+                            let upper = _mm256_cmpgt_epi32(i, _mm256_set1_epi32(7));
+                            _mm256_blendv_ps(
+                                _mm256_permutevar8x32_ps(low, i),
+                                _mm256_permutevar8x32_ps(high, i),
+                                _mm256_castsi256_ps(upper),
+                            )
+                        } else {
+                            let i = _mm256_add_epi32(first, _mm256_set1_epi32(l as i32));
+                            _mm256_i32gather_ps::<4>(row.as_ptr(), i)
+                        };
                         let wl = _mm256_loadu_ps(taps.w.as_ptr().add(l * taps.stride + at));
                         a = _mm256_add_ps(a, _mm256_mul_ps(wl, v));
                     }
@@ -127,11 +148,10 @@ unsafe fn lookup(e: __m256i, entries: &[[f32; 4]]) -> (__m256, __m256, __m256, _
     )
 }
 
-/// Colour and opacity of eight values `s`, opacity exponents from `r_at`:
-/// `classify::Classifier::classify` lane by lane.
+/// The table entries of eight values `s`: `Classifier::entry` lane by lane.
 #[target_feature(enable = "avx2,popcnt,bmi1")]
 #[inline]
-unsafe fn classify(s: __m256, classifier: &Classifier, r_at: *const f32) -> Classified {
+unsafe fn entries_of(s: __m256, classifier: &Classifier) -> __m256i {
     let (t0, inv, last) = classifier.entry_params();
     // The table entry: min(max((s - t0) / h + 1/2, 0), n - 1).
     let x = _mm256_add_ps(
@@ -139,7 +159,15 @@ unsafe fn classify(s: __m256, classifier: &Classifier, r_at: *const f32) -> Clas
         _mm256_set1_ps(0.5),
     );
     let x = _mm256_min_ps(_mm256_max_ps(x, _mm256_setzero_ps()), _mm256_set1_ps(last));
-    let e = _mm256_cvttps_epi32(x);
+    _mm256_cvttps_epi32(x)
+}
+
+/// Colour and opacity of eight values `s`, opacity exponents from `r_at`:
+/// `classify::Classifier::classify` lane by lane.
+#[target_feature(enable = "avx2,popcnt,bmi1")]
+#[inline]
+unsafe fn classify(s: __m256, classifier: &Classifier, r_at: *const f32) -> Classified {
+    let e = entries_of(s, classifier);
     let (red, green, blue, la) = lookup(e, &classifier.entries);
     let nonzero = _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_NEQ_UQ>(la, _mm256_setzero_ps()));
     let alpha = if nonzero == 0 {
@@ -155,35 +183,62 @@ unsafe fn classify(s: __m256, classifier: &Classifier, r_at: *const f32) -> Clas
     }
 }
 
-/// Compositing of the lanes `act` (eight bits) at span column `at`, if any of them is
-/// visible. Returns the lanes that turned opaque.
-#[target_feature(enable = "avx2,popcnt,bmi1")]
-#[inline]
-unsafe fn composite(row: &mut SoaRow, at: usize, q: &Classified, act: u32) -> u32 {
-    let alpha = q.alpha;
-    let visible =
-        _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_NEQ_UQ>(alpha, _mm256_setzero_ps())) as u32 & act;
-    if visible == 0 {
-        return 0;
+/// Eight pixels' state held in registers across the compositing steps of one sample slice.
+#[derive(Clone, Copy)]
+struct Pixels {
+    t: __m256,
+    red: __m256,
+    green: __m256,
+    blue: __m256,
+}
+
+impl Pixels {
+    #[target_feature(enable = "avx2,popcnt,bmi1")]
+    #[inline]
+    unsafe fn load(row: &SoaRow, at: usize) -> Pixels {
+        Pixels {
+            t: _mm256_loadu_ps(row.t.as_ptr().add(at)),
+            red: _mm256_loadu_ps(row.red.as_ptr().add(at)),
+            green: _mm256_loadu_ps(row.green.as_ptr().add(at)),
+            blue: _mm256_loadu_ps(row.blue.as_ptr().add(at)),
+        }
     }
-    let mask = lane_mask(act);
-    let t_ptr = row.t.as_mut_ptr().add(at);
-    let t = _mm256_loadu_ps(t_ptr);
-    let ta = _mm256_mul_ps(t, alpha);
-    for (plane, colour) in [
-        (row.red.as_mut_ptr(), q.red),
-        (row.green.as_mut_ptr(), q.green),
-        (row.blue.as_mut_ptr(), q.blue),
-    ] {
-        let cp = plane.add(at);
-        let old = _mm256_loadu_ps(cp);
-        let sum = _mm256_add_ps(old, _mm256_mul_ps(ta, colour));
-        _mm256_storeu_ps(cp, _mm256_blendv_ps(old, sum, mask));
+
+    #[target_feature(enable = "avx2,popcnt,bmi1")]
+    #[inline]
+    unsafe fn store(self, row: &mut SoaRow, at: usize) {
+        _mm256_storeu_ps(row.t.as_mut_ptr().add(at), self.t);
+        _mm256_storeu_ps(row.red.as_mut_ptr().add(at), self.red);
+        _mm256_storeu_ps(row.green.as_mut_ptr().add(at), self.green);
+        _mm256_storeu_ps(row.blue.as_mut_ptr().add(at), self.blue);
     }
-    let t_new = _mm256_mul_ps(t, _mm256_sub_ps(_mm256_set1_ps(1.0), alpha));
-    _mm256_storeu_ps(t_ptr, _mm256_blendv_ps(t, t_new, mask));
-    let dark = _mm256_cmp_ps::<_CMP_LT_OQ>(t_new, _mm256_set1_ps(OPAQUE_TRANSMITTANCE));
-    _mm256_movemask_ps(dark) as u32 & act
+
+    /// Compositing (`classify::Composite::add`) in the lanes of `mask`: `C += T a c` and
+    /// `T *= 1 - a`. Without a branch: a lane of zero opacity keeps its bits (`T 0 c = +0`
+    /// and `T (1 - 0) = T`), so skipping it would give the same.
+    #[target_feature(enable = "avx2,popcnt,bmi1")]
+    #[inline]
+    unsafe fn over(&mut self, q: &Classified, mask: __m256) {
+        let ta = _mm256_mul_ps(self.t, q.alpha);
+        for (old, colour) in [
+            (&mut self.red, q.red),
+            (&mut self.green, q.green),
+            (&mut self.blue, q.blue),
+        ] {
+            let sum = _mm256_add_ps(*old, _mm256_mul_ps(ta, colour));
+            *old = _mm256_blendv_ps(*old, sum, mask);
+        }
+        let t_new = _mm256_mul_ps(self.t, _mm256_sub_ps(_mm256_set1_ps(1.0), q.alpha));
+        self.t = _mm256_blendv_ps(self.t, t_new, mask);
+    }
+
+    /// The lanes (eight bits) whose transmittance fell below the opaque threshold.
+    #[target_feature(enable = "avx2,popcnt,bmi1")]
+    #[inline]
+    unsafe fn dark(&self) -> u32 {
+        let dark = _mm256_cmp_ps::<_CMP_LT_OQ>(self.t, _mm256_set1_ps(OPAQUE_TRANSMITTANCE));
+        _mm256_movemask_ps(dark) as u32
+    }
 }
 
 /// `Lanes::composite_row` for AVX2: per chunk, two halves of eight lanes.
@@ -218,12 +273,17 @@ pub(super) unsafe fn composite_row(
             for half in 0..2 {
                 let at = c * CHUNK + 8 * half;
                 let act = (active >> (8 * half)) & 0xFF;
+                if act == 0 {
+                    continue;
+                }
                 // The k pass.
                 let mut s = _mm256_setzero_ps();
                 for (n, plane) in planes.iter().enumerate() {
                     let b = _mm256_loadu_ps(plane.as_ptr().add(at));
                     s = _mm256_add_ps(s, _mm256_mul_ps(_mm256_set1_ps(wk.w[n]), b));
                 }
+                // The pixels stay in registers through the slice's compositing steps.
+                let mut px = Pixels::load(row, at);
                 if let Some(seg) = segments {
                     // The values between the previous slice's samples and these.
                     let prev_at =
@@ -238,11 +298,12 @@ pub(super) unsafe fn composite_row(
                         let p = _mm256_loadu_ps(row.prev.as_ptr().add(at));
                         let d = _mm256_sub_ps(s, p);
                         let (lo, hi) = (_mm256_min_ps(p, s), _mm256_max_ps(p, s));
+                        let mask = lane_mask(valid);
                         for &wj in seg.steps.weights() {
                             let v = _mm256_add_ps(p, _mm256_mul_ps(d, _mm256_set1_ps(wj)));
                             let v = _mm256_min_ps(_mm256_max_ps(v, lo), hi);
                             let q = classify(v, classifier, seg.r.as_ptr().add(at));
-                            opaque |= composite(row, at, &q, valid) << (8 * half);
+                            px.over(&q, mask);
                         }
                     }
                     let mask = lane_mask(act);
@@ -257,7 +318,9 @@ pub(super) unsafe fn composite_row(
                     _mm256_storeu_si256(pa, _mm256_castps_si256(now));
                 }
                 let q = classify(s, classifier, r.as_ptr().add(at));
-                opaque |= composite(row, at, &q, act) << (8 * half);
+                px.over(&q, lane_mask(act));
+                px.store(row, at);
+                opaque |= (px.dark() & act) << (8 * half);
             }
             liveness.turned_opaque(c, opaque);
         }
@@ -387,6 +450,8 @@ pub(super) unsafe fn composite_row_shaded(
                 let s = k_pass(planes, at);
                 let g = gradient.map(|p| k_pass(p, at));
                 let l = shade.lights.map(|c| _mm256_loadu_ps(c.as_ptr().add(at)));
+                // The pixels stay in registers through the slice's compositing steps.
+                let mut px = Pixels::load(row, at);
                 if let Some(seg) = segments {
                     // The values and gradients between the previous slice's samples and
                     // these.
@@ -413,12 +478,13 @@ pub(super) unsafe fn composite_row_shaded(
                         let p = _mm256_loadu_ps(row.prev.as_ptr().add(at));
                         let pg = [0, 1, 2]
                             .map(|a| _mm256_loadu_ps(row.prev_gradient[a].as_ptr().add(at)));
+                        let valid_mask = lane_mask(valid);
                         for &wj in seg.steps.weights() {
                             let v = between(p, s, wj);
                             let gj = [0, 1, 2].map(|a| between(pg[a], g[a], wj));
                             let q = classify(v, classifier, seg.r.as_ptr().add(at));
                             let q = lighted(q, lit(gj, l, shade.flat, shade.shading));
-                            opaque |= composite(row, at, &q, valid) << (8 * half);
+                            px.over(&q, valid_mask);
                         }
                     }
                     let pp = row.prev.as_mut_ptr().add(at);
@@ -437,7 +503,9 @@ pub(super) unsafe fn composite_row_shaded(
                 }
                 let q = classify(s, classifier, r.as_ptr().add(at));
                 let q = lighted(q, lit(g, l, shade.flat, shade.shading));
-                opaque |= composite(row, at, &q, act) << (8 * half);
+                px.over(&q, lane_mask(act));
+                px.store(row, at);
+                opaque |= (px.dark() & act) << (8 * half);
             }
             liveness.turned_opaque(c, opaque);
         }
