@@ -241,6 +241,13 @@ impl Classifier {
         x as usize
     }
 
+    /// True when some entry in `a ..= b` has non-zero opacity (entries, as
+    /// [`Classifier::entry`] gives them, `a <= b < n`).
+    #[inline]
+    pub(crate) fn any_visible_entry(&self, a: usize, b: usize) -> bool {
+        self.visible_before[b + 1] > self.visible_before[a]
+    }
+
     /// The parameters of [`Classifier::entry`], `(t0, 1 / h, n - 1)`, for SIMD lanes.
     #[inline]
     pub(crate) fn entry_params(&self) -> (f32, f32, f32) {
@@ -257,8 +264,7 @@ impl Classifier {
     /// True when some sample value in `[lo, hi]` reads an entry of non-zero opacity.
     #[inline]
     pub fn any_visible(&self, lo: f32, hi: f32) -> bool {
-        let (a, b) = (self.entry(lo), self.entry(hi));
-        self.visible_before[b + 1] > self.visible_before[a]
+        self.any_visible_entry(self.entry(lo), self.entry(hi))
     }
 
     /// The maximal runs of zero-opacity entries, as value intervals `[lo, hi]` such that every

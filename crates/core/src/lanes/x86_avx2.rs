@@ -78,12 +78,11 @@ pub(super) unsafe fn partials_row(
 #[inline]
 unsafe fn one_minus_exp2(x: __m256) -> __m256 {
     let big = _mm256_cmp_ps::<_CMP_NGE_UQ>(x, _mm256_set1_ps(-126.0));
-    let y = _mm256_add_ps(x, _mm256_set1_ps(0.5));
-    let t = _mm256_cvttps_epi32(y);
-    // Where trunc(y) lies above y, one less: the comparison's all-ones is -1.
-    let above = _mm256_castps_si256(_mm256_cmp_ps::<_CMP_GT_OQ>(_mm256_cvtepi32_ps(t), y));
-    let n = _mm256_add_epi32(t, above);
-    let f = _mm256_sub_ps(x, _mm256_cvtepi32_ps(n));
+    // n = floor(x + 1/2), f = x - n: the scalar form's corrected truncation gives the same
+    // integer, and `n as f32` is the floor itself (exact, |n| < 2^24).
+    let nf = _mm256_floor_ps(_mm256_add_ps(x, _mm256_set1_ps(0.5)));
+    let n = _mm256_cvttps_epi32(nf);
+    let f = _mm256_sub_ps(x, nf);
     let c = EXP2M1_COEFFS;
     let mut p = _mm256_set1_ps(c[5]);
     for &ci in c[..5].iter().rev() {
@@ -160,6 +159,32 @@ unsafe fn entries_of(s: __m256, classifier: &Classifier) -> __m256i {
     );
     let x = _mm256_min_ps(_mm256_max_ps(x, _mm256_setzero_ps()), _mm256_set1_ps(last));
     _mm256_cvttps_epi32(x)
+}
+
+/// The least and greatest of eight integers.
+#[target_feature(enable = "avx2,popcnt,bmi1")]
+#[inline]
+unsafe fn min_max_epi32(x: __m256i, y: __m256i) -> (i32, i32) {
+    let fold = |v: __m256i, f: unsafe fn(__m128i, __m128i) -> __m128i| {
+        let v = f(_mm256_castsi256_si128(v), _mm256_extracti128_si256::<1>(v));
+        let v = f(v, _mm_shuffle_epi32::<0b01_00_11_10>(v));
+        let v = f(v, _mm_shuffle_epi32::<0b10_11_00_01>(v));
+        _mm_cvtsi128_si32(v)
+    };
+    (
+        fold(x, |a, b| _mm_min_epi32(a, b)),
+        fold(y, |a, b| _mm_max_epi32(a, b)),
+    )
+}
+
+/// True when some value of eight lanes in `[lo, hi]` (lane by lane) may read an entry of
+/// non-zero opacity: the entries are monotone in the value, so every value between reads an
+/// entry between the least entry of `lo` and the greatest of `hi`.
+#[target_feature(enable = "avx2,popcnt,bmi1")]
+#[inline]
+unsafe fn may_be_visible(lo: __m256, hi: __m256, classifier: &Classifier) -> bool {
+    let (a, b) = min_max_epi32(entries_of(lo, classifier), entries_of(hi, classifier));
+    classifier.any_visible_entry(a as usize, b as usize)
 }
 
 /// Colour and opacity of eight values `s`, opacity exponents from `r_at`:
@@ -282,22 +307,26 @@ pub(super) unsafe fn composite_row(
                     let b = _mm256_loadu_ps(plane.as_ptr().add(at));
                     s = _mm256_add_ps(s, _mm256_mul_ps(_mm256_set1_ps(wk.w[n]), b));
                 }
-                // The pixels stay in registers through the slice's compositing steps.
-                let mut px = Pixels::load(row, at);
-                if let Some(seg) = segments {
-                    // The values between the previous slice's samples and these.
-                    let prev_at =
-                        _mm256_loadu_si256(row.prev_at.as_ptr().add(at) as *const __m256i);
-                    let same = _mm256_cmpeq_epi32(prev_at, _mm256_set1_epi32(k as i32 - 1));
-                    let valid = if k > 0 {
-                        _mm256_movemask_ps(_mm256_castsi256_ps(same)) as u32 & act
-                    } else {
-                        0
-                    };
-                    if valid != 0 {
-                        let p = _mm256_loadu_ps(row.prev.as_ptr().add(at));
+                // The lanes with a sample at the previous slice, and that sample.
+                let (valid, p) = match segments {
+                    Some(_) if k > 0 => {
+                        let prev_at =
+                            _mm256_loadu_si256(row.prev_at.as_ptr().add(at) as *const __m256i);
+                        let same = _mm256_cmpeq_epi32(prev_at, _mm256_set1_epi32(k as i32 - 1));
+                        let valid = _mm256_movemask_ps(_mm256_castsi256_ps(same)) as u32 & act;
+                        (valid, _mm256_loadu_ps(row.prev.as_ptr().add(at)))
+                    }
+                    _ => (0, s),
+                };
+                // Every value of the segments (or of the samples alone) lies in `lo ..= hi`
+                // lane by lane: where all of them read transparent entries, nothing changes.
+                let (lo, hi) = (_mm256_min_ps(p, s), _mm256_max_ps(p, s));
+                if may_be_visible(lo, hi, classifier) {
+                    // The pixels stay in registers through the slice's compositing steps.
+                    let mut px = Pixels::load(row, at);
+                    if let Some(seg) = segments.filter(|_| valid != 0) {
+                        // The values between the previous slice's samples and these.
                         let d = _mm256_sub_ps(s, p);
-                        let (lo, hi) = (_mm256_min_ps(p, s), _mm256_max_ps(p, s));
                         let mask = lane_mask(valid);
                         for &wj in seg.steps.weights() {
                             let v = _mm256_add_ps(p, _mm256_mul_ps(d, _mm256_set1_ps(wj)));
@@ -306,6 +335,13 @@ pub(super) unsafe fn composite_row(
                             px.over(&q, mask);
                         }
                     }
+                    let q = classify(s, classifier, r.as_ptr().add(at));
+                    px.over(&q, lane_mask(act));
+                    px.store(row, at);
+                    opaque |= (px.dark() & act) << (8 * half);
+                }
+                if segments.is_some() {
+                    // These samples are the next segments' starts.
                     let mask = lane_mask(act);
                     let pp = row.prev.as_mut_ptr().add(at);
                     _mm256_storeu_ps(pp, _mm256_blendv_ps(_mm256_loadu_ps(pp), s, mask));
@@ -317,10 +353,6 @@ pub(super) unsafe fn composite_row(
                     );
                     _mm256_storeu_si256(pa, _mm256_castps_si256(now));
                 }
-                let q = classify(s, classifier, r.as_ptr().add(at));
-                px.over(&q, lane_mask(act));
-                px.store(row, at);
-                opaque |= (px.dark() & act) << (8 * half);
             }
             liveness.turned_opaque(c, opaque);
         }
@@ -511,4 +543,111 @@ pub(super) unsafe fn composite_row_shaded(
         }
     }
     (composited, computed)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::classify;
+
+    /// The lanes' `1 - 2^x` gives the scalar datapath's bits: every 61st `f32` from `-0` down
+    /// past the cut at -126 (about 18 M values), the ends and the specials.
+    #[test]
+    fn one_minus_exp2_lanes_give_the_scalar_bits() {
+        if !is_x86_feature_detected!("avx2") {
+            return;
+        }
+        let mut xs: Vec<f32> = (0x8000_0000u32..=0xC310_0000)
+            .step_by(61)
+            .map(f32::from_bits)
+            .collect();
+        xs.extend([
+            0.0,
+            -0.0,
+            -0.5,
+            0.5,
+            -126.0,
+            -125.5,
+            -126.5,
+            f32::NEG_INFINITY,
+            f32::NAN,
+        ]);
+        xs.extend([
+            -f32::MIN_POSITIVE,
+            f32::MIN,
+            -1.0e-30,
+            -0.499_999_97,
+            -0.500_000_06,
+        ]);
+        for chunk in xs.chunks(8) {
+            let mut lanes = [0.0f32; 8];
+            lanes[..chunk.len()].copy_from_slice(chunk);
+            let mut got = [0.0f32; 8];
+            // SAFETY: AVX2 is present (checked above).
+            unsafe {
+                let v = one_minus_exp2(_mm256_loadu_ps(lanes.as_ptr()));
+                _mm256_storeu_ps(got.as_mut_ptr(), v);
+            }
+            for (x, g) in lanes.iter().zip(got) {
+                let want = classify::one_minus_exp2(*x);
+                assert_eq!(g.to_bits(), want.to_bits(), "1 - 2^{x:e}");
+            }
+        }
+    }
+
+    /// The eight lanes' visibility test is true whenever some lane's interval reads a visible
+    /// entry, and false only when every value in every interval reads a transparent one.
+    #[test]
+    fn a_group_is_invisible_only_when_every_lane_interval_is() {
+        if !is_x86_feature_detected!("avx2") {
+            return;
+        }
+        let tf = crate::transfer::TransferFunction::new(
+            vec![
+                [0.0, 0.0, 0.0, 0.0, 0.0],
+                [100.0, 0.0, 0.0, 0.0, 0.0],
+                [101.0, 1.0, 1.0, 1.0, 0.5],
+                [102.0, 0.0, 0.0, 0.0, 0.0],
+                [255.0, 0.0, 0.0, 0.0, 0.0],
+            ],
+            1.0,
+        )
+        .expect("a transfer function");
+        let c = Classifier::new(&tf, (0.0, 255.0), 0.0);
+        let mut seed = 12345u64;
+        let mut next = || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((seed >> 33) as f32 / (1u64 << 31) as f32) * 260.0 - 2.0
+        };
+        let (mut seen, mut unseen) = (0, 0);
+        for _ in 0..20_000 {
+            let (mut lo, mut hi) = ([0f32; 8], [0f32; 8]);
+            let centre = next();
+            for l in 0..8 {
+                let (a, b) = (
+                    centre + (next() - 128.0) * 0.01,
+                    centre + (next() - 128.0) * 0.01,
+                );
+                (lo[l], hi[l]) = (a.min(b), a.max(b));
+            }
+            let want = (0..8).any(|l| c.any_visible(lo[l], hi[l]));
+            // SAFETY: AVX2 is present (checked above).
+            let got = unsafe {
+                may_be_visible(
+                    _mm256_loadu_ps(lo.as_ptr()),
+                    _mm256_loadu_ps(hi.as_ptr()),
+                    &c,
+                )
+            };
+            assert!(got || !want, "lanes {lo:?} .. {hi:?} read a visible entry");
+            if got {
+                seen += 1
+            } else {
+                unseen += 1
+            }
+        }
+        assert!(seen > 100 && unseen > 100, "{seen} / {unseen}");
+    }
 }
