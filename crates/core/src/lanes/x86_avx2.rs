@@ -125,13 +125,22 @@ struct Classified {
 #[target_feature(enable = "avx2,popcnt,bmi1")]
 #[inline]
 unsafe fn lookup(e: __m256i, entries: &[[f32; 4]]) -> (__m256, __m256, __m256, __m256) {
-    let mut idx = [0i32; 8];
-    _mm256_storeu_si256(idx.as_mut_ptr() as *mut __m256i, e);
-    let p = entries.as_ptr() as *const f32;
+    // Byte offsets (16 per entry; a table holds far fewer than 2^27 entries), read back as
+    // scalars: cheaper than extracting each lane.
+    let mut offset = [0u32; 8];
+    _mm256_storeu_si256(
+        offset.as_mut_ptr() as *mut __m256i,
+        _mm256_slli_epi32::<4>(e),
+    );
+    let p = entries.as_ptr() as *const u8;
     let row = |a: usize, b: usize| {
+        let (a, b) = (
+            std::ptr::read_volatile(&offset[a]),
+            std::ptr::read_volatile(&offset[b]),
+        );
         _mm256_insertf128_ps::<1>(
-            _mm256_castps128_ps256(_mm_loadu_ps(p.add(idx[a] as usize * 4))),
-            _mm_loadu_ps(p.add(idx[b] as usize * 4)),
+            _mm256_castps128_ps256(_mm_loadu_ps(p.add(a as usize) as *const f32)),
+            _mm_loadu_ps(p.add(b as usize) as *const f32),
         )
     };
     let (r0, r1, r2, r3) = (row(0, 4), row(1, 5), row(2, 6), row(3, 7));
