@@ -248,22 +248,22 @@ impl Pixels {
     }
 
     /// Compositing (`classify::Composite::add`) in the lanes of `mask`: `C += T a c` and
-    /// `T *= 1 - a`. Without a branch: a lane of zero opacity keeps its bits (`T 0 c = +0`
-    /// and `T (1 - 0) = T`), so skipping it would give the same.
+    /// `T *= 1 - a`. Without a branch or a blend: the lanes outside `mask` get opacity `+0`,
+    /// and a lane of zero opacity keeps its bits (`T 0 c = +0`, `C + 0 = C` as `C` is never
+    /// `-0`, and `T (1 - 0) = T`), so skipping it would give the same.
     #[target_feature(enable = "avx2,popcnt,bmi1")]
     #[inline]
     unsafe fn over(&mut self, q: &Classified, mask: __m256) {
-        let ta = _mm256_mul_ps(self.t, q.alpha);
+        let alpha = _mm256_and_ps(q.alpha, mask);
+        let ta = _mm256_mul_ps(self.t, alpha);
         for (old, colour) in [
             (&mut self.red, q.red),
             (&mut self.green, q.green),
             (&mut self.blue, q.blue),
         ] {
-            let sum = _mm256_add_ps(*old, _mm256_mul_ps(ta, colour));
-            *old = _mm256_blendv_ps(*old, sum, mask);
+            *old = _mm256_add_ps(*old, _mm256_mul_ps(ta, colour));
         }
-        let t_new = _mm256_mul_ps(self.t, _mm256_sub_ps(_mm256_set1_ps(1.0), q.alpha));
-        self.t = _mm256_blendv_ps(self.t, t_new, mask);
+        self.t = _mm256_mul_ps(self.t, _mm256_sub_ps(_mm256_set1_ps(1.0), alpha));
     }
 
     /// The lanes (eight bits) whose transmittance fell below the opaque threshold.
