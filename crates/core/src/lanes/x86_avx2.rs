@@ -491,21 +491,25 @@ pub(super) unsafe fn composite_row_shaded(
                 let s = k_pass(planes, at);
                 let g = gradient.map(|p| k_pass(p, at));
                 let l = shade.lights.map(|c| _mm256_loadu_ps(c.as_ptr().add(at)));
-                // The pixels stay in registers through the slice's compositing steps.
-                let mut px = Pixels::load(row, at);
-                if let Some(seg) = segments {
-                    // The values and gradients between the previous slice's samples and
-                    // these.
-                    let prev_at =
-                        _mm256_loadu_si256(row.prev_at.as_ptr().add(at) as *const __m256i);
-                    let same = _mm256_cmpeq_epi32(prev_at, _mm256_set1_epi32(k as i32 - 1));
-                    let valid = if k > 0 {
-                        _mm256_movemask_ps(_mm256_castsi256_ps(same)) as u32 & act
-                    } else {
-                        0
-                    };
-                    let mask = lane_mask(act);
-                    if valid != 0 {
+                // The lanes with a sample at the previous slice, and that sample; whether
+                // anything of the segments (or of the samples alone) may be visible (as in
+                // `composite_row`: shading changes no opacity).
+                let (valid, p) = match segments {
+                    Some(_) if k > 0 => {
+                        let prev_at =
+                            _mm256_loadu_si256(row.prev_at.as_ptr().add(at) as *const __m256i);
+                        let same = _mm256_cmpeq_epi32(prev_at, _mm256_set1_epi32(k as i32 - 1));
+                        let valid = _mm256_movemask_ps(_mm256_castsi256_ps(same)) as u32 & act;
+                        (valid, _mm256_loadu_ps(row.prev.as_ptr().add(at)))
+                    }
+                    _ => (0, s),
+                };
+                if may_be_visible(_mm256_min_ps(p, s), _mm256_max_ps(p, s), classifier) {
+                    // The pixels stay in registers through the slice's compositing steps.
+                    let mut px = Pixels::load(row, at);
+                    if let Some(seg) = segments.filter(|_| valid != 0) {
+                        // The values and gradients between the previous slice's samples and
+                        // these.
                         let between = |p: __m256, s: __m256, wj: f32| {
                             let v = _mm256_add_ps(
                                 p,
@@ -516,7 +520,6 @@ pub(super) unsafe fn composite_row_shaded(
                                 _mm256_max_ps(p, s),
                             )
                         };
-                        let p = _mm256_loadu_ps(row.prev.as_ptr().add(at));
                         let pg = [0, 1, 2]
                             .map(|a| _mm256_loadu_ps(row.prev_gradient[a].as_ptr().add(at)));
                         let valid_mask = lane_mask(valid);
@@ -528,6 +531,15 @@ pub(super) unsafe fn composite_row_shaded(
                             px.over(&q, valid_mask);
                         }
                     }
+                    let q = classify(s, classifier, r.as_ptr().add(at));
+                    let q = lighted(q, lit(g, l, shade.flat, shade.shading));
+                    px.over(&q, lane_mask(act));
+                    px.store(row, at);
+                    opaque |= (px.dark() & act) << (8 * half);
+                }
+                if segments.is_some() {
+                    // These samples and gradients are the next segments' starts.
+                    let mask = lane_mask(act);
                     let pp = row.prev.as_mut_ptr().add(at);
                     _mm256_storeu_ps(pp, _mm256_blendv_ps(_mm256_loadu_ps(pp), s, mask));
                     for (a, ga) in g.iter().enumerate() {
@@ -542,11 +554,6 @@ pub(super) unsafe fn composite_row_shaded(
                     );
                     _mm256_storeu_si256(pa, _mm256_castps_si256(now));
                 }
-                let q = classify(s, classifier, r.as_ptr().add(at));
-                let q = lighted(q, lit(g, l, shade.flat, shade.shading));
-                px.over(&q, lane_mask(act));
-                px.store(row, at);
-                opaque |= (px.dark() & act) << (8 * half);
             }
             liveness.turned_opaque(c, opaque);
         }
