@@ -499,3 +499,53 @@ fn emulator_counts_do_not_depend_on_threads() {
         assert_eq!(ca, cb, "{threads} threads changed the counters");
     }
 }
+
+/// The skewed memory holds the volume across frames, as the hardware's does: `prepare` loads
+/// the view's levels once, later frames and other views reuse them (no more bytes), another
+/// pipeline count or arithmetic gets its own, and every frame has the bits of a renderer
+/// that loaded nothing before.
+#[test]
+fn issue11_the_skewed_memory_is_loaded_once_and_kept_across_frames() {
+    use sampar::render::Renderer;
+    let p = pyramid(smooth_blobs([24, 20, 18], [1.0, 1.2, 0.9]));
+    let tf = smooth_tf();
+    let s = settings(Engine::Emulator, Kernel::Lagrange2, true, 4, 2);
+    let renderer = Renderer::new(&p, &tf, &s).unwrap();
+    assert_eq!(
+        renderer.prepared().skewed_bytes(),
+        0,
+        "nothing before prepare"
+    );
+    let near = view(p.base(), DVec3::new(0.4, -0.3, 1.0), false, 40);
+    let other = view(p.base(), DVec3::new(-1.0, 0.2, 0.3), false, 40);
+    renderer.prepare(&near).unwrap();
+    let loaded = renderer.prepared().skewed_bytes();
+    assert!(loaded > 0, "prepare loads the view's levels");
+    let first = renderer.render(&near, &|_, _| {}).unwrap().0;
+    let second = renderer.render(&near, &|_, _| {}).unwrap().0;
+    let turned = renderer.render(&other, &|_, _| {}).unwrap().0;
+    assert!(same_bits(&first, &second));
+    // The other view reads the same levels (or coarser ones, loaded on first use).
+    let after = renderer.prepared().skewed_bytes();
+    assert!(after >= loaded);
+    renderer.render(&other, &|_, _| {}).unwrap();
+    assert_eq!(
+        renderer.prepared().skewed_bytes(),
+        after,
+        "a frame loads nothing twice"
+    );
+    // Fresh renderers (nothing loaded) give the same bits.
+    for (camera, image) in [(&near, &first), (&other, &turned)] {
+        let fresh = render_with(&p, camera, &tf, &s);
+        assert!(same_bits(image, &fresh));
+    }
+    // Three pipelines are another memory beside the first.
+    let mut s3 = s;
+    s3.pipelines = 3;
+    let three = Renderer::with_prepared(renderer.prepared().clone(), &tf, &s3).unwrap();
+    three.prepare(&near).unwrap();
+    assert!(three.prepared().skewed_bytes() > after);
+    let image = three.render(&near, &|_, _| {}).unwrap().0;
+    assert!(same_bits(&image, &render_with(&p, &near, &tf, &s3)));
+    assert!(same_bits(&image, &first), "N_p changes no bit");
+}

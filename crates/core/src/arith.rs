@@ -181,7 +181,7 @@ impl<W> WeightRow<W> {
 /// The operations of the datapath, in one arithmetic.
 pub trait Arithmetic: Sync + Send {
     /// A datapath value: voxel, partial sum or sample.
-    type V: Copy + Default + Send + Sync + PartialEq + std::fmt::Debug;
+    type V: Copy + Default + Send + Sync + PartialEq + std::fmt::Debug + 'static;
     /// A kernel weight.
     type W: Copy + Default + Send + Sync + PartialEq + std::fmt::Debug;
     /// A base-plane pixel being composited.

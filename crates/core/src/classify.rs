@@ -214,6 +214,11 @@ impl Classifier {
             return self.exact(s, r);
         }
         let (rgb, la) = self.lookup(s);
+        // A transparent entry: `1 - 2^(r 0)` is exactly +0 for every finite `r`, so the
+        // exponential need not run (a transparent sample is the common case in empty space).
+        if la == 0.0 && r.is_finite() {
+            return (rgb, 0.0);
+        }
         (rgb, corrected_opacity(la, r))
     }
 

@@ -35,6 +35,17 @@ pub struct Prepared<'a> {
     /// for principal axis `c`, made on first use by a shaded render.
     gradients: [[Vec<OnceLock<SliceLevel<'a>>>; 3]; 3],
     occupancy: Mutex<Vec<Arc<Occupancy>>>,
+    /// The emulator's skewed memories (`emulator::memory_read`), by pipeline count, level and
+    /// arithmetic, loaded on first use and kept: the hardware's memory holds the volume across
+    /// frames (the modules depend on no camera).
+    skewed: Mutex<Vec<SkewedModules>>,
+}
+
+/// One skewed memory of [`Prepared::skewed_modules`]: its key and its modules (`Vec<Vec<V>>`
+/// for the arithmetic's value type `V`).
+struct SkewedModules {
+    key: (usize, u32, crate::arith::Arith),
+    modules: Arc<dyn std::any::Any + Send + Sync>,
 }
 
 /// One mip level in slice order for one principal axis.
@@ -61,7 +72,56 @@ impl<'a> Prepared<'a> {
                 std::array::from_fn(|_| (0..=top).map(|_| OnceLock::new()).collect())
             }),
             occupancy: Mutex::new(Vec::new()),
+            skewed: Mutex::new(Vec::new()),
         }
+    }
+
+    /// The skewed memory of `key` (pipelines, level, arithmetic), laid out by `build` on first
+    /// use and kept for every later frame.
+    pub(crate) fn skewed_modules<V: Send + Sync + 'static>(
+        &self,
+        key: (usize, u32, crate::arith::Arith),
+        build: impl FnOnce() -> Vec<Vec<V>>,
+    ) -> Arc<Vec<Vec<V>>> {
+        let find = |cache: &[SkewedModules]| {
+            cache
+                .iter()
+                .find(|e| e.key == key)
+                .and_then(|e| e.modules.clone().downcast::<Vec<Vec<V>>>().ok())
+        };
+        if let Some(m) = find(&self.skewed.lock().expect("skewed memory cache")) {
+            return m;
+        }
+        // Built outside the lock (in parallel); a second builder of the same key keeps the
+        // first one's.
+        let built = Arc::new(build());
+        let mut cache = self.skewed.lock().expect("skewed memory cache");
+        if let Some(m) = find(&cache) {
+            return m;
+        }
+        cache.push(SkewedModules {
+            key,
+            modules: built.clone(),
+        });
+        built
+    }
+
+    /// Bytes held by the emulator's skewed memories loaded so far.
+    pub fn skewed_bytes(&self) -> u64 {
+        let cache = self.skewed.lock().expect("skewed memory cache");
+        cache
+            .iter()
+            .map(|e| {
+                let words = |m: &Vec<Vec<f32>>| m.iter().map(Vec::len).sum::<usize>();
+                if let Some(m) = e.modules.downcast_ref::<Vec<Vec<f32>>>() {
+                    (words(m) * 4) as u64
+                } else if let Some(m) = e.modules.downcast_ref::<Vec<Vec<i64>>>() {
+                    (m.iter().map(Vec::len).sum::<usize>() * 8) as u64
+                } else {
+                    0
+                }
+            })
+            .sum()
     }
 
     /// The pyramid (object order).

@@ -5,6 +5,7 @@ use std::time::Instant;
 
 use serde::Serialize;
 
+use crate::arith::Arith;
 use crate::camera::{Camera, Projection};
 use crate::classify::{Classifier, ProjectionMode};
 use crate::counters::{
@@ -284,8 +285,18 @@ impl<'a> Renderer<'a> {
                 &self.settings.shearwarp,
             ),
             Engine::Emulator => {
-                shearwarp::levels_of_view(self.prepared.pyramid(), camera, &self.settings.shearwarp)
-                    .map(|_| ())
+                let (_, levels) = shearwarp::levels_of_view(
+                    self.prepared.pyramid(),
+                    camera,
+                    &self.settings.shearwarp,
+                )?;
+                // The view's levels loaded into the skewed memory, kept for every frame.
+                emulator::load_memory(
+                    &self.prepared,
+                    &levels,
+                    self.settings.pipelines,
+                    self.settings.shearwarp.arith,
+                )
             }
             Engine::Raycast => Ok(()),
         })?;
@@ -325,6 +336,18 @@ impl<'a> Renderer<'a> {
                 {
                     copy = voxel_bytes + voxel_bytes / 7;
                 }
+                // The emulator's skewed memory: every level in the datapath's values (4 or 8
+                // bytes a voxel, rows padded to N_p), loaded once.
+                if self.settings.engine == Engine::Emulator && self.prepared.skewed_bytes() == 0 {
+                    let word = if self.settings.shearwarp.arith == Arith::F32 {
+                        4
+                    } else {
+                        8
+                    };
+                    let padded = (volume.dims()[0] + self.settings.pipelines) as u64
+                        * (volume.len() / volume.dims()[0].max(1)) as u64;
+                    copy = word * (padded + padded / 7);
+                }
                 // Shading keeps three f32 gradient components of every level it reads.
                 if self.settings.engine == Engine::ShearWarp
                     && self.settings.shearwarp.shading.is_some()
@@ -350,7 +373,7 @@ impl<'a> Renderer<'a> {
             let mb = |b: u64| b as f64 / (1 << 20) as f64;
             return Err(Error::InvalidSetting(format!(
                 "this view needs about {:.0} MiB (image {:.0}, base plane {:.0}, slice-ordered \
-                 copy {:.0}, mip levels {:.0}) beside the volume's {:.0} MiB, more than the \
+                 or skewed copy {:.0}, mip levels {:.0}) beside the volume's {:.0} MiB, more than the \
                  {:.0} MiB of {source}; render a smaller --size or give the process more memory",
                 mb(need),
                 mb(image),
@@ -408,14 +431,19 @@ impl<'a> Renderer<'a> {
                     pipelines: settings.pipelines,
                     faults: settings.faults,
                 };
-                emulator::render(pyramid, camera, &self.classifier, &emulator, progress).map(
-                    |(image, c)| {
-                        let rays = c.base_size[0] as u64 * c.base_size[1] as u64;
-                        let samples = c.samples_composited;
-                        let counters = EmulatorCounters::new(&settings.shearwarp, c);
-                        (image, rays, samples, EngineCounters::Emulator(counters))
-                    },
+                emulator::render(
+                    &self.prepared,
+                    camera,
+                    &self.classifier,
+                    &emulator,
+                    progress,
                 )
+                .map(|(image, c)| {
+                    let rays = c.base_size[0] as u64 * c.base_size[1] as u64;
+                    let samples = c.samples_composited;
+                    let counters = EmulatorCounters::new(&settings.shearwarp, c);
+                    (image, rays, samples, EngineCounters::Emulator(counters))
+                })
             }
             Engine::ShearWarp => shearwarp::render(
                 &self.prepared,

@@ -9,7 +9,7 @@ use rayon::prelude::*;
 
 use crate::arith::Arithmetic;
 use crate::datapath::LevelGeometry;
-use crate::pyramid::Pyramid;
+use crate::prepare::Prepared;
 use crate::shear::Factorization;
 use crate::skew::SkewedMemory;
 use crate::volume::VoxelData;
@@ -49,7 +49,7 @@ pub(crate) struct LevelMemory<V> {
     /// Normalized axes of the object axes, and whether `k` runs against the object's axis.
     pub axes: [usize; 3],
     pub flip: bool,
-    pub modules: Vec<Vec<V>>,
+    pub modules: std::sync::Arc<Vec<Vec<V>>>,
     pub level: u32,
 }
 
@@ -69,40 +69,56 @@ impl<V: Copy + Default + Send + Sync> LevelMemory<V> {
             object_dims,
             axes,
             flip,
-            modules: skew.store(level, values),
+            modules: std::sync::Arc::new(skew.store(level, values)),
             level,
         }
     }
 }
 
-/// Lays level `level` of the pyramid out in the skewed modules, in the datapath's arithmetic.
+/// Level `level` of the pyramid laid out in the skewed modules of `skew`, in the datapath's
+/// arithmetic `arith` (named `kind`): loaded once into `prepared` and kept for every later
+/// frame, as the hardware's memory holds the volume (the layout depends on no camera).
+pub(crate) fn skewed_modules<A: Arithmetic>(
+    arith: &A,
+    kind: crate::arith::Arith,
+    prepared: &Prepared<'_>,
+    skew: &SkewedMemory,
+    level: u32,
+) -> std::sync::Arc<Vec<Vec<A::V>>> {
+    prepared.skewed_modules((skew.n_p(), level, kind), || {
+        let vol = prepared.pyramid().level(level);
+        // The datapath's values, converted by type once (exactly as `VoxelData::get_f32`).
+        fn convert<T: Copy + Sync, V: Send>(data: &[T], f: impl Fn(T) -> V + Sync) -> Vec<V> {
+            data.par_iter().map(|&x| f(x)).collect()
+        }
+        let values: Vec<A::V> = match vol.data() {
+            VoxelData::U8(v) => convert(v, |x| arith.voxel(x as f32)),
+            VoxelData::U16(v) => convert(v, |x| arith.voxel(x as f32)),
+            VoxelData::I16(v) => convert(v, |x| arith.voxel(x as f32)),
+            VoxelData::F32(v) => convert(v, |x| arith.voxel(x)),
+        };
+        skew.store(level, &values)
+    })
+}
+
+/// Level `level` in the skewed memory ([`skewed_modules`]) with the view's geometry.
 pub(crate) fn level_memory<A: Arithmetic>(
     arith: &A,
+    kind: crate::arith::Arith,
     f: &Factorization,
-    pyramid: &Pyramid,
+    prepared: &Prepared<'_>,
     skew: &SkewedMemory,
     level: u32,
 ) -> LevelMemory<A::V> {
-    let vol = pyramid.level(level);
-    // The datapath's values, converted by type once (exactly as `VoxelData::get_f32`).
-    fn convert<T: Copy + Sync, V: Send>(data: &[T], f: impl Fn(T) -> V + Sync) -> Vec<V> {
-        data.par_iter().map(|&x| f(x)).collect()
-    }
-    let values: Vec<A::V> = match vol.data() {
-        VoxelData::U8(v) => convert(v, |x| arith.voxel(x as f32)),
-        VoxelData::U16(v) => convert(v, |x| arith.voxel(x as f32)),
-        VoxelData::I16(v) => convert(v, |x| arith.voxel(x as f32)),
-        VoxelData::F32(v) => convert(v, |x| arith.voxel(x)),
-    };
-    LevelMemory::new(
-        skew,
-        LevelGeometry::new(f, level, f.permutation.permute(vol.dims())),
-        vol.dims(),
-        f.permutation.axes,
-        f.permutation.flip,
+    let vol = prepared.pyramid().level(level);
+    LevelMemory {
+        geometry: LevelGeometry::new(f, level, f.permutation.permute(vol.dims())),
+        object_dims: vol.dims(),
+        axes: f.permutation.axes,
+        flip: f.permutation.flip,
+        modules: skewed_modules(arith, kind, prepared, skew, level),
         level,
-        &values,
-    )
+    }
 }
 
 /// What one lane read in one cycle: the position in the row and the voxel, or a bubble.

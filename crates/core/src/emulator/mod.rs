@@ -52,7 +52,7 @@ use crate::classify::{slice_weight, Classifier, Projected, ProjectionMode, SubSt
 use crate::datapath::{slice_footprint, WeightTable};
 use crate::delay::{delay_lengths, DelayLengths};
 use crate::output::Image;
-use crate::pyramid::Pyramid;
+use crate::prepare::Prepared;
 use crate::shear::{BaseScale, Factorization};
 use crate::shearwarp::ShearWarpSettings;
 use crate::skew::{padded_row, SkewedMemory, MAX_PIPELINES};
@@ -595,14 +595,14 @@ pub(crate) fn run_slab<D: Datapath>(
 /// The emulated frame: the base-plane image and the counters, in `settings.datapath.arith`.
 pub fn composite_base_plane(
     f: &Factorization,
-    pyramid: &Pyramid,
+    prepared: &Prepared<'_>,
     classifier: &Classifier,
     settings: &EmulatorSettings,
     needed: &[Option<(usize, usize)>],
     progress: &(dyn Fn(u64, u64) + Sync),
 ) -> Result<(BaseImage, EmulatorCounts)> {
     with_arith!(settings.datapath.arith, |arith| emulate(
-        arith, f, pyramid, classifier, settings, needed, progress
+        arith, f, prepared, classifier, settings, needed, progress
     ))
 }
 
@@ -613,12 +613,13 @@ type LevelSample<'t, W> = (i64, i64, usize, &'t WeightRow<W>);
 fn emulate<A: Arithmetic>(
     arith: &A,
     f: &Factorization,
-    pyramid: &Pyramid,
+    prepared: &Prepared<'_>,
     classifier: &Classifier,
     settings: &EmulatorSettings,
     needed: &[Option<(usize, usize)>],
     progress: &(dyn Fn(u64, u64) + Sync),
 ) -> Result<(BaseImage, EmulatorCounts)> {
+    let pyramid = prepared.pyramid();
     let n_p = settings.pipelines;
     if n_p == 0 || n_p > MAX_PIPELINES {
         return Err(Error::InvalidSetting(format!(
@@ -681,7 +682,8 @@ fn emulate<A: Arithmetic>(
     let mut lane_sets: Vec<Lanes<A::V>> = (0..GROUP_SLABS).map(|_| Lanes::new()).collect();
     for (done, &level) in levels_used.iter().enumerate() {
         // The level in the skewed memory, its ring and its delay lengths (Table 2).
-        let memory = memory_read::level_memory(arith, f, pyramid, &skew, level);
+        let memory =
+            memory_read::level_memory(arith, settings.datapath.arith, f, prepared, &skew, level);
         let g = memory.geometry;
         let [ni, nj, nkl] = g.dims;
         let px = padded_row(ni, n_p);
@@ -887,15 +889,36 @@ fn emulate<A: Arithmetic>(
     Ok((base, counts))
 }
 
+/// Loads levels `levels` of the pyramid into the skewed memory of `n_p` modules, in the
+/// datapath's arithmetic `arith`, kept in `prepared` for every later frame
+/// (`Renderer::prepare`; a frame loads what is missing itself).
+pub fn load_memory(
+    prepared: &Prepared<'_>,
+    levels: &[u32],
+    n_p: usize,
+    arith: crate::arith::Arith,
+) -> Result<()> {
+    let Some(&top) = levels.iter().max() else {
+        return Ok(());
+    };
+    let skew = SkewedMemory::for_pyramid(n_p, prepared.pyramid().base().dims(), top + 1)?;
+    with_arith!(arith, |a| {
+        for &level in levels {
+            memory_read::skewed_modules(a, arith, prepared, &skew, level);
+        }
+    });
+    Ok(())
+}
+
 /// Renders with the emulator: factor, emulate the base plane, warp (as the shear-warp engine).
 pub fn render(
-    pyramid: &Pyramid,
+    prepared: &Prepared<'_>,
     camera: &Camera,
     classifier: &Classifier,
     settings: &EmulatorSettings,
     progress: &(dyn Fn(u64, u64) + Sync),
 ) -> Result<(Image, EmulatorCounts)> {
-    let volume: &Arc<crate::Volume> = pyramid.base();
+    let volume: &Arc<crate::Volume> = prepared.pyramid().base();
     let (dims, spacing) = (volume.dims(), volume.spacing());
     let mut scale = settings
         .datapath
@@ -906,7 +929,7 @@ pub fn render(
             .cropped(settings.datapath.crop)?;
         let warp = Warp::new(&f, camera);
         let needed = warp.needed_columns(f.base_size[0], f.base_size[1]);
-        match composite_base_plane(&f, pyramid, classifier, settings, &needed, progress) {
+        match composite_base_plane(&f, prepared, classifier, settings, &needed, progress) {
             // `auto` asks for the base plane matched to the image; where the i-stage cannot
             // hold that many rays in a window, it takes the densest one it can (the counters
             // report which: render the shear-warp engine at that scale for the same bits).
