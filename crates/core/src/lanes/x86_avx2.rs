@@ -275,6 +275,44 @@ impl Pixels {
     }
 }
 
+/// Of the lanes `act` at span column `at`, those whose previous sample was at slice `k - 1`
+/// (with `segments`; none at `k = 0` or without) and that sample (`s` where there is none to
+/// read).
+#[target_feature(enable = "avx2,popcnt,bmi1")]
+#[inline]
+unsafe fn previous_sample(
+    row: &SoaRow,
+    at: usize,
+    act: u32,
+    k: u32,
+    segments: bool,
+    s: __m256,
+) -> (u32, __m256) {
+    if !segments || k == 0 {
+        return (0, s);
+    }
+    let prev_at = _mm256_loadu_si256(row.prev_at.as_ptr().add(at) as *const __m256i);
+    let same = _mm256_cmpeq_epi32(prev_at, _mm256_set1_epi32(k as i32 - 1));
+    let valid = _mm256_movemask_ps(_mm256_castsi256_ps(same)) as u32 & act;
+    (valid, _mm256_loadu_ps(row.prev.as_ptr().add(at)))
+}
+
+/// Records the samples `s` of slice `k` in the lanes `act` as their next segments' starts.
+#[target_feature(enable = "avx2,popcnt,bmi1")]
+#[inline]
+unsafe fn store_sample(row: &mut SoaRow, at: usize, act: u32, k: u32, s: __m256) {
+    let mask = lane_mask(act);
+    let pp = row.prev.as_mut_ptr().add(at);
+    _mm256_storeu_ps(pp, _mm256_blendv_ps(_mm256_loadu_ps(pp), s, mask));
+    let pa = row.prev_at.as_mut_ptr().add(at) as *mut __m256i;
+    let now = _mm256_blendv_ps(
+        _mm256_castsi256_ps(_mm256_loadu_si256(pa)),
+        _mm256_castsi256_ps(_mm256_set1_epi32(k as i32)),
+        mask,
+    );
+    _mm256_storeu_si256(pa, _mm256_castps_si256(now));
+}
+
 /// `Lanes::composite_row` for AVX2: per chunk, two halves of eight lanes.
 #[target_feature(enable = "avx2,popcnt,bmi1")]
 #[allow(clippy::too_many_arguments)]
@@ -317,16 +355,7 @@ pub(super) unsafe fn composite_row(
                     s = _mm256_add_ps(s, _mm256_mul_ps(_mm256_set1_ps(wk.w[n]), b));
                 }
                 // The lanes with a sample at the previous slice, and that sample.
-                let (valid, p) = match segments {
-                    Some(_) if k > 0 => {
-                        let prev_at =
-                            _mm256_loadu_si256(row.prev_at.as_ptr().add(at) as *const __m256i);
-                        let same = _mm256_cmpeq_epi32(prev_at, _mm256_set1_epi32(k as i32 - 1));
-                        let valid = _mm256_movemask_ps(_mm256_castsi256_ps(same)) as u32 & act;
-                        (valid, _mm256_loadu_ps(row.prev.as_ptr().add(at)))
-                    }
-                    _ => (0, s),
-                };
+                let (valid, p) = previous_sample(row, at, act, k, segments.is_some(), s);
                 // Every value of the segments (or of the samples alone) lies in `lo ..= hi`
                 // lane by lane: where all of them read transparent entries, nothing changes.
                 let (lo, hi) = (_mm256_min_ps(p, s), _mm256_max_ps(p, s));
@@ -351,16 +380,7 @@ pub(super) unsafe fn composite_row(
                 }
                 if segments.is_some() {
                     // These samples are the next segments' starts.
-                    let mask = lane_mask(act);
-                    let pp = row.prev.as_mut_ptr().add(at);
-                    _mm256_storeu_ps(pp, _mm256_blendv_ps(_mm256_loadu_ps(pp), s, mask));
-                    let pa = row.prev_at.as_mut_ptr().add(at) as *mut __m256i;
-                    let now = _mm256_blendv_ps(
-                        _mm256_castsi256_ps(_mm256_loadu_si256(pa)),
-                        _mm256_castsi256_ps(_mm256_set1_epi32(k as i32)),
-                        mask,
-                    );
-                    _mm256_storeu_si256(pa, _mm256_castps_si256(now));
+                    store_sample(row, at, act, k, s);
                 }
             }
             liveness.turned_opaque(c, opaque);
@@ -494,16 +514,7 @@ pub(super) unsafe fn composite_row_shaded(
                 // The lanes with a sample at the previous slice, and that sample; whether
                 // anything of the segments (or of the samples alone) may be visible (as in
                 // `composite_row`: shading changes no opacity).
-                let (valid, p) = match segments {
-                    Some(_) if k > 0 => {
-                        let prev_at =
-                            _mm256_loadu_si256(row.prev_at.as_ptr().add(at) as *const __m256i);
-                        let same = _mm256_cmpeq_epi32(prev_at, _mm256_set1_epi32(k as i32 - 1));
-                        let valid = _mm256_movemask_ps(_mm256_castsi256_ps(same)) as u32 & act;
-                        (valid, _mm256_loadu_ps(row.prev.as_ptr().add(at)))
-                    }
-                    _ => (0, s),
-                };
+                let (valid, p) = previous_sample(row, at, act, k, segments.is_some(), s);
                 if may_be_visible(_mm256_min_ps(p, s), _mm256_max_ps(p, s), classifier) {
                     // The pixels stay in registers through the slice's compositing steps.
                     let mut px = Pixels::load(row, at);
@@ -539,20 +550,12 @@ pub(super) unsafe fn composite_row_shaded(
                 }
                 if segments.is_some() {
                     // These samples and gradients are the next segments' starts.
+                    store_sample(row, at, act, k, s);
                     let mask = lane_mask(act);
-                    let pp = row.prev.as_mut_ptr().add(at);
-                    _mm256_storeu_ps(pp, _mm256_blendv_ps(_mm256_loadu_ps(pp), s, mask));
                     for (a, ga) in g.iter().enumerate() {
                         let gp = row.prev_gradient[a].as_mut_ptr().add(at);
                         _mm256_storeu_ps(gp, _mm256_blendv_ps(_mm256_loadu_ps(gp), *ga, mask));
                     }
-                    let pa = row.prev_at.as_mut_ptr().add(at) as *mut __m256i;
-                    let now = _mm256_blendv_ps(
-                        _mm256_castsi256_ps(_mm256_loadu_si256(pa)),
-                        _mm256_castsi256_ps(_mm256_set1_epi32(k as i32)),
-                        mask,
-                    );
-                    _mm256_storeu_si256(pa, _mm256_castps_si256(now));
                 }
             }
             liveness.turned_opaque(c, opaque);
