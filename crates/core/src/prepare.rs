@@ -46,6 +46,7 @@ pub struct Prepared<'a> {
 struct SkewedModules {
     key: (usize, u32, crate::arith::Arith),
     modules: Arc<dyn std::any::Any + Send + Sync>,
+    bytes: u64,
 }
 
 /// One mip level in slice order for one principal axis.
@@ -99,9 +100,11 @@ impl<'a> Prepared<'a> {
         if let Some(m) = find(&cache) {
             return m;
         }
+        let words: usize = built.iter().map(Vec::len).sum();
         cache.push(SkewedModules {
             key,
             modules: built.clone(),
+            bytes: (words * std::mem::size_of::<V>()) as u64,
         });
         built
     }
@@ -109,19 +112,7 @@ impl<'a> Prepared<'a> {
     /// Bytes held by the emulator's skewed memories loaded so far.
     pub fn skewed_bytes(&self) -> u64 {
         let cache = self.skewed.lock().expect("skewed memory cache");
-        cache
-            .iter()
-            .map(|e| {
-                let words = |m: &Vec<Vec<f32>>| m.iter().map(Vec::len).sum::<usize>();
-                if let Some(m) = e.modules.downcast_ref::<Vec<Vec<f32>>>() {
-                    (words(m) * 4) as u64
-                } else if let Some(m) = e.modules.downcast_ref::<Vec<Vec<i64>>>() {
-                    (m.iter().map(Vec::len).sum::<usize>() * 8) as u64
-                } else {
-                    0
-                }
-            })
-            .sum()
+        cache.iter().map(|e| e.bytes).sum()
     }
 
     /// The pyramid (object order).

@@ -126,7 +126,8 @@ struct Classified {
 #[inline]
 unsafe fn lookup(e: __m256i, entries: &[[f32; 4]]) -> (__m256, __m256, __m256, __m256) {
     // Byte offsets (16 per entry; a table holds far fewer than 2^27 entries), read back as
-    // scalars: cheaper than extracting each lane.
+    // scalars: cheaper than extracting each lane. The reads are volatile so that the compiler
+    // does not turn them back into lane extracts.
     let mut offset = [0u32; 8];
     _mm256_storeu_si256(
         offset.as_mut_ptr() as *mut __m256i,
