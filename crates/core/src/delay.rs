@@ -198,19 +198,24 @@ impl<T: Copy + Default> MeteredDelay<T> {
 }
 
 /// A delay line of words of up to `width` entries and a tag (a `width`-wide bus of which a word
-/// uses its first entries): push a word each cycle, get back the word pushed `depth` cycles
-/// before. One storage word per cycle of delay, addressed by a single pointer as a
-/// [`DelayLine`]: the wrap-around address sets the delay.
+/// uses its first entries): push a word each cycle, and the word pushed `depth` cycles before
+/// is on the output until the next cycle. One storage word per cycle of delay, addressed by a
+/// single pointer as a [`DelayLine`], plus the output register: the word leaving is read where
+/// it is stored ([`WordDelay::output`]), so the next FIFO of a chain or the stage after takes it
+/// without a copy. The wrap-around address sets the delay.
 #[derive(Clone, Debug)]
 pub struct WordDelay<E, G> {
     width: usize,
     depth: usize,
-    ptr: usize,
-    /// `depth x width` entries, and each word's entry count and tag.
+    /// The slot on the output this cycle (written `depth` cycles ago); the next cycle writes
+    /// its input there and outputs the slot after it.
+    out: usize,
+    /// `(depth + 1) x width` entries, and each slot's entry count and tag.
     entries: Vec<E>,
     counts: Vec<u32>,
     tags: Vec<G>,
-    /// Non-empty words and entries held, and the most held at once.
+    /// Non-empty words and entries held (not counting the output register), and the most held
+    /// at once.
     words: usize,
     held: usize,
     max_words: usize,
@@ -220,18 +225,20 @@ pub struct WordDelay<E, G> {
 impl<E: Copy + Default, G: Copy + Default> WordDelay<E, G> {
     /// A delay of `depth` cycles for words of up to `width` entries.
     pub fn new(depth: usize, width: usize) -> Self {
-        WordDelay {
-            width,
-            depth,
-            ptr: 0,
-            entries: vec![E::default(); depth * width],
-            counts: vec![0; depth],
-            tags: vec![G::default(); depth],
+        let mut d = WordDelay {
+            width: 0,
+            depth: 0,
+            out: 0,
+            entries: Vec::new(),
+            counts: Vec::new(),
+            tags: Vec::new(),
             words: 0,
             held: 0,
             max_words: 0,
             max_entries: 0,
-        }
+        };
+        d.set_depth(depth, width);
+        d
     }
 
     pub fn depth(&self) -> usize {
@@ -243,13 +250,14 @@ impl<E: Copy + Default, G: Copy + Default> WordDelay<E, G> {
     pub fn set_depth(&mut self, depth: usize, width: usize) {
         self.depth = depth;
         self.width = width;
-        self.ptr = 0;
+        // The output register is the slot after the one written first: slot 0 at cycle 0.
+        self.out = depth;
         self.entries.clear();
-        self.entries.resize(depth * width, E::default());
+        self.entries.resize((depth + 1) * width, E::default());
         self.counts.clear();
-        self.counts.resize(depth, 0);
+        self.counts.resize(depth + 1, 0);
         self.tags.clear();
-        self.tags.resize(depth, G::default());
+        self.tags.resize(depth + 1, G::default());
         self.words = 0;
         self.held = 0;
         self.max_words = 0;
@@ -264,42 +272,51 @@ impl<E: Copy + Default, G: Copy + Default> WordDelay<E, G> {
         }
     }
 
-    /// One clock cycle: pushes the word `(input, tag)` and appends the entries of the word of
-    /// `depth` cycles ago to `out`, returning its tag (`G::default()` for an empty word).
-    /// Panics if `input` is wider than the bus.
+    /// One clock cycle: pushes the word `(input, tag)`; the word of `depth` cycles ago goes on
+    /// the output ([`WordDelay::output`]) and its tag is returned (`G::default()` for an empty
+    /// word). Depth 0 outputs `input` itself. Panics if `input` is wider than the bus.
     #[inline]
-    pub fn step(&mut self, input: &[E], tag: G, out: &mut Vec<E>) -> G {
+    pub fn step(&mut self, input: &[E], tag: G) -> G {
         assert!(
             input.len() <= self.width,
             "a word of {} entries on a bus of {}",
             input.len(),
             self.width
         );
-        if self.depth == 0 {
-            out.extend_from_slice(input);
-            return if input.is_empty() { G::default() } else { tag };
+        // Write into last cycle's output slot (its word has been taken), output the next.
+        let w = self.out;
+        let o = if w == self.depth { 0 } else { w + 1 };
+        self.out = o;
+        let n_in = input.len();
+        if n_in == 0 && self.counts[w] == 0 && self.counts[o] == 0 {
+            return G::default(); // a bubble in, a bubble out, a bubble overwritten
         }
-        let p = self.ptr;
-        let n_out = self.counts[p] as usize;
-        if n_out == 0 && input.is_empty() {
-            self.ptr = if p + 1 == self.depth { 0 } else { p + 1 };
-            return G::default();
+        let word = &mut self.entries[w * self.width..w * self.width + n_in];
+        // (One entry is the common word; a call to copy one entry would cost more than it.)
+        if n_in == 1 {
+            word[0] = input[0];
+        } else {
+            word.copy_from_slice(input);
         }
-        let word = &mut self.entries[p * self.width..(p + 1) * self.width];
-        out.extend_from_slice(&word[..n_out]);
-        word[..input.len()].copy_from_slice(input);
-        let tag_out = std::mem::replace(&mut self.tags[p], tag);
-        self.counts[p] = input.len() as u32;
-        self.ptr = if p + 1 == self.depth { 0 } else { p + 1 };
-        self.words = self.words + (!input.is_empty()) as usize - (n_out > 0) as usize;
-        self.held = self.held + input.len() - n_out;
+        self.counts[w] = n_in as u32;
+        self.tags[w] = tag;
+        let n_out = self.counts[o] as usize;
+        self.words = self.words + (n_in > 0) as usize - (n_out > 0) as usize;
+        self.held = self.held + n_in - n_out;
         self.max_words = self.max_words.max(self.words);
         self.max_entries = self.max_entries.max(self.held);
         if n_out > 0 {
-            tag_out
+            self.tags[o]
         } else {
             G::default()
         }
+    }
+
+    /// The word on the output: the one pushed `depth` steps ago (empty before that).
+    #[inline]
+    pub fn output(&self) -> &[E] {
+        let o = self.out;
+        &self.entries[o * self.width..o * self.width + self.counts[o] as usize]
     }
 
     /// The most non-empty words held at once (compare with the depth).
@@ -320,13 +337,45 @@ mod tests {
     #[test]
     fn word_delay_delays_words_by_depth() {
         let mut d = WordDelay::<u8, u8>::new(2, 2);
-        let mut out = Vec::new();
-        assert_eq!(d.step(&[1, 2], 7, &mut out), 0);
-        assert_eq!(d.step(&[], 0, &mut out), 0);
-        assert!(out.is_empty());
-        assert_eq!(d.step(&[3], 9, &mut out), 7);
-        assert_eq!(out, [1, 2]);
+        assert_eq!(d.step(&[1, 2], 7), 0);
+        assert!(d.output().is_empty());
+        assert_eq!(d.step(&[], 0), 0);
+        assert!(d.output().is_empty());
+        assert_eq!(d.step(&[3], 9), 7);
+        assert_eq!(d.output(), [1, 2]);
+        assert_eq!(d.step(&[], 0), 0);
+        assert!(d.output().is_empty());
+        assert_eq!(d.step(&[], 0), 9);
+        assert_eq!(d.output(), [3]);
         assert_eq!((d.max_words(), d.max_entries()), (1, 2));
+    }
+
+    #[test]
+    fn word_delay_of_depth_zero_outputs_its_input() {
+        let mut d = WordDelay::<u8, u8>::new(0, 3);
+        assert_eq!(d.step(&[4, 5, 6], 1), 1);
+        assert_eq!(d.output(), [4, 5, 6]);
+        assert_eq!(d.step(&[], 0), 0);
+        assert!(d.output().is_empty());
+        assert_eq!((d.max_words(), d.max_entries()), (0, 0));
+    }
+
+    #[test]
+    fn word_delay_delays_every_word_by_its_depth_after_a_resize() {
+        // A word pushed at cycle t is on the output at t + depth and nowhere else.
+        for depth in [1usize, 2, 5] {
+            let mut d = WordDelay::<u32, u32>::new(7, 3);
+            d.set_depth(depth, 2);
+            for t in 0..40u32 {
+                let word: Vec<u32> = (0..t % 3).map(|e| t * 10 + e).collect();
+                let tag = d.step(&word, t + 1);
+                let sent = t.checked_sub(depth as u32).filter(|s| s % 3 > 0);
+                let want: Vec<u32> =
+                    sent.map_or(Vec::new(), |s| (0..s % 3).map(|e| s * 10 + e).collect());
+                assert_eq!(d.output(), want, "depth {depth}, cycle {t}");
+                assert_eq!(tag, sent.map_or(0, |s| s + 1), "depth {depth}, cycle {t}");
+            }
+        }
     }
 
     #[test]

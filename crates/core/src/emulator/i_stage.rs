@@ -82,10 +82,9 @@ pub(crate) struct IStage<V> {
     /// The paths some window of the slab takes taps from (the others' ring registers carry
     /// values nobody reads, so they are not shifted).
     used_paths: Vec<usize>,
-    /// `X_l` of lane `p`, path `q`: `regs[(p * paths + q) * M + l]`.
+    /// `X_l` of lane `p`, path `q`: `regs[(q * M + l) * N_p + p]` (a row of the ring per path
+    /// and register, so that a cycle's sideways pass moves rows).
     regs: Vec<V>,
-    /// Scratch: each path's value entering the ring this cycle, `[p * paths + q]`.
-    entering: Vec<V>,
     folding: Vec<MeteredDelay<V>>,
     left_folding: Vec<MeteredDelay<V>>,
     left_then_folding: Vec<MeteredDelay<V>>,
@@ -117,7 +116,6 @@ impl<V: Copy + Default> IStage<V> {
             paths: 0,
             used_paths: Vec::new(),
             regs: Vec::new(),
-            entering: Vec::new(),
             folding: Vec::new(),
             left_folding: Vec::new(),
             left_then_folding: Vec::new(),
@@ -159,7 +157,6 @@ impl<V: Copy + Default> IStage<V> {
             v.resize(n, V::default());
         };
         clear(&mut self.regs, n_p * paths * m);
-        clear(&mut self.entering, n_p * paths);
         self.acc.clear();
         self.acc.resize(n_p * m, [V::default(); MAX_WINDOW_COLUMNS]);
         self.live.clear();
@@ -241,7 +238,6 @@ impl<V: Copy + Default> IStage<V> {
             folding,
             ..
         } = self.ring;
-        let paths = self.paths;
         // The selectors' edge registers take the row's first and last voxels as they are read.
         if u < sched.reads_end {
             let tag = sched.row_tag(u);
@@ -254,13 +250,26 @@ impl<V: Copy + Default> IStage<V> {
                 }
             }
         }
-        // The delay paths: direct, folding delays, left-folding delay and folding delays.
+        // Sideways passing: X_l takes the right-hand neighbour's X_{l-1} of the last cycle
+        // (highest l first, so every read sees last cycle's value).
+        for &path in &self.used_paths {
+            let chain = &mut self.regs[path * m * n_p..(path + 1) * m * n_p];
+            for l in (1..m).rev() {
+                let (before, after) = chain.split_at_mut(l * n_p);
+                let from = &before[(l - 1) * n_p..];
+                for (x, &q) in after[..n_p].iter_mut().zip(&self.right_of) {
+                    *x = from[q];
+                }
+            }
+        }
+        // The delay paths into X_0: direct, folding delays, left-folding delay and folding
+        // delays. (The bypass fault replaces a FIFO by a read of the memory it would have
+        // delayed.)
         let bypass = self.faults.bypass;
+        let row0 = |path: usize, p: usize| path * m * n_p + p;
         for (p, read) in reads.iter().enumerate().take(n_p) {
             let (v, valid) = (read.value, read.valid);
-            let base = p * paths;
-            self.entering[base] = v;
-            // (The bypass fault replaces a FIFO by a read of the memory it would have delayed.)
+            self.regs[row0(0, p)] = v;
             let mut x = (v, valid);
             for j in 0..folding {
                 x = if bypass == Some(DelayKind::Folding) {
@@ -268,7 +277,7 @@ impl<V: Copy + Default> IStage<V> {
                 } else {
                     self.folding[p * folding + j].step(x.0, x.1)
                 };
-                self.entering[base + 1 + j] = x.0;
+                self.regs[row0(1 + j, p)] = x.0;
             }
             if folding > 0 {
                 let chain = &self.folding[p * folding..(p + 1) * folding];
@@ -281,30 +290,14 @@ impl<V: Copy + Default> IStage<V> {
             } else {
                 self.left_folding[p].step(v, valid)
             };
-            self.entering[base + folding + 1] = y.0;
+            self.regs[row0(folding + 1, p)] = y.0;
             for j in 0..folding {
                 y = if left_bypassed {
                     (self.direct_or_default(direct, p, u, fold + j + 1), true)
                 } else {
                     self.left_then_folding[p * folding + j].step(y.0, y.1)
                 };
-                self.entering[base + folding + 2 + j] = y.0;
-            }
-        }
-        // Sideways passing: X_l takes the right-hand neighbour's X_{l-1} of the last cycle
-        // (highest l first, so every read sees last cycle's value).
-        for l in (1..m).rev() {
-            for p in 0..n_p {
-                let q = self.right_of[p];
-                for &path in &self.used_paths {
-                    self.regs[(p * paths + path) * m + l] =
-                        self.regs[(q * paths + path) * m + l - 1];
-                }
-            }
-        }
-        for p in 0..n_p {
-            for &path in &self.used_paths {
-                self.regs[(p * paths + path) * m] = self.entering[p * paths + path];
+                self.regs[row0(folding + 2 + j, p)] = y.0;
             }
         }
         // The windows: stage l of lane p adds tap l to the window read at u - folding - l.
@@ -329,6 +322,7 @@ impl<V: Copy + Default> IStage<V> {
                 tau0_m + m - l
             };
             debug_assert_eq!(tau_m, tau % m);
+            let block = &blocks[bi];
             for p in 0..n_p {
                 let reg = p * m + tau_m;
                 if !live {
@@ -336,22 +330,28 @@ impl<V: Copy + Default> IStage<V> {
                     continue;
                 }
                 let slot = lane_position_rotated(p, c, rotation, n_p);
-                let cols = blocks[bi].slot(slot);
+                let cols = block.slot(slot);
                 if cols.is_empty() {
                     self.live[reg] = false;
                     continue;
                 }
                 self.live[reg] = true;
-                let ring_base = p * paths * m;
                 let acc = &mut self.acc[reg];
-                for (j, col) in cols.iter().enumerate().take(MAX_WINDOW_COLUMNS) {
-                    let v = match col.src[l] {
-                        TapSource::Ring(path) => self.regs[ring_base + path as usize * m + l],
-                        TapSource::LeftEdge => left,
-                        TapSource::RightEdge => right,
-                    };
-                    let from = if l == 0 { V::default() } else { acc[j] };
-                    acc[j] = d.mac(from, col.weights.w[l], v);
+                let regs = &self.regs;
+                let tap = |src: TapSource| match src {
+                    TapSource::Ring(path) => regs[(path as usize * m + l) * n_p + p],
+                    TapSource::LeftEdge => left,
+                    TapSource::RightEdge => right,
+                };
+                // (At most MAX_WINDOW_COLUMNS columns: the shear block refuses more.)
+                if l == 0 {
+                    for (a, col) in acc.iter_mut().zip(cols) {
+                        *a = d.mac(V::default(), col.weights.w[0], tap(col.src[0]));
+                    }
+                } else {
+                    for (a, col) in acc.iter_mut().zip(cols) {
+                        *a = d.mac(*a, col.weights.w[l], tap(col.src[l]));
+                    }
                 }
                 if l == m - 1 {
                     let n = cols.len().min(MAX_WINDOW_COLUMNS);

@@ -11,7 +11,7 @@
 
 use super::i_stage::IStage;
 use super::shear_block::SliceBlock;
-use super::Datapath;
+use super::{pair_mut, Datapath};
 use crate::delay::WordDelay;
 use crate::kernel::MAX_TAPS;
 
@@ -27,10 +27,9 @@ pub(crate) struct JContext<'a> {
 pub(crate) struct JStage<V> {
     n_p: usize,
     taps: usize,
-    /// FIFO `n` (1-based) of lane `p`: `fifos[p * (M - 1) + n - 1]`.
+    /// FIFO `n` (1-based) of lane `p`: `fifos[p * (M - 1) + n - 1]`; its output this cycle
+    /// is [`WordDelay::output`].
     fifos: Vec<WordDelay<V, ()>>,
-    /// This cycle's FIFO outputs, indexed as `fifos`.
-    outs: Vec<Vec<V>>,
     /// This cycle's j-stage results per lane: `(base pixel, in-slice partial sum)`.
     pub out: Vec<Vec<(u32, V)>>,
     /// The stream block of each lane's results.
@@ -46,7 +45,6 @@ impl<V: Copy + Default> JStage<V> {
             n_p: 0,
             taps: 1,
             fifos: Vec::new(),
-            outs: Vec::new(),
             out: Vec::new(),
             out_block: Vec::new(),
             left_of: Vec::new(),
@@ -66,9 +64,7 @@ impl<V: Copy + Default> JStage<V> {
     ) {
         let n = n_p * (taps - 1);
         WordDelay::set_all(&mut self.fifos, n, depth, width);
-        self.outs.resize_with(n, Vec::new);
         self.out.resize_with(n_p, Vec::new);
-        self.outs.iter_mut().for_each(Vec::clear);
         self.out.iter_mut().for_each(Vec::clear);
         self.out_block.clear();
         self.out_block.resize(n_p, 0);
@@ -106,19 +102,16 @@ impl<V: Copy + Default> JStage<V> {
         for n in 1..=m1 {
             for q in 0..n_p {
                 let idx = q * m1 + n - 1;
-                let mut out = std::mem::take(&mut self.outs[idx]);
-                out.clear();
                 if n == 1 {
                     let io = &i_stage.out[q];
                     let input = if io.valid { i_stage.result(io) } else { &[] };
-                    self.fifos[idx].step(input, (), &mut out);
+                    self.fifos[idx].step(input, ());
                 } else {
+                    // (FIFO n - 1 of every lane stepped first: its output is this cycle's.)
                     let src = self.left_of[q] * m1 + n - 2;
-                    let input = std::mem::take(&mut self.outs[src]);
-                    self.fifos[idx].step(&input, (), &mut out);
-                    self.outs[src] = input;
+                    let (fifo, from) = pair_mut(&mut self.fifos, idx, src);
+                    fifo.step(from.output(), ());
                 }
-                self.outs[idx] = out;
             }
         }
         // The j-stage: rays whose j-window ends at the window's row.
@@ -151,7 +144,8 @@ impl<V: Copy + Default> JStage<V> {
                         *tap = if depth == 0 {
                             vals[j]
                         } else {
-                            self.outs[from + depth - 1]
+                            self.fifos[from + depth - 1]
+                                .output()
                                 .get(j)
                                 .copied()
                                 .unwrap_or_default()

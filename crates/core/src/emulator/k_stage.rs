@@ -17,7 +17,7 @@
 //! Its measured size is the most rays waiting at once (`k_join_max_rays` in `--stats`).
 
 use super::shear_block::SliceBlock;
-use super::Datapath;
+use super::{pair_mut, Datapath};
 use crate::delay::WordDelay;
 use crate::kernel::MAX_TAPS;
 use crate::shear::Factorization;
@@ -136,10 +136,9 @@ pub(crate) struct KStage<V> {
     n_p: usize,
     taps: usize,
     /// FIFO `n` (1-based) of lane `p`: `fifos[p * (M - 1) + n - 1]`; the tag is the stream
-    /// block + 1 of the word.
+    /// block + 1 of the word. FIFO `n`'s output is the lane's word of slice offset `n`.
     fifos: Vec<WordDelay<(u32, V), u32>>,
-    /// This cycle's k-delay outputs of the lane being stepped, by offset (0 unused).
-    words: Vec<Vec<(u32, V)>>,
+    /// The tags of the words of the lane being stepped, by slice offset.
     tags: Vec<u32>,
     /// Which entries of the j-stage word met their ray at the same place of every k-delay
     /// output (the paper's path: the ray did not move).
@@ -162,7 +161,6 @@ impl<V: Copy + Default> KStage<V> {
             n_p: 0,
             taps: 1,
             fifos: Vec::new(),
-            words: Vec::new(),
             tags: Vec::new(),
             aligned: Vec::new(),
             join: Vec::new(),
@@ -185,7 +183,6 @@ impl<V: Copy + Default> KStage<V> {
         pixels: usize,
     ) {
         WordDelay::set_all(&mut self.fifos, n_p * (taps - 1), depth, width);
-        self.words.resize_with(taps, Vec::new);
         self.tags.clear();
         self.tags.resize(taps, 0);
         self.join.clear();
@@ -249,6 +246,9 @@ impl<V: Copy + Default> KStage<V> {
             self.waiting = 0;
             self.waiting_block = s_k;
         }
+        // (The FIFOs are taken out for the cycle, so that the join can be written while their
+        // outputs are read.)
+        let mut fifos = std::mem::take(&mut self.fifos);
         for p in 0..self.n_p {
             // The k-delay chain: FIFO 1 takes the j-stage word, FIFO n FIFO n - 1's output.
             let mut tag = if j_out[p].is_empty() {
@@ -258,11 +258,13 @@ impl<V: Copy + Default> KStage<V> {
             };
             self.tags[0] = tag;
             for n in 1..=m1 {
-                let (done, rest) = self.words.split_at_mut(n);
-                let out = &mut rest[0];
-                out.clear();
-                let input: &[(u32, V)] = if n == 1 { &j_out[p] } else { &done[n - 1] };
-                tag = self.fifos[p * m1 + n - 1].step(input, tag, out);
+                let i = p * m1 + n - 1;
+                tag = if n == 1 {
+                    fifos[i].step(&j_out[p], tag)
+                } else {
+                    let (fifo, from) = pair_mut(&mut fifos, i, i - 1);
+                    fifo.step(from.output(), tag)
+                };
                 self.tags[n] = tag;
             }
             let Some(s) = s_k else { continue };
@@ -270,9 +272,12 @@ impl<V: Copy + Default> KStage<V> {
             if block.fires.is_empty() {
                 continue;
             }
+            // The lane's words by slice offset: the j-stage's, then the k-delays' outputs.
+            let lane = &fifos[p * m1..(p + 1) * m1];
+            let word0: &[(u32, V)] = &j_out[p];
+            let word = |n: usize| if n == 0 { word0 } else { lane[n - 1].output() };
             // A word belongs to offset n only if it carries slice s - n (else it is a fault).
             let valid = |n: usize, tag: u32| s >= n && tag as usize == s - n + 1;
-            let word0 = &j_out[p];
             self.aligned.clear();
             self.aligned.resize(word0.len(), false);
             // (Offsets before the stream's first slice are never needed.)
@@ -280,7 +285,7 @@ impl<V: Copy + Default> KStage<V> {
             let mut aligned = 0;
             if (0..reach).all(|n| valid(n, self.tags[n])) {
                 for (i, &(idx, v0)) in word0.iter().enumerate() {
-                    let same = (1..reach).all(|n| self.words[n].get(i).is_some_and(|e| e.0 == idx));
+                    let same = (1..reach).all(|n| word(n).get(i).is_some_and(|e| e.0 == idx));
                     if !same {
                         continue;
                     }
@@ -289,38 +294,29 @@ impl<V: Copy + Default> KStage<V> {
                     let mut vals = [V::default(); MAX_TAPS];
                     vals[0] = v0;
                     for (n, val) in vals.iter_mut().enumerate().take(reach).skip(1) {
-                        *val = self.words[n][i].1;
+                        *val = word(n)[i].1;
                     }
                     if !ctx.opaque[idx as usize] {
                         fire(d, ctx, block, idx, &vals[..m], cycle, sink);
                     }
                 }
             }
-            // The rest through the join. (words[0] is unused: offset 0 is the j-stage word.)
-            let rest = |n: usize| {
-                if n == 0 {
-                    word0.len()
-                } else {
-                    self.words[n].len()
-                }
-            };
-            if (0..m).all(|n| !valid(n, self.tags[n]) || rest(n) == aligned) {
+            // The rest through the join.
+            if (0..m).all(|n| !valid(n, self.tags[n]) || word(n).len() == aligned) {
                 continue; // every entry was the paper's path
             }
             for n in 0..m {
                 if !valid(n, self.tags[n]) {
                     continue;
                 }
-                let word = std::mem::take(&mut self.words[n]);
-                let entries: &[(u32, V)] = if n == 0 { word0 } else { &word };
-                for (i, &(idx, v)) in entries.iter().enumerate() {
+                for (i, &(idx, v)) in word(n).iter().enumerate() {
                     if !self.aligned.get(i).copied().unwrap_or(false) {
                         self.join_entry(d, ctx, block, idx, n, v, cycle, sink);
                     }
                 }
-                self.words[n] = word;
             }
         }
+        self.fifos = fifos;
     }
 
     /// One partial sum arriving at the join: ray `idx`, slice offset `n`, while the sample

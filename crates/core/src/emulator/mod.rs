@@ -342,6 +342,18 @@ impl Schedule {
     }
 }
 
+/// `(&mut v[a], &v[b])` for `a != b`.
+pub(crate) fn pair_mut<T>(v: &mut [T], a: usize, b: usize) -> (&mut T, &T) {
+    assert_ne!(a, b, "a FIFO does not feed itself");
+    if a < b {
+        let (lo, hi) = v.split_at_mut(b);
+        (&mut lo[a], &hi[0])
+    } else {
+        let (lo, hi) = v.split_at_mut(a);
+        (&mut hi[0], &lo[b])
+    }
+}
+
 /// Sees the registers at the start of every cycle (after the reads): the trace's hook.
 pub(crate) trait Observer<V> {
     fn cycle(&mut self, u: usize, reads: &[Read<V>], i_stage: &IStage<V>);
