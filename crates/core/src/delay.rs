@@ -203,6 +203,10 @@ impl<T: Copy + Default> MeteredDelay<T> {
 /// single pointer as a [`DelayLine`], plus the output register: the word leaving is read where
 /// it is stored ([`WordDelay::output`]), so the next FIFO of a chain or the stage after takes it
 /// without a copy. The wrap-around address sets the delay.
+///
+/// A word of one entry (nearly every word: one ray per window) is stored in a plane of one
+/// entry per slot, a wider word in a plane of `width` entries per slot; so the cycles of a
+/// delay as long as a slice touch one entry each, not a bus.
 #[derive(Clone, Debug)]
 pub struct WordDelay<E, G> {
     width: usize,
@@ -210,10 +214,12 @@ pub struct WordDelay<E, G> {
     /// The slot on the output this cycle (written `depth` cycles ago); the next cycle writes
     /// its input there and outputs the slot after it.
     out: usize,
-    /// `(depth + 1) x width` entries, and each slot's entry count and tag.
-    entries: Vec<E>,
-    counts: Vec<u32>,
-    tags: Vec<G>,
+    /// Each slot's entry count and tag.
+    meta: Vec<(u32, G)>,
+    /// The entry of each one-entry word, by slot.
+    single: Vec<E>,
+    /// `(depth + 1) x width` entries: the words of two or more.
+    wide: Vec<E>,
     /// Non-empty words and entries held (not counting the output register), and the most held
     /// at once.
     words: usize,
@@ -229,9 +235,9 @@ impl<E: Copy + Default, G: Copy + Default> WordDelay<E, G> {
             width: 0,
             depth: 0,
             out: 0,
-            entries: Vec::new(),
-            counts: Vec::new(),
-            tags: Vec::new(),
+            meta: Vec::new(),
+            single: Vec::new(),
+            wide: Vec::new(),
             words: 0,
             held: 0,
             max_words: 0,
@@ -252,12 +258,19 @@ impl<E: Copy + Default, G: Copy + Default> WordDelay<E, G> {
         self.width = width;
         // The output register is the slot after the one written first: slot 0 at cycle 0.
         self.out = depth;
-        self.entries.clear();
-        self.entries.resize((depth + 1) * width, E::default());
-        self.counts.clear();
-        self.counts.resize(depth + 1, 0);
-        self.tags.clear();
-        self.tags.resize(depth + 1, G::default());
+        self.meta.clear();
+        self.meta.resize(depth + 1, (0, G::default()));
+        // (An entry is read only from a slot whose count says it was written since: the
+        // planes need room, not clearing.)
+        let grow = |plane: &mut Vec<E>, len: usize| {
+            if plane.len() < len {
+                plane.resize(len, E::default());
+            }
+        };
+        grow(&mut self.single, depth + 1);
+        if width > 1 {
+            grow(&mut self.wide, (depth + 1) * width);
+        }
         self.words = 0;
         self.held = 0;
         self.max_words = 0;
@@ -275,7 +288,7 @@ impl<E: Copy + Default, G: Copy + Default> WordDelay<E, G> {
     /// One clock cycle: pushes the word `(input, tag)`; the word of `depth` cycles ago goes on
     /// the output ([`WordDelay::output`]) and its tag is returned (`G::default()` for an empty
     /// word). Depth 0 outputs `input` itself. Panics if `input` is wider than the bus.
-    #[inline]
+    #[inline(always)]
     pub fn step(&mut self, input: &[E], tag: G) -> G {
         assert!(
             input.len() <= self.width,
@@ -288,25 +301,23 @@ impl<E: Copy + Default, G: Copy + Default> WordDelay<E, G> {
         let o = if w == self.depth { 0 } else { w + 1 };
         self.out = o;
         let n_in = input.len();
-        if n_in == 0 && self.counts[w] == 0 && self.counts[o] == 0 {
+        if n_in == 0 && self.meta[w].0 == 0 && self.meta[o].0 == 0 {
             return G::default(); // a bubble in, a bubble out, a bubble overwritten
         }
-        let word = &mut self.entries[w * self.width..w * self.width + n_in];
-        // (One entry is the common word; a call to copy one entry would cost more than it.)
-        if n_in == 1 {
-            word[0] = input[0];
-        } else {
-            word.copy_from_slice(input);
+        match n_in {
+            0 => {}
+            1 => self.single[w] = input[0],
+            n => self.wide[w * self.width..w * self.width + n].copy_from_slice(input),
         }
-        self.counts[w] = n_in as u32;
-        self.tags[w] = tag;
-        let n_out = self.counts[o] as usize;
+        self.meta[w] = (n_in as u32, tag);
+        let (n_out, tag_out) = self.meta[o];
+        let n_out = n_out as usize;
         self.words = self.words + (n_in > 0) as usize - (n_out > 0) as usize;
         self.held = self.held + n_in - n_out;
         self.max_words = self.max_words.max(self.words);
         self.max_entries = self.max_entries.max(self.held);
         if n_out > 0 {
-            self.tags[o]
+            tag_out
         } else {
             G::default()
         }
@@ -316,7 +327,11 @@ impl<E: Copy + Default, G: Copy + Default> WordDelay<E, G> {
     #[inline]
     pub fn output(&self) -> &[E] {
         let o = self.out;
-        &self.entries[o * self.width..o * self.width + self.counts[o] as usize]
+        match self.meta[o].0 as usize {
+            0 => &[],
+            1 => std::slice::from_ref(&self.single[o]),
+            n => &self.wide[o * self.width..o * self.width + n],
+        }
     }
 
     /// The most non-empty words held at once (compare with the depth).
