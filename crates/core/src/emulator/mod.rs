@@ -80,8 +80,10 @@ const WINDOW_LIMIT: &str = "rays per window";
 /// Level slices one rayon task emulates on its own lanes (after its warm-up).
 pub const SLAB_SLICES: usize = 16;
 
-/// Slabs emulated between two read-backs of the pixels' opacity.
-const GROUP_SLABS: usize = 4;
+/// Slabs emulated between two read-backs of the pixels' opacity: a task per slab, their
+/// samples buffered until the group is composited. Two, rather than four, halves those buffers
+/// (about 22 MB at 256³ → 512²), which made a frame 10-20 % faster on a shared 2-core machine.
+const GROUP_SLABS: usize = 2;
 
 /// Cycles from a sample leaving the k-stage to its composite: classification, compositing.
 pub const COMPOSITE_CYCLES: u64 = 2;
