@@ -694,6 +694,11 @@ fn emulate<A: Arithmetic>(
     // The lanes of the slabs of a group, kept for the frame: each slab re-sizes its set's
     // delays for its level.
     let mut lane_sets: Vec<Lanes<A::V>> = (0..GROUP_SLABS).map(|_| Lanes::new()).collect();
+    // The sample buffers of a group's slabs, kept for the frame (no new pages per group or
+    // level).
+    let mut sinks: Vec<SampleSink<A::V>> = (0..GROUP_SLABS)
+        .map(|_| SampleSink::new(bw * bh, band_pixels))
+        .collect();
     for (done, &level) in levels_used.iter().enumerate() {
         // The level in the skewed memory, its ring and its delay lengths (Table 2).
         let memory =
@@ -746,10 +751,6 @@ fn emulate<A: Arithmetic>(
             ..Default::default()
         };
         let level_start = clock;
-        // The sample buffers of a group's slabs, kept across groups (no new pages per group).
-        let mut sinks: Vec<SampleSink<A::V>> = (0..GROUP_SLABS)
-            .map(|_| SampleSink::new(bw * bh, band_pixels))
-            .collect();
         for (g_idx, group) in slabs.chunks(GROUP_SLABS).enumerate() {
             let opaque: Vec<bool> = pixels.iter().map(|p| arith.is_opaque(p)).collect();
             let last_group = (g_idx + 1) * GROUP_SLABS >= slabs.len();
