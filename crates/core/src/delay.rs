@@ -144,54 +144,67 @@ pub fn delay_lengths(level_dims: [usize; 3], n_p: usize, taps: usize) -> DelayLe
     }
 }
 
-/// A [`DelayLine`] whose words are marked valid or a bubble, and which counts the valid words it
-/// holds: its measured occupancy (the most valid words held at once since the last
-/// [`MeteredDelay::set_depth`]).
-#[derive(Clone, Debug)]
-pub struct MeteredDelay<T> {
-    line: DelayLine<(T, bool)>,
-    held: usize,
+/// The same delay in every lane: `lanes` FIFOs of `depth` words marked valid or a bubble, each
+/// lane's its own storage, stepped together by one address counter (as identical FIFOs driven
+/// by one address generator), each counting the valid words it holds. One step moves every
+/// lane's word. (The i-stage's folding and left-folding delays.)
+#[derive(Clone, Debug, Default)]
+pub struct LaneDelays<T> {
+    lanes: usize,
+    depth: usize,
+    ptr: usize,
+    /// Word `d` of lane `p` at `buf[d * lanes + p]`.
+    buf: Vec<(T, bool)>,
+    /// Valid words each lane holds now.
+    held: Vec<usize>,
+    /// The most valid words one lane held at once.
     max_held: usize,
 }
 
-impl<T: Copy + Default> MeteredDelay<T> {
-    pub fn new(depth: usize) -> Self {
-        MeteredDelay {
-            line: DelayLine::new(depth),
-            held: 0,
-            max_held: 0,
-        }
-    }
-
-    /// Sets the delay for a new level, clears the contents and the occupancy count.
-    pub fn set_depth(&mut self, depth: usize) {
-        self.line.set_depth(depth);
-        self.held = 0;
+impl<T: Copy + Default> LaneDelays<T> {
+    /// Sets `lanes` FIFOs of `depth` cycles (0 passes the input through) and clears them and
+    /// their occupancy counts.
+    pub fn set_depth(&mut self, lanes: usize, depth: usize) {
+        self.lanes = lanes;
+        self.depth = depth;
+        self.ptr = 0;
+        self.buf.clear();
+        self.buf.resize(lanes * depth, (T::default(), false));
+        self.held.clear();
+        self.held.resize(lanes, 0);
         self.max_held = 0;
     }
 
     pub fn depth(&self) -> usize {
-        self.line.depth()
+        self.depth
     }
 
-    /// One clock cycle: takes `input` (a bubble unless `valid`), returns the word of `depth`
-    /// cycles ago and its validity.
+    /// One clock cycle: lane `p` takes `words[p]` and `words[p]` becomes the word it took
+    /// `depth` cycles ago.
     #[inline]
-    pub fn step(&mut self, input: T, valid: bool) -> (T, bool) {
-        let (out, out_valid) = self.line.step((input, valid));
-        if self.line.depth() > 0 {
-            self.held = self.held + valid as usize - out_valid as usize;
-            self.max_held = self.max_held.max(self.held);
+    pub fn step(&mut self, words: &mut [(T, bool)]) {
+        if self.depth == 0 {
+            return; // a wire
         }
-        (out, out_valid)
+        let row = &mut self.buf[self.ptr * self.lanes..(self.ptr + 1) * self.lanes];
+        for ((word, stored), held) in words.iter_mut().zip(row).zip(&mut self.held) {
+            std::mem::swap(word, stored);
+            *held = *held + stored.1 as usize - word.1 as usize;
+            self.max_held = self.max_held.max(*held);
+        }
+        self.ptr = if self.ptr + 1 == self.depth {
+            0
+        } else {
+            self.ptr + 1
+        };
     }
 
-    /// The valid words held now.
-    pub fn held(&self) -> usize {
-        self.held
+    /// The valid words lane `p` holds now.
+    pub fn held(&self, p: usize) -> usize {
+        self.held[p]
     }
 
-    /// The most valid words held at once.
+    /// The most valid words one lane held at once.
     pub fn max_held(&self) -> usize {
         self.max_held
     }
@@ -348,6 +361,34 @@ impl<E: Copy + Default, G: Copy + Default> WordDelay<E, G> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn lane_delays_delay_each_lane_by_its_depth_and_count_what_it_holds() {
+        let mut d = LaneDelays::<u32>::default();
+        d.set_depth(3, 2);
+        let mut seen = Vec::new();
+        for t in 0..8u32 {
+            // Lane p's word at cycle t is 10 t + p, valid on even cycles for lane 0 only.
+            let mut words: Vec<(u32, bool)> =
+                (0..3).map(|p| (10 * t + p, p > 0 || t % 2 == 0)).collect();
+            d.step(&mut words);
+            seen.push(words);
+        }
+        for (t, words) in seen.iter().enumerate() {
+            for (p, &w) in words.iter().enumerate() {
+                let want = t
+                    .checked_sub(2)
+                    .map_or((0, false), |s| ((10 * s + p) as u32, p > 0 || s % 2 == 0));
+                assert_eq!(w, want, "cycle {t}, lane {p}");
+            }
+        }
+        assert_eq!((d.held(0), d.held(1), d.max_held()), (1, 2, 2));
+        let mut wire = LaneDelays::<u32>::default();
+        wire.set_depth(2, 0);
+        let mut words = [(5, true), (6, false)];
+        wire.step(&mut words);
+        assert_eq!(words, [(5, true), (6, false)]);
+    }
 
     #[test]
     fn word_delay_delays_words_by_depth() {

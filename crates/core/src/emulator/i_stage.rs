@@ -29,7 +29,7 @@
 use super::memory_read::{lane_position_rotated, Read};
 use super::shear_block::{Ring, SliceBlock, TapSource};
 use super::{Datapath, Faults, Schedule, MAX_WINDOW_COLUMNS};
-use crate::delay::MeteredDelay;
+use crate::delay::LaneDelays;
 
 /// The i-stage result a lane hands to its j-stage: which window completed. Its sums, one per
 /// column, are in the lane's `W_{M-1}-c` register ([`IStage::result`]), which the j-stage reads
@@ -85,9 +85,14 @@ pub(crate) struct IStage<V> {
     /// `X_l` of lane `p`, path `q`: `regs[(q * M + l) * N_p + p]` (a row of the ring per path
     /// and register, so that a cycle's sideways pass moves rows).
     regs: Vec<V>,
-    folding: Vec<MeteredDelay<V>>,
-    left_folding: Vec<MeteredDelay<V>>,
-    left_then_folding: Vec<MeteredDelay<V>>,
+    /// The folding delay's unit FIFOs in series (every lane's), on the direct path and after
+    /// the left-folding delay.
+    folding: Vec<LaneDelays<V>>,
+    left_folding: LaneDelays<V>,
+    left_then_folding: Vec<LaneDelays<V>>,
+    /// Scratch: the words moving down the direct and the left-folding paths this cycle.
+    along: Vec<(V, bool)>,
+    after_left: Vec<(V, bool)>,
     edges: EdgeRegisters<V>,
     /// `W_l-c`: the window of read cycle `tau` lives in `acc[p * M + tau mod M]`.
     acc: Vec<[V; MAX_WINDOW_COLUMNS]>,
@@ -117,8 +122,10 @@ impl<V: Copy + Default> IStage<V> {
             used_paths: Vec::new(),
             regs: Vec::new(),
             folding: Vec::new(),
-            left_folding: Vec::new(),
+            left_folding: LaneDelays::default(),
             left_then_folding: Vec::new(),
+            along: Vec::new(),
+            after_left: Vec::new(),
             edges: EdgeRegisters::new(1),
             acc: Vec::new(),
             live: Vec::new(),
@@ -143,15 +150,15 @@ impl<V: Copy + Default> IStage<V> {
         let (n_p, m, folding) = (ring.n_p, ring.taps, ring.folding);
         let paths = ring.paths();
         let unit = folding_unit;
-        let resize = |v: &mut Vec<MeteredDelay<V>>, n: usize, depth: usize| {
-            v.resize_with(n, || MeteredDelay::new(0));
+        let resize = |v: &mut Vec<LaneDelays<V>>, n: usize, depth: usize| {
+            v.resize_with(n, LaneDelays::default);
             for d in v.iter_mut() {
-                d.set_depth(depth);
+                d.set_depth(n_p, depth);
             }
         };
-        resize(&mut self.folding, n_p * folding, unit);
-        resize(&mut self.left_folding, n_p, left);
-        resize(&mut self.left_then_folding, n_p * folding, unit);
+        resize(&mut self.folding, folding, unit);
+        self.left_folding.set_depth(n_p, left);
+        resize(&mut self.left_then_folding, folding, unit);
         let clear = |v: &mut Vec<V>, n: usize| {
             v.clear();
             v.resize(n, V::default());
@@ -188,24 +195,15 @@ impl<V: Copy + Default> IStage<V> {
     pub fn occupancy(&self) -> IOccupancy {
         IOccupancy {
             folding: self.max_folding_held,
-            left_folding: self
-                .left_folding
-                .iter()
-                .map(|d| d.max_held())
-                .max()
-                .unwrap_or(0),
+            left_folding: self.left_folding.max_held(),
         }
     }
 
     /// The delays as built: the folding delay's length (its unit FIFOs' depths in series) and
     /// the left-folding delay's.
     pub fn depths(&self) -> (usize, usize) {
-        let n_p = self.ring.n_p;
-        let folding = self.folding[..self.folding.len() / n_p.max(1)]
-            .iter()
-            .map(|d| d.depth())
-            .sum();
-        (folding, self.left_folding.first().map_or(0, |d| d.depth()))
+        let folding = self.folding.iter().map(|d| d.depth()).sum();
+        (folding, self.left_folding.depth())
     }
 
     /// `W_l-c` of lane `p` at the start of cycle `u`: the window read at `u - 1 - folding - l`
@@ -263,42 +261,57 @@ impl<V: Copy + Default> IStage<V> {
             }
         }
         // The delay paths into X_0: direct, folding delays, left-folding delay and folding
-        // delays. (The bypass fault replaces a FIFO by a read of the memory it would have
-        // delayed.)
+        // delays, every lane's FIFO of a kind stepped together. (The bypass fault replaces a
+        // FIFO by a read of the memory it would have delayed.)
         let bypass = self.faults.bypass;
-        let row0 = |path: usize, p: usize| path * m * n_p + p;
-        for (p, read) in reads.iter().enumerate().take(n_p) {
-            let (v, valid) = (read.value, read.valid);
-            self.regs[row0(0, p)] = v;
-            let mut x = (v, valid);
-            for j in 0..folding {
-                x = if bypass == Some(DelayKind::Folding) {
-                    (self.direct_or_default(direct, p, u, j + 1), true)
-                } else {
-                    self.folding[p * folding + j].step(x.0, x.1)
-                };
-                self.regs[row0(1 + j, p)] = x.0;
+        let stride = m * n_p; // from one path's X_0 row to the next's
+        let (along, after_left) = (&mut self.along, &mut self.after_left);
+        along.clear();
+        along.extend(reads.iter().take(n_p).map(|r| (r.value, r.valid)));
+        after_left.clear();
+        after_left.extend_from_slice(along);
+        let regs = &mut self.regs;
+        let mut latch = |path: usize, words: &[(V, bool)]| {
+            for (x, w) in regs[path * stride..path * stride + n_p]
+                .iter_mut()
+                .zip(words)
+            {
+                *x = w.0;
             }
-            if folding > 0 {
-                let chain = &self.folding[p * folding..(p + 1) * folding];
-                let held = chain.iter().map(|d| d.held()).sum::<usize>();
-                self.max_folding_held = self.max_folding_held.max(held);
-            }
-            let left_bypassed = bypass == Some(DelayKind::LeftFolding);
-            let mut y = if left_bypassed {
-                (self.direct_or_default(direct, p, u, fold), true)
+        };
+        latch(0, along);
+        for (j, unit) in self.folding.iter_mut().enumerate() {
+            if bypass == Some(DelayKind::Folding) {
+                for (p, w) in along.iter_mut().enumerate() {
+                    *w = (direct_or_default(direct, p, u, j + 1), true);
+                }
             } else {
-                self.left_folding[p].step(v, valid)
-            };
-            self.regs[row0(folding + 1, p)] = y.0;
-            for j in 0..folding {
-                y = if left_bypassed {
-                    (self.direct_or_default(direct, p, u, fold + j + 1), true)
-                } else {
-                    self.left_then_folding[p * folding + j].step(y.0, y.1)
-                };
-                self.regs[row0(folding + 2 + j, p)] = y.0;
+                unit.step(along);
             }
+            latch(1 + j, along);
+        }
+        for p in 0..n_p {
+            let held = self.folding.iter().map(|d| d.held(p)).sum::<usize>();
+            self.max_folding_held = self.max_folding_held.max(held);
+        }
+        let left_bypassed = bypass == Some(DelayKind::LeftFolding);
+        if left_bypassed {
+            for (p, w) in after_left.iter_mut().enumerate() {
+                *w = (direct_or_default(direct, p, u, fold), true);
+            }
+        } else {
+            self.left_folding.step(after_left);
+        }
+        latch(folding + 1, after_left);
+        for (j, unit) in self.left_then_folding.iter_mut().enumerate() {
+            if left_bypassed {
+                for (p, w) in after_left.iter_mut().enumerate() {
+                    *w = (direct_or_default(direct, p, u, fold + j + 1), true);
+                }
+            } else {
+                unit.step(after_left);
+            }
+            latch(folding + 2 + j, after_left);
         }
         // The windows: stage l of lane p adds tap l to the window read at u - folding - l.
         let mut outputs = 0;
@@ -371,18 +384,18 @@ impl<V: Copy + Default> IStage<V> {
         }
         outputs
     }
+}
 
-    /// The bypass fault: the voxel `delay` cycles ago straight from memory.
-    fn direct_or_default(
-        &self,
-        direct: &dyn Fn(usize, usize) -> V,
-        p: usize,
-        u: usize,
-        delay: usize,
-    ) -> V {
-        u.checked_sub(delay)
-            .map_or(V::default(), |tau| direct(p, tau))
-    }
+/// The bypass fault: the voxel lane `p` read `delay` cycles before cycle `u`, straight from
+/// memory.
+fn direct_or_default<V: Default>(
+    direct: &dyn Fn(usize, usize) -> V,
+    p: usize,
+    u: usize,
+    delay: usize,
+) -> V {
+    u.checked_sub(delay)
+        .map_or(V::default(), |tau| direct(p, tau))
 }
 
 /// The i-stage's delays a fault can bypass (replace by a read of the memory they delay).
