@@ -22,13 +22,12 @@ use crate::delay::WordDelay;
 use crate::kernel::MAX_TAPS;
 use crate::shear::Factorization;
 
-/// A sample leaving the k-stage: base pixel, sample slice, the cycle (of the slab's stream:
-/// [`SampleSink::cycle0`] is the stream's first), the value.
+/// A sample leaving the k-stage: base pixel, sample slice, the value. (Its cycle is kept beside
+/// it: [`SampleSink::cycles`].)
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct Sample<V> {
     pub idx: u32,
     pub k: u32,
-    pub cycle: u32,
     pub value: V,
 }
 
@@ -94,6 +93,10 @@ impl Divisor {
 /// Where the k-stage's samples go: sorted into bands of base-plane rows for compositing.
 pub(crate) struct SampleSink<V> {
     pub bands: Vec<Vec<Sample<V>>>,
+    /// The cycle (of the slab's stream: [`SampleSink::cycle0`] is the stream's first) each
+    /// sample of `bands` left the k-stage, non-decreasing along a band. Kept apart, as only the
+    /// last composited sample's is read.
+    pub cycles: Vec<Vec<u32>>,
     /// Pixels per band: `1 << shift`.
     shift: u32,
     /// Samples produced.
@@ -110,6 +113,9 @@ impl<V> SampleSink<V> {
             bands: (0..pixels.div_ceil(band_pixels).max(1))
                 .map(|_| Vec::new())
                 .collect(),
+            cycles: (0..pixels.div_ceil(band_pixels).max(1))
+                .map(|_| Vec::new())
+                .collect(),
             shift: band_pixels.trailing_zeros(),
             count: 0,
             cycle0: 0,
@@ -122,11 +128,18 @@ impl<V> SampleSink<V> {
         for band in &mut self.bands {
             band.clear();
         }
+        for band in &mut self.cycles {
+            band.clear();
+        }
         self.count = 0;
     }
     #[inline]
-    fn push(&mut self, s: Sample<V>) {
-        self.bands[(s.idx >> self.shift) as usize].push(s);
+    fn push(&mut self, s: Sample<V>, cycle: u32) {
+        let band = (s.idx >> self.shift) as usize;
+        self.bands[band].push(s);
+        let cycles = &mut self.cycles[band];
+        debug_assert!(cycles.last().is_none_or(|&c| c <= cycle));
+        cycles.push(cycle);
         self.count += 1;
     }
 }
@@ -385,12 +398,15 @@ fn fire<D: Datapath>(
             let t = (first + q as i64).clamp(0, ctx.nkl as i64 - 1) as usize;
             *tap = vals[block.s - t];
         }
-        sink.push(Sample {
-            idx,
-            k: k as u32,
+        let value = d.dot(wk.as_slice(), &taps[..m]);
+        sink.push(
+            Sample {
+                idx,
+                k: k as u32,
+                value,
+            },
             cycle,
-            value: d.dot(wk.as_slice(), &taps[..m]),
-        });
+        );
     }
 }
 

@@ -809,7 +809,10 @@ fn emulate<A: Arithmetic>(
                     let start = band * band_pixels;
                     let (mut composited, mut last) = (0u64, None::<u64>);
                     for sink in sinks {
-                        for s in &sink.bands[band] {
+                        // The index of the band's last composited sample: its cycle is the
+                        // band's last composite (the cycles do not decrease along a band).
+                        let mut last_at = None;
+                        for (i, s) in sink.bands[band].iter().enumerate() {
                             let at = s.idx as usize - start;
                             let pixel = &mut chunk[at];
                             if arith.is_opaque(pixel) {
@@ -821,8 +824,7 @@ fn emulate<A: Arithmetic>(
                                 let w = slice_weight(s.k as i64, nk);
                                 projected[at].add(mode, arith.sample_value(s.value), w);
                                 composited += 1;
-                                last = last
-                                    .max(Some(sink.cycle0 + s.cycle as u64 + composite_latency));
+                                last_at = Some(i);
                                 continue;
                             }
                             if steps.between_slices() {
@@ -838,7 +840,11 @@ fn emulate<A: Arithmetic>(
                             let r = crate::classify::slice_exponent(s.k as i64, nk, r_full, r_half);
                             arith.composite(pixel, classifier, s.value, r);
                             composited += 1;
-                            last = last.max(Some(sink.cycle0 + s.cycle as u64 + composite_latency));
+                            last_at = Some(i);
+                        }
+                        if let Some(i) = last_at {
+                            let cycle = sink.cycles[band][i] as u64;
+                            last = last.max(Some(sink.cycle0 + cycle + composite_latency));
                         }
                     }
                     (composited, last)
