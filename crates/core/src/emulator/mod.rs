@@ -81,9 +81,10 @@ const WINDOW_LIMIT: &str = "rays per window";
 pub const SLAB_SLICES: usize = 16;
 
 /// Slabs emulated between two read-backs of the pixels' opacity: a task per slab, their
-/// samples buffered until the group is composited. Two, rather than four, halves those buffers
-/// (about 22 MB at 256³ → 512²), which made a frame 10-20 % faster on a shared 2-core machine.
-const GROUP_SLABS: usize = 2;
+/// samples buffered until the group is composited. Four tasks on two threads balance when one
+/// core is slowed (two were 5-10 % slower on the shared 2-core machine once the samples had
+/// shrunk to 12 bytes; with 16-byte samples the halved buffers had paid).
+const GROUP_SLABS: usize = 4;
 
 /// Cycles from a sample leaving the k-stage to its composite: classification, compositing.
 pub const COMPOSITE_CYCLES: u64 = 2;
