@@ -109,13 +109,10 @@ impl<V> SampleSink<V> {
     /// Bands of `band_pixels` pixels (a power of two) covering `pixels`.
     pub fn new(pixels: usize, band_pixels: usize) -> Self {
         assert!(band_pixels.is_power_of_two());
+        let bands = pixels.div_ceil(band_pixels).max(1);
         SampleSink {
-            bands: (0..pixels.div_ceil(band_pixels).max(1))
-                .map(|_| Vec::new())
-                .collect(),
-            cycles: (0..pixels.div_ceil(band_pixels).max(1))
-                .map(|_| Vec::new())
-                .collect(),
+            bands: (0..bands).map(|_| Vec::new()).collect(),
+            cycles: (0..bands).map(|_| Vec::new()).collect(),
             shift: band_pixels.trailing_zeros(),
             count: 0,
             cycle0: 0,
