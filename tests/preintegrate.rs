@@ -152,9 +152,12 @@ fn issue12_preintegrate_gives_the_same_bits_in_every_engine_lane_skip_and_thread
         })
         .collect();
     for camera in &cameras {
+        // 2, 3 and 4 sub-steps have loops of their own length in the AVX2 lanes; 7 takes the
+        // loop of any length.
         for (n, kernel, scale, arith) in [
             (2, Kernel::Lagrange2, 1, Arith::F32),
             (3, Kernel::Box3, 2, Arith::F32),
+            (7, Kernel::Lagrange2, 1, Arith::F32),
             (
                 4,
                 Kernel::Lagrange3,

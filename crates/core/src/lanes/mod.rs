@@ -117,6 +117,29 @@ pub struct ShadeRow<'a> {
     pub lights: [&'a [f32]; 3],
 }
 
+/// What a band row's pixels hold beyond their colour and transmittance: a row is made once
+/// per band and frame, so it is made only as large as the frame's loops read it (they check
+/// this in debug builds).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct RowUse {
+    /// Each pixel's last sample and its slice ([`Segments`], `--preintegrate` above 1; the
+    /// shaded loops carry them in any case).
+    pub segments: bool,
+    /// With `segments`, the last sample's gradient (shaded renders).
+    pub gradients: bool,
+    /// A projection mode's accumulators ([`Lanes::project_row`]).
+    pub projection: bool,
+}
+
+/// `vec![value; n]` where `wanted`, else empty.
+fn vec_if<T: Clone>(wanted: bool, value: T, n: usize) -> Vec<T> {
+    if wanted {
+        vec![value; n]
+    } else {
+        Vec::new()
+    }
+}
+
 /// The inner loops of the engine in arithmetic `A`.
 pub trait Lanes<A: Arithmetic>: Sync {
     /// The pixel state of one band row (colour and transmittance of every span column).
@@ -127,8 +150,9 @@ pub trait Lanes<A: Arithmetic>: Sync {
     /// rows need converting only for the chunks it leaves.
     const DIRECT: bool;
 
-    /// A row of `span` transparent pixels.
-    fn new_row(&self, arith: &A, span: usize) -> Self::Row;
+    /// A row of `span` transparent pixels, holding what `uses` says beyond their colour and
+    /// transmittance.
+    fn new_row(&self, arith: &A, span: usize, uses: RowUse) -> Self::Row;
 
     /// The in-slice partial sums of the chunks set in `chunks` into `out` (one per span
     /// column): for column `c`, `b = dot(wj, [dot(w_c, rows[m][idx[c] ..]) for m])`
@@ -413,13 +437,14 @@ impl<A: Arithmetic> Lanes<A> for Scalar {
     const NAME: &'static str = "scalar";
     const DIRECT: bool = false;
 
-    fn new_row(&self, arith: &A, span: usize) -> Self::Row {
+    fn new_row(&self, arith: &A, span: usize, uses: RowUse) -> Self::Row {
+        let gradients = uses.segments && uses.gradients;
         ScalarRow {
             pixels: vec![arith.new_pixel(); span],
-            prev: vec![A::V::default(); span],
-            prev_gradient: vec![[A::V::default(); 3]; span],
-            prev_at: vec![NO_SAMPLE; span],
-            proj: vec![Projected::default(); span],
+            prev: vec_if(uses.segments, A::V::default(), span),
+            prev_gradient: vec_if(gradients, [A::V::default(); 3], span),
+            prev_at: vec_if(uses.segments, NO_SAMPLE, span),
+            proj: vec_if(uses.projection, Projected::default(), span),
         }
     }
 
@@ -622,18 +647,19 @@ pub struct SoaRow {
 }
 
 impl SoaRow {
-    /// A row of `span` transparent pixels.
-    fn new(span: usize) -> SoaRow {
+    /// A row of `span` transparent pixels, holding what `uses` says.
+    fn new(span: usize, uses: RowUse) -> SoaRow {
+        let gradients = uses.segments && uses.gradients;
         SoaRow {
             red: vec![0.0; span],
             green: vec![0.0; span],
             blue: vec![0.0; span],
             t: vec![1.0; span],
-            prev: vec![0.0; span],
-            prev_gradient: std::array::from_fn(|_| vec![0.0; span]),
-            prev_at: vec![NO_SAMPLE; span],
-            acc: vec![0.0; span],
-            weight: vec![0.0; span],
+            prev: vec_if(uses.segments, 0.0, span),
+            prev_gradient: std::array::from_fn(|_| vec_if(gradients, 0.0, span)),
+            prev_at: vec_if(uses.segments, NO_SAMPLE, span),
+            acc: vec_if(uses.projection, 0.0, span),
+            weight: vec_if(uses.projection, 0.0, span),
         }
     }
 
@@ -658,6 +684,18 @@ fn check_partials(taps: &RowTaps<'_, f32, f32>, chunks: &[u64], out: &[f32]) {
 
 /// The lengths the vector `composite_row` kernels rely on: planes, exponents, work and
 /// liveness covering the row's span.
+/// With segments, the lengths the vector kernels rely on: the sub-steps' exponents and the
+/// row's last samples (and gradients, `shaded`), which a row holds only when made for them
+/// ([`RowUse`]).
+fn check_segments(row: &SoaRow, segments: Option<&Segments<'_>>, shaded: bool) {
+    let span = row.t.len();
+    if let Some(seg) = segments {
+        assert!(seg.r.len() >= span);
+        assert!(row.prev.len() >= span && row.prev_at.len() >= span);
+        assert!(!shaded || row.prev_gradient.iter().all(|g| g.len() >= span));
+    }
+}
+
 fn check_composite(
     row: &SoaRow,
     planes: &[&[f32]],
@@ -755,8 +793,8 @@ impl Lanes<FloatArith> for Avx512 {
     const NAME: &'static str = "avx512";
     const DIRECT: bool = true;
 
-    fn new_row(&self, _arith: &FloatArith, span: usize) -> SoaRow {
-        SoaRow::new(span)
+    fn new_row(&self, _arith: &FloatArith, span: usize, uses: RowUse) -> SoaRow {
+        SoaRow::new(span, uses)
     }
 
     fn partials_row(
@@ -794,9 +832,7 @@ impl Lanes<FloatArith> for Avx512 {
         liveness: Liveness<'_>,
     ) -> (u64, u64) {
         check_composite(row, planes, r, work, &liveness);
-        if let Some(seg) = segments {
-            assert!(seg.r.len() >= row.t.len());
-        }
+        check_segments(row, segments.as_ref(), false);
         #[cfg(target_arch = "x86_64")]
         // SAFETY: an `Avx512` exists only where the CPU has AVX-512F; chunks beyond the span
         // are not read (checked in the loop), and table indices are clamped to the table.
@@ -864,8 +900,8 @@ impl Lanes<FloatArith> for Avx2 {
     const NAME: &'static str = "avx2";
     const DIRECT: bool = false;
 
-    fn new_row(&self, _arith: &FloatArith, span: usize) -> SoaRow {
-        SoaRow::new(span)
+    fn new_row(&self, _arith: &FloatArith, span: usize, uses: RowUse) -> SoaRow {
+        SoaRow::new(span, uses)
     }
 
     fn partials_row(
@@ -903,9 +939,7 @@ impl Lanes<FloatArith> for Avx2 {
         liveness: Liveness<'_>,
     ) -> (u64, u64) {
         check_composite(row, planes, r, work, &liveness);
-        if let Some(seg) = segments {
-            assert!(seg.r.len() >= row.t.len());
-        }
+        check_segments(row, segments.as_ref(), false);
         #[cfg(target_arch = "x86_64")]
         // SAFETY: as for `partials_row`; table indices are clamped to the table.
         unsafe {
@@ -937,6 +971,7 @@ impl Lanes<FloatArith> for Avx2 {
             .iter()
             .all(|g| g.len() == planes.len() && g.iter().all(|p| p.len() >= row.t.len())));
         assert!(shade.lights.iter().all(|l| l.len() >= row.t.len()));
+        check_segments(row, segments.as_ref(), true);
         // SAFETY: `avx2()` made this value only where the CPU has AVX2; the lengths the
         // kernel relies on are checked above.
         unsafe {

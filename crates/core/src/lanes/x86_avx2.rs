@@ -326,7 +326,43 @@ pub(super) unsafe fn composite_row(
     range: (usize, usize),
     work: &[u64],
     segments: Option<super::Segments<'_>>,
-    mut liveness: super::Liveness<'_>,
+    liveness: super::Liveness<'_>,
+) -> (u64, u64) {
+    // The common sub-step counts get loops of a known length, which the compiler unrolls and
+    // schedules together (the same operations in the same order: the same bits).
+    let args = (
+        row, planes, wk, classifier, r, range, work, segments, liveness,
+    );
+    match segments.map(|seg| seg.steps.weights().len()) {
+        None => composite_row_n::<0>(args),
+        Some(1) => composite_row_n::<1>(args),
+        Some(2) => composite_row_n::<2>(args),
+        Some(3) => composite_row_n::<3>(args),
+        Some(_) => composite_row_n::<ANY_STEPS>(args),
+    }
+}
+
+/// [`composite_row_n`] for any number of values between slices.
+const ANY_STEPS: usize = usize::MAX;
+
+/// The arguments of [`composite_row`].
+type CompositeArgs<'a, 'b> = (
+    &'a mut SoaRow,
+    &'a [&'b [f32]],
+    &'a WeightRow<f32>,
+    &'a Classifier,
+    &'a [f32],
+    (usize, usize),
+    &'a [u64],
+    Option<super::Segments<'a>>,
+    super::Liveness<'a>,
+);
+
+/// [`composite_row`] with `STEPS` values between slices per segment ([`ANY_STEPS`]: as many
+/// as the segments' sub-steps have; 0 without segments).
+#[target_feature(enable = "avx2,popcnt,bmi1")]
+unsafe fn composite_row_n<const STEPS: usize>(
+    (row, planes, wk, classifier, r, range, work, segments, mut liveness): CompositeArgs<'_, '_>,
 ) -> (u64, u64) {
     let span = row.t.len();
     let k = liveness.k;
@@ -367,10 +403,17 @@ pub(super) unsafe fn composite_row(
                         // The values between the previous slice's samples and these.
                         let d = _mm256_sub_ps(s, p);
                         let mask = lane_mask(valid);
-                        for &wj in seg.steps.weights() {
+                        let weights = seg.steps.weights();
+                        let n = if STEPS == ANY_STEPS {
+                            weights.len()
+                        } else {
+                            STEPS
+                        };
+                        let r_seg = seg.r.as_ptr().add(at);
+                        for &wj in &weights[..n] {
                             let v = _mm256_add_ps(p, _mm256_mul_ps(d, _mm256_set1_ps(wj)));
                             let v = _mm256_min_ps(_mm256_max_ps(v, lo), hi);
-                            let q = classify(v, classifier, seg.r.as_ptr().add(at));
+                            let q = classify(v, classifier, r_seg);
                             px.over(&q, mask);
                         }
                     }

@@ -10,7 +10,7 @@ use crate::arith::Arithmetic;
 use crate::classify::{slice_weight, Classifier, ProjectionMode, SubSteps};
 use crate::datapath::WeightTable;
 use crate::kernel::MAX_TAPS;
-use crate::lanes::{Lanes, Liveness, RowTaps, Segments, ShadeRow};
+use crate::lanes::{Lanes, Liveness, RowTaps, RowUse, Segments, ShadeRow};
 use crate::prepare::Occupancy;
 use crate::prepare::SliceLevel;
 use crate::shear::Factorization;
@@ -81,9 +81,18 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
         return counts;
     }
     // Pixel state, opacity exponents and live bits (one per pixel not yet opaque).
-    let mut pixels: Vec<L::Row> = (0..rows).map(|_| lanes.new_row(arith, span)).collect();
     // With `--preintegrate N` a step is N sub-steps (`classify::SubSteps`).
     let steps = SubSteps::new(settings.preintegrate);
+    let uses = RowUse {
+        // The shaded loops carry a pixel's last sample whether or not it is read.
+        segments: mode == ProjectionMode::Composite
+            && (steps.between_slices() || frame.shade.is_some()),
+        gradients: frame.shade.is_some(),
+        projection: mode != ProjectionMode::Composite,
+    };
+    let mut pixels: Vec<L::Row> = (0..rows)
+        .map(|_| lanes.new_row(arith, span, uses))
+        .collect();
     let mut r_full = vec![0f32; rows * span];
     let mut r_half = vec![0f32; rows * span];
     for (r, want) in wanted.iter().enumerate() {
@@ -97,7 +106,11 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
     let mut neighbours = steps
         .between_slices()
         .then(|| VisibleCache::new(rows, chunk_words));
-    let r_zero = vec![0f32; rows * span];
+    let r_zero = if nk <= 1 {
+        vec![0f32; rows * span]
+    } else {
+        Vec::new()
+    };
     let mut live = vec![!0u64; rows * words];
     let mut live_chunks = vec![!0u64; rows * chunk_words];
     let mut opaque_at = vec![u32::MAX; rows * span];
