@@ -339,9 +339,10 @@ fn issue_9_needed_columns_cover_every_pixel_footprint() {
     }
 }
 
-/// The vector warp does the scalar warp's operations in the same order: the same bits, for
-/// perspective and parallel views, with parts of the image off the base plane and behind the
-/// eye, and image widths that are not multiples of 16.
+/// The vector warp (AVX-512 rows where the CPU has it, else AVX2 rows) does the scalar warp's
+/// operations in the same order: the same bits, for perspective and parallel views, with parts
+/// of the image off the base plane and behind the eye, and image widths that are not multiples
+/// of 16 (or of 4).
 #[test]
 fn warp_vector_rows_equal_the_scalar_rows() {
     let volume = smooth_blobs([21, 17, 19], [1.0, 1.2, 0.9]);

@@ -319,8 +319,8 @@ impl Warp {
     /// The final image: every pixel samples the base plane where its ray crosses it. Per image
     /// row the homography is affine in `x` (its `y` part is taken once per row), and each pixel
     /// takes one reciprocal of its denominator (none for parallel projection, where it is 1).
-    /// With `simd`, rows run sixteen pixels at a time on AVX-512 where the CPU has it: the same
-    /// operations in the same order, so the same bits.
+    /// With `simd`, rows run sixteen pixels at a time on AVX-512 where the CPU has it, else
+    /// four at a time on AVX2: the same operations in the same order, so the same bits.
     #[inline(never)]
     pub fn warp(&self, base: &BaseImage) -> Image {
         self.warp_with(base, true)
@@ -331,9 +331,11 @@ impl Warp {
         let w = self.width;
         let m = self.base_from_image;
         let (c0, c1, c2) = (m.x_axis, m.y_axis, m.z_axis);
-        let vector = simd && crate::lanes::avx512().is_some() && base.pixels.len() < 1 << 28;
+        let small = base.pixels.len() < 1 << 28;
+        let vector = simd && crate::lanes::avx512().is_some() && small;
+        let vector_avx2 = simd && !vector && crate::lanes::avx2().is_some() && small;
         #[cfg(not(target_arch = "x86_64"))]
-        let _ = vector;
+        let _ = (vector, vector_avx2);
         let mut image = Image::new(w, self.height);
         image
             .pixels_mut()
@@ -348,6 +350,12 @@ impl Warp {
                     // SAFETY: `avx512()` found AVX-512F; the rows and the base plane are read
                     // and written within their lengths (masked gathers, whole chunks only).
                     done = unsafe { simd_warp::row(self, base, c0, row_part, row) };
+                }
+                #[cfg(target_arch = "x86_64")]
+                if vector_avx2 {
+                    // SAFETY: `avx2()` found AVX2; texels are read only where the pixel's four
+                    // lie in the base plane (checked per pixel), and the row within its length.
+                    done = unsafe { simd_warp_avx2::row(self, base, c0, row_part, row) };
                 }
                 for (px, out) in row.iter_mut().enumerate().skip(done) {
                     let p = c0 * (px as f64 + 0.5) + row_part;
@@ -499,5 +507,122 @@ mod simd_warp {
             }
         }
         chunks * 16
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod simd_warp_avx2 {
+    //! The warp's rows four pixels at a time on AVX2: the positions of four pixels in one
+    //! vector of `f64`, then each pixel whose four texels lie in the base plane blended with
+    //! its four channels in one vector of `f32`; `Warp::warp_with` and `BaseImage::sample`
+    //! in the same order, so the same bits. Pixels near the base plane's edges, behind the eye
+    //! or outside go through `BaseImage::sample` itself.
+
+    use std::arch::x86_64::*;
+
+    use glam::DVec3;
+
+    use super::{BaseImage, Warp};
+
+    /// Pixels `0 .. 4 n` of image row `row` (whose homography part is `row_part`); returns
+    /// `4 n`, the pixels done.
+    #[target_feature(enable = "avx2")]
+    pub(super) unsafe fn row(
+        warp: &Warp,
+        base: &BaseImage,
+        c0: DVec3,
+        row_part: DVec3,
+        row: &mut [[f32; 4]],
+    ) -> usize {
+        let chunks = row.len() / 4;
+        let (w, h) = (base.width as f64, base.height as f64);
+        let texels = base.pixels.as_ptr() as *const f32;
+        let lane = _mm256_setr_pd(0.0, 1.0, 2.0, 3.0);
+        for chunk in 0..chunks {
+            // p = c0 (x + 1/2) + row_part, then (a, b) = (p.x, p.y) / p.z in perspective.
+            let x = _mm256_add_pd(
+                _mm256_add_pd(_mm256_set1_pd((chunk * 4) as f64), lane),
+                _mm256_set1_pd(0.5),
+            );
+            let at = |c: f64, r: f64| {
+                _mm256_add_pd(_mm256_mul_pd(_mm256_set1_pd(c), x), _mm256_set1_pd(r))
+            };
+            let (px, py) = (at(c0.x, row_part.x), at(c0.y, row_part.y));
+            let (a, b, valid) = if warp.perspective {
+                let pz = at(c0.z, row_part.z);
+                let valid = _mm256_cmp_pd::<_CMP_GT_OQ>(pz, _mm256_setzero_pd());
+                let inv = _mm256_div_pd(_mm256_set1_pd(1.0), pz);
+                (_mm256_mul_pd(px, inv), _mm256_mul_pd(py, inv), valid)
+            } else {
+                (px, py, _mm256_castsi256_pd(_mm256_set1_epi64x(-1)))
+            };
+            // Interior: floor(a) in [0, w - 2] and floor(b) in [0, h - 2] (NaN fails).
+            let (a0, b0) = (_mm256_floor_pd(a), _mm256_floor_pd(b));
+            let ge0 = |v| _mm256_cmp_pd::<_CMP_GE_OQ>(v, _mm256_setzero_pd());
+            let le = |v, t| _mm256_cmp_pd::<_CMP_LE_OQ>(v, _mm256_set1_pd(t));
+            let interior = _mm256_and_pd(
+                _mm256_and_pd(valid, _mm256_and_pd(ge0(a0), le(a0, w - 2.0))),
+                _mm256_and_pd(ge0(b0), le(b0, h - 2.0)),
+            );
+            let interior = _mm256_movemask_pd(interior);
+            // The fractions as `f32` (zero where not interior, not read there) and the index
+            // of each pixel's first texel.
+            let keep = |v| {
+                _mm256_and_pd(
+                    v,
+                    _mm256_castsi256_pd(_mm256_setr_epi64x(
+                        -((interior & 1) as i64),
+                        -((interior >> 1 & 1) as i64),
+                        -((interior >> 2 & 1) as i64),
+                        -((interior >> 3 & 1) as i64),
+                    )),
+                )
+            };
+            let mut fa = [0f32; 4];
+            let mut fb = [0f32; 4];
+            let mut ia = [0i32; 4];
+            let mut ib = [0i32; 4];
+            _mm_storeu_ps(fa.as_mut_ptr(), _mm256_cvtpd_ps(keep(_mm256_sub_pd(a, a0))));
+            _mm_storeu_ps(fb.as_mut_ptr(), _mm256_cvtpd_ps(keep(_mm256_sub_pd(b, b0))));
+            _mm_storeu_si128(
+                ia.as_mut_ptr() as *mut __m128i,
+                _mm256_cvttpd_epi32(keep(a0)),
+            );
+            _mm_storeu_si128(
+                ib.as_mut_ptr() as *mut __m128i,
+                _mm256_cvttpd_epi32(keep(b0)),
+            );
+            let (mut pa, mut pb) = ([0f64; 4], [0f64; 4]);
+            _mm256_storeu_pd(pa.as_mut_ptr(), a);
+            _mm256_storeu_pd(pb.as_mut_ptr(), b);
+            let mut pz_ok = [0f64; 4];
+            _mm256_storeu_pd(pz_ok.as_mut_ptr(), valid);
+            for q in 0..4 {
+                let out = &mut row[chunk * 4 + q];
+                if interior >> q & 1 == 0 {
+                    // Edges, behind the eye, outside: the scalar sample (which gives 0 where
+                    // the ray does not cross the plane in front).
+                    *out = if pz_ok[q].to_bits() == 0 {
+                        [0.0; 4]
+                    } else {
+                        base.sample(pa[q], pb[q])
+                    };
+                    continue;
+                }
+                // top = p00 + (p10 - p00) fa; bottom = p01 + (p11 - p01) fa;
+                // out = top + (bottom - top) fb, the four channels at once.
+                let i = ib[q] as usize * base.width + ia[q] as usize;
+                let t = texels.add(4 * i);
+                let (p00, p10) = (_mm_loadu_ps(t), _mm_loadu_ps(t.add(4)));
+                let t1 = t.add(4 * base.width);
+                let (p01, p11) = (_mm_loadu_ps(t1), _mm_loadu_ps(t1.add(4)));
+                let (fa, fb) = (_mm_set1_ps(fa[q]), _mm_set1_ps(fb[q]));
+                let top = _mm_add_ps(p00, _mm_mul_ps(_mm_sub_ps(p10, p00), fa));
+                let bottom = _mm_add_ps(p01, _mm_mul_ps(_mm_sub_ps(p11, p01), fa));
+                let v = _mm_add_ps(top, _mm_mul_ps(_mm_sub_ps(bottom, top), fb));
+                _mm_storeu_ps(out.as_mut_ptr(), v);
+            }
+        }
+        chunks * 4
     }
 }
