@@ -55,6 +55,7 @@ impl RawRow<'_> {
 }
 
 /// What the i and j passes of one base row in one level slice read.
+#[derive(Clone, Copy)]
 pub struct RowTaps<'a, V, W> {
     /// The `M` voxel rows of the footprint converted to datapath values with `ROW_PAD` edge
     /// copies on each side (`rows[m]` for tap row `m`), or empty when not converted yet.
@@ -165,6 +166,61 @@ pub trait Lanes<A: Arithmetic>: Sync {
         chunks: &mut [u64],
         out: &mut [A::V],
     ) -> u64;
+
+    /// True when the engine should call [`Lanes::i_pass_row`] and [`Lanes::j_pass_row`]
+    /// instead of [`Lanes::partials_row`] on converted rows, keeping the i pass of each voxel
+    /// row for every base row of the band that reads it (with more than one ray per voxel,
+    /// several do).
+    const SPLIT_PASSES: bool = false;
+
+    /// The i pass of one converted voxel row (`taps.rows[0]`) for the chunks set in
+    /// `chunks`: `out[c] = dot(w_c, row[idx[c] ..])`, the inner dot of
+    /// [`Lanes::partials_row`].
+    fn i_pass_row(
+        &self,
+        arith: &A,
+        taps: &RowTaps<'_, A::V, A::W>,
+        chunks: &[u64],
+        out: &mut [A::V],
+    ) {
+        let m = taps.raw.len();
+        for c in set_bits(chunks) {
+            for col in c * CHUNK..(c + 1) * CHUNK {
+                let mut wi = [A::W::default(); MAX_TAPS];
+                for (l, x) in wi[..m].iter_mut().enumerate() {
+                    *x = taps.w[l * taps.stride + col];
+                }
+                let first = taps.idx[col] as usize;
+                out[col] = arith.dot(&wi[..m], &taps.rows[0][first..first + m]);
+            }
+        }
+    }
+
+    /// The j pass of a base row for the chunks set in `chunks` (then cleared) from the i
+    /// passes `a` of its tap rows: `out[c] = dot(wj, [a[m][c] for m])`, the outer dot of
+    /// [`Lanes::partials_row`]. Returns the number of chunks computed.
+    fn j_pass_row(
+        &self,
+        arith: &A,
+        a: &[&[A::V]],
+        wj: &WeightRow<A::W>,
+        chunks: &mut [u64],
+        out: &mut [A::V],
+    ) -> u64 {
+        let mut n = 0;
+        for c in set_bits(chunks) {
+            n += 1;
+            for col in c * CHUNK..(c + 1) * CHUNK {
+                let mut v = [A::V::default(); MAX_TAPS];
+                for (x, row) in v.iter_mut().zip(a) {
+                    *x = row[col];
+                }
+                out[col] = arith.dot(wj.as_slice(), &v[..a.len()]);
+            }
+        }
+        chunks.fill(0);
+        n
+    }
 
     /// For each chunk set in `work`: the k pass `s = dot(wk, [planes[n][c] for n])` of its
     /// columns in `range`, classification, and compositing with opacity exponent `r[c]` of
@@ -682,8 +738,6 @@ fn check_partials(taps: &RowTaps<'_, f32, f32>, chunks: &[u64], out: &[f32]) {
     }));
 }
 
-/// The lengths the vector `composite_row` kernels rely on: planes, exponents, work and
-/// liveness covering the row's span.
 /// With segments, the lengths the vector kernels rely on: the sub-steps' exponents and the
 /// row's last samples (and gradients, `shaded`), which a row holds only when made for them
 /// ([`RowUse`]).
@@ -696,6 +750,8 @@ fn check_segments(row: &SoaRow, segments: Option<&Segments<'_>>, shaded: bool) {
     }
 }
 
+/// The lengths the vector `composite_row` kernels rely on: planes, exponents, work and
+/// liveness covering the row's span.
 fn check_composite(
     row: &SoaRow,
     planes: &[&[f32]],
@@ -899,6 +955,47 @@ impl Lanes<FloatArith> for Avx2 {
     type Row = SoaRow;
     const NAME: &'static str = "avx2";
     const DIRECT: bool = false;
+    const SPLIT_PASSES: bool = true;
+
+    fn i_pass_row(
+        &self,
+        _arith: &FloatArith,
+        taps: &RowTaps<'_, f32, f32>,
+        chunks: &[u64],
+        out: &mut [f32],
+    ) {
+        check_partials(taps, chunks, out);
+        assert_eq!(taps.rows.len(), 1);
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: an `Avx2` exists only where the CPU has AVX2; every chunk's tap indices are
+        // checked against the row in the loop before its loads.
+        unsafe {
+            x86_avx2::i_pass_row(taps, chunks, out)
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        unreachable!("no AVX2 lanes off x86-64")
+    }
+
+    fn j_pass_row(
+        &self,
+        _arith: &FloatArith,
+        a: &[&[f32]],
+        wj: &WeightRow<f32>,
+        chunks: &mut [u64],
+        out: &mut [f32],
+    ) -> u64 {
+        let span = out.len();
+        assert!(span.is_multiple_of(CHUNK) && chunks.len() * 64 * CHUNK >= span);
+        assert!((1..=MAX_TAPS).contains(&a.len()) && a.iter().all(|r| r.len() >= span));
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: an `Avx2` exists only where the CPU has AVX2; chunks beyond the span are
+        // not read (checked in the loop), the rows hold the span.
+        unsafe {
+            x86_avx2::j_pass_row(a, wj, chunks, out)
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        unreachable!("no AVX2 lanes off x86-64")
+    }
 
     fn new_row(&self, _arith: &FloatArith, span: usize, uses: RowUse) -> SoaRow {
         SoaRow::new(span, uses)
@@ -906,7 +1003,7 @@ impl Lanes<FloatArith> for Avx2 {
 
     fn partials_row(
         &self,
-        _arith: &FloatArith,
+        arith: &FloatArith,
         taps: &RowTaps<'_, f32, f32>,
         chunks: &mut [u64],
         out: &mut [f32],
@@ -915,14 +1012,23 @@ impl Lanes<FloatArith> for Avx2 {
         if taps.rows.len() < taps.raw.len() {
             return 0;
         }
-        #[cfg(target_arch = "x86_64")]
-        // SAFETY: an `Avx2` exists only where the CPU has AVX2; every chunk's tap indices are
-        // checked against the rows in the loop before its gathers.
-        unsafe {
-            x86_avx2::partials_row(taps, chunks, out)
-        }
-        #[cfg(not(target_arch = "x86_64"))]
-        unreachable!("no AVX2 lanes off x86-64")
+        // Not the engine's path, which keeps each voxel row's i pass (`SPLIT_PASSES`): the
+        // two passes, the same sums in the same order.
+        let a: Vec<Vec<f32>> = taps
+            .rows
+            .iter()
+            .map(|row| {
+                let mut a = vec![0.0; taps.stride];
+                let one_row = RowTaps {
+                    rows: std::slice::from_ref(row),
+                    ..*taps
+                };
+                self.i_pass_row(arith, &one_row, chunks, &mut a);
+                a
+            })
+            .collect();
+        let a: Vec<&[f32]> = a.iter().map(|row| row.as_slice()).collect();
+        self.j_pass_row(arith, &a, taps.wj, chunks, out)
     }
 
     fn composite_row(

@@ -40,6 +40,11 @@ struct Entry<V> {
     /// `b` of the band's rays: `b[row * span + c]`, valid where `done` has the chunk's bit.
     b: Vec<V>,
     done: Vec<u64>,
+    /// With lanes that split the partial sums ([`Lanes::SPLIT_PASSES`]), the i pass of the
+    /// converted rows, `i_pass[slot * span + c]`, valid where `i_done[slot * chunk_words ..]`
+    /// has the chunk's bit: the band's base rows that read one voxel row share it.
+    i_pass: Vec<V>,
+    i_done: Vec<u64>,
 }
 
 /// Sets bits `lo ..= hi` of `words` (and clears the others).
@@ -135,6 +140,8 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
                     converted: Vec::new(),
                     b: vec![A::V::default(); rows * span],
                     done: vec![0; rows * chunk_words],
+                    i_pass: Vec::new(),
+                    i_done: Vec::new(),
                 })
                 .collect()
         })
@@ -152,6 +159,7 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
     let mut slot_of = [0usize; MAX_TAPS];
     let mut work = vec![0u64; chunk_words];
     let mut need = vec![0u64; chunk_words];
+    let mut todo = vec![0u64; chunk_words];
     let mut visible = vec![0u64; chunk_words];
     for k in 0..nk {
         let sl = &frame.slices[k as usize];
@@ -202,6 +210,11 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
                 e.scratch
                     .resize(e.converted.len() * row_len, A::V::default());
                 e.done.fill(0);
+                if L::SPLIT_PASSES {
+                    e.i_pass.resize(e.converted.len() * span, A::V::default());
+                    e.i_done.clear();
+                    e.i_done.resize(e.converted.len() * chunk_words, 0);
+                }
             }
             // The next level slice along the walk comes soon: ask for its rows now.
             let next = if f.permutation.flip {
@@ -294,7 +307,7 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
                         (b, r),
                         (span, chunk_words, m, nj, row_len),
                         &work,
-                        &mut need,
+                        (&mut need, &mut todo),
                     );
                     counts.partials += computed * CHUNK as u64;
                 }
@@ -424,7 +437,7 @@ fn row_partials<A: Arithmetic, L: Lanes<A>>(
     (b, r): (usize, usize),
     (span, chunk_words, m, nj, row_len): (usize, usize, usize, usize, usize),
     work: &[u64],
-    need: &mut [u64],
+    (need, todo): (&mut [u64], &mut [u64]),
 ) -> u64 {
     let done = &mut entry.done[r * chunk_words..(r + 1) * chunk_words];
     let mut any = false;
@@ -473,11 +486,52 @@ fn row_partials<A: Arithmetic, L: Lanes<A>>(
             }
             *at_m = slot * row_len;
         }
-        let mut row_refs: [&[A::V]; MAX_TAPS] = [&[]; MAX_TAPS];
-        for mm in 0..m {
-            row_refs[mm] = &entry.scratch[row_at[mm]..row_at[mm] + row_len];
+        if L::SPLIT_PASSES {
+            // The i pass of each tap row, once per voxel row for the whole band, then the
+            // j pass of this base row: the same sums in the same order.
+            for mm in 0..m {
+                let slot = js[mm] - entry.jlo;
+                let done = &mut entry.i_done[slot * chunk_words..(slot + 1) * chunk_words];
+                let todo = &mut todo[..chunk_words];
+                let mut any = false;
+                for w in 0..chunk_words {
+                    todo[w] = need[w] & !done[w];
+                    done[w] |= todo[w];
+                    any |= todo[w] != 0;
+                }
+                if any {
+                    let row = [&entry.scratch[row_at[mm]..row_at[mm] + row_len]];
+                    let one_row = RowTaps {
+                        rows: &row,
+                        raw: &raw[..m],
+                        ni,
+                        idx: &t.idx,
+                        chunk_idx: &t.chunk_idx,
+                        w: &t.w,
+                        stride: span,
+                        wj,
+                    };
+                    lanes.i_pass_row(
+                        arith,
+                        &one_row,
+                        todo,
+                        &mut entry.i_pass[slot * span..(slot + 1) * span],
+                    );
+                }
+            }
+            let mut a_rows: [&[A::V]; MAX_TAPS] = [&[]; MAX_TAPS];
+            for mm in 0..m {
+                let slot = js[mm] - entry.jlo;
+                a_rows[mm] = &entry.i_pass[slot * span..(slot + 1) * span];
+            }
+            computed += lanes.j_pass_row(arith, &a_rows[..m], wj, need, b_row);
+        } else {
+            let mut row_refs: [&[A::V]; MAX_TAPS] = [&[]; MAX_TAPS];
+            for mm in 0..m {
+                row_refs[mm] = &entry.scratch[row_at[mm]..row_at[mm] + row_len];
+            }
+            computed += lanes.partials_row(arith, &taps(&row_refs[..m]), need, b_row);
         }
-        computed += lanes.partials_row(arith, &taps(&row_refs[..m]), need, b_row);
         debug_assert!(need.iter().all(|&w| w == 0));
     }
     computed
