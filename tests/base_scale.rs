@@ -213,6 +213,41 @@ fn issue12_the_base_plane_and_the_mip_levels_follow_the_scale() {
     }
 }
 
+/// The DDA of `ray_axis_positions` (the engine's per-slice tables walk rows and columns with
+/// it) gives the division's integers, at every scale, for near and far eyes (the numerator's
+/// step shrinks with depth behind a near eye) and on both sides of the plane's origin.
+#[test]
+fn issue12_the_position_walk_equals_one_division_per_position() {
+    let volume = smooth_blobs([30, 26, 28], [1.0, 1.3, 0.8]);
+    let centre = DVec3::from_array(volume.centre());
+    for (eye, fov) in [
+        (DVec3::new(4.0, -3.0, -22.0), 80.0),
+        (DVec3::new(-60.0, 25.0, 140.0), 30.0),
+    ] {
+        let camera = camera_at(
+            centre + eye,
+            centre,
+            Projection::Perspective { fov_deg: fov },
+            64,
+        );
+        for s in [1u32, 2, 3, 5] {
+            let f = Factorization::with_base_scale(volume.dims(), volume.spacing(), &camera, s)
+                .unwrap();
+            for depth2 in [0i64, 1, 17, 2 * f.dims[2] as i64 - 1] {
+                for axis in 0..2 {
+                    let p0 = -7 - s as i64;
+                    let walked: Vec<i64> =
+                        f.ray_axis_positions(p0, axis, depth2).take(300).collect();
+                    let divided: Vec<i64> = (p0..p0 + 300)
+                        .map(|p| f.ray_axis_position(p, axis, depth2))
+                        .collect();
+                    assert_eq!(walked, divided, "scale {s} depth2 {depth2} axis {axis}");
+                }
+            }
+        }
+    }
+}
+
 #[test]
 fn issue12_auto_picks_the_smallest_scale_that_matches_the_image() {
     let volume = smooth_blobs([64, 64, 64], [1.0; 3]);

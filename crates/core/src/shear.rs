@@ -503,6 +503,31 @@ impl Factorization {
         p * self.ray_numerator_step(depth2) + depth2 * self.base_scale * self.g_q[axis]
     }
 
+    /// [`Factorization::ray_axis_position`] of base positions `p0, p0 + 1, ...` on `axis` at
+    /// depth `depth2 / 2`, by a DDA on the numerator: the quotient and remainder of
+    /// `floor(n / 2S)` advance by those of the constant step, the same integers as one
+    /// division each.
+    pub fn ray_axis_positions(
+        &self,
+        p0: i64,
+        axis: usize,
+        depth2: i64,
+    ) -> impl Iterator<Item = i64> + use<> {
+        let d = 2 * self.base_scale;
+        let n0 = self.ray_numerator(p0, axis, depth2);
+        let step = self.ray_numerator_step(depth2);
+        let (mut q, mut r) = (n0.div_euclid(d), n0.rem_euclid(d));
+        let (dq, dr) = (step.div_euclid(d), step.rem_euclid(d));
+        std::iter::from_fn(move || {
+            let x = q;
+            (q, r) = (q + dq, r + dr);
+            if r >= d {
+                (q, r) = (q + 1, r - d);
+            }
+            Some(x)
+        })
+    }
+
     /// The step of [`Factorization::ray_numerator`] from one base position to the next.
     #[inline]
     pub fn ray_numerator_step(&self, depth2: i64) -> i64 {

@@ -702,9 +702,8 @@ fn slice_tables<W: Copy + Default>(
         rows: Vec::with_capacity(base_rows),
         mirrored: false,
     };
-    for c in 0..span {
-        let (u, _) = f.base_position(col_lo + c, 0);
-        let x = f.ray_axis_position(u, 0, depth2);
+    let (u0, v0) = f.base_position(col_lo, 0);
+    for (c, x) in (0..span).zip(f.ray_axis_positions(u0, 0, depth2)) {
         let (first, row) = table.footprint_index(g.scale_up(x, 0));
         t.idx[c] = (first.clamp(-(ROW_PAD as i64), ni as i64 - 1) + ROW_PAD as i64) as i32;
         for l in 0..m {
@@ -743,9 +742,7 @@ fn slice_tables<W: Copy + Default>(
             t.chunk_past.push(past as u32);
         }
     }
-    for b in 0..base_rows {
-        let (_, v) = f.base_position(0, b);
-        let y = f.ray_axis_position(v, 1, depth2);
+    for y in f.ray_axis_positions(v0, 1, depth2).take(base_rows) {
         let (first, row) = table.footprint_index(g.scale_up(y, 1));
         t.rows.push((first, row as u32));
     }
