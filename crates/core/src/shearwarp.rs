@@ -16,7 +16,10 @@
 //!    software twin of the k-delay): each holds the level slice's rows converted from the
 //!    voxels' stored type as they are first read, and the in-slice partial sums `b` of the
 //!    band's rays, computed per chunk of [`CHUNK`] columns when a sample first needs them and
-//!    kept for every later sample slice that reads them;
+//!    kept for every later sample slice that reads them. At base scales above 1, lanes that
+//!    split the sums ([`Lanes::SPLIT_PASSES`], AVX2) also keep each converted row's i pass, so
+//!    that the base rows reading one voxel row (about `2 S` of them with `S` rays per voxel)
+//!    share it and each adds only its j pass: the same sums in the same order;
 //! 4. per sample slice and row, composites chunk by chunk: the k pass over the ring's `b`,
 //!    classification by table, compositing. With `--skip on` it passes over chunks whose
 //!    pixels are all opaque (early ray termination) or whose samples the empty-space occupancy

@@ -168,9 +168,10 @@ pub trait Lanes<A: Arithmetic>: Sync {
     ) -> u64;
 
     /// True when the engine should call [`Lanes::i_pass_row`] and [`Lanes::j_pass_row`]
-    /// instead of [`Lanes::partials_row`] on converted rows, keeping the i pass of each voxel
-    /// row for every base row of the band that reads it (with more than one ray per voxel,
-    /// several do).
+    /// instead of [`Lanes::partials_row`] on converted rows where more than one ray per voxel
+    /// makes that pay, keeping the i pass of each voxel row for every base row of the band
+    /// that reads it (about `2 S` of them; at `S = 1` the bookkeeping costs more than the
+    /// sharing saves).
     const SPLIT_PASSES: bool = false;
 
     /// The i pass of one converted voxel row (`taps.rows[0]`) for the chunks set in
@@ -1003,7 +1004,7 @@ impl Lanes<FloatArith> for Avx2 {
 
     fn partials_row(
         &self,
-        arith: &FloatArith,
+        _arith: &FloatArith,
         taps: &RowTaps<'_, f32, f32>,
         chunks: &mut [u64],
         out: &mut [f32],
@@ -1012,23 +1013,14 @@ impl Lanes<FloatArith> for Avx2 {
         if taps.rows.len() < taps.raw.len() {
             return 0;
         }
-        // Not the engine's path, which keeps each voxel row's i pass (`SPLIT_PASSES`): the
-        // two passes, the same sums in the same order.
-        let a: Vec<Vec<f32>> = taps
-            .rows
-            .iter()
-            .map(|row| {
-                let mut a = vec![0.0; taps.stride];
-                let one_row = RowTaps {
-                    rows: std::slice::from_ref(row),
-                    ..*taps
-                };
-                self.i_pass_row(arith, &one_row, chunks, &mut a);
-                a
-            })
-            .collect();
-        let a: Vec<&[f32]> = a.iter().map(|row| row.as_slice()).collect();
-        self.j_pass_row(arith, &a, taps.wj, chunks, out)
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: an `Avx2` exists only where the CPU has AVX2; every chunk's tap indices are
+        // checked against the rows in the loop before its gathers.
+        unsafe {
+            x86_avx2::partials_row(taps, chunks, out)
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        unreachable!("no AVX2 lanes off x86-64")
     }
 
     fn composite_row(

@@ -8,6 +8,71 @@ use crate::arith::WeightRow;
 use crate::classify::{Classifier, EXP2M1_COEFFS, OPAQUE_TRANSMITTANCE};
 use crate::shearwarp::CHUNK;
 
+/// `Lanes::partials_row` for AVX2, from the converted rows by gathers.
+#[target_feature(enable = "avx2,popcnt,bmi1")]
+pub(super) unsafe fn partials_row(
+    taps: &RowTaps<'_, f32, f32>,
+    chunks: &mut [u64],
+    out: &mut [f32],
+) -> u64 {
+    let m = taps.rows.len();
+    let span = taps.stride;
+    let row_len = taps.rows.iter().map(|r| r.len()).min().unwrap_or(0);
+    let mut n = 0;
+    for w in 0..chunks.len() {
+        let mut bits = chunks[w];
+        while bits != 0 {
+            let c = w * 64 + bits.trailing_zeros() as usize;
+            bits &= bits - 1;
+            chunks[w] &= !(1u64 << (c % 64));
+            if c * CHUNK >= span {
+                continue;
+            }
+            let (lo, hi) = taps.chunk_idx[c];
+            assert!(lo >= 0 && hi as usize + m <= row_len);
+            n += 1;
+            // The chunk's taps lie in `lo .. hi + m`: where that fits in two vectors, each
+            // tap is a permute of them (the same values a gather reads, for fewer loads).
+            let window = (hi - lo) as usize + m;
+            let permute = window <= 16 && lo as usize + 16 <= row_len;
+            for half in 0..2 {
+                let at = c * CHUNK + 8 * half;
+                let first = _mm256_loadu_si256(taps.idx.as_ptr().add(at) as *const __m256i);
+                let rel = _mm256_sub_epi32(first, _mm256_set1_epi32(lo));
+                let mut b = _mm256_setzero_ps();
+                for (mm, row) in taps.rows.iter().enumerate() {
+                    let mut a = _mm256_setzero_ps();
+                    let base = row.as_ptr().add(lo as usize);
+                    let (low, high) = if permute {
+                        (_mm256_loadu_ps(base), _mm256_loadu_ps(base.add(8)))
+                    } else {
+                        (_mm256_setzero_ps(), _mm256_setzero_ps())
+                    };
+                    for l in 0..m {
+                        let v = if permute {
+                            let i = _mm256_add_epi32(rel, _mm256_set1_epi32(l as i32));
+                            let upper = _mm256_cmpgt_epi32(i, _mm256_set1_epi32(7));
+                            _mm256_blendv_ps(
+                                _mm256_permutevar8x32_ps(low, i),
+                                _mm256_permutevar8x32_ps(high, i),
+                                _mm256_castsi256_ps(upper),
+                            )
+                        } else {
+                            let i = _mm256_add_epi32(first, _mm256_set1_epi32(l as i32));
+                            _mm256_i32gather_ps::<4>(row.as_ptr(), i)
+                        };
+                        let wl = _mm256_loadu_ps(taps.w.as_ptr().add(l * taps.stride + at));
+                        a = _mm256_add_ps(a, _mm256_mul_ps(wl, v));
+                    }
+                    b = _mm256_add_ps(b, _mm256_mul_ps(_mm256_set1_ps(taps.wj.w[mm]), a));
+                }
+                _mm256_storeu_ps(out.as_mut_ptr().add(at), b);
+            }
+        }
+    }
+    n
+}
+
 /// `Lanes::i_pass_row` for AVX2: `partials_row`'s inner dot of one converted row, from the
 /// row by permutes or gathers.
 #[target_feature(enable = "avx2,popcnt,bmi1")]

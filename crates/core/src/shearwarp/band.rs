@@ -88,6 +88,8 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
     // Pixel state, opacity exponents and live bits (one per pixel not yet opaque).
     // With `--preintegrate N` a step is N sub-steps (`classify::SubSteps`).
     let steps = SubSteps::new(settings.preintegrate);
+    // Each voxel row's i pass kept for the band's base rows where several read it.
+    let split = L::SPLIT_PASSES && f.base_scale > 1;
     let uses = RowUse {
         // The shaded loops carry a pixel's last sample whether or not it is read.
         segments: mode == ProjectionMode::Composite
@@ -210,7 +212,7 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
                 e.scratch
                     .resize(e.converted.len() * row_len, A::V::default());
                 e.done.fill(0);
-                if L::SPLIT_PASSES {
+                if split {
                     e.i_pass.resize(e.converted.len() * span, A::V::default());
                     e.i_done.clear();
                     e.i_done.resize(e.converted.len() * chunk_words, 0);
@@ -308,6 +310,7 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
                         (span, chunk_words, m, nj, row_len),
                         &work,
                         (&mut need, &mut todo),
+                        split,
                     );
                     counts.partials += computed * CHUNK as u64;
                 }
@@ -438,6 +441,7 @@ fn row_partials<A: Arithmetic, L: Lanes<A>>(
     (span, chunk_words, m, nj, row_len): (usize, usize, usize, usize, usize),
     work: &[u64],
     (need, todo): (&mut [u64], &mut [u64]),
+    split: bool,
 ) -> u64 {
     let done = &mut entry.done[r * chunk_words..(r + 1) * chunk_words];
     let mut any = false;
@@ -486,7 +490,7 @@ fn row_partials<A: Arithmetic, L: Lanes<A>>(
             }
             *at_m = slot * row_len;
         }
-        if L::SPLIT_PASSES {
+        if split {
             // The i pass of each tap row, once per voxel row for the whole band, then the
             // j pass of this base row: the same sums in the same order.
             for mm in 0..m {
