@@ -8,6 +8,51 @@ use crate::arith::WeightRow;
 use crate::classify::{Classifier, EXP2M1_COEFFS, OPAQUE_TRANSMITTANCE};
 use crate::shearwarp::CHUNK;
 
+/// The sixteen values of `row` from `lo`: where a chunk's taps lie in them, each tap is a
+/// permute of these two vectors (the same values a gather reads, for fewer loads).
+#[target_feature(enable = "avx2,popcnt,bmi1")]
+#[inline]
+unsafe fn tap_window(row: &[f32], lo: i32) -> (__m256, __m256) {
+    let base = row.as_ptr().add(lo as usize);
+    (_mm256_loadu_ps(base), _mm256_loadu_ps(base.add(8)))
+}
+
+/// The i pass of the eight columns at `at` of one converted row, `dot(w_c, row[idx[c] ..])`
+/// in ascending tap order from zero: each tap from `window` ([`tap_window`] of the chunk's
+/// least index, `rel` the columns' first taps relative to it) or, without one, gathered at
+/// `first`.
+#[target_feature(enable = "avx2,popcnt,bmi1")]
+#[inline]
+unsafe fn i_pass_lanes(
+    taps: &RowTaps<'_, f32, f32>,
+    row: &[f32],
+    window: Option<(__m256, __m256)>,
+    (first, rel): (__m256i, __m256i),
+    at: usize,
+) -> __m256 {
+    let mut a = _mm256_setzero_ps();
+    for l in 0..taps.raw.len() {
+        let v = match window {
+            Some((low, high)) => {
+                let i = _mm256_add_epi32(rel, _mm256_set1_epi32(l as i32));
+                let upper = _mm256_cmpgt_epi32(i, _mm256_set1_epi32(7));
+                _mm256_blendv_ps(
+                    _mm256_permutevar8x32_ps(low, i),
+                    _mm256_permutevar8x32_ps(high, i),
+                    _mm256_castsi256_ps(upper),
+                )
+            }
+            None => {
+                let i = _mm256_add_epi32(first, _mm256_set1_epi32(l as i32));
+                _mm256_i32gather_ps::<4>(row.as_ptr(), i)
+            }
+        };
+        let wl = _mm256_loadu_ps(taps.w.as_ptr().add(l * taps.stride + at));
+        a = _mm256_add_ps(a, _mm256_mul_ps(wl, v));
+    }
+    a
+}
+
 /// `Lanes::partials_row` for AVX2, from the converted rows by gathers.
 #[target_feature(enable = "avx2,popcnt,bmi1")]
 pub(super) unsafe fn partials_row(
@@ -41,29 +86,8 @@ pub(super) unsafe fn partials_row(
                 let rel = _mm256_sub_epi32(first, _mm256_set1_epi32(lo));
                 let mut b = _mm256_setzero_ps();
                 for (mm, row) in taps.rows.iter().enumerate() {
-                    let mut a = _mm256_setzero_ps();
-                    let base = row.as_ptr().add(lo as usize);
-                    let (low, high) = if permute {
-                        (_mm256_loadu_ps(base), _mm256_loadu_ps(base.add(8)))
-                    } else {
-                        (_mm256_setzero_ps(), _mm256_setzero_ps())
-                    };
-                    for l in 0..m {
-                        let v = if permute {
-                            let i = _mm256_add_epi32(rel, _mm256_set1_epi32(l as i32));
-                            let upper = _mm256_cmpgt_epi32(i, _mm256_set1_epi32(7));
-                            _mm256_blendv_ps(
-                                _mm256_permutevar8x32_ps(low, i),
-                                _mm256_permutevar8x32_ps(high, i),
-                                _mm256_castsi256_ps(upper),
-                            )
-                        } else {
-                            let i = _mm256_add_epi32(first, _mm256_set1_epi32(l as i32));
-                            _mm256_i32gather_ps::<4>(row.as_ptr(), i)
-                        };
-                        let wl = _mm256_loadu_ps(taps.w.as_ptr().add(l * taps.stride + at));
-                        a = _mm256_add_ps(a, _mm256_mul_ps(wl, v));
-                    }
+                    let window = permute.then(|| tap_window(row, lo));
+                    let a = i_pass_lanes(taps, row, window, (first, rel), at);
                     b = _mm256_add_ps(b, _mm256_mul_ps(_mm256_set1_ps(taps.wj.w[mm]), a));
                 }
                 _mm256_storeu_ps(out.as_mut_ptr().add(at), b);
@@ -95,33 +119,12 @@ pub(super) unsafe fn i_pass_row(taps: &RowTaps<'_, f32, f32>, chunks: &[u64], ou
             // tap is a permute of them (the same values a gather reads, for fewer loads).
             let window = (hi - lo) as usize + m;
             let permute = window <= 16 && lo as usize + 16 <= row_len;
-            let base = row.as_ptr().add(lo as usize);
-            let (low, high) = if permute {
-                (_mm256_loadu_ps(base), _mm256_loadu_ps(base.add(8)))
-            } else {
-                (_mm256_setzero_ps(), _mm256_setzero_ps())
-            };
+            let window = permute.then(|| tap_window(row, lo));
             for half in 0..2 {
                 let at = c * CHUNK + 8 * half;
                 let first = _mm256_loadu_si256(taps.idx.as_ptr().add(at) as *const __m256i);
                 let rel = _mm256_sub_epi32(first, _mm256_set1_epi32(lo));
-                let mut a = _mm256_setzero_ps();
-                for l in 0..m {
-                    let v = if permute {
-                        let i = _mm256_add_epi32(rel, _mm256_set1_epi32(l as i32));
-                        let upper = _mm256_cmpgt_epi32(i, _mm256_set1_epi32(7));
-                        _mm256_blendv_ps(
-                            _mm256_permutevar8x32_ps(low, i),
-                            _mm256_permutevar8x32_ps(high, i),
-                            _mm256_castsi256_ps(upper),
-                        )
-                    } else {
-                        let i = _mm256_add_epi32(first, _mm256_set1_epi32(l as i32));
-                        _mm256_i32gather_ps::<4>(row.as_ptr(), i)
-                    };
-                    let wl = _mm256_loadu_ps(taps.w.as_ptr().add(l * taps.stride + at));
-                    a = _mm256_add_ps(a, _mm256_mul_ps(wl, v));
-                }
+                let a = i_pass_lanes(taps, row, window, (first, rel), at);
                 _mm256_storeu_ps(out.as_mut_ptr().add(at), a);
             }
         }

@@ -507,13 +507,7 @@ fn row_partials<A: Arithmetic, L: Lanes<A>>(
                     let row = [&entry.scratch[row_at[mm]..row_at[mm] + row_len]];
                     let one_row = RowTaps {
                         rows: &row,
-                        raw: &raw[..m],
-                        ni,
-                        idx: &t.idx,
-                        chunk_idx: &t.chunk_idx,
-                        w: &t.w,
-                        stride: span,
-                        wj,
+                        ..taps(&[])
                     };
                     lanes.i_pass_row(
                         arith,
