@@ -1087,3 +1087,106 @@ mod x86_avx2;
 
 #[cfg(target_arch = "x86_64")]
 mod x86_avx512;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::shearwarp::ROW_PAD;
+
+    /// The two passes (the trait's scalar definition, and the AVX2 kernels where the CPU has
+    /// them) give `partials_row`'s bits, for a chunk whose taps fit the permute window and one
+    /// that needs gathers, with three taps per axis.
+    /// An i pass of one row into its output, and a j pass of the i passes over the chunks.
+    type IPass<'a> = &'a dyn Fn(&RowTaps<'_, f32, f32>, &mut [f32]);
+    type JPass<'a> = &'a dyn Fn(&[&[f32]], &mut [u64], &mut [f32]) -> u64;
+
+    #[test]
+    fn split_passes_give_the_fused_partial_sums() {
+        let (m, span, ni) = (3usize, 64usize, 40usize);
+        let row_len = ni + 2 * ROW_PAD + 32;
+        let mut state = 0x2545_f491_4f6c_dd1du64;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 40) as f32 / (1u64 << 24) as f32 - 0.3
+        };
+        let rows: Vec<Vec<f32>> = (0..m)
+            .map(|_| (0..row_len).map(|_| next() * 200.0).collect())
+            .collect();
+        // Chunks 0-2 rise by about half a voxel per column (a permute window); chunk 3
+        // spreads over 2 voxels per column (gathers).
+        let idx: Vec<i32> = (0..span)
+            .map(|c| {
+                if c < 48 {
+                    (c / 2) as i32 + 1
+                } else {
+                    ((c - 48) * 2) as i32
+                }
+            })
+            .collect();
+        let chunk_idx: Vec<(i32, i32)> = idx
+            .chunks(CHUNK)
+            .map(|c| (*c.iter().min().unwrap(), *c.iter().max().unwrap()))
+            .collect();
+        let w: Vec<f32> = (0..m * span).map(|_| next()).collect();
+        let mut wj = WeightRow {
+            w: [0.0; MAX_TAPS],
+            len: m,
+        };
+        for x in &mut wj.w[..m] {
+            *x = next();
+        }
+        let refs: Vec<&[f32]> = rows.iter().map(|r| r.as_slice()).collect();
+        let raw: Vec<RawRow<'_>> = rows.iter().map(|r| RawRow::F32(r)).collect();
+        let taps = RowTaps {
+            rows: &refs,
+            raw: &raw,
+            ni,
+            idx: &idx,
+            chunk_idx: &chunk_idx,
+            w: &w,
+            stride: span,
+            wj: &wj,
+        };
+        let chunks = [0b1111u64];
+        let mut fused = vec![0.0f32; span];
+        Scalar.partials_row(&FloatArith, &taps, &mut chunks.clone(), &mut fused);
+        let split = |i_pass: IPass<'_>, j_pass: JPass<'_>| {
+            let a: Vec<Vec<f32>> = refs
+                .iter()
+                .map(|row| {
+                    let mut a = vec![0.0; span];
+                    let one = RowTaps {
+                        rows: std::slice::from_ref(row),
+                        ..taps
+                    };
+                    i_pass(&one, &mut a);
+                    a
+                })
+                .collect();
+            let a: Vec<&[f32]> = a.iter().map(|r| r.as_slice()).collect();
+            let mut out = vec![0.0f32; span];
+            let mut left = chunks;
+            assert_eq!(j_pass(&a, &mut left, &mut out), 4);
+            assert_eq!(left, [0]);
+            out
+        };
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        let scalar = split(
+            &|t, a| Scalar.i_pass_row(&FloatArith, t, &chunks, a),
+            &|a, c, out| Lanes::<FloatArith>::j_pass_row(&Scalar, &FloatArith, a, &wj, c, out),
+        );
+        assert_eq!(bits(&scalar), bits(&fused));
+        if let Some(avx2) = avx2() {
+            let mut fused_avx2 = vec![0.0f32; span];
+            avx2.partials_row(&FloatArith, &taps, &mut chunks.clone(), &mut fused_avx2);
+            assert_eq!(bits(&fused_avx2), bits(&fused));
+            let lanes = split(
+                &|t, a| avx2.i_pass_row(&FloatArith, t, &chunks, a),
+                &|a, c, out| avx2.j_pass_row(&FloatArith, a, &wj, c, out),
+            );
+            assert_eq!(bits(&lanes), bits(&fused));
+        }
+    }
+}

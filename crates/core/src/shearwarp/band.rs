@@ -47,6 +47,17 @@ struct Entry<V> {
     i_done: Vec<u64>,
 }
 
+/// The chunks of `wanted` not in `done` into `new`, and marks them done; true if any.
+fn take_new(wanted: &[u64], done: &mut [u64], new: &mut [u64]) -> bool {
+    let mut any = false;
+    for ((n, d), &w) in new.iter_mut().zip(done.iter_mut()).zip(wanted) {
+        *n = w & !*d;
+        *d |= *n;
+        any |= *n != 0;
+    }
+    any
+}
+
 /// Sets bits `lo ..= hi` of `words` (and clears the others).
 fn set_range(words: &mut [u64], lo: usize, hi: usize) {
     words.fill(0);
@@ -85,7 +96,6 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
     if wanted.iter().all(Option::is_none) {
         return counts;
     }
-    // Pixel state, opacity exponents and live bits (one per pixel not yet opaque).
     // With `--preintegrate N` a step is N sub-steps (`classify::SubSteps`).
     let steps = SubSteps::new(settings.preintegrate);
     // Each voxel row's i pass kept for the band's base rows where several read it.
@@ -97,6 +107,7 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
         gradients: frame.shade.is_some(),
         projection: mode != ProjectionMode::Composite,
     };
+    // Pixel state, opacity exponents and live bits (one per pixel not yet opaque).
     let mut pixels: Vec<L::Row> = (0..rows)
         .map(|_| lanes.new_row(arith, span, uses))
         .collect();
@@ -443,14 +454,11 @@ fn row_partials<A: Arithmetic, L: Lanes<A>>(
     (need, todo): (&mut [u64], &mut [u64]),
     split: bool,
 ) -> u64 {
-    let done = &mut entry.done[r * chunk_words..(r + 1) * chunk_words];
-    let mut any = false;
-    for w in 0..chunk_words {
-        need[w] = work[w] & !done[w];
-        done[w] |= need[w];
-        any |= need[w] != 0;
-    }
-    if !any {
+    if !take_new(
+        work,
+        &mut entry.done[r * chunk_words..(r + 1) * chunk_words],
+        need,
+    ) {
         return 0;
     }
     let (fj, wrow) = t.rows[b];
@@ -496,14 +504,7 @@ fn row_partials<A: Arithmetic, L: Lanes<A>>(
             for mm in 0..m {
                 let slot = js[mm] - entry.jlo;
                 let done = &mut entry.i_done[slot * chunk_words..(slot + 1) * chunk_words];
-                let todo = &mut todo[..chunk_words];
-                let mut any = false;
-                for w in 0..chunk_words {
-                    todo[w] = need[w] & !done[w];
-                    done[w] |= todo[w];
-                    any |= todo[w] != 0;
-                }
-                if any {
+                if take_new(need, done, todo) {
                     let row = [&entry.scratch[row_at[mm]..row_at[mm] + row_len]];
                     let one_row = RowTaps {
                         rows: &row,
