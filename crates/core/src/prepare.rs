@@ -489,3 +489,38 @@ fn for_each_value(data: &VoxelData, start: usize, n: usize, out: &mut [f32]) {
         VoxelData::F32(v) => out.copy_from_slice(&v[start..start + n]),
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The AVX2-compiled conversion gives the portable loop's values for every stored type,
+    /// the extremes included, with the identity of `f32` data and a conversion that rounds.
+    #[test]
+    fn row_conversions_agree_with_the_portable_loop() {
+        fn both<S: Copy>(src: &[S], conv: impl Fn(S) -> f32 + Copy) {
+            let mut fast = vec![f32::NAN; src.len()];
+            let mut portable = vec![f32::NAN; src.len()];
+            convert_row(src, &mut fast, conv);
+            convert_row_portable(src, &mut portable, conv);
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&fast), bits(&portable));
+        }
+        // Lengths around the vector widths, so that both the loop and its tail run.
+        for n in [1, 7, 8, 15, 16, 17, 33, 255, 256, 257] {
+            let u8s: Vec<u8> = (0..n).map(|i| (i * 37 % 256) as u8).collect();
+            let u16s: Vec<u16> = (0..n).map(|i| (i * 40_503 % 65_536) as u16).collect();
+            let i16s: Vec<i16> = (0..n)
+                .map(|i| (i * 40_503 % 65_536) as u16 as i16)
+                .collect();
+            let f32s: Vec<f32> = (0..n).map(|i| (i as f32 - 100.0) * 1.3e-3).collect();
+            both(&u8s, |x| x as f32);
+            both(&u16s, |x| x as f32);
+            both(&i16s, |x| x as f32);
+            both(&[u16::MAX, 0, i16::MAX as u16], |x| x as f32);
+            both(&[i16::MIN, i16::MAX, -1, 0], |x| x as f32);
+            both(&f32s, |x| x);
+            both(&f32s, |x| (x * 3.0).round() / 3.0);
+        }
+    }
+}
