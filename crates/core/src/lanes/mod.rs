@@ -292,17 +292,36 @@ pub trait Lanes<A: Arithmetic>: Sync {
 }
 
 /// The chunks set in `words`, ascending.
-fn set_bits(words: &[u64]) -> impl Iterator<Item = usize> + '_ {
-    words.iter().enumerate().flat_map(|(w, &word)| {
-        let mut bits = word;
-        std::iter::from_fn(move || {
-            (bits != 0).then(|| {
-                let b = bits.trailing_zeros() as usize;
-                bits &= bits - 1;
-                w * 64 + b
-            })
-        })
-    })
+fn set_bits(words: &[u64]) -> SetBits<'_> {
+    SetBits {
+        words,
+        at: 0,
+        bits: words.first().copied().unwrap_or(0),
+    }
+}
+
+/// [`set_bits`]: a word at a time, each set bit by its trailing zeros (a plain loop of words,
+/// which compiles to what the kernels wrote by hand).
+struct SetBits<'a> {
+    words: &'a [u64],
+    /// The word `bits` is what is left of.
+    at: usize,
+    bits: u64,
+}
+
+impl Iterator for SetBits<'_> {
+    type Item = usize;
+
+    #[inline]
+    fn next(&mut self) -> Option<usize> {
+        while self.bits == 0 {
+            self.at += 1;
+            self.bits = *self.words.get(self.at)?;
+        }
+        let b = self.bits.trailing_zeros() as usize;
+        self.bits &= self.bits - 1;
+        Some(self.at * 64 + b)
+    }
 }
 
 /// The lanes of chunk `c` that lie in `lo ..= hi`.
@@ -1092,6 +1111,26 @@ mod x86_avx512;
 mod tests {
     use super::*;
     use crate::shearwarp::ROW_PAD;
+
+    /// `set_bits` yields every set bit once, ascending: empty and all-zero words, bits 0 and
+    /// 63, words after empty ones.
+    #[test]
+    fn set_bits_yields_each_set_bit_in_order() {
+        let cases: [&[u64]; 6] = [
+            &[],
+            &[0],
+            &[0, 0, 1 << 63],
+            &[1, 0, 0, 1 | 1 << 40],
+            &[!0, 0x8000_0000_0000_0001],
+            &[0x0123_4567_89ab_cdef, 0, 0xfedc_ba98_7654_3210, 0],
+        ];
+        for words in cases {
+            let naive: Vec<usize> = (0..words.len() * 64)
+                .filter(|&b| words[b / 64] >> (b % 64) & 1 == 1)
+                .collect();
+            assert_eq!(set_bits(words).collect::<Vec<_>>(), naive, "{words:x?}");
+        }
+    }
 
     /// The two passes (the trait's scalar definition, and the AVX2 kernels where the CPU has
     /// them) give `partials_row`'s bits, for a chunk whose taps fit the permute window and one

@@ -64,36 +64,29 @@ pub(super) unsafe fn partials_row(
     let span = taps.stride;
     let row_len = taps.rows.iter().map(|r| r.len()).min().unwrap_or(0);
     let mut n = 0;
-    for w in 0..chunks.len() {
-        let mut bits = chunks[w];
-        while bits != 0 {
-            let c = w * 64 + bits.trailing_zeros() as usize;
-            bits &= bits - 1;
-            chunks[w] &= !(1u64 << (c % 64));
-            if c * CHUNK >= span {
-                continue;
+    for c in super::set_bits(chunks).take_while(|&c| c * CHUNK < span) {
+        let (lo, hi) = taps.chunk_idx[c];
+        assert!(lo >= 0 && hi as usize + m <= row_len);
+        n += 1;
+        // The chunk's taps lie in `lo .. hi + m`: where that fits in two vectors, each tap is
+        // a permute of them (the same values a gather reads, for fewer loads).
+        let window = (hi - lo) as usize + m;
+        let permute = window <= 16 && lo as usize + 16 <= row_len;
+        for half in 0..2 {
+            let at = c * CHUNK + 8 * half;
+            let first = _mm256_loadu_si256(taps.idx.as_ptr().add(at) as *const __m256i);
+            let rel = _mm256_sub_epi32(first, _mm256_set1_epi32(lo));
+            let mut b = _mm256_setzero_ps();
+            for (mm, row) in taps.rows.iter().enumerate() {
+                let window = permute.then(|| tap_window(row, lo));
+                let a = i_pass_lanes(taps, row, window, (first, rel), at);
+                b = _mm256_add_ps(b, _mm256_mul_ps(_mm256_set1_ps(taps.wj.w[mm]), a));
             }
-            let (lo, hi) = taps.chunk_idx[c];
-            assert!(lo >= 0 && hi as usize + m <= row_len);
-            n += 1;
-            // The chunk's taps lie in `lo .. hi + m`: where that fits in two vectors, each
-            // tap is a permute of them (the same values a gather reads, for fewer loads).
-            let window = (hi - lo) as usize + m;
-            let permute = window <= 16 && lo as usize + 16 <= row_len;
-            for half in 0..2 {
-                let at = c * CHUNK + 8 * half;
-                let first = _mm256_loadu_si256(taps.idx.as_ptr().add(at) as *const __m256i);
-                let rel = _mm256_sub_epi32(first, _mm256_set1_epi32(lo));
-                let mut b = _mm256_setzero_ps();
-                for (mm, row) in taps.rows.iter().enumerate() {
-                    let window = permute.then(|| tap_window(row, lo));
-                    let a = i_pass_lanes(taps, row, window, (first, rel), at);
-                    b = _mm256_add_ps(b, _mm256_mul_ps(_mm256_set1_ps(taps.wj.w[mm]), a));
-                }
-                _mm256_storeu_ps(out.as_mut_ptr().add(at), b);
-            }
+            _mm256_storeu_ps(out.as_mut_ptr().add(at), b);
         }
     }
+    // The chunks are consumed.
+    chunks.fill(0);
     n
 }
 
@@ -105,28 +98,20 @@ pub(super) unsafe fn i_pass_row(taps: &RowTaps<'_, f32, f32>, chunks: &[u64], ou
     let span = taps.stride;
     let row = taps.rows[0];
     let row_len = row.len();
-    for (w, &word) in chunks.iter().enumerate() {
-        let mut bits = word;
-        while bits != 0 {
-            let c = w * 64 + bits.trailing_zeros() as usize;
-            bits &= bits - 1;
-            if c * CHUNK >= span {
-                break;
-            }
-            let (lo, hi) = taps.chunk_idx[c];
-            assert!(lo >= 0 && hi as usize + m <= row_len);
-            // The chunk's taps lie in `lo .. hi + m`: where that fits in two vectors, each
-            // tap is a permute of them (the same values a gather reads, for fewer loads).
-            let window = (hi - lo) as usize + m;
-            let permute = window <= 16 && lo as usize + 16 <= row_len;
-            let window = permute.then(|| tap_window(row, lo));
-            for half in 0..2 {
-                let at = c * CHUNK + 8 * half;
-                let first = _mm256_loadu_si256(taps.idx.as_ptr().add(at) as *const __m256i);
-                let rel = _mm256_sub_epi32(first, _mm256_set1_epi32(lo));
-                let a = i_pass_lanes(taps, row, window, (first, rel), at);
-                _mm256_storeu_ps(out.as_mut_ptr().add(at), a);
-            }
+    for c in super::set_bits(chunks).take_while(|&c| c * CHUNK < span) {
+        let (lo, hi) = taps.chunk_idx[c];
+        assert!(lo >= 0 && hi as usize + m <= row_len);
+        // The chunk's taps lie in `lo .. hi + m`: where that fits in two vectors, each tap is
+        // a permute of them (the same values a gather reads, for fewer loads).
+        let window = (hi - lo) as usize + m;
+        let permute = window <= 16 && lo as usize + 16 <= row_len;
+        let window = permute.then(|| tap_window(row, lo));
+        for half in 0..2 {
+            let at = c * CHUNK + 8 * half;
+            let first = _mm256_loadu_si256(taps.idx.as_ptr().add(at) as *const __m256i);
+            let rel = _mm256_sub_epi32(first, _mm256_set1_epi32(lo));
+            let a = i_pass_lanes(taps, row, window, (first, rel), at);
+            _mm256_storeu_ps(out.as_mut_ptr().add(at), a);
         }
     }
 }
@@ -141,27 +126,20 @@ pub(super) unsafe fn j_pass_row(
 ) -> u64 {
     let span = out.len();
     let mut n = 0;
-    for w in 0..chunks.len() {
-        let mut bits = chunks[w];
-        chunks[w] = 0;
-        while bits != 0 {
-            let c = w * 64 + bits.trailing_zeros() as usize;
-            bits &= bits - 1;
-            if c * CHUNK >= span {
-                continue;
+    for c in super::set_bits(chunks).take_while(|&c| c * CHUNK < span) {
+        n += 1;
+        for half in 0..2 {
+            let at = c * CHUNK + 8 * half;
+            let mut b = _mm256_setzero_ps();
+            for (mm, row) in a.iter().enumerate() {
+                let v = _mm256_loadu_ps(row.as_ptr().add(at));
+                b = _mm256_add_ps(b, _mm256_mul_ps(_mm256_set1_ps(wj.w[mm]), v));
             }
-            n += 1;
-            for half in 0..2 {
-                let at = c * CHUNK + 8 * half;
-                let mut b = _mm256_setzero_ps();
-                for (mm, row) in a.iter().enumerate() {
-                    let v = _mm256_loadu_ps(row.as_ptr().add(at));
-                    b = _mm256_add_ps(b, _mm256_mul_ps(_mm256_set1_ps(wj.w[mm]), v));
-                }
-                _mm256_storeu_ps(out.as_mut_ptr().add(at), b);
-            }
+            _mm256_storeu_ps(out.as_mut_ptr().add(at), b);
         }
     }
+    // The chunks are consumed.
+    chunks.fill(0);
     n
 }
 
@@ -459,68 +437,60 @@ unsafe fn composite_row_n<const STEPS: usize>(
     let span = row.t.len();
     let k = liveness.k;
     let (mut composited, mut computed) = (0, 0);
-    for (w, &word) in work.iter().enumerate() {
-        let mut bits = word;
-        while bits != 0 {
-            let c = w * 64 + bits.trailing_zeros() as usize;
-            bits &= bits - 1;
-            if c * CHUNK >= span {
-                break;
+    for c in super::set_bits(work).take_while(|&c| c * CHUNK < span) {
+        let (in_range, active) = super::chunk_lanes(c, range, liveness.live);
+        computed += in_range.count_ones() as u64;
+        composited += active.count_ones() as u64;
+        let mut opaque = 0u32;
+        for half in 0..2 {
+            let at = c * CHUNK + 8 * half;
+            let act = (active >> (8 * half)) & 0xFF;
+            if act == 0 {
+                continue;
             }
-            let (in_range, active) = super::chunk_lanes(c, range, liveness.live);
-            computed += in_range.count_ones() as u64;
-            composited += active.count_ones() as u64;
-            let mut opaque = 0u32;
-            for half in 0..2 {
-                let at = c * CHUNK + 8 * half;
-                let act = (active >> (8 * half)) & 0xFF;
-                if act == 0 {
-                    continue;
-                }
-                // The k pass.
-                let mut s = _mm256_setzero_ps();
-                for (n, plane) in planes.iter().enumerate() {
-                    let b = _mm256_loadu_ps(plane.as_ptr().add(at));
-                    s = _mm256_add_ps(s, _mm256_mul_ps(_mm256_set1_ps(wk.w[n]), b));
-                }
-                // The lanes with a sample at the previous slice, and that sample.
-                let (valid, p) = previous_sample(row, at, act, k, segments.is_some(), s);
-                // Every value of the segments (or of the samples alone) lies in `lo ..= hi`
-                // lane by lane: where all of them read transparent entries, nothing changes.
-                let (lo, hi) = (_mm256_min_ps(p, s), _mm256_max_ps(p, s));
-                if may_be_visible(lo, hi, classifier) {
-                    // The pixels stay in registers through the slice's compositing steps.
-                    let mut px = Pixels::load(row, at);
-                    if let Some(seg) = segments.filter(|_| valid != 0) {
-                        // The values between the previous slice's samples and these.
-                        let d = _mm256_sub_ps(s, p);
-                        let mask = lane_mask(valid);
-                        let weights = seg.steps.weights();
-                        let n = if STEPS == ANY_STEPS {
-                            weights.len()
-                        } else {
-                            STEPS
-                        };
-                        let r_seg = seg.r.as_ptr().add(at);
-                        for &wj in &weights[..n] {
-                            let v = _mm256_add_ps(p, _mm256_mul_ps(d, _mm256_set1_ps(wj)));
-                            let v = _mm256_min_ps(_mm256_max_ps(v, lo), hi);
-                            let q = classify(v, classifier, r_seg);
-                            px.over(&q, mask);
-                        }
+            // The k pass.
+            let mut s = _mm256_setzero_ps();
+            for (n, plane) in planes.iter().enumerate() {
+                let b = _mm256_loadu_ps(plane.as_ptr().add(at));
+                s = _mm256_add_ps(s, _mm256_mul_ps(_mm256_set1_ps(wk.w[n]), b));
+            }
+            // The lanes with a sample at the previous slice, and that sample.
+            let (valid, p) = previous_sample(row, at, act, k, segments.is_some(), s);
+            // Every value of the segments (or of the samples alone) lies in `lo ..= hi`
+            // lane by lane: where all of them read transparent entries, nothing changes.
+            let (lo, hi) = (_mm256_min_ps(p, s), _mm256_max_ps(p, s));
+            if may_be_visible(lo, hi, classifier) {
+                // The pixels stay in registers through the slice's compositing steps.
+                let mut px = Pixels::load(row, at);
+                if let Some(seg) = segments.filter(|_| valid != 0) {
+                    // The values between the previous slice's samples and these.
+                    let d = _mm256_sub_ps(s, p);
+                    let mask = lane_mask(valid);
+                    let weights = seg.steps.weights();
+                    let n = if STEPS == ANY_STEPS {
+                        weights.len()
+                    } else {
+                        STEPS
+                    };
+                    let r_seg = seg.r.as_ptr().add(at);
+                    for &wj in &weights[..n] {
+                        let v = _mm256_add_ps(p, _mm256_mul_ps(d, _mm256_set1_ps(wj)));
+                        let v = _mm256_min_ps(_mm256_max_ps(v, lo), hi);
+                        let q = classify(v, classifier, r_seg);
+                        px.over(&q, mask);
                     }
-                    let q = classify(s, classifier, r.as_ptr().add(at));
-                    px.over(&q, lane_mask(act));
-                    px.store(row, at);
-                    opaque |= (px.dark() & act) << (8 * half);
                 }
-                if segments.is_some() {
-                    // These samples are the next segments' starts.
-                    store_sample(row, at, act, k, s);
-                }
+                let q = classify(s, classifier, r.as_ptr().add(at));
+                px.over(&q, lane_mask(act));
+                px.store(row, at);
+                opaque |= (px.dark() & act) << (8 * half);
             }
-            liveness.turned_opaque(c, opaque);
+            if segments.is_some() {
+                // These samples are the next segments' starts.
+                store_sample(row, at, act, k, s);
+            }
         }
+        liveness.turned_opaque(c, opaque);
     }
     (composited, computed)
 }
@@ -625,77 +595,66 @@ pub(super) unsafe fn composite_row_shaded(
         }
         s
     };
-    for (w, &word) in work.iter().enumerate() {
-        let mut bits = word;
-        while bits != 0 {
-            let c = w * 64 + bits.trailing_zeros() as usize;
-            bits &= bits - 1;
-            if c * CHUNK >= span {
-                break;
+    for c in super::set_bits(work).take_while(|&c| c * CHUNK < span) {
+        let (in_range, active) = super::chunk_lanes(c, range, liveness.live);
+        computed += in_range.count_ones() as u64;
+        composited += active.count_ones() as u64;
+        let mut opaque = 0u32;
+        for half in 0..2 {
+            let at = c * CHUNK + 8 * half;
+            let act = (active >> (8 * half)) & 0xFF;
+            if act == 0 {
+                continue;
             }
-            let (in_range, active) = super::chunk_lanes(c, range, liveness.live);
-            computed += in_range.count_ones() as u64;
-            composited += active.count_ones() as u64;
-            let mut opaque = 0u32;
-            for half in 0..2 {
-                let at = c * CHUNK + 8 * half;
-                let act = (active >> (8 * half)) & 0xFF;
-                if act == 0 {
-                    continue;
-                }
-                // The k passes of the value and of the gradient, and the light.
-                let s = k_pass(planes, at);
-                let g = gradient.map(|p| k_pass(p, at));
-                let l = shade.lights.map(|c| _mm256_loadu_ps(c.as_ptr().add(at)));
-                // The lanes with a sample at the previous slice, and that sample; whether
-                // anything of the segments (or of the samples alone) may be visible (as in
-                // `composite_row`: shading changes no opacity).
-                let (valid, p) = previous_sample(row, at, act, k, segments.is_some(), s);
-                if may_be_visible(_mm256_min_ps(p, s), _mm256_max_ps(p, s), classifier) {
-                    // The pixels stay in registers through the slice's compositing steps.
-                    let mut px = Pixels::load(row, at);
-                    if let Some(seg) = segments.filter(|_| valid != 0) {
-                        // The values and gradients between the previous slice's samples and
-                        // these.
-                        let between = |p: __m256, s: __m256, wj: f32| {
-                            let v = _mm256_add_ps(
-                                p,
-                                _mm256_mul_ps(_mm256_sub_ps(s, p), _mm256_set1_ps(wj)),
-                            );
-                            _mm256_min_ps(
-                                _mm256_max_ps(v, _mm256_min_ps(p, s)),
-                                _mm256_max_ps(p, s),
-                            )
-                        };
-                        let pg = [0, 1, 2]
-                            .map(|a| _mm256_loadu_ps(row.prev_gradient[a].as_ptr().add(at)));
-                        let valid_mask = lane_mask(valid);
-                        for &wj in seg.steps.weights() {
-                            let v = between(p, s, wj);
-                            let gj = [0, 1, 2].map(|a| between(pg[a], g[a], wj));
-                            let q = classify(v, classifier, seg.r.as_ptr().add(at));
-                            let q = lighted(q, lit(gj, l, shade.flat, shade.shading));
-                            px.over(&q, valid_mask);
-                        }
-                    }
-                    let q = classify(s, classifier, r.as_ptr().add(at));
-                    let q = lighted(q, lit(g, l, shade.flat, shade.shading));
-                    px.over(&q, lane_mask(act));
-                    px.store(row, at);
-                    opaque |= (px.dark() & act) << (8 * half);
-                }
-                if segments.is_some() {
-                    // These samples and gradients are the next segments' starts.
-                    store_sample(row, at, act, k, s);
-                    let mask = lane_mask(act);
-                    for (a, ga) in g.iter().enumerate() {
-                        let gp = row.prev_gradient[a].as_mut_ptr().add(at);
-                        _mm256_storeu_ps(gp, _mm256_blendv_ps(_mm256_loadu_ps(gp), *ga, mask));
+            // The k passes of the value and of the gradient, and the light.
+            let s = k_pass(planes, at);
+            let g = gradient.map(|p| k_pass(p, at));
+            let l = shade.lights.map(|c| _mm256_loadu_ps(c.as_ptr().add(at)));
+            // The lanes with a sample at the previous slice, and that sample; whether
+            // anything of the segments (or of the samples alone) may be visible (as in
+            // `composite_row`: shading changes no opacity).
+            let (valid, p) = previous_sample(row, at, act, k, segments.is_some(), s);
+            if may_be_visible(_mm256_min_ps(p, s), _mm256_max_ps(p, s), classifier) {
+                // The pixels stay in registers through the slice's compositing steps.
+                let mut px = Pixels::load(row, at);
+                if let Some(seg) = segments.filter(|_| valid != 0) {
+                    // The values and gradients between the previous slice's samples and
+                    // these.
+                    let between = |p: __m256, s: __m256, wj: f32| {
+                        let v = _mm256_add_ps(
+                            p,
+                            _mm256_mul_ps(_mm256_sub_ps(s, p), _mm256_set1_ps(wj)),
+                        );
+                        _mm256_min_ps(_mm256_max_ps(v, _mm256_min_ps(p, s)), _mm256_max_ps(p, s))
+                    };
+                    let pg =
+                        [0, 1, 2].map(|a| _mm256_loadu_ps(row.prev_gradient[a].as_ptr().add(at)));
+                    let valid_mask = lane_mask(valid);
+                    for &wj in seg.steps.weights() {
+                        let v = between(p, s, wj);
+                        let gj = [0, 1, 2].map(|a| between(pg[a], g[a], wj));
+                        let q = classify(v, classifier, seg.r.as_ptr().add(at));
+                        let q = lighted(q, lit(gj, l, shade.flat, shade.shading));
+                        px.over(&q, valid_mask);
                     }
                 }
+                let q = classify(s, classifier, r.as_ptr().add(at));
+                let q = lighted(q, lit(g, l, shade.flat, shade.shading));
+                px.over(&q, lane_mask(act));
+                px.store(row, at);
+                opaque |= (px.dark() & act) << (8 * half);
             }
-            liveness.turned_opaque(c, opaque);
+            if segments.is_some() {
+                // These samples and gradients are the next segments' starts.
+                store_sample(row, at, act, k, s);
+                let mask = lane_mask(act);
+                for (a, ga) in g.iter().enumerate() {
+                    let gp = row.prev_gradient[a].as_mut_ptr().add(at);
+                    _mm256_storeu_ps(gp, _mm256_blendv_ps(_mm256_loadu_ps(gp), *ga, mask));
+                }
+            }
         }
+        liveness.turned_opaque(c, opaque);
     }
     (composited, computed)
 }
