@@ -373,15 +373,25 @@ unsafe fn previous_sample(
 #[inline]
 unsafe fn store_sample(row: &mut SoaRow, at: usize, act: u32, k: u32, s: __m256) {
     let mask = lane_mask(act);
-    let pp = row.prev.as_mut_ptr().add(at);
-    _mm256_storeu_ps(pp, _mm256_blendv_ps(_mm256_loadu_ps(pp), s, mask));
-    let pa = row.prev_at.as_mut_ptr().add(at) as *mut __m256i;
-    let now = _mm256_blendv_ps(
-        _mm256_castsi256_ps(_mm256_loadu_si256(pa)),
-        _mm256_castsi256_ps(_mm256_set1_epi32(k as i32)),
-        mask,
+    blend_store(row.prev.as_mut_ptr().add(at), s, mask);
+    let now = _mm256_castsi256_ps(_mm256_set1_epi32(k as i32));
+    blend_store(row.prev_at.as_mut_ptr().add(at) as *mut f32, now, mask);
+}
+
+/// Writes the lanes of `v` in `mask` to the eight floats at `p`, by a blend in registers and a
+/// full store. Seeing a load, a blend and a store of one place, the compiler would make them a
+/// masked store, several times slower on AMD's cores (the frame took 8 % longer): the empty
+/// `asm` hides where the loaded lanes came from.
+#[target_feature(enable = "avx2,popcnt,bmi1")]
+#[inline]
+unsafe fn blend_store(p: *mut f32, v: __m256, mask: __m256) {
+    let mut old = _mm256_loadu_ps(p);
+    std::arch::asm!(
+        "/* {0} */",
+        inout(ymm_reg) old,
+        options(pure, nomem, nostack, preserves_flags)
     );
-    _mm256_storeu_si256(pa, _mm256_castps_si256(now));
+    _mm256_storeu_ps(p, _mm256_blendv_ps(old, v, mask));
 }
 
 /// `Lanes::composite_row` for AVX2: per chunk, two halves of eight lanes.
@@ -649,8 +659,7 @@ pub(super) unsafe fn composite_row_shaded(
                 store_sample(row, at, act, k, s);
                 let mask = lane_mask(act);
                 for (a, ga) in g.iter().enumerate() {
-                    let gp = row.prev_gradient[a].as_mut_ptr().add(at);
-                    _mm256_storeu_ps(gp, _mm256_blendv_ps(_mm256_loadu_ps(gp), *ga, mask));
+                    blend_store(row.prev_gradient[a].as_mut_ptr().add(at), *ga, mask);
                 }
             }
         }
