@@ -258,8 +258,8 @@ impl SliceLevel<'_> {
     }
 }
 
-/// `out[t] = conv(src[t])`: with AVX2 where the CPU has it, for 16 voxels per loop instead of 8
-/// (the same conversions, so the same values).
+/// `out[t] = conv(src[t])`: compiled for AVX2 where the CPU has it, eight lanes per
+/// instruction instead of SSE2's four (the same conversions, so the same values).
 #[inline]
 fn convert_row<S: Copy, V>(src: &[S], out: &mut [V], conv: impl Fn(S) -> V) {
     #[cfg(target_arch = "x86_64")]
@@ -278,13 +278,12 @@ fn convert_row_portable<S: Copy, V>(src: &[S], out: &mut [V], conv: impl Fn(S) -
     }
 }
 
-/// [`convert_row_portable`] compiled for AVX2, which the compiler vectorises 8 lanes wide.
+/// [`convert_row_portable`] inlined into a function compiled for AVX2, which the compiler
+/// vectorises eight lanes wide.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 unsafe fn convert_row_avx2<S: Copy, V>(src: &[S], out: &mut [V], conv: impl Fn(S) -> V) {
-    for (o, &x) in out.iter_mut().zip(src) {
-        *o = conv(x);
-    }
+    convert_row_portable(src, out, conv);
 }
 
 /// `src` (object order, `dims`) in slice order for principal axis `axis` (0 or 1).
