@@ -684,3 +684,45 @@ fn issue17_review_a_tilted_gantry_huge_frame_counts_and_high_bit() {
     assert_eq!(v.value(0, 0, 0), -5.0);
     assert_eq!(v.value(3, 2, 1), expected(1, 2, 3));
 }
+
+/// Each file of a series is read in full once: the grouping pass reads a file's first bytes
+/// until its header ends, so a header longer than that first read must still be read whole,
+/// and the pixel data, which that pass never checks, must be checked when the voxels are read.
+#[test]
+fn dicom_headers_read_alone_a_long_header_and_cut_pixel_data() {
+    // A slice whose header holds 300 KiB before its pixel data (a private element, as some
+    // scanners write): read like the others.
+    let dir = TempDir::new("dicom-long-header");
+    let slices = axial(3, 0.0, 2.0);
+    write_series(&dir, &slices);
+    let plain = load(&dir.0).unwrap();
+    let long = dir.path("IM0010");
+    let mut obj = dicom_object::open_file(&long).unwrap().into_inner();
+    obj.put(DataElement::new(
+        dicom_core::Tag(0x0009, 0x1001),
+        VR::OB,
+        PrimitiveValue::from(vec![0x55u8; 300 << 10]),
+    ));
+    write_object(obj, EXPLICIT_LE, "1.2.826.0.1.3680043.2.2.9", &long);
+    assert!(std::fs::metadata(&long).unwrap().len() > 300 << 10);
+    let v = load(&dir.0).unwrap();
+    assert_eq!(v.dims(), plain.dims());
+    for k in 0..3 {
+        for r in 0..4 {
+            for c in 0..5 {
+                assert_eq!(v.value(c, r, k), expected(k, r, c), "voxel {c},{r},{k}");
+            }
+        }
+    }
+    // The same file named instead of its folder: the same volume.
+    assert_eq!(load(&long).unwrap().dims(), plain.dims());
+    // A file cut inside its pixel data: its header reads, its voxels are refused by name.
+    let cut = dir.path("IM0010");
+    let bytes = std::fs::read(&cut).unwrap();
+    std::fs::write(&cut, &bytes[..bytes.len() - 7]).unwrap();
+    let e = load(&dir.0).unwrap_err().to_string();
+    assert!(
+        e.contains("IM0010") && e.contains("corrupt or truncated"),
+        "{e}"
+    );
+}

@@ -166,10 +166,8 @@ fn rescale_of(obj: &InMemDicomObject) -> Option<(f64, f64)> {
     (slope.is_some() || inter.is_some()).then(|| (slope.unwrap_or(1.0), inter.unwrap_or(0.0)))
 }
 
-/// Reads `path` whole and checks its element structure ([`dicom_check::check_structure`])
-/// before dicom-rs parses it: a length past the end of the file is an error, not an
-/// allocation. Returns the transfer syntax.
-fn checked(path: &Path) -> Result<String> {
+/// The size of `path`, refused beyond what a volume may take before anything is read.
+fn file_len(path: &Path) -> Result<u64> {
     let len = std::fs::metadata(path)
         .map_err(|e| Error::io(path, e))?
         .len();
@@ -183,17 +181,66 @@ fn checked(path: &Path) -> Result<String> {
             ),
         ));
     }
+    Ok(len)
+}
+
+/// The bytes read first for a header ([`read_header_bytes`]): a CT or MR header is a few
+/// kilobytes; a longer one (enhanced multi-frame) is read on in steps of four times as much.
+const HEADER_PREFIX: u64 = 8 << 10;
+
+/// Reads `path` whole and checks its element structure ([`dicom_check::check_structure`])
+/// before dicom-rs parses it: a length past the end of the file is an error, not an
+/// allocation. Returns the bytes and the transfer syntax.
+fn read_checked(path: &Path) -> Result<(Vec<u8>, String)> {
+    file_len(path)?;
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    dicom_check::check_structure(&bytes, limit)
-        .map_err(|reason| bad(path, format!("a corrupt or truncated DICOM file: {reason}")))
+    let syntax = dicom_check::check_structure(&bytes, crate::memory::max_volume_bytes())
+        .map_err(|reason| bad(path, format!("a corrupt or truncated DICOM file: {reason}")))?;
+    Ok((bytes, syntax))
+}
+
+/// The first bytes of `path`, up to and including the header of its Pixel Data element, with
+/// that header's structure checked ([`dicom_check::check_header`]), and the transfer syntax:
+/// the pixel data are neither read nor checked here ([`read_checked`] does both when the
+/// voxels are read). Reads [`HEADER_PREFIX`] bytes first and four times more while the header
+/// goes on beyond them, so each file of a series is read in full once, not twice.
+fn read_header_bytes(path: &Path) -> Result<(Vec<u8>, String)> {
+    use std::io::Read;
+    let len = file_len(path)?;
+    let limit = crate::memory::max_volume_bytes();
+    let mut file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+    let mut bytes = Vec::new();
+    let mut want = HEADER_PREFIX.min(len);
+    loop {
+        let have = bytes.len() as u64;
+        (&mut file)
+            .take(want - have)
+            .read_to_end(&mut bytes)
+            .map_err(|e| Error::io(path, e))?;
+        // A file that shrank since its length was read ends here.
+        let whole = bytes.len() as u64 == have || bytes.len() as u64 >= len;
+        match dicom_check::check_header(&bytes, limit) {
+            Ok((syntax, true)) => return Ok((bytes, syntax)),
+            Ok((syntax, false)) if whole => return Ok((bytes, syntax)),
+            Err(reason) if whole => {
+                return Err(bad(
+                    path,
+                    format!("a corrupt or truncated DICOM file: {reason}"),
+                ))
+            }
+            // The header goes on past these bytes (or was cut inside an element).
+            _ => want = want.saturating_mul(4).min(len),
+        }
+    }
 }
 
 /// The header of one file (its pixel data unread).
 fn read_header(path: &Path) -> Result<Option<Header>> {
-    let syntax = checked(path)?;
+    let (bytes, syntax) = read_header_bytes(path)?;
+    // The preamble (128 bytes, checked to be followed by `DICM`) is not the reader's.
     let obj = OpenFileOptions::new()
         .read_until(tags::PIXEL_DATA)
-        .open_file(path)
+        .from_reader(&bytes[128..])
         .map_err(|e| bad(path, format!("not a readable DICOM file ({e})")))?;
     // A DICOMDIR (the index of a CD) holds no image.
     if obj
@@ -348,9 +395,15 @@ fn series_of(path: &Path, series: Option<&str>) -> Result<Vec<Header>> {
     // A file named: its series. Else --series, else the only one.
     let wanted = match (series, path.is_file()) {
         (Some(uid), _) => uid.to_string(),
-        (None, true) => read_header(path)?
-            .map(|h| h.series)
-            .ok_or_else(|| bad(path, "is not a DICOM image; give a file of the series"))?,
+        (None, true) => {
+            // Its header was read with the folder's, unless it was named another way.
+            let read = groups.values().flatten().find(|h| h.path == path);
+            match read {
+                Some(h) => Some(h.series.clone()),
+                None => read_header(path)?.map(|h| h.series),
+            }
+            .ok_or_else(|| bad(path, "is not a DICOM image; give a file of the series"))?
+        }
         (None, false) if groups.len() == 1 => groups.keys().next().cloned().unwrap_or_default(),
         (None, false) => {
             return Err(bad(
@@ -698,8 +751,9 @@ pub fn read_dicom_with(
     for s in &slices {
         if open.as_ref().is_none_or(|(f, _)| *f != s.file) {
             let p = &headers[s.file].path;
+            let (bytes, _) = read_checked(p)?;
             let obj = OpenFileOptions::new()
-                .open_file(p)
+                .from_reader(&bytes[128..])
                 .map_err(|e| bad(p, format!("not a readable DICOM file ({e})")))?;
             open = Some((s.file, obj));
         }

@@ -56,6 +56,19 @@ fn value_end(
 
 struct Walker<'a> {
     bytes: &'a [u8],
+    /// Stop the top-level data set at Pixel Data or any later tag ([`check_header`]).
+    header_only: bool,
+}
+
+/// Pixel Data: the top-level tag at which [`check_header`] stops.
+const PIXEL_DATA: Tag = Tag(0x7FE0, 0x0010);
+
+/// Where the walk of a data set ended.
+enum Stop {
+    /// At this byte, its end.
+    End(usize),
+    /// At the header of the top-level Pixel Data element (or a later tag), starting here.
+    Pixels(usize),
 }
 
 impl Walker<'_> {
@@ -135,20 +148,37 @@ impl Walker<'_> {
     /// nesting `depth`; returns where it stopped.
     fn data_set(
         &self,
-        mut at: usize,
+        at: usize,
         end: usize,
         delimited: bool,
         depth: usize,
         encoding: Encoding,
     ) -> Result<usize, String> {
+        match self.data_set_until(at, end, delimited, depth, encoding)? {
+            Stop::End(at) | Stop::Pixels(at) => Ok(at),
+        }
+    }
+
+    /// [`Walker::data_set`], saying whether it stopped at the top level's pixel data.
+    fn data_set_until(
+        &self,
+        mut at: usize,
+        end: usize,
+        delimited: bool,
+        depth: usize,
+        encoding: Encoding,
+    ) -> Result<Stop, String> {
         check_depth(depth, at)?;
         while at < end {
             let (tag, vr, len, value) = self.header(at, encoding)?;
+            if self.header_only && depth == 0 && tag >= PIXEL_DATA {
+                return Ok(Stop::Pixels(at));
+            }
             if tag == ITEM_END {
                 if !delimited {
                     return Err(format!("an item delimiter outside an item at byte {at}"));
                 }
-                return Ok(value);
+                return Ok(Stop::End(value));
             }
             let sequence = vr == Some(VR::SQ)
                 || (vr.is_none()
@@ -182,7 +212,7 @@ impl Walker<'_> {
         if delimited {
             return Err("the file ends inside an item (no item delimiter)".into());
         }
-        Ok(at)
+        Ok(Stop::End(at))
     }
 
     /// The items of a sequence (or the fragments of encapsulated pixel data, `data_sets`
@@ -227,11 +257,25 @@ impl Walker<'_> {
 /// set) stays inside what holds it, and returns the transfer syntax UID. A deflated data set
 /// is inflated (to at most `inflate_limit` bytes) and walked too.
 pub fn check_structure(bytes: &[u8], inflate_limit: u64) -> Result<String, String> {
+    check(bytes, inflate_limit, false).map(|(syntax, _)| syntax)
+}
+
+/// [`check_structure`] of a file's header alone: `bytes` is the file or its first bytes, and
+/// the walk stops at the top-level Pixel Data element (or any later tag), which it neither
+/// reads nor checks. Returns the transfer syntax and whether the walk reached Pixel Data
+/// within `bytes`: where it did not, or where it failed, a prefix shorter than the file may
+/// have cut the header, and more of the file tells.
+pub fn check_header(bytes: &[u8], inflate_limit: u64) -> Result<(String, bool), String> {
+    check(bytes, inflate_limit, true)
+}
+
+/// [`check_structure`] (`header_only` false) or [`check_header`].
+fn check(bytes: &[u8], inflate_limit: u64, header_only: bool) -> Result<(String, bool), String> {
     if bytes.len() < 132 || &bytes[128..132] != b"DICM" {
         return Err("not a DICOM file (no `DICM` at byte 128)".into());
     }
     // The file meta group: explicit VR little endian, group 0002.
-    let meta = Walker { bytes };
+    let meta = Walker { bytes, header_only };
     let mut at = 132;
     let mut syntax = None;
     while at + 4 <= bytes.len() && meta.u16_at(at, false) == Some(0x0002) {
@@ -255,26 +299,32 @@ pub fn check_structure(bytes: &[u8], inflate_limit: u64) -> Result<String, Strin
         "1.2.840.10008.1.2.2" => Encoding::ExplicitBig,
         _ => Encoding::ExplicitLittle,
     };
-    if syntax == "1.2.840.10008.1.2.1.99" {
+    let inflated;
+    let (walker, at) = if syntax == "1.2.840.10008.1.2.1.99" {
         // Deflated explicit VR little endian: inflate, within the limit, and walk that.
         use std::io::Read;
-        let mut inflated = Vec::new();
+        let mut out = Vec::new();
         flate2::read::DeflateDecoder::new(&bytes[at..])
             .take(inflate_limit + 1)
-            .read_to_end(&mut inflated)
+            .read_to_end(&mut out)
             .map_err(|e| format!("its deflated data set does not inflate ({e})"))?;
-        if inflated.len() as u64 > inflate_limit {
+        if out.len() as u64 > inflate_limit {
             return Err(format!(
                 "its deflated data set inflates to more than {inflate_limit} bytes"
             ));
         }
-        let walker = Walker { bytes: &inflated };
-        walker.data_set(0, inflated.len(), false, 0, encoding)?;
-        return Ok(syntax);
-    }
-    let walker = Walker { bytes };
-    walker.data_set(at, bytes.len(), false, 0, encoding)?;
-    Ok(syntax)
+        inflated = out;
+        let walker = Walker {
+            bytes: &inflated,
+            header_only,
+        };
+        (walker, 0)
+    } else {
+        let walker = Walker { bytes, header_only };
+        (walker, at)
+    };
+    let stop = walker.data_set_until(at, walker.bytes.len(), false, 0, encoding)?;
+    Ok((syntax, matches!(stop, Stop::Pixels(_))))
 }
 
 /// Decodes one RLE lossless frame (PS3.5 annex G) of `pixels` samples of `bytes_per_sample`
@@ -343,4 +393,68 @@ pub fn decode_rle(frame: &[u8], pixels: usize, bytes_per_sample: usize) -> Resul
         }
     }
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use dicom_core::{DataElement, PrimitiveValue};
+    use dicom_dictionary_std::tags;
+    use dicom_object::{FileMetaTableBuilder, InMemDicomObject};
+
+    /// A 64 x 64 file of explicit VR little endian, 8 KiB of pixel data, as bytes.
+    fn file() -> Vec<u8> {
+        let mut obj = InMemDicomObject::new_empty();
+        obj.put(DataElement::new(
+            tags::ROWS,
+            VR::US,
+            PrimitiveValue::from(64u16),
+        ));
+        obj.put(DataElement::new(
+            tags::COLUMNS,
+            VR::US,
+            PrimitiveValue::from(64u16),
+        ));
+        obj.put(DataElement::new(
+            tags::PIXEL_DATA,
+            VR::OW,
+            PrimitiveValue::U16(vec![7u16; 64 * 64].into()),
+        ));
+        let meta = FileMetaTableBuilder::new()
+            .transfer_syntax("1.2.840.10008.1.2.1")
+            .media_storage_sop_class_uid("1.2.840.10008.5.1.4.1.1.2")
+            .media_storage_sop_instance_uid("1.2.3");
+        let mut bytes = Vec::new();
+        obj.with_meta(meta).unwrap().write_all(&mut bytes).unwrap();
+        bytes
+    }
+
+    #[test]
+    fn the_header_check_stops_at_pixel_data_and_never_passes_a_cut_header() {
+        let bytes = file();
+        let syntax = "1.2.840.10008.1.2.1".to_string();
+        assert_eq!(check_structure(&bytes, 1 << 20), Ok(syntax.clone()));
+        assert_eq!(check_header(&bytes, 1 << 20), Ok((syntax.clone(), true)));
+        // The header ends where Pixel Data's element starts (its tag, little endian).
+        let pixels = bytes
+            .windows(4)
+            .rposition(|w| w == [0xE0, 0x7F, 0x10, 0x00])
+            .unwrap();
+        assert!(
+            bytes.len() - pixels > 8 << 10,
+            "the pixel data follow the header"
+        );
+        // Cut inside the pixel data: the whole check refuses it, the header's passes.
+        let cut = &bytes[..pixels + 100];
+        assert!(check_structure(cut, 1 << 20).is_err());
+        assert_eq!(check_header(cut, 1 << 20), Ok((syntax, true)));
+        // Cut anywhere before the end of Pixel Data's element header: never a complete
+        // header, so the reader goes on to read more of the file.
+        for n in 0..pixels + 12 {
+            assert!(
+                !matches!(check_header(&bytes[..n], 1 << 20), Ok((_, true))),
+                "a header cut at byte {n} of {pixels} passed"
+            );
+        }
+    }
 }
