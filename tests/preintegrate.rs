@@ -266,11 +266,12 @@ fn issue12_segments_between_transparent_samples_of_different_ends_are_not_skippe
             same_bits(&on, &run(&p, &camera, &tf, &scalar).0),
             "{kernel:?}: scalar lanes"
         );
-        // Slice 0 alone is skipped: it and its one neighbour are 0, its segment transparent.
-        // Every other slice has a neighbour of the other end.
+        // Slices 0 and 15 alone are skipped: each and its one neighbour lie in one core (0
+        // in the low one, 250 in the high one: skipping tests every core, not only the one
+        // that holds the data's minimum). Every other slice has a neighbour of the other end.
         assert_eq!(
             stats.engine_counters.shear_warp().unwrap().skipped_empty,
-            stats.samples / 16,
+            2 * stats.samples / 16,
             "{kernel:?}"
         );
     }

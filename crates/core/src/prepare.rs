@@ -12,11 +12,11 @@
 //!
 //! **Occupancy** (empty-space skipping, `docs/datapath.md` §6). A *core* is a value interval
 //! such that any sample whose taps all lie in it reads a zero-opacity table entry, the kernel's
-//! overshoot and the arithmetic's rounding included (`shearwarp::transparent_cores`). For one
-//! core (the one holding the data's minimum: air, background), bit `i` of row `j` of stored
-//! slice `kk` is clear when every voxel that an in-slice footprint starting at column `i`, row
-//! `j` reads (columns `i ..= i + M - 1`, rows `j ..= j + M - 1`, clamped to the level) lies in
-//! the core. The core is an interval, so a sample whose footprints, in every level slice it
+//! overshoot and the arithmetic's rounding included (`shearwarp::transparent_cores`). For each
+//! core the engine uses (up to four, the one holding the data's minimum first), bit `i` of row
+//! `j` of stored slice `kk` is clear when every voxel that an in-slice footprint starting at
+//! column `i`, row `j` reads (columns `i ..= i + M - 1`, rows `j ..= j + M - 1`, clamped to the
+//! level) lies in the core. The core is an interval, so a sample whose footprints, in every level slice it
 //! weights, have clear bits takes all its taps from the core, and its value lies in it: it is
 //! transparent. The bits are the per-voxel test "outside the core", dilated by the footprint.
 

@@ -197,7 +197,11 @@ struct Frame<'a, 'p, W> {
     gradients: Vec<Option<[&'p SliceLevel<'p>; 3]>>,
     /// With shading: the coefficients and the flat threshold.
     shade: Option<(Shading, f32)>,
-    occupancy: Vec<Option<std::sync::Arc<Occupancy>>>,
+    /// Per level, one occupancy per transparent core ([`occupancy_for`]; none without
+    /// skipping).
+    occupancy: Vec<Vec<std::sync::Arc<Occupancy>>>,
+    /// The most cores of a level's occupancy (every level with occupancy has as many).
+    cores: usize,
     /// `tables[level][s]`.
     tables: Vec<Vec<Option<SliceTables<W>>>>,
     slices: Vec<SampleSlice>,
@@ -315,9 +319,15 @@ fn rounding_slack<A: Arithmetic>(arith: &A, taps: usize, max_abs: f64) -> f64 {
     max_abs.max(1.0) * (1.0 / 4096.0) + arith.rounding_bound(taps)
 }
 
+/// The most transparent cores that empty-space skipping tests (each costs an occupancy per
+/// level and a test per worked row).
+pub const MAX_CORES: usize = 4;
+
 /// The empty-space occupancy of level `level` for principal axis `axis` in the arithmetic and
-/// weights of a render, or `None` when nothing can be skipped (no transparent core holds the
-/// data's minimum, or this datapath might saturate).
+/// weights of a render, one per transparent core (`docs/datapath.md` §6): first the core that
+/// holds the data's minimum (the background of most volumes), then the others in value order,
+/// at most [`MAX_CORES`]. Empty when nothing can be skipped (no core, or this datapath might
+/// saturate).
 fn occupancy_for<A: Arithmetic>(
     arith: &A,
     table: &WeightTable<A::W>,
@@ -325,20 +335,32 @@ fn occupancy_for<A: Arithmetic>(
     classifier: &Classifier,
     axis: usize,
     level: u32,
-) -> Option<std::sync::Arc<Occupancy>> {
+) -> Vec<std::sync::Arc<Occupancy>> {
     let range = prepared.value_range();
     let max_abs = range.0.abs().max(range.1.abs());
     let overshoot = table_overshoot(arith, table);
     let reach = max_abs * (1.0 + 2.0 * overshoot);
     let slack = rounding_slack(arith, table.taps(), reach);
     if !arith.holds(reach + slack) {
-        return None;
+        return Vec::new();
     }
-    // The core that holds the data's minimum: the background of most volumes.
-    let core = transparent_cores(classifier, overshoot, slack, range)
+    // Only cores that some voxel lies in can spare work.
+    let mut cores: Vec<(f64, f64)> = transparent_cores(classifier, overshoot, slack, range)
         .into_iter()
-        .find(|&(lo, hi)| lo <= range.0 && range.0 <= hi)?;
-    Some(prepared.occupancy(axis, level, table.taps(), core))
+        .filter(|&(lo, hi)| lo <= range.1 && range.0 <= hi)
+        .collect();
+    if let Some(at) = cores
+        .iter()
+        .position(|&(lo, hi)| lo <= range.0 && range.0 <= hi)
+    {
+        let background = cores.remove(at);
+        cores.insert(0, background);
+    }
+    cores.truncate(MAX_CORES);
+    cores
+        .into_iter()
+        .map(|core| prepared.occupancy(axis, level, table.taps(), core))
+        .collect()
 }
 
 /// Factors the view of `camera` and builds the mip levels its slices read: the factorization
@@ -473,11 +495,13 @@ fn composite<A: Arithmetic, L: Lanes<A>>(
                 .then(|| prepared.slice_level(axis, l))
         })
         .collect();
-    let occupancy: Vec<Option<std::sync::Arc<Occupancy>>> = (0..=top)
+    let occupancy: Vec<Vec<std::sync::Arc<Occupancy>>> = (0..=top)
         .map(|l| {
-            (settings.skips() && levels_used.contains(&l))
-                .then(|| occupancy_for(arith, &table, prepared, classifier, axis, l))
-                .flatten()
+            if settings.skips() && levels_used.contains(&l) {
+                occupancy_for(arith, &table, prepared, classifier, axis, l)
+            } else {
+                Vec::new()
+            }
         })
         .collect();
     let mut wanted: Vec<Vec<bool>> = geometries.iter().map(|g| vec![false; g.dims[2]]).collect();
@@ -505,7 +529,7 @@ fn composite<A: Arithmetic, L: Lanes<A>>(
                             col_lo,
                             span,
                             bh,
-                            occupancy[l].is_some(),
+                            !occupancy[l].is_empty(),
                         )
                     })
                 })
@@ -532,6 +556,7 @@ fn composite<A: Arithmetic, L: Lanes<A>>(
         levels: data_levels,
         gradients,
         shade: shading.map(|s| (s, flat)),
+        cores: occupancy.iter().map(Vec::len).max().unwrap_or(0),
         occupancy,
         tables,
         slices,

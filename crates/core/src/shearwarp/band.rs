@@ -123,7 +123,7 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
     }
     let mut neighbours = steps
         .between_slices()
-        .then(|| VisibleCache::new(rows, chunk_words));
+        .then(|| VisibleCache::new(rows, chunk_words, frame.cores.max(1)));
     let r_zero = if nk <= 1 {
         vec![0f32; rows * span]
     } else {
@@ -174,6 +174,9 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
     let mut need = vec![0u64; chunk_words];
     let mut todo = vec![0u64; chunk_words];
     let mut visible = vec![0u64; chunk_words];
+    // Per transparent core, the chunks that may leave it (`visible` is what may leave each).
+    let cores = frame.cores.max(1);
+    let mut per_core = vec![0u64; cores * chunk_words];
     for k in 0..nk {
         let sl = &frame.slices[k as usize];
         let (Some((clo, chi)), Some((rlo, rhi))) = (sl.cols, sl.rows) else {
@@ -185,7 +188,7 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
         }
         let level = sl.level as usize;
         let data = frame.levels[level].expect("level prepared");
-        let occupancy = frame.occupancy[level].as_deref();
+        let occupancy = &frame.occupancy[level];
         let nj = frame.geometries[level].dims[1];
         let row_len = data.dims[0] + 2 * ROW_PAD + ROW_SLACK;
         // Step 3: the ring holds the level slices of this sample slice's k pass.
@@ -236,7 +239,9 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
                 Some(t.kk + 1)
             };
             if let Some(kk) = next.filter(|&kk| kk < data.dims[2]) {
-                prefetch_rows(occupancy, kk, jlo, jhi);
+                for core in occupancy {
+                    prefetch_rows(core, kk, jlo, jhi);
+                }
             }
             slot_of[n] = free;
         }
@@ -270,12 +275,27 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
                 }
                 if let Some(cache) = neighbours.as_mut() {
                     // A sample slice composites the segments to its neighbours' samples: a
-                    // chunk is empty when its samples there and here all lie in the core.
-                    visible.fill(0);
+                    // chunk is empty when its samples there and here all lie in one core (a
+                    // segment between two cores crosses what lies between them).
+                    // With one core (the common case) straight into `visible`.
+                    let acc = if cores == 1 {
+                        &mut visible[..]
+                    } else {
+                        &mut per_core[..]
+                    };
+                    acc.fill(0);
                     for kk in [k - 1, k, k + 1] {
                         let v = cache.get(frame, want, kk, b, r, m);
-                        for w in 0..chunk_words {
-                            visible[w] |= v[w];
+                        for w in 0..acc.len() {
+                            acc[w] |= v[w];
+                        }
+                    }
+                    if cores > 1 {
+                        visible.fill(!0);
+                        for core in per_core.chunks_exact(chunk_words) {
+                            for w in 0..chunk_words {
+                                visible[w] &= core[w];
+                            }
                         }
                     }
                     let mut any = false;
@@ -286,10 +306,10 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
                     if !any {
                         continue;
                     }
-                } else if occupancy.is_some() {
-                    // The chunks whose footprints, in some weighted level slice, may leave the
-                    // core: the others are empty.
-                    visible_chunks(frame, want, k, b, m, &mut visible);
+                } else if !occupancy.is_empty() {
+                    // The chunks whose footprints, in some weighted level slice, may leave
+                    // each core: the others are empty.
+                    visible_chunks(frame, want, k, b, m, &mut visible, &mut per_core);
                     let mut any = false;
                     for w in 0..chunk_words {
                         work[w] &= visible[w];
@@ -554,15 +574,41 @@ fn light(f: &Factorization, a: usize, b: usize) -> [f32; 3] {
 }
 
 /// The chunks of base row `b` (wanted columns `want`) whose samples in sample slice `k` may
-/// leave the transparent core, into `out`: those whose footprints, in some level slice that
-/// the sample weights, start at a set occupancy bit; every chunk in the slice where its level
-/// has no occupancy; none where the slice has no sample in the row (or there is no slice `k`).
+/// leave every transparent core, into `out` (the others lie in one core: transparent), with
+/// `scratch` of `out`'s length per core; [`visible_chunks_of`] per core.
 fn visible_chunks<W>(
     frame: &Frame<'_, '_, W>,
     want: (usize, usize),
     k: i64,
     b: usize,
     m: usize,
+    out: &mut [u64],
+    scratch: &mut [u64],
+) {
+    visible_chunks_of(frame, want, k, b, m, 0, out);
+    let words = out.len();
+    for core in 1..frame.cores {
+        let mask = &mut scratch[..words];
+        visible_chunks_of(frame, want, k, b, m, core, mask);
+        for (o, v) in out.iter_mut().zip(mask.iter()) {
+            *o &= v;
+        }
+    }
+}
+
+/// The chunks of base row `b` (wanted columns `want`) whose samples in sample slice `k` may
+/// leave transparent core `core`, into `out`: those whose footprints, in some level slice that
+/// the sample weights, start at a set bit of its occupancy; every chunk in the slice where its
+/// level has no occupancy; none where the slice has no sample in the row (or there is no slice
+/// `k`).
+#[allow(clippy::too_many_arguments)]
+fn visible_chunks_of<W>(
+    frame: &Frame<'_, '_, W>,
+    want: (usize, usize),
+    k: i64,
+    b: usize,
+    m: usize,
+    core: usize,
     out: &mut [u64],
 ) {
     out.fill(0);
@@ -579,7 +625,7 @@ fn visible_chunks<W>(
     }
     let (c0, c1) = (lo / CHUNK, hi / CHUNK);
     let level = sl.level as usize;
-    let Some(occupancy) = frame.occupancy[level].as_deref() else {
+    let Some(occupancy) = frame.occupancy[level].get(core) else {
         set_bits(out, c0, c1);
         return;
     };
@@ -600,21 +646,25 @@ fn visible_chunks<W>(
 /// composited with segments to both neighbours asks for `k - 1`, `k` and `k + 1`, and the next
 /// one for two of them again.
 struct VisibleCache {
+    /// Words of one mask; the masks of all cores, one after another, per row and slot.
     words: usize,
+    cores: usize,
     masks: Vec<u64>,
     slice_of: Vec<[i64; 3]>,
 }
 
 impl VisibleCache {
-    fn new(rows: usize, words: usize) -> VisibleCache {
+    fn new(rows: usize, words: usize, cores: usize) -> VisibleCache {
         VisibleCache {
             words,
-            masks: vec![0; rows * 3 * words],
+            cores,
+            masks: vec![0; rows * 3 * cores * words],
             slice_of: vec![[i64::MIN; 3]; rows],
         }
     }
 
     #[allow(clippy::too_many_arguments)]
+    #[inline]
     fn get<W>(
         &mut self,
         frame: &Frame<'_, '_, W>,
@@ -625,13 +675,17 @@ impl VisibleCache {
         m: usize,
     ) -> &[u64] {
         let slot = k.rem_euclid(3) as usize;
-        let at = (r * 3 + slot) * self.words;
-        let mask = &mut self.masks[at..at + self.words];
+        let len = self.cores * self.words;
+        let at = (r * 3 + slot) * len;
         if self.slice_of[r][slot] != k {
-            visible_chunks(frame, want, k, b, m, mask);
+            for core in 0..self.cores {
+                let from = at + core * self.words;
+                let mask = &mut self.masks[from..from + self.words];
+                visible_chunks_of(frame, want, k, b, m, core, mask);
+            }
             self.slice_of[r][slot] = k;
         }
-        mask
+        &self.masks[at..at + len]
     }
 }
 
@@ -695,16 +749,14 @@ fn set_bits(words: &mut [u64], lo: usize, hi: usize) {
 
 /// Hints the cache to fetch the occupancy of rows `jlo ..= jhi` of stored slice `kk` (the
 /// voxel rows stream well enough without: measured no faster with their prefetch).
-fn prefetch_rows(occupancy: Option<&Occupancy>, kk: usize, jlo: usize, jhi: usize) {
+fn prefetch_rows(occupancy: &Occupancy, kk: usize, jlo: usize, jhi: usize) {
     #[cfg(target_arch = "x86_64")]
     {
         use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T1};
         for j in jlo..=jhi {
-            if let Some(occupancy) = occupancy {
-                let bits = occupancy.row(kk, j);
-                // SAFETY: as above, within the occupancy row.
-                unsafe { _mm_prefetch::<_MM_HINT_T1>(bits.as_ptr() as *const i8) };
-            }
+            let bits = occupancy.row(kk, j);
+            // SAFETY: as above, within the occupancy row.
+            unsafe { _mm_prefetch::<_MM_HINT_T1>(bits.as_ptr() as *const i8) };
         }
     }
     #[cfg(not(target_arch = "x86_64"))]
