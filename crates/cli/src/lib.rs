@@ -191,7 +191,7 @@ pub(crate) struct RenderArgs {
     #[arg(long, value_parser = parse_size, default_value = "512,512")]
     size: [usize; 2],
     /// Transfer function: a JSON file or a preset (blobs, ct-bone, ct-bone-shaded, ct-brain,
-    /// ct-skin, grey-ramp, mri, shell).
+    /// ct-skin, ct-ventricles, grey-ramp, mri, shell).
     /// Default: the scene's preset, or one derived from the data's histogram.
     #[arg(long)]
     tf: Option<String>,

@@ -40,6 +40,10 @@ const PRESETS: &[(&str, &str)] = &[
     ("ct-brain", include_str!("../../../assets/tf/ct-brain.json")),
     ("ct-skin", include_str!("../../../assets/tf/ct-skin.json")),
     (
+        "ct-ventricles",
+        include_str!("../../../assets/tf/ct-ventricles.json"),
+    ),
+    (
         "grey-ramp",
         include_str!("../../../assets/tf/grey-ramp.json"),
     ),
