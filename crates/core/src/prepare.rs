@@ -34,7 +34,10 @@ pub struct Prepared<'a> {
     /// `gradients[c][g][l]`: gradient component `g` of level `l` (`shade.rs`) in slice order
     /// for principal axis `c`, made on first use by a shaded render.
     gradients: [[Vec<OnceLock<SliceLevel<'a>>>; 3]; 3],
+    /// Least recently used first.
     occupancy: Mutex<Vec<Arc<Occupancy>>>,
+    /// The bytes of occupancy kept ([`Prepared::occupancy`]).
+    occupancy_budget: u64,
     /// The emulator's skewed memories (`emulator::memory_read`), by pipeline count, level and
     /// arithmetic, loaded on first use and kept: the hardware's memory holds the volume across
     /// frames (the modules depend on no camera).
@@ -61,6 +64,14 @@ enum SliceData<'a> {
     Owned(VoxelData),
 }
 
+/// What [`Prepared::occupancy`] keeps, in bits per voxel of the volume: one bit per voxel is
+/// one core's occupancy of level 0 for one axis, so 16 hold every level (about 1.15 times
+/// level 0), axis and core of one transfer function (4 cores x 3 axes x 1.15 = 13.8).
+pub const OCCUPANCY_BITS_PER_VOXEL: u64 = 16;
+
+/// The least [`Prepared::occupancy`] keeps: small volumes' rows round up to whole words.
+pub const OCCUPANCY_MIN_BYTES: u64 = 16 << 20;
+
 impl<'a> Prepared<'a> {
     /// Prepares nothing yet but the value range (one pass over the volume).
     pub fn new(pyramid: &'a Pyramid) -> Prepared<'a> {
@@ -73,6 +84,9 @@ impl<'a> Prepared<'a> {
                 std::array::from_fn(|_| (0..=top).map(|_| OnceLock::new()).collect())
             }),
             occupancy: Mutex::new(Vec::new()),
+            occupancy_budget: (pyramid.base().len() as u64)
+                .saturating_mul(OCCUPANCY_BITS_PER_VOXEL / 8)
+                .max(OCCUPANCY_MIN_BYTES),
             skewed: Mutex::new(Vec::new()),
         }
     }
@@ -181,7 +195,14 @@ impl<'a> Prepared<'a> {
     }
 
     /// The occupancy of level `level` for axis `axis`, footprints of `taps` taps and the
-    /// transparent core `core`, made on first use and kept.
+    /// transparent core `core`, made on first use and kept while the cache holds it.
+    ///
+    /// Each transfer function has its own cores, so a viewer whose user tries function after
+    /// function would keep adding occupancies: the cache keeps the most recently used ones
+    /// within [`OCCUPANCY_BITS_PER_VOXEL`] bits per voxel of the volume (and at least
+    /// [`OCCUPANCY_MIN_BYTES`]), enough for every level, axis and core
+    /// ([`crate::shearwarp::MAX_CORES`]) of one function, and drops the least recently used
+    /// beyond that (a render in flight keeps its own).
     pub fn occupancy(
         &self,
         axis: usize,
@@ -196,18 +217,26 @@ impl<'a> Prepared<'a> {
             core,
         };
         let mut cache = self.occupancy.lock().expect("occupancy cache");
-        if let Some(o) = cache.iter().find(|o| o.key == key) {
-            return o.clone();
+        // Most recently used last.
+        if let Some(at) = cache.iter().position(|o| o.key == key) {
+            let o = cache.remove(at);
+            cache.push(o.clone());
+            return o;
         }
         let occupancy = Arc::new(Occupancy::build(self.slice_level(axis, level), key));
         cache.push(occupancy.clone());
+        let budget = self.occupancy_budget;
+        let mut bytes: u64 = cache.iter().map(|o| o.bytes()).sum();
+        while bytes > budget && cache.len() > 1 {
+            bytes -= cache.remove(0).bytes();
+        }
         occupancy
     }
 
-    /// Bytes of the occupancy bits made so far.
+    /// Bytes of the occupancy bits the cache holds.
     pub fn occupancy_bytes(&self) -> u64 {
         let cache = self.occupancy.lock().expect("occupancy cache");
-        cache.iter().map(|o| o.bits.len() as u64 * 8).sum()
+        cache.iter().map(|o| o.bytes()).sum()
     }
 }
 
@@ -442,6 +471,11 @@ impl Occupancy {
         let start = (kk * self.dims[1] + j) * self.words;
         &self.bits[start..start + self.words]
     }
+
+    /// Bytes of its bits.
+    pub fn bytes(&self) -> u64 {
+        self.bits.len() as u64 * 8
+    }
 }
 
 /// The least `f32` at or above `x` (`x` not NaN; infinities stay).
@@ -492,6 +526,35 @@ fn for_each_value(data: &VoxelData, start: usize, n: usize, out: &mut [f32]) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The occupancy cache keeps what was used last within its budget: a hit returns the kept
+    /// one, the least recently used goes first, and one made again has the same bits.
+    #[test]
+    fn the_occupancy_cache_keeps_the_most_recently_used_within_its_budget() {
+        let v = crate::procedural::Scene::Blobs.generate([32; 3]).unwrap();
+        let pyramid = Pyramid::new(Arc::new(v));
+        let mut prepared = Prepared::new(&pyramid);
+        let core = |n: u32| (0.0, 10.0 + n as f64);
+        let one = prepared.occupancy(2, 0, 2, core(0)).bytes();
+        prepared.occupancy_budget = 3 * one;
+        let a = prepared.occupancy(2, 0, 2, core(0));
+        let b = prepared.occupancy(2, 0, 2, core(1));
+        let _c = prepared.occupancy(2, 0, 2, core(2));
+        assert_eq!(prepared.occupancy_bytes(), 3 * one);
+        // A hit: the same one, now the most recently used.
+        assert!(Arc::ptr_eq(&a, &prepared.occupancy(2, 0, 2, core(0))));
+        // A fourth: the least recently used (b) goes, the budget holds.
+        let _d = prepared.occupancy(2, 0, 2, core(3));
+        assert_eq!(prepared.occupancy_bytes(), 3 * one);
+        assert!(Arc::ptr_eq(&a, &prepared.occupancy(2, 0, 2, core(0))));
+        let b_again = prepared.occupancy(2, 0, 2, core(1));
+        assert!(!Arc::ptr_eq(&b, &b_again), "b was dropped and made again");
+        assert_eq!(b.bits, b_again.bits);
+        // One larger than the whole budget is still made and kept alone.
+        prepared.occupancy_budget = 1;
+        let e = prepared.occupancy(2, 0, 2, core(4));
+        assert_eq!(prepared.occupancy_bytes(), e.bytes());
+    }
 
     /// The AVX2-compiled conversion gives the portable loop's values for every stored type,
     /// the extremes included, with the identity of `f32` data and a conversion that rounds.
