@@ -358,6 +358,11 @@ fn issue13_mip_flag_is_renamed_and_mode_is_checked_and_reported() {
     assert!(json["settings"].get("mip").is_none());
     assert_eq!(json["engine_counters"]["mode"], "mip");
     assert_eq!(json["engine_counters"]["pyramid"], false);
-    // A projection mode skips nothing.
+    // A projection mode skips nothing, and its counters say so: what the engine did, not
+    // what was asked (`settings` keeps that: skipping on, 3 sub-steps by default).
     assert_eq!(json["engine_counters"]["skipped_empty"], 0);
+    assert_eq!(json["engine_counters"]["skip"], false);
+    assert_eq!(json["engine_counters"]["preintegrate"], 1);
+    assert_eq!(json["settings"]["skip"], true);
+    assert_eq!(json["settings"]["preintegrate"], 3);
 }

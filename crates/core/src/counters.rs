@@ -21,6 +21,7 @@
 
 use serde::Serialize;
 
+use crate::classify::{ProjectionMode, SubSteps};
 use crate::emulator::EmulatorCounts;
 use crate::raycast::RaycastSettings;
 use crate::shearwarp::{ShearWarpCounts, ShearWarpSettings};
@@ -121,11 +122,13 @@ pub struct ShearWarpCounters {
     pub base_plane: [usize; 2],
     /// Base-plane rays per voxel along each in-slice axis (`--base-scale`, resolved).
     pub base_scale: u32,
-    /// Sub-steps per slice step (`--preintegrate`).
+    /// Sub-steps per slice step (`--preintegrate`; 1 in a projection mode, whose maximum,
+    /// minimum or mean the values between slices do not change).
     pub preintegrate: u32,
     /// Base-plane rows that received at least one sample.
     pub base_rows_composited: u64,
-    /// Whether empty and opaque space was skipped (`--skip`).
+    /// Whether empty and opaque space was skipped (`--skip`; never in a projection mode,
+    /// which takes every sample).
     pub skip: bool,
     /// The inner loops that ran: `avx512`, `avx2` or `scalar`.
     pub lanes: &'static str,
@@ -147,6 +150,16 @@ pub struct ShearWarpCounters {
     pub pyramid_overhead_bytes: u64,
 }
 
+/// The sub-steps per slice step that a render with `s` took: `--preintegrate` (clamped as
+/// [`SubSteps`] clamps it) when compositing, 1 in a projection mode.
+fn sub_steps_done(s: &ShearWarpSettings) -> u32 {
+    if s.mode == ProjectionMode::Composite {
+        SubSteps::new(s.preintegrate).n()
+    } else {
+        1
+    }
+}
+
 impl ShearWarpCounters {
     pub(crate) fn new(s: &ShearWarpSettings, c: ShearWarpCounts) -> Self {
         ShearWarpCounters {
@@ -157,9 +170,9 @@ impl ShearWarpCounters {
             principal_axis: ["x", "y", "z"][c.principal_axis],
             base_plane: c.base_size,
             base_scale: c.base_scale,
-            preintegrate: s.preintegrate,
+            preintegrate: sub_steps_done(s),
             base_rows_composited: c.base_rows_composited,
-            skip: s.skip,
+            skip: s.skips(),
             lanes: c.lanes,
             samples_computed: c.samples_computed,
             skipped_empty: c.skipped_empty,
@@ -185,7 +198,8 @@ pub struct EmulatorCounters {
     pub mode: &'static str,
     /// The datapath's arithmetic.
     pub arith: String,
-    /// Sub-steps per slice step: the compositing block's chain of units.
+    /// Sub-steps per slice step: the compositing block's chain of units (1 in a projection
+    /// mode, whose block is one unit).
     pub preintegrate: u32,
     /// The hardware cycle `T_m` the frame time is given at, in seconds.
     pub hardware_cycle_seconds: f64,
@@ -201,7 +215,7 @@ impl EmulatorCounters {
             pyramid: s.mip,
             mode: s.mode.name(),
             arith: s.arith.name(),
-            preintegrate: s.preintegrate,
+            preintegrate: sub_steps_done(s),
             hardware_cycle_seconds: crate::timing::T_M_SECONDS,
             counts,
         }
