@@ -255,6 +255,45 @@ fn skipping_passes_over_a_transparent_gap_in_the_middle_of_the_transfer_function
     }
 }
 
+/// Two transparent cores, each holding half of the volume (the slices below the middle in the
+/// background core below 40, those above in the 90-160 gap): skipping must use both, with one
+/// sample per slice step and with sub-steps. With the background core alone, at most about
+/// half the samples would be skipped.
+#[test]
+fn skipping_uses_every_core_that_holds_part_of_the_volume() {
+    let v = Volume::from_fn_f32([32, 32, 32], [1.0; 3], |i, j, k| {
+        let d = DVec3::new(i as f64, j as f64, k as f64) - DVec3::splat(15.5);
+        if d.length() < 5.0 {
+            200.0
+        } else if k < 16 {
+            10.0
+        } else {
+            125.0
+        }
+    })
+    .unwrap();
+    let p = pyramid(v);
+    let tf = gapped_tf();
+    let camera = view(p.base(), DVec3::new(0.3, 0.2, -1.0), false, 32);
+    for preintegrate in [1, 3] {
+        let mut on = settings(Kernel::Lagrange2, Arith::F32, true, true, 2);
+        on.shearwarp.preintegrate = preintegrate;
+        let (image, stats) = run(&p, &camera, &tf, &on);
+        let skipped = stats.engine_counters.shear_warp().unwrap().skipped_empty;
+        assert!(
+            skipped > stats.samples * 3 / 4,
+            "N {preintegrate}: skipped {skipped} of {}",
+            stats.samples
+        );
+        let mut off = on;
+        off.shearwarp.skip = false;
+        assert!(
+            same_bits(&image, &run(&p, &camera, &tf, &off).0),
+            "N {preintegrate}: skipping changed the image"
+        );
+    }
+}
+
 /// The control case for exact skipping: slices that alternate between the two transparent
 /// ends of a transfer function whose middle is visible. Every voxel reads a zero-opacity
 /// entry, but a sample between two slices (box3, coarse levels) lands in the visible middle:
