@@ -726,3 +726,43 @@ fn dicom_headers_read_alone_a_long_header_and_cut_pixel_data() {
         "{e}"
     );
 }
+
+/// A deflated file whose header is longer than the first read (incompressible bytes in a
+/// private element): its header can only be walked whole, and it reads like the others.
+#[test]
+fn dicom_a_deflated_file_whose_header_outgrows_the_first_read() {
+    let dir = TempDir::new("dicom-deflated-long-header");
+    let mut slices = axial(3, 0.0, 2.0);
+    for s in &mut slices {
+        s.transfer_syntax = DEFLATE;
+    }
+    write_series(&dir, &slices);
+    let long = dir.path("IM0010");
+    let mut obj = dicom_object::open_file(&long).unwrap().into_inner();
+    // An LCG's high bytes: deflate cannot shrink them much.
+    let mut x = 1u32;
+    let noise: Vec<u8> = (0..64 << 10)
+        .map(|_| {
+            x = x.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+            (x >> 24) as u8
+        })
+        .collect();
+    obj.put(DataElement::new(
+        dicom_core::Tag(0x0009, 0x1001),
+        VR::OB,
+        PrimitiveValue::from(noise),
+    ));
+    write_object(obj, DEFLATE, "1.2.826.0.1.3680043.2.2.9", &long);
+    assert!(std::fs::metadata(&long).unwrap().len() > 32 << 10);
+    let v = load(&dir.0).unwrap();
+    assert_eq!(v.dims(), [5, 4, 3]);
+    for k in 0..3 {
+        for r in 0..4 {
+            for c in 0..5 {
+                assert_eq!(v.value(c, r, k), expected(k, r, c), "voxel {c},{r},{k}");
+            }
+        }
+    }
+    // Named instead of its folder: its series, as for any file.
+    assert_eq!(load(&long).unwrap().dims(), [5, 4, 3]);
+}

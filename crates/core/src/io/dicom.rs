@@ -203,7 +203,8 @@ fn read_checked(path: &Path) -> Result<(Vec<u8>, String)> {
 /// that header's structure checked ([`dicom_check::check_header`]), and the transfer syntax:
 /// the pixel data are neither read nor checked here ([`read_checked`] does both when the
 /// voxels are read). Reads [`HEADER_PREFIX`] bytes first and four times more while the header
-/// goes on beyond them, so each file of a series is read in full once, not twice.
+/// goes on beyond them, so each file of a series is read in full once, not twice (a deflated
+/// file, whose header is inside one deflate stream, is read whole here).
 fn read_header_bytes(path: &Path) -> Result<(Vec<u8>, String)> {
     use std::io::Read;
     let len = file_len(path)?;
@@ -219,6 +220,15 @@ fn read_header_bytes(path: &Path) -> Result<(Vec<u8>, String)> {
             .map_err(|e| Error::io(path, e))?;
         // A file that shrank since its length was read ends here.
         let whole = bytes.len() as u64 == have || bytes.len() as u64 >= len;
+        // A deflated data set is one stream, which a prefix cuts: only the whole file can be
+        // inflated and walked (such a file is read twice: here and for its voxels), and
+        // inflating ever longer prefixes would only repeat the work.
+        if !whole
+            && dicom_check::meta_syntax(&bytes).as_deref() == Some(dicom_check::DEFLATED_SYNTAX)
+        {
+            want = len;
+            continue;
+        }
         match dicom_check::check_header(&bytes, limit) {
             Ok((syntax, true)) => return Ok((bytes, syntax)),
             Ok((syntax, false)) if whole => return Ok((bytes, syntax)),
@@ -683,7 +693,7 @@ fn transfer_syntax_name(uid: &str) -> Option<&'static str> {
         "1.2.840.10008.1.2" => "implicit VR little endian",
         "1.2.840.10008.1.2.1" => "explicit VR little endian",
         "1.2.840.10008.1.2.2" => "explicit VR big endian",
-        "1.2.840.10008.1.2.1.99" => "deflated explicit VR little endian",
+        dicom_check::DEFLATED_SYNTAX => "deflated explicit VR little endian",
         "1.2.840.10008.1.2.5" => "RLE lossless",
         "1.2.840.10008.1.2.4.50" => "JPEG baseline",
         "1.2.840.10008.1.2.4.57" | "1.2.840.10008.1.2.4.70" => "JPEG lossless",

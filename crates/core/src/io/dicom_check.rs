@@ -269,30 +269,19 @@ pub fn check_header(bytes: &[u8], inflate_limit: u64) -> Result<(String, bool), 
     check(bytes, inflate_limit, true)
 }
 
+/// The transfer syntax UID of deflated explicit VR little endian, whose data set is one
+/// deflate stream: a prefix of it cannot be walked, so [`check_header`] needs the whole file.
+pub const DEFLATED_SYNTAX: &str = "1.2.840.10008.1.2.1.99";
+
+/// The transfer syntax that the file meta group of `bytes` (a file or its first bytes) names,
+/// where the group is whole and well formed within them.
+pub fn meta_syntax(bytes: &[u8]) -> Option<String> {
+    meta_group(bytes, true).ok()?.1
+}
+
 /// [`check_structure`] (`header_only` false) or [`check_header`].
 fn check(bytes: &[u8], inflate_limit: u64, header_only: bool) -> Result<(String, bool), String> {
-    if bytes.len() < 132 || &bytes[128..132] != b"DICM" {
-        return Err("not a DICOM file (no `DICM` at byte 128)".into());
-    }
-    // The file meta group: explicit VR little endian, group 0002.
-    let meta = Walker { bytes, header_only };
-    let mut at = 132;
-    let mut syntax = None;
-    while at + 4 <= bytes.len() && meta.u16_at(at, false) == Some(0x0002) {
-        let (tag, _, len, value) = meta.header(at, Encoding::ExplicitLittle)?;
-        let stop = value
-            .checked_add(len as usize)
-            .filter(|&s| s <= bytes.len() && len != UNDEFINED)
-            .ok_or_else(|| format!("meta element {tag} at byte {at} claims {len} bytes"))?;
-        if tag == Tag(0x0002, 0x0010) {
-            syntax = Some(
-                String::from_utf8_lossy(&bytes[value..stop])
-                    .trim_end_matches(['\0', ' '])
-                    .to_string(),
-            );
-        }
-        at = stop;
-    }
+    let (at, syntax) = meta_group(bytes, header_only)?;
     let syntax = syntax.ok_or("the file meta group has no TransferSyntaxUID")?;
     let encoding = match syntax.as_str() {
         "1.2.840.10008.1.2" => Encoding::ImplicitLittle,
@@ -300,7 +289,7 @@ fn check(bytes: &[u8], inflate_limit: u64, header_only: bool) -> Result<(String,
         _ => Encoding::ExplicitLittle,
     };
     let inflated;
-    let (walker, at) = if syntax == "1.2.840.10008.1.2.1.99" {
+    let (walker, at) = if syntax == DEFLATED_SYNTAX {
         // Deflated explicit VR little endian: inflate, within the limit, and walk that.
         use std::io::Read;
         let mut out = Vec::new();
@@ -325,6 +314,33 @@ fn check(bytes: &[u8], inflate_limit: u64, header_only: bool) -> Result<(String,
     };
     let stop = walker.data_set_until(at, walker.bytes.len(), false, 0, encoding)?;
     Ok((syntax, matches!(stop, Stop::Pixels(_))))
+}
+
+/// The file meta group of `bytes` (explicit VR little endian, group 0002, after the preamble
+/// and `DICM`): where the data set starts, and the transfer syntax it names.
+fn meta_group(bytes: &[u8], header_only: bool) -> Result<(usize, Option<String>), String> {
+    if bytes.len() < 132 || &bytes[128..132] != b"DICM" {
+        return Err("not a DICOM file (no `DICM` at byte 128)".into());
+    }
+    let meta = Walker { bytes, header_only };
+    let mut at = 132;
+    let mut syntax = None;
+    while at + 4 <= bytes.len() && meta.u16_at(at, false) == Some(0x0002) {
+        let (tag, _, len, value) = meta.header(at, Encoding::ExplicitLittle)?;
+        let stop = value
+            .checked_add(len as usize)
+            .filter(|&s| s <= bytes.len() && len != UNDEFINED)
+            .ok_or_else(|| format!("meta element {tag} at byte {at} claims {len} bytes"))?;
+        if tag == Tag(0x0002, 0x0010) {
+            syntax = Some(
+                String::from_utf8_lossy(&bytes[value..stop])
+                    .trim_end_matches(['\0', ' '])
+                    .to_string(),
+            );
+        }
+        at = stop;
+    }
+    Ok((at, syntax))
 }
 
 /// Decodes one RLE lossless frame (PS3.5 annex G) of `pixels` samples of `bytes_per_sample`
