@@ -59,6 +59,26 @@ pub struct SliceLevel<'a> {
     data: SliceData<'a>,
 }
 
+/// Bytes of every occupancy one transfer function can use: each level, axis and core (at
+/// most [`crate::shearwarp::MAX_CORES`]), rows rounded up to whole words as [`Occupancy`]
+/// stores them. [`Prepared::occupancy`] keeps at least this much, so that one frame's own
+/// occupancies never push each other out (a thin volume's short rows round up far beyond
+/// [`OCCUPANCY_BITS_PER_VOXEL`]).
+fn one_function_occupancy_bytes(pyramid: &Pyramid) -> u64 {
+    let per_core: u64 = (0..=pyramid.top_level())
+        .flat_map(|level| {
+            let d = pyramid.level_dims(level);
+            (0..3).map(move |axis| {
+                let [ni, nj, nk] = [d[(axis + 1) % 3], d[(axis + 2) % 3], d[axis]];
+                (ni.div_ceil(64) as u64 * 8)
+                    .saturating_mul(nj as u64)
+                    .saturating_mul(nk as u64)
+            })
+        })
+        .fold(0, u64::saturating_add);
+    per_core.saturating_mul(crate::shearwarp::MAX_CORES as u64)
+}
+
 enum SliceData<'a> {
     Borrowed(&'a VoxelData),
     Owned(VoxelData),
@@ -86,6 +106,7 @@ impl<'a> Prepared<'a> {
             occupancy: Mutex::new(Vec::new()),
             occupancy_budget: (pyramid.base().len() as u64)
                 .saturating_mul(OCCUPANCY_BITS_PER_VOXEL / 8)
+                .max(one_function_occupancy_bytes(pyramid))
                 .max(OCCUPANCY_MIN_BYTES),
             skewed: Mutex::new(Vec::new()),
         }
@@ -200,9 +221,9 @@ impl<'a> Prepared<'a> {
     /// Each transfer function has its own cores, so a viewer whose user tries function after
     /// function would keep adding occupancies: the cache keeps the most recently used ones
     /// within [`OCCUPANCY_BITS_PER_VOXEL`] bits per voxel of the volume (and at least
-    /// [`OCCUPANCY_MIN_BYTES`]), enough for every level, axis and core
-    /// ([`crate::shearwarp::MAX_CORES`]) of one function, and drops the least recently used
-    /// beyond that (a render in flight keeps its own).
+    /// [`OCCUPANCY_MIN_BYTES`] and [`one_function_occupancy_bytes`]: every level, axis and
+    /// core of one function), and drops the least recently used beyond that (a render in
+    /// flight keeps its own).
     pub fn occupancy(
         &self,
         axis: usize,
@@ -554,6 +575,43 @@ mod tests {
         prepared.occupancy_budget = 1;
         let e = prepared.occupancy(2, 0, 2, core(4));
         assert_eq!(prepared.occupancy_bytes(), e.bytes());
+    }
+
+    /// A thin volume's rows round up to whole words, far beyond the bits per voxel the budget
+    /// counts: the budget still holds every occupancy one transfer function can use (each
+    /// level, axis and core), so a frame's own occupancies stay cached for the next frame.
+    #[test]
+    fn the_occupancy_budget_holds_one_function_of_a_thin_volume() {
+        let v =
+            crate::Volume::from_fn_f32([1024, 1024, 2], [1.0; 3], |i, j, _| ((i ^ j) % 7) as f32)
+                .unwrap();
+        let pyramid = Pyramid::new(Arc::new(v));
+        let prepared = Prepared::new(&pyramid);
+        let cores = crate::shearwarp::MAX_CORES as u32;
+        let core = |n: u32| (0.0, 1.0 + n as f64);
+        let keys: Vec<(usize, u32, u32)> = (0..3)
+            .flat_map(|axis| {
+                (0..=pyramid.top_level()).flat_map(move |l| (0..cores).map(move |c| (axis, l, c)))
+            })
+            .collect();
+        let first: Vec<_> = keys
+            .iter()
+            .map(|&(axis, l, c)| prepared.occupancy(axis, l, 2, core(c)))
+            .collect();
+        let used: u64 = first.iter().map(|o| o.bytes()).sum();
+        assert!(
+            used > (pyramid.base().len() as u64 * OCCUPANCY_BITS_PER_VOXEL / 8)
+                .max(OCCUPANCY_MIN_BYTES),
+            "the case this guards: {used} bytes exceed the per-voxel budget"
+        );
+        assert_eq!(prepared.occupancy_bytes(), used, "every one is kept");
+        for (&(axis, l, c), o) in keys.iter().zip(&first) {
+            let again = prepared.occupancy(axis, l, 2, core(c));
+            assert!(
+                Arc::ptr_eq(o, &again),
+                "axis {axis}, level {l}, core {c}: made again"
+            );
+        }
     }
 
     /// The AVX2-compiled conversion gives the portable loop's values for every stored type,
