@@ -720,6 +720,11 @@ fn dicom_headers_read_alone_a_long_header_and_cut_pixel_data() {
     let cut = dir.path("IM0010");
     let bytes = std::fs::read(&cut).unwrap();
     std::fs::write(&cut, &bytes[..bytes.len() - 7]).unwrap();
+    let series = io::dicom::describe_series(&dir.0).unwrap_or_else(|e| panic!("{e}"));
+    assert!(
+        series.contains("5 x 4 x 3 (3 files)"),
+        "the three headers read: {series}"
+    );
     let e = load(&dir.0).unwrap_err().to_string();
     assert!(
         e.contains("IM0010") && e.contains("corrupt or truncated"),

@@ -344,7 +344,7 @@ fn occupancy_for<A: Arithmetic>(
     if !arith.holds(reach + slack) {
         return Vec::new();
     }
-    // Only cores that some voxel lies in can spare work.
+    // Only cores that overlap the data's value range can spare work.
     let mut cores: Vec<(f64, f64)> = transparent_cores(classifier, overshoot, slack, range)
         .into_iter()
         .filter(|&(lo, hi)| lo <= range.1 && range.0 <= hi)

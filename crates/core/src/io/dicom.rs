@@ -190,13 +190,13 @@ const HEADER_PREFIX: u64 = 8 << 10;
 
 /// Reads `path` whole and checks its element structure ([`dicom_check::check_structure`])
 /// before dicom-rs parses it: a length past the end of the file is an error, not an
-/// allocation. Returns the bytes and the transfer syntax.
-fn read_checked(path: &Path) -> Result<(Vec<u8>, String)> {
+/// allocation.
+fn read_checked(path: &Path) -> Result<Vec<u8>> {
     file_len(path)?;
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    let syntax = dicom_check::check_structure(&bytes, crate::memory::max_volume_bytes())
+    dicom_check::check_structure(&bytes, crate::memory::max_volume_bytes())
         .map_err(|reason| bad(path, format!("a corrupt or truncated DICOM file: {reason}")))?;
-    Ok((bytes, syntax))
+    Ok(bytes)
 }
 
 /// The first bytes of `path`, up to and including the header of its Pixel Data element, with
@@ -761,7 +761,7 @@ pub fn read_dicom_with(
     for s in &slices {
         if open.as_ref().is_none_or(|(f, _)| *f != s.file) {
             let p = &headers[s.file].path;
-            let (bytes, _) = read_checked(p)?;
+            let bytes = read_checked(p)?;
             let obj = OpenFileOptions::new()
                 .from_reader(&bytes[128..])
                 .map_err(|e| bad(p, format!("not a readable DICOM file ({e})")))?;
