@@ -205,6 +205,38 @@ fn issue_9_skipping_saves_most_samples_on_empty_data_and_counts_them() {
     assert!(s_off.engine_counters.shear_warp().unwrap().samples_computed >= samples);
 }
 
+/// A 32^3 volume of `value(i, j, k)` seen through [`gapped_tf`] by the shear-warp engine
+/// (lagrange2, skipping on) with 1 and then 3 sub-steps: for each, asserts that more than 3/4
+/// of the samples were skipped with the same bits as skipping off, and passes the image and
+/// settings to `more` for the test's own checks.
+fn assert_mostly_skipped_and_exact(
+    value: impl Fn(usize, usize, usize) -> f32 + Sync,
+    more: impl Fn(&Pyramid, &Camera, &TransferFunction, &RenderSettings, &Image),
+) {
+    let v = Volume::from_fn_f32([32, 32, 32], [1.0; 3], value).unwrap();
+    let p = pyramid(v);
+    let tf = gapped_tf();
+    let camera = view(p.base(), DVec3::new(0.3, 0.2, -1.0), false, 32);
+    for preintegrate in [1, 3] {
+        let mut on = settings(Kernel::Lagrange2, Arith::F32, true, true, 2);
+        on.shearwarp.preintegrate = preintegrate;
+        let (image, stats) = run(&p, &camera, &tf, &on);
+        more(&p, &camera, &tf, &on, &image);
+        let skipped = stats.engine_counters.shear_warp().unwrap().skipped_empty;
+        assert!(
+            skipped > stats.samples * 3 / 4,
+            "N {preintegrate}: skipped {skipped} of {}",
+            stats.samples
+        );
+        let mut off = on;
+        off.shearwarp.skip = false;
+        assert!(
+            same_bits(&image, &run(&p, &camera, &tf, &off).0),
+            "N {preintegrate}: skipping changed the image"
+        );
+    }
+}
+
 /// Empty-space skipping tests every transparent core, not only the one that holds the data's
 /// minimum: a volume whose bulk lies in a zero-opacity gap in the middle of the transfer
 /// function (and whose minimum is visible, so no core holds it) is mostly skipped, with the
@@ -213,7 +245,7 @@ fn issue_9_skipping_saves_most_samples_on_empty_data_and_counts_them() {
 fn skipping_passes_over_a_transparent_gap_in_the_middle_of_the_transfer_function() {
     // 125 (in gapped_tf's 90-160 gap) everywhere, a ball of 200 and a corner voxel of 60
     // (both visible; 60 is the minimum).
-    let v = Volume::from_fn_f32([32, 32, 32], [1.0; 3], |i, j, k| {
+    let value = |i, j, k| {
         let d = DVec3::new(i as f64, j as f64, k as f64) - DVec3::splat(15.5);
         if (i, j, k) == (0, 0, 0) {
             60.0
@@ -222,37 +254,16 @@ fn skipping_passes_over_a_transparent_gap_in_the_middle_of_the_transfer_function
         } else {
             125.0
         }
-    })
-    .unwrap();
-    let p = pyramid(v);
-    let tf = gapped_tf();
-    let camera = view(p.base(), DVec3::new(0.3, 0.2, -1.0), false, 32);
-    for preintegrate in [1, 3] {
-        let mut on = settings(Kernel::Lagrange2, Arith::F32, true, true, 2);
-        on.shearwarp.preintegrate = preintegrate;
-        let (image, stats) = run(&p, &camera, &tf, &on);
+    };
+    assert_mostly_skipped_and_exact(value, |p, camera, tf, on, image| {
+        let n = on.shearwarp.preintegrate;
         let alpha = image.pixels().iter().map(|q| q[3]).fold(0.0f32, f32::max);
+        assert!(alpha > 0.3, "N {n}: the ball shows: alpha {alpha}");
         assert!(
-            alpha > 0.3,
-            "N {preintegrate}: the ball shows: alpha {alpha}"
+            same_bits(image, &oracle(p, camera, tf, on)),
+            "N {n}: the ray-order oracle differs"
         );
-        let skipped = stats.engine_counters.shear_warp().unwrap().skipped_empty;
-        assert!(
-            skipped > stats.samples * 3 / 4,
-            "N {preintegrate}: skipped {skipped} of {}",
-            stats.samples
-        );
-        let mut off = on;
-        off.shearwarp.skip = false;
-        assert!(
-            same_bits(&image, &run(&p, &camera, &tf, &off).0),
-            "N {preintegrate}: skipping changed the image"
-        );
-        assert!(
-            same_bits(&image, &oracle(&p, &camera, &tf, &on)),
-            "N {preintegrate}: the ray-order oracle differs"
-        );
-    }
+    });
 }
 
 /// Two transparent cores, each holding half of the volume (the slices below the middle in the
@@ -261,7 +272,7 @@ fn skipping_passes_over_a_transparent_gap_in_the_middle_of_the_transfer_function
 /// half the samples would be skipped.
 #[test]
 fn skipping_uses_every_core_that_holds_part_of_the_volume() {
-    let v = Volume::from_fn_f32([32, 32, 32], [1.0; 3], |i, j, k| {
+    let value = |i, j, k| {
         let d = DVec3::new(i as f64, j as f64, k as f64) - DVec3::splat(15.5);
         if d.length() < 5.0 {
             200.0
@@ -270,28 +281,8 @@ fn skipping_uses_every_core_that_holds_part_of_the_volume() {
         } else {
             125.0
         }
-    })
-    .unwrap();
-    let p = pyramid(v);
-    let tf = gapped_tf();
-    let camera = view(p.base(), DVec3::new(0.3, 0.2, -1.0), false, 32);
-    for preintegrate in [1, 3] {
-        let mut on = settings(Kernel::Lagrange2, Arith::F32, true, true, 2);
-        on.shearwarp.preintegrate = preintegrate;
-        let (image, stats) = run(&p, &camera, &tf, &on);
-        let skipped = stats.engine_counters.shear_warp().unwrap().skipped_empty;
-        assert!(
-            skipped > stats.samples * 3 / 4,
-            "N {preintegrate}: skipped {skipped} of {}",
-            stats.samples
-        );
-        let mut off = on;
-        off.shearwarp.skip = false;
-        assert!(
-            same_bits(&image, &run(&p, &camera, &tf, &off).0),
-            "N {preintegrate}: skipping changed the image"
-        );
-    }
+    };
+    assert_mostly_skipped_and_exact(value, |_, _, _, _, _| {});
 }
 
 /// The control case for exact skipping: slices that alternate between the two transparent
