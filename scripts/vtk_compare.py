@@ -1,56 +1,52 @@
 #!/usr/bin/env python3
-"""Measure VTK's CPU fixed-point ray caster against sampar on issue 12's frame.
+"""Measure VTK's CPU fixed-point ray caster against sampar, frame by frame, in one run.
+
+The frames
+----------
+- `shell`: the built-in `shell` scene at 256^3 (u8), eye (377.7, 322.1, 683.7), target the
+  volume centre, up +y, transfer function assets/tf/shell.json (the frame bench's scene).
+- the real scans of benches/real-frames.json (`ct`, `ct-shaded`, `mri`, `mri-shaded`): the
+  clinical head CT and the head MRI that scripts/fetch-data.sh puts into its cache, with the
+  cameras and transfer functions listed there; the `-shaded` frames light the samples (VTK:
+  ShadeOn with ambient 0.1, diffuse 0.7, specular 0.2, power 10, its default headlight;
+  sampar: --shade on with the same coefficients, its default).
+Every frame is 512x512, perspective, vertical fov 30, in the volume's index x spacing frame
+(sampar with --orientation ignore), so both programs see the same world.
 
 What it measures
 ----------------
-The frame: the built-in `shell` scene at 256^3 (u8), 512x512, perspective, vertical fov 30
-degrees, eye (377.7, 322.1, 683.7), target the volume centre (127.5, 127.5, 127.5), up
-(0, 1, 0), transfer function assets/tf/shell.json (its "unit" is VTK's scalar opacity unit
-distance). Conventions: docs in shared/CONVENTIONS.md (voxel centres at integer world
-coordinates, the field on the box of voxel centres, premultiplied RGBA over transparent black).
-
-1. Accuracy. vtkFixedPointVolumeRayCastMapper (linear interpolation, no shading, composite
-   blending) renders the frame at VTK's default settings (AutoAdjustSampleDistances on, which for
-   a plain offscreen Render() keeps SampleDistance 1.0 and ImageSampleDistance 1) and with
-   AutoAdjustSampleDistances off at each --sample-distances value. Two VTK images are scored:
-     screen: what VTK shows, the RGBA float read back from the render window (8-bit framebuffer;
-             VTK draws its ray image as a linearly filtered texture, see the note below);
-     raw:    the mapper's own 15-bit ray-cast image (one ray per pixel centre), read from
-             vtkFixedPointRayCastImage::GetImage() after Render().
-   Both are premultiplied already (VTK composites premultiplied colour and blends its image with
-   GL_ONE, GL_ONE_MINUS_SRC_ALPHA, so over a transparent black background RGB = C, A = 1 - T).
-   PSNR (peak 1) = 10 log10(1 / MSE), the MSE over all pixels and the 4 channels, against
-   sampar's f64 ray-cast reference (--engine raycast --step 0.25 --spp 4 --pyramid off); the same
-   code scores sampar's default shear-warp frame and its plain one (--base-scale 1
-   --preintegrate 1).
-2. Speed. Wall time of vtkRenderWindow.Render() (best and median of --reps renders after a
-   warm-up; the mapper's own GetTimeToDraw() is reported too), per sample distance and thread
-   count, alternated --rounds times with sampar runs (`sampar-cli render ... --repeat 20 --stats`,
-   min and median of frame_render_seconds) because the machine is small and noisy.
-
-Note on VTK's display: vtkOpenGLRayCastImageDisplayHelper maps the ray image's texel centres
-0.5 .. n-0.5 onto a quad n pixels wide, so the image on screen is the ray image resampled
-(linear filter) by (n-1)/n about its centre: up to half a pixel of blur/shift at the edges of
-the volume's screen rectangle. That and the 8-bit framebuffer are why `screen` scores below `raw`.
+1. Accuracy: PSNR (peak 1, over all pixels and the 4 channels of premultiplied RGBA) against
+   sampar's f64 ray caster at a fine step (`--engine raycast --step 0.25 --spp 4 --pyramid off`,
+   rendered once per frame and kept in the work folder), for VTK's own ray image (one ray per
+   pixel centre, 15-bit, read from the mapper) and the image it shows (8-bit framebuffer), and
+   for sampar at its defaults and at the paper's datapath (--base-scale 1 --preintegrate 1).
+2. Speed: wall time of vtkRenderWindow.Render() (after warm-up renders, so VTK's one-time
+   gradient encoding is not counted) and sampar's frame_render_seconds (`render --repeat N
+   --stats`, the first frame left out for the same reason and reported apart), both on
+   --threads threads, alternated --rounds times frame by frame. Printed per frame: medians,
+   the ratio VTK / sampar, and the PSNRs.
 
 How to run
 ----------
-    python3 -m pip install --user vtk numpy OpenEXR      # VTK 9.4+ wheels render offscreen via EGL
-    cd /work/main && cargo build --release -p sampar-cli
-    python3 scripts/vtk_compare.py                       # writes into /tmp/vtk (--workdir)
+    bash scripts/fetch-data.sh                     # the real scans, into ~/.cache/sampar-data
+    python3 -m venv ~/.cache/sampar-venv && ~/.cache/sampar-venv/bin/pip install vtk numpy OpenEXR
+    cargo build --release -p sampar-cli
+    ~/.cache/sampar-venv/bin/python scripts/vtk_compare.py              # every frame
+    ~/.cache/sampar-venv/bin/python scripts/vtk_compare.py --frames ct,ct-shaded --rounds 5
 
-Missing inputs are made first: the raw volume (WORKDIR/shell_256x256x256_uint8.raw, written by a
-throwaway crate built in WORKDIR/dump that calls sampar_core::procedural::Scene::Shell.generate and
-checked to give the same image bits as --scene shell), the reference (takes a few minutes) and the
-two sampar frames. Outputs: WORKDIR/vtk.exr (VTK's default screen image), vtk_{screen,raw}_sd*.exr,
-and results.json with every number printed.
+Without a display VTK renders offscreen through EGL. Outputs go to --workdir (default
+/tmp/vtk): per frame the reference, VTK's images and results.json with every number printed.
+The shell scene's raw volume is made by a throwaway crate in the work folder that calls
+sampar_core::procedural::Scene::Shell.generate, checked to render like --scene shell.
 """
 
 import argparse
 import ctypes
+import gzip
 import json
 import os
 import statistics
+import struct
 import subprocess
 import sys
 import time
@@ -66,18 +62,17 @@ import vtk  # noqa: E402
 from vtk.util import numpy_support  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
-N = 256
-W = H = 512
-EYE = (377.7, 322.1, 683.7)
-TARGET = (127.5, 127.5, 127.5)  # the centre of the box of voxel centres [0, 255]^3
-UP = (0.0, 1.0, 0.0)
-FOV = 30.0
-FRAME = ["--size", f"{W},{H}", "--eye", ",".join(map(str, EYE))]
-SCENE = ["--scene", "shell", "--scene-size", str(N)]
-RAW_NAME = f"shell_{N}x{N}x{N}_uint8.raw"
+FRAMES_FILE = REPO / "benches" / "real-frames.json"
 REFERENCE = ["--engine", "raycast", "--step", "0.25", "--spp", "4", "--pyramid", "off"]
-SAMPAR_VARIANTS = {"default": [], "plain": ["--base-scale", "1", "--preintegrate", "1"]}
+VARIANTS = {"default": [], "paper": ["--base-scale", "1", "--preintegrate", "1"]}
+SHADING = dict(ambient=0.1, diffuse=0.7, specular=0.2, power=10.0)
+VTK_TYPES = {np.uint8: vtk.VTK_UNSIGNED_CHAR, np.uint16: vtk.VTK_UNSIGNED_SHORT,
+             np.int16: vtk.VTK_SHORT, np.float32: vtk.VTK_FLOAT}
 
+SHELL = {
+    "name": "shell", "scene": "shell", "tf": "shell", "shade": False,
+    "eye": [377.7, 322.1, 683.7], "target": [127.5, 127.5, 127.5], "up": [0.0, 1.0, 0.0],
+}
 DUMP_TOML = """[package]
 name = "dump"
 version = "0.1.0"
@@ -121,46 +116,111 @@ def psnr(a, b):
     return float("inf") if mse == 0 else 10.0 * np.log10(1.0 / mse)
 
 
-def make_inputs(work, cli):
-    """Dump the volume and render the sampar frames that are not there yet."""
-    raw = work / RAW_NAME
-    if not raw.exists():
-        crate = work / "dump"
-        (crate / "src").mkdir(parents=True, exist_ok=True)
-        (crate / "Cargo.toml").write_text(DUMP_TOML.format(core=REPO / "crates" / "core"))
-        (crate / "src" / "main.rs").write_text(DUMP_MAIN)
-        run(["cargo", "run", "--release", "--manifest-path", crate / "Cargo.toml", "--", raw])
-        # The dump is right if the file renders to the same bits as the built-in scene.
-        a, b = work / "check_scene.exr", work / "check_file.exr"
-        run([cli, "render", *SCENE, *FRAME, "--tf", "shell", "-q", "-o", a])
-        run([cli, "render", raw, *FRAME, "--tf", "shell", "-q", "-o", b])
-        if a.read_bytes() != b.read_bytes():
-            sys.exit("the dumped volume does not render like --scene shell")
-        a.unlink()
-        b.unlink()
-    if not (work / "reference.exr").exists():
-        run([cli, "render", *SCENE, *FRAME, *REFERENCE, "-q", "-o", work / "reference.exr"])
-    for name, flags in SAMPAR_VARIANTS.items():
-        out = work / f"sampar_{name}.exr"
-        if not out.exists():
-            run([cli, "render", *SCENE, *FRAME, *flags, "-q", "-o", out])
-    return raw
+def read_nhdr(path):
+    """A detached NRRD header with raw data, as fetch-data.sh writes it: (voxels z,y,x, spacing)."""
+    fields = {}
+    for line in Path(path).read_text().splitlines()[1:]:
+        if ":" in line and not line.startswith("#"):
+            key, value = line.split(":", 1)
+            fields[key.strip()] = value.strip()
+    dtype = {"int16": "<i2", "uint8": "u1", "uint16": "<u2", "float": "<f4"}[fields["type"]]
+    nx, ny, nz = map(int, fields["sizes"].split())
+    data = np.fromfile(Path(path).parent / fields["data file"], dtype=dtype)
+    return data.reshape(nz, ny, nx), tuple(map(float, fields["spacings"].split()))
+
+
+def read_nifti(path):
+    """A NIfTI-1 file (gzip or not), little-endian, scl_slope 0 or 1: (voxels z,y,x, spacing)."""
+    raw = gzip.open(path).read() if str(path).endswith(".gz") else Path(path).read_bytes()
+    assert struct.unpack_from("<i", raw, 0)[0] == 348, "a little-endian NIfTI-1 header"
+    dim = struct.unpack_from("<8h", raw, 40)
+    datatype = struct.unpack_from("<h", raw, 70)[0]
+    pixdim = struct.unpack_from("<8f", raw, 76)
+    offset = int(struct.unpack_from("<f", raw, 108)[0])
+    slope = struct.unpack_from("<f", raw, 112)[0]
+    assert slope in (0.0, 1.0), "an unscaled NIfTI file"
+    dtype = {2: "u1", 4: "<i2", 512: "<u2", 16: "<f4"}[datatype]
+    nx, ny, nz = dim[1:4]
+    data = np.frombuffer(raw, dtype=dtype, count=nx * ny * nz, offset=offset)
+    return data.reshape(nz, ny, nx), tuple(float(p) for p in pixdim[1:4])
+
+
+class Frame:
+    """One frame: its volume, transfer function, camera, the flags sampar takes for it."""
+
+    def __init__(self, spec, data_dir, work):
+        self.spec = spec
+        self.name = spec["name"]
+        self.dir = work / self.name
+        self.dir.mkdir(parents=True, exist_ok=True)
+        if "scene" in spec:
+            self.input = ["--scene", "shell", "--scene-size", "256"]
+            self.volume_path = work / "shell_256x256x256_uint8.raw"
+        else:
+            self.volume_path = Path(data_dir) / spec["file"]
+            self.input = [self.volume_path, "--orientation", "ignore"]
+        self.tf_path = REPO / "assets" / "tf" / f"{spec['tf']}.json"
+        w, h = spec["size"]
+        self.size = (w, h)
+        self.camera = ["--size", f"{w},{h}", "--fov", str(spec["fov_deg"]),
+                       "--eye", ",".join(map(str, spec["eye"])),
+                       "--target", ",".join(map(str, spec["target"])),
+                       "--up", ",".join(map(str, spec["up"]))]
+        self.flags = [*self.input, *self.camera, "--tf", spec["tf"],
+                      "--shade", "on" if spec["shade"] else "off"]
+
+    def voxels(self):
+        p = self.volume_path
+        if "scene" in self.spec:
+            data = np.fromfile(p, dtype=np.uint8).reshape(256, 256, 256)
+            return data, (1.0, 1.0, 1.0)
+        return read_nhdr(p) if p.suffix == ".nhdr" else read_nifti(p)
+
+
+def make_shell_volume(frame, cli):
+    raw = frame.volume_path
+    if raw.exists():
+        return
+    crate = raw.parent / "dump"
+    (crate / "src").mkdir(parents=True, exist_ok=True)
+    (crate / "Cargo.toml").write_text(DUMP_TOML.format(core=REPO / "crates" / "core"))
+    (crate / "src" / "main.rs").write_text(DUMP_MAIN)
+    run(["cargo", "run", "--release", "--manifest-path", crate / "Cargo.toml", "--", raw])
+    # The dump is right if the file renders to the same bits as the built-in scene.
+    a, b = frame.dir / "check_scene.exr", frame.dir / "check_file.exr"
+    run([cli, "render", *frame.flags, "-q", "-o", a])
+    run([cli, "render", raw, *frame.camera, "--tf", "shell", "-q", "-o", b])
+    if a.read_bytes() != b.read_bytes():
+        sys.exit("the dumped volume does not render like --scene shell")
+    a.unlink()
+    b.unlink()
+
+
+def make_images(frame, cli):
+    """The reference and sampar's images of the frame, where they are not there yet."""
+    ref = frame.dir / "reference.exr"
+    if not ref.exists():
+        run([cli, "render", *frame.flags, *REFERENCE, "-q", "-o", ref])
+    for name, flags in VARIANTS.items():
+        out = frame.dir / f"sampar_{name}.exr"
+        run([cli, "render", *frame.flags, *flags, "-q", "-o", out])
 
 
 class VtkFrame:
-    """The frame in VTK: volume, transfer function, camera, offscreen window."""
+    """The frame in VTK: volume, transfer function, shading, camera, offscreen window."""
 
-    def __init__(self, raw_path, tf_path):
-        voxels = np.fromfile(raw_path, dtype=np.uint8)
-        assert voxels.size == N**3, "raw volume has the wrong size"
+    def __init__(self, frame):
+        voxels, spacing = frame.voxels()
+        nz, ny, nx = voxels.shape
         image = vtk.vtkImageData()
-        image.SetDimensions(N, N, N)  # x fastest, as in the raw file
-        image.SetSpacing(1.0, 1.0, 1.0)
-        image.SetOrigin(0.0, 0.0, 0.0)  # voxel (i, j, k) centred at world (i, j, k)
-        scalars = numpy_support.numpy_to_vtk(voxels, deep=1, array_type=vtk.VTK_UNSIGNED_CHAR)
-        image.GetPointData().SetScalars(scalars)
+        image.SetDimensions(nx, ny, nz)  # x fastest, as stored
+        image.SetSpacing(*spacing)
+        image.SetOrigin(0.0, 0.0, 0.0)  # voxel (i, j, k) centred at (i sx, j sy, k sz)
+        flat = np.ascontiguousarray(voxels).ravel()
+        vtype = VTK_TYPES[flat.dtype.type]
+        image.GetPointData().SetScalars(numpy_support.numpy_to_vtk(flat, deep=1, array_type=vtype))
 
-        tf = json.loads(Path(tf_path).read_text())
+        tf = json.loads(frame.tf_path.read_text())
         color = vtk.vtkColorTransferFunction()
         opacity = vtk.vtkPiecewiseFunction()
         for value, r, g, b, a in tf["points"]:
@@ -173,13 +233,21 @@ class VtkFrame:
         prop.SetScalarOpacity(opacity)
         prop.SetScalarOpacityUnitDistance(float(tf.get("unit", 1.0)))
         prop.SetInterpolationTypeToLinear()
-        prop.ShadeOff()
+        if frame.spec["shade"]:
+            prop.ShadeOn()
+            prop.SetAmbient(SHADING["ambient"])
+            prop.SetDiffuse(SHADING["diffuse"])
+            prop.SetSpecular(SHADING["specular"])
+            prop.SetSpecularPower(SHADING["power"])
+        else:
+            prop.ShadeOff()
 
         self.mapper = vtk.vtkFixedPointVolumeRayCastMapper()
         self.mapper.SetInputData(image)
         self.mapper.SetBlendModeToComposite()
-        self.default_threads = self.mapper.GetNumberOfThreads()
-        self.default_sample_distance = self.mapper.GetSampleDistance()
+        self.mapper.AutoAdjustSampleDistancesOff()
+        self.mapper.SetSampleDistance(1.0)
+        self.mapper.SetImageSampleDistance(1.0)
         volume = vtk.vtkVolume()
         volume.SetMapper(self.mapper)
         volume.SetProperty(prop)
@@ -188,35 +256,23 @@ class VtkFrame:
         ren.SetBackground(0.0, 0.0, 0.0)
         ren.SetBackgroundAlpha(0.0)
         ren.AddVolume(volume)
+        self.size = frame.size
         self.window = vtk.vtkRenderWindow()
         self.window.SetOffScreenRendering(1)
         self.window.SetAlphaBitPlanes(1)
         self.window.SetMultiSamples(0)
-        self.window.SetSize(W, H)
+        self.window.SetSize(*frame.size)
         self.window.AddRenderer(ren)
         cam = ren.GetActiveCamera()
-        cam.SetPosition(*EYE)
-        cam.SetFocalPoint(*TARGET)
-        cam.SetViewUp(*UP)
-        cam.SetViewAngle(FOV)  # vertical (UseHorizontalViewAngle is off)
-        cam.SetClippingRange(1.0, 5000.0)
-        self.renderer = ren
+        cam.SetPosition(*frame.spec["eye"])
+        cam.SetFocalPoint(*frame.spec["target"])
+        cam.SetViewUp(*frame.spec["up"])
+        cam.SetViewAngle(frame.spec["fov_deg"])  # vertical (UseHorizontalViewAngle is off)
+        cam.SetClippingRange(1.0, 10000.0)
         self.window.Render()
         caps = self.window.ReportCapabilities()
         gl = [line.strip() for line in caps.splitlines() if "renderer string" in line]
         self.context = f"{self.window.GetClassName()}, {gl[0] if gl else 'unknown GL renderer'}"
-
-    def configure(self, sample_distance, threads):
-        """sample_distance None: VTK's defaults (auto-adjust on, 1.0)."""
-        m = self.mapper
-        if sample_distance is None:
-            m.AutoAdjustSampleDistancesOn()
-            m.SetSampleDistance(self.default_sample_distance)
-        else:
-            m.AutoAdjustSampleDistancesOff()
-            m.SetSampleDistance(sample_distance)
-        m.SetImageSampleDistance(1.0)
-        m.SetNumberOfThreads(self.default_threads if threads is None else threads)
 
     def render(self):
         t0 = time.perf_counter()
@@ -225,146 +281,151 @@ class VtkFrame:
 
     def screen_image(self):
         """The window's RGBA as float, row 0 at the top."""
+        w, h = self.size
         buf = vtk.vtkFloatArray()
-        self.window.GetRGBAPixelData(0, 0, W - 1, H - 1, 0, buf)
-        return numpy_support.vtk_to_numpy(buf).reshape(H, W, 4)[::-1].astype(np.float64)
+        self.window.GetRGBAPixelData(0, 0, w - 1, h - 1, 0, buf)
+        return numpy_support.vtk_to_numpy(buf).reshape(h, w, 4)[::-1].astype(np.float64)
 
     def raw_image(self):
         """The mapper's 15-bit ray-cast image (valid until the next render), row 0 at the top."""
+        w, h = self.size
         img = self.mapper.GetRayCastImage()
         mem, use, origin = img.GetImageMemorySize(), img.GetImageInUseSize(), img.GetImageOrigin()
-        assert img.GetImageSampleDistance() == 1.0 and tuple(img.GetImageViewportSize()) == (W, H)
+        assert img.GetImageSampleDistance() == 1.0 and tuple(img.GetImageViewportSize()) == (w, h)
         address = int(img.GetImage().split("_")[1], 16)  # the wrapper gives '_<hex>_p_void'
         buf = (ctypes.c_uint16 * (mem[0] * mem[1] * 4)).from_address(address)
         rays = np.frombuffer(buf, dtype=np.uint16).reshape(mem[1], mem[0], 4)
-        out = np.zeros((H, W, 4))
+        out = np.zeros((h, w, 4))
         out[origin[1]:origin[1] + use[1], origin[0]:origin[0] + use[0]] = (
             rays[:use[1], :use[0]] / 32767.0  # VTKKW_FP_SCALE
         )
         return out[::-1]
 
 
-def sample_distance_name(sd):
-    return "default" if sd is None else f"{sd:g}"
-
-
-def time_vtk(frame, sd, threads, reps, warmup):
-    frame.configure(sd, threads)
+def time_vtk(vf, threads, reps, warmup):
+    vf.mapper.SetNumberOfThreads(threads)
     for _ in range(warmup):
-        frame.render()
-    walls, mapper = [], []
-    for _ in range(reps):
-        walls.append(frame.render())
-        mapper.append(frame.mapper.GetTimeToDraw())
-    return walls, mapper
+        vf.render()
+    return [vf.render() for _ in range(reps)]
 
 
-def time_sampar(cli, work, flags, repeat):
-    stats = work / "timing_stats.json"
-    cmd = [cli, "render", *SCENE, *FRAME, *flags, "--repeat", repeat, "--stats", stats, "-q",
-           "-o", "/dev/null"]
+def time_sampar(cli, frame, flags, threads, repeat):
+    stats = frame.dir / "timing_stats.json"
+    cmd = [cli, "render", *frame.flags, *flags, "--threads", threads, "--repeat", repeat,
+           "--stats", stats, "-q", "-o", "/dev/null"]
     subprocess.run(list(map(str, cmd)), check=True)
-    return json.loads(stats.read_text())["frame_render_seconds"]
+    s = json.loads(stats.read_text())
+    return s["frame_render_seconds"], s.get("prepare_seconds"), s["engine_counters"]
 
 
-def summary(xs):
-    return {"best_ms": 1e3 * min(xs), "median_ms": 1e3 * statistics.median(xs), "n": len(xs)}
+def ms(xs):
+    return 1e3 * statistics.median(xs)
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--frames", default="shell,ct,ct-shaded,mri,mri-shaded")
+    ap.add_argument("--data", type=Path,
+                    default=Path(os.environ.get("SAMPAR_DATA") or
+                                 Path(os.environ.get("XDG_CACHE_HOME") or
+                                      Path.home() / ".cache") / "sampar-data"))
     ap.add_argument("--workdir", type=Path, default=Path("/tmp/vtk"))
     ap.add_argument("--cli", type=Path, default=REPO / "target" / "release" / "sampar-cli")
-    ap.add_argument("--sample-distances", default="default,1.0,0.5,0.25",
-                    help="comma list; 'default' is VTK's defaults (auto-adjust on)")
-    ap.add_argument("--threads", default="default,2",
-                    help="comma list of mapper thread counts; 'default' is VTK's own")
-    ap.add_argument("--reps", type=int, default=15, help="timed VTK renders per setting")
+    ap.add_argument("--threads", type=int, default=2, help="threads of VTK's mapper and sampar")
+    ap.add_argument("--reps", type=int, default=6, help="timed VTK renders per round")
     ap.add_argument("--warmup", type=int, default=2)
-    ap.add_argument("--repeat", type=int, default=20, help="sampar --repeat per run")
+    ap.add_argument("--repeat", type=int, default=7, help="sampar frames per round (first dropped)")
     ap.add_argument("--rounds", type=int, default=3, help="alternations of VTK and sampar")
     ap.add_argument("--no-timing", action="store_true")
     args = ap.parse_args()
     work = args.workdir
     work.mkdir(parents=True, exist_ok=True)
-    sds = [None if s == "default" else float(s) for s in args.sample_distances.split(",")]
-    thread_opts = [None if t == "default" else int(t) for t in args.threads.split(",")]
 
-    raw = make_inputs(work, args.cli)
-    ref = read_exr(work / "reference.exr")
-    frame = VtkFrame(raw, REPO / "assets" / "tf" / "shell.json")
-    default_threads = frame.default_threads
-    results = {
-        "vtk_version": vtk.vtkVersion.GetVTKVersion(),
-        "context": frame.context,
-        "vtk_default_threads": default_threads,
-        "vtk_default_sample_distance": frame.default_sample_distance,
-        "psnr_db": {},
-        "timing": {},
-    }
-    log(f"VTK {results['vtk_version']}, {frame.context}, "
-        f"mapper default: {default_threads} threads, sample distance "
-        f"{frame.default_sample_distance:g}")
+    real = json.loads(FRAMES_FILE.read_text())
+    specs = {f["name"]: {**f, "size": real["size"], "fov_deg": real["fov_deg"]}
+             for f in real["frames"]}
+    specs["shell"] = {**SHELL, "size": real["size"], "fov_deg": real["fov_deg"]}
+    frames = []
+    for name in args.frames.split(","):
+        if name not in specs:
+            sys.exit(f"--frames: no frame {name!r}; the frames are {', '.join(specs)}")
+        frame = Frame(specs[name], args.data, work)
+        if "file" in specs[name] and not frame.volume_path.exists():
+            log(f"skipped {name}: {frame.volume_path} is missing (run scripts/fetch-data.sh)")
+            continue
+        frames.append(frame)
 
-    # Accuracy.
-    for name in SAMPAR_VARIANTS:
-        p = psnr(read_exr(work / f"sampar_{name}.exr"), ref)
-        results["psnr_db"][f"sampar_{name}"] = p
-        log(f"PSNR sampar {name:8s} {p:6.2f} dB")
-    for sd in sds:
-        frame.configure(sd, None)
-        frame.render()
-        used = frame.mapper.GetSampleDistance()
-        screen, rays = frame.screen_image(), frame.raw_image()
-        tag = sample_distance_name(sd)
-        write_exr(work / f"vtk_screen_sd{tag}.exr", screen)
-        write_exr(work / f"vtk_raw_sd{tag}.exr", rays)
-        if sd is None:
-            write_exr(work / "vtk.exr", screen)
-        r = {"sample_distance_used": used,
-             "image_sample_distance": frame.mapper.GetImageSampleDistance(),
-             "screen": psnr(screen, ref), "raw": psnr(rays, ref),
-             "raw_vs_screen": psnr(rays, screen),
-             "raw_mean_error_rgba": (rays - ref).mean(axis=(0, 1)).tolist()}
-        results["psnr_db"][f"vtk_sd{tag}"] = r
-        log(f"PSNR VTK sd {tag:7s} (used {used:g}): screen {r['screen']:6.2f} dB, "
-            f"raw {r['raw']:6.2f} dB (raw vs screen {r['raw_vs_screen']:.1f} dB)")
+    results = {"vtk_version": vtk.vtkVersion.GetVTKVersion(), "threads": args.threads,
+               "cpu": cpu_model(), "frames": {}}
+    vtk_frames = {}
+    for frame in frames:
+        if "scene" in frame.spec:
+            make_shell_volume(frame, args.cli)
+        make_images(frame, args.cli)
+        ref = read_exr(frame.dir / "reference.exr")
+        vf = VtkFrame(frame)
+        vtk_frames[frame.name] = vf
+        vf.mapper.SetNumberOfThreads(args.threads)
+        vf.render()
+        screen, rays = vf.screen_image(), vf.raw_image()
+        write_exr(frame.dir / "vtk_screen.exr", screen)
+        write_exr(frame.dir / "vtk_raw.exr", rays)
+        r = {"context": vf.context, "psnr_db": {"vtk_raw": psnr(rays, ref),
+                                                "vtk_screen": psnr(screen, ref)}}
+        for name in VARIANTS:
+            r["psnr_db"][f"sampar_{name}"] = psnr(read_exr(frame.dir / f"sampar_{name}.exr"), ref)
+        results["frames"][frame.name] = r
+        p = r["psnr_db"]
+        log(f"{frame.name}: PSNR VTK {p['vtk_raw']:.2f} dB (screen {p['vtk_screen']:.2f}), "
+            f"sampar default {p['sampar_default']:.2f} dB, paper {p['sampar_paper']:.2f} dB")
 
     if not args.no_timing:
-        vtk_t, sampar_t = {}, {}
+        times = {f.name: {"vtk": [], **{v: [] for v in VARIANTS}} for f in frames}
+        firsts = {f.name: {v: [] for v in VARIANTS} for f in frames}
+        counters = {}
         for rnd in range(args.rounds):
-            for sd in sds:
-                for th in thread_opts:
-                    key = (f"sd {sample_distance_name(sd)}, threads "
-                           f"{default_threads if th is None else th}"
-                           f"{' (default)' if th is None else ''}")
-                    walls, mapper = time_vtk(frame, sd, th, args.reps, args.warmup)
-                    vtk_t.setdefault(key, []).append((walls, mapper))
-                    log(f"round {rnd + 1} VTK {key}: best {1e3 * min(walls):.1f} ms, "
-                        f"median {1e3 * statistics.median(walls):.1f} ms "
-                        f"(mapper {1e3 * statistics.median(mapper):.1f} ms)")
-            for name, flags in SAMPAR_VARIANTS.items():
-                xs = time_sampar(args.cli, work, flags, args.repeat)
-                sampar_t.setdefault(name, []).append(xs)
-                log(f"round {rnd + 1} sampar {name}: best {1e3 * min(xs):.1f} ms, "
-                    f"median {1e3 * statistics.median(xs):.1f} ms")
-        for key, runs in vtk_t.items():
-            results["timing"][f"vtk {key}"] = {
-                "rounds": [summary(w) for w, _ in runs],
-                "all": summary([x for w, _ in runs for x in w]),
-                "mapper_time_to_draw_all": summary([x for _, m in runs for x in m]),
-            }
-        for name, runs in sampar_t.items():
-            results["timing"][f"sampar {name}"] = {
-                "rounds": [summary(xs) for xs in runs],
-                "all": summary([x for xs in runs for x in xs]),
-            }
-        log("\nAll rounds pooled (best / median ms):")
-        for key, t in results["timing"].items():
-            log(f"  {key:40s} {t['all']['best_ms']:7.1f} / {t['all']['median_ms']:7.1f}")
-
+            for frame in frames:
+                t = times[frame.name]
+                t["vtk"] += time_vtk(vtk_frames[frame.name], args.threads, args.reps,
+                                     args.warmup)
+                for name, flags in VARIANTS.items():
+                    xs, prep, c = time_sampar(args.cli, frame, flags, args.threads,
+                                              args.repeat)
+                    firsts[frame.name][name].append(xs[0])
+                    t[name] += xs[1:]
+                    counters[(frame.name, name)] = (prep, c)
+                log(f"round {rnd + 1} {frame.name}: VTK {ms(t['vtk']):.1f} ms, sampar "
+                    + ", ".join(f"{v} {ms(t[v]):.1f} ms" for v in VARIANTS))
+        log(f"\nmedians over {args.rounds} rounds, {args.threads} threads, {results['cpu']}:")
+        log(f"{'frame':12s} {'VTK':>9s} {'default':>9s} {'ratio':>6s} {'paper':>9s} "
+            f"{'ratio':>6s}  PSNR VTK / default / paper")
+        for frame in frames:
+            t, r = times[frame.name], results["frames"][frame.name]
+            r["timing_ms"] = {k: {"median": ms(v), "best": 1e3 * min(v), "n": len(v)}
+                              for k, v in t.items()}
+            for name in VARIANTS:
+                prep, c = counters[(frame.name, name)]
+                r["timing_ms"][name]["first_frames"] = [1e3 * x for x in firsts[frame.name][name]]
+                r["timing_ms"][name]["prepare"] = None if prep is None else 1e3 * prep
+                r[f"counters_{name}"] = c
+            vt = ms(t["vtk"])
+            p = r["psnr_db"]
+            log(f"{frame.name:12s} {vt:7.1f}ms {ms(t['default']):7.1f}ms "
+                f"{vt / ms(t['default']):5.2f}x {ms(t['paper']):7.1f}ms "
+                f"{vt / ms(t['paper']):5.2f}x  {p['vtk_raw']:.2f} / {p['sampar_default']:.2f}"
+                f" / {p['sampar_paper']:.2f} dB")
     (work / "results.json").write_text(json.dumps(results, indent=2))
     log(f"wrote {work / 'results.json'}")
+
+
+def cpu_model():
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return "unknown CPU"
 
 
 if __name__ == "__main__":
