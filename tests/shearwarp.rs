@@ -339,7 +339,7 @@ fn issue_9_needed_columns_cover_every_pixel_footprint() {
     }
 }
 
-/// The vector warp (AVX-512 rows where the CPU has it, else AVX2 rows) does the scalar warp's
+/// The vector warp (AVX2 rows where the CPU has them) does the scalar warp's
 /// operations in the same order: the same bits, for perspective and parallel views, with parts
 /// of the image off the base plane and behind the eye, and image widths that are not multiples
 /// of 16 (or of 4).

@@ -319,8 +319,8 @@ impl Warp {
     /// The final image: every pixel samples the base plane where its ray crosses it. Per image
     /// row the homography is affine in `x` (its `y` part is taken once per row), and each pixel
     /// takes one reciprocal of its denominator (none for parallel projection, where it is 1).
-    /// With `simd`, rows run sixteen pixels at a time on AVX-512 where the CPU has it, else
-    /// four at a time on AVX2: the same operations in the same order, so the same bits.
+    /// With `simd`, rows run four pixels at a time on AVX2 where the CPU has it: the same
+    /// operations in the same order, so the same bits.
     #[inline(never)]
     pub fn warp(&self, base: &BaseImage) -> Image {
         self.warp_with(base, true)
@@ -332,10 +332,12 @@ impl Warp {
         let m = self.base_from_image;
         let (c0, c1, c2) = (m.x_axis, m.y_axis, m.z_axis);
         let small = base.pixels.len() < 1 << 28;
-        let vector = simd && crate::lanes::avx512().is_some() && small;
-        let vector_avx2 = simd && !vector && crate::lanes::avx2().is_some() && small;
+        // The AVX2 rows on every CPU that has AVX2, AVX-512 ones included: a pixel's four
+        // texels are two 32-byte loads, and 16-lane gathers and scatters of single channels
+        // (tried before) are slower than that, most of all on AMD's cores.
+        let vector_avx2 = simd && crate::lanes::avx2().is_some() && small;
         #[cfg(not(target_arch = "x86_64"))]
-        let _ = (vector, vector_avx2);
+        let _ = vector_avx2;
         let mut image = Image::new(w, self.height);
         image
             .pixels_mut()
@@ -345,12 +347,6 @@ impl Warp {
                 let row_part = c1 * (py as f64 + 0.5) + c2;
                 #[allow(unused_mut)]
                 let mut done = 0;
-                #[cfg(target_arch = "x86_64")]
-                if vector {
-                    // SAFETY: `avx512()` found AVX-512F; the rows and the base plane are read
-                    // and written within their lengths (masked gathers, whole chunks only).
-                    done = unsafe { simd_warp::row(self, base, c0, row_part, row) };
-                }
                 #[cfg(target_arch = "x86_64")]
                 if vector_avx2 {
                     // SAFETY: `avx2()` found AVX2; texels are read only where the pixel's four
@@ -374,149 +370,14 @@ impl Warp {
 }
 
 #[cfg(target_arch = "x86_64")]
-mod simd_warp {
-    //! The warp's rows sixteen pixels at a time: `Warp::warp_with` and `BaseImage::sample`,
-    //! lane by lane in the same order.
-
-    use std::arch::x86_64::*;
-
-    use glam::DVec3;
-
-    use super::{BaseImage, Warp};
-
-    /// Pixels `0 .. 16 n` of image row `row` (whose homography part is `row_part`); returns
-    /// `16 n`, the pixels done.
-    #[target_feature(enable = "avx512f")]
-    pub(super) unsafe fn row(
-        warp: &Warp,
-        base: &BaseImage,
-        c0: DVec3,
-        row_part: DVec3,
-        row: &mut [[f32; 4]],
-    ) -> usize {
-        let chunks = row.len() / 16;
-        let (w, h) = (base.width as f64, base.height as f64);
-        let texels = base.pixels.as_ptr() as *const f32;
-        for chunk in 0..chunks {
-            let px0 = (chunk * 16) as f64;
-            let mut ia = [_mm256_setzero_si256(); 2];
-            let mut ib = [_mm256_setzero_si256(); 2];
-            let mut fa = [_mm256_setzero_ps(); 2];
-            let mut fb = [_mm256_setzero_ps(); 2];
-            let mut inside = 0u16;
-            for half in 0..2 {
-                let lane = _mm512_setr_pd(0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0);
-                let x = _mm512_add_pd(
-                    _mm512_add_pd(_mm512_set1_pd(px0 + 8.0 * half as f64), lane),
-                    _mm512_set1_pd(0.5),
-                );
-                let at = |c: f64, r: f64| {
-                    _mm512_add_pd(_mm512_mul_pd(_mm512_set1_pd(c), x), _mm512_set1_pd(r))
-                };
-                let (px, py, pz) = (
-                    at(c0.x, row_part.x),
-                    at(c0.y, row_part.y),
-                    at(c0.z, row_part.z),
-                );
-                let (a, b, valid) = if warp.perspective {
-                    let valid = _mm512_cmp_pd_mask::<_CMP_GT_OQ>(pz, _mm512_setzero_pd());
-                    let inv = _mm512_div_pd(_mm512_set1_pd(1.0), pz);
-                    (_mm512_mul_pd(px, inv), _mm512_mul_pd(py, inv), valid)
-                } else {
-                    (px, py, 0xFF)
-                };
-                let gt = |v, t| _mm512_cmp_pd_mask::<_CMP_GT_OQ>(v, _mm512_set1_pd(t));
-                let lt = |v, t| _mm512_cmp_pd_mask::<_CMP_LT_OQ>(v, _mm512_set1_pd(t));
-                let ok = valid & gt(a, -2.0) & lt(a, w + 1.0) & gt(b, -2.0) & lt(b, h + 1.0);
-                inside |= (ok as u16) << (8 * half);
-                // Floors of in-range lanes; the others are masked off below.
-                let a0 = _mm512_roundscale_pd::<{ _MM_FROUND_TO_NEG_INF | _MM_FROUND_NO_EXC }>(a);
-                let b0 = _mm512_roundscale_pd::<{ _MM_FROUND_TO_NEG_INF | _MM_FROUND_NO_EXC }>(b);
-                let keep = |v: __m512d| _mm512_mask_mov_pd(_mm512_setzero_pd(), ok, v);
-                ia[half] = _mm512_cvttpd_epi32(keep(a0));
-                ib[half] = _mm512_cvttpd_epi32(keep(b0));
-                fa[half] = _mm512_cvtpd_ps(keep(_mm512_sub_pd(a, a0)));
-                fb[half] = _mm512_cvtpd_ps(keep(_mm512_sub_pd(b, b0)));
-            }
-            let join_i =
-                |v: [__m256i; 2]| _mm512_inserti64x4::<1>(_mm512_castsi256_si512(v[0]), v[1]);
-            let join_f = |v: [__m256; 2]| {
-                _mm512_castpd_ps(_mm512_insertf64x4::<1>(
-                    _mm512_castps_pd(_mm512_castps256_ps512(v[0])),
-                    _mm256_castps_pd(v[1]),
-                ))
-            };
-            let (ia, ib, fa, fb) = (join_i(ia), join_i(ib), join_f(fa), join_f(fb));
-            if inside == 0 {
-                let zero = [0.0f32; 4];
-                row[chunk * 16..chunk * 16 + 16].fill(zero);
-                continue;
-            }
-            let one = _mm512_set1_epi32(1);
-            let in_range = |v: __m512i, n: usize| {
-                _mm512_cmpge_epi32_mask(v, _mm512_setzero_si512())
-                    & _mm512_cmplt_epi32_mask(v, _mm512_set1_epi32(n as i32))
-            };
-            let (a1, b1) = (_mm512_add_epi32(ia, one), _mm512_add_epi32(ib, one));
-            let (xa0, xa1) = (in_range(ia, base.width), in_range(a1, base.width));
-            let (yb0, yb1) = (in_range(ib, base.height), in_range(b1, base.height));
-            let masks = [
-                inside & xa0 & yb0,
-                inside & xa1 & yb0,
-                inside & xa0 & yb1,
-                inside & xa1 & yb1,
-            ];
-            let width = _mm512_set1_epi32(base.width as i32);
-            let idx00 = _mm512_slli_epi32::<2>(_mm512_add_epi32(_mm512_mullo_epi32(ib, width), ia));
-            let step_a = _mm512_set1_epi32(4);
-            let step_b = _mm512_set1_epi32(4 * base.width as i32);
-            let idx = [
-                idx00,
-                _mm512_add_epi32(idx00, step_a),
-                _mm512_add_epi32(idx00, step_b),
-                _mm512_add_epi32(_mm512_add_epi32(idx00, step_b), step_a),
-            ];
-            let mut out = [_mm512_setzero_ps(); 4];
-            for (c, o) in out.iter_mut().enumerate() {
-                let cv = _mm512_set1_epi32(c as i32);
-                let t: [__m512; 4] = std::array::from_fn(|q| {
-                    _mm512_mask_i32gather_ps::<4>(
-                        _mm512_setzero_ps(),
-                        masks[q],
-                        _mm512_add_epi32(idx[q], cv),
-                        texels,
-                    )
-                });
-                // top = p00 + (p10 - p00) fa; bottom = p01 + (p11 - p01) fa;
-                // out = top + (bottom - top) fb.
-                let top = _mm512_add_ps(t[0], _mm512_mul_ps(_mm512_sub_ps(t[1], t[0]), fa));
-                let bottom = _mm512_add_ps(t[2], _mm512_mul_ps(_mm512_sub_ps(t[3], t[2]), fa));
-                let v = _mm512_add_ps(top, _mm512_mul_ps(_mm512_sub_ps(bottom, top), fb));
-                *o = _mm512_mask_mov_ps(_mm512_setzero_ps(), inside, v);
-            }
-            // Sixteen pixels of four channels, interleaved into the row.
-            let dst = row.as_mut_ptr().add(chunk * 16) as *mut f32;
-            let lanes =
-                _mm512_setr_epi32(0, 4, 8, 12, 16, 20, 24, 28, 32, 36, 40, 44, 48, 52, 56, 60);
-            for (c, o) in out.iter().enumerate() {
-                _mm512_i32scatter_ps::<4>(
-                    dst,
-                    _mm512_add_epi32(lanes, _mm512_set1_epi32(c as i32)),
-                    *o,
-                );
-            }
-        }
-        chunks * 16
-    }
-}
-
-#[cfg(target_arch = "x86_64")]
 mod simd_warp_avx2 {
     //! The warp's rows four pixels at a time on AVX2: the positions of four pixels in one
-    //! vector of `f64`, then each pixel whose four texels lie in the base plane blended with
-    //! its four channels in one vector of `f32`; `Warp::warp_with` and `BaseImage::sample`
-    //! in the same order, so the same bits. Pixels near the base plane's edges, behind the eye
-    //! or outside go through `BaseImage::sample` itself.
+    //! vector of `f64`; pixels whose four texels lie outside the base plane are transparent
+    //! (what `BaseImage::sample` gives them: every tap reads `+0`), pixels whose four texels
+    //! lie in it are blended two at a time, their four channels in one half of a vector of
+    //! `f32`; the few that straddle an edge, or whose ray misses the plane, go through
+    //! `BaseImage::sample` itself. The same operations in the same order as `Warp::warp_with`,
+    //! so the same bits.
 
     use std::arch::x86_64::*;
 
@@ -537,13 +398,11 @@ mod simd_warp_avx2 {
         let chunks = row.len() / 4;
         let (w, h) = (base.width as f64, base.height as f64);
         let texels = base.pixels.as_ptr() as *const f32;
-        let lane = _mm256_setr_pd(0.0, 1.0, 2.0, 3.0);
+        let lane = _mm256_setr_pd(0.5, 1.5, 2.5, 3.5);
+        let out = row.as_mut_ptr() as *mut f32;
         for chunk in 0..chunks {
             // p = c0 (x + 1/2) + row_part, then (a, b) = (p.x, p.y) / p.z in perspective.
-            let x = _mm256_add_pd(
-                _mm256_add_pd(_mm256_set1_pd((chunk * 4) as f64), lane),
-                _mm256_set1_pd(0.5),
-            );
+            let x = _mm256_add_pd(_mm256_set1_pd((chunk * 4) as f64), lane);
             let at = |c: f64, r: f64| {
                 _mm256_add_pd(_mm256_mul_pd(_mm256_set1_pd(c), x), _mm256_set1_pd(r))
             };
@@ -556,73 +415,126 @@ mod simd_warp_avx2 {
             } else {
                 (px, py, _mm256_castsi256_pd(_mm256_set1_epi64x(-1)))
             };
-            // Interior: floor(a) in [0, w - 2] and floor(b) in [0, h - 2] (NaN fails).
             let (a0, b0) = (_mm256_floor_pd(a), _mm256_floor_pd(b));
-            let ge0 = |v| _mm256_cmp_pd::<_CMP_GE_OQ>(v, _mm256_setzero_pd());
+            let ge = |v, t| _mm256_cmp_pd::<_CMP_GE_OQ>(v, _mm256_set1_pd(t));
             let le = |v, t| _mm256_cmp_pd::<_CMP_LE_OQ>(v, _mm256_set1_pd(t));
+            // Outside: floor(a) <= -2 or >= w (likewise b), so every tap lies off the plane
+            // and the sample is +0; NaN is not outside (it goes to the scalar sample).
+            let outside = _mm256_or_pd(
+                _mm256_or_pd(le(a0, -2.0), ge(a0, w)),
+                _mm256_or_pd(le(b0, -2.0), ge(b0, h)),
+            );
+            let outside = _mm256_movemask_pd(_mm256_and_pd(valid, outside));
+            // Interior: floor(a) in [0, w - 2] and floor(b) in [0, h - 2] (NaN fails).
             let interior = _mm256_and_pd(
-                _mm256_and_pd(valid, _mm256_and_pd(ge0(a0), le(a0, w - 2.0))),
-                _mm256_and_pd(ge0(b0), le(b0, h - 2.0)),
+                _mm256_and_pd(valid, _mm256_and_pd(ge(a0, 0.0), le(a0, w - 2.0))),
+                _mm256_and_pd(ge(b0, 0.0), le(b0, h - 2.0)),
             );
             let interior = _mm256_movemask_pd(interior);
-            // The fractions as `f32` (zero where not interior, not read there) and the index
-            // of each pixel's first texel.
-            let keep = |v| {
-                _mm256_and_pd(
-                    v,
-                    _mm256_castsi256_pd(_mm256_setr_epi64x(
-                        -((interior & 1) as i64),
-                        -((interior >> 1 & 1) as i64),
-                        -((interior >> 2 & 1) as i64),
-                        -((interior >> 3 & 1) as i64),
-                    )),
-                )
+            let dst = out.add(16 * chunk);
+            if outside == 0b1111 {
+                _mm256_storeu_ps(dst, _mm256_setzero_ps());
+                _mm256_storeu_ps(dst.add(8), _mm256_setzero_ps());
+                continue;
+            }
+            // The fractions as `f32` and the index of each pixel's first texel (zero where
+            // not interior, not read there).
+            let keep = _mm256_castsi256_pd(_mm256_cmpgt_epi64(
+                _mm256_and_si256(
+                    _mm256_set1_epi64x(interior as i64),
+                    _mm256_setr_epi64x(1, 2, 4, 8),
+                ),
+                _mm256_setzero_si256(),
+            ));
+            let keep = |v| _mm256_and_pd(v, keep);
+            let fa = _mm256_cvtpd_ps(keep(_mm256_sub_pd(a, a0)));
+            let fb = _mm256_cvtpd_ps(keep(_mm256_sub_pd(b, b0)));
+            let ia = _mm256_cvttpd_epi32(keep(a0));
+            let ib = _mm256_cvttpd_epi32(keep(b0));
+            let first = _mm_add_epi32(
+                _mm_mullo_epi32(ib, _mm_set1_epi32(base.width as i32)),
+                ia,
+            );
+            let mut first_at = [0i32; 4];
+            _mm_storeu_si128(first_at.as_mut_ptr() as *mut __m128i, first);
+            // Each pixel's fractions broadcast over its channels, two pixels a vector.
+            let spread = |f: __m128, q: i32| {
+                let lo = _mm_permutevar_ps(f, _mm_set1_epi32(q));
+                let hi = _mm_permutevar_ps(f, _mm_set1_epi32(q + 1));
+                _mm256_insertf128_ps::<1>(_mm256_castps128_ps256(lo), hi)
             };
-            let mut fa = [0f32; 4];
-            let mut fb = [0f32; 4];
-            let mut ia = [0i32; 4];
-            let mut ib = [0i32; 4];
-            _mm_storeu_ps(fa.as_mut_ptr(), _mm256_cvtpd_ps(keep(_mm256_sub_pd(a, a0))));
-            _mm_storeu_ps(fb.as_mut_ptr(), _mm256_cvtpd_ps(keep(_mm256_sub_pd(b, b0))));
-            _mm_storeu_si128(
-                ia.as_mut_ptr() as *mut __m128i,
-                _mm256_cvttpd_epi32(keep(a0)),
-            );
-            _mm_storeu_si128(
-                ib.as_mut_ptr() as *mut __m128i,
-                _mm256_cvttpd_epi32(keep(b0)),
-            );
-            let (mut pa, mut pb) = ([0f64; 4], [0f64; 4]);
-            _mm256_storeu_pd(pa.as_mut_ptr(), a);
-            _mm256_storeu_pd(pb.as_mut_ptr(), b);
-            let mut pz_ok = [0f64; 4];
-            _mm256_storeu_pd(pz_ok.as_mut_ptr(), valid);
-            for q in 0..4 {
-                let out = &mut row[chunk * 4 + q];
-                if interior >> q & 1 == 0 {
-                    // Edges, behind the eye, outside: the scalar sample (which gives 0 where
-                    // the ray does not cross the plane in front).
-                    *out = if pz_ok[q].to_bits() == 0 {
-                        [0.0; 4]
-                    } else {
-                        base.sample(pa[q], pb[q])
-                    };
+            for pair in 0..2 {
+                let both = (interior >> (2 * pair)) & 0b11;
+                let q = 2 * pair;
+                if both == 0b11 {
+                    // top = p00 + (p10 - p00) fa; bottom = p01 + (p11 - p01) fa;
+                    // out = top + (bottom - top) fb, two pixels' four channels at once.
+                    let (t0, t1) = (
+                        texels.add(4 * first_at[q] as usize),
+                        texels.add(4 * first_at[q + 1] as usize),
+                    );
+                    let row0 = |t: *const f32| _mm256_loadu_ps(t);
+                    let (r0, r1) = (row0(t0), row0(t1));
+                    let (s0, s1) = (
+                        row0(t0.add(4 * base.width)),
+                        row0(t1.add(4 * base.width)),
+                    );
+                    // p00 of both pixels, p10 of both, and likewise a row down.
+                    let p00 = _mm256_permute2f128_ps::<0x20>(r0, r1);
+                    let p10 = _mm256_permute2f128_ps::<0x31>(r0, r1);
+                    let p01 = _mm256_permute2f128_ps::<0x20>(s0, s1);
+                    let p11 = _mm256_permute2f128_ps::<0x31>(s0, s1);
+                    let (fa, fb) = (spread(fa, q as i32), spread(fb, q as i32));
+                    let top = _mm256_add_ps(p00, _mm256_mul_ps(_mm256_sub_ps(p10, p00), fa));
+                    let bottom = _mm256_add_ps(p01, _mm256_mul_ps(_mm256_sub_ps(p11, p01), fa));
+                    let v = _mm256_add_ps(top, _mm256_mul_ps(_mm256_sub_ps(bottom, top), fb));
+                    _mm256_storeu_ps(dst.add(4 * q), v);
                     continue;
                 }
-                // top = p00 + (p10 - p00) fa; bottom = p01 + (p11 - p01) fa;
-                // out = top + (bottom - top) fb, the four channels at once.
-                let i = ib[q] as usize * base.width + ia[q] as usize;
-                let t = texels.add(4 * i);
-                let (p00, p10) = (_mm_loadu_ps(t), _mm_loadu_ps(t.add(4)));
-                let t1 = t.add(4 * base.width);
-                let (p01, p11) = (_mm_loadu_ps(t1), _mm_loadu_ps(t1.add(4)));
-                let (fa, fb) = (_mm_set1_ps(fa[q]), _mm_set1_ps(fb[q]));
-                let top = _mm_add_ps(p00, _mm_mul_ps(_mm_sub_ps(p10, p00), fa));
-                let bottom = _mm_add_ps(p01, _mm_mul_ps(_mm_sub_ps(p11, p01), fa));
-                let v = _mm_add_ps(top, _mm_mul_ps(_mm_sub_ps(bottom, top), fb));
-                _mm_storeu_ps(out.as_mut_ptr(), v);
+                for q in [q, q + 1] {
+                    let px = &mut row[chunk * 4 + q];
+                    if outside >> q & 1 == 1 {
+                        *px = [0.0; 4];
+                    } else if interior >> q & 1 == 1 {
+                        let t = texels.add(4 * first_at[q] as usize);
+                        let (p00, p10) = (_mm_loadu_ps(t), _mm_loadu_ps(t.add(4)));
+                        let t1 = t.add(4 * base.width);
+                        let (p01, p11) = (_mm_loadu_ps(t1), _mm_loadu_ps(t1.add(4)));
+                        let fa = _mm_permutevar_ps(fa, _mm_set1_epi32(q as i32));
+                        let fb = _mm_permutevar_ps(fb, _mm_set1_epi32(q as i32));
+                        let top = _mm_add_ps(p00, _mm_mul_ps(_mm_sub_ps(p10, p00), fa));
+                        let bottom = _mm_add_ps(p01, _mm_mul_ps(_mm_sub_ps(p11, p01), fa));
+                        let v = _mm_add_ps(top, _mm_mul_ps(_mm_sub_ps(bottom, top), fb));
+                        _mm_storeu_ps(px.as_mut_ptr(), v);
+                    } else {
+                        // An edge, or a ray that misses the plane in front: the scalar sample
+                        // (which gives 0 where the ray does not cross it).
+                        *px = scalar(warp, base, a, b, valid, q);
+                    }
+                }
             }
         }
         chunks * 4
+    }
+
+    /// `BaseImage::sample` of lane `q` (transparent where `valid` is clear).
+    #[target_feature(enable = "avx2")]
+    unsafe fn scalar(
+        _warp: &Warp,
+        base: &BaseImage,
+        a: __m256d,
+        b: __m256d,
+        valid: __m256d,
+        q: usize,
+    ) -> [f32; 4] {
+        let (mut pa, mut pb, mut ok) = ([0f64; 4], [0f64; 4], [0f64; 4]);
+        _mm256_storeu_pd(pa.as_mut_ptr(), a);
+        _mm256_storeu_pd(pb.as_mut_ptr(), b);
+        _mm256_storeu_pd(ok.as_mut_ptr(), valid);
+        if ok[q].to_bits() == 0 {
+            [0.0; 4]
+        } else {
+            base.sample(pa[q], pb[q])
+        }
     }
 }
