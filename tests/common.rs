@@ -27,15 +27,32 @@ pub fn counters_json(stats: &sampar::render::RenderStats) -> serde_json::Value {
     serde_json::to_value(&stats.engine_counters).expect("counters serialise")
 }
 
-/// True when both images hold the same bits.
+/// True when both images have the same size and hold the same bits.
 pub fn same_bits(a: &Image, b: &Image) -> bool {
-    a.pixels()
-        .iter()
-        .zip(b.pixels())
-        .all(|(p, q)| p.iter().zip(q).all(|(x, y)| x.to_bits() == y.to_bits()))
+    (a.width(), a.height()) == (b.width(), b.height())
+        && a.pixels()
+            .iter()
+            .zip(b.pixels())
+            .all(|(p, q)| p.iter().zip(q).all(|(x, y)| x.to_bits() == y.to_bits()))
 }
 
 /// A smooth asymmetric test volume: off-centre Gaussian blobs as f32 in [0, 1].
+/// The vector lane types to compare with the scalar lanes: the portable sixteen lanes on every
+/// machine (the kernels of every vector type at AVX-512's width), and AVX2 and AVX-512 where
+/// the CPU has them; a lane type it lacks is named in the test output as skipped.
+pub fn vector_lanes() -> Vec<sampar::lanes::LaneChoice> {
+    use sampar::lanes::LaneChoice;
+    let mut out = vec![LaneChoice::Portable];
+    for (choice, name) in [(LaneChoice::Avx2, "AVX2"), (LaneChoice::Avx512, "AVX-512")] {
+        if choice.available() {
+            out.push(choice);
+        } else {
+            println!("skipped: the {name} lanes (this CPU lacks them); compared the others");
+        }
+    }
+    out
+}
+
 pub fn smooth_blobs(dims: [usize; 3], spacing: [f64; 3]) -> Volume {
     let n = dims.map(|d| (d - 1).max(1) as f64);
     Volume::from_fn_f32(dims, spacing, |i, j, k| {

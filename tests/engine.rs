@@ -7,6 +7,7 @@ use proptest::prelude::*;
 use sampar::arith::{Arith, FixedFormat};
 use sampar::camera::{Camera, Projection};
 use sampar::datapath::classifier_for;
+use sampar::lanes::LaneChoice;
 use sampar::output::Image;
 use sampar::procedural::Scene;
 use sampar::render::{self, Engine, RenderSettings, RenderStats};
@@ -39,7 +40,11 @@ fn settings(
     s.shearwarp.kernel = kernel;
     s.shearwarp.arith = arith;
     s.shearwarp.skip = skip;
-    s.shearwarp.simd = simd;
+    s.shearwarp.lanes = if simd {
+        LaneChoice::Auto
+    } else {
+        LaneChoice::Scalar
+    };
     s
 }
 
@@ -144,28 +149,30 @@ fn issue_9_simd_and_scalar_lanes_give_the_same_bits() {
 }
 
 #[test]
-fn issue_9_avx2_lanes_give_the_same_bits_as_the_scalar_lanes() {
-    if sampar::lanes::avx2().is_none() {
-        println!("no AVX2 on this machine: nothing to compare");
-        return;
-    }
+fn every_vector_lane_type_gives_the_same_bits_as_the_scalar_lanes() {
     let (p, cameras) = shell_views();
     let tf = TransferFunction::preset("shell").unwrap();
-    for camera in &cameras {
-        for kernel in KERNELS {
-            for skip in [true, false] {
-                let mut s = settings(kernel, Arith::F32, skip, true, 2);
-                s.shearwarp.avx2 = true;
-                let (narrow, sn) = run(&p, camera, &tf, &s);
-                let (scalar, ss) = run(
-                    &p,
-                    camera,
-                    &tf,
-                    &settings(kernel, Arith::F32, skip, false, 1),
-                );
-                assert!(same_bits(&narrow, &scalar), "{kernel:?} skip={skip}");
-                assert_eq!(sn.engine_counters.shear_warp().unwrap().lanes, "avx2");
-                assert_eq!(sn.samples, ss.samples);
+    for lanes in vector_lanes() {
+        for camera in &cameras {
+            for kernel in KERNELS {
+                for skip in [true, false] {
+                    let mut s = settings(kernel, Arith::F32, skip, true, 2);
+                    s.shearwarp.lanes = lanes;
+                    let (vector, sv) = run(&p, camera, &tf, &s);
+                    let (scalar, ss) = run(
+                        &p,
+                        camera,
+                        &tf,
+                        &settings(kernel, Arith::F32, skip, false, 1),
+                    );
+                    assert!(
+                        same_bits(&vector, &scalar),
+                        "{lanes:?} {kernel:?} skip={skip}"
+                    );
+                    let ran = sv.engine_counters.shear_warp().unwrap().lanes;
+                    assert_eq!(ran, lanes.name(), "the lanes asked for ran");
+                    assert_eq!(sv.samples, ss.samples);
+                }
             }
         }
     }
@@ -355,7 +362,7 @@ proptest! {
     #![proptest_config(proptest_config(24))]
 
     /// The object-order engine's image is the ray-order oracle's, bit for bit, with skipping
-    /// on or off, AVX-512, AVX2 or scalar lanes, 1 to 3 threads, every kernel, both arithmetics, near
+    /// on or off, scalar, portable, AVX2 or AVX-512 lanes, 1 to 3 threads, every kernel, both arithmetics, near
     /// and far eyes (mip levels) and parallel views on every axis, base scales and sub-steps.
     #[test]
     fn issue_9_object_order_equals_the_ray_order_oracle(
@@ -370,7 +377,7 @@ proptest! {
         ],
         arith in arith_strategy(),
         skip in any::<bool>(),
-        lanes in 0usize..3,
+        lanes in 0usize..5,
         threads in 1usize..=3,
         gapped in any::<bool>(),
         scale in prop_oneof![Just(BaseScale::Auto), (1u32..=4).prop_map(BaseScale::Fixed)],
@@ -390,9 +397,19 @@ proptest! {
             let half = 0.5 * p.base().extent()[axis % 3];
             camera_at(centre + dir * (half + gap), centre, Projection::Perspective { fov_deg: 60.0 }, 28)
         };
-        // Scalar, the best SIMD lanes, or AVX2.
+        // Scalar, the fastest lanes, the portable sixteen lanes, AVX2 or AVX-512 (the last two
+        // where the CPU has them, else the portable lanes).
         let mut s = settings(kernel, arith, skip, lanes > 0, threads);
-        s.shearwarp.avx2 = lanes == 2;
+        s.shearwarp.lanes = [
+            LaneChoice::Scalar,
+            LaneChoice::Auto,
+            LaneChoice::Portable,
+            LaneChoice::Avx2,
+            LaneChoice::Avx512,
+        ][lanes];
+        if !s.shearwarp.lanes.available() {
+            s.shearwarp.lanes = LaneChoice::Portable;
+        }
         s.shearwarp.base_scale = scale;
         s.shearwarp.preintegrate = preintegrate;
         // A crop box overlapping the volume, as fractions of its extent.

@@ -15,6 +15,7 @@ use sampar::transfer::TransferFunction;
 use sampar::{Pyramid, Volume};
 
 use crate::common::*;
+use sampar::lanes::LaneChoice;
 
 const MODES: [ProjectionMode; 3] = [
     ProjectionMode::Mip,
@@ -192,7 +193,6 @@ fn issue13_modes_give_the_same_bits_in_every_lane_skip_thread_count_oracle_and_e
         ),
         view(p.base(), DVec3::new(-0.35, 1.0, 0.25), true, 30),
     ];
-    let avx2 = sampar::lanes::avx2().is_some();
     for camera in &cameras {
         for mode in MODES {
             for arith in [Arith::F32, Arith::Fixed(FixedFormat::default())] {
@@ -208,25 +208,21 @@ fn issue13_modes_give_the_same_bits_in_every_lane_skip_thread_count_oracle_and_e
                     "{mode:?} {arith:?}: oracle rmse {}",
                     rmse(&image, &oracle)
                 );
-                for (simd, use_avx2, skip, threads) in [
-                    (false, false, true, 1),
-                    (true, false, false, 3),
-                    (true, true, true, 2),
+                for (lanes, skip, threads) in [
+                    (LaneChoice::Scalar, true, 1),
+                    (LaneChoice::Auto, false, 3),
+                    (LaneChoice::Portable, true, 2),
+                    (LaneChoice::Avx2, true, 2),
                 ] {
-                    if use_avx2 && !avx2 {
+                    if !lanes.available() {
                         continue;
                     }
                     let mut t = s;
-                    (
-                        t.shearwarp.simd,
-                        t.shearwarp.avx2,
-                        t.shearwarp.skip,
-                        t.threads,
-                    ) = (simd, use_avx2, skip, Some(threads));
+                    (t.shearwarp.lanes, t.shearwarp.skip, t.threads) = (lanes, skip, Some(threads));
                     let other = run(&p, camera, &tf, &t);
                     assert!(
                         same_bits(&image, &other),
-                        "{mode:?} {arith:?} simd {simd} avx2 {use_avx2} skip {skip}"
+                        "{mode:?} {arith:?} {lanes:?} lanes skip {skip}"
                     );
                 }
                 let mut e = s;

@@ -18,6 +18,7 @@ use sampar::transfer::TransferFunction;
 use sampar::{Kernel, Pyramid, Volume};
 
 use crate::common::*;
+use sampar::lanes::LaneChoice;
 
 fn settings(engine: Engine, n: u32, scale: u32) -> RenderSettings {
     let mut s = RenderSettings {
@@ -140,17 +141,8 @@ fn shell_views() -> (Pyramid, Vec<Camera>) {
 fn issue12_preintegrate_gives_the_same_bits_in_every_engine_lane_skip_and_thread_count() {
     let (p, cameras) = shell_views();
     let tf = TransferFunction::preset("shell").unwrap();
-    let lanes: Vec<(bool, bool)> = [(false, false), (true, false), (true, true)]
-        .into_iter()
-        .filter(|&(simd, avx2)| {
-            !simd
-                || (if avx2 {
-                    sampar::lanes::avx2().is_some()
-                } else {
-                    true
-                })
-        })
-        .collect();
+    let mut lanes = vec![LaneChoice::Scalar];
+    lanes.extend(vector_lanes());
     for camera in &cameras {
         // 2, 3 and 4 sub-steps have loops of their own length in the AVX2 lanes; 7 takes the
         // loop of any length.
@@ -180,16 +172,16 @@ fn issue12_preintegrate_gives_the_same_bits_in_every_engine_lane_skip_and_thread
                 "oracle n {n}: rmse {}",
                 rmse(&image, &reference)
             );
-            for &(simd, avx2) in &lanes {
+            for &lane in &lanes {
                 for skip in [false, true] {
                     for threads in [1, 3] {
                         let mut t = s;
-                        (t.shearwarp.simd, t.shearwarp.avx2, t.shearwarp.skip) = (simd, avx2, skip);
+                        (t.shearwarp.lanes, t.shearwarp.skip) = (lane, skip);
                         t.threads = Some(threads);
                         let (other, _) = run(&p, camera, &tf, &t);
                         assert!(
                             same_bits(&image, &other),
-                            "n {n} simd {simd} avx2 {avx2} skip {skip} threads {threads}: rmse {}",
+                            "n {n} {lane:?} lanes skip {skip} threads {threads}: rmse {}",
                             rmse(&image, &other)
                         );
                     }
@@ -261,7 +253,7 @@ fn issue12_segments_between_transparent_samples_of_different_ends_are_not_skippe
             "{kernel:?}: skipping changed the image"
         );
         let mut scalar = s;
-        scalar.shearwarp.simd = false;
+        scalar.shearwarp.lanes = LaneChoice::Scalar;
         assert!(
             same_bits(&on, &run(&p, &camera, &tf, &scalar).0),
             "{kernel:?}: scalar lanes"

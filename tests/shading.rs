@@ -9,6 +9,7 @@ use sampar::transfer::TransferFunction;
 use sampar::Volume;
 
 use crate::common::*;
+use sampar::lanes::LaneChoice;
 
 /// Shading on in both engines, the other settings as `engine`'s defaults.
 fn shaded(engine: Engine, shading: Shading) -> RenderSettings {
@@ -262,23 +263,22 @@ fn issue13_shaded_renders_have_the_same_bits_in_every_lane_thread_count_and_skip
         base.shearwarp.preintegrate = preintegrate;
         // The portable scalar lanes are the reference.
         let mut scalar = base;
-        scalar.shearwarp.simd = false;
+        scalar.shearwarp.lanes = LaneChoice::Scalar;
         let first = render_with(&pyramid, &camera, &tf, &scalar);
-        for (threads, skip, simd, avx2) in [
-            (Some(1), true, true, false),
-            (Some(3), false, true, true),
-            (None, false, false, false),
-        ] {
+        let mut runs = vec![(None, false, LaneChoice::Scalar)];
+        for (n, lanes) in vector_lanes().into_iter().enumerate() {
+            runs.push((Some(1 + 2 * (n % 2)), n % 2 == 0, lanes));
+        }
+        for (threads, skip, lanes) in runs {
             let mut s = base;
             s.threads = threads;
             s.shearwarp.skip = skip;
-            s.shearwarp.simd = simd;
-            s.shearwarp.avx2 = avx2;
+            s.shearwarp.lanes = lanes;
             let image = render_with(&pyramid, &camera, &tf, &s);
             assert!(
                 same_bits(&image, &first),
                 "{direction} {kernel:?} N {preintegrate}: threads {threads:?}, skip {skip}, \
-                 simd {simd}, avx2 {avx2}: other bits than the scalar lanes"
+                 {lanes:?} lanes: other bits than the scalar lanes"
             );
         }
     }

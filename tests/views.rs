@@ -238,6 +238,7 @@ mod crop {
     use glam::DVec3;
     use sampar::camera::{Camera, Projection};
     use sampar::datapath::classifier_for;
+    use sampar::lanes::LaneChoice;
     use sampar::procedural::Scene;
     use sampar::render::{self, Engine, RenderSettings};
     use sampar::shear::{BaseScale, Crop};
@@ -303,12 +304,16 @@ mod crop {
                     "oracle: rmse {}",
                     rmse(&image, &oracle)
                 );
-                for (simd, skip, threads) in [(false, true, 1), (true, false, 3)] {
+                for (lanes, skip, threads) in [
+                    (LaneChoice::Scalar, true, 1),
+                    (LaneChoice::Auto, false, 3),
+                    (LaneChoice::Portable, true, 2),
+                ] {
                     let mut t = s;
-                    (t.shearwarp.simd, t.shearwarp.skip, t.threads) = (simd, skip, Some(threads));
+                    (t.shearwarp.lanes, t.shearwarp.skip, t.threads) = (lanes, skip, Some(threads));
                     assert!(
                         same_bits(&image, &run(&p, camera, &tf, &t)),
-                        "simd {simd} skip {skip}"
+                        "{lanes:?} lanes skip {skip}"
                     );
                 }
                 let mut e = s;

@@ -26,6 +26,7 @@ use sampar_core::arith::Arith;
 use sampar_core::camera::{Camera, Projection};
 use sampar_core::classify::ProjectionMode;
 use sampar_core::io::{self, RawOptions};
+use sampar_core::lanes::LaneChoice;
 use sampar_core::procedural::Scene;
 use sampar_core::raycast::RaycastSettings;
 use sampar_core::render::{self, Engine, RenderSettings};
@@ -267,11 +268,12 @@ pub(crate) struct RenderArgs {
     /// off. The image is the same bits either way; off shows what skipping buys.
     #[arg(long, value_parser = parse_on_off)]
     skip: Option<bool>,
-    /// Shear-warp: the SIMD inner loops where this machine has them (on: AVX-512, else AVX2),
-    /// the AVX2 ones even where AVX-512 exists (avx2), or the portable scalar loops (off). The
-    /// image is the same bits in every case.
+    /// Shear-warp: the inner loops. auto (or on, the default): the fastest vector lanes this
+    /// CPU has, measured once per run; avx2 or avx512: those lanes (refused where the CPU
+    /// lacks them); portable: the vector kernels on plain Rust arrays; off: the scalar loops.
+    /// The image is the same bits in every case. SAMPAR_SIMD sets what auto picks
     #[arg(long, value_parser = parse_simd)]
-    simd: Option<(bool, bool)>,
+    simd: Option<LaneChoice>,
     /// Render N frames of a turntable about the target, around the up vector, 360/N degrees
     /// apart (frame 0 is the given camera); files are numbered: out.exr gives out_000.exr, ...
     #[arg(long, conflicts_with = "repeat")]
@@ -382,14 +384,10 @@ fn parse_preintegrate(text: &str) -> Result<u32, String> {
     }
 }
 
-/// `--simd on|off|avx2` as (SIMD lanes, AVX2 only).
-fn parse_simd(text: &str) -> Result<(bool, bool), String> {
-    match text {
-        "avx2" => Ok((true, true)),
-        _ => parse_on_off(text)
-            .map(|on| (on, false))
-            .map_err(|_| format!("'{text}': say on, off or avx2")),
-    }
+/// `--simd auto|on|off|avx2|avx512|portable`.
+fn parse_simd(text: &str) -> Result<LaneChoice, String> {
+    LaneChoice::parse(text)
+        .map_err(|_| format!("'{text}': say auto, off, avx2, avx512 or portable"))
 }
 
 fn parse_dims(text: &str) -> Result<[usize; 3], String> {
@@ -697,8 +695,7 @@ pub(crate) fn settings_for(
             crop,
             arith: Arith::parse(a.arith.as_deref().unwrap_or("f32"))?,
             skip: a.skip.unwrap_or(true),
-            simd: a.simd.is_none_or(|s| s.0),
-            avx2: a.simd.is_some_and(|s| s.1),
+            lanes: a.simd.unwrap_or_default(),
             base_scale: match &a.base_scale {
                 Some(s) => BaseScale::parse(s)?,
                 None => BaseScale::Auto,
@@ -1073,7 +1070,7 @@ fn render_command(a: &RenderArgs) -> Result<(), CliError> {
                 },
                 mode: settings.shearwarp.mode.name(),
                 skip: settings.shearwarp.skip,
-                simd: settings.shearwarp.simd,
+                simd: settings.shearwarp.lanes.name(),
                 base_scale: settings.shearwarp.base_scale.name(),
                 preintegrate: settings.shearwarp.preintegrate,
                 shade: settings.shearwarp.shading.map(|s| stats_file::ShadeStats {

@@ -52,7 +52,7 @@ pub(crate) struct SettingsStats {
     pub pyramid: bool,
     pub mode: &'static str,
     pub skip: bool,
-    pub simd: bool,
+    pub simd: &'static str,
     pub base_scale: String,
     pub preintegrate: u32,
     pub shade: Option<ShadeStats>,

@@ -239,6 +239,9 @@ impl<'a> Renderer<'a> {
                 MAX_THREADS_PER_CORE * cores
             )));
         }
+        if settings.engine == Engine::ShearWarp {
+            settings.shearwarp.lanes.check()?;
+        }
         for shading in [settings.shearwarp.shading, settings.raycast.shading]
             .into_iter()
             .flatten()

@@ -18,6 +18,7 @@
 pub use crate::arith::{Arith, FixedFormat};
 pub use crate::classify::ProjectionMode;
 pub use crate::kernel::Kernel;
+pub use crate::lanes::LaneChoice;
 pub use crate::raycast::RaycastSettings;
 pub use crate::render::{Engine, RenderSettings};
 pub use crate::shade::Shading;

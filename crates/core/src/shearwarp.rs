@@ -69,11 +69,9 @@ pub struct ShearWarpSettings {
     pub exact_classification: bool,
     /// Empty-space skipping and the skipping of opaque pixels (`--skip`); the image is the same.
     pub skip: bool,
-    /// Use the SIMD inner loops where the machine has them (`--simd`); the image is the same.
-    pub simd: bool,
-    /// With `simd`, use the AVX2 lanes even where AVX-512 exists (`--simd avx2`: to measure
-    /// and test the path of CPUs without AVX-512); the image is the same.
-    pub avx2: bool,
+    /// The inner loops (`--simd`): the fastest vector lanes of this CPU by default; the image
+    /// is the same bits with every choice.
+    pub lanes: lanes::LaneChoice,
     /// Base-plane rays per voxel (`--base-scale`): `auto` matches the base plane to the image.
     pub base_scale: BaseScale,
     /// Sub-steps per slice step, the value linear between slices (`--preintegrate`,
@@ -103,8 +101,7 @@ impl Default for ShearWarpSettings {
             arith: Arith::F32,
             exact_classification: false,
             skip: true,
-            simd: true,
-            avx2: false,
+            lanes: lanes::LaneChoice::Auto,
             base_scale: BaseScale::Auto,
             preintegrate: crate::classify::DEFAULT_PREINTEGRATE,
             mode: ProjectionMode::Composite,
@@ -231,7 +228,10 @@ pub fn render(
     let needed = warp.needed_columns(f.base_size[0], f.base_size[1]);
     let (base, counts) =
         composite_base_plane(prepared, classifier, &f, settings, &needed, progress);
-    Ok((warp.warp_with(&base, settings.simd), counts))
+    Ok((
+        warp.warp_with(&base, settings.lanes != lanes::LaneChoice::Scalar),
+        counts,
+    ))
 }
 
 /// The base-plane image of a view in the settings' arithmetic and inner loops.
@@ -245,28 +245,32 @@ pub fn composite_base_plane(
 ) -> (BaseImage, ShearWarpCounts) {
     match settings.arith {
         Arith::F32 => {
-            let simd = settings.simd && !classifier.is_exact();
             let a = FloatArith;
-            match (
-                lanes::avx512().filter(|_| simd && !settings.avx2),
-                lanes::avx2().filter(|_| simd),
-            ) {
-                (Some(l), _) => {
-                    composite(&a, &l, prepared, classifier, f, settings, needed, progress)
+            let choice = if classifier.is_exact() {
+                lanes::LaneChoice::Scalar
+            } else {
+                settings.lanes.resolve()
+            };
+            macro_rules! run {
+                ($lanes:expr) => {
+                    composite(
+                        &a, &$lanes, prepared, classifier, f, settings, needed, progress,
+                    )
+                };
+            }
+            match choice {
+                #[cfg(target_arch = "x86_64")]
+                lanes::LaneChoice::Avx512 if lanes::avx512().is_some() => {
+                    run!(lanes::avx512().expect("AVX-512"))
                 }
-                (None, Some(l)) => {
-                    composite(&a, &l, prepared, classifier, f, settings, needed, progress)
+                #[cfg(target_arch = "x86_64")]
+                lanes::LaneChoice::Avx2 if lanes::avx2().is_some() => {
+                    run!(lanes::avx2().expect("AVX2"))
                 }
-                _ => composite(
-                    &FloatArith,
-                    &lanes::Scalar,
-                    prepared,
-                    classifier,
-                    f,
-                    settings,
-                    needed,
-                    progress,
-                ),
+                lanes::LaneChoice::Scalar => run!(lanes::Scalar),
+                // Portable, or lanes this CPU lacks (refused before rendering: see
+                // `LaneChoice::check`).
+                _ => run!(lanes::portable()),
             }
         }
         Arith::Fixed(format) => composite(

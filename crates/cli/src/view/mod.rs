@@ -209,11 +209,7 @@ fn fixed_flags(a: &RenderArgs) -> Vec<(String, String, &'static [&'static str])>
         ("--skip", a.skip.map(on_off), &["shearwarp"]),
         (
             "--simd",
-            a.simd.map(|(on, avx2)| match (on, avx2) {
-                (false, _) => "off".to_string(),
-                (true, true) => "avx2".to_string(),
-                (true, false) => "on".to_string(),
-            }),
+            a.simd.map(|c| c.name().to_string()),
             &["shearwarp"],
         ),
         ("--step", a.step.map(|x| x.to_string()), &["raycast"]),

@@ -10,7 +10,7 @@
 #![allow(clippy::needless_range_loop)]
 
 use crate::arith::{Arithmetic, FloatArith, WeightRow};
-use crate::classify::{Classifier, Composite, Projected, ProjectionMode, SubSteps};
+use crate::classify::{Classifier, Projected, ProjectionMode, SubSteps};
 use crate::kernel::MAX_TAPS;
 use crate::shade::Shading;
 use crate::shearwarp::CHUNK;
@@ -60,9 +60,8 @@ pub struct RowTaps<'a, V, W> {
     /// The `M` voxel rows of the footprint converted to datapath values with `ROW_PAD` edge
     /// copies on each side (`rows[m]` for tap row `m`), or empty when not converted yet.
     pub(crate) rows: &'a [&'a [V]],
-    /// The same rows in their stored type, and their length `n_i`.
+    /// The same rows in their stored type (one per tap row).
     pub(crate) raw: &'a [RawRow<'a>],
-    pub(crate) ni: usize,
     /// Per span column, the index of its first tap in a converted row.
     pub(crate) idx: &'a [i32],
     /// Per chunk, the least and greatest of its columns' `idx`.
@@ -147,9 +146,6 @@ pub trait Lanes<A: Arithmetic>: Sync {
     type Row: Send;
     /// Which loops these are (`--stats`).
     const NAME: &'static str;
-    /// True when [`Lanes::partials_row`] can read interior taps from the stored voxels, so
-    /// rows need converting only for the chunks it leaves.
-    const DIRECT: bool;
 
     /// A row of `span` transparent pixels, holding what `uses` says beyond their colour and
     /// transmittance.
@@ -446,52 +442,6 @@ impl<V: Copy + Default, W: Copy> ShadedLanes<'_, '_, V, W> {
     }
 }
 
-/// [`Lanes::composite_row_shaded`] on a structure-of-arrays row: the shared scalar step, lane
-/// by lane (the partial sums before it ran in the vector lanes).
-#[allow(clippy::too_many_arguments)]
-fn composite_shaded_soa(
-    row: &mut SoaRow,
-    planes: &[&[f32]],
-    gradient: [&[&[f32]]; 3],
-    wk: &WeightRow<f32>,
-    classifier: &Classifier,
-    r: &[f32],
-    range: (usize, usize),
-    work: &[u64],
-    segments: Option<Segments<'_>>,
-    liveness: Liveness<'_>,
-    shade: ShadeRow<'_>,
-) -> (u64, u64) {
-    let lanes = ShadedLanes {
-        planes,
-        gradient,
-        wk,
-        classifier,
-        r,
-        segments,
-        shade,
-    };
-    lanes.run(&FloatArith, range, work, liveness, |col, step| {
-        let mut pixel = Composite {
-            c: [row.red[col], row.green[col], row.blue[col]],
-            t: row.t[col],
-        };
-        let mut state = LaneState {
-            prev: row.prev[col],
-            prev_gradient: row.prev_gradient.each_ref().map(|g| g[col]),
-            prev_at: row.prev_at[col],
-        };
-        let opaque = step(&mut pixel, &mut state);
-        [row.red[col], row.green[col], row.blue[col]] = pixel.c;
-        row.t[col] = pixel.t;
-        (row.prev[col], row.prev_at[col]) = (state.prev, state.prev_at);
-        for (g, v) in row.prev_gradient.iter_mut().zip(state.prev_gradient) {
-            g[col] = v;
-        }
-        opaque
-    })
-}
-
 /// Lane by lane, through the [`Arithmetic`] trait: every arithmetic, any machine.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct Scalar;
@@ -511,7 +461,6 @@ pub struct ScalarRow<P, V> {
 impl<A: Arithmetic> Lanes<A> for Scalar {
     type Row = ScalarRow<A::Pixel, A::V>;
     const NAME: &'static str = "scalar";
-    const DIRECT: bool = false;
 
     fn new_row(&self, arith: &A, span: usize, uses: RowUse) -> Self::Row {
         let gradients = uses.segments && uses.gradients;
@@ -684,28 +633,6 @@ impl<A: Arithmetic> Lanes<A> for Scalar {
     }
 }
 
-/// The AVX-512 loops, when this machine has them.
-pub fn avx512() -> Option<Avx512> {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::arch::is_x86_feature_detected!("avx512f")
-            && std::arch::is_x86_feature_detected!("popcnt")
-            && std::arch::is_x86_feature_detected!("bmi1")
-            && std::arch::is_x86_feature_detected!("bmi2")
-        {
-            return Some(Avx512 { _private: () });
-        }
-    }
-    None
-}
-
-/// Sixteen `f32` lanes with AVX-512 (x86-64 only; with POPCNT and BMI1/2 for the chunk
-/// masks); made only by [`avx512`], on a machine that has the instructions.
-#[derive(Clone, Copy, Debug)]
-pub struct Avx512 {
-    _private: (),
-}
-
 /// The pixel state of a band row in structure-of-arrays form, for vector loads.
 pub struct SoaRow {
     red: Vec<f32>,
@@ -830,44 +757,68 @@ fn project_soa(
     computed
 }
 
-/// Floats a vector load of taps may read past a chunk's first tap (`band::ROW_SLACK`).
-const TAP_WINDOW: usize = 32;
-
-/// The [`Lanes`] methods the vector lanes share: both keep a row as a [`SoaRow`], so reading a
-/// pixel and the projection modes (which have no vector kernel) are the same for both.
-macro_rules! soa_row_methods {
-    () => {
-        fn rgba(&self, _arith: &FloatArith, row: &SoaRow, c: usize) -> [f32; 4] {
-            row.rgba(c)
-        }
-
-        fn project_row(
-            &self,
-            _arith: &FloatArith,
-            row: &mut SoaRow,
-            planes: &[&[f32]],
-            wk: &WeightRow<f32>,
-            mode: ProjectionMode,
-            w: f32,
-            range: (usize, usize),
-            work: &[u64],
-        ) -> u64 {
-            project_soa(row, planes, wk, mode, w, range, work)
-        }
-
-        fn projected(&self, row: &SoaRow, c: usize) -> Projected {
-            Projected {
-                acc: row.acc[c],
-                weight: row.weight[c],
-            }
-        }
-    };
+/// The vector lanes of instruction set `S` (`kernels.rs` compiled for it), holding rows as
+/// [`SoaRow`]s; made only where the CPU has the instructions ([`avx2`], [`avx512`]) or, for
+/// [`simd::Portable`], anywhere ([`portable`]).
+#[derive(Clone, Copy, Debug)]
+pub struct Vector<S> {
+    _private: std::marker::PhantomData<S>,
 }
 
-impl Lanes<FloatArith> for Avx512 {
+/// The AVX2 lanes: eight `f32` lanes.
+#[cfg(target_arch = "x86_64")]
+pub type Avx2 = Vector<x86_avx2::X86Avx2>;
+/// The AVX-512 lanes: sixteen `f32` lanes.
+#[cfg(target_arch = "x86_64")]
+pub type Avx512 = Vector<x86_avx512::X86Avx512>;
+/// The vector kernels on sixteen portable lanes (plain Rust arrays).
+pub type Portable16 = Vector<simd::Portable<16>>;
+
+/// The AVX2 lanes, when this machine has them (with POPCNT and BMI1).
+#[cfg(target_arch = "x86_64")]
+pub fn avx2() -> Option<Avx2> {
+    (std::arch::is_x86_feature_detected!("avx2")
+        && std::arch::is_x86_feature_detected!("popcnt")
+        && std::arch::is_x86_feature_detected!("bmi1"))
+    .then_some(Vector {
+        _private: std::marker::PhantomData,
+    })
+}
+
+/// The AVX-512 lanes, when this machine has them (AVX-512F with AVX2, POPCNT and BMI1/2).
+#[cfg(target_arch = "x86_64")]
+pub fn avx512() -> Option<Avx512> {
+    (std::arch::is_x86_feature_detected!("avx512f")
+        && avx2().is_some()
+        && std::arch::is_x86_feature_detected!("bmi2"))
+    .then_some(Vector {
+        _private: std::marker::PhantomData,
+    })
+}
+
+/// No AVX2 lanes off x86-64.
+#[cfg(not(target_arch = "x86_64"))]
+pub fn avx2() -> Option<Portable16> {
+    None
+}
+
+/// No AVX-512 lanes off x86-64.
+#[cfg(not(target_arch = "x86_64"))]
+pub fn avx512() -> Option<Portable16> {
+    None
+}
+
+/// The vector kernels on sixteen portable lanes: any machine.
+pub fn portable() -> Portable16 {
+    Vector {
+        _private: std::marker::PhantomData,
+    }
+}
+
+impl<S: kernels::Isa> Lanes<FloatArith> for Vector<S> {
     type Row = SoaRow;
-    const NAME: &'static str = "avx512";
-    const DIRECT: bool = true;
+    const NAME: &'static str = S::NAME;
+    const SPLIT_PASSES: bool = true;
 
     fn new_row(&self, _arith: &FloatArith, span: usize, uses: RowUse) -> SoaRow {
         SoaRow::new(span, uses)
@@ -880,102 +831,11 @@ impl Lanes<FloatArith> for Avx512 {
         chunks: &mut [u64],
         out: &mut [f32],
     ) -> u64 {
-        // Every read stays in bounds: the weight and output rows hold whole chunks, and each
-        // chunk's tap indices are checked against the rows (a tap index is at most
-        // n_i - 1 + PAD and a converted row holds n_i + 2 PAD + TAP_WINDOW values).
         check_partials(taps, chunks, out);
-        #[cfg(target_arch = "x86_64")]
-        // SAFETY: an `Avx512` exists only where the CPU has AVX-512F; every chunk's tap
-        // indices are checked against the rows in the loop before its loads.
-        unsafe {
-            x86_avx512::partials_row(taps, chunks, out)
-        }
-        #[cfg(not(target_arch = "x86_64"))]
-        unreachable!("no AVX-512 lanes off x86-64")
+        // SAFETY: a `Vector<S>` exists only where the CPU has `S`'s instructions; every
+        // chunk's tap indices are checked against the rows in the loop before its loads.
+        unsafe { S::partials_row(taps, chunks, out) }
     }
-
-    fn composite_row(
-        &self,
-        _arith: &FloatArith,
-        row: &mut SoaRow,
-        planes: &[&[f32]],
-        wk: &WeightRow<f32>,
-        classifier: &Classifier,
-        r: &[f32],
-        range: (usize, usize),
-        work: &[u64],
-        segments: Option<Segments<'_>>,
-        liveness: Liveness<'_>,
-    ) -> (u64, u64) {
-        check_composite(row, planes, r, work, &liveness);
-        check_segments(row, segments.as_ref(), false);
-        #[cfg(target_arch = "x86_64")]
-        // SAFETY: an `Avx512` exists only where the CPU has AVX-512F; chunks beyond the span
-        // are not read (checked in the loop), and table indices are clamped to the table.
-        unsafe {
-            match segments {
-                None => {
-                    x86_avx512::composite_row(row, planes, wk, classifier, r, range, work, liveness)
-                }
-                Some(seg) => x86_avx512::composite_row_segments(
-                    row, planes, wk, classifier, r, range, work, seg, liveness,
-                ),
-            }
-        }
-        #[cfg(not(target_arch = "x86_64"))]
-        unreachable!("no AVX-512 lanes off x86-64")
-    }
-
-    fn composite_row_shaded(
-        &self,
-        _arith: &FloatArith,
-        row: &mut SoaRow,
-        planes: &[&[f32]],
-        gradient: [&[&[f32]]; 3],
-        wk: &WeightRow<f32>,
-        classifier: &Classifier,
-        r: &[f32],
-        range: (usize, usize),
-        work: &[u64],
-        segments: Option<Segments<'_>>,
-        liveness: Liveness<'_>,
-        shade: ShadeRow<'_>,
-    ) -> (u64, u64) {
-        composite_shaded_soa(
-            row, planes, gradient, wk, classifier, r, range, work, segments, liveness, shade,
-        )
-    }
-
-    soa_row_methods!();
-}
-
-/// The AVX2 loops, when this machine has them (for CPUs without AVX-512).
-pub fn avx2() -> Option<Avx2> {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::arch::is_x86_feature_detected!("avx2")
-            && std::arch::is_x86_feature_detected!("popcnt")
-            && std::arch::is_x86_feature_detected!("bmi1")
-        {
-            return Some(Avx2 { _private: () });
-        }
-    }
-    None
-}
-
-/// Eight `f32` lanes with AVX2 (x86-64 only), each chunk in two halves; made only by
-/// [`avx2`], on a machine that has the instructions. It reads the converted rows by gathers
-/// (no direct reads of the stored voxels).
-#[derive(Clone, Copy, Debug)]
-pub struct Avx2 {
-    _private: (),
-}
-
-impl Lanes<FloatArith> for Avx2 {
-    type Row = SoaRow;
-    const NAME: &'static str = "avx2";
-    const DIRECT: bool = false;
-    const SPLIT_PASSES: bool = true;
 
     fn i_pass_row(
         &self,
@@ -986,14 +846,8 @@ impl Lanes<FloatArith> for Avx2 {
     ) {
         check_partials(taps, chunks, out);
         assert_eq!(taps.rows.len(), 1);
-        #[cfg(target_arch = "x86_64")]
-        // SAFETY: an `Avx2` exists only where the CPU has AVX2; every chunk's tap indices are
-        // checked against the row in the loop before its loads.
-        unsafe {
-            x86_avx2::i_pass_row(taps, chunks, out)
-        }
-        #[cfg(not(target_arch = "x86_64"))]
-        unreachable!("no AVX2 lanes off x86-64")
+        // SAFETY: as for `partials_row`.
+        unsafe { S::i_pass_row(taps, chunks, out) }
     }
 
     fn j_pass_row(
@@ -1007,39 +861,9 @@ impl Lanes<FloatArith> for Avx2 {
         let span = out.len();
         assert!(span.is_multiple_of(CHUNK) && chunks.len() * 64 * CHUNK >= span);
         assert!((1..=MAX_TAPS).contains(&a.len()) && a.iter().all(|r| r.len() >= span));
-        #[cfg(target_arch = "x86_64")]
-        // SAFETY: an `Avx2` exists only where the CPU has AVX2; chunks beyond the span are
-        // not read (checked in the loop), the rows hold the span.
-        unsafe {
-            x86_avx2::j_pass_row(a, wj, chunks, out)
-        }
-        #[cfg(not(target_arch = "x86_64"))]
-        unreachable!("no AVX2 lanes off x86-64")
-    }
-
-    fn new_row(&self, _arith: &FloatArith, span: usize, uses: RowUse) -> SoaRow {
-        SoaRow::new(span, uses)
-    }
-
-    fn partials_row(
-        &self,
-        _arith: &FloatArith,
-        taps: &RowTaps<'_, f32, f32>,
-        chunks: &mut [u64],
-        out: &mut [f32],
-    ) -> u64 {
-        check_partials(taps, chunks, out);
-        if taps.rows.len() < taps.raw.len() {
-            return 0;
-        }
-        #[cfg(target_arch = "x86_64")]
-        // SAFETY: an `Avx2` exists only where the CPU has AVX2; every chunk's tap indices are
-        // checked against the rows in the loop before its gathers.
-        unsafe {
-            x86_avx2::partials_row(taps, chunks, out)
-        }
-        #[cfg(not(target_arch = "x86_64"))]
-        unreachable!("no AVX2 lanes off x86-64")
+        // SAFETY: the CPU has `S`'s instructions; chunks beyond the span are not read
+        // (checked in the loop), the rows hold the span.
+        unsafe { S::j_pass_row(a, wj, chunks, out) }
     }
 
     fn composite_row(
@@ -1057,15 +881,20 @@ impl Lanes<FloatArith> for Avx2 {
     ) -> (u64, u64) {
         check_composite(row, planes, r, work, &liveness);
         check_segments(row, segments.as_ref(), false);
-        #[cfg(target_arch = "x86_64")]
-        // SAFETY: as for `partials_row`; table indices are clamped to the table.
-        unsafe {
-            x86_avx2::composite_row(
-                row, planes, wk, classifier, r, range, work, segments, liveness,
-            )
-        }
-        #[cfg(not(target_arch = "x86_64"))]
-        unreachable!("no AVX2 lanes off x86-64")
+        let args = kernels::CompositeArgs {
+            row,
+            planes,
+            wk,
+            classifier,
+            r,
+            range,
+            work,
+            segments,
+            liveness,
+        };
+        // SAFETY: the CPU has `S`'s instructions; the lengths the kernel relies on are
+        // checked above, and table indices are clamped to the table.
+        unsafe { S::composite_row(args) }
     }
 
     fn composite_row_shaded(
@@ -1089,23 +918,58 @@ impl Lanes<FloatArith> for Avx2 {
             .all(|g| g.len() == planes.len() && g.iter().all(|p| p.len() >= row.t.len())));
         assert!(shade.lights.iter().all(|l| l.len() >= row.t.len()));
         check_segments(row, segments.as_ref(), true);
-        // SAFETY: `avx2()` made this value only where the CPU has AVX2; the lengths the
-        // kernel relies on are checked above.
-        unsafe {
-            x86_avx2::composite_row_shaded(
-                row, planes, gradient, wk, classifier, r, range, work, segments, liveness, shade,
-            )
-        }
+        let args = kernels::CompositeArgs {
+            row,
+            planes,
+            wk,
+            classifier,
+            r,
+            range,
+            work,
+            segments,
+            liveness,
+        };
+        // SAFETY: as for `composite_row`.
+        unsafe { S::composite_row_shaded(args, gradient, shade) }
     }
 
-    soa_row_methods!();
+    fn rgba(&self, _arith: &FloatArith, row: &SoaRow, c: usize) -> [f32; 4] {
+        row.rgba(c)
+    }
+
+    fn project_row(
+        &self,
+        _arith: &FloatArith,
+        row: &mut SoaRow,
+        planes: &[&[f32]],
+        wk: &WeightRow<f32>,
+        mode: ProjectionMode,
+        w: f32,
+        range: (usize, usize),
+        work: &[u64],
+    ) -> u64 {
+        project_soa(row, planes, wk, mode, w, range, work)
+    }
+
+    fn projected(&self, row: &SoaRow, c: usize) -> Projected {
+        Projected {
+            acc: row.acc[c],
+            weight: row.weight[c],
+        }
+    }
 }
 
-#[cfg(target_arch = "x86_64")]
-mod x86_avx2;
+mod choice;
+mod kernels;
+pub mod simd;
+
+pub use choice::{fastest, LaneChoice};
 
 #[cfg(target_arch = "x86_64")]
-mod x86_avx512;
+pub mod x86_avx2;
+
+#[cfg(target_arch = "x86_64")]
+pub mod x86_avx512;
 
 #[cfg(test)]
 mod tests {
@@ -1181,7 +1045,6 @@ mod tests {
         let taps = RowTaps {
             rows: &refs,
             raw: &raw,
-            ni,
             idx: &idx,
             chunk_idx: &chunk_idx,
             w: &w,

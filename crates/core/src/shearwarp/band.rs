@@ -491,12 +491,10 @@ fn row_partials<A: Arithmetic, L: Lanes<A>>(
         raw[mm] = data.raw_row(t.kk, js[mm]);
     }
     let wj = &table.rows()[wrow as usize];
-    let ni = data.dims[0];
     let b_row = &mut entry.b[r * span..(r + 1) * span];
     let taps = |rows| RowTaps {
         rows,
         raw: &raw[..m],
-        ni,
         idx: &t.idx,
         chunk_idx: &t.chunk_idx,
         w: &t.w,
@@ -504,10 +502,7 @@ fn row_partials<A: Arithmetic, L: Lanes<A>>(
         wj,
     };
     let mut computed = 0;
-    if L::DIRECT {
-        computed += lanes.partials_row(arith, &taps(&[]), need, b_row);
-    }
-    if need.iter().any(|&w| w != 0) {
+    {
         let mut row_at = [0usize; MAX_TAPS];
         for (mm, at_m) in row_at[..m].iter_mut().enumerate() {
             let slot = js[mm] - entry.jlo;
