@@ -451,10 +451,7 @@ mod simd_warp_avx2 {
             let fb = _mm256_cvtpd_ps(keep(_mm256_sub_pd(b, b0)));
             let ia = _mm256_cvttpd_epi32(keep(a0));
             let ib = _mm256_cvttpd_epi32(keep(b0));
-            let first = _mm_add_epi32(
-                _mm_mullo_epi32(ib, _mm_set1_epi32(base.width as i32)),
-                ia,
-            );
+            let first = _mm_add_epi32(_mm_mullo_epi32(ib, _mm_set1_epi32(base.width as i32)), ia);
             let mut first_at = [0i32; 4];
             _mm_storeu_si128(first_at.as_mut_ptr() as *mut __m128i, first);
             // Each pixel's fractions broadcast over its channels, two pixels a vector.
@@ -475,10 +472,7 @@ mod simd_warp_avx2 {
                     );
                     let row0 = |t: *const f32| _mm256_loadu_ps(t);
                     let (r0, r1) = (row0(t0), row0(t1));
-                    let (s0, s1) = (
-                        row0(t0.add(4 * base.width)),
-                        row0(t1.add(4 * base.width)),
-                    );
+                    let (s0, s1) = (row0(t0.add(4 * base.width)), row0(t1.add(4 * base.width)));
                     // p00 of both pixels, p10 of both, and likewise a row down.
                     let p00 = _mm256_permute2f128_ps::<0x20>(r0, r1);
                     let p10 = _mm256_permute2f128_ps::<0x31>(r0, r1);
