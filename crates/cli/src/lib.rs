@@ -4,37 +4,39 @@
 //! turns it into the exit status (2 for every failure), which is all `main` does.
 
 use std::ffi::OsString;
-use std::io::IsTerminal;
-use std::path::{Path, PathBuf};
-use std::sync::Arc;
+use std::path::PathBuf;
 use std::time::Instant;
 
 pub mod bindings;
 mod bits;
+mod outputs;
 mod paper;
+mod render_cmd;
+pub mod signals;
 mod stats_file;
 mod timing;
 mod trace;
 mod tradeoff;
 pub mod view;
 
-use clap::{Args, Parser, Subcommand};
+use clap::{Args, CommandFactory, Parser, Subcommand};
 use glam::DVec3;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 
 use sampar_core::arith::Arith;
 use sampar_core::camera::{Camera, Projection};
 use sampar_core::classify::ProjectionMode;
+use sampar_core::estimate::Shape;
 use sampar_core::io::{self, RawOptions};
 use sampar_core::procedural::Scene;
 use sampar_core::raycast::RaycastSettings;
-use sampar_core::render::{self, Engine, RenderSettings};
+use sampar_core::render::{Engine, RenderSettings};
 use sampar_core::shade::Shading;
 use sampar_core::shear::{BaseScale, Crop};
 use sampar_core::shearwarp::ShearWarpSettings;
 use sampar_core::transfer::TransferFunction;
 use sampar_core::volume::NonFinite;
-use sampar_core::{Kernel, Pyramid};
+use sampar_core::Kernel;
 use sampar_core::{Volume, VoxelType};
 
 /// What can end a run early.
@@ -55,7 +57,8 @@ impl From<sampar_core::Error> for CliError {
 impl std::fmt::Display for CliError {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
-            CliError::Usage(e) => write!(f, "{e}"),
+            CliError::Usage(e) if e.exit_code() == 0 => write!(f, "{e}"),
+            CliError::Usage(e) => f.write_str(&usage_line(e, None)),
             CliError::Core(e) => write!(f, "error: {e}"),
         }
     }
@@ -408,7 +411,7 @@ where
 {
     let cli = Cli::try_parse_from(args).map_err(CliError::Usage)?;
     match cli.command {
-        Command::Render(a) => render_command(&a),
+        Command::Render(a) => render_cmd::render_command(&a),
         Command::Info(a) => info_command(&a),
         Command::Paper(a) => paper::paper_command(&a),
         Command::Timing(a) => timing::timing_command(&a),
@@ -425,18 +428,69 @@ where
     I: IntoIterator<Item = T>,
     T: Into<OsString> + Clone,
 {
-    match run(args) {
+    let args: Vec<OsString> = args.into_iter().map(Into::into).collect();
+    // The subcommand asked for, for the hint of a usage error.
+    let command = args
+        .get(1)
+        .and_then(|a| a.to_str())
+        .filter(|a| Cli::command().get_subcommands().any(|c| c.get_name() == *a));
+    match run(args.clone()) {
         Ok(()) => 0,
+        Err(CliError::Usage(e)) if e.exit_code() == 0 => {
+            let _ = e.print(); // --help, --version
+            0
+        }
         Err(CliError::Usage(e)) => {
-            let code = if e.exit_code() == 0 { 0 } else { 2 };
-            let _ = e.print();
-            code
+            // Two lines of our own making, each with what the user typed escaped.
+            for line in usage_line(&e, command).lines() {
+                eprintln!("{}", sampar_core::text::escape_controls(line));
+            }
+            2
         }
         Err(e) => {
-            eprintln!("{e}");
+            // One line: a newline from a file name or header is escaped with the rest.
+            eprintln!("{}", sampar_core::text::escape_controls(&e.to_string()));
             e.exit_code()
         }
     }
+}
+
+/// A usage error as one line, then the `--help` hint: clap's first line (its tips and the
+/// usage block left out), with the subcommand's help named.
+fn usage_line(e: &clap::Error, command: Option<&str>) -> String {
+    let text = e.to_string();
+    let first = text
+        .lines()
+        .find(|l| !l.trim().is_empty())
+        .unwrap_or("error: bad arguments")
+        .trim();
+    let first = if e.kind() == clap::error::ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand {
+        let names: Vec<String> = Cli::command()
+            .get_subcommands()
+            .map(|c| c.get_name().to_string())
+            .collect();
+        format!("error: say what to do: one of {}", names.join(", "))
+    } else if first.starts_with("error:") {
+        first.to_string()
+    } else {
+        format!("error: {first}")
+    };
+    if let Some(c) = command {
+        return format!("{first}\nFor more information, try 'sampar-cli {c} --help'.");
+    }
+    // clap's usage line names the command the hint is for ("Usage: sampar-cli render ...").
+    let command = text
+        .lines()
+        .find_map(|l| l.trim().strip_prefix("Usage: "))
+        .map(|u| {
+            u.split_whitespace()
+                .take_while(|w| !w.starts_with('[') && !w.starts_with('<') && !w.starts_with('-'))
+                .collect::<Vec<_>>()
+                .join(" ")
+        })
+        .filter(|c| !c.is_empty())
+        .unwrap_or_else(|| "sampar-cli".into());
+    format!("{first}\nFor more information, try '{command} --help'.")
 }
 
 /// The loaded volume and where it came from.
@@ -447,6 +501,15 @@ pub(crate) struct Input {
 }
 
 pub(crate) fn load_input(a: &VolumeArgs) -> Result<Input, CliError> {
+    load_input_planned(a, None)
+}
+
+/// [`load_input`] that runs `plan` (what the whole command needs, [`sampar_core::memory::PlanCheck`])
+/// once the volume's size is known and before its voxels are read or made.
+pub(crate) fn load_input_planned(
+    a: &VolumeArgs,
+    plan: Option<sampar_core::memory::PlanCheck>,
+) -> Result<Input, CliError> {
     let start = Instant::now();
     if a.max_voxels == Some(0) {
         return Err(CliError::Core(sampar_core::Error::InvalidSetting(
@@ -474,7 +537,10 @@ pub(crate) fn load_input(a: &VolumeArgs) -> Result<Input, CliError> {
                 ignore_orientation: a.orientation == Some(false),
                 series: a.series.clone(),
             };
-            let mut volume = io::load(path, &raw)?;
+            let mut volume = match plan {
+                Some(plan) => sampar_core::memory::with_plan(plan, || io::load(path, &raw))?,
+                None => io::load(path, &raw)?,
+            };
             if let Some(s) = a.spacing {
                 volume = volume.respaced(s.to_array())?;
             }
@@ -490,6 +556,10 @@ pub(crate) fn load_input(a: &VolumeArgs) -> Result<Input, CliError> {
             let scene = Scene::parse(a.scene.as_deref().unwrap_or("blobs"))?;
             let n = a.scene_size;
             let spacing = a.spacing.map_or([1.0; 3], |s| s.to_array());
+            sampar_core::volume::checked_voxel_count([n as u64; 3], scene.voxel_type())?;
+            if let Some(plan) = plan {
+                plan([n; 3], scene.voxel_type(), 0)?;
+            }
             let volume = scene.generate_as([n, n, n], spacing, scene.voxel_type())?;
             let volume = if a.orientation == Some(false) {
                 volume.with_orientation(None)
@@ -506,18 +576,29 @@ pub(crate) fn load_input(a: &VolumeArgs) -> Result<Input, CliError> {
     })
 }
 
+pub use render_cmd::numbered;
+
 /// The camera the flags ask for. Its numbers (`--eye`, `--target`, `--up`, `--view`) are in the
 /// volume's world: the patient's RAS+ millimetres for an oriented volume, index × spacing
 /// otherwise (`docs/conventions.md`, "Orientation"); the camera returned is in the native frame the
 /// engines render in, moved there by the orientation's rigid motion.
 pub(crate) fn camera_for(a: &RenderArgs, volume: &Volume) -> Result<Camera, CliError> {
+    camera_for_shape(a, &Shape::of(volume), volume.orientation())
+}
+
+/// [`camera_for`] of a volume known by its shape and orientation alone (a scene not yet made).
+pub(crate) fn camera_for_shape(
+    a: &RenderArgs,
+    shape: &Shape,
+    orientation: Option<&sampar_core::orientation::Orientation>,
+) -> Result<Camera, CliError> {
     let [w, h] = a.size;
     let fov = a.fov.unwrap_or(30.0);
     let parallel = a.parallel || a.parallel_scale.is_some();
-    let orientation = volume.orientation();
     let anatomical = orientation.is_some_and(|o| o.is_anatomical());
     // The volume in its world: the box's centre moves with the orientation, its radius stays.
-    let (native_centre, radius) = sampar_core::camera::bounding_sphere(volume);
+    let (native_centre, radius) =
+        sampar_core::camera::bounding_sphere_of(shape.dims, shape.spacing);
     let centre = orientation.map_or(native_centre, |o| o.world_from_native_point(native_centre));
     let target = a.target.unwrap_or(centre);
     // The side of --view: the direction from the target to the eye, and its up. Oriented
@@ -635,7 +716,7 @@ pub(crate) fn transfer_for_volume(
 
 /// A progress bar that starts hidden; [`render_command`] shows it once the work has lasted a
 /// second, and only when stderr is a terminal and `--quiet` is off.
-fn progress_bar(rows: u64) -> ProgressBar {
+pub(crate) fn progress_bar(rows: u64) -> ProgressBar {
     let bar = ProgressBar::with_draw_target(Some(rows), ProgressDrawTarget::hidden());
     bar.set_style(
         ProgressStyle::with_template("{spinner} rendering [{bar:40}] {pos}/{len} rows, {eta} left")
@@ -793,338 +874,6 @@ pub(crate) fn check_engine_options(a: &RenderArgs, engine: Engine) -> Result<(),
         }
     }
     Ok(())
-}
-
-/// The format of an image output.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-enum ImageFormat {
-    Exr,
-    Png,
-}
-
-/// The format `path` asks for: a character device takes OpenEXR; a file name its extension
-/// (`.exr`, or `.png` for a PNG-only render); anything else is refused.
-fn output_format(path: &Path, flag: &str) -> Result<ImageFormat, CliError> {
-    if let sampar_core::output::OutputTarget::Device(_) = sampar_core::output::resolve_output(path)?
-    {
-        return Ok(ImageFormat::Exr);
-    }
-    let ext = path
-        .extension()
-        .map(|e| e.to_string_lossy().to_ascii_lowercase())
-        .unwrap_or_default();
-    match ext.as_str() {
-        "exr" => Ok(ImageFormat::Exr),
-        "png" => Ok(ImageFormat::Png),
-        _ => Err(CliError::Core(sampar_core::Error::Output {
-            path: path.to_path_buf(),
-            reason: format!(
-                "{flag} {}: the extension decides the format, and '{}' is not one; use .exr \
-                 (OpenEXR, RGBA 32-bit float) or .png (an 8-bit PNG only)",
-                path.display(),
-                if ext.is_empty() {
-                    "none".into()
-                } else {
-                    format!(".{ext}")
-                }
-            ),
-        })),
-    }
-}
-
-fn write_image(
-    image: &sampar_core::output::Image,
-    path: &Path,
-    format: ImageFormat,
-    a: &RenderArgs,
-) -> Result<(), CliError> {
-    match format {
-        ImageFormat::Exr => image.write_exr(path)?,
-        ImageFormat::Png => image.write_png(path, a.background.as_vec3().to_array())?,
-    }
-    Ok(())
-}
-
-/// `out.exr` as frame `n` of an orbit: `out_000.exr`.
-pub fn numbered(path: &Path, n: usize) -> PathBuf {
-    let stem = path
-        .file_stem()
-        .map(|s| s.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    let name = match path.extension() {
-        Some(ext) => format!("{stem}_{n:03}.{}", ext.to_string_lossy()),
-        None => format!("{stem}_{n:03}"),
-    };
-    path.with_file_name(name)
-}
-
-/// The cameras of the frames the flags ask for: one, `--repeat N` times the same, or the
-/// `--orbit N` turntable about the target around the up vector.
-fn frame_cameras(a: &RenderArgs, camera: &Camera) -> Result<Vec<Camera>, CliError> {
-    let bad = |flag: &str| {
-        CliError::Core(sampar_core::Error::InvalidSetting(format!(
-            "{flag} 0: give at least one frame"
-        )))
-    };
-    if let Some(n) = a.repeat {
-        if n == 0 {
-            return Err(bad("--repeat"));
-        }
-        return Ok(vec![*camera; n]);
-    }
-    let Some(n) = a.orbit else {
-        return Ok(vec![*camera]);
-    };
-    if n == 0 {
-        return Err(bad("--orbit"));
-    }
-    let axis = camera.up().normalize();
-    (0..n)
-        .map(|i| {
-            let angle = std::f64::consts::TAU * i as f64 / n as f64;
-            let rotation = glam::DQuat::from_axis_angle(axis, angle);
-            let eye = camera.target() + rotation * (camera.eye() - camera.target());
-            Camera::new(
-                eye,
-                camera.target(),
-                camera.up(),
-                camera.projection(),
-                camera.width(),
-                camera.height(),
-            )
-            .map_err(CliError::from)
-        })
-        .collect()
-}
-
-fn render_command(a: &RenderArgs) -> Result<(), CliError> {
-    // Step 1: check every output location before doing any work.
-    let orbit = a.orbit.is_some();
-    let frames_out = a.orbit.unwrap_or(1);
-    let outputs = |p: &Path| -> Vec<PathBuf> {
-        if orbit {
-            (0..frames_out).map(|n| numbered(p, n)).collect()
-        } else {
-            vec![p.to_path_buf()]
-        }
-    };
-    if orbit {
-        for p in std::iter::once(&a.output).chain(&a.png) {
-            if p.exists() && !p.is_file() {
-                return Err(CliError::Core(sampar_core::Error::Output {
-                    path: p.clone(),
-                    reason: "--orbit numbers its frames from the output name (out.exr gives \
-                             out_000.exr, ...), so it needs a file name, not a device"
-                        .into(),
-                }));
-            }
-        }
-    }
-    let image_format = output_format(&a.output, "-o")?;
-    if let Some(png) = &a.png {
-        if output_format(png, "--png")? != ImageFormat::Png {
-            return Err(CliError::Core(sampar_core::Error::Output {
-                path: png.clone(),
-                reason: "--png writes a PNG: give it a name ending in .png".into(),
-            }));
-        }
-    }
-    // Every output resolved (symlinks followed, devices allowed, other special files
-    // refused), and no two naming the same file.
-    let mut seen: Vec<(PathBuf, &str)> = Vec::new();
-    let named = outputs(&a.output)
-        .into_iter()
-        .map(|p| (p, "-o"))
-        .chain(a.png.iter().flat_map(|p| outputs(p)).map(|p| (p, "--png")))
-        .chain(a.stats.iter().map(|p| (p.clone(), "--stats")));
-    for (p, flag) in named {
-        let target = sampar_core::output::resolve_output(&p)?;
-        let id = target.identity();
-        if let (sampar_core::output::OutputTarget::File(_), Some((_, other))) =
-            (&target, seen.iter().find(|(q, _)| *q == id))
-        {
-            return Err(CliError::Core(sampar_core::Error::Output {
-                path: p.clone(),
-                reason: format!(
-                    "{other} and {flag} name the same file; give each output its own name"
-                ),
-            }));
-        }
-        seen.push((id, flag));
-    }
-    // Step 2: the scene.
-    let input = load_input(&a.input)?;
-    let camera = camera_for(a, &input.volume)?;
-    let cameras = frame_cameras(a, &camera)?;
-    let tf = transfer_for(a, &input)?;
-    let scene = input.scene;
-    let load_seconds = input.load_seconds;
-    let settings = settings_for(a, &input.volume, &tf)?;
-    check_engine_options(a, settings.engine)?;
-    // Step 3: render, with a progress bar for anything that lasts over a second: over the
-    // rows of one frame, or over the frames.
-    let many = cameras.len() > 1;
-    let bar = if many {
-        let bar =
-            ProgressBar::with_draw_target(Some(cameras.len() as u64), ProgressDrawTarget::hidden());
-        bar.set_style(
-            ProgressStyle::with_template(
-                "{spinner} rendering [{bar:40}] {pos}/{len} frames, {eta} left",
-            )
-            .expect("valid template")
-            .progress_chars("=> "),
-        );
-        bar
-    } else {
-        progress_bar(camera.height() as u64)
-    };
-    let show = !a.quiet && std::io::stderr().is_terminal();
-    let started = Instant::now();
-    let shown = std::sync::atomic::AtomicBool::new(false);
-    let reveal = || {
-        if show
-            && started.elapsed().as_secs_f64() > 1.0
-            && !shown.swap(true, std::sync::atomic::Ordering::Relaxed)
-        {
-            bar.set_draw_target(ProgressDrawTarget::stderr());
-        }
-    };
-    let progress = |rows: u64, total: u64| {
-        if many {
-            return;
-        }
-        if bar.length() != Some(total) {
-            bar.set_length(total);
-        }
-        bar.inc(rows);
-        reveal();
-    };
-    let pyramid = Pyramid::new(Arc::new(input.volume));
-    let renderer = render::Renderer::new(&pyramid, &tf, &settings)?;
-    let mut frame_seconds = Vec::with_capacity(cameras.len());
-    let mut frames = Vec::with_capacity(cameras.len());
-    let mut write_seconds = 0.0;
-    let mut last = None;
-    for (n, cam) in cameras.iter().enumerate() {
-        renderer.prepare(cam)?;
-        let (image, stats) = renderer.render(cam, &progress)?;
-        frame_seconds.push(stats.render_seconds);
-        // Step 4: outputs, each whole or not at all (an orbit writes every frame).
-        if orbit {
-            let write_start = Instant::now();
-            write_image(&image, &numbered(&a.output, n), image_format, a)?;
-            if let Some(png) = &a.png {
-                image.write_png(&numbered(png, n), a.background.as_vec3().to_array())?;
-            }
-            write_seconds += write_start.elapsed().as_secs_f64();
-        }
-        if many {
-            bar.inc(1);
-            reveal();
-        }
-        frames.push(stats);
-        last = Some(image);
-    }
-    bar.finish_and_clear();
-    let image = last.expect("at least one frame");
-    if !orbit {
-        let write_start = Instant::now();
-        write_image(&image, &a.output, image_format, a)?;
-        if let Some(png) = &a.png {
-            image.write_png(png, a.background.as_vec3().to_array())?;
-        }
-        write_seconds += write_start.elapsed().as_secs_f64();
-    }
-    let prepare_seconds = renderer.prepare_seconds();
-    if let Some(path) = &a.stats {
-        let mut frame = frames[0].clone();
-        frame.prepare_seconds = prepare_seconds;
-        // The camera in the frame is in the volume's native frame; an oriented volume's world
-        // too.
-        let orientation = pyramid.level(0).orientation().map(|o| {
-            let world = |p: glam::DVec3| o.world_from_native_point(p).to_array();
-            stats_file::OrientationStats {
-                source: o.source().to_string(),
-                axes: o.axis_codes(),
-                anatomical: o.is_anatomical(),
-                world_eye: world(camera.eye()),
-                world_target: world(camera.target()),
-                world_up: (o.rotation() * camera.up()).to_array(),
-            }
-        });
-        let file = stats_file::StatsFile {
-            frame,
-            frame_render_seconds: frame_seconds.clone(),
-            timings: stats_file::Timings {
-                load_seconds,
-                prepare_seconds,
-                render_seconds: frame_seconds.iter().sum::<f64>(),
-                write_seconds,
-            },
-            orientation,
-            settings: stats_file::SettingsStats {
-                step: settings.raycast.step,
-                spp: settings.raycast.spp,
-                kernel: settings.shearwarp.kernel.to_string(),
-                pyramid: if settings.engine == Engine::Raycast {
-                    settings.raycast.mip
-                } else {
-                    settings.shearwarp.mip
-                },
-                mode: settings.shearwarp.mode.name(),
-                skip: settings.shearwarp.skip,
-                simd: settings.shearwarp.simd,
-                base_scale: settings.shearwarp.base_scale.name(),
-                preintegrate: settings.shearwarp.preintegrate,
-                shade: settings.shearwarp.shading.map(|s| stats_file::ShadeStats {
-                    ambient: s.ambient,
-                    diffuse: s.diffuse,
-                    specular: s.specular,
-                    specular_power: s.power,
-                }),
-                transfer_function_unit: tf.unit(),
-                scene: scene.map(|_| a.input.scene.clone().unwrap_or_else(|| "blobs".into())),
-            },
-            frames: many.then(|| frames.iter().map(stats_file::FrameStats::of).collect()),
-        };
-        let text = serde_json::to_string_pretty(&file).expect("the stats serialise");
-        sampar_core::output::write_bytes_atomically(path, text.as_bytes())?;
-    }
-    let stats = &frames[0];
-    if !a.quiet {
-        let mean = frame_seconds.iter().sum::<f64>() / frame_seconds.len() as f64;
-        let what = if orbit {
-            format!("{}_NNN", display(&a.output))
-        } else {
-            display(&a.output)
-        };
-        eprintln!(
-            "{what}: {}x{} {} {} in {:.2} s ({} samples, {:.1} M samples/s, {} threads)",
-            camera.width(),
-            camera.height(),
-            stats.engine,
-            stats.camera.projection,
-            stats.render_seconds,
-            stats.samples,
-            stats.samples_per_second / 1e6,
-            stats.threads
-        );
-        if many {
-            eprintln!(
-                "{} frames: {:.2} ms per frame on average ({:.1} frames/s), {:.3} s of one-time \
-                 preparation",
-                frame_seconds.len(),
-                mean * 1e3,
-                1.0 / mean.max(1e-12),
-                prepare_seconds
-            );
-        }
-    }
-    Ok(())
-}
-
-fn display(p: &Path) -> String {
-    p.display().to_string()
 }
 
 fn info_command(a: &InfoArgs) -> Result<(), CliError> {

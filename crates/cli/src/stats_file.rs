@@ -18,9 +18,24 @@ pub(crate) struct StatsFile<'a> {
     #[serde(skip_serializing_if = "Option::is_none")]
     pub orientation: Option<OrientationStats>,
     pub settings: SettingsStats,
+    pub memory: MemoryStats,
     /// Each frame of an orbit or a repeat.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub frames: Option<Vec<FrameStats<'a>>>,
+}
+
+/// The memory estimate checked before the work, beside what the run took (`docs/stats.md`).
+#[derive(Serialize)]
+pub(crate) struct MemoryStats {
+    /// The estimate's total: the larger of its reading and rendering peaks.
+    pub estimate_bytes: u64,
+    /// Its parts.
+    pub estimate: sampar_core::memory::Estimate,
+    /// The limit it was checked against, and where that comes from.
+    pub limit_bytes: u64,
+    pub limit_source: &'static str,
+    /// The process's peak resident memory when the stats were made (`VmHWM`), where known.
+    pub peak_resident_bytes: Option<u64>,
 }
 
 /// Where the run's wall time went.

@@ -347,7 +347,12 @@ impl Ray {
 /// The centre of a volume's box of voxel centres in its native frame, and the radius of the
 /// sphere about it that holds the box (at least half a unit, for a single voxel).
 pub fn bounding_sphere(volume: &Volume) -> (DVec3, f64) {
-    let centre = DVec3::from_array(volume.centre());
-    let radius = (0.5 * DVec3::from_array(volume.extent()).length()).max(0.5);
-    (centre, radius)
+    bounding_sphere_of(volume.dims(), volume.spacing())
+}
+
+/// [`bounding_sphere`] of a volume of `dims` and `spacing` (as [`Volume::extent`] and
+/// [`Volume::centre`] place it).
+pub fn bounding_sphere_of(dims: [usize; 3], spacing: [f64; 3]) -> (DVec3, f64) {
+    let extent = DVec3::from_array([0, 1, 2].map(|a| (dims[a].max(1) - 1) as f64 * spacing[a]));
+    (extent * 0.5, (0.5 * extent.length()).max(0.5))
 }

@@ -128,6 +128,10 @@ pub enum Error {
     /// A render setting that is out of range.
     #[error("{0}")]
     InvalidSetting(String),
+    /// What a command would allocate exceeds the memory this process may use
+    /// ([`crate::memory::Estimate`]); nothing was allocated for it.
+    #[error("not enough memory: {0}")]
+    TooMuchMemory(String),
     /// Writing an output file failed; nothing was left at `path`.
     #[error("cannot write {path}: {reason}")]
     Output {

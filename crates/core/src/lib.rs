@@ -79,6 +79,7 @@
 pub mod camera;
 pub mod counters;
 pub mod error;
+pub mod estimate;
 pub mod io;
 pub mod kernel;
 pub mod metrics;
@@ -88,6 +89,7 @@ pub mod procedural;
 pub mod pyramid;
 pub mod render;
 pub mod settings;
+pub mod text;
 pub mod timing;
 pub mod transfer;
 pub mod volume;

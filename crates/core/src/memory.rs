@@ -89,3 +89,166 @@ fn address_space_limit() -> Option<u64> {
     let soft = line.split_whitespace().nth(3)?;
     soft.parse().ok()
 }
+
+// ---------------------------------------------------------------------------------------------
+// The estimate of a command: every allocation that grows with what the user asks for, by part,
+// checked against the limit before the work that makes it (`docs/reliability.md`).
+// ---------------------------------------------------------------------------------------------
+
+/// What the code, the thread stacks and the allocator's own bookkeeping take whatever is
+/// asked: a fixed allowance, measured as the peak resident memory of a render of a 2-voxel
+/// scene (about 12 MiB) with room to spare.
+pub const RUNTIME_BYTES: u64 = 48 << 20;
+
+/// The bytes a command holds at its peak, by part. Each part is an upper bound of what it
+/// allocates; [`Estimate::total`] is the larger of the two phases (reading the volume, then
+/// rendering it: what a reader holds beside the voxels is freed before the render starts).
+#[derive(Clone, Debug, Default, PartialEq, Eq, serde::Serialize)]
+pub struct Estimate {
+    /// [`RUNTIME_BYTES`].
+    pub runtime_bytes: u64,
+    /// The voxels.
+    pub volume_bytes: u64,
+    /// What a reader holds beside the voxels while it decodes them (the file's bytes).
+    pub loading_bytes: u64,
+    /// The mip levels above level 0 the render reads.
+    pub pyramid_bytes: u64,
+    /// Slice-ordered copies of the levels for the principal axes the views need (x and y: the
+    /// z axis is the storage order, borrowed).
+    pub slice_copy_bytes: u64,
+    /// The ray caster's `f32` fields: level 0, and every level with `--pyramid on`.
+    pub raycast_field_bytes: u64,
+    /// The emulator's skewed memory.
+    pub emulator_bytes: u64,
+    /// Empty-space occupancy bits kept across frames.
+    pub occupancy_bytes: u64,
+    /// The image being rendered and its encodings while it is written.
+    pub image_bytes: u64,
+    /// The base plane (shear-warp, emulator) of the largest view, and its warp.
+    pub base_plane_bytes: u64,
+    /// What is kept per frame of `--orbit` or `--repeat` (cameras, output names, timings and
+    /// the `--stats` records).
+    pub frames_bytes: u64,
+}
+
+impl Estimate {
+    /// The peak while the volume is read.
+    pub fn loading_peak(&self) -> u64 {
+        self.runtime_bytes
+            .saturating_add(self.volume_bytes)
+            .saturating_add(self.loading_bytes)
+            .saturating_add(self.frames_bytes)
+    }
+
+    /// The peak while it is rendered.
+    pub fn render_peak(&self) -> u64 {
+        [
+            self.runtime_bytes,
+            self.volume_bytes,
+            self.pyramid_bytes,
+            self.slice_copy_bytes,
+            self.raycast_field_bytes,
+            self.emulator_bytes,
+            self.occupancy_bytes,
+            self.image_bytes,
+            self.base_plane_bytes,
+            self.frames_bytes,
+        ]
+        .into_iter()
+        .fold(0, u64::saturating_add)
+    }
+
+    /// The larger of the two peaks.
+    pub fn total(&self) -> u64 {
+        self.loading_peak().max(self.render_peak())
+    }
+
+    /// Refuses the estimate when its total exceeds [`limit`], naming the largest parts and the
+    /// ways out (`hint`: what the command can change).
+    pub fn check(&self, hint: &str) -> crate::Result<()> {
+        let (limit, source) = limit();
+        let total = self.total();
+        if total <= limit {
+            return Ok(());
+        }
+        let mut parts: Vec<(&str, u64)> = vec![
+            ("volume", self.volume_bytes),
+            ("reading it", self.loading_bytes),
+            ("mip levels", self.pyramid_bytes),
+            ("slice-ordered copies", self.slice_copy_bytes),
+            ("ray caster's f32 copy", self.raycast_field_bytes),
+            ("emulator memory", self.emulator_bytes),
+            ("occupancy", self.occupancy_bytes),
+            ("image", self.image_bytes),
+            ("base plane", self.base_plane_bytes),
+            ("per-frame records", self.frames_bytes),
+        ];
+        parts.retain(|p| p.1 > 0);
+        parts.sort_by_key(|p| std::cmp::Reverse(p.1));
+        let listed: Vec<String> = parts
+            .iter()
+            .take(4)
+            .map(|(name, b)| format!("{name} {}", mib(*b)))
+            .collect();
+        Err(crate::Error::TooMuchMemory(format!(
+            "this needs about {} ({}), more than the {} of {source}; {hint}",
+            mib(total),
+            listed.join(", "),
+            mib(limit)
+        )))
+    }
+}
+
+/// `bytes` in MiB (or GiB, TiB) for messages.
+pub fn mib(bytes: u64) -> String {
+    let b = bytes as f64;
+    if b >= (1u64 << 40) as f64 {
+        format!("{:.1} TiB", b / (1u64 << 40) as f64)
+    } else if b >= (1u64 << 30) as f64 {
+        format!("{:.1} GiB", b / (1u64 << 30) as f64)
+    } else {
+        format!("{:.0} MiB", (b / (1u64 << 20) as f64).ceil())
+    }
+}
+
+/// The peak resident memory of this process so far (`VmHWM` of `/proc/self/status`), in
+/// bytes; `None` where it cannot be read.
+pub fn peak_resident_bytes() -> Option<u64> {
+    let text = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = text.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    kb.checked_mul(1024)
+}
+
+/// A check of what the whole command needs for a volume of `dims` and type, given the bytes a
+/// reader holds beside the voxels while decoding them: installed by a command around its call
+/// of [`crate::io::load`] ([`with_plan`]), so that every reader runs it once it knows the
+/// volume's size from the header and before it reads the voxels.
+pub type PlanCheck = std::rc::Rc<dyn Fn([usize; 3], crate::VoxelType, u64) -> crate::Result<()>>;
+
+thread_local! {
+    static PLAN: std::cell::RefCell<Option<PlanCheck>> = const { std::cell::RefCell::new(None) };
+}
+
+/// Runs `f` with `check` as this thread's plan ([`PlanCheck`]): the readers that `f` calls on
+/// this thread run it. The plan before is restored afterwards, on unwinding too.
+pub fn with_plan<R>(check: PlanCheck, f: impl FnOnce() -> R) -> R {
+    struct Restore(Option<PlanCheck>);
+    impl Drop for Restore {
+        fn drop(&mut self) {
+            PLAN.with(|p| *p.borrow_mut() = self.0.take());
+        }
+    }
+    let _restore = Restore(PLAN.with(|p| p.borrow_mut().replace(check)));
+    f()
+}
+
+/// Runs this thread's plan, if any, for a volume of `dims` and `ty` whose reader holds
+/// `loading` bytes beside the voxels.
+pub fn check_plan(dims: [usize; 3], ty: crate::VoxelType, loading: u64) -> crate::Result<()> {
+    let check = PLAN.with(|p| p.borrow().clone());
+    match check {
+        Some(check) => check(dims, ty, loading),
+        None => Ok(()),
+    }
+}

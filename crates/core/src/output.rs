@@ -64,6 +64,16 @@ impl Image {
 
     /// Writes OpenEXR: scanlines, channels R, G, B, A as 32-bit float, ZIP compression.
     pub fn write_exr(&self, path: &Path) -> Result<()> {
+        self.stage_exr(path)?.commit()
+    }
+
+    /// [`Image::write_exr`] staged, to be committed with the command's other outputs.
+    pub fn stage_exr(&self, path: &Path) -> Result<Staged> {
+        stage_bytes(path, &self.exr_bytes(path)?)
+    }
+
+    /// The OpenEXR file of [`Image::write_exr`] in memory (`path` for messages).
+    pub fn exr_bytes(&self, path: &Path) -> Result<Vec<u8>> {
         use exr::prelude::{
             Blocks, Compression, Encoding, LineOrder, SpecificChannels, WritableImage,
         };
@@ -86,7 +96,7 @@ impl Image {
                 path: path.to_path_buf(),
                 reason: e.to_string(),
             })?;
-        write_bytes_atomically(path, buffer.get_ref())
+        Ok(buffer.into_inner())
     }
 
     /// Reads an RGBA OpenEXR file (for tests and comparisons).
@@ -122,8 +132,39 @@ impl Image {
 
     /// Writes a PNG preview: the image over `background` (linear RGB), sRGB 8-bit.
     pub fn write_png(&self, path: &Path, background: [f32; 3]) -> Result<()> {
+        self.stage_png(path, background)?.commit()
+    }
+
+    /// The PNG file of [`Image::write_png`] in memory.
+    pub fn png_bytes(&self, background: [f32; 3]) -> Result<Vec<u8>> {
+        use image::ImageEncoder;
+        let rgb = self.to_srgb8(background);
+        let mut out = Vec::new();
+        image::codecs::png::PngEncoder::new_with_quality(
+            &mut out,
+            image::codecs::png::CompressionType::Best,
+            image::codecs::png::FilterType::Adaptive,
+        )
+        .write_image(
+            &rgb,
+            self.width as u32,
+            self.height as u32,
+            image::ExtendedColorType::Rgb8,
+        )
+        .map_err(|e| Error::Output {
+            path: PathBuf::from("view.png"),
+            reason: e.to_string(),
+        })?;
+        Ok(out)
+    }
+
+    /// [`Image::write_png`] staged, to be committed with the command's other outputs.
+    pub fn stage_png(&self, path: &Path, background: [f32; 3]) -> Result<Staged> {
         let bytes = self.to_srgb8(background);
-        write_png_rgb8(path, &bytes, self.width as u32, self.height as u32)
+        stage(
+            path,
+            png_rgb8(&bytes, self.width as u32, self.height as u32),
+        )
     }
 }
 
@@ -219,6 +260,12 @@ pub fn resolve_output(path: &Path) -> Result<OutputTarget> {
                     parent_dir(&p).join(to)
                 };
             }
+            Ok(m) if m.is_file() && m.permissions().readonly() => {
+                return Err(refuse(format!(
+                    "{} is read-only; make it writable (chmod u+w) or write elsewhere",
+                    shown(&p, path)
+                )))
+            }
             Ok(m) if m.is_file() => return Ok(OutputTarget::File(p)),
             Ok(m) if m.is_dir() => {
                 return Err(refuse(format!(
@@ -253,6 +300,22 @@ pub fn resolve_output(path: &Path) -> Result<OutputTarget> {
     Err(refuse(
         "it is a chain of more than 40 symbolic links (a loop?); give the file itself".into(),
     ))
+}
+
+/// The identity of the file `path` names, symlinks followed: its device and inode (two paths,
+/// hard links too, name one file when their identities agree); `None` when nothing is there.
+pub fn file_identity(path: &Path) -> Option<(u64, u64)> {
+    let m = std::fs::metadata(path).ok()?;
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::MetadataExt;
+        Some((m.dev(), m.ino()))
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = m;
+        None
+    }
 }
 
 /// `p`, said as the target of `given` when a symlink led there.
@@ -343,45 +406,227 @@ fn parent_dir(path: &Path) -> PathBuf {
 /// output of the project is written. For a file, into a temporary file beside the
 /// (symlink-followed) target, buffered, flushed and synced, then renamed onto it; on any
 /// failure the temporary file is removed and the target left as it was. For a character
-/// device, directly.
+/// device, directly. A command with several outputs stages each ([`stage`]) and commits them
+/// once all are written.
 pub fn write_atomically(
     path: &Path,
     fill: impl FnOnce(&mut BufWriter<File>) -> std::io::Result<()>,
 ) -> Result<()> {
-    let target = resolve_output(path)?;
+    stage(path, fill)?.commit()
+}
+
+/// An output written whole to a temporary file (a character device is written through at
+/// once), not yet in place: [`Staged::commit`] renames it onto its target; dropping it uncommitted
+/// removes the temporary file. Temporary files are listed while they exist, so that an
+/// interrupted process removes them ([`abandon_temporaries`]).
+#[derive(Debug)]
+pub struct Staged {
+    /// The path the user gave, for messages.
+    given: PathBuf,
+    kind: StagedKind,
+}
+
+#[derive(Debug)]
+enum StagedKind {
+    File { tmp: PathBuf, target: PathBuf },
+    Done,
+}
+
+/// The temporary files of this process that exist now.
+static TEMPORARIES: std::sync::Mutex<Vec<PathBuf>> = std::sync::Mutex::new(Vec::new());
+
+fn temporaries() -> std::sync::MutexGuard<'static, Vec<PathBuf>> {
+    TEMPORARIES.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// Removes every temporary file of this process and keeps the list locked for ever, so that
+/// no other thread makes or renames one afterwards: for a process about to end on a signal
+/// (the CLI's SIGINT and SIGTERM handler), which then leaves no temporary file behind.
+pub fn abandon_temporaries() {
+    let mut list = temporaries();
+    for tmp in list.drain(..) {
+        let _ = std::fs::remove_file(tmp);
+    }
+    std::mem::forget(list);
+}
+
+/// A temporary name beside `target`: `.NAME.PID.N.tmp`, N counting this process's files.
+fn temporary_beside(target: &Path) -> PathBuf {
+    static COUNT: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+    let n = COUNT.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let name = target
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    parent_dir(target).join(format!(".{name}.{}.{n}.tmp", std::process::id()))
+}
+
+/// Writes through `fill` to a new temporary file beside `target` (created exclusively: a
+/// symlink or file of that name is never followed or reused), synced; the temporary path.
+fn write_temporary(
+    target: &Path,
+    fill: impl FnOnce(&mut BufWriter<File>) -> std::io::Result<()>,
+) -> std::result::Result<PathBuf, String> {
+    let tmp = temporary_beside(target);
+    let file = {
+        // Listed before it exists and made under the list's lock, so that an interrupted
+        // process removes it (the lock is never released once the process is ending).
+        let mut list = temporaries();
+        let file = std::fs::OpenOptions::new()
+            .write(true)
+            .create_new(true)
+            .open(&tmp)
+            .map_err(|e| io_reason(&e))?;
+        list.push(tmp.clone());
+        file
+    };
+    let written = (|| {
+        let mut w = BufWriter::new(file);
+        fill(&mut w)?;
+        let file = w.into_inner().map_err(|e| e.into_error())?;
+        file.sync_all()
+    })();
+    if let Err(e) = written {
+        forget_temporary(&tmp, true);
+        return Err(io_reason(&e));
+    }
+    Ok(tmp)
+}
+
+/// Takes `tmp` off the list of temporary files, removing it when `remove`.
+fn forget_temporary(tmp: &Path, remove: bool) {
+    let mut list = temporaries();
+    if remove {
+        let _ = std::fs::remove_file(tmp);
+    }
+    list.retain(|p| p != tmp);
+}
+
+/// Writes the output `path` through `fill` whole, to a temporary file beside its
+/// (symlink-followed) target, and returns it staged (a character device is written now).
+pub fn stage(
+    path: &Path,
+    fill: impl FnOnce(&mut BufWriter<File>) -> std::io::Result<()>,
+) -> Result<Staged> {
     let fail = |reason: String| Error::Output {
         path: path.to_path_buf(),
         reason,
     };
-    let write = |file: File| -> std::io::Result<File> {
-        let mut w = BufWriter::new(file);
-        fill(&mut w)?;
-        w.into_inner().map_err(|e| e.into_error())
-    };
-    let p = match target {
-        OutputTarget::Device(p) => {
+    let kind = match resolve_output(path)? {
+        // A device is no file that could be whole or absent: it is written through now.
+        OutputTarget::Device(target) => {
             let file = std::fs::OpenOptions::new()
                 .write(true)
-                .open(&p)
+                .open(&target)
                 .map_err(|e| fail(io_reason(&e)))?;
-            return write(file).map(drop).map_err(|e| fail(io_reason(&e)));
+            let mut w = BufWriter::new(file);
+            fill(&mut w)
+                .and_then(|()| w.flush())
+                .map_err(|e| fail(io_reason(&e)))?;
+            StagedKind::Done
         }
-        OutputTarget::File(p) => p,
+        OutputTarget::File(target) => StagedKind::File {
+            tmp: write_temporary(&target, fill).map_err(fail)?,
+            target,
+        },
     };
-    let name = p
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    let tmp = parent_dir(&p).join(format!(".{name}.{}.tmp", std::process::id()));
-    let fail_tmp = |reason: String| {
-        let _ = std::fs::remove_file(&tmp);
-        fail(reason)
-    };
-    let file = File::create(&tmp).map_err(|e| fail_tmp(io_reason(&e)))?;
-    let file = write(file).map_err(|e| fail_tmp(io_reason(&e)))?;
-    file.sync_all().map_err(|e| fail_tmp(io_reason(&e)))?;
-    drop(file);
-    std::fs::rename(&tmp, &p).map_err(|e| fail_tmp(io_reason(&e)))
+    Ok(Staged {
+        given: path.to_path_buf(),
+        kind,
+    })
+}
+
+/// Writes `bytes` as the output `path` whole, staged ([`stage`]).
+pub fn stage_bytes(path: &Path, bytes: &[u8]) -> Result<Staged> {
+    stage(path, |w| w.write_all(bytes))
+}
+
+/// Writes through `fill` as a new file `name` of `dir` whole, staged to be committed with
+/// [`Staged::commit_new`]: nothing of that name is followed (a symlink there is not written
+/// through) or replaced.
+pub fn stage_new(
+    dir: &Path,
+    name: &str,
+    fill: impl FnOnce(&mut BufWriter<File>) -> std::io::Result<()>,
+) -> Result<Staged> {
+    let target = dir.join(name);
+    let tmp = write_temporary(&target, fill).map_err(|reason| Error::Output {
+        path: target.clone(),
+        reason,
+    })?;
+    Ok(Staged {
+        given: target.clone(),
+        kind: StagedKind::File { tmp, target },
+    })
+}
+
+impl Staged {
+    /// The path the user gave.
+    pub fn path(&self) -> &Path {
+        &self.given
+    }
+
+    /// Puts the output in place: renames the temporary file onto its target (a symlink given
+    /// keeps pointing at it), or writes a device.
+    pub fn commit(mut self) -> Result<()> {
+        let fail = |given: &Path, reason: String| Error::Output {
+            path: given.to_path_buf(),
+            reason,
+        };
+        match std::mem::replace(&mut self.kind, StagedKind::Done) {
+            StagedKind::File { tmp, target } => {
+                let list = temporaries();
+                let renamed = std::fs::rename(&tmp, &target);
+                drop(list);
+                forget_temporary(&tmp, renamed.is_err());
+                renamed.map_err(|e| fail(&self.given, io_reason(&e)))
+            }
+            StagedKind::Done => Ok(()),
+        }
+    }
+
+    /// Puts a [`stage_new`] output in place only if nothing has its name (a hard link made
+    /// from the temporary file, which fails on any existing name, a dangling symlink too, and
+    /// follows none): `Ok(false)` when the name is taken, the output still staged.
+    pub fn commit_new(&mut self) -> Result<bool> {
+        let StagedKind::File { tmp, target } = &self.kind else {
+            return Ok(true);
+        };
+        let list = temporaries();
+        let linked = std::fs::hard_link(tmp, target);
+        drop(list);
+        match linked {
+            Ok(()) => {
+                forget_temporary(tmp, true);
+                self.kind = StagedKind::Done;
+                Ok(true)
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => Ok(false),
+            Err(e) => Err(Error::Output {
+                path: self.given.clone(),
+                reason: io_reason(&e),
+            }),
+        }
+    }
+
+    /// The same output staged under another new name of its folder (after [`commit_new`]
+    /// found its name taken).
+    ///
+    /// [`commit_new`]: Staged::commit_new
+    pub fn rename_to(&mut self, name: &str) {
+        if let StagedKind::File { target, .. } = &mut self.kind {
+            target.set_file_name(name);
+            self.given = target.clone();
+        }
+    }
+}
+
+impl Drop for Staged {
+    fn drop(&mut self) {
+        if let StagedKind::File { tmp, .. } = &self.kind {
+            forget_temporary(tmp, true);
+        }
+    }
 }
 
 /// Writes `bytes` to `path` whole or not at all ([`write_atomically`]).
@@ -391,8 +636,17 @@ pub fn write_bytes_atomically(path: &Path, bytes: &[u8]) -> Result<()> {
 
 /// Writes 8-bit RGB pixels (row-major, `width x height`) as a PNG, whole or not at all.
 pub fn write_png_rgb8(path: &Path, rgb: &[u8], width: u32, height: u32) -> Result<()> {
+    write_atomically(path, png_rgb8(rgb, width, height))
+}
+
+/// The writer of a PNG of 8-bit RGB pixels, for [`stage`] and its kin.
+pub fn png_rgb8(
+    rgb: &[u8],
+    width: u32,
+    height: u32,
+) -> impl FnOnce(&mut BufWriter<File>) -> std::io::Result<()> + '_ {
     use image::ImageEncoder;
-    write_atomically(path, |w| {
+    move |w| {
         image::codecs::png::PngEncoder::new_with_quality(
             w,
             image::codecs::png::CompressionType::Best,
@@ -400,7 +654,7 @@ pub fn write_png_rgb8(path: &Path, rgb: &[u8], width: u32, height: u32) -> Resul
         )
         .write_image(rgb, width, height, image::ExtendedColorType::Rgb8)
         .map_err(std::io::Error::other)
-    })
+    }
 }
 
 #[cfg(test)]

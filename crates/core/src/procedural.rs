@@ -97,6 +97,14 @@ impl Scene {
         Ok(scene)
     }
 
+    /// Where the scene lies in its world. The head is made in the patient's axes (x right, y
+    /// anterior, z superior): an oriented volume whose world is its native frame, so that
+    /// anatomical views apply; the others have none.
+    pub fn orientation(self) -> Option<crate::orientation::Orientation> {
+        (self == Scene::Head)
+            .then(|| crate::orientation::Orientation::identity_ras("built-in head (RAS+)"))
+    }
+
     /// The scene's natural voxel type.
     pub fn voxel_type(self) -> VoxelType {
         match self {
@@ -159,30 +167,40 @@ impl Scene {
     /// saturated into the type's range).
     pub fn generate_as(self, dims: [usize; 3], spacing: [f64; 3], ty: VoxelType) -> Result<Volume> {
         let count = crate::volume::checked_voxel_count(dims.map(|d| d as u64), ty)?;
-        // Slices in parallel: every voxel is a function of its index alone.
+        // Generated in its own type, slice by slice: nothing but the volume is allocated (an
+        // `f32` field beside a `u8` volume would be four times its size).
+        let data = match ty {
+            VoxelType::U8 => VoxelData::U8(self.fill(dims, count, |v| v.round() as u8)),
+            VoxelType::U16 => VoxelData::U16(self.fill(dims, count, |v| v.round() as u16)),
+            VoxelType::I16 => VoxelData::I16(self.fill(dims, count, |v| v.round() as i16)),
+            VoxelType::F32 => VoxelData::F32(self.fill(dims, count, |v| v)),
+        };
+        Ok(Volume::new(dims, spacing, data)?.with_orientation(self.orientation()))
+    }
+}
+
+impl Scene {
+    /// The `count` voxels of the scene at `dims`, each [`Scene::value`] converted by `conv`;
+    /// slices in parallel (every voxel is a function of its index alone).
+    fn fill<T: Copy + Default + Send>(
+        self,
+        dims: [usize; 3],
+        count: usize,
+        conv: impl Fn(f32) -> T + Sync,
+    ) -> Vec<T> {
         let slice = dims[0] * dims[1];
-        let mut values = vec![0f32; count];
+        let mut values = vec![T::default(); count];
         values
             .par_chunks_mut(slice.max(1))
             .enumerate()
             .for_each(|(k, out)| {
                 for j in 0..dims[1] {
                     for i in 0..dims[0] {
-                        out[i + dims[0] * j] = self.value(dims, i, j, k);
+                        out[i + dims[0] * j] = conv(self.value(dims, i, j, k));
                     }
                 }
             });
-        let data = match ty {
-            VoxelType::U8 => VoxelData::U8(values.iter().map(|&v| v.round() as u8).collect()),
-            VoxelType::U16 => VoxelData::U16(values.iter().map(|&v| v.round() as u16).collect()),
-            VoxelType::I16 => VoxelData::I16(values.iter().map(|&v| v.round() as i16).collect()),
-            VoxelType::F32 => VoxelData::F32(values),
-        };
-        // The head is made in the patient's axes (x right, y anterior, z superior): it is an
-        // oriented volume whose world is its native frame, so anatomical views apply.
-        let orientation = (self == Scene::Head)
-            .then(|| crate::orientation::Orientation::identity_ras("built-in head (RAS+)"));
-        Ok(Volume::new(dims, spacing, data)?.with_orientation(orientation))
+        values
     }
 }
 

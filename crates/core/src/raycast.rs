@@ -233,6 +233,22 @@ impl Fields<'_> {
     }
 }
 
+/// The bytes of the `f32` fields [`render`] makes of `pyramid`'s levels (`mip`: every level;
+/// else level 0 alone), without making them.
+pub fn field_bytes(pyramid: &Pyramid, mip: bool) -> u64 {
+    let top = if mip { pyramid.top_level() } else { 0 };
+    (0..=top)
+        .map(|l| {
+            pyramid
+                .level_dims(l)
+                .iter()
+                .map(|&n| n as u64)
+                .product::<u64>()
+                * 4
+        })
+        .fold(0, u64::saturating_add)
+}
+
 /// Composites one ray front to back; returns premultiplied RGBA and the number of samples.
 pub fn cast_ray(field: &Field, tf: &TransferFunction, ray: &Ray, step: f64) -> ([f64; 4], u64) {
     cast_ray_in(&Fields::Single(field), field.bounds(), tf, ray, step, None)
@@ -351,15 +367,17 @@ pub fn render(
         )));
     }
     let volume: &Volume = pyramid.base();
-    let field = Field::new(volume);
+    // Step 0: the fields the rays read, built once before them: level 0, and with mip levels
+    // every level a footprint can reach (level 0 among them, made once: see
+    // `field_bytes`, the estimate of these copies).
     let levels: Vec<Field> = if settings.mip {
-        // Step 0: the levels the footprints can reach (built once, before the rays).
         (0..=pyramid.top_level())
             .map(|l| Field::of_level(pyramid, l))
             .collect()
     } else {
-        Vec::new()
+        vec![Field::new(volume)]
     };
+    let field = &levels[0];
     // The footprint of one pixel, in level-0 voxels (of the smallest spacing), at distance t.
     let min_spacing_all = volume
         .spacing()
@@ -381,7 +399,7 @@ pub fn render(
             footprint,
         }
     } else {
-        Fields::Single(&field)
+        Fields::Single(field)
     };
     let bounds = match settings.crop {
         None => field.bounds(),

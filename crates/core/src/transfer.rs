@@ -129,13 +129,7 @@ impl TransferFunction {
                     Self::preset_names().join(", ")
                 )));
             }
-            let text = std::fs::read_to_string(path).map_err(|e| {
-                Error::TransferFunction(format!(
-                    "{}: cannot be read as text ({}); give a JSON file",
-                    path.display(),
-                    crate::output::io_reason(&e)
-                ))
-            })?;
+            let text = read_json_file(path)?;
             return TransferFunction::from_json(&text).map_err(|e| match e {
                 Error::TransferFunction(m) => {
                     Error::TransferFunction(format!("{}: {m}", path.display()))
@@ -280,4 +274,39 @@ pub fn opacity_for_length(a: f64, d: f64, unit: f64) -> f64 {
     } else {
         1.0 - (1.0 - a).powf(d / unit)
     }
+}
+
+/// The longest transfer function file read: a few hundred control points take kilobytes.
+pub const MAX_FILE_BYTES: u64 = 16 << 20;
+
+/// The text of the transfer function file `path`: a regular file (a FIFO or a device is
+/// refused without being read) of at most [`MAX_FILE_BYTES`].
+fn read_json_file(path: &Path) -> Result<String> {
+    use std::io::Read;
+    let fail = |reason: String| {
+        Error::TransferFunction(format!(
+            "{}: {reason}; give a JSON file",
+            crate::text::shown(path)
+        ))
+    };
+    let (file, len) = crate::io::open_regular(path).map_err(|e| match e {
+        Error::BadHeader { reason, .. } => fail(reason),
+        Error::Io { source, .. } => fail(crate::output::io_reason(&source)),
+        other => other,
+    })?;
+    if len > MAX_FILE_BYTES {
+        return Err(fail(format!(
+            "it is {len} bytes, more than the {MAX_FILE_BYTES} a transfer function may take"
+        )));
+    }
+    let mut text = String::new();
+    file.take(MAX_FILE_BYTES)
+        .read_to_string(&mut text)
+        .map_err(|e| {
+            fail(format!(
+                "cannot be read as text ({})",
+                crate::output::io_reason(&e)
+            ))
+        })?;
+    Ok(text)
 }

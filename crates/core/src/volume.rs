@@ -294,7 +294,8 @@ impl NonFinite {
         };
         if !to.is_finite() {
             return Err(Error::InvalidSetting(
-                "--nan min or max: the volume has no finite voxel to take the value from; give                  --nan VALUE"
+                "--nan min or max: the volume has no finite voxel to take the value from; give \
+                 --nan VALUE (a number)"
                     .into(),
             ));
         }

@@ -14,7 +14,7 @@ pub mod protocol;
 
 use std::collections::HashMap;
 use std::net::SocketAddr;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
@@ -50,6 +50,13 @@ const MAX_CONNECTIONS: usize = 32;
 const MAX_LOADED: usize = 64;
 /// Views the pages may save in one run of the server.
 const MAX_SAVES: usize = 1000;
+/// How long a page may leave a frame (or any message) unread before it is dropped: a frozen
+/// browser or a stalled tunnel. Renders never wait for a page: the render turn is given back
+/// before the frame is handed to the page's writer.
+pub const STALL_SECONDS: u64 = 10;
+/// Messages queued for one page beside the one being sent: with that one, a page holds at most
+/// three frames, each at most `4 x MAX_SIDE^2` bytes (64 MiB; 1 MiB at 512 x 512).
+pub const QUEUED_PER_PAGE: usize = 2;
 
 /// The named views a page can pick.
 const VIEWS: [&str; 12] = [
@@ -532,15 +539,17 @@ fn error(message: impl Into<String>) -> Message {
 async fn connection(socket: WebSocket, shared: Arc<Shared>) {
     use futures_util::{SinkExt, StreamExt};
     let (mut sink, mut stream) = socket.split();
-    let (out_tx, mut out_rx) = mpsc::channel::<Message>(16);
+    let (out_tx, mut out_rx) = mpsc::channel::<Message>(QUEUED_PER_PAGE);
     let (req_tx, mut req_rx) = watch::channel::<Option<Request>>(None);
     let (save_tx, mut save_rx) = mpsc::channel::<()>(4);
 
-    // The writer.
-    let writer = tokio::spawn(async move {
+    // The writer: a page that takes no message for STALL_SECONDS is dropped.
+    let stall = std::time::Duration::from_secs(STALL_SECONDS);
+    let mut writer = tokio::spawn(async move {
         while let Some(m) = out_rx.recv().await {
-            if sink.send(m).await.is_err() {
-                break;
+            match tokio::time::timeout(stall, sink.send(m)).await {
+                Ok(Ok(())) => {}
+                _ => break,
             }
         }
     });
@@ -576,23 +585,26 @@ async fn connection(socket: WebSocket, shared: Arc<Shared>) {
                     }
                     // Wait for this page's turn, then take its newest request: one that came
                     // while waiting replaces the one that woke us.
-                    let Ok(_turn) = render_shared.queue.acquire().await else { break };
+                    let Ok(turn) = render_shared.queue.acquire().await else { break };
                     if req_rx.has_changed().is_err() {
                         break; // the page left while it waited
                     }
                     let Some(req) = req_rx.borrow_and_update().clone() else { continue };
-                    match render(&render_shared, &req).await {
+                    let rendered = render(&render_shared, &req).await;
+                    // The turn goes back before the frame is handed over: a page that does
+                    // not read holds up no other page.
+                    drop(turn);
+                    let reply = match rendered {
                         Ok(r) => {
                             if req.quality == Quality::Full {
                                 last_full = Some(req.clone());
                             }
-                            if render_out.send(Message::Binary(r.frame.into())).await.is_err() {
-                                break;
-                            }
+                            Message::Binary(r.frame.into())
                         }
-                        Err(m) => {
-                            let _ = render_out.send(error(m)).await;
-                        }
+                        Err(m) => error(m),
+                    };
+                    if tokio::time::timeout(stall, render_out.send(reply)).await.map_or(true, |r| r.is_err()) {
+                        break;
                     }
                 }
                 asked = save_rx.recv() => {
@@ -602,18 +614,29 @@ async fn connection(socket: WebSocket, shared: Arc<Shared>) {
                     let reply = match &last_full {
                         None => error("nothing to save yet: wait for a full-quality frame"),
                         Some(req) => {
-                            let Ok(_turn) = render_shared.queue.acquire().await else { break };
-                            save(&render_shared, req).await
+                            let Ok(turn) = render_shared.queue.acquire().await else { break };
+                            save(&render_shared, req, turn).await
                         }
                     };
-                    let _ = render_out.send(reply).await;
+                    if tokio::time::timeout(stall, render_out.send(reply)).await.map_or(true, |r| r.is_err()) {
+                        break;
+                    }
                 }
             }
         }
     });
 
-    // The reader.
-    while let Some(Ok(message)) = stream.next().await {
+    // The reader, until the page goes or its writer gave up on it.
+    let mut writer_done = false;
+    loop {
+        let message = tokio::select! {
+            _ = &mut writer => {
+                writer_done = true;
+                break;
+            }
+            message = stream.next() => message,
+        };
+        let Some(Ok(message)) = message else { break };
         let text_in = match message {
             Message::Text(t) => t.to_string(),
             Message::Close(_) => break,
@@ -685,9 +708,14 @@ async fn connection(socket: WebSocket, shared: Arc<Shared>) {
     }
     drop(req_tx);
     drop(save_tx);
-    let _ = renderer.await;
     drop(out_tx);
-    let _ = writer.await;
+    if writer_done {
+        renderer.abort();
+    }
+    let _ = renderer.await;
+    if !writer_done {
+        let _ = writer.await;
+    }
 }
 
 impl Shared {
@@ -695,6 +723,78 @@ impl Shared {
     fn camera_flags_default(size: [u32; 2]) -> Vec<String> {
         vec!["--size".to_string(), format!("{},{}", size[0], size[1])]
     }
+}
+
+/// Writes `files` (extension and bytes) as `PREFIX-N.EXT` in the save folder, one number N for
+/// all of them, and returns N. The numbers go on from the largest of the folder's files at the
+/// start ([`first_free_number`]); a name taken by anything (a file, a symlink, dangling or
+/// not) is never written through or replaced: the next number is tried.
+fn save_numbered(
+    shared: &Shared,
+    prefix: &str,
+    files: &[(&str, &[u8])],
+) -> Result<u64, sampar_core::Error> {
+    let dir = &shared.save_dir;
+    for _ in 0..1000 {
+        let n = shared.counter.fetch_add(1, Ordering::Relaxed);
+        let names: Vec<String> = files
+            .iter()
+            .map(|(ext, _)| format!("{prefix}-{n}.{ext}"))
+            .collect();
+        if names
+            .iter()
+            .any(|name| std::fs::symlink_metadata(dir.join(name)).is_ok())
+        {
+            continue;
+        }
+        let mut staged = Vec::new();
+        for (name, (_, bytes)) in names.iter().zip(files) {
+            staged.push(sampar_core::output::stage_new(dir, name, |w| {
+                std::io::Write::write_all(w, bytes)
+            })?);
+        }
+        let mut placed = Vec::new();
+        for (s, name) in staged.iter_mut().zip(&names) {
+            if !s.commit_new()? {
+                break;
+            }
+            placed.push(name);
+        }
+        if placed.len() == names.len() {
+            return Ok(n);
+        }
+        // A name was taken meanwhile: the files of this number just placed are this
+        // server's own, made a moment ago.
+        for name in placed {
+            let _ = std::fs::remove_file(dir.join(name));
+        }
+    }
+    Err(sampar_core::Error::Output {
+        path: dir.clone(),
+        reason: "1000 numbers in a row were taken; empty the save folder or give another \
+                 --save-dir"
+            .into(),
+    })
+}
+
+/// One more than the largest N of the folder's `view-N.*` and `tf-N.json` (0 for none), so
+/// that a run's saves never meet an earlier run's.
+fn first_free_number(dir: &Path) -> u64 {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return 0;
+    };
+    entries
+        .filter_map(|e| e.ok())
+        .filter_map(|e| {
+            let name = e.file_name().to_string_lossy().into_owned();
+            let rest = name
+                .strip_prefix("view-")
+                .or_else(|| name.strip_prefix("tf-"))?;
+            rest.split('.').next()?.parse::<u64>().ok()
+        })
+        .map(|n| n.saturating_add(1))
+        .max()
+        .unwrap_or(0)
 }
 
 /// Checks a transfer function the page sent and keeps it as a JSON file for `--tf`.
@@ -717,12 +817,12 @@ fn load_tf(shared: &Shared, json: &str) -> Message {
             "{MAX_LOADED} transfer functions are loaded already; restart the viewer for more"
         ));
     }
-    let n = shared.counter.fetch_add(1, Ordering::Relaxed);
+    let n = match save_numbered(shared, "tf", &[("json", json.as_bytes())]) {
+        Ok(n) => n,
+        Err(e) => return error(e.to_string()),
+    };
     let name = format!("loaded-{n}");
     let path = shared.save_dir.join(format!("tf-{n}.json"));
-    if let Err(e) = sampar_core::output::write_bytes_atomically(&path, json.as_bytes()) {
-        return error(e.to_string());
-    }
     shared
         .loaded
         .lock()
@@ -735,28 +835,38 @@ fn load_tf(shared: &Shared, json: &str) -> Message {
 /// Renders `req` again (the bits are the same) and writes it as `view-N.exr` and `.png` on a
 /// blocking thread, and says where. Keeping the request rather than its image keeps a page's
 /// memory small.
-async fn save(shared: &Arc<Shared>, req: &Request) -> Message {
+async fn save(
+    shared: &Arc<Shared>,
+    req: &Request,
+    turn: tokio::sync::SemaphorePermit<'_>,
+) -> Message {
     if shared.saves.fetch_add(1, Ordering::Relaxed) >= MAX_SAVES {
         return error(format!(
             "{MAX_SAVES} views were saved already; restart the viewer to save more"
         ));
     }
-    let rendered = match render(shared, req).await {
+    let rendered = render(shared, req).await;
+    drop(turn); // writing the files holds up no other page
+    let rendered = match rendered {
         Ok(r) => r,
         Err(m) => return error(m),
     };
     let job = shared.clone();
     tokio::task::spawn_blocking(move || {
-        let n = job.counter.fetch_add(1, Ordering::Relaxed);
+        let image = &rendered.image;
+        let encoded = image
+            .exr_bytes(Path::new("view.exr"))
+            .and_then(|exr| Ok((exr, image.png_bytes(job.background)?)));
+        let (exr, png) = match encoded {
+            Ok(e) => e,
+            Err(e) => return error(e.to_string()),
+        };
+        let n = match save_numbered(&job, "view", &[("exr", &exr), ("png", &png)]) {
+            Ok(n) => n,
+            Err(e) => return error(e.to_string()),
+        };
         let (exr_name, png_name) = (format!("view-{n}.exr"), format!("view-{n}.png"));
         let (exr, png) = (job.save_dir.join(&exr_name), job.save_dir.join(&png_name));
-        if let Err(e) = rendered
-            .image
-            .write_exr(&exr)
-            .and_then(|()| rendered.image.write_png(&png, job.background))
-        {
-            return error(e.to_string());
-        }
         let mut saved = job.saved.lock().expect("saved files");
         saved.insert(exr_name.clone(), exr.clone());
         saved.insert(png_name.clone(), png);
@@ -952,7 +1062,7 @@ pub async fn bind(a: &ViewArgs) -> Result<Server, CliError> {
         queue: Semaphore::new(1),
         save_dir: a.save_dir.clone(),
         saved: Mutex::new(HashMap::new()),
-        counter: AtomicU64::new(0),
+        counter: AtomicU64::new(first_free_number(&a.save_dir)),
     });
     let app = Router::new()
         .route("/", get(page))

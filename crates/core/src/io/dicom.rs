@@ -67,6 +67,21 @@ struct Header {
     signed: bool,
     /// The transfer syntax UID.
     syntax: String,
+    /// The file's length in bytes.
+    file_len: u64,
+}
+
+impl Header {
+    /// The most the whole file's data set may inflate to when it is deflated: its pixels (every
+    /// frame, at most 2 samples of 32 bits each, as allocated) and a header of at most
+    /// [`dicom_check::MAX_DEFLATED_HEADER`]. A deflate bomb behind a small image is refused
+    /// there, not at the volume limit.
+    fn inflate_limit(&self) -> u64 {
+        let bytes_per_pixel = (self.bits.clamp(8, 32) as u64).div_ceil(8) * 2;
+        (self.rows as u64 * self.columns as u64 * self.frames.max(1) as u64)
+            .saturating_mul(bytes_per_pixel)
+            .saturating_add(dicom_check::MAX_DEFLATED_HEADER)
+    }
 }
 
 /// Where the pixels of one slice of the volume come from.
@@ -91,12 +106,14 @@ fn unsupported(path: &Path, reason: impl Into<String>) -> Error {
     }
 }
 
-/// True when `path` starts like a DICOM file: 128 bytes of preamble, then `DICM`.
+/// True when `path` is a regular file that starts like a DICOM file: 128 bytes of preamble,
+/// then `DICM`. Anything else (a FIFO, a device) is not opened for reading at all: reading a
+/// FIFO would wait for a writer for ever.
 pub fn is_dicom_file(path: &Path) -> bool {
     use std::io::Read;
     let mut head = [0u8; 132];
-    std::fs::File::open(path)
-        .and_then(|mut f| f.read_exact(&mut head))
+    super::open_regular(path)
+        .and_then(|(mut f, _)| f.read_exact(&mut head).map_err(|e| Error::io(path, e)))
         .is_ok()
         && &head[128..] == b"DICM"
 }
@@ -191,10 +208,10 @@ const HEADER_PREFIX: u64 = 8 << 10;
 /// Reads `path` whole and checks its element structure ([`dicom_check::check_structure`])
 /// before dicom-rs parses it: a length past the end of the file is an error, not an
 /// allocation.
-fn read_checked(path: &Path) -> Result<Vec<u8>> {
+fn read_checked(path: &Path, inflate_limit: u64) -> Result<Vec<u8>> {
     file_len(path)?;
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    dicom_check::check_structure(&bytes, crate::memory::max_volume_bytes())
+    dicom_check::check_structure(&bytes, inflate_limit.min(crate::memory::max_volume_bytes()))
         .map_err(|reason| bad(path, format!("a corrupt or truncated DICOM file: {reason}")))?;
     Ok(bytes)
 }
@@ -247,6 +264,7 @@ fn read_header_bytes(path: &Path) -> Result<(Vec<u8>, String)> {
 /// The header of one file (its pixel data unread).
 fn read_header(path: &Path) -> Result<Option<Header>> {
     let (bytes, syntax) = read_header_bytes(path)?;
+    let file_len = file_len(path)?;
     // The preamble (128 bytes, checked to be followed by `DICM`) is not the reader's.
     let obj = OpenFileOptions::new()
         .read_until(tags::PIXEL_DATA)
@@ -364,6 +382,7 @@ fn read_header(path: &Path) -> Result<Option<Header>> {
         high_bit: whole(&obj, tags::HIGH_BIT).unwrap_or(-1),
         signed: whole(&obj, tags::PIXEL_REPRESENTATION) == Some(1),
         syntax,
+        file_len,
     }))
 }
 
@@ -750,6 +769,10 @@ pub fn read_dicom_with(
         (false, _, true) => VoxelType::I16,
     };
     let (count, _) = checked_sizes([nx as u64, ny as u64, nz as u64], ty)?;
+    // Beside the voxels: one file's bytes and its parsed object, and one frame's values.
+    let largest_file = headers.iter().map(|h| h.file_len).max().unwrap_or(0);
+    let frame = (nx * ny) as u64 * 8;
+    crate::memory::check_plan([nx, ny, nz], ty, 2 * largest_file + frame)?;
     let mut data = match ty {
         VoxelType::U8 => VoxelData::U8(Vec::with_capacity(count)),
         VoxelType::U16 => VoxelData::U16(Vec::with_capacity(count)),
@@ -761,7 +784,7 @@ pub fn read_dicom_with(
     for s in &slices {
         if open.as_ref().is_none_or(|(f, _)| *f != s.file) {
             let p = &headers[s.file].path;
-            let bytes = read_checked(p)?;
+            let bytes = read_checked(p, headers[s.file].inflate_limit())?;
             let obj = OpenFileOptions::new()
                 .from_reader(&bytes[128..])
                 .map_err(|e| bad(p, format!("not a readable DICOM file ({e})")))?;

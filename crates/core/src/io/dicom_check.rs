@@ -288,32 +288,63 @@ fn check(bytes: &[u8], inflate_limit: u64, header_only: bool) -> Result<(String,
         "1.2.840.10008.1.2.2" => Encoding::ExplicitBig,
         _ => Encoding::ExplicitLittle,
     };
-    let inflated;
-    let (walker, at) = if syntax == DEFLATED_SYNTAX {
-        // Deflated explicit VR little endian: inflate, within the limit, and walk that.
-        use std::io::Read;
-        let mut out = Vec::new();
-        flate2::read::DeflateDecoder::new(&bytes[at..])
-            .take(inflate_limit + 1)
-            .read_to_end(&mut out)
-            .map_err(|e| format!("its deflated data set does not inflate ({e})"))?;
-        if out.len() as u64 > inflate_limit {
-            return Err(format!(
-                "its deflated data set inflates to more than {inflate_limit} bytes"
-            ));
-        }
-        inflated = out;
-        let walker = Walker {
-            bytes: &inflated,
-            header_only,
-        };
-        (walker, 0)
-    } else {
-        let walker = Walker { bytes, header_only };
-        (walker, at)
-    };
+    if syntax == DEFLATED_SYNTAX {
+        return check_deflated(&bytes[at..], syntax, inflate_limit, header_only);
+    }
+    let walker = Walker { bytes, header_only };
     let stop = walker.data_set_until(at, walker.bytes.len(), false, 0, encoding)?;
     Ok((syntax, matches!(stop, Stop::Pixels(_))))
+}
+
+/// The most a deflated file's header (everything before its Pixel Data) may inflate to: an
+/// enhanced multi-frame header of thousands of frames is a few megabytes.
+pub const MAX_DEFLATED_HEADER: u64 = 64 << 20;
+
+/// [`check`] of a deflated data set (explicit VR little endian inside one deflate stream),
+/// inflated as far as the walk needs and never past `inflate_limit` bytes: for the header
+/// alone, in steps of four times more until the walk reaches Pixel Data (so that the pixel
+/// data, however far they would inflate, are never inflated here); for the whole file, the
+/// whole stream.
+fn check_deflated(
+    stream: &[u8],
+    syntax: String,
+    inflate_limit: u64,
+    header_only: bool,
+) -> Result<(String, bool), String> {
+    use std::io::Read;
+    let limit = if header_only {
+        inflate_limit.min(MAX_DEFLATED_HEADER)
+    } else {
+        inflate_limit
+    };
+    let mut decoder = flate2::read::DeflateDecoder::new(stream);
+    let mut out = Vec::new();
+    let mut want: u64 = if header_only { 64 << 10 } else { limit + 1 };
+    loop {
+        let have = out.len() as u64;
+        (&mut decoder)
+            .take(want.saturating_sub(have))
+            .read_to_end(&mut out)
+            .map_err(|e| format!("its deflated data set does not inflate ({e})"))?;
+        let ended = (out.len() as u64) < want;
+        if out.len() as u64 > limit {
+            return Err(format!(
+                "its deflated {} inflates to more than {limit} bytes (a deflate bomb?)",
+                if header_only { "header" } else { "data set" }
+            ));
+        }
+        let walker = Walker {
+            bytes: &out,
+            header_only,
+        };
+        match walker.data_set_until(0, out.len(), false, 0, Encoding::ExplicitLittle) {
+            Ok(Stop::Pixels(_)) => return Ok((syntax, true)),
+            Ok(Stop::End(_)) if ended => return Ok((syntax, false)),
+            Err(e) if ended => return Err(e),
+            // The inflated bytes end inside the header: inflate on.
+            _ => want = want.saturating_mul(4).min(limit + 1),
+        }
+    }
 }
 
 /// The file meta group of `bytes` (explicit VR little endian, group 0002, after the preamble

@@ -228,8 +228,27 @@ pub(crate) fn open_regular(path: &Path) -> Result<(File, u64)> {
     if !meta.is_file() {
         return Err(not_a_file(&special_name(&meta)));
     }
-    let file = File::open(path).map_err(|e| Error::io(path, e))?;
+    // Opened without waiting (a FIFO put in its place since the look would otherwise wait for
+    // a writer for ever), and looked at again through the open file.
+    let file = open_nonblocking(path).map_err(|e| Error::io(path, e))?;
+    let meta = file.metadata().map_err(|e| Error::io(path, e))?;
+    if !meta.is_file() {
+        return Err(not_a_file(&special_name(&meta)));
+    }
     Ok((file, meta.len()))
+}
+
+/// Opens `path` for reading without blocking on a FIFO or a device (reads of a regular file
+/// are the same either way).
+pub(crate) fn open_nonblocking(path: &Path) -> std::io::Result<File> {
+    let mut options = std::fs::OpenOptions::new();
+    options.read(true);
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::OpenOptionsExt;
+        options.custom_flags(libc::O_NONBLOCK);
+    }
+    options.open(path)
 }
 
 /// "it is a character device" and the like, for a file that is neither regular nor a directory.

@@ -404,6 +404,10 @@ pub fn read_nifti_with(
     let (_, expected) = checked_sizes(dims64, ty)?;
     let dims = dims64.map(|d| d as usize);
     let what = describe(dims, ty);
+    let scale = rescale_of(header.scale);
+    // The bytes read are held beside the voxels, and rescaled voxels are made anew as f32.
+    let final_ty = if scale.is_some() { VoxelType::F32 } else { ty };
+    crate::memory::check_plan(dims, final_ty, expected)?;
     let all = expected.checked_mul(count).ok_or_else(|| {
         bad(format!(
             "{count} volumes of {expected} bytes overflow a 64-bit size; the header is corrupt"
@@ -492,16 +496,12 @@ pub fn read_nifti_with(
             1.0
         }
     });
-    // The file's rescale to physical units (CT in HU), as docs/conventions.md asks of every
-    // transfer function's input: `scl_slope` 0 (or not finite) means none, and so does 1, 0.
-    let (slope, inter) = header.scale;
-    let inter = if inter.is_finite() { inter } else { 0.0 };
-    let rescale = slope.is_finite() && slope != 0.0 && (slope, inter) != (1.0, 0.0);
-    let volume = if rescale {
+    let volume = if let Some((slope, inter)) = scale {
         // Rescaled voxels are f32 (in f64, rounded once): check that size against the limit.
         checked_sizes(dims64, VoxelType::F32)?;
         let data = VoxelData::from_bytes(ty, &bytes, header.big_endian);
         drop(bytes);
+        check_rescale(&data, slope, inter).map_err(bad)?;
         let values = (0..data.len())
             .map(|n| (data.get_f32(n) as f64 * slope + inter) as f32)
             .collect();
@@ -517,6 +517,34 @@ pub fn read_nifti_with(
         }
         None => Ok(volume),
     }
+}
+
+/// The file's rescale to physical units (CT in HU), as docs/conventions.md asks of every
+/// transfer function's input: `scl_slope` 0 (or not finite) means none, and so does 1, 0.
+fn rescale_of((slope, inter): (f64, f64)) -> Option<(f64, f64)> {
+    let inter = if inter.is_finite() { inter } else { 0.0 };
+    (slope.is_finite() && slope != 0.0 && (slope, inter) != (1.0, 0.0)).then_some((slope, inter))
+}
+
+/// Refuses a rescale that takes a stored value beyond `f32` (the map is linear, so the extremes
+/// of the stored values tell), naming the header fields rather than the data.
+fn check_rescale(data: &VoxelData, slope: f64, inter: f64) -> std::result::Result<(), String> {
+    let (lo, hi) = (0..data.len())
+        .map(|n| data.get_f32(n) as f64)
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
+            (lo.min(v), hi.max(v))
+        });
+    for v in [lo, hi].into_iter().filter(|v| v.is_finite()) {
+        let scaled = v * slope + inter;
+        if !(scaled as f32).is_finite() {
+            return Err(format!(
+                "scl_slope {slope:e} and scl_inter {inter:e} scale the stored value {v} to \
+                 {scaled:e}, beyond the range of 32-bit floats; the header's scaling is \
+                 corrupt (correct scl_slope and scl_inter)"
+            ));
+        }
+    }
+    Ok(())
 }
 
 /// The 348-byte NIfTI-1 header (little-endian) of `vol`, plus the 4-byte extension flag.

@@ -87,6 +87,14 @@ fn parse_type(path: &Path, n: usize, line: &str, value: &str) -> Result<VoxelTyp
 }
 
 /// Reads the header lines (up to the first blank line or the end of the file) and parses them.
+/// The detached data file that the NRRD header `path` names, if it names one and can be read
+/// (what a command must never write over).
+pub fn data_file_of(path: &Path) -> Option<PathBuf> {
+    let h = read_header(path).ok()?;
+    let f = h.data_file?;
+    Some(path.parent().unwrap_or(Path::new("")).join(f))
+}
+
 fn read_header(path: &Path) -> Result<Header> {
     let (file, _) = super::open_regular(path)?;
     let mut reader = BufReader::new(file);
@@ -654,6 +662,21 @@ pub fn read_nrrd_with(
     }
 }
 
+/// True when the gzip stream from `pos` to the end of the file (`len` bytes) ends in a
+/// trailer whose length (ISIZE: the last member's length modulo 2^32) is `total`'s; the
+/// reader is left at `pos`. False when it differs or cannot be read, so the caller measures.
+fn gzip_trailer_agrees(reader: &mut BufReader<File>, pos: u64, len: u64, total: u64) -> bool {
+    if len < pos.saturating_add(18) {
+        return false;
+    }
+    let mut trailer = [0u8; 4];
+    let read = reader
+        .seek(SeekFrom::Start(len - 4))
+        .and_then(|_| reader.read_exact(&mut trailer));
+    let back = reader.seek(SeekFrom::Start(pos));
+    read.is_ok() && back.is_ok() && u32::from_le_bytes(trailer) as u64 == total & 0xFFFF_FFFF
+}
+
 /// The voxels of the file whose header is `h`.
 fn read_voxels(
     path: &Path,
@@ -685,6 +708,14 @@ fn read_voxels(
     } else {
         (count3, expected3)
     };
+    // The file's bytes (every volume of a 4D file, and the one picked out of them) are held
+    // beside the decoded voxels.
+    let loading = if volumes > 1 {
+        expected + expected3
+    } else {
+        expected
+    };
+    crate::memory::check_plan(h.dims, h.ty, loading)?;
     let what = if volumes > 1 {
         format!("{volumes} volumes of ")
     } else {
@@ -729,7 +760,7 @@ fn read_voxels(
             }
         }
     }
-    let mut file = File::open(&data_path).map_err(|e| {
+    let mut file = super::open_nonblocking(&data_path).map_err(|e| {
         if h.data_file.is_some() {
             Error::DataFile {
                 header: path.to_path_buf(),
@@ -775,8 +806,30 @@ fn read_voxels(
             read_exactly(BufReader::new(file), expected, &data_path, &what)?
         }
         Encoding::Gzip => {
-            let mut dec = MultiGzDecoder::new(reader);
             let skip = h.byte_skip as u64;
+            let total = skip.saturating_add(expected);
+            // The stream's length is checked before any voxel is kept: by the trailer's
+            // length (of a one-member stream), else by inflating into nothing. A small file
+            // that announces gigabytes is refused without holding them.
+            if !gzip_trailer_agrees(&mut reader, pos, file_len, total) {
+                let counted = std::io::copy(
+                    &mut MultiGzDecoder::new(&mut reader).take(total.saturating_add(1)),
+                    &mut std::io::sink(),
+                )
+                .map_err(|e| Error::io(&data_path, e))?;
+                if counted != total {
+                    return Err(Error::SizeMismatch {
+                        path: data_path,
+                        expected,
+                        actual: counted.saturating_sub(skip),
+                        what: format!("{what}; the decompressed data end there"),
+                    });
+                }
+                reader
+                    .seek(SeekFrom::Start(pos))
+                    .map_err(|e| Error::io(&data_path, e))?;
+            }
+            let mut dec = MultiGzDecoder::new(reader);
             skip_bytes(
                 &mut dec,
                 skip,

@@ -5,7 +5,7 @@ use std::path::Path;
 
 use super::RawOptions;
 use super::{checked_sizes, describe, parse_raw_file_name, read_exactly, volume_from_bytes};
-use crate::{Error, Result, Volume};
+use crate::{Error, Result, Volume, VoxelType};
 
 /// Reads a raw volume. Dims and type come from `opts`, else from the file name (see
 /// [`parse_raw_file_name`]); options override the name. Spacing defaults to `(1, 1, 1)`. The
@@ -31,6 +31,9 @@ pub fn read_raw(path: &Path, opts: &RawOptions) -> Result<Volume> {
         }
     };
     let (_, expected) = checked_sizes(dims.map(|d| d as u64), ty)?;
+    // The file's bytes are held beside the decoded voxels (u8 voxels are those bytes).
+    let loading = if ty == VoxelType::U8 { 0 } else { expected };
+    crate::memory::check_plan(dims, ty, loading)?;
     let what = describe(dims, ty);
     let (file, actual) = super::open_regular(path)?;
     if actual != expected {

@@ -1,0 +1,479 @@
+//! `sampar-cli render`: the outputs checked, the memory estimated and checked, the frames
+//! rendered, and every output put in place together (`docs/reliability.md`).
+
+use std::cell::Cell;
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::rc::Rc;
+use std::sync::Arc;
+use std::time::Instant;
+
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+
+use sampar_core::camera::Camera;
+use sampar_core::estimate::{self, Shape, IMAGE_BYTES_PER_PIXEL};
+use sampar_core::memory::{Estimate, RUNTIME_BYTES};
+use sampar_core::render::{self, Engine, RenderStats};
+use sampar_core::Pyramid;
+
+use crate::outputs::{Inputs, OutputNames, Transaction};
+use crate::{
+    camera_for, check_engine_options, load_input_planned, progress_bar, settings_for, stats_file,
+    transfer_for, CliError, RenderArgs,
+};
+
+/// The format of an image output.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum ImageFormat {
+    Exr,
+    Png,
+}
+
+/// The format `path` asks for: a character device takes OpenEXR; a file name its extension
+/// (`.exr`, or `.png` for a PNG-only render); anything else is refused.
+fn output_format(path: &Path, flag: &str) -> Result<ImageFormat, CliError> {
+    if let sampar_core::output::OutputTarget::Device(_) = sampar_core::output::resolve_output(path)?
+    {
+        return Ok(ImageFormat::Exr);
+    }
+    let ext = path
+        .extension()
+        .map(|e| e.to_string_lossy().to_ascii_lowercase())
+        .unwrap_or_default();
+    match ext.as_str() {
+        "exr" => Ok(ImageFormat::Exr),
+        "png" => Ok(ImageFormat::Png),
+        _ => Err(CliError::Core(sampar_core::Error::Output {
+            path: path.to_path_buf(),
+            reason: format!(
+                "{flag} {}: the extension decides the format, and '{}' is not one; use .exr \
+                 (OpenEXR, RGBA 32-bit float) or .png (an 8-bit PNG only)",
+                sampar_core::text::shown(path),
+                if ext.is_empty() {
+                    "none".into()
+                } else {
+                    format!(".{ext}")
+                }
+            ),
+        })),
+    }
+}
+
+/// `out.exr` as frame `n` of an orbit: `out_000.exr`.
+pub fn numbered(path: &Path, n: usize) -> PathBuf {
+    let stem = path
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let name = match path.extension() {
+        Some(ext) => format!("{stem}_{n:03}.{}", ext.to_string_lossy()),
+        None => format!("{stem}_{n:03}"),
+    };
+    path.with_file_name(name)
+}
+
+/// The frames the flags ask for: one, `--repeat N` or `--orbit N`.
+fn frame_count(a: &RenderArgs) -> Result<usize, CliError> {
+    for (flag, n) in [("--repeat", a.repeat), ("--orbit", a.orbit)] {
+        if n == Some(0) {
+            return Err(CliError::Core(sampar_core::Error::InvalidSetting(format!(
+                "{flag} 0: give at least one frame"
+            ))));
+        }
+    }
+    Ok(a.repeat.or(a.orbit).unwrap_or(1))
+}
+
+/// The camera of frame `n` of `count`: the given one, or for `--orbit` the turntable about the
+/// target around the up vector, `360 n / count` degrees on. Made one at a time: an orbit of a
+/// million frames keeps no million cameras.
+fn frame_camera(
+    a: &RenderArgs,
+    camera: &Camera,
+    n: usize,
+    count: usize,
+) -> Result<Camera, CliError> {
+    if a.orbit.is_none() || n == 0 {
+        return Ok(*camera);
+    }
+    let axis = camera.up().normalize();
+    let angle = std::f64::consts::TAU * n as f64 / count as f64;
+    let rotation = glam::DQuat::from_axis_angle(axis, angle);
+    let eye = camera.target() + rotation * (camera.eye() - camera.target());
+    Ok(Camera::new(
+        eye,
+        camera.target(),
+        camera.up(),
+        camera.projection(),
+        camera.width(),
+        camera.height(),
+    )?)
+}
+
+/// Bytes kept for each frame: its time, with `--stats` its record and its part of the JSON
+/// text, and for an orbit its staged outputs and their checked names.
+fn per_frame_bytes(a: &RenderArgs) -> u64 {
+    let mut bytes = 8;
+    if a.stats.is_some() {
+        bytes += std::mem::size_of::<RenderStats>() as u64 + (8 << 10);
+    }
+    if a.orbit.is_some() {
+        let name = |p: &Path| p.as_os_str().len() as u64 + 16;
+        let outputs = name(&a.output) + a.png.as_deref().map_or(0, name);
+        // The name checked and kept, the temporary file's and the target's paths.
+        bytes += 4 * (outputs + 64);
+    }
+    bytes
+}
+
+/// What the command can change when its estimate is refused.
+const HINT: &str = "render a smaller --size or fewer --orbit or --repeat frames, use a smaller \
+                    volume (--scene-size, or crop and downsample the data), or give the process \
+                    more memory";
+
+/// Checks every output name of the command before any work: formats, places, no two alike,
+/// none an input. Returns the main image's format.
+fn check_outputs(a: &RenderArgs, count: usize) -> Result<ImageFormat, CliError> {
+    let orbit = a.orbit.is_some();
+    if orbit {
+        for p in std::iter::once(&a.output).chain(&a.png) {
+            if p.exists() && !p.is_file() {
+                return Err(CliError::Core(sampar_core::Error::Output {
+                    path: p.clone(),
+                    reason: "--orbit numbers its frames from the output name (out.exr gives \
+                             out_000.exr, ...), so it needs a file name, not a device"
+                        .into(),
+                }));
+            }
+        }
+    }
+    let image_format = output_format(&a.output, "-o")?;
+    if let Some(png) = &a.png {
+        if output_format(png, "--png")? != ImageFormat::Png {
+            return Err(CliError::Core(sampar_core::Error::Output {
+                path: png.clone(),
+                reason: "--png writes a PNG: give it a name ending in .png".into(),
+            }));
+        }
+    }
+    let inputs = Inputs::of(&a.input, a.tf.as_deref());
+    let mut names = OutputNames::new(&inputs);
+    let frames = if orbit { count } else { 1 };
+    let name = |p: &Path, n: usize| {
+        if orbit {
+            numbered(p, n)
+        } else {
+            p.to_path_buf()
+        }
+    };
+    for n in 0..frames {
+        names.add("-o", &name(&a.output, n))?;
+    }
+    if let Some(png) = &a.png {
+        for n in 0..frames {
+            names.add("--png", &name(png, n))?;
+        }
+    }
+    if let Some(stats) = &a.stats {
+        names.add("--stats", stats)?;
+    }
+    Ok(image_format)
+}
+
+/// Stages the outputs of one frame (`n` of an orbit, or the one image) into `outputs`.
+fn stage_frame(
+    a: &RenderArgs,
+    image: &sampar_core::output::Image,
+    n: Option<usize>,
+    format: ImageFormat,
+    outputs: &mut Transaction,
+) -> Result<(), CliError> {
+    let name = |p: &Path| n.map_or_else(|| p.to_path_buf(), |n| numbered(p, n));
+    let background = a.background.as_vec3().to_array();
+    let out = name(&a.output);
+    outputs.add(match format {
+        ImageFormat::Exr => image.stage_exr(&out)?,
+        ImageFormat::Png => image.stage_png(&out, background)?,
+    });
+    if let Some(png) = &a.png {
+        outputs.add(image.stage_png(&name(png), background)?);
+    }
+    Ok(())
+}
+
+pub(crate) fn render_command(a: &RenderArgs) -> Result<(), CliError> {
+    // Step 1: what the flags alone ask for (the frames' records and names, the image), then
+    // every output name, before any work.
+    let count = frame_count(a)?;
+    let orbit = a.orbit.is_some();
+    let [w, h] = a.size;
+    let flags_only = Estimate {
+        runtime_bytes: RUNTIME_BYTES,
+        frames_bytes: per_frame_bytes(a).saturating_mul(count as u64),
+        image_bytes: (w as u64)
+            .saturating_mul(h as u64)
+            .saturating_mul(IMAGE_BYTES_PER_PIXEL),
+        ..Default::default()
+    };
+    flags_only.check(HINT)?;
+    let image_format = check_outputs(a, count)?;
+    // Step 2: with the volume's size once its header is read (or its scene's size known),
+    // before its voxels are read or made.
+    let loading = Rc::new(Cell::new(0u64));
+    let plan = {
+        let (loading, flags_only) = (loading.clone(), flags_only.clone());
+        Rc::new(
+            move |dims: [usize; 3], ty: sampar_core::VoxelType, reading: u64| {
+                loading.set(reading);
+                let voxels = dims.iter().map(|&n| n as u64).fold(1, u64::saturating_mul);
+                Estimate {
+                    volume_bytes: voxels.saturating_mul(ty.size() as u64),
+                    loading_bytes: reading,
+                    ..flags_only.clone()
+                }
+                .check(HINT)
+            },
+        )
+    };
+    let input = load_input_planned(&a.input, Some(plan))?;
+    let camera = camera_for(a, &input.volume)?;
+    let tf = transfer_for(a, &input)?;
+    let scene = input.scene;
+    let load_seconds = input.load_seconds;
+    let settings = settings_for(a, &input.volume, &tf)?;
+    check_engine_options(a, settings.engine)?;
+    // Step 3: the render's whole estimate, every view of the orbit included, before anything
+    // is allocated for it.
+    let shape = Shape::of(&input.volume);
+    let distinct = if orbit { count } else { 1 };
+    let mut cameras = (0..distinct).filter_map(|n| frame_camera(a, &camera, n, count).ok());
+    let estimate = Estimate {
+        loading_bytes: loading.get(),
+        frames_bytes: flags_only.frames_bytes,
+        ..estimate::render_estimate(&shape, &settings, &mut cameras)
+    };
+    estimate.check(HINT)?;
+    // Step 4: render, with a progress bar for anything that lasts over a second: over the
+    // rows of one frame, or over the frames.
+    let many = count > 1;
+    let bar = if many {
+        let bar = ProgressBar::with_draw_target(Some(count as u64), ProgressDrawTarget::hidden());
+        bar.set_style(
+            ProgressStyle::with_template(
+                "{spinner} rendering [{bar:40}] {pos}/{len} frames, {eta} left",
+            )
+            .expect("valid template")
+            .progress_chars("=> "),
+        );
+        bar
+    } else {
+        progress_bar(camera.height() as u64)
+    };
+    let show = !a.quiet && std::io::stderr().is_terminal();
+    let started = Instant::now();
+    let shown = std::sync::atomic::AtomicBool::new(false);
+    let reveal = || {
+        if show
+            && started.elapsed().as_secs_f64() > 1.0
+            && !shown.swap(true, std::sync::atomic::Ordering::Relaxed)
+        {
+            bar.set_draw_target(ProgressDrawTarget::stderr());
+        }
+    };
+    let progress = |rows: u64, total: u64| {
+        if many {
+            return;
+        }
+        if bar.length() != Some(total) {
+            bar.set_length(total);
+        }
+        bar.inc(rows);
+        reveal();
+    };
+    let pyramid = Pyramid::new(Arc::new(input.volume));
+    let renderer = render::Renderer::new(&pyramid, &tf, &settings)?;
+    let keep = a.stats.is_some();
+    let mut frame_seconds = Vec::new();
+    let (mut seconds_sum, mut frames) = (0.0, Vec::new());
+    let mut first: Option<RenderStats> = None;
+    let mut write_seconds = 0.0;
+    let mut last = None;
+    let mut outputs = Transaction::default();
+    for n in 0..count {
+        let cam = frame_camera(a, &camera, n, count)?;
+        renderer.prepare(&cam)?;
+        let (image, stats) = renderer.render(&cam, &progress)?;
+        seconds_sum += stats.render_seconds;
+        // Step 5: outputs, each written whole to a temporary file (an orbit's every frame),
+        // put in place together once all are written.
+        if orbit {
+            let write_start = Instant::now();
+            stage_frame(a, &image, Some(n), image_format, &mut outputs)?;
+            write_seconds += write_start.elapsed().as_secs_f64();
+        } else {
+            last = Some(image);
+        }
+        if many {
+            bar.inc(1);
+            reveal();
+        }
+        if keep {
+            frame_seconds.push(stats.render_seconds);
+            frames.push(stats.clone());
+        }
+        first.get_or_insert(stats);
+    }
+    bar.finish_and_clear();
+    if let Some(image) = &last {
+        let write_start = Instant::now();
+        stage_frame(a, image, None, image_format, &mut outputs)?;
+        write_seconds += write_start.elapsed().as_secs_f64();
+    }
+    let first = first.expect("at least one frame");
+    let prepare_seconds = renderer.prepare_seconds();
+    if let Some(path) = &a.stats {
+        let context = StatsContext {
+            a,
+            pyramid: &pyramid,
+            camera: &camera,
+            settings: &settings,
+            tf: &tf,
+            scene: scene.is_some(),
+            estimate: &estimate,
+        };
+        let timings = stats_file::Timings {
+            load_seconds,
+            prepare_seconds,
+            render_seconds: seconds_sum,
+            write_seconds,
+        };
+        let text = stats_text(
+            &context,
+            &first,
+            frame_seconds,
+            timings,
+            many.then_some(&frames),
+        );
+        outputs.add(sampar_core::output::stage_bytes(path, text.as_bytes())?);
+    }
+    outputs.commit()?;
+    if !a.quiet {
+        summary(a, &camera, &first, count, seconds_sum, prepare_seconds);
+    }
+    Ok(())
+}
+
+/// What the stats file says of the run beside its frames.
+struct StatsContext<'a> {
+    a: &'a RenderArgs,
+    pyramid: &'a Pyramid,
+    camera: &'a Camera,
+    settings: &'a render::RenderSettings,
+    tf: &'a sampar_core::transfer::TransferFunction,
+    scene: bool,
+    estimate: &'a Estimate,
+}
+
+/// The `--stats` JSON (`docs/stats.md`).
+fn stats_text(
+    c: &StatsContext,
+    first: &RenderStats,
+    frame_seconds: Vec<f64>,
+    timings: stats_file::Timings,
+    frames: Option<&Vec<RenderStats>>,
+) -> String {
+    let (settings, camera) = (c.settings, c.camera);
+    let mut frame = first.clone();
+    frame.prepare_seconds = timings.prepare_seconds;
+    // The camera in the frame is in the volume's native frame; an oriented volume's world too.
+    let orientation = c.pyramid.level(0).orientation().map(|o| {
+        let world = |p: glam::DVec3| o.world_from_native_point(p).to_array();
+        stats_file::OrientationStats {
+            source: o.source().to_string(),
+            axes: o.axis_codes(),
+            anatomical: o.is_anatomical(),
+            world_eye: world(camera.eye()),
+            world_target: world(camera.target()),
+            world_up: (o.rotation() * camera.up()).to_array(),
+        }
+    });
+    let (limit_bytes, limit_source) = sampar_core::memory::limit();
+    let file = stats_file::StatsFile {
+        frame,
+        frame_render_seconds: frame_seconds,
+        timings,
+        orientation,
+        settings: stats_file::SettingsStats {
+            step: settings.raycast.step,
+            spp: settings.raycast.spp,
+            kernel: settings.shearwarp.kernel.to_string(),
+            pyramid: if settings.engine == Engine::Raycast {
+                settings.raycast.mip
+            } else {
+                settings.shearwarp.mip
+            },
+            mode: settings.shearwarp.mode.name(),
+            skip: settings.shearwarp.skip,
+            simd: settings.shearwarp.simd,
+            base_scale: settings.shearwarp.base_scale.name(),
+            preintegrate: settings.shearwarp.preintegrate,
+            shade: settings.shearwarp.shading.map(|s| stats_file::ShadeStats {
+                ambient: s.ambient,
+                diffuse: s.diffuse,
+                specular: s.specular,
+                specular_power: s.power,
+            }),
+            transfer_function_unit: c.tf.unit(),
+            scene: c
+                .scene
+                .then(|| c.a.input.scene.clone().unwrap_or_else(|| "blobs".into())),
+        },
+        memory: stats_file::MemoryStats {
+            estimate_bytes: c.estimate.total(),
+            estimate: c.estimate.clone(),
+            limit_bytes,
+            limit_source,
+            peak_resident_bytes: sampar_core::memory::peak_resident_bytes(),
+        },
+        frames: frames.map(|f| f.iter().map(stats_file::FrameStats::of).collect()),
+    };
+    serde_json::to_string_pretty(&file).expect("the stats serialise")
+}
+
+/// The summary lines on stderr.
+fn summary(
+    a: &RenderArgs,
+    camera: &Camera,
+    stats: &RenderStats,
+    count: usize,
+    seconds_sum: f64,
+    prepare_seconds: f64,
+) {
+    let shown = sampar_core::text::shown(&a.output);
+    let what = if a.orbit.is_some() {
+        format!("{shown}_NNN")
+    } else {
+        shown
+    };
+    eprintln!(
+        "{what}: {}x{} {} {} in {:.2} s ({} samples, {:.1} M samples/s, {} threads)",
+        camera.width(),
+        camera.height(),
+        stats.engine,
+        stats.camera.projection,
+        stats.render_seconds,
+        stats.samples,
+        stats.samples_per_second / 1e6,
+        stats.threads
+    );
+    if count > 1 {
+        let mean = seconds_sum / count as f64;
+        eprintln!(
+            "{count} frames: {:.2} ms per frame on average ({:.1} frames/s), {:.3} s of one-time \
+             preparation",
+            mean * 1e3,
+            1.0 / mean.max(1e-12),
+            prepare_seconds
+        );
+    }
+}
