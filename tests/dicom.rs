@@ -771,3 +771,44 @@ fn dicom_a_deflated_file_whose_header_outgrows_the_first_read() {
     // Named instead of its folder: its series, as for any file.
     assert_eq!(load(&long).unwrap().dims(), [5, 4, 3]);
 }
+
+/// A deflated file whose pixel data are followed by 256 MiB of padding (a deflate bomb of a
+/// few hundred kilobytes behind a 5x4 image) is refused at the size its image allows, not at
+/// the volume limit; and reading another series of its folder inflates its header alone.
+#[test]
+fn a_dicom_deflate_bomb_is_bounded_by_its_image() {
+    let dir = TempDir::new("dicom-deflate-bomb");
+    let mut slices = axial(3, 0.0, 2.0);
+    for s in &mut slices {
+        s.transfer_syntax = DEFLATE;
+    }
+    write_series(&dir, &slices);
+    let mut bomb = slices[0].clone();
+    bomb.series = "1.2.826.0.1.3680043.2.99".into();
+    bomb.instance = 99;
+    let path = dir.path("BOMB");
+    write_slice(&path, &bomb);
+    let mut obj = dicom_object::open_file(&path).unwrap().into_inner();
+    // Data set trailing padding (FFFC,FFFC) after the pixel data: zeros inflate 1000-fold.
+    obj.put(DataElement::new(
+        dicom_core::Tag(0xFFFC, 0xFFFC),
+        VR::OB,
+        PrimitiveValue::from(vec![0u8; 256 << 20]),
+    ));
+    write_object(obj, DEFLATE, "1.2.826.0.1.3680043.2.2.99", &path);
+    assert!(
+        std::fs::metadata(&path).unwrap().len() < 2 << 20,
+        "a small file"
+    );
+    let message = load(&path).unwrap_err().to_string();
+    assert!(message.contains("inflates to more than"), "{message}");
+    // The other series of the folder, named by one of its files: its volume, in time.
+    let start = std::time::Instant::now();
+    let other = std::fs::read_dir(&dir.0)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .find(|p| p.file_name().unwrap() != "BOMB")
+        .unwrap();
+    assert_eq!(load(&other).unwrap().dims(), [5, 4, 3]);
+    println!("the other series read in {:?}", start.elapsed());
+}

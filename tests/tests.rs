@@ -23,6 +23,8 @@ mod orientation;
 mod preintegrate;
 mod pyramid;
 mod raycast;
+mod reliability;
+mod reliability_view;
 mod shading;
 mod shearwarp;
 mod skew;

@@ -478,6 +478,11 @@ fn usage_line(e: &clap::Error, command: Option<&str>) -> String {
     if let Some(c) = command {
         return format!("{first}\nFor more information, try 'sampar-cli {c} --help'.");
     }
+    if e.kind() == clap::error::ErrorKind::InvalidSubcommand
+        || e.kind() == clap::error::ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand
+    {
+        return format!("{first}\nFor more information, try 'sampar-cli --help'.");
+    }
     // clap's usage line names the command the hint is for ("Usage: sampar-cli render ...").
     let command = text
         .lines()

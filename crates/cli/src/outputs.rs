@@ -91,6 +91,8 @@ pub(crate) struct OutputNames<'a> {
     seen: HashMap<PathBuf, String>,
     /// Canonical directories, looked up once each.
     dirs: HashMap<PathBuf, PathBuf>,
+    /// The names in each directory that holds an output, listed once when first met.
+    listed: HashMap<PathBuf, std::collections::HashSet<std::ffi::OsString>>,
 }
 
 impl<'a> OutputNames<'a> {
@@ -99,17 +101,41 @@ impl<'a> OutputNames<'a> {
             inputs,
             seen: HashMap::new(),
             dirs: HashMap::new(),
+            listed: HashMap::new(),
         }
     }
 
     /// Checks the output `path` given by `flag`.
     pub(crate) fn add(&mut self, flag: &str, path: &Path) -> Result<(), CliError> {
+        // A new name in a directory already checked is a new file there: no look at the disk
+        // (an orbit's 100,000 names are checked in a moment).
+        let dir = match path.parent() {
+            Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
+            _ => PathBuf::from("."),
+        };
+        if let (Some(names), Some(name)) = (self.listed.get(&dir), path.file_name()) {
+            if !names.contains(name) {
+                let id = self.identity(path);
+                return self.remember(flag, path, id);
+            }
+        }
         let target = resolve_output(path)?;
+        if let (OutputTarget::File(_), Ok(entries)) = (&target, std::fs::read_dir(&dir)) {
+            if !self.listed.contains_key(&dir) {
+                let names = entries.filter_map(|e| e.ok()).map(|e| e.file_name());
+                self.listed.insert(dir.clone(), names.collect());
+            }
+        }
         self.inputs.check(flag, path, &target)?;
         let OutputTarget::File(file) = &target else {
             return Ok(()); // a device may take several outputs
         };
         let id = self.identity(file);
+        self.remember(flag, path, id)
+    }
+
+    /// Records output `path` of `flag` as identity `id`, refusing a second output there.
+    fn remember(&mut self, flag: &str, path: &Path, id: PathBuf) -> Result<(), CliError> {
         if let Some(other) = self.seen.get(&id) {
             return Err(CliError::Core(sampar_core::Error::Output {
                 path: path.to_path_buf(),

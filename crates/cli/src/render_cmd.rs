@@ -245,8 +245,13 @@ pub(crate) fn render_command(a: &RenderArgs) -> Result<(), CliError> {
     // Step 3: the render's whole estimate, every view of the orbit included, before anything
     // is allocated for it.
     let shape = Shape::of(&input.volume);
+    // An orbit's views change smoothly with the angle: at most 3600 of them (every 0.1 degree)
+    // tell the axes and the largest base plane.
     let distinct = if orbit { count } else { 1 };
-    let mut cameras = (0..distinct).filter_map(|n| frame_camera(a, &camera, n, count).ok());
+    let step = distinct.div_ceil(3600);
+    let mut cameras = (0..distinct)
+        .step_by(step)
+        .filter_map(|n| frame_camera(a, &camera, n, count).ok());
     let estimate = Estimate {
         loading_bytes: loading.get(),
         frames_bytes: flags_only.frames_bytes,

@@ -73,10 +73,11 @@ impl Shape {
 pub const IMAGE_BYTES_PER_PIXEL: u64 = 48;
 
 /// Bytes per base-plane pixel of shear-warp (RGBA `f32` and its transmittance and
-/// per-band working rows) and of the emulator (its per-pixel state and the partial sums of
-/// the slices in flight), as `Renderer::check_memory` counts them.
+/// per-band working rows) and of the emulator (its per-pixel state, the partial sums of the
+/// slices in flight and its counters): the emulator's peak was measured at about 700 bytes
+/// per base-plane pixel (`tests/reliability.rs`, the peak against the estimate).
 const BASE_BYTES_SHEARWARP: u64 = 32;
-const BASE_BYTES_EMULATOR: u64 = 200;
+const BASE_BYTES_EMULATOR: u64 = 1024;
 
 /// What rendering `shape` with `settings` from every camera of `cameras` takes, the loading
 /// of the volume not included ([`Estimate::loading_bytes`] is the reader's to say).

@@ -432,10 +432,12 @@ enum StagedKind {
     Done,
 }
 
-/// The temporary files of this process that exist now.
-static TEMPORARIES: std::sync::Mutex<Vec<PathBuf>> = std::sync::Mutex::new(Vec::new());
+/// The temporary files of this process that exist now (a set: an orbit stages one per frame
+/// and takes each off again).
+static TEMPORARIES: std::sync::Mutex<Option<std::collections::HashSet<PathBuf>>> =
+    std::sync::Mutex::new(None);
 
-fn temporaries() -> std::sync::MutexGuard<'static, Vec<PathBuf>> {
+fn temporaries() -> std::sync::MutexGuard<'static, Option<std::collections::HashSet<PathBuf>>> {
     TEMPORARIES.lock().unwrap_or_else(|e| e.into_inner())
 }
 
@@ -443,8 +445,8 @@ fn temporaries() -> std::sync::MutexGuard<'static, Vec<PathBuf>> {
 /// no other thread makes or renames one afterwards: for a process about to end on a signal
 /// (the CLI's SIGINT and SIGTERM handler), which then leaves no temporary file behind.
 pub fn abandon_temporaries() {
-    let mut list = temporaries();
-    for tmp in list.drain(..) {
+    let list = temporaries();
+    for tmp in list.iter().flatten() {
         let _ = std::fs::remove_file(tmp);
     }
     std::mem::forget(list);
@@ -477,7 +479,8 @@ fn write_temporary(
             .create_new(true)
             .open(&tmp)
             .map_err(|e| io_reason(&e))?;
-        list.push(tmp.clone());
+        list.get_or_insert_with(Default::default)
+            .insert(tmp.clone());
         file
     };
     let written = (|| {
@@ -499,7 +502,9 @@ fn forget_temporary(tmp: &Path, remove: bool) {
     if remove {
         let _ = std::fs::remove_file(tmp);
     }
-    list.retain(|p| p != tmp);
+    if let Some(list) = list.as_mut() {
+        list.remove(tmp);
+    }
 }
 
 /// Writes the output `path` through `fill` whole, to a temporary file beside its
