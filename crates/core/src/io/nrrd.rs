@@ -822,7 +822,11 @@ fn read_voxels(
                         path: data_path,
                         expected,
                         actual: counted.saturating_sub(skip),
-                        what: format!("{what}; the decompressed data end there"),
+                        what: if counted > total {
+                            format!("{what}; the data goes on past the expected end")
+                        } else {
+                            format!("{what}; the decompressed data end there")
+                        },
                     });
                 }
                 reader
