@@ -589,16 +589,26 @@ fn a_gzip_nrrd_declaring_more_than_it_holds_is_refused_in_little_memory() {
     );
 }
 
-/// Waits for `child`: its exit code and its peak resident memory in KiB (`wait4`).
+/// Waits for `child`: its exit code and the largest peak resident memory (`VmHWM` of its
+/// `/proc/PID/status`, its own after exec: `wait4`'s figure would carry this big test
+/// process's from before the exec) seen while it ran, in KiB.
 #[cfg(target_os = "linux")]
-fn wait_measured(child: std::process::Child) -> (Option<i32>, u64) {
-    let pid = child.id() as i32;
-    let mut status = 0;
-    // SAFETY: an all-zero rusage is valid; wait4 writes it and the status of our own child.
-    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
-    let rc = unsafe { libc::wait4(pid, &mut status, 0, &mut usage) };
-    assert_eq!(rc, pid);
-    std::mem::forget(child);
-    let code = libc::WIFEXITED(status).then(|| libc::WEXITSTATUS(status));
-    (code, usage.ru_maxrss as u64)
+fn wait_measured(mut child: std::process::Child) -> (Option<i32>, u64) {
+    let status_file = format!("/proc/{}/status", child.id());
+    let mut peak = 0;
+    loop {
+        if let Ok(text) = std::fs::read_to_string(&status_file) {
+            if let Some(kb) = text
+                .lines()
+                .find(|l| l.starts_with("VmHWM:"))
+                .and_then(|l| l.split_whitespace().nth(1)?.parse::<u64>().ok())
+            {
+                peak = peak.max(kb);
+            }
+        }
+        if let Some(status) = child.try_wait().unwrap() {
+            return (status.code(), peak);
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
 }
