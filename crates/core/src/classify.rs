@@ -321,6 +321,11 @@ impl Classifier {
     pub fn exponent(&self, d: f64) -> f32 {
         (d * self.inv_unit) as f32
     }
+
+    /// `1 / unit`, by which [`Classifier::exponent`] scales a length.
+    pub fn inv_unit(&self) -> f64 {
+        self.inv_unit
+    }
 }
 
 /// The opacity exponent of sample slice `k` of `nk`: the first and last slices stand for half
@@ -398,6 +403,56 @@ impl SubSteps {
         let h = ell / self.n as f64;
         (classifier.exponent(h), classifier.exponent(0.5 * h))
     }
+
+    /// [`SubSteps::exponents`] of a row of rays whose slice steps have the squared in-slice
+    /// lengths `x2[c] + y2` and the squared slice spacing `z2`, into `full` and `half`: the
+    /// step length `sqrt((x2 + y2) + z2)` of `Factorization::step_length_from` and the same
+    /// operations in `f64`, in a loop the compiler vectorizes (AVX2 where the CPU has it).
+    pub fn row_exponents(
+        &self,
+        classifier: &Classifier,
+        (x2, y2, z2): (&[f64], f64, f64),
+        full: &mut [f32],
+        half: &mut [f32],
+    ) {
+        let (n, inv) = (self.n as f64, classifier.inv_unit);
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2.
+            unsafe { row_exponents_avx2(x2, (y2, z2, n, inv), full, half) };
+            return;
+        }
+        row_exponents_portable(x2, (y2, z2, n, inv), full, half);
+    }
+}
+
+/// [`SubSteps::row_exponents`]: per ray `ell = sqrt((x2 + y2) + z2)`, `h = ell / n`, then
+/// `h / unit` and `(0.5 h) / unit` rounded to `f32` (`Classifier::exponent`).
+#[inline(always)]
+fn row_exponents_portable(
+    x2: &[f64],
+    (y2, z2, n, inv): (f64, f64, f64, f64),
+    full: &mut [f32],
+    half: &mut [f32],
+) {
+    for ((&x, f), h) in x2.iter().zip(full.iter_mut()).zip(half.iter_mut()) {
+        let ell = ((x + y2) + z2).sqrt();
+        let step = ell / n;
+        *f = (step * inv) as f32;
+        *h = ((0.5 * step) * inv) as f32;
+    }
+}
+
+/// [`row_exponents_portable`] compiled for AVX2: four rays per `f64` vector.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn row_exponents_avx2(
+    x2: &[f64],
+    consts: (f64, f64, f64, f64),
+    full: &mut [f32],
+    half: &mut [f32],
+) {
+    row_exponents_portable(x2, consts, full, half)
 }
 
 /// `v_j` of [`SubSteps`] in `f32`: `min(max(p + (s - p) w, min(p, s)), max(p, s))`.

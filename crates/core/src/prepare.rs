@@ -31,9 +31,6 @@ pub struct Prepared<'a> {
     value_range: (f64, f64),
     /// `slices[c][l]`: level `l` in slice order for principal axis `c`.
     slices: [Vec<OnceLock<SliceLevel<'a>>>; 3],
-    /// `gradients[c][g][l]`: gradient component `g` of level `l` (`shade.rs`) in slice order
-    /// for principal axis `c`, made on first use by a shaded render.
-    gradients: [[Vec<OnceLock<SliceLevel<'a>>>; 3]; 3],
     /// Least recently used first.
     occupancy: Mutex<Vec<Arc<Occupancy>>>,
     /// The bytes of occupancy kept ([`Prepared::occupancy`]).
@@ -100,9 +97,6 @@ impl<'a> Prepared<'a> {
             pyramid,
             value_range: pyramid.base().value_range(),
             slices: std::array::from_fn(|_| (0..=top).map(|_| OnceLock::new()).collect()),
-            gradients: std::array::from_fn(|_| {
-                std::array::from_fn(|_| (0..=top).map(|_| OnceLock::new()).collect())
-            }),
             occupancy: Mutex::new(Vec::new()),
             occupancy_budget: (pyramid.base().len() as u64)
                 .saturating_mul(OCCUPANCY_BITS_PER_VOXEL / 8)
@@ -180,32 +174,10 @@ impl<'a> Prepared<'a> {
         })
     }
 
-    /// Component `component` (object axis) of the gradient of level `level` (central
-    /// differences over the level's own voxels and spacing, `shade::gradient_component`), in
-    /// slice order for principal axis `axis`, made on first use.
-    pub fn gradient_level(&self, axis: usize, level: u32, component: usize) -> &SliceLevel<'a> {
-        self.gradients[axis][component][level as usize].get_or_init(|| {
-            let volume = self.pyramid.level(level);
-            let dims = volume.dims();
-            let g = crate::shade::gradient_component(volume, component);
-            let ndims = [dims[(axis + 1) % 3], dims[(axis + 2) % 3], dims[axis]];
-            let g = if axis == 2 {
-                g
-            } else {
-                permute(&g, dims, axis)
-            };
-            SliceLevel {
-                dims: ndims,
-                data: SliceData::Owned(VoxelData::F32(g)),
-            }
-        })
-    }
-
     /// Bytes of the slice-ordered copies made so far (the borrowed z-axis levels not counted).
     pub fn copy_bytes(&self) -> u64 {
         self.slices
             .iter()
-            .chain(self.gradients.iter().flatten())
             .flatten()
             .filter_map(|s| s.get())
             .filter_map(|s| match &s.data {
@@ -267,18 +239,6 @@ impl SliceLevel<'_> {
         match &self.data {
             SliceData::Borrowed(d) => d,
             SliceData::Owned(d) => d,
-        }
-    }
-
-    /// Row `j` of stored slice `kk` in its stored type, from its first voxel to the end of the
-    /// level's data (so vector loads past the row's end stay in the data).
-    pub fn raw_row(&self, kk: usize, j: usize) -> crate::lanes::RawRow<'_> {
-        let start = self.dims[0] * (j + self.dims[1] * kk);
-        match self.data() {
-            VoxelData::U8(v) => crate::lanes::RawRow::U8(&v[start..]),
-            VoxelData::U16(v) => crate::lanes::RawRow::U16(&v[start..]),
-            VoxelData::I16(v) => crate::lanes::RawRow::I16(&v[start..]),
-            VoxelData::F32(v) => crate::lanes::RawRow::F32(&v[start..]),
         }
     }
 

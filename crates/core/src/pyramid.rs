@@ -121,6 +121,16 @@ impl Pyramid {
         dims_at(self.base.dims(), l)
     }
 
+    /// The spacing of level `l`, the base's doubled `l` times (as each level's downsampling
+    /// doubles it), without building it.
+    pub fn level_spacing(&self, l: u32) -> [f64; 3] {
+        let mut s = self.base.spacing();
+        for _ in 0..l {
+            s = s.map(|x| x * 2.0);
+        }
+        s
+    }
+
     /// Bytes of voxel data in the levels `>= 1` built so far.
     pub fn overhead_bytes(&self) -> u64 {
         self.levels

@@ -190,8 +190,10 @@ struct Frame<'a, 'p, W> {
     taps: usize,
     geometries: Vec<LevelGeometry>,
     levels: Vec<Option<&'p SliceLevel<'p>>>,
-    /// Per level, with shading: its gradient components in slice order.
-    gradients: Vec<Option<[&'p SliceLevel<'p>; 3]>>,
+    /// With shading: the slice-order axis of each gradient component (object axes x, y, z),
+    /// and per level the divisors of its differences along each (`band::Field`).
+    gradient_axes: [usize; 3],
+    gradient_steps: Vec<[(f32, f32); 3]>,
     /// With shading: the coefficients and the flat threshold.
     shade: Option<(Shading, f32)>,
     /// Per level, one occupancy per transparent core ([`occupancy_for`]; none without
@@ -400,11 +402,6 @@ pub fn prepare_view(
     let axis = f.permutation.axes[2];
     for &l in &used {
         prepared.slice_level(axis, l);
-        if settings.shading.is_some() && settings.mode == ProjectionMode::Composite {
-            for g in 0..3 {
-                prepared.gradient_level(axis, l, g);
-            }
-        }
         if settings.skips() {
             with_arith!(settings.arith, |arith| {
                 let table = WeightTable::new(settings.kernel, arith);
@@ -543,10 +540,13 @@ fn composite<A: Arithmetic, L: Lanes<A>>(
     let shading = settings
         .shading
         .filter(|_| settings.mode == ProjectionMode::Composite);
-    let gradients = (0..=top)
+    // The gradient's component along object axis `g` lies along slice-order axis
+    // `(g - c - 1) mod 3` for principal axis `c`; its divisors are the level's spacing.
+    let gradient_axes = [0, 1, 2].map(|g| (g + 2 - axis) % 3);
+    let gradient_steps = (0..=top)
         .map(|l| {
-            (shading.is_some() && levels_used.contains(&l))
-                .then(|| [0, 1, 2].map(|g| prepared.gradient_level(axis, l, g)))
+            let s = pyramid.level_spacing(l);
+            [0, 1, 2].map(|g| (s[g] as f32, (2.0 * s[g]) as f32))
         })
         .collect();
     let flat = crate::shade::flat_threshold(prepared.value_range()) as f32;
@@ -558,7 +558,8 @@ fn composite<A: Arithmetic, L: Lanes<A>>(
         taps: m,
         geometries,
         levels: data_levels,
-        gradients,
+        gradient_axes,
+        gradient_steps,
         shade: shading.map(|s| (s, flat)),
         cores: occupancy.iter().map(Vec::len).max().unwrap_or(0),
         occupancy,

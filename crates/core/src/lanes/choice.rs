@@ -170,10 +170,9 @@ fn workload<L: Lanes<FloatArith>>(lanes: &L) -> f32 {
         len: 2,
     };
     let refs: Vec<&[f32]> = rows.iter().map(|r| r.as_slice()).collect();
-    let raw: Vec<super::RawRow<'_>> = rows.iter().map(|r| super::RawRow::F32(r)).collect();
     let taps = super::RowTaps {
         rows: &refs,
-        raw: &raw,
+        m: 2,
         idx: &idx,
         chunk_idx: &chunk_idx,
         w: &w,

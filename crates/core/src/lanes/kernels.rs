@@ -116,7 +116,7 @@ struct ChunkTaps {
 /// The tap source of chunk `c` of `taps`, its indices checked against rows of `row_len`.
 #[inline(always)]
 fn chunk_taps<S: Simd>(taps: &RowTaps<'_, f32, f32>, c: usize, row_len: usize) -> ChunkTaps {
-    let m = taps.raw.len();
+    let m = taps.m;
     let (lo, hi) = taps.chunk_idx[c];
     assert!(lo >= 0 && hi as usize + m <= row_len);
     // The chunk's taps lie in `lo .. hi + m`: where that fits in the window, each tap is a
@@ -157,7 +157,7 @@ unsafe fn i_pass_lanes<S: Simd>(
         None
     };
     let mut a = S::splat(0.0);
-    for l in 0..taps.raw.len() {
+    for l in 0..taps.m {
         let v = match window {
             Some(w) => S::permute(w, S::add_i(rel, S::splat_i(l as i32))),
             None => S::gather(row.as_ptr(), S::add_i(first, S::splat_i(l as i32))),
@@ -176,7 +176,7 @@ pub(crate) unsafe fn partials_row<S: Simd>(
     out: &mut [f32],
 ) -> u64 {
     let span = taps.stride;
-    if taps.rows.len() < taps.raw.len() {
+    if taps.rows.len() < taps.m {
         return 0;
     }
     let row_len = taps.rows.iter().map(|r| r.len()).min().unwrap_or(0);

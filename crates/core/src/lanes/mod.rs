@@ -28,40 +28,14 @@ pub struct Segments<'a> {
     pub r: &'a [f32],
 }
 
-/// A voxel row in its stored type, from its first voxel to the end of its level's data.
-#[derive(Clone, Copy, Debug)]
-pub enum RawRow<'a> {
-    U8(&'a [u8]),
-    U16(&'a [u16]),
-    I16(&'a [i16]),
-    F32(&'a [f32]),
-}
-
-impl RawRow<'_> {
-    /// Voxels from the row's start to the end of the data.
-    pub fn len(&self) -> usize {
-        match self {
-            RawRow::U8(v) => v.len(),
-            RawRow::U16(v) => v.len(),
-            RawRow::I16(v) => v.len(),
-            RawRow::F32(v) => v.len(),
-        }
-    }
-
-    /// Never empty in use; for clippy's sake.
-    pub fn is_empty(&self) -> bool {
-        self.len() == 0
-    }
-}
-
 /// What the i and j passes of one base row in one level slice read.
 #[derive(Clone, Copy)]
 pub struct RowTaps<'a, V, W> {
     /// The `M` voxel rows of the footprint converted to datapath values with `ROW_PAD` edge
     /// copies on each side (`rows[m]` for tap row `m`), or empty when not converted yet.
     pub(crate) rows: &'a [&'a [V]],
-    /// The same rows in their stored type (one per tap row).
-    pub(crate) raw: &'a [RawRow<'a>],
+    /// Taps per axis, `M` (the rows there are when converted).
+    pub(crate) m: usize,
     /// Per span column, the index of its first tap in a converted row.
     pub(crate) idx: &'a [i32],
     /// Per chunk, the least and greatest of its columns' `idx`.
@@ -180,7 +154,7 @@ pub trait Lanes<A: Arithmetic>: Sync {
         chunks: &[u64],
         out: &mut [A::V],
     ) {
-        let m = taps.raw.len();
+        let m = taps.m;
         for c in set_bits(chunks) {
             for col in c * CHUNK..(c + 1) * CHUNK {
                 let mut wi = [A::W::default(); MAX_TAPS];
@@ -480,7 +454,7 @@ impl<A: Arithmetic> Lanes<A> for Scalar {
         chunks: &mut [u64],
         out: &mut [A::V],
     ) -> u64 {
-        let m = taps.raw.len();
+        let m = taps.m;
         if taps.rows.len() < m {
             return 0;
         }
@@ -675,7 +649,7 @@ impl SoaRow {
 /// The lengths the vector `partials_row` kernels rely on: weight and output rows of whole
 /// chunks, chunk bounds for every chunk (those of `idx`: the kernels trust them).
 fn check_partials(taps: &RowTaps<'_, f32, f32>, chunks: &[u64], out: &[f32]) {
-    let (m, span) = (taps.raw.len(), taps.stride);
+    let (m, span) = (taps.m, taps.stride);
     assert!(taps.idx.len() >= span && out.len() >= span && taps.w.len() >= m * span);
     assert!(span.is_multiple_of(CHUNK) && (1..=MAX_TAPS).contains(&m));
     assert!(taps.chunk_idx.len() * CHUNK >= span && chunks.len() * 64 * CHUNK >= span);
@@ -1041,10 +1015,9 @@ mod tests {
             *x = next();
         }
         let refs: Vec<&[f32]> = rows.iter().map(|r| r.as_slice()).collect();
-        let raw: Vec<RawRow<'_>> = rows.iter().map(|r| RawRow::F32(r)).collect();
         let taps = RowTaps {
             rows: &refs,
-            raw: &raw,
+            m,
             idx: &idx,
             chunk_idx: &chunk_idx,
             w: &w,

@@ -45,6 +45,8 @@ struct Entry<V> {
     /// has the chunk's bit: the band's base rows that read one voxel row share it.
     i_pass: Vec<V>,
     i_done: Vec<u64>,
+    /// Value rows a gradient field's rows are computed from ([`Field::row_into`]).
+    tmp: Vec<f32>,
 }
 
 /// The chunks of `wanted` not in `done` into `new`, and marks them done; true if any.
@@ -116,10 +118,13 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
     for (r, want) in wanted.iter().enumerate() {
         let Some((lo, hi)) = *want else { continue };
         let y2 = frame.row_sq[b0 + r];
-        for c in lo..=hi {
-            let ell = f.step_length_from(frame.col_sq[c], y2);
-            (r_full[r * span + c], r_half[r * span + c]) = steps.exponents(classifier, ell);
-        }
+        let z2 = f.spacing[2] * f.spacing[2];
+        steps.row_exponents(
+            classifier,
+            (&frame.col_sq[lo..=hi], y2, z2),
+            &mut r_full[r * span + lo..=r * span + hi],
+            &mut r_half[r * span + lo..=r * span + hi],
+        );
     }
     let mut neighbours = steps
         .between_slices()
@@ -155,6 +160,7 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
                     done: vec![0; rows * chunk_words],
                     i_pass: Vec::new(),
                     i_done: Vec::new(),
+                    tmp: Vec::new(),
                 })
                 .collect()
         })
@@ -324,10 +330,14 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
             // of each field.
             for n in 0..m {
                 let t = tables(frame, level, sl.taps[n]);
-                for (field, ring) in rings.iter_mut().enumerate() {
-                    let data = match field {
-                        0 => data,
-                        g => frame.gradients[level].expect("gradients prepared")[g - 1],
+                for (n_field, ring) in rings.iter_mut().enumerate() {
+                    let field = match n_field {
+                        0 => Field::Value(data),
+                        g => Field::Gradient {
+                            level: data,
+                            axis: frame.gradient_axes[g - 1],
+                            steps: frame.gradient_steps[level][g - 1],
+                        },
                     };
                     let entry = &mut ring[slot_of[n]];
                     let computed = row_partials(
@@ -335,7 +345,7 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
                         lanes,
                         table,
                         entry,
-                        data,
+                        &field,
                         t,
                         (b, r),
                         (span, chunk_words, m, nj, row_len),
@@ -456,6 +466,79 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
     counts
 }
 
+/// Where a field's converted rows come from: the value's level slice, or one component of
+/// its gradient, computed from the value's rows as they are converted (the differences of
+/// `shade::gradient_component`, in the same operations: the same bits as a stored gradient
+/// field, with no memory per voxel and nothing to prepare).
+pub(super) enum Field<'a, 'p> {
+    Value(&'a SliceLevel<'p>),
+    Gradient {
+        level: &'a SliceLevel<'p>,
+        /// The component's axis in slice order: 0 along the rows (`i`), 1 across them (`j`),
+        /// 2 across the slices (`k`).
+        axis: usize,
+        /// `(s, 2 s)` rounded to `f32`, `s` the level's spacing along the component's axis:
+        /// the divisors of the one-sided and central differences.
+        steps: (f32, f32),
+    },
+}
+
+impl Field<'_, '_> {
+    /// Row `j` of stored slice `kk` with [`ROW_PAD`] edge copies on each side, through
+    /// `conv` (`SliceLevel::row_into`'s layout).
+    /// `tmp` holds the value rows the differences read (kept, to save an allocation a row).
+    fn row_into<V: Copy>(
+        &self,
+        kk: usize,
+        j: usize,
+        out: &mut [V],
+        tmp: &mut Vec<f32>,
+        conv: impl Fn(f32) -> V,
+    ) {
+        let (level, axis, (d1, d2)) = match *self {
+            Field::Value(level) => return level.row_into(kk, j, ROW_PAD, out, conv),
+            Field::Gradient { level, axis, steps } => (level, axis, steps),
+        };
+        let [ni, nj, nk] = level.dims;
+        let n = [ni, nj, nk][axis];
+        let at = [0, j, kk][axis];
+        let body = &mut out[ROW_PAD..ROW_PAD + ni];
+        tmp.resize(2 * ni, 0.0);
+        let (a, b) = tmp.split_at_mut(ni);
+        if n < 2 {
+            body.iter_mut().for_each(|o| *o = conv(0.0));
+        } else if axis == 0 {
+            // Along the row: central differences inside, one-sided at both ends.
+            let v = a;
+            level.row_into(kk, j, 0, v, |x| x);
+            body[0] = conv((v[1] - v[0]) / d1);
+            for t in 1..ni - 1 {
+                body[t] = conv((v[t + 1] - v[t - 1]) / d2);
+            }
+            body[ni - 1] = conv((v[ni - 1] - v[ni - 2]) / d1);
+        } else {
+            // Across rows or slices: the neighbours' rows, one-sided at the faces.
+            let (lo, hi, d) = if at == 0 {
+                (0, 1, d1)
+            } else if at == n - 1 {
+                (n - 2, n - 1, d1)
+            } else {
+                (at - 1, at + 1, d2)
+            };
+            let row_at = |c: usize| if axis == 1 { (kk, c) } else { (c, j) };
+            let ((ka, ja), (kb, jb)) = (row_at(lo), row_at(hi));
+            level.row_into(ka, ja, 0, a, |x| x);
+            level.row_into(kb, jb, 0, b, |x| x);
+            for ((o, &x), &y) in body.iter_mut().zip(&*a).zip(&*b) {
+                *o = conv((y - x) / d);
+            }
+        }
+        let (first, last) = (out[ROW_PAD], out[ROW_PAD + ni - 1]);
+        out[..ROW_PAD].fill(first);
+        out[ROW_PAD + ni..ni + 2 * ROW_PAD].fill(last);
+    }
+}
+
 /// The partial sums of one field's level slice (`entry`, of `data`, tables `t`) for the chunks
 /// of band row `r` (base row `b`) set in `work` that it has not computed yet: first what the
 /// stored voxels serve directly, then the rest from rows converted (once) with their edge
@@ -466,7 +549,7 @@ fn row_partials<A: Arithmetic, L: Lanes<A>>(
     lanes: &L,
     table: &WeightTable<A::W>,
     entry: &mut Entry<A::V>,
-    data: &SliceLevel<'_>,
+    field: &Field<'_, '_>,
     t: &SliceTables<A::W>,
     (b, r): (usize, usize),
     (span, chunk_words, m, nj, row_len): (usize, usize, usize, usize, usize),
@@ -486,15 +569,11 @@ fn row_partials<A: Arithmetic, L: Lanes<A>>(
     for (mm, j) in js[..m].iter_mut().enumerate() {
         *j = (fj + mm as i64).clamp(0, nj as i64 - 1) as usize;
     }
-    let mut raw = [data.raw_row(t.kk, js[0]); MAX_TAPS];
-    for mm in 1..m {
-        raw[mm] = data.raw_row(t.kk, js[mm]);
-    }
     let wj = &table.rows()[wrow as usize];
     let b_row = &mut entry.b[r * span..(r + 1) * span];
     let taps = |rows| RowTaps {
         rows,
-        raw: &raw[..m],
+        m,
         idx: &t.idx,
         chunk_idx: &t.chunk_idx,
         w: &t.w,
@@ -508,7 +587,7 @@ fn row_partials<A: Arithmetic, L: Lanes<A>>(
             let slot = js[mm] - entry.jlo;
             if !entry.converted[slot] {
                 let dst = &mut entry.scratch[slot * row_len..(slot + 1) * row_len];
-                data.row_into(t.kk, js[mm], ROW_PAD, dst, |v| arith.voxel(v));
+                field.row_into(t.kk, js[mm], dst, &mut entry.tmp, |v| arith.voxel(v));
                 entry.converted[slot] = true;
             }
             *at_m = slot * row_len;
