@@ -56,7 +56,7 @@ fn issue13_gradients_are_central_differences_in_world_units() {
     }
     let inf = lit([f32::INFINITY, 0.0, 1.0], [0.0, 0.0, 1.0], 0.0, &s);
     assert_eq!((inf.a, inf.s), (1.0, 0.0));
-    // d^p by repeated multiplication: p = 3 at d = 0.5 is 0.125.
+    // d^p by squaring: p = 3 at d = 0.5 is 0.125.
     let half = lit(
         [1.0, 0.0, 3f32.sqrt()],
         [1.0, 0.0, 0.0],

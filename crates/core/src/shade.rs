@@ -6,15 +6,18 @@
 //!   ([`gradient_component`]).
 //! - At a sample the gradient is interpolated with the kernel and taps of the value.
 //! - `n = g / |g|`; below `1e-6` of the value range per world unit the sample is unshaded.
-//!   The gradient is scaled by its largest component first, so that no square overflows or
-//!   underflows whatever the spacing (down to `1e-30`) and the values.
+//!   The gradient is scaled by a power of two that brings its largest component near 1
+//!   first, so that no square overflows or underflows whatever the spacing (down to
+//!   `1e-30`) and the values.
+//! - Between slices (`--preintegrate N`), each value of a segment is lit by the gradient
+//!   between its ends' gradients, taken as the value is (`between`).
 //! - `l` points from the sample to the eye (perspective: along the ray, back to the eye) or is
 //!   `-f` (parallel); `d = |n · l|`.
 //! - `c' = c (ka + kd d) + ks d^p`, opacity unchanged.
 //!
 //! The datapath ([`lit`]) is `f32` with correctly rounded `+ - * / sqrt` in the order written,
-//! `d^p` by `p - 1` multiplications from the left; no libm call, so any engine that follows the
-//! order gets the same bits. [`lit_f64`] is the same model in `f64` for the ray caster.
+//! `d^p` by squaring ([`power`]); no libm call, so any engine that follows the order gets the
+//! same bits. [`lit_f64`] is the same model in `f64` for the ray caster.
 //!
 //! ```
 //! use sampar_core::shade::{lit, Shading};
@@ -108,11 +111,12 @@ impl Lit {
 /// same frame), unshaded when `|g| <= flat` ([`flat_threshold`]) or `|g|` is not finite.
 ///
 /// Order: unshaded unless every component is finite; `big = max(|gx|, max(|gy|, |gz|))`;
-/// `h = g / big` per component (so that no square below over- or underflows);
+/// `h = g 2^q` per component, `2^q` the power of two of [`unit_scale`] that brings `big` into
+/// `[1, 4)` (exact: no square below over- or underflows, whatever the spacing and the values);
 /// `m = (hx hx + hy hy) + hz hz`; `len = sqrt(m)`; unshaded unless `big len > flat` (a zero
-/// gradient gives `0 / 0`, NaN, and is unshaded); `n = h / len` per component;
-/// `dot = (nx lx + ny ly) + nz lz`; `d = min(|dot|, 1)`; `a = ka + kd d`;
-/// `d^p = ((d d) d) ...`; `s = ks d^p`.
+/// gradient gives 0 and is unshaded); `dot = (hx lx + hy ly) + hz lz`;
+/// `d = min(|dot / len|, 1)`; `a = ka + kd d`; `d^p` by [`power`]; `s = ks d^p`. One division
+/// and one square root.
 #[inline]
 pub fn lit(g: [f32; 3], l: [f32; 3], flat: f32, shading: &Shading) -> Lit {
     // Every component finite (a gradient that overflowed, or its NaN, is not lit).
@@ -120,24 +124,44 @@ pub fn lit(g: [f32; 3], l: [f32; 3], flat: f32, shading: &Shading) -> Lit {
         return Lit::UNSHADED;
     }
     let big = g[0].abs().max(g[1].abs().max(g[2].abs()));
-    let h = [g[0] / big, g[1] / big, g[2] / big];
+    let q = unit_scale(big);
+    let h = [g[0] * q, g[1] * q, g[2] * q];
     let m = (h[0] * h[0] + h[1] * h[1]) + h[2] * h[2];
     let len = m.sqrt();
     let size = big * len;
-    if size.is_nan() || size <= flat {
+    if !(size > flat) {
         return Lit::UNSHADED;
     }
-    let n = [h[0] / len, h[1] / len, h[2] / len];
-    let dot = (n[0] * l[0] + n[1] * l[1]) + n[2] * l[2];
-    let d = dot.abs().min(1.0);
-    let mut dp = d;
-    for _ in 1..shading.power {
-        dp *= d;
-    }
+    let dot = (h[0] * l[0] + h[1] * l[1]) + h[2] * l[2];
+    let d = (dot / len).abs().min(1.0);
     Lit {
         a: shading.ambient + shading.diffuse * d,
-        s: shading.specular * dp,
+        s: shading.specular * power(d, shading.power),
     }
+}
+
+/// The power of two `2^(127 - e)` (at least `2^-126`) for `x >= 0` of biased exponent `e`:
+/// `x 2^(127 - e)` lies in `[1, 2)` for normal `x` (in `[2, 4)` when `e = 254`), and the
+/// product is exact. From the exponent bits alone, as the vector lanes compute it.
+#[inline(always)]
+pub fn unit_scale(x: f32) -> f32 {
+    let e = (x.to_bits() >> 23) & 0xff;
+    f32::from_bits(((254 - e as i32).max(1) as u32) << 23)
+}
+
+/// `d^p` by squaring and multiplying, the bits of `p` from the highest down (`p >= 1`):
+/// `r = d`, then for each lower bit `r = r r`, and `r = r d` where the bit is set (`d^10` in
+/// four multiplications).
+#[inline(always)]
+pub fn power(d: f32, p: u32) -> f32 {
+    let mut r = d;
+    for bit in (0..31 - p.max(1).leading_zeros()).rev() {
+        r *= r;
+        if p >> bit & 1 == 1 {
+            r *= d;
+        }
+    }
+    r
 }
 
 /// [`lit`] in `f64` (the ray caster's model), returning `(a, s)`.
@@ -237,4 +261,43 @@ pub fn gradient_f64(volume: &Volume, i: usize, j: usize, k: usize) -> [f64; 3] {
             (at(c + 1) - at(c - 1)) / (2.0 * s[a])
         }
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `unit_scale` is a power of two that brings every finite `x >= 0` of normal size into
+    /// `[1, 4)` exactly (the product is `x` scaled, no rounding), at both ends of the range.
+    #[test]
+    fn unit_scale_brings_every_normal_magnitude_near_one_exactly() {
+        for e in 1u32..=254 {
+            for m in [0u32, 1, 0x40_0000, 0x7f_ffff] {
+                let x = f32::from_bits(e << 23 | m);
+                let q = unit_scale(x);
+                assert_eq!(q.to_bits() & 0x7f_ffff, 0, "a power of two for {x:e}");
+                let y = x * q;
+                assert!((1.0..4.0).contains(&y), "{x:e} scaled to {y}");
+                assert_eq!((y / q).to_bits(), x.to_bits(), "{x:e}: exact");
+            }
+        }
+    }
+
+    /// `power` gives `d^p` by squaring: exactly at powers of two, within a few ulp of the
+    /// repeated product elsewhere, and `d` itself for `p = 1`.
+    #[test]
+    fn power_by_squaring_is_the_power() {
+        assert_eq!(power(0.5, 10), 0.5f32.powi(10));
+        assert_eq!(power(0.7, 1), 0.7);
+        for p in 1..=128u32 {
+            for d in [0.0f32, 0.25, 0.9, 0.999, 1.0] {
+                let naive = (1..p).fold(d, |r, _| r * d) as f64;
+                let got = power(d, p) as f64;
+                assert!(
+                    (got - naive).abs() <= 1e-5 * naive.max(1e-30),
+                    "{d}^{p}: {got} {naive}"
+                );
+            }
+        }
+    }
 }

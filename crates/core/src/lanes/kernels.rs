@@ -517,30 +517,34 @@ unsafe fn lit<S: Simd>(g: [S::F; 3], l: [S::F; 3], flat: f32, shading: &Shading)
     // max(|gx|, max(|gy|, |gz|)): as f32::max where every component is finite (the other
     // lanes are not shaded).
     let big = S::max(ga[0], S::max(ga[1], ga[2]));
-    let h = [S::div(g[0], big), S::div(g[1], big), S::div(g[2], big)];
+    let q = S::unit_scale(big);
+    let h = [S::mul(g[0], q), S::mul(g[1], q), S::mul(g[2], q)];
     let m = S::add(
         S::add(S::mul(h[0], h[0]), S::mul(h[1], h[1])),
         S::mul(h[2], h[2]),
     );
     let len = S::sqrt(m);
-    // Shaded where every component is finite and big len > flat (ordered: a zero gradient
-    // gives NaN, not shaded).
+    // Shaded where every component is finite and big len > flat (ordered).
     let inf = S::splat(f32::INFINITY);
     let finite = S::and(
         S::lt(ga[0], inf),
         S::and(S::lt(ga[1], inf), S::lt(ga[2], inf)),
     );
     let shaded = S::and(S::gt(S::mul(big, len), S::splat(flat)), finite);
-    let n = [S::div(h[0], len), S::div(h[1], len), S::div(h[2], len)];
     let dot = S::add(
-        S::add(S::mul(n[0], l[0]), S::mul(n[1], l[1])),
-        S::mul(n[2], l[2]),
+        S::add(S::mul(h[0], l[0]), S::mul(h[1], l[1])),
+        S::mul(h[2], l[2]),
     );
-    // min(|dot|, 1), 1 for NaN as f32::min gives.
-    let d = S::min(S::abs(dot), S::splat(1.0));
+    // min(|dot / len|, 1), 1 for NaN as f32::min gives.
+    let d = S::min(S::abs(S::div(dot, len)), S::splat(1.0));
+    // d^p by squaring, the bits of p from the highest down (`shade::power`).
+    let p = shading.power.max(1);
     let mut dp = d;
-    for _ in 1..shading.power {
-        dp = S::mul(dp, d);
+    for bit in (0..31 - p.leading_zeros()).rev() {
+        dp = S::mul(dp, dp);
+        if p >> bit & 1 == 1 {
+            dp = S::mul(dp, d);
+        }
     }
     let a = S::add(
         S::splat(shading.ambient),
@@ -725,6 +729,68 @@ mod tests {
                 for (x, g) in lanes.iter().zip(&got) {
                     let want = classify::one_minus_exp2(*x);
                     assert_eq!(g.to_bits(), want.to_bits(), "{}: 1 - 2^{x:e}", S::NAME);
+                }
+            }
+        }
+        for_each_simd!(check);
+    }
+
+    /// The lanes' lighting gives `shade::lit`'s bits for gradients of every size (down to
+    /// subnormal and up to near overflow), zero, infinite and NaN ones, and every power.
+    #[test]
+    fn lit_lanes_give_the_scalar_bits() {
+        fn check<S: Simd>() {
+            let mut state = 0x9e37_79b9_7f4a_7c15u64;
+            let mut next = || {
+                state ^= state << 13;
+                state ^= state >> 7;
+                state ^= state << 17;
+                (state >> 40) as f32 / (1u64 << 24) as f32 - 0.5
+            };
+            let scales = [1e-40f32, 1e-30, 1e-6, 1.0, 3e4, 1e30, 3e38];
+            let specials = [0.0f32, -0.0, f32::INFINITY, f32::NAN];
+            let lanes = S::LANES;
+            for power in [1, 2, 10, 127] {
+                let shading = Shading {
+                    power,
+                    ..Shading::default()
+                };
+                for round in 0..64 {
+                    let scale = scales[round % scales.len()];
+                    let mut g = vec![[0f32; 3]; lanes];
+                    let mut l = vec![[0f32; 3]; lanes];
+                    for q in 0..lanes {
+                        g[q] = [next() * scale, next() * scale, next() * scale];
+                        if (q + round) % 9 == 0 {
+                            g[q][q % 3] = specials[(q + round) % 4];
+                        }
+                        let v = [next(), next(), next() + 0.6];
+                        let n = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+                        l[q] = v.map(|x| x / n);
+                    }
+                    let flat = 1e-6 * scale;
+                    let column = |m: &Vec<[f32; 3]>, a: usize| -> Vec<f32> {
+                        m.iter().map(|x| x[a]).collect()
+                    };
+                    let (mut a, mut s) = (vec![0f32; lanes], vec![0f32; lanes]);
+                    // SAFETY: `for_each_simd` runs only lane types the CPU has.
+                    unsafe {
+                        let gv = [0, 1, 2].map(|c| S::load(column(&g, c).as_ptr()));
+                        let lv = [0, 1, 2].map(|c| S::load(column(&l, c).as_ptr()));
+                        let (av, sv) = lit::<S>(gv, lv, flat, &shading);
+                        S::store(a.as_mut_ptr(), av);
+                        S::store(s.as_mut_ptr(), sv);
+                    }
+                    for q in 0..lanes {
+                        let want = crate::shade::lit(g[q], l[q], flat, &shading);
+                        assert_eq!(
+                            (a[q].to_bits(), s[q].to_bits()),
+                            (want.a.to_bits(), want.s.to_bits()),
+                            "{}: g {:?}, p {power}",
+                            S::NAME,
+                            g[q]
+                        );
+                    }
                 }
             }
         }

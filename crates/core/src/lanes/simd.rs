@@ -75,6 +75,9 @@ pub(crate) trait Simd: Copy + Send + Sync + 'static {
     unsafe fn trunc_i(a: Self::F) -> Self::I;
     /// `2^n` from its exponent bits, `(n + 127) << 23` (for `-126 <= n <= 127`).
     unsafe fn exp2_i(n: Self::I) -> Self::F;
+    /// `shade::unit_scale` lane by lane: the power of two `2^max(127 - e, -126)` for the
+    /// biased exponent `e` of `x >= 0`.
+    unsafe fn unit_scale(x: Self::F) -> Self::F;
     /// The least lane.
     unsafe fn min_lane_i(a: Self::I) -> i32;
     /// The greatest lane.
@@ -272,6 +275,10 @@ impl<const N: usize> Simd for Portable<N> {
     #[inline(always)]
     unsafe fn exp2_i(n: [i32; N]) -> [f32; N] {
         n.map(|n| f32::from_bits((n.wrapping_add(127) as u32) << 23))
+    }
+    #[inline(always)]
+    unsafe fn unit_scale(x: [f32; N]) -> [f32; N] {
+        x.map(crate::shade::unit_scale)
     }
     #[inline(always)]
     unsafe fn min_lane_i(a: [i32; N]) -> i32 {

@@ -139,6 +139,18 @@ impl Simd for X86Avx2 {
         )))
     }
     #[inline(always)]
+    unsafe fn unit_scale(x: __m256) -> __m256 {
+        let e = _mm256_and_si256(
+            _mm256_srli_epi32::<23>(_mm256_castps_si256(x)),
+            _mm256_set1_epi32(0xff),
+        );
+        let q = _mm256_max_epi32(
+            _mm256_sub_epi32(_mm256_set1_epi32(254), e),
+            _mm256_set1_epi32(1),
+        );
+        _mm256_castsi256_ps(_mm256_slli_epi32::<23>(q))
+    }
+    #[inline(always)]
     unsafe fn min_lane_i(a: __m256i) -> i32 {
         let v = _mm_min_epi32(_mm256_castsi256_si128(a), _mm256_extracti128_si256::<1>(a));
         let v = _mm_min_epi32(v, _mm_shuffle_epi32::<0b01_00_11_10>(v));

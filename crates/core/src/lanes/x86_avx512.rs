@@ -142,6 +142,18 @@ impl Simd for X86Avx512 {
         )))
     }
     #[inline(always)]
+    unsafe fn unit_scale(x: __m512) -> __m512 {
+        let e = _mm512_and_si512(
+            _mm512_srli_epi32::<23>(_mm512_castps_si512(x)),
+            _mm512_set1_epi32(0xff),
+        );
+        let q = _mm512_max_epi32(
+            _mm512_sub_epi32(_mm512_set1_epi32(254), e),
+            _mm512_set1_epi32(1),
+        );
+        _mm512_castsi512_ps(_mm512_slli_epi32::<23>(q))
+    }
+    #[inline(always)]
     unsafe fn min_lane_i(a: __m512i) -> i32 {
         let v = _mm256_min_epi32(_mm512_castsi512_si256(a), _mm512_extracti64x4_epi64::<1>(a));
         let v = _mm_min_epi32(_mm256_castsi256_si128(v), _mm256_extracti128_si256::<1>(v));
