@@ -129,7 +129,7 @@ pub fn lit(g: [f32; 3], l: [f32; 3], flat: f32, shading: &Shading) -> Lit {
     let m = (h[0] * h[0] + h[1] * h[1]) + h[2] * h[2];
     let len = m.sqrt();
     let size = big * len;
-    if !(size > flat) {
+    if size.is_nan() || size <= flat {
         return Lit::UNSHADED;
     }
     let dot = (h[0] * l[0] + h[1] * l[1]) + h[2] * l[2];
