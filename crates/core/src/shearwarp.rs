@@ -31,7 +31,7 @@
 
 use rayon::prelude::*;
 
-use crate::arith::{with_arith, Arith, Arithmetic, FixedArith, FloatArith};
+use crate::arith::{with_arith, Arith, Arithmetic, FixedArith, FloatArith, WeightRow};
 use crate::camera::Camera;
 use crate::classify::{Classifier, ProjectionMode};
 use crate::datapath::{LevelGeometry, WeightTable};
@@ -168,13 +168,14 @@ struct SliceTables<W> {
 }
 
 /// One sample slice's part of the frame.
-struct SampleSlice {
+struct SampleSlice<W> {
     level: u32,
-    /// The level slices of the k pass (clamped), and which of them carry a non-zero weight.
+    /// The level slices of the k pass (clamped) whose weight is not zero, `kn` of them, and
+    /// their weights in the same order (`kw`). A zero weight's product is an exact zero and the
+    /// sum it would join is never `-0` (it starts from `+0`), so leaving it out changes no bit.
     taps: [usize; MAX_TAPS],
-    weighted: [bool; MAX_TAPS],
-    /// The k weights (index into the weight table).
-    wk: usize,
+    kn: usize,
+    kw: WeightRow<W>,
     /// Span columns and base rows whose rays lie on the box of voxel centres.
     cols: Option<(usize, usize)>,
     rows: Option<(usize, usize)>,
@@ -203,7 +204,7 @@ struct Frame<'a, 'p, W> {
     cores: usize,
     /// `tables[level][s]`.
     tables: Vec<Vec<Option<SliceTables<W>>>>,
-    slices: Vec<SampleSlice>,
+    slices: Vec<SampleSlice<W>>,
     /// Per span column and per base row: the sample slices at which its rays lie on the box
     /// of voxel centres along that axis (positions are affine in `k`, so an interval; empty
     /// when the first exceeds the last).
@@ -459,17 +460,24 @@ fn composite<A: Arithmetic, L: Lanes<A>>(
     let m = table.taps();
 
     // Step 1a: the sample slices: level, k taps, and where their rays are inside.
-    let slices: Vec<SampleSlice> = (0..nk)
+    let slices: Vec<SampleSlice<A::W>> = (0..nk)
         .map(|k| {
             let level = levels[k as usize];
             let g = &geometries[level as usize];
             let (fk, wk) = table.footprint_index(g.scale_up(k << POS_FRAC_BITS, 2));
             let nkl = g.dims[2] as i64;
             let mut taps = [0usize; MAX_TAPS];
-            let mut weighted = [false; MAX_TAPS];
+            let mut kw = WeightRow {
+                w: [A::W::default(); MAX_TAPS],
+                len: 0,
+            };
             for n in 0..m {
-                taps[n] = (fk + n as i64).clamp(0, nkl - 1) as usize;
-                weighted[n] = !arith.is_zero_weight(table.rows()[wk].w[n]);
+                let w = table.rows()[wk].w[n];
+                if !arith.is_zero_weight(w) {
+                    taps[kw.len] = (fk + n as i64).clamp(0, nkl - 1) as usize;
+                    kw.w[kw.len] = w;
+                    kw.len += 1;
+                }
             }
             let cols = inside_range(f, 0, k, f.base_origin[0], bw).and_then(|(a, b)| {
                 let (a, b) = (a.max(col_lo), b.min(col_lo + span - 1));
@@ -479,8 +487,8 @@ fn composite<A: Arithmetic, L: Lanes<A>>(
             SampleSlice {
                 level,
                 taps,
-                weighted,
-                wk,
+                kn: kw.len,
+                kw,
                 cols,
                 rows,
             }
@@ -510,7 +518,7 @@ fn composite<A: Arithmetic, L: Lanes<A>>(
         .iter()
         .filter(|s| s.cols.is_some() && s.rows.is_some())
     {
-        for &t in &sl.taps[..m] {
+        for &t in &sl.taps[..sl.kn] {
             wanted[sl.level as usize][t] = true;
         }
     }

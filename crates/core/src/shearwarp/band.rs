@@ -198,7 +198,8 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
         let nj = frame.geometries[level].dims[1];
         let row_len = data.dims[0] + 2 * ROW_PAD + ROW_SLACK;
         // Step 3: the ring holds the level slices of this sample slice's k pass.
-        for n in 0..m {
+        let kn = sl.kn;
+        for n in 0..kn {
             let key = (sl.level, sl.taps[n]);
             if let Some(e) = rings[0].iter().position(|e| e.key == Some(key)) {
                 slot_of[n] = e;
@@ -208,7 +209,7 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
                 .find(|&e| {
                     rings[0][e]
                         .key
-                        .is_none_or(|(l, s)| l != sl.level || !sl.taps[..m].contains(&s))
+                        .is_none_or(|(l, s)| l != sl.level || !sl.taps[..kn].contains(&s))
                         && !slot_of[..n].contains(&e)
                 })
                 .expect("a free ring entry");
@@ -251,7 +252,7 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
             }
             slot_of[n] = free;
         }
-        let wk = &table.rows()[sl.wk];
+        let wk = &sl.kw;
         let r_plane = if nk <= 1 {
             &r_zero
         } else if k == 0 || k == nk - 1 {
@@ -291,7 +292,7 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
                     };
                     acc.fill(0);
                     for kk in [k - 1, k, k + 1] {
-                        let v = cache.get(frame, want, kk, b, r, m);
+                        let v = cache.get(frame, want, kk, b, r);
                         for w in 0..acc.len() {
                             acc[w] |= v[w];
                         }
@@ -315,7 +316,7 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
                 } else if !occupancy.is_empty() {
                     // The chunks whose footprints, in some weighted level slice, may leave
                     // each core: the others are empty.
-                    visible_chunks(frame, want, k, b, m, &mut visible, &mut per_core);
+                    visible_chunks(frame, want, k, b, &mut visible, &mut per_core);
                     let mut any = false;
                     for w in 0..chunk_words {
                         work[w] &= visible[w];
@@ -328,7 +329,7 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
             }
             // The partial sums of the worked chunks in each level slice read, computed once,
             // of each field.
-            for n in 0..m {
+            for n in 0..kn {
                 let t = tables(frame, level, sl.taps[n]);
                 for (n_field, ring) in rings.iter_mut().enumerate() {
                     let field = match n_field {
@@ -358,7 +359,7 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
             }
             let plane_of = |field: usize| {
                 let mut planes: [&[A::V]; MAX_TAPS] = [&[]; MAX_TAPS];
-                for n in 0..m {
+                for n in 0..kn {
                     planes[n] = &rings[field][slot_of[n]].b[r * span..(r + 1) * span];
                 }
                 planes
@@ -369,7 +370,7 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
                 let computed = lanes.project_row(
                     arith,
                     &mut pixels[r],
-                    &planes[..m],
+                    &planes[..kn],
                     wk,
                     mode,
                     slice_weight(k, nk),
@@ -397,8 +398,8 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
                     lanes.composite_row_shaded(
                         arith,
                         &mut pixels[r],
-                        &planes[..m],
-                        [&g[0][..m], &g[1][..m], &g[2][..m]],
+                        &planes[..kn],
+                        [&g[0][..kn], &g[1][..kn], &g[2][..kn]],
                         wk,
                         classifier,
                         r_row,
@@ -416,7 +417,7 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
                 None => lanes.composite_row(
                     arith,
                     &mut pixels[r],
-                    &planes[..m],
+                    &planes[..kn],
                     wk,
                     classifier,
                     r_row,
@@ -655,15 +656,14 @@ fn visible_chunks<W>(
     want: (usize, usize),
     k: i64,
     b: usize,
-    m: usize,
     out: &mut [u64],
     scratch: &mut [u64],
 ) {
-    visible_chunks_of(frame, want, k, b, m, 0, out);
+    visible_chunks_of(frame, want, k, b, 0, out);
     let words = out.len();
     for core in 1..frame.cores {
         let mask = &mut scratch[..words];
-        visible_chunks_of(frame, want, k, b, m, core, mask);
+        visible_chunks_of(frame, want, k, b, core, mask);
         for (o, v) in out.iter_mut().zip(mask.iter()) {
             *o &= v;
         }
@@ -681,7 +681,6 @@ fn visible_chunks_of<W>(
     want: (usize, usize),
     k: i64,
     b: usize,
-    m: usize,
     core: usize,
     out: &mut [u64],
 ) {
@@ -704,7 +703,7 @@ fn visible_chunks_of<W>(
         return;
     };
     let nj = frame.geometries[level].dims[1];
-    for n in (0..m).filter(|&n| sl.weighted[n]) {
+    for n in 0..sl.kn {
         let t = tables(frame, level, sl.taps[n]);
         let j = t.rows[b].0.clamp(0, nj as i64 - 1) as usize;
         if t.mirrored {
@@ -746,7 +745,6 @@ impl VisibleCache {
         k: i64,
         b: usize,
         r: usize,
-        m: usize,
     ) -> &[u64] {
         let slot = k.rem_euclid(3) as usize;
         let len = self.cores * self.words;
@@ -755,7 +753,7 @@ impl VisibleCache {
             for core in 0..self.cores {
                 let from = at + core * self.words;
                 let mask = &mut self.masks[from..from + self.words];
-                visible_chunks_of(frame, want, k, b, m, core, mask);
+                visible_chunks_of(frame, want, k, b, core, mask);
             }
             self.slice_of[r][slot] = k;
         }
