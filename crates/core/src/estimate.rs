@@ -159,8 +159,8 @@ pub fn render_estimate(
 }
 
 /// The occupancy bits one transfer function can use on `axes`: every level up to `highest`
-/// and every core (`shearwarp::MAX_CORES`), rows rounded up to whole words, as
-/// `prepare::Occupancy` stores them.
+/// and every core (`shearwarp::MAX_CORES`), rows rounded up to whole words and a summary word
+/// a row, as `prepare::Occupancy` stores them.
 fn occupancy_bytes(shape: &Shape, highest: u32, axes: &[bool; 3]) -> u64 {
     let cores = crate::shearwarp::MAX_CORES as u64;
     (0..=highest)
@@ -168,7 +168,9 @@ fn occupancy_bytes(shape: &Shape, highest: u32, axes: &[bool; 3]) -> u64 {
             let d = shape.level_dims(l);
             (0..3).filter(|&a| axes[a]).map(move |a| {
                 let [ni, nj, nk] = [d[(a + 1) % 3], d[(a + 2) % 3], d[a]];
-                (ni.div_ceil(64) * 8).saturating_mul(nj).saturating_mul(nk)
+                ((ni.div_ceil(64) + 1) * 8)
+                    .saturating_mul(nj)
+                    .saturating_mul(nk)
             })
         })
         .fold(0, u64::saturating_add)

@@ -67,7 +67,8 @@ fn one_function_occupancy_bytes(pyramid: &Pyramid) -> u64 {
             let d = pyramid.level_dims(level);
             (0..3).map(move |axis| {
                 let [ni, nj, nk] = [d[(axis + 1) % 3], d[(axis + 2) % 3], d[axis]];
-                (ni.div_ceil(64) as u64 * 8)
+                // The rows' words and their summary word.
+                ((ni.div_ceil(64) as u64 + 1) * 8)
                     .saturating_mul(nj as u64)
                     .saturating_mul(nk as u64)
             })
@@ -374,6 +375,9 @@ pub struct Occupancy {
     pub words: usize,
     /// `bits[(kk n_j + j) words + w]`, bit `i % 64` of word `i / 64` for start column `i`.
     bits: Vec<u64>,
+    /// Per row, `summary[kk n_j + j]`: bit `w` set when word `w` of the row has a set bit
+    /// (words 63 and beyond all in bit 63), so that a whole band of rows is tested at once.
+    summary: Vec<u64>,
 }
 
 impl Occupancy {
@@ -438,11 +442,21 @@ impl Occupancy {
                 }
             });
         }
+        let summary = bits
+            .chunks(words)
+            .map(|row| {
+                row.iter()
+                    .enumerate()
+                    .filter(|(_, &x)| x != 0)
+                    .fold(0u64, |acc, (w, _)| acc | 1 << w.min(63))
+            })
+            .collect();
         Occupancy {
             key,
             dims: level.dims,
             words,
             bits,
+            summary,
         }
     }
 
@@ -453,9 +467,19 @@ impl Occupancy {
         &self.bits[start..start + self.words]
     }
 
-    /// Bytes of its bits.
+    /// True when some start column in words `w0 ..= w1` of rows `j0 ..= j1` of stored slice
+    /// `kk` has a set bit (by the rows' summaries: one word a row).
+    #[inline]
+    pub fn any_in(&self, kk: usize, (j0, j1): (usize, usize), (w0, w1): (usize, usize)) -> bool {
+        let (w0, w1) = (w0.min(63), w1.min(63));
+        let mask = (!0u64 >> (63 - w1)) & (!0u64 << w0);
+        let rows = &self.summary[kk * self.dims[1] + j0..=kk * self.dims[1] + j1];
+        rows.iter().any(|&s| s & mask != 0)
+    }
+
+    /// Bytes of its bits and summaries.
     pub fn bytes(&self) -> u64 {
-        self.bits.len() as u64 * 8
+        (self.bits.len() + self.summary.len()) as u64 * 8
     }
 }
 

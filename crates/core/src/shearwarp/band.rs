@@ -183,6 +183,12 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
     // Per transparent core, the chunks that may leave it (`visible` is what may leave each).
     let cores = frame.cores.max(1);
     let mut per_core = vec![0u64; cores * chunk_words];
+    // The band's wanted rows and columns, for the band's own empty-space test.
+    let band_cols = wanted
+        .iter()
+        .flatten()
+        .fold((usize::MAX, 0), |(lo, hi), &(a, b)| (lo.min(a), hi.max(b)));
+    let band_rows = (b0 + first_row, b0 + last_row);
     for k in 0..nk {
         let sl = &frame.slices[k as usize];
         let (Some((clo, chi)), Some((rlo, rhi))) = (sl.cols, sl.rows) else {
@@ -190,6 +196,11 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
         };
         let (r_lo, r_hi) = (rlo.max(b0), rhi.min(b0 + rows - 1));
         if r_lo > r_hi {
+            continue;
+        }
+        if skip && band_is_empty(frame, k, band_rows, band_cols, neighbours.is_some()) {
+            // No row of the band has a chunk to work on here (each row's test would find
+            // none): pass over the slice at once.
             continue;
         }
         let level = sl.level as usize;
@@ -713,6 +724,56 @@ fn visible_chunks_of<W>(
             mark_visible(t, occupancy.row(t.kk, j), c0, c1, out);
         }
     }
+}
+
+/// True when no chunk of a band can leave every transparent core at sample slice `k` (and,
+/// with `neighbours`, at `k - 1` and `k + 1`): for some core, the occupancy rows that the
+/// band's rows start their footprints in (from its first and last rows' first tap rows, which
+/// are monotone in the base row), over the words holding its chunks' start columns, have no
+/// set bit (by the rows' summaries). Then each row's test ([`visible_chunks`], or the OR of
+/// three of them) finds nothing either: a sufficient test, one word a row.
+fn band_is_empty<W>(
+    frame: &Frame<'_, '_, W>,
+    k: i64,
+    (b_first, b_last): (usize, usize),
+    (col_lo, col_hi): (usize, usize),
+    neighbours: bool,
+) -> bool {
+    let slices = if neighbours { k - 1..=k + 1 } else { k..=k };
+    (0..frame.cores.max(1)).any(|core| {
+        slices.clone().all(|kk| {
+            if kk < 0 || kk as usize >= frame.slices.len() {
+                return true;
+            }
+            let sl = &frame.slices[kk as usize];
+            let (Some((clo, chi)), Some((rlo, rhi))) = (sl.cols, sl.rows) else {
+                return true;
+            };
+            let (b0, b1) = (b_first.max(rlo), b_last.min(rhi));
+            let (lo, hi) = (col_lo.max(clo), col_hi.min(chi));
+            if b0 > b1 || lo > hi {
+                return true;
+            }
+            let level = sl.level as usize;
+            let Some(occupancy) = frame.occupancy[level].get(core) else {
+                return false;
+            };
+            let nj = frame.geometries[level].dims[1] as i64;
+            let (c0, c1) = (lo / CHUNK, hi / CHUNK);
+            sl.taps[..sl.kn].iter().all(|&s| {
+                let t = tables(frame, level, s);
+                if t.mirrored {
+                    return false;
+                }
+                let (j0, j1) = (
+                    t.rows[b0].0.clamp(0, nj - 1) as usize,
+                    t.rows[b1].0.clamp(0, nj - 1) as usize,
+                );
+                let (i0, i1) = (t.chunk_cols[c0].0 as usize, t.chunk_cols[c1].1 as usize);
+                !occupancy.any_in(t.kk, (j0.min(j1), j0.max(j1)), (i0 / 64, i1 / 64))
+            })
+        })
+    })
 }
 
 /// [`visible_chunks`] of the last three sample slices asked for, per band row: a slice
