@@ -1,4 +1,4 @@
-//! `sampar-cli view` measured in a real browser (issue 16): scripted orbits of the 256³
+//! `sampar-cli view` measured in a real browser: scripted orbits of the 256³
 //! built-in scene at 512² in headless chromium, per setting. "Drag": a new camera every 16 ms
 //! for 4 s, as pointer events come, at full quality and at the half size of a drag; the server
 //! renders the newest, so this is the frame rate a user sees. "One at a time": each camera
@@ -14,6 +14,10 @@ mod browser;
 use std::path::PathBuf;
 
 fn main() {
+    if let Some(why) = browser::missing() {
+        println!("skipped: the viewer bench in a browser: {why}");
+        return;
+    }
     let dir = std::env::temp_dir().join(format!("sampar-view-bench-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let frames = 40;

@@ -9,15 +9,38 @@ use std::time::{Duration, Instant};
 use fantoccini::{Client, ClientBuilder};
 use serde_json::{json, Value};
 
+fn path_of(env: &str, default: &str) -> PathBuf {
+    PathBuf::from(std::env::var(env).unwrap_or_else(|_| default.to_string()))
+}
+
 fn program(env: &str, default: &str) -> PathBuf {
-    let path = PathBuf::from(std::env::var(env).unwrap_or_else(|_| default.to_string()));
+    let path = path_of(env, default);
     assert!(
         path.is_file(),
         "{} not found: install Debian's chromium and chromium-driver (apt-get install chromium \
-         chromium-driver), as .ci/run does, or set ${env}",
+         chromium-driver), as scripts/test.sh does, or set ${env}",
         path.display()
     );
     path
+}
+
+/// Why the browser cannot run here (chromium or chromedriver is not where `$CHROMIUM` and
+/// `$CHROMEDRIVER`, else Debian's packages, put them), or `None` when both are there.
+pub fn missing() -> Option<String> {
+    [
+        ("CHROMIUM", "/usr/bin/chromium"),
+        ("CHROMEDRIVER", "/usr/bin/chromedriver"),
+    ]
+    .iter()
+    .map(|(env, default)| path_of(env, default))
+    .find(|p| !p.is_file())
+    .map(|p| {
+        format!(
+            "{} not found (install Debian's chromium and chromium-driver, as scripts/test.sh \
+             does where it can, or set $CHROMIUM and $CHROMEDRIVER)",
+            p.display()
+        )
+    })
 }
 
 /// chromedriver on a free port, killed on drop.

@@ -1,10 +1,11 @@
-//! Issue 16: `sampar-cli view` in a real browser. Debian's chromium, headless, driven through
+//! `sampar-cli view` in a real browser. Debian's chromium, headless, driven through
 //! chromedriver by fantoccini (WebDriver): the page loads and shows a frame, a drag turns the
 //! volume, a control changes the image and the command line, the overlay counts, and a saved
 //! view is the EXR `sampar-cli render` writes for its command line.
 //!
-//! `.ci/run` installs chromium and chromedriver when they are missing; `$CHROMIUM` and
-//! `$CHROMEDRIVER` override where they are looked for.
+//! `scripts/test.sh` installs chromium and chromedriver when they are missing and it can; where
+//! they are not there, the test says "skipped: ..." and passes. `$CHROMIUM` and `$CHROMEDRIVER`
+//! override where they are looked for.
 
 use std::net::SocketAddr;
 use std::path::Path;
@@ -49,7 +50,11 @@ fn server(size: &str, scene_size: &str, save: &Path) -> SocketAddr {
 }
 
 #[test]
-fn issue16_the_page_turns_the_volume_switches_controls_and_saves_the_clis_bits() {
+fn the_page_turns_the_volume_switches_controls_and_saves_the_clis_bits() {
+    if let Some(why) = crate::browser::missing() {
+        println!("skipped: the viewer in a browser: {why}");
+        return;
+    }
     let dir = TempDir::new("view-browser");
     let addr = server("160,120", "48", &dir.path("saved"));
     let driver = driver();
