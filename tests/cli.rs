@@ -6,7 +6,7 @@ use std::path::Path;
 use sampar::io::write_raw;
 use sampar::output::Image;
 use sampar::{Volume, VoxelData};
-use sampar_cli::{run, CliError};
+use sampar_cli::{run, run_to, CliError};
 
 use crate::common::{args, fails, TempDir};
 
@@ -225,7 +225,7 @@ fn bad_inputs_fail_cleanly_without_output() {
         ),
         (
             vec!["render", &raw, "--engine", "magic", "-o", &exr],
-            vec!["unknown engine"],
+            vec!["--engine \"magic\": say shearwarp, emulator or raycast"],
         ),
         (
             vec!["render", &raw, "--kernel", "cubic", "-o", &exr],
@@ -347,8 +347,30 @@ fn a_ct_like_nrrd_renders_with_defaults() {
 
 #[test]
 fn timing_prints_table_3_and_counts_a_scene() {
-    run(args(&["timing"])).unwrap();
-    run(args(&[
+    let printed = |a: &[&str]| {
+        let mut out = Vec::new();
+        run_to(args(a), &mut out).unwrap();
+        String::from_utf8(out).unwrap()
+    };
+    let table = printed(&["timing"]);
+    // Table 3 of the paper (T_m = 8 ns): V = cbrt(N_p / (N_f T_m)), rounded.
+    for row in [
+        "| N_f \\ N_p | 2 | 4 | 8 | 16 | 32 | 64 |",
+        "| 30 | 203 | 255 | 322 | 405 | 511 | 644 |",
+        "| 20 | 232 | 292 | 368 | 464 | 585 | 737 |",
+        "| 10 | 292 | 368 | 464 | 585 | 737 | 928 |",
+    ] {
+        assert!(table.contains(row), "missing {row:?} in:\n{table}");
+    }
+    assert!(
+        !table.contains("Scene:"),
+        "no scene was asked for:\n{table}"
+    );
+    // Other frame rates and pipelines change the table's rows and columns.
+    let other = printed(&["timing", "--frame-rates", "60", "--table-pipelines", "4,8"]);
+    assert!(other.contains("| N_f \\ N_p | 4 | 8 |"), "{other}");
+    assert!(other.contains("| 60 | 203 | 255 |"), "{other}");
+    let scene = printed(&[
         "timing",
         "--scene",
         "blobs",
@@ -358,18 +380,73 @@ fn timing_prints_table_3_and_counts_a_scene() {
         "16,16",
         "--pipelines",
         "8",
-    ]))
-    .unwrap();
+    ]);
+    assert!(
+        scene.contains("Scene: 16x16x16 u8, perspective view"),
+        "{scene}"
+    );
+    assert!(scene.contains("N_p = 8"), "{scene}");
+    // Eq. 10 without mip: 16^3 / 8 cycles, at 8 ns a cycle.
+    assert!(
+        scene.contains("V^3/N_p = 512 cycles: 244140.6 frames/s"),
+        "{scene}"
+    );
+    let cycles: u64 = scene
+        .lines()
+        .find_map(|l| l.trim().strip_prefix("cycles per frame"))
+        .and_then(|rest| rest.split(',').next())
+        .and_then(|n| n.trim().parse().ok())
+        .unwrap_or_else(|| panic!("no cycle count in:\n{scene}"));
+    assert!(
+        cycles >= 512,
+        "{cycles} cycles: fewer than the voxels over N_p"
+    );
     fails(&["timing", "--t-m-ns", "0"], &["--t-m-ns"]);
 }
 
 #[test]
 fn bits_prints_the_sweep() {
-    run(args(&["bits", "--scene-size", "12", "--size", "16"])).unwrap();
+    let mut out = Vec::new();
+    run_to(
+        args(&["bits", "--scene-size", "12", "--size", "16"]),
+        &mut out,
+    )
+    .unwrap();
+    let text = String::from_utf8(out).unwrap();
+    for scene in [
+        "blobs u8 12^3",
+        "phantom i16 12^3",
+        "blobs f32 in [0,1] 12^3",
+    ] {
+        assert!(
+            text.contains(&format!("{scene}: f32 gives ")),
+            "no sweep of {scene} in:\n{text}"
+        );
+    }
+    // One row per swept width (4 to 24 bits, even), each with four PSNRs, per scene.
+    let rows: Vec<&str> = text
+        .lines()
+        .filter(|l| l.starts_with("| ") && l.as_bytes().get(2).is_some_and(u8::is_ascii_digit))
+        .collect();
+    assert_eq!(rows.len(), 3 * 11, "{text}");
+    for (row, bits) in rows.iter().zip((4..=24).step_by(2).cycle()) {
+        let cells: Vec<&str> = row.trim_matches('|').split('|').map(str::trim).collect();
+        assert_eq!(cells[0], bits.to_string(), "{row}");
+        assert_eq!(cells.len(), 5, "{row}");
+        for db in &cells[1..] {
+            let db: f64 = db.parse().unwrap_or_else(|_| panic!("{row}"));
+            assert!(db.is_finite() && db > 0.0, "{row}");
+        }
+    }
+    assert_eq!(
+        text.matches("Smallest widths within 0.5 dB of f32").count(),
+        3,
+        "{text}"
+    );
 }
 
 #[test]
-fn issue_9_orbit_numbers_its_frames_and_stats_time_each() {
+fn orbit_numbers_its_frames_and_stats_time_each() {
     let dir = TempDir::new("cli-orbit");
     let (exr, png, stats) = (out(&dir, "o.exr"), out(&dir, "o.png"), out(&dir, "o.json"));
     run(args(&[
@@ -444,7 +521,7 @@ fn issue_9_orbit_numbers_its_frames_and_stats_time_each() {
 }
 
 #[test]
-fn issue_9_repeat_writes_once_and_times_every_frame() {
+fn repeat_writes_once_and_times_every_frame() {
     let dir = TempDir::new("cli-repeat");
     let (exr, stats) = (out(&dir, "r.exr"), out(&dir, "r.json"));
     run(args(&[
@@ -494,7 +571,7 @@ fn issue_9_repeat_writes_once_and_times_every_frame() {
 }
 
 #[test]
-fn issue_9_orbit_refuses_a_device_and_zero_frames() {
+fn orbit_refuses_a_device_and_zero_frames() {
     fails(
         &[
             "render",
@@ -523,7 +600,7 @@ fn issue_9_orbit_refuses_a_device_and_zero_frames() {
 }
 
 #[test]
-fn issue11_trace_prints_table_1_and_refuses_bad_sizes() {
+fn trace_prints_table_1_and_refuses_bad_sizes() {
     run(args(&["trace"])).unwrap();
     run(args(&[
         "trace",
@@ -551,10 +628,10 @@ fn issue11_trace_prints_table_1_and_refuses_bad_sizes() {
     fails(&["trace", "--kernel", "cubic"], &["cubic"]);
 }
 
-/// Issue 17 (part 3): a float volume with NaN marking "no data" renders with `--nan`, and
+/// A float volume with NaN marking "no data" renders with `--nan`, and
 /// without it the refusal names the flag.
 #[test]
-fn issue17_nan_marked_volumes_render_with_the_nan_flag() {
+fn nan_marked_volumes_render_with_the_nan_flag() {
     let dir = crate::common::TempDir::new("cli-nan");
     let raw = dir.path("v_16x16x16_float32.raw");
     let v: Vec<f32> = (0..4096)

@@ -1,8 +1,7 @@
-//! What a language binding (`crates/python`) shares with the command line: `render`'s flags,
-//! parsed and checked by the same code, so that a keyword of the binding and a flag of
-//! `sampar-cli render` mean one thing, with the same defaults and the same refusals.
-//!
-//! Each function takes the flags as `render` takes them (`["--kernel", "lagrange3", ...]`).
+//! `render`'s flags as text (`["--kernel", "lagrange3", ...]`), parsed by `render`'s own
+//! parser: what the viewer keeps of a command line and shows as one. The options themselves
+//! are the core's types (`sampar_core::{settings, source, framing}`), which the Python binding
+//! fills directly.
 
 use std::path::Path;
 
@@ -14,10 +13,7 @@ use sampar_core::render::RenderSettings;
 use sampar_core::transfer::TransferFunction;
 use sampar_core::Volume;
 
-use crate::{
-    camera_for, check_engine_options, load_input, settings_for, transfer_for_volume, CliError,
-    RenderArgs,
-};
+use crate::{camera_for, load_input, settings_for, transfer_for_volume, CliError, RenderArgs};
 
 /// `render`'s flags alone.
 #[derive(Parser, Debug)]
@@ -94,10 +90,7 @@ pub fn settings(
     tf: &TransferFunction,
     flags: &[String],
 ) -> Result<RenderSettings, CliError> {
-    let a = parse(flags)?;
-    let settings = settings_for(&a, volume, tf)?;
-    check_engine_options(&a, settings.engine)?;
-    Ok(settings)
+    settings_for(&parse(flags)?, volume, tf)
 }
 
 /// The first line of `e`'s message, without the `error: ` prefix: what a binding or a page
@@ -108,44 +101,4 @@ pub fn one_line(e: &CliError) -> String {
     line.strip_prefix("error: ").unwrap_or(line).to_string()
 }
 
-/// A camera as its flags give it: in the volume's world, perspective (`fov`) or parallel
-/// (`parallel_scale`). Also the viewer's camera message (`view::protocol`).
-#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct WorldCamera {
-    /// The eye.
-    pub eye: [f64; 3],
-    /// The point looked at.
-    pub target: [f64; 3],
-    /// The up vector.
-    pub up: [f64; 3],
-    /// The vertical field of view in degrees, for a perspective camera.
-    pub fov: Option<f64>,
-    /// Half the view height, for a parallel camera.
-    pub parallel_scale: Option<f64>,
-}
-
-/// The world camera of a camera in `volume`'s native frame (what [`camera`] returns), moved
-/// back by the volume's orientation: what `--eye`, `--target` and `--up` would say.
-pub fn world_camera(volume: &Volume, native: &Camera) -> WorldCamera {
-    use sampar_core::camera::Projection;
-    let (eye, target, up) = match volume.orientation() {
-        Some(o) => (
-            o.world_from_native_point(native.eye()),
-            o.world_from_native_point(native.target()),
-            o.rotation() * native.up(),
-        ),
-        None => (native.eye(), native.target(), native.up()),
-    };
-    let (fov, parallel_scale) = match native.projection() {
-        Projection::Perspective { fov_deg } => (Some(fov_deg), None),
-        Projection::Parallel { scale } => (None, Some(scale)),
-    };
-    WorldCamera {
-        eye: eye.to_array(),
-        target: target.to_array(),
-        up: up.to_array(),
-        fov,
-        parallel_scale,
-    }
-}
+pub use sampar_core::framing::{world_camera, WorldCamera};

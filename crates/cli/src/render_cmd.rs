@@ -18,8 +18,8 @@ use sampar_core::Pyramid;
 
 use crate::outputs::{Inputs, OutputNames, Transaction};
 use crate::{
-    camera_for, check_engine_options, load_input_planned, progress_bar, settings_for, stats_file,
-    transfer_for, CliError, RenderArgs,
+    camera_for, load_input_planned, progress_bar, settings_for, stats_file, transfer_for, CliError,
+    RenderArgs,
 };
 
 /// The format of an image output.
@@ -156,7 +156,7 @@ fn check_outputs(a: &RenderArgs, count: usize) -> Result<ImageFormat, CliError> 
             }));
         }
     }
-    let inputs = Inputs::of(&a.input, a.tf.as_deref());
+    let inputs = Inputs::of(&a.input, a.look.tf.as_deref());
     let mut names = OutputNames::new(&inputs);
     let frames = if orbit { count } else { 1 };
     let name = |p: &Path, n: usize| {
@@ -206,7 +206,7 @@ pub(crate) fn render_command(a: &RenderArgs) -> Result<(), CliError> {
     // every output name, before any work.
     let count = frame_count(a)?;
     let orbit = a.orbit.is_some();
-    let [w, h] = a.size;
+    let [w, h] = a.camera.size;
     let flags_only = Estimate {
         runtime_bytes: RUNTIME_BYTES,
         frames_bytes: per_frame_bytes(a).saturating_mul(count as u64),
@@ -241,7 +241,6 @@ pub(crate) fn render_command(a: &RenderArgs) -> Result<(), CliError> {
     let scene = input.scene;
     let load_seconds = input.load_seconds;
     let settings = settings_for(a, &input.volume, &tf)?;
-    check_engine_options(a, settings.engine)?;
     // Step 3: the render's whole estimate, every view of the orbit included, before anything
     // is allocated for it.
     let shape = Shape::of(&input.volume);

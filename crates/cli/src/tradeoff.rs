@@ -50,7 +50,7 @@ pub fn tradeoff_command(a: &TradeoffArgs) -> Result<(), CliError> {
         )
         .into());
     }
-    if r.threads == Some(0) {
+    if r.options.threads == Some(0) {
         return Err(sampar_core::Error::InvalidSetting(
             "--threads 0: give at least one thread".into(),
         )
@@ -59,10 +59,10 @@ pub fn tradeoff_command(a: &TradeoffArgs) -> Result<(), CliError> {
     // The grid measures compositing of the whole volume, knob by knob: flags that would
     // change what every row renders are refused rather than silently ignored.
     for (flag, given) in [
-        ("--mode", r.mode.is_some()),
-        ("--crop", r.crop.is_some()),
-        ("--preintegrate", r.preintegrate.is_some()),
-        ("--base-scale", r.base_scale.is_some()),
+        ("--mode", r.options.mode.is_some()),
+        ("--crop", r.options.crop.is_some()),
+        ("--preintegrate", r.options.preintegrate.is_some()),
+        ("--base-scale", r.options.base_scale.is_some()),
     ] {
         if given {
             return Err(sampar_core::Error::InvalidSetting(format!(
@@ -100,8 +100,8 @@ pub fn tradeoff_command(a: &TradeoffArgs) -> Result<(), CliError> {
         (None, None) => "blobs".into(),
     };
     let pyramid = Pyramid::new(Arc::new(input.volume));
-    let configs = tradeoff::grid(a.quick, r.threads);
-    let reference = tradeoff::reference_settings(a.quick, r.threads);
+    let configs = tradeoff::grid(a.quick, r.options.threads);
+    let reference = tradeoff::reference_settings(a.quick, r.options.threads);
     let (configs, reference) = match shading {
         Some(s) => tradeoff::shaded(configs, reference, s),
         None => (configs, reference),

@@ -43,7 +43,9 @@
 //! ```
 //!
 //! The modules of the public API: [`volume`], [`io`] and [`procedural`] (volumes), [`camera`],
-//! [`transfer`], [`settings`] (every knob of every engine), [`render`] ([`Renderer`]),
+//! [`transfer`], [`settings`] (every knob of every engine, typed once, and which engine takes
+//! which), [`source`] and [`framing`] (the volume, transfer-function and camera options),
+//! [`info`], [`render`] ([`Renderer`]),
 //! [`counters`], [`output`] (images and atomic writes), [`metrics`], [`orientation`],
 //! [`pyramid`], [`kernel`] and [`timing`] (the hardware's frame time, Eq. 10-12). The blocks of
 //! the paper (`pyramid`, `skew`, `shear`, `warp`, `kernel`, `delay`, `emulator`) and the
@@ -80,6 +82,8 @@ pub mod camera;
 pub mod counters;
 pub mod error;
 pub mod estimate;
+pub mod framing;
+pub mod info;
 pub mod io;
 pub mod kernel;
 pub mod metrics;
@@ -89,6 +93,7 @@ pub mod procedural;
 pub mod pyramid;
 pub mod render;
 pub mod settings;
+pub mod source;
 pub mod text;
 pub mod timing;
 pub mod transfer;

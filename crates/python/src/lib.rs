@@ -1,11 +1,13 @@
 //! `sampar._sampar`: the Python extension module of sampar (package `sampar`,
 //! `crates/python/python/sampar`).
 //!
-//! Every keyword of `render` and `Renderer` is a flag of `sampar-cli render` of the same name
-//! (`base_scale="auto"` is `--base-scale auto`), parsed and checked by the CLI's own code
-//! (`sampar_cli::bindings`), so that Python and the command line agree on defaults, refusals
-//! and bits. Errors are raised as `ValueError` (bad input or settings) or `OSError` (files),
-//! with the CLI's one-line message, its flags written as Python keywords.
+//! Every keyword of `render` and `Renderer` is a render option of the core
+//! (`sampar_core::settings::Opt`; `base_scale="auto"` is `--base-scale auto`), set, checked and
+//! resolved by the same code as the command line's flags (`RenderOptions`, and the reader and
+//! camera options of `sampar_core::{source, framing}`), so that Python and the command line
+//! agree on defaults, refusals and bits. Errors are raised as `ValueError` (bad input or
+//! settings) or `OSError` (files), with the core's one-line message, its flags written as
+//! Python keywords.
 //!
 //! The GIL is released while a volume is prepared or a frame renders, so that other Python
 //! threads run; a pending `KeyboardInterrupt` is raised when a frame finishes.
@@ -23,11 +25,13 @@ use pyo3::exceptions::{PyOSError, PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyTuple};
 
-use sampar_cli::{bindings, CliError};
+use sampar_core::framing::{world_camera, CameraOptions, WorldCamera};
 use sampar_core::orientation::orient;
 use sampar_core::output::Image;
 use sampar_core::procedural::Scene;
 use sampar_core::render::{self, RenderSettings, RenderStats};
+use sampar_core::settings::{Opt, RenderOptions};
+use sampar_core::source::{TransferOptions, VolumeOptions};
 use sampar_core::volume::NonFinite;
 use sampar_core::{Pyramid, VoxelData};
 
@@ -93,20 +97,17 @@ pub fn keywords_for_flags(text: &str) -> String {
     out
 }
 
-/// The exception for a CLI error: `OSError` for files, `ValueError` for everything else, with
+/// The exception for a core error: `OSError` for files, `ValueError` for everything else, with
 /// the first line of the message, its flags written as keywords.
-fn raise(e: CliError) -> PyErr {
+fn core_err(e: sampar_core::Error) -> PyErr {
     let os = matches!(
         &e,
-        CliError::Core(
-            sampar_core::Error::Io { .. }
-                | sampar_core::Error::DataFile { .. }
-                | sampar_core::Error::Output { .. }
-        )
+        sampar_core::Error::Io { .. }
+            | sampar_core::Error::DataFile { .. }
+            | sampar_core::Error::Output { .. }
     );
     let text = e.to_string();
     let line = text.lines().next().unwrap_or_default();
-    let line = line.strip_prefix("error: ").unwrap_or(line);
     let message = keywords_for_flags(line);
     if os {
         PyOSError::new_err(message)
@@ -115,62 +116,11 @@ fn raise(e: CliError) -> PyErr {
     }
 }
 
-fn core_err(e: sampar_core::Error) -> PyErr {
-    raise(CliError::Core(e))
-}
-
 // ---------------------------------------------------------------------------------------------
-// Keywords to flags
+// Keywords to options
 // ---------------------------------------------------------------------------------------------
 
-/// `render` flags that are not keywords of `render` and `Renderer`: the camera, the transfer
-/// function and the volume have their own objects; the outputs are the caller's.
-const NOT_KEYWORDS: [&str; 29] = [
-    "output",
-    "png",
-    "stats",
-    "quiet",
-    "orbit",
-    "repeat",
-    "background",
-    "eye",
-    "target",
-    "up",
-    "view",
-    "fov",
-    "parallel-scale",
-    "parallel",
-    "size",
-    "tf",
-    "window",
-    "engine",
-    "scene",
-    "scene-size",
-    "dims",
-    "dtype",
-    "spacing",
-    "big-endian",
-    "nan",
-    "timepoint",
-    "series",
-    "max-voxels",
-    "orientation",
-];
-
-/// Reader keywords of `load` (the volume flags of `render`).
-const READER_KEYWORDS: [&str; 9] = [
-    "dims",
-    "dtype",
-    "spacing",
-    "big-endian",
-    "nan",
-    "timepoint",
-    "orientation",
-    "series",
-    "max-voxels",
-];
-
-/// A Python value as a flag's text: `on`/`off` for a bool, items joined by commas for a
+/// A Python value as an option's text: `on`/`off` for a bool, items joined by commas for a
 /// sequence, `str()` otherwise (Python's shortest round-trip text of a float, which Rust
 /// parses to the same `f64`).
 fn flag_text(value: &Bound<'_, PyAny>) -> PyResult<String> {
@@ -188,47 +138,62 @@ fn flag_text(value: &Bound<'_, PyAny>) -> PyResult<String> {
     Ok(value.str()?.to_string())
 }
 
-/// The flags of `options` (keyword → `--keyword value`), each one checked to be a flag of
-/// `render` in `allowed` (or any flag not in `NOT_KEYWORDS` when `allowed` is empty).
-fn flags_of(options: Option<&Bound<'_, PyDict>>, allowed: &[&str]) -> PyResult<Vec<String>> {
-    let known = bindings::render_flags();
-    let usable = |long: &str| {
-        if allowed.is_empty() {
-            !NOT_KEYWORDS.contains(&long)
-        } else {
-            allowed.contains(&long)
-        }
-    };
-    let mut flags = Vec::new();
-    let Some(options) = options else {
-        return Ok(flags);
-    };
-    for (key, value) in options.iter() {
+/// The `TypeError` for a keyword that is none of `names`.
+fn unknown_keyword(key: &str, mut names: Vec<String>) -> PyErr {
+    names.sort();
+    PyTypeError::new_err(format!(
+        "unknown keyword '{key}'; the keywords are: {}",
+        names.join(", ")
+    ))
+}
+
+/// The render options of `**options` and `engine`: each keyword a render option of the core
+/// ([`Opt`]), set from its value's text; `None` leaves an option at its default.
+fn render_options(engine: &str, options: Option<&Bound<'_, PyDict>>) -> PyResult<RenderOptions> {
+    let mut o = RenderOptions::default();
+    o.set(Opt::Engine, engine).map_err(core_err)?;
+    for (key, value) in options.into_iter().flat_map(|d| d.iter()) {
         let key: String = key.extract()?;
-        let long = key.replace('_', "-");
-        let Some(flag) = known.iter().find(|f| f.long == long && usable(&long)) else {
-            let mut names: Vec<String> = known
-                .iter()
-                .filter(|f| usable(&f.long))
-                .map(|f| f.long.replace('-', "_"))
-                .collect();
-            names.sort();
-            return Err(PyTypeError::new_err(format!(
-                "unknown keyword '{key}'; the keywords are: {}",
-                names.join(", ")
-            )));
-        };
-        if value.is_none() {
-            continue;
-        }
-        if flag.takes_value {
-            // `--flag=value`, so that a negative number is read as the value.
-            flags.push(format!("--{long}={}", flag_text(&value)?));
-        } else if value.extract::<bool>()? {
-            flags.push(format!("--{long}"));
+        let opt = Opt::from_keyword(&key)
+            .filter(|&o| o != Opt::Engine && !key.contains('-'))
+            .ok_or_else(|| {
+                let names = Opt::ALL
+                    .into_iter()
+                    .filter(|&o| o != Opt::Engine)
+                    .map(Opt::keyword)
+                    .collect();
+                unknown_keyword(&key, names)
+            })?;
+        if !value.is_none() {
+            o.set(opt, &flag_text(&value)?).map_err(core_err)?;
         }
     }
-    Ok(flags)
+    Ok(o)
+}
+
+/// The reader options of `load(path, **options)`.
+fn volume_options(
+    path: Option<PathBuf>,
+    options: Option<&Bound<'_, PyDict>>,
+) -> PyResult<VolumeOptions> {
+    let mut v = VolumeOptions {
+        volume: path,
+        ..Default::default()
+    };
+    for (key, value) in options.into_iter().flat_map(|d| d.iter()) {
+        let key: String = key.extract()?;
+        if !VolumeOptions::KEYWORDS.contains(&key.as_str()) {
+            let names = VolumeOptions::KEYWORDS
+                .iter()
+                .map(|k| k.to_string())
+                .collect();
+            return Err(unknown_keyword(&key, names));
+        }
+        if !value.is_none() {
+            v.set(&key, &flag_text(&value)?).map_err(core_err)?;
+        }
+    }
+    Ok(v)
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -373,7 +338,7 @@ impl Volume {
 
     /// What `sampar-cli info` prints about the volume.
     fn info(&self) -> String {
-        sampar_cli::describe(&self.inner)
+        sampar_core::info::describe(&self.inner)
     }
 
     /// The voxels as a new numpy array indexed [z, y, x] (in the stored order: an oriented
@@ -423,13 +388,11 @@ impl Volume {
 #[pyfunction]
 #[pyo3(signature = (path, **options))]
 fn load(py: Python<'_>, path: PathBuf, options: Option<&Bound<'_, PyDict>>) -> PyResult<Volume> {
-    let flags = flags_of(options, &READER_KEYWORDS)?;
-    let (volume, scene) = py
-        .detach(|| bindings::load(Some(&path), &flags))
-        .map_err(raise)?;
+    let options = volume_options(Some(path), options)?;
+    let loaded = py.detach(|| options.load()).map_err(core_err)?;
     Ok(Volume {
-        inner: Arc::new(volume),
-        scene,
+        inner: Arc::new(loaded.volume),
+        scene: loaded.scene,
     })
 }
 
@@ -438,16 +401,15 @@ fn load(py: Python<'_>, path: PathBuf, options: Option<&Bound<'_, PyDict>>) -> P
 #[pyfunction]
 #[pyo3(signature = (name = "blobs", size = 128))]
 fn scene(py: Python<'_>, name: &str, size: usize) -> PyResult<Volume> {
-    let flags = vec![
-        "--scene".to_string(),
-        name.to_string(),
-        "--scene-size".into(),
-        size.to_string(),
-    ];
-    let (volume, scene) = py.detach(|| bindings::load(None, &flags)).map_err(raise)?;
+    let options = VolumeOptions {
+        scene: Some(name.to_string()),
+        scene_size: size,
+        ..Default::default()
+    };
+    let loaded = py.detach(|| options.load()).map_err(core_err)?;
     Ok(Volume {
-        inner: Arc::new(volume),
-        scene,
+        inner: Arc::new(loaded.volume),
+        scene: loaded.scene,
     })
 }
 
@@ -467,29 +429,21 @@ pub struct Camera {
     parallel_scale: Option<f64>,
 }
 
-fn vec3_text(v: [f64; 3]) -> String {
-    format!("{},{},{}", v[0], v[1], v[2])
-}
-
 impl Camera {
-    /// The CLI flags of this camera, with `size`.
-    fn flags(&self, size: (usize, usize)) -> Vec<String> {
-        let mut f = vec![
-            "--eye".to_string(),
-            vec3_text(self.eye),
-            "--target".into(),
-            vec3_text(self.target),
-            "--up".into(),
-            vec3_text(self.up),
-            "--size".into(),
-            format!("{},{}", size.0, size.1),
-        ];
-        match (self.fov, self.parallel_scale) {
-            (_, Some(s)) => f.extend(["--parallel-scale".to_string(), s.to_string()]),
-            (Some(fov), None) => f.extend(["--fov".to_string(), fov.to_string()]),
-            (None, None) => {}
+    /// This camera as the core's world camera.
+    fn world(&self) -> WorldCamera {
+        WorldCamera {
+            eye: self.eye,
+            target: self.target,
+            up: self.up,
+            fov: self.fov,
+            parallel_scale: self.parallel_scale,
         }
-        f
+    }
+
+    /// The camera options of this camera, with `size`.
+    fn options(&self, size: (usize, usize)) -> CameraOptions {
+        CameraOptions::explicit(&self.world(), [size.0, size.1])
     }
 }
 
@@ -523,7 +477,7 @@ impl Camera {
         // The same checks as the command line, on a unit volume.
         let probe = sampar_core::Volume::new([2, 2, 2], [1.0; 3], VoxelData::U8(vec![0; 8]))
             .map_err(core_err)?;
-        bindings::camera(&probe, &camera.flags((16, 16))).map_err(raise)?;
+        camera.options((16, 16)).camera(&probe).map_err(core_err)?;
         Ok(camera)
     }
 
@@ -539,19 +493,16 @@ impl Camera {
         fov: Option<f64>,
         size: (usize, usize),
     ) -> PyResult<Camera> {
-        let mut flags = vec!["--size".to_string(), format!("{},{}", size.0, size.1)];
-        if let Some(v) = view {
-            flags.extend(["--view".to_string(), v.to_string()]);
-        }
-        if parallel {
-            flags.push("--parallel".into());
-        }
-        if let Some(f) = fov {
-            flags.extend(["--fov".to_string(), f.to_string()]);
-        }
-        let native = bindings::camera(&volume.inner, &flags).map_err(raise)?;
+        let options = CameraOptions {
+            view: view.map(str::to_string),
+            parallel,
+            fov,
+            size: [size.0, size.1],
+            ..Default::default()
+        };
+        let native = options.camera(&volume.inner).map_err(core_err)?;
         // Back into the world the keywords of Camera are in.
-        let w = bindings::world_camera(&volume.inner, &native);
+        let w = world_camera(&volume.inner, &native);
         Ok(Camera {
             eye: w.eye,
             target: w.target,
@@ -609,7 +560,7 @@ impl Camera {
     /// The `sampar-cli render` flags of this camera at `size`.
     #[pyo3(signature = (size = (512, 512)))]
     fn cli_flags(&self, size: (usize, usize)) -> Vec<String> {
-        self.flags(size)
+        self.options(size).flags()
     }
 
     fn __repr__(&self) -> String {
@@ -751,20 +702,23 @@ fn stats_dict<'py>(py: Python<'py>, stats: &RenderStats) -> PyResult<Bound<'py, 
     py.import("json")?.call_method1("loads", (text,))
 }
 
-/// The transfer function, settings and flags a render uses.
+/// The transfer function and settings a render uses.
 fn resolve(
     volume: &Volume,
     tf: Option<&TransferFunction>,
     engine: &str,
     options: Option<&Bound<'_, PyDict>>,
 ) -> PyResult<(sampar_core::transfer::TransferFunction, RenderSettings)> {
-    let mut flags = vec!["--engine".to_string(), engine.to_string()];
-    flags.extend(flags_of(options, &[])?);
+    let options = render_options(engine, options)?;
     let tf = match tf {
         Some(t) => t.inner.clone(),
-        None => bindings::transfer_function(&volume.inner, volume.scene, &flags).map_err(raise)?,
+        None => TransferOptions::default()
+            .transfer_function(&volume.inner, volume.scene)
+            .map_err(core_err)?,
     };
-    let settings = bindings::settings(&volume.inner, &tf, &flags).map_err(raise)?;
+    let settings = options
+        .settings(volume.inner.orientation(), tf.shade())
+        .map_err(core_err)?;
     Ok((tf, settings))
 }
 
@@ -773,11 +727,14 @@ fn camera_of(
     camera: Option<&Camera>,
     size: (usize, usize),
 ) -> PyResult<sampar_core::camera::Camera> {
-    let flags = match camera {
-        Some(c) => c.flags(size),
-        None => vec!["--size".to_string(), format!("{},{}", size.0, size.1)],
+    let options = match camera {
+        Some(c) => c.options(size),
+        None => CameraOptions {
+            size: [size.0, size.1],
+            ..Default::default()
+        },
     };
-    bindings::camera(&volume.inner, &flags).map_err(raise)
+    options.camera(&volume.inner).map_err(core_err)
 }
 
 /// Renders one image of `volume`; see the package's docs.

@@ -38,6 +38,7 @@ use sampar_core::{Pyramid, Volume};
 
 use crate::{bindings, load_input, CliError, RenderArgs};
 use protocol::{CameraMessage, ClientMessage, FrameHeader, Quality, ServerMessage, ViewSettings};
+use sampar_core::settings::{Choice, Engine, Opt, RenderOptions, Switch};
 
 /// The page: HTML, CSS and JavaScript in one file, no build step and nothing from a CDN.
 const PAGE: &str = include_str!("page.html");
@@ -109,9 +110,10 @@ struct Shared {
     prepared: Arc<Prepared<'static>>,
     /// `render` flags that select the volume (`[FILE] --dims ...` or `--scene ...`).
     volume_flags: Vec<String>,
-    /// Render flags from the command line that the page has no control for, with the engines
-    /// they apply to.
-    fixed_flags: Vec<(String, String, &'static [&'static str])>,
+    /// Render options from the command line that the page has no control for.
+    fixed: RenderOptions,
+    /// The command line's `--window`, used while the page's transfer function is `auto`.
+    window: Option<(f64, f64)>,
     initial: ViewSettings,
     size: [u32; 2],
     renderers: Mutex<Vec<(String, Arc<Renderer<'static>>)>>,
@@ -171,8 +173,7 @@ fn volume_flags(v: &crate::VolumeArgs) -> Vec<String> {
     push("--timepoint", v.timepoint.map(|t| t.to_string()));
     push(
         "--orientation",
-        v.orientation
-            .map(|o| if o { "file" } else { "ignore" }.to_string()),
+        v.orientation.map(|o| o.choice_name().to_string()),
     );
     push("--series", v.series.clone());
     push("--max-voxels", v.max_voxels.map(|m| m.to_string()));
@@ -185,63 +186,22 @@ fn volume_flags(v: &crate::VolumeArgs) -> Vec<String> {
     f
 }
 
-/// The command line's render flags that the page does not set, each with the engines it
-/// applies to (so that switching engine in the page drops the others' flags).
-fn fixed_flags(a: &RenderArgs) -> Vec<(String, String, &'static [&'static str])> {
-    const FRAME: &[&str] = &["shearwarp", "emulator"];
-    const ALL: &[&str] = &["shearwarp", "emulator", "raycast"];
-    let on_off = |b: bool| if b { "on" } else { "off" }.to_string();
-    // (The kernel and its size are the page's: `sinc4` is `--kernel sinc --kernel-size 4`.)
-    let list: [(&str, Option<String>, &'static [&'static str]); 15] = [
-        ("--pyramid", a.pyramid.map(on_off), ALL),
-        ("--arith", a.arith.clone(), FRAME),
-        (
-            "--pipelines",
-            a.pipelines.map(|p| p.to_string()),
-            &["emulator"],
-        ),
-        (
-            "--preintegrate",
-            a.preintegrate.map(|p| p.to_string()),
-            FRAME,
-        ),
-        ("--ambient", a.ambient.map(|x| x.to_string()), ALL),
-        ("--diffuse", a.diffuse.map(|x| x.to_string()), ALL),
-        ("--specular", a.specular.map(|x| x.to_string()), ALL),
-        (
-            "--specular-power",
-            a.specular_power.map(|x| x.to_string()),
-            ALL,
-        ),
-        ("--skip", a.skip.map(on_off), &["shearwarp"]),
-        (
-            "--simd",
-            a.simd.map(|c| c.name().to_string()),
-            &["shearwarp"],
-        ),
-        ("--step", a.step.map(|x| x.to_string()), &["raycast"]),
-        ("--spp", a.spp.map(|x| x.to_string()), &["raycast"]),
-        ("--threads", a.threads.map(|x| x.to_string()), ALL),
-        (
-            "--crop",
-            a.crop.map(|c| {
-                c.iter()
-                    .map(|x| x.to_string())
-                    .collect::<Vec<_>>()
-                    .join(",")
-            }),
-            ALL,
-        ),
-        (
-            "--window",
-            a.window.map(|(w, l)| format!("{w},{l}")),
-            // Only while the page's transfer function is `auto` (see settings_flags).
-            ALL,
-        ),
-    ];
-    list.into_iter()
-        .filter_map(|(flag, value, engines)| value.map(|v| (flag.to_string(), v, engines)))
-        .collect()
+/// The command line's render options that the page has no control for (the page sets the
+/// engine, kernel, base scale, mode and shading): kept for every engine that takes them, as the
+/// core's table says ([`Opt::engines`]), so that switching engine in the page drops the others'.
+fn fixed_options(a: &RenderArgs) -> RenderOptions {
+    let mut o = a.options;
+    for page in [
+        Opt::Engine,
+        Opt::Kernel,
+        Opt::KernelSize,
+        Opt::BaseScale,
+        Opt::Mode,
+        Opt::Shade,
+    ] {
+        o.clear(page);
+    }
+    o
 }
 
 /// The command line's camera flags (without `--size`), the page's starting camera.
@@ -249,18 +209,21 @@ fn camera_flags_of(a: &RenderArgs) -> Vec<String> {
     let v = |p: glam::DVec3| format!("{},{},{}", p.x, p.y, p.z);
     let mut f = Vec::new();
     for (flag, value) in [
-        ("--eye", a.eye.map(v)),
-        ("--target", a.target.map(v)),
-        ("--up", a.up.map(v)),
-        ("--view", a.view.clone()),
-        ("--fov", a.fov.map(|x| x.to_string())),
-        ("--parallel-scale", a.parallel_scale.map(|x| x.to_string())),
+        ("--eye", a.camera.eye.map(v)),
+        ("--target", a.camera.target.map(v)),
+        ("--up", a.camera.up.map(v)),
+        ("--view", a.camera.view.clone()),
+        ("--fov", a.camera.fov.map(|x| x.to_string())),
+        (
+            "--parallel-scale",
+            a.camera.parallel_scale.map(|x| x.to_string()),
+        ),
     ] {
         if let Some(value) = value {
             f.extend([flag.to_string(), value]);
         }
     }
-    if a.parallel {
+    if a.camera.parallel {
         f.push("--parallel".into());
     }
     f
@@ -311,35 +274,42 @@ fn check_request(
 }
 
 impl Shared {
-    /// The flags of a request's settings (without the camera).
+    /// The flags of a request's settings (without the camera): the command line's options
+    /// that the page's engine takes, then the page's controls where that engine takes them.
     fn settings_flags(&self, s: &ViewSettings) -> Result<Vec<String>, String> {
-        let mut f = Vec::new();
-        for (flag, value, engines) in &self.fixed_flags {
-            let applies =
-                engines.contains(&s.engine.as_str()) && (flag != "--window" || s.tf == "auto");
-            if applies {
-                f.extend([flag.clone(), value.clone()]);
-            }
-        }
-        f.extend(["--engine".to_string(), s.engine.clone()]);
-        let frame_engine = s.engine != "raycast";
-        if frame_engine {
+        let text = |e: sampar_core::Error| e.to_string();
+        let engine = Engine::from_name(&s.engine).map_err(text)?;
+        let mut o = self.fixed.for_engine(engine);
+        if Opt::Kernel.applies_to(engine) {
+            // `sinc4` is `--kernel sinc --kernel-size 4`.
             match s.kernel.strip_prefix("sinc") {
-                Some(taps) if !taps.is_empty() => f.extend([
-                    "--kernel".to_string(),
-                    "sinc".into(),
-                    "--kernel-size".into(),
-                    taps.to_string(),
-                ]),
-                _ => f.extend(["--kernel".to_string(), s.kernel.clone()]),
+                Some(taps) if !taps.is_empty() => {
+                    o.set(Opt::Kernel, "sinc").map_err(text)?;
+                    o.set(Opt::KernelSize, taps).map_err(text)?;
+                }
+                _ => o.set(Opt::Kernel, &s.kernel).map_err(text)?,
             }
-            f.extend(["--base-scale".to_string(), s.base_scale.clone()]);
         }
-        f.extend(["--mode".to_string(), s.mode.clone()]);
-        f.extend([
-            "--shade".to_string(),
-            if s.shade { "on" } else { "off" }.to_string(),
-        ]);
+        if Opt::BaseScale.applies_to(engine) {
+            o.set(Opt::BaseScale, &s.base_scale).map_err(text)?;
+        }
+        o.set(Opt::Mode, &s.mode).map_err(text)?;
+        o.shade = Some(Switch::from_bool(s.shade));
+        if !s.shade {
+            // The page's switch turns shading off: the command line's coefficients wait.
+            for c in [
+                Opt::Ambient,
+                Opt::Diffuse,
+                Opt::Specular,
+                Opt::SpecularPower,
+            ] {
+                o.clear(c);
+            }
+        }
+        let mut f = o.flags();
+        if let (Some((w, l)), "auto") = (self.window, s.tf.as_str()) {
+            f.extend(["--window".to_string(), format!("{w},{l}")]);
+        }
         match s.tf.as_str() {
             "auto" => {}
             name if name.starts_with("loaded-") => {
@@ -994,8 +964,7 @@ pub async fn bind(a: &ViewArgs) -> Result<Server, CliError> {
     let input = load_input(&a.render.input)?;
     let tf = crate::transfer_for(&a.render, &input)?;
     let settings = crate::settings_for(&a.render, &input.volume, &tf)?;
-    crate::check_engine_options(&a.render, settings.engine)?;
-    let [w, h] = a.render.size;
+    let [w, h] = a.render.camera.size;
     let size = [w as u32, h as u32];
     protocol::check_render(
         &CameraMessage {
@@ -1021,7 +990,7 @@ pub async fn bind(a: &ViewArgs) -> Result<Server, CliError> {
     let first = Renderer::new(pyramid, &tf, &settings)?;
     // A transfer function file given on the command line is the page's first loaded one.
     let mut loaded = HashMap::new();
-    let tf_name = match &a.render.tf {
+    let tf_name = match &a.render.look.tf {
         None => "auto".to_string(),
         Some(t) if TransferFunction::preset_names().contains(&t.as_str()) => t.clone(),
         Some(path) => {
@@ -1049,7 +1018,8 @@ pub async fn bind(a: &ViewArgs) -> Result<Server, CliError> {
         scene,
         prepared: first.prepared().clone(),
         volume_flags: volume_flags(&a.render.input),
-        fixed_flags: fixed_flags(&a.render),
+        fixed: fixed_options(&a.render),
+        window: a.render.look.window,
         initial,
         size,
         renderers: Mutex::new(Vec::new()),
