@@ -624,7 +624,263 @@ pub fn composite_base_plane(
 /// A sample slice of a level: (k, first level slice, last level slice, weights).
 type LevelSample<'t, W> = (i64, i64, usize, &'t WeightRow<W>);
 
-/// [`composite_base_plane`] in the arithmetic `arith`.
+/// What the compositing block keeps for the frame: every base-plane pixel's state, the
+/// exponents of its step lengths, its last sample (for the values between slices), and the
+/// pixels of a projection mode; composited in bands of `band_pixels`.
+struct Compositing<A: Arithmetic> {
+    pixels: Vec<A::Pixel>,
+    prev: Vec<(A::V, u32)>,
+    projected: Vec<Projected>,
+    exponents: Vec<(f32, f32)>,
+    steps: SubSteps,
+    mode: ProjectionMode,
+    /// The block's latency: a chain of N units, or the projection block's one.
+    latency: u64,
+    band_pixels: usize,
+    nk: i64,
+}
+
+impl<A: Arithmetic> Compositing<A> {
+    fn new(
+        arith: &A,
+        f: &Factorization,
+        classifier: &Classifier,
+        settings: &EmulatorSettings,
+    ) -> Self {
+        let [bw, bh] = f.base_size;
+        let steps = SubSteps::new(settings.datapath.preintegrate);
+        let mode = settings.datapath.mode;
+        let latency = if mode == ProjectionMode::Composite {
+            composite_cycles(steps.n())
+        } else {
+            COMPOSITE_CYCLES
+        };
+        let exponents = (0..bw * bh)
+            .map(|idx| {
+                let (u, v) = f.base_position(idx % bw, idx / bw);
+                f.step_exponents(classifier, u, v, &steps)
+            })
+            .collect();
+        Compositing {
+            pixels: vec![arith.new_pixel(); bw * bh],
+            prev: vec![(A::V::default(), u32::MAX); bw * bh],
+            projected: vec![Projected::default(); bw * bh],
+            exponents,
+            steps,
+            mode,
+            latency,
+            // Bands of a power of two of pixels, about BANDS of them, composited in parallel.
+            band_pixels: (bw * bh).div_ceil(BANDS).max(1).next_power_of_two(),
+            nk: f.dims[2] as i64,
+        }
+    }
+
+    /// Step 6: classification and compositing of the samples of `sinks`, in slab order, bands
+    /// in parallel. Returns the samples composited and the cycle of the last composite.
+    fn composite(
+        &mut self,
+        arith: &A,
+        classifier: &Classifier,
+        sinks: &[SampleSink<A::V>],
+    ) -> (u64, Option<u64>) {
+        let (band_pixels, exponents, steps, mode, nk, latency) = (
+            self.band_pixels,
+            &self.exponents,
+            &self.steps,
+            self.mode,
+            self.nk,
+            self.latency,
+        );
+        let composite_latency = latency;
+        let results: Vec<(u64, Option<u64>)> = self
+            .pixels
+            .par_chunks_mut(band_pixels)
+            .zip(self.prev.par_chunks_mut(band_pixels))
+            .zip(self.projected.par_chunks_mut(band_pixels))
+            .enumerate()
+            .map(|(band, ((chunk, prev), projected))| {
+                let start = band * band_pixels;
+                let (mut composited, mut last) = (0u64, None::<u64>);
+                for sink in sinks {
+                    // The index of the band's last composited sample: its cycle is the
+                    // band's last composite (the cycles do not decrease along a band).
+                    let mut last_at = None;
+                    for (i, s) in sink.bands[band].iter().enumerate() {
+                        let at = s.idx as usize - start;
+                        let pixel = &mut chunk[at];
+                        if arith.is_opaque(pixel) {
+                            continue;
+                        }
+                        let (r_full, r_half) = exponents[s.idx as usize];
+                        if mode != ProjectionMode::Composite {
+                            // The projection block: the mode's update, no classification.
+                            let w = slice_weight(s.k as i64, nk);
+                            projected[at].add(mode, arith.sample_value(s.value), w);
+                            composited += 1;
+                            last_at = Some(i);
+                            continue;
+                        }
+                        if steps.between_slices() {
+                            // The segment from the ray's sample at the previous slice.
+                            let (p, pk) = prev[at];
+                            if s.k > 0 && pk == s.k - 1 {
+                                arith.composite_between(
+                                    pixel, classifier, p, s.value, &steps, r_full,
+                                );
+                            }
+                            prev[at] = (s.value, s.k);
+                        }
+                        let r = crate::classify::slice_exponent(s.k as i64, nk, r_full, r_half);
+                        arith.composite(pixel, classifier, s.value, r);
+                        composited += 1;
+                        last_at = Some(i);
+                    }
+                    if let Some(i) = last_at {
+                        let cycle = sink.cycles[band][i] as u64;
+                        last = last.max(Some(sink.cycle0 + cycle + composite_latency));
+                    }
+                }
+                (composited, last)
+            })
+            .collect();
+        results
+            .into_iter()
+            .fold((0, None), |(n, last), (c, l)| (n + c, last.max(l)))
+    }
+
+    /// The base-plane image of the `needed` pixels.
+    fn base_image(
+        &self,
+        arith: &A,
+        classifier: &Classifier,
+        f: &Factorization,
+        needed: &[Option<(usize, usize)>],
+    ) -> BaseImage {
+        let [bw, bh] = f.base_size;
+        let mut base = BaseImage::new(bw, bh);
+        for (b, row) in needed.iter().enumerate() {
+            if let Some((lo, hi)) = row {
+                for a in *lo..=*hi {
+                    base.pixels[b * bw + a] = if self.mode == ProjectionMode::Composite {
+                        arith.rgba(&self.pixels[b * bw + a])
+                    } else {
+                        self.projected[b * bw + a].rgba(self.mode, classifier)
+                    };
+                }
+            }
+        }
+        base
+    }
+}
+
+/// One level of the frame in the emulator: its skewed memory, ring and delay lengths
+/// (Table 2), the sample slices that read it and the level slices they read, and the slabs
+/// those slices stream in.
+struct LevelPlan<'t, A: Arithmetic> {
+    level: u32,
+    memory: LevelMemory<A::V>,
+    ring: Ring,
+    lengths: DelayLengths,
+    ks: Vec<LevelSample<'t, A::W>>,
+    s_lo: usize,
+    s_hi: usize,
+    slabs: Vec<(usize, usize)>,
+}
+
+impl<'t, A: Arithmetic> LevelPlan<'t, A> {
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        arith: &A,
+        settings: &EmulatorSettings,
+        f: &Factorization,
+        prepared: &Prepared<'_>,
+        skew: &SkewedMemory,
+        table: &'t WeightTable<A::W>,
+        levels: &[u32],
+        level: u32,
+    ) -> Self {
+        let (n_p, m, nk) = (settings.pipelines, table.taps(), f.dims[2] as i64);
+        let memory =
+            memory_read::level_memory(arith, settings.datapath.arith, f, prepared, skew, level);
+        let g = memory.geometry;
+        let [ni, nj, nkl] = g.dims;
+        let px = padded_row(ni, n_p);
+        let lengths = delay_lengths([ni, nj, nkl], n_p, m);
+        let ring = Ring {
+            n_p,
+            ni,
+            px,
+            fold: px / n_p,
+            taps: m,
+            folding: lengths.folding,
+            selectors: true,
+        };
+        let ks: Vec<LevelSample<'_, A::W>> = (0..nk)
+            .filter(|&k| levels[k as usize] == level)
+            .map(|k| {
+                let (first, w) = slice_footprint(table, &g, k);
+                let last = (first + m as i64 - 1).clamp(0, nkl as i64 - 1) as usize;
+                (k, first, last, w)
+            })
+            .collect();
+        let s_lo = ks
+            .iter()
+            .map(|x| x.1.clamp(0, nkl as i64 - 1))
+            .min()
+            .unwrap_or(0) as usize;
+        let s_hi = ks.iter().map(|x| x.2).max().unwrap_or(0);
+        let slabs = (s_lo..=s_hi)
+            .step_by(SLAB_SLICES)
+            .map(|s0| (s0, (s0 + SLAB_SLICES).min(s_hi + 1)))
+            .collect();
+        LevelPlan {
+            level,
+            memory,
+            ring,
+            lengths,
+            ks,
+            s_lo,
+            s_hi,
+            slabs,
+        }
+    }
+}
+
+/// Adds the counters of a group's slabs to the frame's and the level's.
+fn add_slab_counters(
+    counts: &mut EmulatorCounts,
+    level_counters: &mut LevelCounters,
+    outs: &[SlabCounters],
+) {
+    for c in outs {
+        counts.conflicts += c.conflicts;
+        counts.i_outputs += c.i_outputs;
+        counts.j_outputs += c.j_outputs;
+        counts.samples_produced += c.samples;
+        counts.max_columns_per_window = counts.max_columns_per_window.max(c.max_columns);
+        level_counters.voxels_read += c.reads;
+        level_counters.cycles += c.cycles;
+        level_counters.drain_cycles += c.drain_cycles;
+        level_counters.fifo_max_occupancy = level_counters.fifo_max_occupancy.max(c.occupancy);
+        level_counters.k_delay_max_entries = level_counters.k_delay_max_entries.max(c.k_entries);
+        level_counters.k_join_max_rays = level_counters.k_join_max_rays.max(c.join_rays);
+        level_counters.k_join_unfinished += c.join_unfinished;
+        level_counters.edge_register_words = c.edge_words;
+        // The lengths of the FIFOs as the slabs built them (the same for every slab of
+        // a level).
+        [
+            level_counters.j_delay,
+            level_counters.k_delay,
+            level_counters.folding_delay,
+            level_counters.left_folding_delay,
+        ] = c.depths;
+        counts.last_read_cycle = counts.last_read_cycle.max(c.last_read.unwrap_or(0));
+    }
+}
+
+/// [`composite_base_plane`] in the arithmetic `arith`: level by level, the slabs of each
+/// group of slices streamed through the lanes in parallel (steps 1-5), then their samples
+/// composited (step 6).
 fn emulate<A: Arithmetic>(
     arith: &A,
     f: &Factorization,
@@ -654,27 +910,7 @@ fn emulate<A: Arithmetic>(
     levels_used.dedup();
     let [bw, bh] = f.base_size;
     let skew = SkewedMemory::for_pyramid(n_p, pyramid.base().dims(), top + 1)?;
-
-    // Per-pixel compositing state and the exponent of its step length (as the direct engine).
-    let mut pixels = vec![arith.new_pixel(); bw * bh];
-    let steps = SubSteps::new(settings.datapath.preintegrate);
-    // The compositing block's latency: a chain of N units, or the projection block's one.
-    let composite_latency = if settings.datapath.mode == ProjectionMode::Composite {
-        composite_cycles(steps.n())
-    } else {
-        COMPOSITE_CYCLES
-    };
-    // Each pixel's last sample and its slice, for the values between slices; the pixels of a
-    // projection mode.
-    let mut prev = vec![(A::V::default(), u32::MAX); bw * bh];
-    let mode = settings.datapath.mode;
-    let mut projected = vec![Projected::default(); bw * bh];
-    let exponents: Vec<(f32, f32)> = (0..bw * bh)
-        .map(|idx| {
-            let (u, v) = f.base_position(idx % bw, idx / bw);
-            f.step_exponents(classifier, u, v, &steps)
-        })
-        .collect();
+    let mut state = Compositing::new(arith, f, classifier, settings);
     // The columns any row needs: the shear block computes these.
     let cols = needed
         .iter()
@@ -688,8 +924,6 @@ fn emulate<A: Arithmetic>(
         principal_axis: f.permutation.axes[2],
         ..Default::default()
     };
-    // Bands of a power of two of pixels, about BANDS of them, for compositing in parallel.
-    let band_pixels = (bw * bh).div_ceil(BANDS).max(1).next_power_of_two();
     let mut clock = 0u64;
     let mut last_composite: Option<u64> = None;
     // The lanes of the slabs of a group, kept for the frame: each slab re-sizes its set's
@@ -698,62 +932,39 @@ fn emulate<A: Arithmetic>(
     // The sample buffers of a group's slabs, kept for the frame (no new pages per group or
     // level).
     let mut sinks: Vec<SampleSink<A::V>> = (0..GROUP_SLABS)
-        .map(|_| SampleSink::new(bw * bh, band_pixels))
+        .map(|_| SampleSink::new(bw * bh, state.band_pixels))
         .collect();
     for (done, &level) in levels_used.iter().enumerate() {
-        // The level in the skewed memory, its ring and its delay lengths (Table 2).
-        let memory =
-            memory_read::level_memory(arith, settings.datapath.arith, f, prepared, &skew, level);
-        let g = memory.geometry;
-        let [ni, nj, nkl] = g.dims;
-        let px = padded_row(ni, n_p);
-        let lengths = delay_lengths([ni, nj, nkl], n_p, m);
-        let ring = Ring {
-            n_p,
-            ni,
-            px,
-            fold: px / n_p,
-            taps: m,
-            folding: lengths.folding,
-            selectors: true,
-        };
-        // The sample slices of this level and the level slices they read.
-        let ks: Vec<LevelSample<'_, A::W>> = (0..nk)
-            .filter(|&k| levels[k as usize] == level)
-            .map(|k| {
-                let (first, w) = slice_footprint(&table, &g, k);
-                let last = (first + m as i64 - 1).clamp(0, nkl as i64 - 1) as usize;
-                (k, first, last, w)
-            })
-            .collect();
-        let s_lo = ks
-            .iter()
-            .map(|x| x.1.clamp(0, nkl as i64 - 1))
-            .min()
-            .unwrap_or(0) as usize;
-        let s_hi = ks.iter().map(|x| x.2).max().unwrap_or(0);
+        let plan = LevelPlan::new(arith, settings, f, prepared, &skew, &table, &levels, level);
+        let LevelPlan {
+            ref memory,
+            ring,
+            lengths,
+            s_lo,
+            s_hi,
+            ..
+        } = plan;
+        let nj = memory.geometry.dims[1];
+        let nkl = memory.geometry.dims[2];
         let shear = ShearInputs {
             f,
             table: &table,
-            geometry: &g,
+            geometry: &memory.geometry,
             ring,
-            ks: &ks,
+            ks: &plan.ks,
             cols,
             needed,
         };
         let slice_cycles = ring.fold * nj;
-        let slabs: Vec<(usize, usize)> = (s_lo..=s_hi)
-            .step_by(SLAB_SLICES)
-            .map(|s0| (s0, (s0 + SLAB_SLICES).min(s_hi + 1)))
-            .collect();
+        let slabs = &plan.slabs;
         let mut level_counters = LevelCounters {
-            level,
-            dims: g.dims,
+            level: plan.level,
+            dims: memory.geometry.dims,
             ..Default::default()
         };
         let level_start = clock;
         for (g_idx, group) in slabs.chunks(GROUP_SLABS).enumerate() {
-            let opaque: Vec<bool> = pixels.iter().map(|p| arith.is_opaque(p)).collect();
+            let opaque: Vec<bool> = state.pixels.iter().map(|p| arith.is_opaque(p)).collect();
             let last_group = (g_idx + 1) * GROUP_SLABS >= slabs.len();
             // Steps 1-5 of every slab of the group, one task each.
             let outs: Vec<Result<SlabCounters>> = group
@@ -775,7 +986,7 @@ fn emulate<A: Arithmetic>(
                     }
                     let job = SlabJob {
                         d: arith,
-                        memory: &memory,
+                        memory,
                         skew: &skew,
                         ring,
                         lengths,
@@ -799,88 +1010,10 @@ fn emulate<A: Arithmetic>(
                 })
                 .collect();
             let outs: Vec<SlabCounters> = outs.into_iter().collect::<Result<_>>()?;
-            let sinks = &sinks[..group.len()];
-            // Step 6: classification and compositing, in slab order, bands in parallel.
-            let results: Vec<(u64, Option<u64>)> = pixels
-                .par_chunks_mut(band_pixels)
-                .zip(prev.par_chunks_mut(band_pixels))
-                .zip(projected.par_chunks_mut(band_pixels))
-                .enumerate()
-                .map(|(band, ((chunk, prev), projected))| {
-                    let start = band * band_pixels;
-                    let (mut composited, mut last) = (0u64, None::<u64>);
-                    for sink in sinks {
-                        // The index of the band's last composited sample: its cycle is the
-                        // band's last composite (the cycles do not decrease along a band).
-                        let mut last_at = None;
-                        for (i, s) in sink.bands[band].iter().enumerate() {
-                            let at = s.idx as usize - start;
-                            let pixel = &mut chunk[at];
-                            if arith.is_opaque(pixel) {
-                                continue;
-                            }
-                            let (r_full, r_half) = exponents[s.idx as usize];
-                            if mode != ProjectionMode::Composite {
-                                // The projection block: the mode's update, no classification.
-                                let w = slice_weight(s.k as i64, nk);
-                                projected[at].add(mode, arith.sample_value(s.value), w);
-                                composited += 1;
-                                last_at = Some(i);
-                                continue;
-                            }
-                            if steps.between_slices() {
-                                // The segment from the ray's sample at the previous slice.
-                                let (p, pk) = prev[at];
-                                if s.k > 0 && pk == s.k - 1 {
-                                    arith.composite_between(
-                                        pixel, classifier, p, s.value, &steps, r_full,
-                                    );
-                                }
-                                prev[at] = (s.value, s.k);
-                            }
-                            let r = crate::classify::slice_exponent(s.k as i64, nk, r_full, r_half);
-                            arith.composite(pixel, classifier, s.value, r);
-                            composited += 1;
-                            last_at = Some(i);
-                        }
-                        if let Some(i) = last_at {
-                            let cycle = sink.cycles[band][i] as u64;
-                            last = last.max(Some(sink.cycle0 + cycle + composite_latency));
-                        }
-                    }
-                    (composited, last)
-                })
-                .collect();
-            for (composited, last) in results {
-                counts.samples_composited += composited;
-                last_composite = last_composite.max(last);
-            }
-            for c in &outs {
-                counts.conflicts += c.conflicts;
-                counts.i_outputs += c.i_outputs;
-                counts.j_outputs += c.j_outputs;
-                counts.samples_produced += c.samples;
-                counts.max_columns_per_window = counts.max_columns_per_window.max(c.max_columns);
-                level_counters.voxels_read += c.reads;
-                level_counters.cycles += c.cycles;
-                level_counters.drain_cycles += c.drain_cycles;
-                level_counters.fifo_max_occupancy =
-                    level_counters.fifo_max_occupancy.max(c.occupancy);
-                level_counters.k_delay_max_entries =
-                    level_counters.k_delay_max_entries.max(c.k_entries);
-                level_counters.k_join_max_rays = level_counters.k_join_max_rays.max(c.join_rays);
-                level_counters.k_join_unfinished += c.join_unfinished;
-                level_counters.edge_register_words = c.edge_words;
-                // The lengths of the FIFOs as the slabs built them (the same for every slab of
-                // a level).
-                [
-                    level_counters.j_delay,
-                    level_counters.k_delay,
-                    level_counters.folding_delay,
-                    level_counters.left_folding_delay,
-                ] = c.depths;
-                counts.last_read_cycle = counts.last_read_cycle.max(c.last_read.unwrap_or(0));
-            }
+            let (composited, last) = state.composite(arith, classifier, &sinks[..group.len()]);
+            counts.samples_composited += composited;
+            last_composite = last_composite.max(last);
+            add_slab_counters(&mut counts, &mut level_counters, &outs);
         }
         level_counters.slices = (s_hi + 1 - s_lo) as u64;
         clock += level_counters.cycles;
@@ -888,7 +1021,7 @@ fn emulate<A: Arithmetic>(
         progress(done as u64 + 1, levels_used.len() as u64);
     }
     // The last samples' classification and compositing.
-    counts.cycles = clock + composite_latency;
+    counts.cycles = clock + state.latency;
     counts.lane_cycles = counts.cycles * n_p as u64;
     counts.last_composite_cycle = last_composite.unwrap_or(0);
     counts.fill_latency = counts
@@ -896,19 +1029,7 @@ fn emulate<A: Arithmetic>(
         .saturating_sub(counts.last_read_cycle);
     counts.frame_seconds = frame_time_seconds(counts.cycles, T_M_SECONDS);
     counts.frame_rate_hz = frame_rate_from_cycles(counts.cycles, T_M_SECONDS);
-    let mut base = BaseImage::new(bw, bh);
-    for (b, row) in needed.iter().enumerate() {
-        if let Some((lo, hi)) = row {
-            for a in *lo..=*hi {
-                base.pixels[b * bw + a] = if mode == ProjectionMode::Composite {
-                    arith.rgba(&pixels[b * bw + a])
-                } else {
-                    projected[b * bw + a].rgba(mode, classifier)
-                };
-            }
-        }
-    }
-    Ok((base, counts))
+    Ok((state.base_image(arith, classifier, f, needed), counts))
 }
 
 /// Loads levels `levels` of the pyramid into the skewed memory of `n_p` modules, in the

@@ -25,6 +25,9 @@ enum Encoding {
     Ascii,
 }
 
+/// A 4D file's non-spatial axis: its index, its size, its kind, and the four sizes.
+type FourthAxis = (usize, u64, String, [u64; 4]);
+
 /// The fields of a header that the reader uses.
 #[derive(Debug)]
 struct Header {
@@ -40,7 +43,7 @@ struct Header {
     header_len: u64,
     /// A 4D file's non-spatial axis: its index, its size and its kind (for messages), and the
     /// four sizes.
-    fourth: Option<(usize, u64, String, [u64; 4])>,
+    fourth: Option<FourthAxis>,
     /// The voxel-to-world affine of a file with a `space` and `space directions`: the world
     /// steps of the three spatial axes and the origin, in RAS+ ([`crate::orientation`]), the
     /// `space` named, and whether that space is anatomical.
@@ -153,22 +156,34 @@ fn read_header(path: &Path) -> Result<Header> {
     parse_header(path, &lines, consumed)
 }
 
-fn parse_header(path: &Path, lines: &[String], header_len: u64) -> Result<Header> {
-    let mut ty = None;
-    let mut dimension: Option<usize> = None;
-    let mut sizes: Option<(usize, String, Vec<u64>)> = None;
-    let mut spacings: Option<(usize, String, Vec<f64>)> = None;
-    let mut directions: Option<(usize, String, Vec<f64>)> = None;
-    let mut direction_vectors: Vec<Option<Vec<f64>>> = Vec::new();
-    let mut space: Option<(usize, String, String)> = None;
-    let mut space_origin: Option<(usize, String, Vec<f64>)> = None;
-    let mut kinds: Option<(usize, String, Vec<String>)> = None;
-    let mut big_endian = false;
-    let mut encoding = Encoding::Raw;
-    let mut data_file = None;
-    let mut byte_skip = 0i64;
-    let mut line_skip = 0u64;
+/// A header field's value with the line it came from (its number and text), for messages.
+type At<T> = (usize, String, T);
 
+/// The header's fields as written, each checked on its own; [`parse_header`] checks them
+/// against each other.
+#[derive(Default)]
+struct Fields {
+    ty: Option<VoxelType>,
+    dimension: Option<usize>,
+    sizes: Option<At<Vec<u64>>>,
+    spacings: Option<At<Vec<f64>>>,
+    /// The lengths of the space directions (NaN for `none`).
+    directions: Option<At<Vec<f64>>>,
+    direction_vectors: Vec<Option<Vec<f64>>>,
+    space: Option<At<String>>,
+    space_origin: Option<At<Vec<f64>>>,
+    kinds: Option<At<Vec<String>>>,
+    big_endian: bool,
+    encoding: Option<Encoding>,
+    data_file: Option<PathBuf>,
+    byte_skip: i64,
+    line_skip: u64,
+}
+
+/// The fields of the header's lines (the first, the magic, skipped): comments and key/value
+/// pairs are passed over, every other line must be `field: value`.
+fn read_fields(path: &Path, lines: &[String]) -> Result<Fields> {
+    let mut f = Fields::default();
     for (idx, line) in lines.iter().enumerate().skip(1) {
         let n = idx + 1;
         let trimmed = line.trim();
@@ -190,42 +205,54 @@ fn parse_header(path: &Path, lines: &[String], header_len: u64) -> Result<Header
             continue; // key/value pair: not used
         }
         let key = key.trim().to_ascii_lowercase();
-        let value = rest.trim();
-        match key.as_str() {
-            "type" => ty = Some(parse_type(path, n, line, value)?),
+        f.set(path, n, line, &key, rest.trim())?;
+    }
+    Ok(f)
+}
+
+/// Whitespace-separated numbers, `nan` for NaN when `nan` is allowed.
+fn numbers<T: std::str::FromStr>(value: &str) -> Option<Vec<T>> {
+    value
+        .split_whitespace()
+        .map(|s| s.parse::<T>().ok())
+        .collect()
+}
+
+impl Fields {
+    /// Reads one field; fields that do not change the voxels (centers, units, ...) are passed
+    /// over.
+    fn set(&mut self, path: &Path, n: usize, line: &str, key: &str, value: &str) -> Result<()> {
+        match key {
+            "type" => self.ty = Some(parse_type(path, n, line, value)?),
             "dimension" => {
                 let d: usize = value
                     .parse()
                     .map_err(|_| bad_line(path, n, line, "the dimension must be a whole number"))?;
-                dimension = Some(d);
+                self.dimension = Some(d);
             }
             "sizes" => {
-                let v = value
-                    .split_whitespace()
-                    .map(|s| s.parse::<u64>())
-                    .collect::<std::result::Result<Vec<_>, _>>()
-                    .map_err(|_| {
-                        bad_line(
-                            path,
-                            n,
-                            line,
-                            "sizes must be whole numbers separated by spaces",
-                        )
-                    })?;
-                sizes = Some((n, line.clone(), v));
+                let v = numbers::<u64>(value).ok_or_else(|| {
+                    bad_line(
+                        path,
+                        n,
+                        line,
+                        "sizes must be whole numbers separated by spaces",
+                    )
+                })?;
+                self.sizes = Some((n, line.to_string(), v));
             }
             "spacings" => {
                 let v = value
                     .split_whitespace()
                     .map(|s| {
                         if s.eq_ignore_ascii_case("nan") {
-                            Ok(f64::NAN)
+                            Some(f64::NAN)
                         } else {
-                            s.parse::<f64>()
+                            s.parse::<f64>().ok()
                         }
                     })
-                    .collect::<std::result::Result<Vec<_>, _>>()
-                    .map_err(|_| {
+                    .collect::<Option<Vec<_>>>()
+                    .ok_or_else(|| {
                         bad_line(
                             path,
                             n,
@@ -233,7 +260,7 @@ fn parse_header(path: &Path, lines: &[String], header_len: u64) -> Result<Header
                             "spacings must be numbers (or nan) separated by spaces",
                         )
                     })?;
-                spacings = Some((n, line.clone(), v));
+                self.spacings = Some((n, line.to_string(), v));
             }
             "space directions" => {
                 let v = parse_directions(value).ok_or_else(|| {
@@ -251,10 +278,10 @@ fn parse_header(path: &Path, lines: &[String], header_len: u64) -> Result<Header
                             .map_or(f64::NAN, |d| d.iter().map(|x| x * x).sum::<f64>().sqrt())
                     })
                     .collect();
-                directions = Some((n, line.clone(), lengths));
-                direction_vectors = v;
+                self.directions = Some((n, line.to_string(), lengths));
+                self.direction_vectors = v;
             }
-            "space" => space = Some((n, line.clone(), value.to_ascii_lowercase())),
+            "space" => self.space = Some((n, line.to_string(), value.to_ascii_lowercase())),
             "space origin" => {
                 let v = parse_directions(value)
                     .and_then(|v| match &v[..] {
@@ -269,67 +296,31 @@ fn parse_header(path: &Path, lines: &[String], header_len: u64) -> Result<Header
                             "the space origin must be one vector like (0,0,0)",
                         )
                     })?;
-                space_origin = Some((n, line.clone(), v));
+                self.space_origin = Some((n, line.to_string(), v));
             }
             "endian" => {
-                big_endian = match value.to_ascii_lowercase().as_str() {
+                self.big_endian = match value.to_ascii_lowercase().as_str() {
                     "little" => false,
                     "big" => true,
                     _ => return Err(bad_line(path, n, line, "endian must be `little` or `big`")),
                 }
             }
-            "encoding" => {
-                encoding = match value.to_ascii_lowercase().as_str() {
-                    "raw" => Encoding::Raw,
-                    "gzip" | "gz" => Encoding::Gzip,
-                    "ascii" | "text" | "txt" => Encoding::Ascii,
-                    other => {
-                        return Err(unsupported(
-                            path,
-                            format!(
-                                "line {n} `{line}`: NRRD encoding `{other}` is not supported; \
-                                 the supported encodings are raw, gzip and ascii (re-save the file \
-                                 with one of these, e.g. `unu save -e gzip`)"
-                            ),
-                        ))
-                    }
-                }
-            }
+            "encoding" => self.encoding = Some(parse_encoding(path, n, line, value)?),
             "data file" | "datafile" => {
-                let tokens: Vec<&str> = value.split_whitespace().collect();
-                let is_list = tokens
-                    .first()
-                    .is_some_and(|t| t.eq_ignore_ascii_case("list"));
-                let is_pattern = value.contains('%')
-                    && tokens.len() >= 4
-                    && tokens[tokens.len() - 3..]
-                        .iter()
-                        .all(|t| t.parse::<i64>().is_ok());
-                if is_list || is_pattern {
-                    return Err(unsupported(
-                        path,
-                        format!(
-                            "line {n} `{line}`: data split over several files (LIST or a \
-                             numbered pattern) is not supported; join the data into one file"
-                        ),
-                    ));
-                }
-                if value.is_empty() {
-                    return Err(bad_line(path, n, line, "the data file name is empty"));
-                }
-                data_file = Some(PathBuf::from(value));
+                self.data_file = Some(parse_data_file(path, n, line, value)?)
             }
             "byte skip" | "byteskip" => {
-                byte_skip = value
-                    .parse::<i64>()
-                    .ok()
-                    .filter(|&b| b >= -1)
-                    .ok_or_else(|| {
-                        bad_line(path, n, line, "byte skip must be a whole number >= -1")
-                    })?;
+                self.byte_skip =
+                    value
+                        .parse::<i64>()
+                        .ok()
+                        .filter(|&b| b >= -1)
+                        .ok_or_else(|| {
+                            bad_line(path, n, line, "byte skip must be a whole number >= -1")
+                        })?;
             }
             "line skip" | "lineskip" => {
-                line_skip = value.parse::<u64>().map_err(|_| {
+                self.line_skip = value.parse::<u64>().map_err(|_| {
                     bad_line(path, n, line, "line skip must be a whole number >= 0")
                 })?;
             }
@@ -338,25 +329,74 @@ fn parse_header(path: &Path, lines: &[String], header_len: u64) -> Result<Header
                     .split_whitespace()
                     .map(|k| k.to_ascii_lowercase())
                     .collect();
-                kinds = Some((n, line.clone(), v));
+                self.kinds = Some((n, line.to_string(), v));
             }
-            _ => {} // other fields (centers, units, ...) do not change the voxels
+            _ => {}
         }
+        Ok(())
     }
+}
 
-    let ty = ty.ok_or_else(|| {
+/// `encoding:`: raw, gzip or ascii.
+fn parse_encoding(path: &Path, n: usize, line: &str, value: &str) -> Result<Encoding> {
+    Ok(match value.to_ascii_lowercase().as_str() {
+        "raw" => Encoding::Raw,
+        "gzip" | "gz" => Encoding::Gzip,
+        "ascii" | "text" | "txt" => Encoding::Ascii,
+        other => {
+            return Err(unsupported(
+                path,
+                format!(
+                    "line {n} `{line}`: NRRD encoding `{other}` is not supported; \
+                     the supported encodings are raw, gzip and ascii (re-save the file \
+                     with one of these, e.g. `unu save -e gzip`)"
+                ),
+            ))
+        }
+    })
+}
+
+/// `data file:`: one file (a LIST or a numbered pattern is refused).
+fn parse_data_file(path: &Path, n: usize, line: &str, value: &str) -> Result<PathBuf> {
+    let tokens: Vec<&str> = value.split_whitespace().collect();
+    let is_list = tokens
+        .first()
+        .is_some_and(|t| t.eq_ignore_ascii_case("list"));
+    let is_pattern = value.contains('%')
+        && tokens.len() >= 4
+        && tokens[tokens.len() - 3..]
+            .iter()
+            .all(|t| t.parse::<i64>().is_ok());
+    if is_list || is_pattern {
+        return Err(unsupported(
+            path,
+            format!(
+                "line {n} `{line}`: data split over several files (LIST or a \
+                 numbered pattern) is not supported; join the data into one file"
+            ),
+        ));
+    }
+    if value.is_empty() {
+        return Err(bad_line(path, n, line, "the data file name is empty"));
+    }
+    Ok(PathBuf::from(value))
+}
+
+fn parse_header(path: &Path, lines: &[String], header_len: u64) -> Result<Header> {
+    let f = read_fields(path, lines)?;
+    let ty = f.ty.ok_or_else(|| {
         bad(
             path,
             format!("the header has no `type:` field; add one naming the voxel type ({SUPPORTED_TYPES})"),
         )
     })?;
-    let dimension = dimension.ok_or_else(|| {
+    let dimension = f.dimension.ok_or_else(|| {
         bad(
             path,
             "the header has no `dimension:` field; add `dimension: 3`",
         )
     })?;
-    let (sn, sline, sizes) = sizes.ok_or_else(|| {
+    let (sn, sline, sizes) = f.sizes.clone().ok_or_else(|| {
         bad(
             path,
             "the header has no `sizes:` field; add one giving the three sizes, x first (e.g. `sizes: 256 256 128`)",
@@ -373,75 +413,11 @@ fn parse_header(path: &Path, lines: &[String], header_len: u64) -> Result<Header
             ),
         ));
     }
-    // Which axes are the volume's: all three, or the three spatial ones of four. An axis is
-    // spatial when its kind is `domain` or `space` (`time`, `list`, `vector`, ... are not),
-    // or without kinds when it has a space direction (not `none`); without either, a leading
-    // size-1 axis is the extra one.
     let (axes, fourth) = match dimension {
         3 => ([0, 1, 2], None),
         4 => {
-            if let Some((dn, dline, v)) = directions.as_ref().filter(|d| d.2.len() != 4) {
-                return Err(bad_line(
-                    path,
-                    *dn,
-                    dline,
-                    &format!(
-                        "{} space directions are given but the dimension is 4; give one per axis \
-                         (`none` for the non-spatial one)",
-                        v.len()
-                    ),
-                ));
-            }
-            if sizes.contains(&0) {
-                return Err(bad_line(
-                    path,
-                    sn,
-                    &sline,
-                    "every size must be at least 1; the header is corrupt",
-                ));
-            }
-            let extra: Vec<usize> = if let Some((kn, kline, k)) = &kinds {
-                if k.len() != 4 {
-                    return Err(bad_line(
-                        path,
-                        *kn,
-                        kline,
-                        &format!(
-                            "{} kinds are given but the dimension is 4; give one per axis",
-                            k.len()
-                        ),
-                    ));
-                }
-                (0..4)
-                    .filter(|&a| !matches!(k[a].as_str(), "domain" | "space"))
-                    .collect()
-            } else if let Some((_, _, v)) = directions.as_ref().filter(|d| d.2.len() == 4) {
-                (0..4).filter(|&a| v[a].is_nan()).collect()
-            } else if sizes[0] == 1 {
-                vec![0]
-            } else {
-                Vec::new()
-            };
-            let [a] = extra[..] else {
-                return Err(unsupported(
-                    path,
-                    format!(
-                        "this 4D NRRD (sizes {sizes:?}) needs exactly one non-spatial axis to \
-                         pick a 3D volume from, and {} of its axes are non-spatial; say which \
-                         with a `kinds:` line (e.g. `kinds: domain domain domain time`)",
-                        extra.len()
-                    ),
-                ));
-            };
-            let kind = kinds
-                .as_ref()
-                .map_or("none".to_string(), |k| k.2[a].clone());
-            let others: Vec<usize> = (0..4).filter(|&b| b != a).collect();
-            let all = [sizes[0], sizes[1], sizes[2], sizes[3]];
-            (
-                [others[0], others[1], others[2]],
-                Some((a, sizes[a], kind, all)),
-            )
+            let (axes, fourth) = fourth_axis(path, &f, (sn, &sline, &sizes))?;
+            (axes, Some(fourth))
         }
         _ => {
             return Err(unsupported(
@@ -458,9 +434,107 @@ fn parse_header(path: &Path, lines: &[String], header_len: u64) -> Result<Header
     // Check before converting to usize, so huge values are reported rather than truncated.
     checked_sizes(dims64, ty)?;
     let dims = dims64.map(|x| x as usize);
+    let spacing = spacing_of(path, &f, axes, dimension)?;
+    let affine = affine_of(path, &f, axes)?;
+    let encoding = f.encoding.unwrap_or(Encoding::Raw);
+    if f.byte_skip == -1 && encoding != Encoding::Raw {
+        return Err(bad(
+            path,
+            "`byte skip: -1` (data at the end of the file) is only allowed with `encoding: raw`; \
+             give the number of bytes to skip instead",
+        ));
+    }
+    Ok(Header {
+        ty,
+        dims,
+        spacing,
+        big_endian: f.big_endian,
+        encoding,
+        data_file: f.data_file,
+        byte_skip: f.byte_skip,
+        line_skip: f.line_skip,
+        header_len,
+        fourth,
+        affine,
+    })
+}
 
+/// A 4D file's three spatial axes and its fourth, non-spatial one (its index, size, kind and
+/// the four sizes). An axis is spatial when its kind is `domain` or `space` (`time`, `list`,
+/// `vector`, ... are not), or without kinds when it has a space direction (not `none`);
+/// without either, a leading size-1 axis is the extra one.
+fn fourth_axis(
+    path: &Path,
+    f: &Fields,
+    (sn, sline, sizes): (usize, &str, &[u64]),
+) -> Result<([usize; 3], FourthAxis)> {
+    if let Some((dn, dline, v)) = f.directions.as_ref().filter(|d| d.2.len() != 4) {
+        return Err(bad_line(
+            path,
+            *dn,
+            dline,
+            &format!(
+                "{} space directions are given but the dimension is 4; give one per axis \
+                 (`none` for the non-spatial one)",
+                v.len()
+            ),
+        ));
+    }
+    if sizes.contains(&0) {
+        return Err(bad_line(
+            path,
+            sn,
+            sline,
+            "every size must be at least 1; the header is corrupt",
+        ));
+    }
+    let extra: Vec<usize> = if let Some((kn, kline, k)) = &f.kinds {
+        if k.len() != 4 {
+            return Err(bad_line(
+                path,
+                *kn,
+                kline,
+                &format!(
+                    "{} kinds are given but the dimension is 4; give one per axis",
+                    k.len()
+                ),
+            ));
+        }
+        (0..4)
+            .filter(|&a| !matches!(k[a].as_str(), "domain" | "space"))
+            .collect()
+    } else if let Some((_, _, v)) = f.directions.as_ref().filter(|d| d.2.len() == 4) {
+        (0..4).filter(|&a| v[a].is_nan()).collect()
+    } else if sizes[0] == 1 {
+        vec![0]
+    } else {
+        Vec::new()
+    };
+    let [a] = extra[..] else {
+        return Err(unsupported(
+            path,
+            format!(
+                "this 4D NRRD (sizes {sizes:?}) needs exactly one non-spatial axis to \
+                 pick a 3D volume from, and {} of its axes are non-spatial; say which \
+                 with a `kinds:` line (e.g. `kinds: domain domain domain time`)",
+                extra.len()
+            ),
+        ));
+    };
+    let kind = f
+        .kinds
+        .as_ref()
+        .map_or("none".to_string(), |k| k.2[a].clone());
+    let others: Vec<usize> = (0..4).filter(|&b| b != a).collect();
+    let all = [sizes[0], sizes[1], sizes[2], sizes[3]];
+    Ok(([others[0], others[1], others[2]], (a, sizes[a], kind, all)))
+}
+
+/// The voxel spacing of the spatial `axes`: the space directions' lengths, else the
+/// spacings; unknown (nan, none), zero or infinite spacings fall back to 1, signs are dropped.
+fn spacing_of(path: &Path, f: &Fields, axes: [usize; 3], dimension: usize) -> Result<[f64; 3]> {
     let mut spacing = [1.0f64; 3];
-    if let Some((n, line, v)) = &directions {
+    if let Some((n, line, v)) = &f.directions {
         if v.len() != dimension {
             return Err(bad_line(
                 path,
@@ -475,7 +549,7 @@ fn parse_header(path: &Path, lines: &[String], header_len: u64) -> Result<Header
         for (a, s) in spacing.iter_mut().enumerate() {
             *s = v.get(axes[a]).copied().unwrap_or(f64::NAN);
         }
-    } else if let Some((n, line, v)) = &spacings {
+    } else if let Some((n, line, v)) = &f.spacings {
         if v.len() != dimension {
             return Err(bad_line(
                 path,
@@ -491,7 +565,6 @@ fn parse_header(path: &Path, lines: &[String], header_len: u64) -> Result<Header
             *s = v.get(axes[a]).copied().unwrap_or(f64::NAN);
         }
     }
-    // Unknown (nan, none), zero or infinite spacings fall back to 1; signs are dropped.
     for s in &mut spacing {
         *s = s.abs();
         if !s.is_finite() || *s == 0.0 {
@@ -499,8 +572,19 @@ fn parse_header(path: &Path, lines: &[String], header_len: u64) -> Result<Header
         }
     }
 
-    let affine = match &space {
-        Some((n, line, name)) if !direction_vectors.is_empty() => {
+    Ok(spacing)
+}
+
+/// The voxel-to-world affine of a file with a `space` and `space directions` (in RAS+), the
+/// space named and whether it is anatomical; `None` without them.
+#[allow(clippy::type_complexity)]
+fn affine_of(
+    path: &Path,
+    f: &Fields,
+    axes: [usize; 3],
+) -> Result<Option<([DVec3; 3], DVec3, String, bool)>> {
+    Ok(match &f.space {
+        Some((n, line, name)) if !f.direction_vectors.is_empty() => {
             let (to_ras, anatomical) = space_frame(name).ok_or_else(|| {
                 bad_line(
                     path,
@@ -511,11 +595,11 @@ fn parse_header(path: &Path, lines: &[String], header_len: u64) -> Result<Header
                      forms, scanner-xyz, 3D-right-handed and 3D-left-handed",
                 )
             })?;
-            let (dn, dline, _) = directions.as_ref().expect("vectors come with their line");
+            let (dn, dline, _) = f.directions.as_ref().expect("vectors come with their line");
             let vector = |v: &[f64]| -> Option<DVec3> {
                 (v.len() >= 3).then(|| to_ras * DVec3::new(v[0], v[1], v[2]))
             };
-            let columns = axes.map(|a| direction_vectors.get(a).cloned().flatten());
+            let columns = axes.map(|a| f.direction_vectors.get(a).cloned().flatten());
             let columns = columns.map(|c| c.as_deref().and_then(vector));
             let [Some(c0), Some(c1), Some(c2)] = columns else {
                 return Err(bad_line(
@@ -526,7 +610,7 @@ fn parse_header(path: &Path, lines: &[String], header_len: u64) -> Result<Header
                      only for a non-spatial axis)",
                 ));
             };
-            let origin = match &space_origin {
+            let origin = match &f.space_origin {
                 Some((on, oline, o)) => vector(o).ok_or_else(|| {
                     bad_line(
                         path,
@@ -541,28 +625,6 @@ fn parse_header(path: &Path, lines: &[String], header_len: u64) -> Result<Header
             Some(([c0, c1, c2], origin, source, anatomical))
         }
         _ => None,
-    };
-
-    if byte_skip == -1 && encoding != Encoding::Raw {
-        return Err(bad(
-            path,
-            "`byte skip: -1` (data at the end of the file) is only allowed with `encoding: raw`; \
-             give the number of bytes to skip instead",
-        ));
-    }
-
-    Ok(Header {
-        ty,
-        dims,
-        spacing,
-        big_endian,
-        encoding,
-        data_file,
-        byte_skip,
-        line_skip,
-        header_len,
-        fourth,
-        affine,
     })
 }
 
