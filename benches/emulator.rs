@@ -1,6 +1,6 @@
 //! Emulated lane-cycles per second, against the shear-warp engine on the same frame.
 //!
-//! Issue 11 asks for a 256^3 -> 512^2 frame within 1.5x of the emulator's 0.7-0.8 s from before
+//! The goal: a 256^3 -> 512^2 frame within 1.5x of the emulator's 0.7-0.8 s from before
 //! every delay became a FIFO. Two frames, each a `Scene::Blobs` volume under the default oblique
 //! perspective view (30 degree fov), `Kernel::Lagrange2`, mip on, `N_p = 4`:
 //!

@@ -79,7 +79,7 @@ fn frame(c: &mut Criterion) {
             .warm_up_time(Duration::from_secs(1))
             .measurement_time(Duration::from_secs(3));
         // The paper's base plane and slices with skipping on and off, the matched base plane
-        // (`--base-scale auto`, issue 12) with skipping on, and the default: that base plane
+        // (`--base-scale auto`) with skipping on, and the default: that base plane
         // with sub-steps between the slices (`--preintegrate`).
         for (id, skip, scale, sub_steps, shade) in [
             ("skip", true, BaseScale::Fixed(1), 1, false),

@@ -1,4 +1,4 @@
-//! Issue 12: the base plane matched to the image (`--base-scale S|auto`). More rays per voxel
+//! The base plane matched to the image (`--base-scale S|auto`). More rays per voxel
 //! buy accuracy against the ray caster; scale 1 is the image from before; both engines keep the
 //! same bits at every scale; `auto` follows its rule.
 
@@ -24,9 +24,9 @@ fn settings(engine: Engine, scale: u32) -> RenderSettings {
 }
 
 #[test]
-fn issue12_base_scale_1_reproduces_the_images_from_before_issue_12() {
-    // tests/golden/*.exr were written by the renderer before issue 12 (one ray per voxel).
-    let dir = TempDir::new("issue12-golden");
+fn base_scale_1_reproduces_the_golden_images_of_one_ray_per_voxel() {
+    // tests/golden/*.exr were written by the renderer before it had base scales (one ray per voxel).
+    let dir = TempDir::new("golden");
     for (name, extra) in [
         ("perspective", vec![]),
         ("parallel", vec!["--parallel"]),
@@ -52,7 +52,7 @@ fn issue12_base_scale_1_reproduces_the_images_from_before_issue_12() {
         sampar_cli::run(args(&list)).unwrap();
         let golden = Image::read_exr(
             &std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-                .join(format!("tests/golden/issue12_base_scale_1_{name}.exr")),
+                .join(format!("tests/golden/base_scale_1_{name}.exr")),
         )
         .unwrap();
         let now = Image::read_exr(&out).unwrap();
@@ -65,7 +65,7 @@ fn issue12_base_scale_1_reproduces_the_images_from_before_issue_12() {
 }
 
 #[test]
-fn issue12_psnr_rises_with_the_base_scale_and_a_one_pixel_shift_breaks_the_floors() {
+fn psnr_rises_with_the_base_scale_and_a_one_pixel_shift_breaks_the_floors() {
     // A magnified view: 40^3 blobs at 160^2, perspective and parallel.
     let p = pyramid(smooth_blobs([40, 36, 44], [1.0; 3]));
     let tf = smooth_tf();
@@ -111,7 +111,7 @@ fn issue12_psnr_rises_with_the_base_scale_and_a_one_pixel_shift_breaks_the_floor
 }
 
 #[test]
-fn issue12_emulator_and_oracle_keep_the_bits_at_every_scale() {
+fn emulator_and_oracle_keep_the_bits_at_every_scale() {
     let p = pyramid(smooth_blobs([20, 18, 22], [1.0, 1.2, 0.9]));
     let tf = smooth_tf();
     let centre = DVec3::from_array(p.base().centre());
@@ -154,7 +154,7 @@ fn issue12_emulator_and_oracle_keep_the_bits_at_every_scale() {
 }
 
 #[test]
-fn issue12_the_base_plane_and_the_mip_levels_follow_the_scale() {
+fn the_base_plane_and_the_mip_levels_follow_the_scale() {
     let volume = smooth_blobs([48, 40, 40], [1.0; 3]);
     let centre = DVec3::from_array(volume.centre());
     let camera = camera_at(
@@ -217,7 +217,7 @@ fn issue12_the_base_plane_and_the_mip_levels_follow_the_scale() {
 /// it) gives the division's integers, at every scale, for near and far eyes (the numerator's
 /// step shrinks with depth behind a near eye) and on both sides of the plane's origin.
 #[test]
-fn issue12_the_position_walk_equals_one_division_per_position() {
+fn the_position_walk_equals_one_division_per_position() {
     let volume = smooth_blobs([30, 26, 28], [1.0, 1.3, 0.8]);
     let centre = DVec3::from_array(volume.centre());
     for (eye, fov) in [
@@ -249,7 +249,7 @@ fn issue12_the_position_walk_equals_one_division_per_position() {
 }
 
 #[test]
-fn issue12_auto_picks_the_smallest_scale_that_matches_the_image() {
+fn auto_picks_the_smallest_scale_that_matches_the_image() {
     let volume = smooth_blobs([64, 64, 64], [1.0; 3]);
     let dims = volume.dims();
     let sp = volume.spacing();
@@ -295,7 +295,7 @@ fn issue12_auto_picks_the_smallest_scale_that_matches_the_image() {
 }
 
 #[test]
-fn issue12_bad_base_scales_are_refused_with_the_fix() {
+fn bad_base_scales_are_refused_with_the_fix() {
     for bad in ["0", "9", "two", "2.5"] {
         let err = fails(
             &["render", "--base-scale", bad, "-o", "/dev/null"],
@@ -318,7 +318,7 @@ fn issue12_bad_base_scales_are_refused_with_the_fix() {
 }
 
 #[test]
-fn issue12_the_emulators_auto_takes_the_densest_scale_its_i_stage_holds() {
+fn the_emulators_auto_takes_the_densest_scale_its_i_stage_holds() {
     // A near, very wide view of a small volume: auto asks for 4 rays per voxel, and the rays
     // that pile up in one window there pass the i-stage's 32.
     let p = pyramid(sampar::procedural::Scene::Blobs.generate([32; 3]).unwrap());
@@ -355,7 +355,7 @@ fn issue12_the_emulators_auto_takes_the_densest_scale_its_i_stage_holds() {
 }
 
 #[test]
-fn issue12_auto_keeps_the_base_plane_within_its_stated_size() {
+fn auto_keeps_the_base_plane_within_its_stated_size() {
     // A wide slab seen up close at 2048 px: the rule asks for the cap, the base plane allows
     // less. (Only the factorization runs: no volume is allocated.)
     let dims = [1500, 1400, 8];

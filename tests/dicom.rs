@@ -1,4 +1,4 @@
-//! Issue 17, part 1: DICOM series, written by the tests themselves with dicom-rs: sorting,
+//! DICOM series, written by the tests themselves with dicom-rs: sorting,
 //! spacing, rescale, series selection, transfer syntaxes, multi-frame files, orientation.
 
 use std::path::Path;
@@ -222,8 +222,8 @@ fn expected(k: usize, r: usize, c: usize) -> f32 {
 }
 
 #[test]
-fn issue17_slices_are_sorted_by_position_not_by_name_or_instance_number() {
-    let dir = TempDir::new("issue17-dicom-sort");
+fn slices_are_sorted_by_position_not_by_name_or_instance_number() {
+    let dir = TempDir::new("dicom-sort");
     let mut slices = axial(6, -40.0, 2.5);
     // InstanceNumber runs backwards, file names are shuffled.
     for s in &mut slices {
@@ -246,7 +246,7 @@ fn issue17_slices_are_sorted_by_position_not_by_name_or_instance_number() {
         }
     }
     // Positions running the other way along the normal: the slices come out reversed.
-    let dir2 = TempDir::new("issue17-dicom-reversed");
+    let dir2 = TempDir::new("dicom-reversed");
     let mut rev = axial(6, -40.0, 2.5);
     for (k, s) in rev.iter_mut().enumerate() {
         s.position[2] = -40.0 - k as f64 * 2.5;
@@ -266,10 +266,10 @@ fn issue17_slices_are_sorted_by_position_not_by_name_or_instance_number() {
 }
 
 #[test]
-fn issue17_every_voxel_lands_where_position_orientation_and_spacing_put_it() {
+fn every_voxel_lands_where_position_orientation_and_spacing_put_it() {
     // An oblique series: rows along (cos 30, sin 30, 0), columns along -z (LPS), slices along
     // the normal, 3 mm apart.
-    let dir = TempDir::new("issue17-dicom-place");
+    let dir = TempDir::new("dicom-place");
     let (c, s) = (30f64.to_radians().cos(), 30f64.to_radians().sin());
     let row = DVec3::new(c, s, 0.0);
     let col = DVec3::new(0.0, 0.0, -1.0);
@@ -310,8 +310,8 @@ fn issue17_every_voxel_lands_where_position_orientation_and_spacing_put_it() {
 }
 
 #[test]
-fn issue17_rescale_gives_hounsfield_units_and_bits_stored_are_sign_extended() {
-    let dir = TempDir::new("issue17-dicom-hu");
+fn rescale_gives_hounsfield_units_and_bits_stored_are_sign_extended() {
+    let dir = TempDir::new("dicom-hu");
     let mut slices = axial(3, 0.0, 1.0);
     for s in &mut slices {
         s.rescale = Some((1.0, -1024.0));
@@ -323,7 +323,7 @@ fn issue17_rescale_gives_hounsfield_units_and_bits_stored_are_sign_extended() {
     assert_eq!(v.value(0, 0, 0), -1024.0);
     assert_eq!(v.value(2, 1, 2), 2012.0 - 1024.0);
     // 12 bits stored, signed: -5 is 0xFFB in the low bits, whatever the high bits hold.
-    let dir2 = TempDir::new("issue17-dicom-12bit");
+    let dir2 = TempDir::new("dicom-12bit");
     let mut slices = axial(2, 0.0, 1.0);
     for s in &mut slices {
         s.bits_stored = 12;
@@ -336,14 +336,14 @@ fn issue17_rescale_gives_hounsfield_units_and_bits_stored_are_sign_extended() {
 }
 
 #[test]
-fn issue17_transfer_syntaxes_read_alike_and_one_without_a_decoder_is_named() {
+fn transfer_syntaxes_read_alike_and_one_without_a_decoder_is_named() {
     let reference = {
-        let dir = TempDir::new("issue17-dicom-ts-le");
+        let dir = TempDir::new("dicom-ts-le");
         write_series(&dir, &axial(3, 0.0, 2.0));
         load(&dir.0).unwrap()
     };
     for ts in [IMPLICIT_LE, EXPLICIT_BE, RLE, DEFLATE] {
-        let dir = TempDir::new(&format!("issue17-dicom-ts-{ts}"));
+        let dir = TempDir::new(&format!("dicom-ts-{ts}"));
         let mut slices = axial(3, 0.0, 2.0);
         for s in &mut slices {
             s.transfer_syntax = ts;
@@ -353,7 +353,7 @@ fn issue17_transfer_syntaxes_read_alike_and_one_without_a_decoder_is_named() {
         assert_eq!(v.data(), reference.data(), "{ts}");
         assert_eq!(v.orientation(), reference.orientation(), "{ts}");
     }
-    let dir = TempDir::new("issue17-dicom-ts-j2k");
+    let dir = TempDir::new("dicom-ts-j2k");
     let mut slices = axial(2, 0.0, 2.0);
     for s in &mut slices {
         s.transfer_syntax = JPEG_2000;
@@ -364,9 +364,9 @@ fn issue17_transfer_syntaxes_read_alike_and_one_without_a_decoder_is_named() {
 }
 
 #[test]
-fn issue17_gaps_duplicates_mixed_series_and_sizes_are_refused_with_the_way_out() {
+fn gaps_duplicates_mixed_series_and_sizes_are_refused_with_the_way_out() {
     // A missing slice.
-    let dir = TempDir::new("issue17-dicom-gap");
+    let dir = TempDir::new("dicom-gap");
     let mut slices = axial(6, 0.0, 2.0);
     slices.remove(3);
     write_series(&dir, &slices);
@@ -376,26 +376,26 @@ fn issue17_gaps_duplicates_mixed_series_and_sizes_are_refused_with_the_way_out()
         "{e}"
     );
     // Uneven, but within the tolerance: accepted; beyond: refused.
-    let dir = TempDir::new("issue17-dicom-uneven");
+    let dir = TempDir::new("dicom-uneven");
     let mut slices = axial(5, 0.0, 2.0);
     slices[2].position[2] += 0.004;
     write_series(&dir, &slices);
     assert_eq!(load(&dir.0).unwrap().spacing()[2], 2.0);
-    let dir = TempDir::new("issue17-dicom-uneven2");
+    let dir = TempDir::new("dicom-uneven2");
     let mut slices = axial(5, 0.0, 2.0);
     slices[2].position[2] += 0.5;
     write_series(&dir, &slices);
     let e = load(&dir.0).unwrap_err().to_string();
     assert!(e.contains("the spacing is not even"), "{e}");
     // A duplicate.
-    let dir = TempDir::new("issue17-dicom-dup");
+    let dir = TempDir::new("dicom-dup");
     let mut slices = axial(4, 0.0, 2.0);
     slices[3].position = slices[1].position;
     write_series(&dir, &slices);
     let e = load(&dir.0).unwrap_err().to_string();
     assert!(e.contains("same position") && e.contains("--series"), "{e}");
     // Two series: refused with both listed; --series picks one.
-    let dir = TempDir::new("issue17-dicom-two");
+    let dir = TempDir::new("dicom-two");
     write_series(&dir, &axial(3, 0.0, 2.0));
     let mut other = axial(2, 0.0, 3.0);
     for (k, s) in other.iter_mut().enumerate() {
@@ -416,7 +416,7 @@ fn issue17_gaps_duplicates_mixed_series_and_sizes_are_refused_with_the_way_out()
     let e = load_with(&dir.0, |o| o.series = Some("9.9".into())).unwrap_err();
     assert!(e.to_string().contains("no series 9.9"), "{e}");
     // Mixed sizes and orientations.
-    let dir = TempDir::new("issue17-dicom-mixed");
+    let dir = TempDir::new("dicom-mixed");
     let mut slices = axial(3, 0.0, 2.0);
     slices[1].orientation = [0.0, 1.0, 0.0, 0.0, 0.0, -1.0];
     write_series(&dir, &slices);
@@ -424,14 +424,14 @@ fn issue17_gaps_duplicates_mixed_series_and_sizes_are_refused_with_the_way_out()
         .unwrap_err()
         .to_string()
         .contains("one orientation"));
-    let dir = TempDir::new("issue17-dicom-sizes");
+    let dir = TempDir::new("dicom-sizes");
     let mut slices = axial(3, 0.0, 2.0);
     slices[2].rows = 2;
     slices[2].pixels.truncate(10);
     write_series(&dir, &slices);
     assert!(load(&dir.0).unwrap_err().to_string().contains("one size"));
     // A folder without DICOM.
-    let empty = TempDir::new("issue17-dicom-empty");
+    let empty = TempDir::new("dicom-empty");
     std::fs::write(empty.path("notes.txt"), "hello").unwrap();
     assert!(load(&empty.0)
         .unwrap_err()
@@ -440,11 +440,11 @@ fn issue17_gaps_duplicates_mixed_series_and_sizes_are_refused_with_the_way_out()
 }
 
 #[test]
-fn issue17_a_multi_frame_file_is_one_volume() {
+fn a_multi_frame_file_is_one_volume() {
     // The slices of `axial` as frames of one enhanced file, their positions in the per-frame
     // functional groups, listed out of order.
     let slices = axial(4, 5.0, 1.5);
-    let dir = TempDir::new("issue17-dicom-multiframe");
+    let dir = TempDir::new("dicom-multiframe");
     let first = &slices[0];
     let mut obj = header(first, "1.2.826.0.1.3680043.2.3.1");
     obj.remove_element(tags::IMAGE_POSITION_PATIENT);
@@ -493,14 +493,14 @@ fn issue17_a_multi_frame_file_is_one_volume() {
         &dir.path("enhanced.dcm"),
     );
     let v = load(&dir.path("enhanced.dcm")).unwrap();
-    let series = TempDir::new("issue17-dicom-multiframe-ref");
+    let series = TempDir::new("dicom-multiframe-ref");
     write_series(&series, &slices);
     let reference = load(&series.0).unwrap();
     assert_eq!(v.dims(), [5, 4, 4]);
     assert_eq!(v.data(), reference.data());
     assert_eq!(v.spacing(), reference.spacing());
     // A legacy multi-frame (RT dose): one position, GridFrameOffsetVector along the normal.
-    let dose = TempDir::new("issue17-dicom-dose");
+    let dose = TempDir::new("dicom-dose");
     let mut obj = header(first, "1.2.826.0.1.3680043.2.3.2");
     obj.put(DataElement::new(
         tags::NUMBER_OF_FRAMES,
@@ -531,11 +531,11 @@ fn issue17_a_multi_frame_file_is_one_volume() {
 }
 
 #[test]
-fn issue17_a_series_renders_like_the_same_volume_as_raw_and_in_patient_orientation() {
+fn a_series_renders_like_the_same_volume_as_raw_and_in_patient_orientation() {
     // A 24x20x16 smooth volume written as a series and as raw; with --orientation ignore
     // both are index x spacing and render alike.
     let blobs = smooth_blobs([24, 20, 16], [0.6, 0.8, 2.0]);
-    let dir = TempDir::new("issue17-dicom-render");
+    let dir = TempDir::new("dicom-render");
     let series = dir.path("series");
     std::fs::create_dir_all(&series).unwrap();
     let [nx, ny, nz] = blobs.dims();
@@ -617,10 +617,10 @@ fn issue17_a_series_renders_like_the_same_volume_as_raw_and_in_patient_orientati
 }
 
 #[test]
-fn issue17_review_a_tilted_gantry_huge_frame_counts_and_high_bit() {
+fn review_a_tilted_gantry_huge_frame_counts_and_high_bit() {
     // Slices that drift sideways as they advance (a tilted gantry) are a sheared grid: refused
     // with the way out, which reads them in index x spacing.
-    let dir = TempDir::new("issue17-dicom-tilt");
+    let dir = TempDir::new("dicom-tilt");
     let mut slices = axial(4, 0.0, 2.0);
     for (k, s) in slices.iter_mut().enumerate() {
         s.position[1] += 0.7 * k as f64;
@@ -633,7 +633,7 @@ fn issue17_review_a_tilted_gantry_huge_frame_counts_and_high_bit() {
     );
     assert!(load_with(&dir.0, |o| o.ignore_orientation = true).is_ok());
     // NumberOfFrames far beyond the data: an error, not an allocation.
-    let dir = TempDir::new("issue17-dicom-frames");
+    let dir = TempDir::new("dicom-frames");
     let s = &axial(1, 0.0, 1.0)[0];
     let mut obj = header(s, "1.2.826.0.1.3680043.2.4.1");
     obj.put(DataElement::new(
@@ -655,7 +655,7 @@ fn issue17_review_a_tilted_gantry_huge_frame_counts_and_high_bit() {
     let e = load(&dir.path("many.dcm")).unwrap_err().to_string();
     assert!(e.contains("999999999999"), "{e}");
     // 12 bits stored at the top of the word (HighBit 15): shifted down, then sign-extended.
-    let dir = TempDir::new("issue17-dicom-highbit");
+    let dir = TempDir::new("dicom-highbit");
     let mut slices = axial(2, 0.0, 1.0);
     for s in &mut slices {
         s.bits_stored = 16; // written whole, the header then says 12 bits ending at bit 15

@@ -469,7 +469,7 @@ fn fifo_depths_follow_table_2_per_level() {
 #[test]
 fn emulator_counts_do_not_depend_on_threads() {
     // An opaque-ish transfer function, so that early opacity (which skips work) is exercised:
-    // the counters must still not depend on the thread count (review finding, issue 4).
+    // the counters must still not depend on the thread count (review finding).
     let p = pyramid(smooth_blobs([20, 20, 20], [1.0; 3]));
     let camera = view(p.base(), DVec3::new(0.3, 0.2, 1.0), false, 32);
     let tf = sampar::transfer::TransferFunction::new(
@@ -505,7 +505,7 @@ fn emulator_counts_do_not_depend_on_threads() {
 /// pipeline count or arithmetic gets its own, and every frame has the bits of a renderer
 /// that loaded nothing before.
 #[test]
-fn issue11_the_skewed_memory_is_loaded_once_and_kept_across_frames() {
+fn the_skewed_memory_is_loaded_once_and_kept_across_frames() {
     use sampar::render::Renderer;
     let p = pyramid(smooth_blobs([24, 20, 18], [1.0, 1.2, 0.9]));
     let tf = smooth_tf();

@@ -1,4 +1,4 @@
-//! Issue 11: the emulator moves every value through its delays and counts what it measures.
+//! The emulator moves every value through its delays and counts what it measures.
 //!
 //! Controls that fail when what they guard is faked (a mis-sized or bypassed delay, a lane that
 //! reads past its neighbour), and the fill latency, cycle counts, FIFO occupancy and the
@@ -59,7 +59,7 @@ fn emulate(
 }
 
 #[test]
-fn issue11_mis_sized_delays_break_the_image() {
+fn mis_sized_delays_break_the_image() {
     // An oblique perspective view, the 3-tap kernel (windows that start left of the row use the
     // left-folding delay) and N_p = 4 < V (windows span folds: the folding delay).
     let p = pyramid(smooth_blobs([24, 20, 18], [1.0; 3]));
@@ -96,7 +96,7 @@ fn issue11_mis_sized_delays_break_the_image() {
 }
 
 #[test]
-fn issue11_a_lane_reading_past_its_neighbour_breaks_the_image() {
+fn a_lane_reading_past_its_neighbour_breaks_the_image() {
     let p = pyramid(smooth_blobs([20, 20, 20], [1.0; 3]));
     let tf = smooth_tf();
     let camera = view(p.base(), DVec3::new(0.2, 0.3, -1.0), true, 32);
@@ -132,7 +132,7 @@ fn derived_occupancy(v: usize, n_p: usize) -> serde_json::Value {
 }
 
 #[test]
-fn issue11_measured_occupancy_follows_the_schedule_and_catches_a_bypass() {
+fn measured_occupancy_follows_the_schedule_and_catches_a_bypass() {
     let v = 16;
     let n_p = 4;
     let p = pyramid(smooth_blobs([v, v, v], [1.0; 3]));
@@ -190,7 +190,7 @@ fn issue11_measured_occupancy_follows_the_schedule_and_catches_a_bypass() {
 }
 
 #[test]
-fn issue11_fill_latency_and_cycles_follow_the_pipeline_depth() {
+fn fill_latency_and_cycles_follow_the_pipeline_depth() {
     // Derivation (docs/skew.md): the frame's V^3 voxels take V^3/N_p read cycles. The last
     // read's window starts after the folding delay (Table 2's 1, or 0 when V = N_p: one fold a
     // row), adds its first tap in the cycle it starts and one more in each of the next M - 1
@@ -221,7 +221,7 @@ fn issue11_fill_latency_and_cycles_follow_the_pipeline_depth() {
 }
 
 #[test]
-fn issue11_trace_follows_the_read_schedule_with_folding() {
+fn trace_follows_the_read_schedule_with_folding() {
     // Each register of the trace against the schedule: lane p reads position
     // c N_p + ((p - r) mod N_p) of row r at fold c (Table 1's skew), and at the start of cycle
     // u its W_l-c holds the window read at u - 1 - folding - l with taps l' <= l at positions
@@ -280,7 +280,7 @@ fn issue11_trace_follows_the_read_schedule_with_folding() {
 }
 
 #[test]
-fn issue11_many_slabs_and_groups_stay_exact_on_any_thread_count() {
+fn many_slabs_and_groups_stay_exact_on_any_thread_count() {
     // 100 slices along the view: 7 slabs of 16 (each after its warm-up) in 2 groups of up to 4,
     // with the pixels' opacity read back between the groups. The proptest's volumes are too small
     // for more than one slab.

@@ -1,4 +1,4 @@
-//! Issue 9: the object-order engine. Same bits as the ray-order oracle and the emulator, with
+//! The object-order engine. Same bits as the ray-order oracle and the emulator, with
 //! skipping on or off, SIMD or scalar lanes, on any thread count; skipping that saves work on
 //! empty data and changes nothing where a skip would have mattered.
 
@@ -98,7 +98,7 @@ fn shell_views() -> (Pyramid, Vec<Camera>) {
 }
 
 #[test]
-fn issue_9_skipping_on_and_off_give_the_same_bits_for_every_kernel_and_arithmetic() {
+fn skipping_on_and_off_give_the_same_bits_for_every_kernel_and_arithmetic() {
     let (p, cameras) = shell_views();
     let tfs = [TransferFunction::preset("shell").unwrap(), gapped_tf()];
     let ariths = [Arith::F32, Arith::Fixed(FixedFormat::default())];
@@ -122,7 +122,7 @@ fn issue_9_skipping_on_and_off_give_the_same_bits_for_every_kernel_and_arithmeti
 }
 
 #[test]
-fn issue_9_simd_and_scalar_lanes_give_the_same_bits() {
+fn simd_and_scalar_lanes_give_the_same_bits() {
     let (p, cameras) = shell_views();
     let tf = TransferFunction::preset("shell").unwrap();
     for camera in &cameras {
@@ -179,10 +179,10 @@ fn every_vector_lane_type_gives_the_same_bits_as_the_scalar_lanes() {
 }
 
 #[test]
-fn issue_9_skipping_saves_most_samples_on_empty_data_and_counts_them() {
+fn skipping_saves_most_samples_on_empty_data_and_counts_them() {
     let (p, cameras) = shell_views();
     let tf = TransferFunction::preset("shell").unwrap();
-    // Sub-steps between slices (issue 12) make a slice next to a visible one worth computing:
+    // Sub-steps between slices make a slice next to a visible one worth computing:
     // with the default 3 skipping saves less (48 % here), with the slices alone more than half.
     let mut three = settings(Kernel::Lagrange2, Arith::F32, true, true, 2);
     three.shearwarp.preintegrate = 3;
@@ -297,7 +297,7 @@ fn skipping_uses_every_core_that_holds_part_of_the_volume() {
 /// entry, but a sample between two slices (box3, coarse levels) lands in the visible middle:
 /// a skip that looked at voxels one by one instead of their hull would lose it.
 #[test]
-fn issue_9_a_sample_between_transparent_slices_of_different_ends_is_not_skipped() {
+fn a_sample_between_transparent_slices_of_different_ends_is_not_skipped() {
     let v = Volume::from_fn_f32(
         [16, 16, 16],
         [1.0; 3],
@@ -365,7 +365,7 @@ proptest! {
     /// on or off, scalar, portable, AVX2 or AVX-512 lanes, 1 to 3 threads, every kernel, both arithmetics, near
     /// and far eyes (mip levels) and parallel views on every axis, base scales and sub-steps.
     #[test]
-    fn issue_9_object_order_equals_the_ray_order_oracle(
+    fn object_order_equals_the_ray_order_oracle(
         size in 6usize..24,
         axis in 0usize..6,
         off in prop::array::uniform2(-0.6f64..0.6),
@@ -431,7 +431,7 @@ proptest! {
 }
 
 #[test]
-fn issue_9_one_renderer_renders_many_views_as_single_renders_do() {
+fn one_renderer_renders_many_views_as_single_renders_do() {
     // An orbit that visits all three principal axes, with one renderer keeping its prepared
     // data, gives each frame the bits of a fresh single render.
     let p = pyramid(Scene::Shell.generate([32, 28, 36]).unwrap());
@@ -475,7 +475,7 @@ fn issue_9_one_renderer_renders_many_views_as_single_renders_do() {
 /// slice's footprints fall as the base row and column rise. The band's row cache and the
 /// empty-chunk test must not assume they rise (CI's proptest found the first as an overflow).
 #[test]
-fn issue_9_level_slices_behind_a_near_eye_are_read_mirrored_without_loss() {
+fn level_slices_behind_a_near_eye_are_read_mirrored_without_loss() {
     // Data only in the face nearest the eye (y = 44, 45 = 4 * 11 + 1), with a bright square
     // off centre, so only a mirrored coarse slice holds what deep samples see.
     let dims = [21, 45, 19];

@@ -1,4 +1,4 @@
-//! Numerical stability at the extremes (issue 5): each case states what it expects. Every
+//! Numerical stability at the extremes: each case states what it expects. Every
 //! engine must give finite pixels in [0, 1] and no panic, and either an error bound or a clear
 //! refusal.
 
@@ -279,7 +279,7 @@ fn many_faint_slices_accumulate_without_drift() {
     } = faint_slab();
     // Shear-warp's `T *= 1 - alpha` rounds `1 - alpha` to a step of 2^-24 at every sample,
     // the same way for equal opacities: the drift grows with the samples, and `--preintegrate
-    // N` (issue 12) makes N times as many, each N times fainter.
+    // N` makes N times as many, each N times fainter.
     for (engine, n) in ENGINES
         .iter()
         .map(|&e| (e, 1))
@@ -395,7 +395,7 @@ fn extreme_image_sizes() {
 }
 
 #[test]
-fn issue_4_review_warp_of_a_grazing_view_is_transparent_not_a_panic() {
+fn review_warp_of_a_grazing_view_is_transparent_not_a_panic() {
     // A ray almost parallel to the base plane maps to base coordinates near 1e19: the warp must
     // treat them as outside (it overflowed i64 in a debug build).
     let p = pyramid(Scene::Blobs.generate([16, 16, 16]).unwrap());
@@ -413,7 +413,7 @@ fn issue_4_review_warp_of_a_grazing_view_is_transparent_not_a_panic() {
 }
 
 #[test]
-fn issue_4_review_one_slice_thick_volume_is_transparent() {
+fn review_one_slice_thick_volume_is_transparent() {
     // n_k = 1: the box of voxel centres is flat, so nothing accumulates, as in the ray caster.
     let v = Volume::from_fn_f32([8, 8, 1], [1.0; 3], |_, _, _| 1.0).unwrap();
     let p = pyramid(v);

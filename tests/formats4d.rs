@@ -1,4 +1,4 @@
-//! Issue 17, part 2: NIfTI-2 files read like NIfTI-1, and 4D NIfTI and NRRD files (fMRI, time
+//! NIfTI-2 files read like NIfTI-1, and 4D NIfTI and NRRD files (fMRI, time
 //! series) read one 3D volume at a time with `--timepoint N`; without it a file holding more
 //! than one is refused with a message that names the flag and the count. Every file here is
 //! made by the test itself.
@@ -122,8 +122,8 @@ fn unsupported(e: &Error, needles: &[&str]) {
 }
 
 #[test]
-fn issue17_nifti2_reads_like_nifti1_in_every_type_and_byte_order() {
-    let dir = TempDir::new("issue17-nifti2");
+fn nifti2_reads_like_nifti1_in_every_type_and_byte_order() {
+    let dir = TempDir::new("nifti2");
     for ty in [
         VoxelType::U8,
         VoxelType::U16,
@@ -149,8 +149,8 @@ fn issue17_nifti2_reads_like_nifti1_in_every_type_and_byte_order() {
 }
 
 #[test]
-fn issue17_bad_nifti2_headers_are_refused_clearly() {
-    let dir = TempDir::new("issue17-nifti2-bad");
+fn bad_nifti2_headers_are_refused_clearly() {
+    let dir = TempDir::new("nifti2-bad");
     let v = frame(VoxelType::U8, 0);
     let good = nifti2(&[v], [3, 5, 4, 3, 1, 1, 1, 1], false);
     // Truncated inside the wider header: it says NIfTI-2 and the sizes.
@@ -192,8 +192,8 @@ fn issue17_bad_nifti2_headers_are_refused_clearly() {
 }
 
 #[test]
-fn issue17_4d_nifti_reads_the_volume_asked_for_and_refuses_without_timepoint() {
-    let dir = TempDir::new("issue17-nifti-4d");
+fn a_4d_nifti_reads_the_volume_asked_for_and_refuses_without_timepoint() {
+    let dir = TempDir::new("nifti-4d");
     for ty in [VoxelType::U8, VoxelType::F32] {
         let frames: Vec<Volume> = (0..3).map(|t| frame(ty, t)).collect();
         let files = [
@@ -295,8 +295,8 @@ fn nrrd(dir: &TempDir, name: &str, lines: &[&str], data: &[u8]) -> PathBuf {
 }
 
 #[test]
-fn issue17_4d_nrrd_picks_along_the_axis_its_kinds_call_non_spatial() {
-    let dir = TempDir::new("issue17-nrrd-4d");
+fn a_4d_nrrd_picks_along_the_axis_its_kinds_call_non_spatial() {
+    let dir = TempDir::new("nrrd-4d");
     let frames: Vec<Volume> = (0..3).map(|t| frame(VoxelType::I16, t)).collect();
     // Time last (slowest): the frames one after another.
     let last: Vec<u8> = frames
@@ -459,8 +459,8 @@ fn issue17_4d_nrrd_picks_along_the_axis_its_kinds_call_non_spatial() {
 }
 
 #[test]
-fn issue17_cli_renders_a_timepoint_and_info_counts_them() {
-    let dir = TempDir::new("issue17-cli-4d");
+fn cli_renders_a_timepoint_and_info_counts_them() {
+    let dir = TempDir::new("cli-4d");
     let frames: Vec<Volume> = (0..4).map(|t| frame(VoxelType::U8, t)).collect();
     let p = write(
         &dir,
@@ -533,8 +533,8 @@ fn issue17_cli_renders_a_timepoint_and_info_counts_them() {
 }
 
 #[test]
-fn issue13_nifti_rescale_slope_and_intercept_are_applied() {
-    let dir = TempDir::new("issue13-scl");
+fn nifti_rescale_slope_and_intercept_are_applied() {
+    let dir = TempDir::new("scl");
     let v = frame(VoxelType::I16, 0);
     let expect = |slope: f64, inter: f64| -> Vec<f32> {
         (0..N)

@@ -1,4 +1,4 @@
-//! Issue 10: a deterministic fuzz harness over the readers and `render --size 32,32`, run in a
+//! A deterministic fuzz harness over the readers and `render --size 32,32`, run in a
 //! child process under a 4 GiB address-space limit, and a property test of every reader on
 //! arbitrary bytes.
 //!
@@ -337,7 +337,7 @@ fn fuzz(cases: usize) -> Vec<String> {
     failures
 }
 
-/// The child of [`issue_10_fuzzed_readers_and_renders_fail_cleanly_in_bounded_memory`]: runs
+/// The child of [`fuzzed_readers_and_renders_fail_cleanly_in_bounded_memory`]: runs
 /// the harness under a 4 GiB address-space limit when asked to (otherwise it does nothing).
 #[test]
 fn fuzz_child() {
@@ -359,7 +359,7 @@ fn fuzz_child() {
 }
 
 #[test]
-fn issue_10_fuzzed_readers_and_renders_fail_cleanly_in_bounded_memory() {
+fn fuzzed_readers_and_renders_fail_cleanly_in_bounded_memory() {
     let out = crate::hardening::run_child("fuzz::fuzz_child", "SAMPAR_FUZZ_CHILD", &[]);
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(
@@ -381,7 +381,7 @@ proptest! {
 
     /// Every reader refuses or accepts arbitrary bytes without panicking.
     #[test]
-    fn issue_10_every_reader_survives_arbitrary_bytes(
+    fn every_reader_survives_arbitrary_bytes(
         bytes in prop::collection::vec(any::<u8>(), 0..700),
         prefix in prop_oneof![
             Just(Vec::new()),

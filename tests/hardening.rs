@@ -1,4 +1,4 @@
-//! Issue 10: output paths, bounded memory, limits, messages that name the real problem, and
+//! Output paths, bounded memory, limits, messages that name the real problem, and
 //! options that do not apply. Each test is named after its finding.
 
 use std::path::Path;
@@ -63,7 +63,7 @@ fn limited(list: &[&str]) -> (Option<i32>, String) {
 // ---- 1. Output paths.
 
 #[test]
-fn issue_10_output_to_dev_null_is_written_through_as_exr() {
+fn output_to_dev_null_is_written_through_as_exr() {
     run(args(&[
         "render",
         "--scene-size",
@@ -84,7 +84,7 @@ fn issue_10_output_to_dev_null_is_written_through_as_exr() {
 }
 
 #[test]
-fn issue_10_output_through_a_symlink_replaces_the_target_and_keeps_the_link() {
+fn output_through_a_symlink_replaces_the_target_and_keeps_the_link() {
     let dir = TempDir::new("symlink-out");
     let target = dir.path("real.exr");
     std::fs::write(&target, b"old").unwrap();
@@ -112,7 +112,7 @@ fn issue_10_output_through_a_symlink_replaces_the_target_and_keeps_the_link() {
 }
 
 #[test]
-fn issue_10_the_extension_decides_the_format_and_two_outputs_may_not_share_a_file() {
+fn the_extension_decides_the_format_and_two_outputs_may_not_share_a_file() {
     let dir = TempDir::new("out-format");
     let png = dir.path("x.png");
     run(args(&[
@@ -167,7 +167,7 @@ fn issue_10_the_extension_decides_the_format_and_two_outputs_may_not_share_a_fil
 }
 
 #[test]
-fn issue_10_directories_and_fifos_are_refused_as_outputs() {
+fn directories_and_fifos_are_refused_as_outputs() {
     let dir = TempDir::new("out-special");
     let sub = dir.path("sub.exr");
     std::fs::create_dir(&sub).unwrap();
@@ -242,7 +242,7 @@ fn big_nii_gz(dir: &TempDir) -> String {
 }
 
 #[test]
-fn issue_10_declared_sizes_do_not_abort_under_a_4_gib_address_space_limit() {
+fn declared_sizes_do_not_abort_under_a_4_gib_address_space_limit() {
     let dir = TempDir::new("mem-limit");
     let gz = big_gzip_nrrd(&dir, "gzip");
     let ascii = big_gzip_nrrd(&dir, "ascii");
@@ -281,7 +281,7 @@ fn issue_10_declared_sizes_do_not_abort_under_a_4_gib_address_space_limit() {
 }
 
 #[test]
-fn issue_10_threads_are_limited_to_a_multiple_of_the_cores() {
+fn threads_are_limited_to_a_multiple_of_the_cores() {
     fails(
         &["render", "--scene-size", "8", "--threads", "100000", "-q"],
         &["--threads 100000", "per core"],
@@ -304,7 +304,7 @@ fn issue_10_threads_are_limited_to_a_multiple_of_the_cores() {
 // ---- 4. Messages that name the real problem.
 
 #[test]
-fn issue_10_a_missing_file_is_no_such_file() {
+fn a_missing_file_is_no_such_file() {
     fails(
         &["info", "nonexistent.raw"],
         &["nonexistent.raw", "no such file"],
@@ -320,7 +320,7 @@ fn nifti_bytes(edit: impl FnOnce(&mut Vec<u8>)) -> Vec<u8> {
 }
 
 #[test]
-fn issue_10_nifti_messages_name_the_corrupt_field() {
+fn nifti_messages_name_the_corrupt_field() {
     let dir = TempDir::new("nifti-msg");
     let write = |name: &str, bytes: Vec<u8>| {
         let p = dir.path(name);
@@ -346,7 +346,7 @@ fn issue_10_nifti_messages_name_the_corrupt_field() {
 }
 
 #[test]
-fn issue_10_a_data_file_that_is_a_directory_or_a_device_says_so() {
+fn a_data_file_that_is_a_directory_or_a_device_says_so() {
     let dir = TempDir::new("data-file");
     std::fs::create_dir(dir.path("adir")).unwrap();
     let header = |data: &str| {
@@ -362,7 +362,7 @@ fn issue_10_a_data_file_that_is_a_directory_or_a_device_says_so() {
         &["/dev/zero", "character device"],
     );
     assert!(!m.contains("holds 0 bytes"), "{m}");
-    // A folder is a DICOM series (issue 17): this one holds none.
+    // A folder is a DICOM series: this one holds none.
     fails(
         &["info", dir.0.to_str().unwrap()],
         &["holds no DICOM image", "a volume file (.raw"],
@@ -373,7 +373,7 @@ fn issue_10_a_data_file_that_is_a_directory_or_a_device_says_so() {
 }
 
 #[test]
-fn issue_10_a_transfer_function_directory_says_so() {
+fn a_transfer_function_directory_says_so() {
     let dir = TempDir::new("tf-dir");
     fails(
         &[
@@ -391,7 +391,7 @@ fn issue_10_a_transfer_function_directory_says_so() {
 }
 
 #[test]
-fn issue_10_a_huge_spacing_is_blamed_on_the_spacing() {
+fn a_huge_spacing_is_blamed_on_the_spacing() {
     let m = fails(
         &[
             "render",
@@ -407,13 +407,13 @@ fn issue_10_a_huge_spacing_is_blamed_on_the_spacing() {
 }
 
 #[test]
-fn issue_10_nan_errors_name_the_file_and_shape_messages_agree_in_number() {
+fn nan_errors_name_the_file_and_shape_messages_agree_in_number() {
     let dir = TempDir::new("nan-name");
     let nan = dir.path("nan_2x1x1_float32.raw");
     let mut bytes = 1.0f32.to_le_bytes().to_vec();
     bytes.extend_from_slice(&f32::NAN.to_le_bytes());
     std::fs::write(&nan, bytes).unwrap();
-    // (`render`: since issue 17 `info` describes such a file and counts its NaN voxels.)
+    // (`render`: `info` describes such a file and counts its NaN voxels.)
     fails(
         &["render", nan.to_str().unwrap(), "-o", "/dev/null"],
         &["nan_2x1x1_float32.raw", "non-finite", "--nan"],
@@ -435,7 +435,7 @@ fn issue_10_nan_errors_name_the_file_and_shape_messages_agree_in_number() {
 // ---- 5. Options of another engine.
 
 #[test]
-fn issue_10_options_of_another_engine_are_refused_naming_their_engine() {
+fn options_of_another_engine_are_refused_naming_their_engine() {
     fails(
         &["render", "--scene-size", "8", "--pipelines", "8", "-q"],
         &["--pipelines", "emulator"],

@@ -336,9 +336,9 @@ fn raw_nan_rejected() {
     );
 }
 
-/// Issue 17 (part 3): `--nan VALUE|min|max` maps NaN and infinities in every format.
+/// `--nan VALUE|min|max` maps NaN and infinities in every format.
 #[test]
-fn issue17_non_finite_voxels_are_mapped_by_nan_in_every_format() {
+fn non_finite_voxels_are_mapped_by_nan_in_every_format() {
     use sampar_core::volume::NonFinite;
     let dir = TempDir::new("nan-map");
     let mut v: Vec<f32> = (0..60).map(|i| i as f32 - 10.0).collect();

@@ -1,4 +1,4 @@
-//! Issue 13, part 2: projection modes (`--mode composite|mip|minip|average`) in every engine,
+//! Projection modes (`--mode composite|mip|minip|average`) in every engine,
 //! and the mip-map option renamed `--pyramid`. Closed forms on volumes whose answer is known,
 //! the same bits in every shear-warp lane, skip setting and thread count, the oracle and the
 //! emulator, and the ray caster close to them.
@@ -73,7 +73,7 @@ fn close(a: [f32; 4], b: [f32; 4], tol: f32) -> bool {
 }
 
 #[test]
-fn issue13_mip_and_minip_find_one_voxel_behind_opaque_ones() {
+fn mip_and_minip_find_one_voxel_behind_opaque_ones() {
     let tf = opaque_ramp();
     for (mode, background, spot) in [
         (ProjectionMode::Mip, 0.0, 200.0),
@@ -129,7 +129,7 @@ fn issue13_mip_and_minip_find_one_voxel_behind_opaque_ones() {
 }
 
 #[test]
-fn issue13_average_of_a_ramp_along_the_ray_is_its_middle() {
+fn average_of_a_ramp_along_the_ray_is_its_middle() {
     // v = 10 k: the mean along a z ray over [0, 8] is 40 (trapezoid and midpoint rules alike).
     let v = Volume::from_fn_f32([9; 3], [1.0; 3], |_, _, k| 10.0 * k as f32).unwrap();
     let p = pyramid(v);
@@ -154,7 +154,7 @@ fn issue13_average_of_a_ramp_along_the_ray_is_its_middle() {
 }
 
 #[test]
-fn issue13_rays_that_miss_the_volume_stay_transparent_in_every_mode() {
+fn rays_that_miss_the_volume_stay_transparent_in_every_mode() {
     let p = pyramid(smooth_blobs([12, 10, 14], [1.0; 3]));
     let tf = smooth_tf();
     let camera = view(p.base(), DVec3::new(0.3, 0.2, 1.0), false, 32);
@@ -180,7 +180,7 @@ fn issue13_rays_that_miss_the_volume_stay_transparent_in_every_mode() {
 }
 
 #[test]
-fn issue13_modes_give_the_same_bits_in_every_lane_skip_thread_count_oracle_and_emulator() {
+fn modes_give_the_same_bits_in_every_lane_skip_thread_count_oracle_and_emulator() {
     let p = pyramid(Scene::Shell.generate([24, 27, 25]).unwrap());
     let tf = TransferFunction::preset("shell").unwrap();
     let centre = DVec3::from_array(p.base().centre());
@@ -254,7 +254,7 @@ fn interior_psnr(a: &Image, b: &Image) -> (f64, usize) {
 }
 
 #[test]
-fn issue13_shear_warp_modes_agree_with_the_ray_caster() {
+fn shear_warp_modes_agree_with_the_ray_caster() {
     let blobs = smooth_blobs([40, 36, 44], [1.0; 3]);
     let inverted = pyramid(
         Volume::from_fn_f32([40, 36, 44], [1.0; 3], |i, j, k| 1.0 - blobs.value(i, j, k)).unwrap(),
@@ -291,7 +291,7 @@ fn issue13_shear_warp_modes_agree_with_the_ray_caster() {
 }
 
 #[test]
-fn issue13_mip_flag_is_renamed_and_mode_is_checked_and_reported() {
+fn mip_flag_is_renamed_and_mode_is_checked_and_reported() {
     let msg = fails(
         &[
             "render",
@@ -325,7 +325,7 @@ fn issue13_mip_flag_is_renamed_and_mode_is_checked_and_reported() {
         ],
         &["--mode \"maximum\"", "composite, mip, minip or average"],
     );
-    let dir = TempDir::new("issue13-modes-cli");
+    let dir = TempDir::new("modes-cli");
     let stats = dir.path("s.json");
     let out = dir.path("m.exr");
     sampar_cli::run(args(&[

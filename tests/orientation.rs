@@ -1,4 +1,4 @@
-//! Issue 13, part 3: a file's orientation (NIfTI sform/qform, NRRD `space`) places the volume in
+//! A file's orientation (NIfTI sform/qform, NRRD `space`) places the volume in
 //! the patient's RAS+ world, the camera lives in that world, anatomical views, and
 //! `--orientation ignore`.
 
@@ -144,13 +144,13 @@ fn render(
 }
 
 #[test]
-fn issue13_every_voxel_lands_where_the_sform_or_qform_puts_it() {
+fn every_voxel_lands_where_the_sform_or_qform_puts_it() {
     // Values are the storage index, so each native voxel says where it came from.
     let dims = [5usize, 4, 3];
     let spacing = [0.5, 2.0, 1.25];
     let stored =
         Volume::from_fn_f32(dims, spacing, |i, j, k| (i + 5 * (j + 4 * k)) as f32).unwrap();
-    let dir = TempDir::new("issue13-orient-voxels");
+    let dir = TempDir::new("orient-voxels");
     let rotation = |deg: f64| DMat3::from_rotation_z(deg.to_radians());
     // (file, the expected world of storage voxel (i, j, k)).
     type Placement = Box<dyn Fn([f64; 3]) -> DVec3>;
@@ -226,10 +226,10 @@ fn issue13_every_voxel_lands_where_the_sform_or_qform_puts_it() {
 }
 
 #[test]
-fn issue13_a_permuted_flipped_file_renders_like_the_ras_raw_volume_with_the_same_world_camera() {
+fn a_permuted_flipped_file_renders_like_the_ras_raw_volume_with_the_same_world_camera() {
     let ras = ras_volume();
     let (stored, columns, origin) = las_storage(&ras);
-    let dir = TempDir::new("issue13-orient-render");
+    let dir = TempDir::new("orient-render");
     io::write_raw(&dir.path("ras.raw"), &ras, false).unwrap();
     write_nifti_sform(&dir.path("las.nii"), &stored, columns, origin);
     write_nrrd_lps(&dir, "las", &stored, columns, origin);
@@ -293,9 +293,9 @@ fn issue13_a_permuted_flipped_file_renders_like_the_ras_raw_volume_with_the_same
 }
 
 #[test]
-fn issue13_an_oblique_orientation_moves_the_camera_not_the_voxels() {
+fn an_oblique_orientation_moves_the_camera_not_the_voxels() {
     let ras = ras_volume();
-    let dir = TempDir::new("issue13-orient-oblique");
+    let dir = TempDir::new("orient-oblique");
     let rotation =
         DMat3::from_rotation_z(25f64.to_radians()) * DMat3::from_rotation_x(10f64.to_radians());
     let s = ras.spacing();
@@ -362,8 +362,8 @@ fn issue13_an_oblique_orientation_moves_the_camera_not_the_voxels() {
 }
 
 #[test]
-fn issue13_a_sheared_affine_is_refused_with_the_way_out() {
-    let dir = TempDir::new("issue13-orient-shear");
+fn a_sheared_affine_is_refused_with_the_way_out() {
+    let dir = TempDir::new("orient-shear");
     let v = ras_volume();
     let columns = [
         DVec3::X,
@@ -395,8 +395,8 @@ fn issue13_a_sheared_affine_is_refused_with_the_way_out() {
 }
 
 #[test]
-fn issue13_anatomical_views_of_oriented_data() {
-    let dir = TempDir::new("issue13-orient-views");
+fn anatomical_views_of_oriented_data() {
+    let dir = TempDir::new("orient-views");
     let ras = ras_volume();
     let (stored, columns, origin) = las_storage(&ras);
     write_nifti_sform(&dir.path("las.nii"), &stored, columns, origin);
@@ -471,14 +471,14 @@ fn issue13_anatomical_views_of_oriented_data() {
 }
 
 #[test]
-fn issue13_orientation_round_trips_through_the_writers_and_info_prints_it() {
+fn orientation_round_trips_through_the_writers_and_info_prints_it() {
     let ras = ras_volume();
     let (stored, columns, origin) = las_storage(&ras);
     let oriented = orient(stored, columns, origin, true, "test").unwrap();
     let o = oriented.orientation().unwrap().clone();
     // The reflection is gone, and the voxels are RAS-ordered along x again.
     assert_eq!(o.axis_codes(), "RIA");
-    let dir = TempDir::new("issue13-orient-write");
+    let dir = TempDir::new("orient-write");
     for name in ["w.nii", "w.nii.gz", "w.nrrd", "w.nhdr"] {
         let path = dir.path(name);
         if name.contains("nii") {
@@ -509,8 +509,8 @@ fn issue13_orientation_round_trips_through_the_writers_and_info_prints_it() {
 }
 
 #[test]
-fn issue13_a_nifti_affine_in_metres_or_microns_is_placed_in_millimetres() {
-    let dir = TempDir::new("issue13-orient-units");
+fn a_nifti_affine_in_metres_or_microns_is_placed_in_millimetres() {
+    let dir = TempDir::new("orient-units");
     let v = Volume::from_fn_f32([3, 2, 2], [1.0; 3], |i, _, _| i as f32).unwrap();
     for (code, per_mm) in [(1u8, 1e-3), (2, 1.0), (3, 1e3), (0, 1.0)] {
         let path = dir.path(&format!("u{code}.nii"));

@@ -1,4 +1,4 @@
-//! Issue 12, part 2: `--preintegrate N`, the value taken linear along each ray between its
+//! `--preintegrate N`, the value taken linear along each ray between its
 //! samples at consecutive slices and every segment composited in `N` sub-steps. Every engine,
 //! lane type and thread count gives the same bits; skipping stays exact where a segment crosses
 //! a visible range between two transparent samples; sub-steps buy accuracy where the slices are
@@ -48,7 +48,7 @@ fn oracle(p: &Pyramid, camera: &Camera, tf: &TransferFunction, s: &RenderSetting
 }
 
 #[test]
-fn issue12_sub_steps_are_j_over_n_and_their_exponents_add_up_to_the_step() {
+fn sub_steps_are_j_over_n_and_their_exponents_add_up_to_the_step() {
     let classifier = classifier_for(
         &TransferFunction::preset("shell").unwrap(),
         (0.0, 255.0),
@@ -90,7 +90,7 @@ proptest! {
     /// A value between two samples never leaves the interval of its ends, in f32 and in fixed
     /// point: a segment whose ends lie in a transparent core stays in it (skipping is exact).
     #[test]
-    fn issue12_values_between_slices_stay_between_their_ends(
+    fn values_between_slices_stay_between_their_ends(
         p in -1.0e6f32..1.0e6,
         s in -1.0e6f32..1.0e6,
         n in 2u32..=MAX_PREINTEGRATE,
@@ -138,7 +138,7 @@ fn shell_views() -> (Pyramid, Vec<Camera>) {
 }
 
 #[test]
-fn issue12_preintegrate_gives_the_same_bits_in_every_engine_lane_skip_and_thread_count() {
+fn preintegrate_gives_the_same_bits_in_every_engine_lane_skip_and_thread_count() {
     let (p, cameras) = shell_views();
     let tf = TransferFunction::preset("shell").unwrap();
     let mut lanes = vec![LaneChoice::Scalar];
@@ -205,7 +205,7 @@ fn issue12_preintegrate_gives_the_same_bits_in_every_engine_lane_skip_and_thread
 /// transparent and in a core, but the segments between them cross the visible middle: a skip
 /// that looked at a slice's own samples only, not its neighbours', would lose them.
 #[test]
-fn issue12_segments_between_transparent_samples_of_different_ends_are_not_skipped() {
+fn segments_between_transparent_samples_of_different_ends_are_not_skipped() {
     let v = Volume::from_fn_f32(
         [16, 16, 16],
         [1.0; 3],
@@ -272,7 +272,7 @@ fn issue12_segments_between_transparent_samples_of_different_ends_are_not_skippe
 /// Where the whole volume is empty but a few slices, skipping with sub-steps still skips the
 /// empty runs (a slice is worked only where it or a neighbour may be visible).
 #[test]
-fn issue12_skipping_with_sub_steps_still_skips_empty_space() {
+fn skipping_with_sub_steps_still_skips_empty_space() {
     let v = Volume::from_fn_f32(
         [32, 32, 32],
         [1.0; 3],
@@ -300,7 +300,7 @@ fn issue12_skipping_with_sub_steps_still_skips_empty_space() {
 }
 
 #[test]
-fn issue12_sub_steps_raise_the_psnr_against_the_ray_caster() {
+fn sub_steps_raise_the_psnr_against_the_ray_caster() {
     // The shell's surfaces cut by the slices, magnified: the slice spacing is the error.
     let p = pyramid(Scene::Shell.generate([48; 3]).unwrap());
     let tf = TransferFunction::preset("shell").unwrap();
@@ -336,7 +336,7 @@ fn issue12_sub_steps_raise_the_psnr_against_the_ray_caster() {
 }
 
 #[test]
-fn issue12_the_emulator_composites_sub_steps_in_a_chain_of_n_units() {
+fn the_emulator_composites_sub_steps_in_a_chain_of_n_units() {
     // Its last composite comes N - 1 cycles later; the reads and stages are as before.
     let p = pyramid(smooth_blobs([12, 10, 14], [1.0; 3]));
     let tf = smooth_tf();
@@ -360,7 +360,7 @@ fn issue12_the_emulator_composites_sub_steps_in_a_chain_of_n_units() {
 }
 
 #[test]
-fn issue12_preintegrate_flag_is_checked_and_reported() {
+fn preintegrate_flag_is_checked_and_reported() {
     for bad in ["0", "17", "two", "2.5"] {
         fails(
             &[
@@ -389,7 +389,7 @@ fn issue12_preintegrate_flag_is_checked_and_reported() {
         ],
         &["--preintegrate applies to --engine shearwarp and emulator"],
     );
-    let dir = TempDir::new("issue12-preintegrate-stats");
+    let dir = TempDir::new("preintegrate-stats");
     let stats = dir.path("s.json");
     let out = dir.path("a.exr");
     sampar_cli::run(args(&[

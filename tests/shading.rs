@@ -1,4 +1,4 @@
-//! Issue 13, part 1: gradient shading (`--shade`), post-classification Phong with a headlight,
+//! Gradient shading (`--shade`), post-classification Phong with a headlight,
 //! in the shear-warp engine (`f32` datapath) and the ray caster (`f64`).
 
 use glam::DVec3;
@@ -30,7 +30,7 @@ fn flat_tf(lo: f64, hi: f64, c: f64) -> TransferFunction {
 }
 
 #[test]
-fn issue13_gradients_are_central_differences_in_world_units() {
+fn gradients_are_central_differences_in_world_units() {
     // v = i^2 along x with spacing 0.5: interior (v[i+1] - v[i-1]) / (2 s) = 4 i, faces
     // one-sided; y and z constant: 0; an axis of one voxel: 0.
     let v = Volume::from_fn_f32([5, 3, 1], [0.5, 2.0, 1.0], |i, _, _| (i * i) as f32).unwrap();
@@ -67,7 +67,7 @@ fn issue13_gradients_are_central_differences_in_world_units() {
 }
 
 #[test]
-fn issue13_a_planar_ramp_is_shaded_by_its_known_constant_factor_from_every_side() {
+fn a_planar_ramp_is_shaded_by_its_known_constant_factor_from_every_side() {
     // v = 2x + 3y - z (world units) has the constant gradient (2, 3, -1) everywhere, faces
     // included: each sample's factor is a + s with d = |n . l|, l = -f in parallel.
     let spacing = [1.0, 0.8, 1.25];
@@ -116,7 +116,7 @@ fn issue13_a_planar_ramp_is_shaded_by_its_known_constant_factor_from_every_side(
 }
 
 #[test]
-fn issue13_shading_holds_at_tiny_spacings_where_a_naive_gradient_square_overflows() {
+fn shading_holds_at_tiny_spacings_where_a_naive_gradient_square_overflows() {
     // v = 2i + 3j - k in index units at spacing 1e-20: the gradient is about 1e20 per world
     // unit, whose square overflows f32; the scaled datapath still gives the closed form.
     let s = 1e-20;
@@ -155,7 +155,7 @@ fn issue13_shading_holds_at_tiny_spacings_where_a_naive_gradient_square_overflow
 }
 
 #[test]
-fn issue13_a_sphere_is_shaded_by_the_angle_to_the_headlight() {
+fn a_sphere_is_shaded_by_the_angle_to_the_headlight() {
     // An opaque sphere (a smooth distance field), seen in parallel: the centre faces the light
     // (d = 1); at a fraction x of the radius out, d = sqrt(1 - x^2).
     let n = 48;
@@ -207,7 +207,7 @@ fn issue13_a_sphere_is_shaded_by_the_angle_to_the_headlight() {
 }
 
 #[test]
-fn issue13_shaded_shear_warp_agrees_with_the_shaded_ray_caster() {
+fn shaded_shear_warp_agrees_with_the_shaded_ray_caster() {
     let v = smooth_blobs([40, 36, 44], [1.0, 1.1, 0.9]);
     let tf = smooth_tf();
     let pyramid = pyramid(v.clone());
@@ -247,7 +247,7 @@ fn issue13_shaded_shear_warp_agrees_with_the_shaded_ray_caster() {
 }
 
 #[test]
-fn issue13_shaded_renders_have_the_same_bits_in_every_lane_thread_count_and_skip_setting() {
+fn shaded_renders_have_the_same_bits_in_every_lane_thread_count_and_skip_setting() {
     use sampar::Kernel;
     let v = smooth_blobs([30, 26, 34], [1.0, 1.2, 0.9]);
     let tf = smooth_tf();
@@ -299,8 +299,8 @@ fn issue13_shaded_renders_have_the_same_bits_in_every_lane_thread_count_and_skip
 }
 
 #[test]
-fn issue13_shading_flags_and_the_transfer_function_switch() {
-    let dir = TempDir::new("issue13-shade-flags");
+fn shading_flags_and_the_transfer_function_switch() {
+    let dir = TempDir::new("shade-flags");
     let out = dir.path("o.exr");
     let stats = dir.path("s.json");
     let base = |extra: &[&str]| {

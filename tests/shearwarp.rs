@@ -1,4 +1,4 @@
-//! The shear-warp engine against the ray caster, and the geometry checks of SHEAR-WARP.md.
+//! The shear-warp engine against the ray caster, and the geometry checks of the factorisation (`docs/conventions.md`).
 
 use glam::DVec3;
 use sampar::camera::Projection;
@@ -103,7 +103,7 @@ fn homography_equals_per_pixel_intersection() {
     for parallel in [true, false] {
         for d in DIRECTIONS {
             let camera = view(&volume, DVec3::from_array(d), parallel, 31);
-            // (Issue 12: at every base scale, the map goes through S.)
+            // (At every base scale, the map goes through S.)
             for scale in 1..=3 {
                 let f =
                     Factorization::with_base_scale(volume.dims(), volume.spacing(), &camera, scale)
@@ -290,10 +290,10 @@ fn scale_up_maps_level_voxel_centres_to_their_index() {
     }
 }
 
-/// Issue 9: the needed columns from the image's footprint quadrilateral hold every column
+/// The needed columns from the image's footprint quadrilateral hold every column
 /// that some image pixel's bilinear footprint reads (the per-pixel form), and not much more.
 #[test]
-fn issue_9_needed_columns_cover_every_pixel_footprint() {
+fn needed_columns_cover_every_pixel_footprint() {
     let volume = smooth_blobs([30, 26, 34], [1.0, 1.3, 0.8]);
     for parallel in [false, true] {
         for (n, d) in DIRECTIONS.iter().enumerate() {
@@ -308,7 +308,7 @@ fn issue_9_needed_columns_cover_every_pixel_footprint() {
                     size.1,
                 )
                 .unwrap();
-                let scale = 1 + (n % 3) as u32; // (issue 12: base scales 1 to 3)
+                let scale = 1 + (n % 3) as u32; // (base scales 1 to 3)
                 let f =
                     Factorization::with_base_scale(volume.dims(), volume.spacing(), &camera, scale)
                         .unwrap();

@@ -1,4 +1,4 @@
-//! Issue 14: the `--stats` file is typed end to end, has a schema version, and
+//! The `--stats` file is typed end to end, has a schema version, and
 //! `docs/stats.md` lists its fields exactly (both ways).
 
 use std::collections::BTreeSet;
@@ -81,7 +81,7 @@ fn stats_paths(extra: &[&str]) -> (BTreeSet<String>, serde_json::Value) {
 }
 
 #[test]
-fn issue14_stats_fields_are_documented_both_ways_and_carry_the_schema() {
+fn stats_fields_are_documented_both_ways_and_carry_the_schema() {
     let docs = documented();
     let runs: [&[&str]; 5] = [
         &[],
@@ -109,7 +109,7 @@ fn issue14_stats_fields_are_documented_both_ways_and_carry_the_schema() {
 }
 
 #[test]
-fn issue14_counters_reach_the_caller_typed() {
+fn counters_reach_the_caller_typed() {
     use sampar::counters::EngineCounters;
     use sampar::render::{render, Engine, RenderSettings};
 

@@ -27,7 +27,7 @@ fn table3_is_rounded_to_nearest_not_floored() {
 }
 
 #[test]
-fn format_table3_looks_like_reading_md() {
+fn format_table3_is_a_markdown_table_in_the_papers_layout() {
     let s = format_table3(&FRAME_RATES, &PIPELINES, T_M_SECONDS);
     let lines: Vec<&str> = s.lines().collect();
     assert_eq!(lines[0], "| N_f \\ N_p | 2 | 4 | 8 | 16 | 32 | 64 |");

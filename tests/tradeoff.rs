@@ -202,7 +202,7 @@ fn flags_that_change_every_row_are_refused_not_ignored() {
 }
 
 #[test]
-fn issue13_shaded_tradeoff_lights_every_row_and_its_reference() {
+fn shaded_tradeoff_lights_every_row_and_its_reference() {
     let dir = TempDir::new("tradeoff-shaded");
     let out = dir.path("out");
     let out_s = out.to_string_lossy().into_owned();

@@ -1,4 +1,4 @@
-//! Issue 16: `sampar-cli view`'s server and message protocol, without a browser: frames,
+//! `sampar-cli view`'s server and message protocol, without a browser: frames,
 //! interactive sizes, newest-request-only, several pages, a page that leaves mid-frame,
 //! hostile messages, saved images equal to `sampar-cli render`, and what is served.
 
@@ -99,7 +99,7 @@ async fn send(ws: &mut Socket, text: String) {
 }
 
 #[test]
-fn issue16_a_page_gets_its_frames_at_full_and_interactive_size() {
+fn a_page_gets_its_frames_at_full_and_interactive_size() {
     runtime().block_on(async {
         let (mut ws, hello) = connect().await;
         assert_eq!(hello["size"], json!([48, 40]));
@@ -154,7 +154,7 @@ fn issue16_a_page_gets_its_frames_at_full_and_interactive_size() {
 }
 
 #[test]
-fn issue16_only_the_newest_request_is_rendered() {
+fn only_the_newest_request_is_rendered() {
     runtime().block_on(async {
         let (mut ws, hello) = connect().await;
         for id in 1..=8 {
@@ -171,7 +171,7 @@ fn issue16_only_the_newest_request_is_rendered() {
 }
 
 #[test]
-fn issue16_hostile_messages_get_an_error_and_the_page_goes_on() {
+fn hostile_messages_get_an_error_and_the_page_goes_on() {
     runtime().block_on(async {
         let (mut ws, hello) = connect().await;
         let mut big: Value = serde_json::from_str(&render_message(9, &hello, "full")).unwrap();
@@ -229,7 +229,7 @@ fn issue16_hostile_messages_get_an_error_and_the_page_goes_on() {
 }
 
 #[test]
-fn issue16_pages_at_once_and_a_page_that_leaves_mid_frame() {
+fn pages_at_once_and_a_page_that_leaves_mid_frame() {
     runtime().block_on(async {
         // A page that asks and leaves at once.
         let (mut gone, hello) = connect().await;
@@ -257,7 +257,7 @@ fn issue16_pages_at_once_and_a_page_that_leaves_mid_frame() {
 }
 
 #[test]
-fn issue16_a_saved_view_is_the_exr_of_its_command_line() {
+fn a_saved_view_is_the_exr_of_its_command_line() {
     let dir = TempDir::new("view-save");
     runtime().block_on(async {
         let (mut ws, hello) = connect().await;
@@ -297,7 +297,7 @@ fn issue16_a_saved_view_is_the_exr_of_its_command_line() {
 }
 
 #[test]
-fn issue16_a_loaded_transfer_function_renders() {
+fn a_loaded_transfer_function_renders() {
     runtime().block_on(async {
         let (mut ws, hello) = connect().await;
         let tf = r#"{"points": [[0, 0, 0, 0, 0], [100, 1, 0, 0, 0.3], [255, 1, 1, 0, 1]]}"#;
@@ -333,7 +333,7 @@ fn http_get(path: &str) -> (u16, Vec<u8>) {
 }
 
 #[test]
-fn issue16_the_server_serves_its_page_and_nothing_else() {
+fn the_server_serves_its_page_and_nothing_else() {
     let (status, page) = http_get("/");
     assert_eq!(status, 200);
     let page = String::from_utf8(page).unwrap();
@@ -355,7 +355,7 @@ fn issue16_the_server_serves_its_page_and_nothing_else() {
 }
 
 #[test]
-fn issue16_view_refuses_what_does_not_apply_and_a_busy_port() {
+fn view_refuses_what_does_not_apply_and_a_busy_port() {
     for flag in [["--orbit", "3"], ["--stats", "s.json"], ["--png", "a.png"]] {
         let flags: Vec<String> = ["--port", "0", "--scene-size", "8", flag[0], flag[1]]
             .iter()
@@ -374,7 +374,7 @@ fn issue16_view_refuses_what_does_not_apply_and_a_busy_port() {
 }
 
 #[test]
-fn issue16_other_sites_and_other_host_names_are_refused() {
+fn other_sites_and_other_host_names_are_refused() {
     // A page of another site may not open the viewer's WebSocket.
     runtime().block_on(async {
         use tokio_tungstenite::tungstenite::client::IntoClientRequest;

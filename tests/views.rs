@@ -1,4 +1,4 @@
-//! Issue 13, parts 3 and 4 (the parts for any data): `--view +x|-x|+y|-y|+z|-z` puts the eye
+//! For any data: `--view +x|-x|+y|-y|+z|-z` puts the eye
 //! on that side framing the volume, explicit camera flags win; `--window W,L` builds the grey
 //! ramp of a radiology window. The anatomical views of oriented data: `orientation.rs`.
 
@@ -17,7 +17,7 @@ fn vec3(v: &serde_json::Value) -> [f64; 3] {
 }
 
 #[test]
-fn issue13_axis_views_put_the_eye_on_that_side_and_frame_the_volume() {
+fn axis_views_put_the_eye_on_that_side_and_frame_the_volume() {
     let centre = 15.5;
     for (view, axis, sign, up) in [
         ("+x", 0, 1.0, [0.0, 1.0, 0.0]),
@@ -87,7 +87,7 @@ fn issue13_axis_views_put_the_eye_on_that_side_and_frame_the_volume() {
 }
 
 #[test]
-fn issue13_window_builds_the_grey_ramp_and_is_checked() {
+fn window_builds_the_grey_ramp_and_is_checked() {
     let tf = TransferFunction::window(400.0, 40.0).unwrap();
     assert_eq!(tf.evaluate(-160.0), [0.0; 4]);
     assert_eq!(tf.evaluate(-1000.0), [0.0; 4]);
@@ -156,7 +156,7 @@ fn issue13_window_builds_the_grey_ramp_and_is_checked() {
 }
 
 #[test]
-fn issue13_head_phantom_has_its_ellipsoids_in_hounsfield_units() {
+fn head_phantom_has_its_ellipsoids_in_hounsfield_units() {
     use sampar::procedural::{head_value, Scene};
     // Unit-cube positions: q = 2 p - 1.
     let at = |q: [f64; 3]| head_value(q.map(|x| 0.5 * (x + 1.0)));
@@ -206,7 +206,7 @@ fn render_scene(
     // A directory of its own per call: the tests of this file run in parallel.
     static CALLS: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
     let n = CALLS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-    let dir = TempDir::new(&format!("issue13-views-{n}"));
+    let dir = TempDir::new(&format!("views-{n}"));
     let out = dir.path("v.exr");
     let stats = dir.path("s.json");
     let mut list = vec![
@@ -233,7 +233,7 @@ fn render_scene(
     )
 }
 
-/// The crop box of issue 13 (`--crop`): samples only inside it, in every engine.
+/// The crop box (`--crop`): samples only inside it, in every engine.
 mod crop {
     use glam::DVec3;
     use sampar::camera::{Camera, Projection};
@@ -268,7 +268,7 @@ mod crop {
     }
 
     #[test]
-    fn issue13_crop_gives_the_same_bits_in_every_shear_warp_engine() {
+    fn crop_gives_the_same_bits_in_every_shear_warp_engine() {
         let p = pyramid(Scene::Shell.generate([30, 33, 31]).unwrap());
         let tf = TransferFunction::preset("shell").unwrap();
         let centre = DVec3::from_array(p.base().centre());
@@ -329,7 +329,7 @@ mod crop {
     }
 
     #[test]
-    fn issue13_crop_hides_what_lies_outside_and_a_box_around_everything_changes_nothing() {
+    fn crop_hides_what_lies_outside_and_a_box_around_everything_changes_nothing() {
         // An opaque constant volume seen down -z in parallel, cropped to x >= 12: the pixels
         // left of x = 12 see nothing.
         let v = Volume::from_fn_f32([25, 25, 25], [1.0; 3], |_, _, _| 100.0).unwrap();
@@ -361,7 +361,7 @@ mod crop {
     }
 
     #[test]
-    fn issue13_cropped_shear_warp_agrees_with_the_cropped_ray_caster() {
+    fn cropped_shear_warp_agrees_with_the_cropped_ray_caster() {
         let p = pyramid(smooth_blobs([40, 36, 44], [1.0; 3]));
         let tf = smooth_tf();
         let camera = view(p.base(), DVec3::new(0.3, 0.25, 1.0), false, 72);
@@ -381,7 +381,7 @@ mod crop {
     }
 
     #[test]
-    fn issue13_bad_crop_boxes_are_refused() {
+    fn bad_crop_boxes_are_refused() {
         fails(
             &[
                 "render",

@@ -8,7 +8,7 @@
 //!
 //! ## Delay lengths, generalised
 //!
-//! Table 2 (adaptive column, level with factor `D`), with READING.md's erratum for the k-delay
+//! Table 2 (adaptive column, level with factor `D`), with a correction of the k-delay (`docs/skew.md` §4)
 //! (a level slice holds `(V/D)^2` voxels, not `V^2/D`):
 //!
 //! | delay | Table 2, adaptive | here, level `nx' x ny'` |
@@ -100,7 +100,7 @@ impl<T: Copy + Default> DelayLine<T> {
     }
 }
 
-/// The delay lengths of Table 2 (adaptive column, with READING.md's erratum: k-delay
+/// The delay lengths of Table 2 (adaptive column, with the k-delay corrected as `docs/skew.md` §4 says:
 /// `(V/D)^2/N_p`, not `(V^2/D)/N_p`), generalised to a level of dims `nx' x ny'`, the padded
 /// row `px` of [`crate::skew`] and an `M`-tap kernel: j-delay `px/N_p`, k-delay `(px/N_p) ny'`,
 /// left-folding `px/N_p`, folding `min(ceil((M-1)/N_p), px/N_p - 1)`.

@@ -33,7 +33,7 @@ use crate::{Volume, VoxelData};
 use std::sync::{Arc, OnceLock};
 
 /// The level-`level` position of level-0 position `x0`: `(x0 - (D - 1)/2) / D`, `D = 2^level`
-/// (the scale-up coordinates of §4.2; `SHEAR-WARP.md`, "Mip levels"). It maps the centre of a
+/// (the scale-up coordinates of §4.2; `docs/datapath.md`, the level positions). It maps the centre of a
 /// level-`L` voxel, `D i' + (D - 1)/2`, to `i'`.
 pub fn level_position(x0: f64, level: u32) -> f64 {
     let d = (level as f64).exp2();

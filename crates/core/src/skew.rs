@@ -15,7 +15,7 @@
 //! i_p = floor(m/N_p) + j' V'/N_p + k' V'^2/N_p          (8)
 //! ```
 //!
-//! Eq. 8 stops being an address once `V' < N_p` at coarse levels (READING.md erratum), and real
+//! Eq. 8 stops being an address once `V' < N_p` at coarse levels (`docs/skew.md` §1), and real
 //! volumes are `nx x ny x nz`. Here every level `nx' x ny' x nz'` pads its row to
 //!
 //! ```text

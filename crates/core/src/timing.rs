@@ -49,7 +49,7 @@ pub fn table3(frame_rates: &[u32], pipelines: &[u32], t_m: f64) -> Vec<Vec<u64>>
         .collect()
 }
 
-/// Table 3 as a plain-text (Markdown) table in the layout of READING.md:
+/// Table 3 as a plain-text (Markdown) table in the layout of the paper's Table 3:
 /// a header `N_f \ N_p`, then one row per frame rate.
 pub fn format_table3(frame_rates: &[u32], pipelines: &[u32], t_m: f64) -> String {
     let table = table3(frame_rates, pipelines, t_m);

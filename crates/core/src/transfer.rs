@@ -208,7 +208,7 @@ impl TransferFunction {
         Some((lo, hi))
     }
 
-    /// The grey ramp of a radiology window (`--window W,L`, issue 13): black and transparent at
+    /// The grey ramp of a radiology window (`--window W,L`): black and transparent at
     /// `L - W/2` and below, white at `L + W/2` and above, colour and opacity rising linearly in
     /// between (opacity 1 per world unit at the top). Refused unless `W > 0` and both are
     /// finite.

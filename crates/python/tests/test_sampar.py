@@ -1,4 +1,4 @@
-"""Issue 15: the Python package against the CLI, bit for bit, and its handling of input.
+"""The Python package against the CLI, bit for bit, and its handling of input.
 
 Run by the README's test command after `pip install ./crates/python`. The CLI binary is
 $SAMPAR_CLI, else target/ci/sampar-cli or target/release/sampar-cli of this checkout.
@@ -69,7 +69,7 @@ def smooth_array(nz=20, ny=18, nx=24):
         ("raycast", {"step": 0.5, "spp": 2}, ["--step", "0.5", "--spp", "2"]),
     ],
 )
-def test_issue15_scene_renders_the_clis_bits(tmp_path, engine, options, flags):
+def test_scene_renders_the_clis_bits(tmp_path, engine, options, flags):
     volume = sampar.scene("blobs", 32)
     camera = sampar.Camera(eye=(70.0, 40.0, 90.0), target=(15.5, 15.5, 15.5), fov=35.0)
     image = sampar.render(volume, camera, size=(48, 40), engine=engine, **options)
@@ -83,7 +83,7 @@ def test_issue15_scene_renders_the_clis_bits(tmp_path, engine, options, flags):
     assert image[..., 3].max() > 0.5, "the view sees the blobs"
 
 
-def test_issue15_numpy_volume_renders_the_clis_bits_of_its_raw_file(tmp_path):
+def test_numpy_volume_renders_the_clis_bits_of_its_raw_file(tmp_path):
     array = smooth_array()
     raw = tmp_path / "v.raw"
     array.tofile(raw)  # C order of [z, y, x]: x fastest, as raw files are
@@ -103,7 +103,7 @@ def test_issue15_numpy_volume_renders_the_clis_bits_of_its_raw_file(tmp_path):
     assert same_bits(image, cli)
 
 
-def test_issue15_load_reads_what_the_cli_reads(tmp_path):
+def test_load_reads_what_the_cli_reads(tmp_path):
     array = (smooth_array() / 2).astype(np.uint8)
     raw = tmp_path / "u8.raw"
     array.tofile(raw)
@@ -118,7 +118,7 @@ def test_issue15_load_reads_what_the_cli_reads(tmp_path):
     assert same_bits(image, cli)
 
 
-def test_issue15_renderer_reuse_gives_the_same_bits_and_costs_only_frames():
+def test_renderer_reuse_gives_the_same_bits_and_costs_only_frames():
     volume = sampar.scene("shell", 96)
     renderer = sampar.Renderer(volume, kernel="lagrange3")
     cameras = [sampar.Camera.framing(volume, size=(128, 128)).orbited(15 * i) for i in range(6)]
@@ -134,7 +134,7 @@ def test_issue15_renderer_reuse_gives_the_same_bits_and_costs_only_frames():
     print(f"\n6 frames: Renderer {reuse_seconds:.3f} s, fresh render() {fresh_seconds:.3f} s")
 
 
-def test_issue15_stats_are_the_frames_stats_file_fields():
+def test_stats_are_the_frames_stats_file_fields():
     image, stats = sampar.render(sampar.scene("blobs", 24), size=(16, 16), stats=True)
     assert stats["schema"] == 1 and stats["engine"] == "shearwarp"
     assert stats["camera"]["size"] == [16, 16]
@@ -151,7 +151,7 @@ def test_issue15_stats_are_the_frames_stats_file_fields():
 
 
 @pytest.mark.parametrize("dtype", [np.uint8, np.uint16, np.int16, np.float32])
-def test_issue15_every_supported_dtype_is_read_exactly(dtype):
+def test_every_supported_dtype_is_read_exactly(dtype):
     array = (np.arange(4 * 5 * 6) % 97).astype(dtype).reshape(4, 5, 6)
     volume = sampar.Volume(array)
     assert volume.dims == (6, 5, 4)
@@ -159,7 +159,7 @@ def test_issue15_every_supported_dtype_is_read_exactly(dtype):
     assert np.array_equal(volume.to_numpy(), array)
 
 
-def test_issue15_a_transposed_view_renders_as_its_contiguous_copy():
+def test_a_transposed_view_renders_as_its_contiguous_copy():
     array = smooth_array(16, 20, 24)
     fortran = np.asfortranarray(array)
     strided = np.ascontiguousarray(np.transpose(array, (2, 1, 0))).transpose(2, 1, 0)
@@ -171,7 +171,7 @@ def test_issue15_a_transposed_view_renders_as_its_contiguous_copy():
         assert same_bits(sampar.render(sampar.Volume(view), size=(32, 32)), reference)
 
 
-def test_issue15_an_affine_places_the_volume_like_its_spacing():
+def test_an_affine_places_the_volume_like_its_spacing():
     array = smooth_array()
     affine = np.diag([2.0, 3.0, 4.0, 1.0])
     placed = sampar.Volume(array, affine=affine)
@@ -190,7 +190,7 @@ def test_issue15_an_affine_places_the_volume_like_its_spacing():
 # --------------------------------------------------------------------------------------------
 
 
-def test_issue15_bad_input_raises_with_a_clear_message(tmp_path):
+def test_bad_input_raises_with_a_clear_message(tmp_path):
     with pytest.raises(ValueError, match="3D, indexed"):
         sampar.Volume(np.zeros((4, 4)))
     with pytest.raises(ValueError, match="float64 are not supported.*float32"):
@@ -230,7 +230,7 @@ def test_issue15_bad_input_raises_with_a_clear_message(tmp_path):
     assert not (tmp_path / "x.exr").exists()
 
 
-def test_issue15_messages_name_keywords_not_flags():
+def test_messages_name_keywords_not_flags():
     with pytest.raises(ValueError) as e:
         sampar.render(sampar.scene("blobs", 16), ambient=0.5)
     text = str(e.value)
@@ -242,7 +242,7 @@ def test_issue15_messages_name_keywords_not_flags():
 # --------------------------------------------------------------------------------------------
 
 
-def test_issue15_renders_release_the_gil_and_run_at_once():
+def test_renders_release_the_gil_and_run_at_once():
     volume = sampar.scene("blobs", 64)
     camera = sampar.Camera.framing(volume, size=(96, 96))
     options = dict(engine="raycast", step=0.25, spp=2, size=(96, 96), threads=1)
@@ -265,7 +265,7 @@ def test_issue15_renders_release_the_gil_and_run_at_once():
     assert ticks > 10, f"the main thread ran {ticks} times while two frames rendered"
 
 
-def test_issue15_images_round_trip_through_exr_and_png(tmp_path):
+def test_images_round_trip_through_exr_and_png(tmp_path):
     image = sampar.render(sampar.scene("blobs", 16), size=(20, 10))
     sampar.write_exr(tmp_path / "a.exr", image)
     assert same_bits(sampar.read_exr(tmp_path / "a.exr"), image)
