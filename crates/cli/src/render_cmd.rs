@@ -201,11 +201,84 @@ fn stage_frame(
     Ok(())
 }
 
+/// `sampar-cli render`: check every output and the memory the flags, then the volume, then
+/// the whole render need, before the work; render the frames; put every output in place
+/// together.
 pub(crate) fn render_command(a: &RenderArgs) -> Result<(), CliError> {
-    // Step 1: what the flags alone ask for (the frames' records and names, the image), then
-    // every output name, before any work.
+    // Step 1: what the flags alone ask for, then every output name, before any work.
     let count = frame_count(a)?;
-    let orbit = a.orbit.is_some();
+    let flags_only = flags_estimate(a, count)?;
+    let image_format = check_outputs(a, count)?;
+    // Step 2: the volume, checked once its size is known and before its voxels are read.
+    let (input, loading) = load_checked(a, &flags_only)?;
+    let camera = camera_for(a, &input.volume)?;
+    let tf = transfer_for(a, &input)?;
+    let (scene, load_seconds) = (input.scene, input.load_seconds);
+    let settings = settings_for(a, &input.volume, &tf)?;
+    // Step 3: the render's whole estimate, before anything is allocated for it.
+    let estimate = render_estimate(a, &input.volume, &settings, &camera, count, loading)?;
+    let estimate = Estimate {
+        frames_bytes: flags_only.frames_bytes,
+        ..estimate
+    };
+    estimate.check(HINT)?;
+    // Step 4: render, then the outputs.
+    let progress = Progress::new(a, count, camera.height() as u64);
+    let pyramid = Pyramid::new(Arc::new(input.volume));
+    let renderer = render::Renderer::new(&pyramid, &tf, &settings)?;
+    let mut outputs = Transaction::default();
+    let frames = render_frames(
+        a,
+        &renderer,
+        &camera,
+        count,
+        image_format,
+        &progress,
+        &mut outputs,
+    )?;
+    progress.finish();
+    let prepare_seconds = renderer.prepare_seconds();
+    if let Some(path) = &a.stats {
+        let context = StatsContext {
+            a,
+            pyramid: &pyramid,
+            camera: &camera,
+            settings: &settings,
+            tf: &tf,
+            scene: scene.is_some(),
+            estimate: &estimate,
+        };
+        let timings = stats_file::Timings {
+            load_seconds,
+            prepare_seconds,
+            render_seconds: frames.seconds_sum,
+            write_seconds: frames.write_seconds,
+        };
+        let text = stats_text(
+            &context,
+            &frames.first,
+            frames.frame_seconds,
+            timings,
+            (count > 1).then_some(&frames.all),
+        );
+        outputs.add(sampar_core::output::stage_bytes(path, text.as_bytes())?);
+    }
+    outputs.commit()?;
+    if !a.quiet {
+        summary(
+            a,
+            &camera,
+            &frames.first,
+            count,
+            frames.seconds_sum,
+            prepare_seconds,
+        );
+    }
+    Ok(())
+}
+
+/// What the flags alone ask for: the runtime, the frames' records and names, the image.
+fn flags_estimate(a: &RenderArgs, count: usize) -> Result<Estimate, CliError> {
     let [w, h] = a.camera.size;
     let flags_only = Estimate {
         runtime_bytes: RUNTIME_BYTES,
@@ -216,9 +289,12 @@ pub(crate) fn render_command(a: &RenderArgs) -> Result<(), CliError> {
         ..Default::default()
     };
     flags_only.check(HINT)?;
-    let image_format = check_outputs(a, count)?;
-    // Step 2: with the volume's size once its header is read (or its scene's size known),
-    // before its voxels are read or made.
+    Ok(flags_only)
+}
+
+/// The volume, with the estimate checked once its header is read (or its scene's size known)
+/// and before its voxels are read or made; also the bytes that reading it takes.
+fn load_checked(a: &RenderArgs, flags_only: &Estimate) -> Result<(crate::Input, u64), CliError> {
     let loading = Rc::new(Cell::new(0u64));
     let plan = {
         let (loading, flags_only) = (loading.clone(), flags_only.clone());
@@ -236,135 +312,159 @@ pub(crate) fn render_command(a: &RenderArgs) -> Result<(), CliError> {
         )
     };
     let input = load_input_planned(&a.input, Some(plan))?;
-    let camera = camera_for(a, &input.volume)?;
-    let tf = transfer_for(a, &input)?;
-    let scene = input.scene;
-    let load_seconds = input.load_seconds;
-    let settings = settings_for(a, &input.volume, &tf)?;
-    // Step 3: the render's whole estimate, every view of the orbit included, before anything
-    // is allocated for it.
-    let shape = Shape::of(&input.volume);
-    // An orbit's views change smoothly with the angle: at most 3600 of them (every 0.1 degree)
-    // tell the axes and the largest base plane.
-    let distinct = if orbit { count } else { 1 };
+    Ok((input, loading.get()))
+}
+
+/// The render's estimate, every view of an orbit included: its views change smoothly with the
+/// angle, so at most 3600 of them (every 0.1 degree) tell the axes and the largest base plane.
+fn render_estimate(
+    a: &RenderArgs,
+    volume: &sampar_core::Volume,
+    settings: &render::RenderSettings,
+    camera: &Camera,
+    count: usize,
+    loading: u64,
+) -> Result<Estimate, CliError> {
+    let shape = Shape::of(volume);
+    let distinct = if a.orbit.is_some() { count } else { 1 };
     let step = distinct.div_ceil(3600);
     let mut cameras = (0..distinct)
         .step_by(step)
-        .filter_map(|n| frame_camera(a, &camera, n, count).ok());
-    let estimate = Estimate {
-        loading_bytes: loading.get(),
-        frames_bytes: flags_only.frames_bytes,
-        ..estimate::render_estimate(&shape, &settings, &mut cameras)
-    };
-    estimate.check(HINT)?;
-    // Step 4: render, with a progress bar for anything that lasts over a second: over the
-    // rows of one frame, or over the frames.
-    let many = count > 1;
-    let bar = if many {
-        let bar = ProgressBar::with_draw_target(Some(count as u64), ProgressDrawTarget::hidden());
-        bar.set_style(
-            ProgressStyle::with_template(
-                "{spinner} rendering [{bar:40}] {pos}/{len} frames, {eta} left",
-            )
-            .expect("valid template")
-            .progress_chars("=> "),
-        );
-        bar
-    } else {
-        progress_bar(camera.height() as u64)
-    };
-    let show = !a.quiet && std::io::stderr().is_terminal();
-    let started = Instant::now();
-    let shown = std::sync::atomic::AtomicBool::new(false);
-    let reveal = || {
-        if show
-            && started.elapsed().as_secs_f64() > 1.0
-            && !shown.swap(true, std::sync::atomic::Ordering::Relaxed)
-        {
-            bar.set_draw_target(ProgressDrawTarget::stderr());
+        .filter_map(|n| frame_camera(a, camera, n, count).ok());
+    Ok(Estimate {
+        loading_bytes: loading,
+        ..estimate::render_estimate(&shape, settings, &mut cameras)
+    })
+}
+
+/// The progress bar of a render that lasts over a second: over the rows of one frame, or over
+/// the frames; shown only on a terminal and without `--quiet`.
+struct Progress {
+    bar: ProgressBar,
+    many: bool,
+    show: bool,
+    started: Instant,
+    shown: std::sync::atomic::AtomicBool,
+}
+
+impl Progress {
+    fn new(a: &RenderArgs, count: usize, rows: u64) -> Progress {
+        let many = count > 1;
+        let bar = if many {
+            let bar =
+                ProgressBar::with_draw_target(Some(count as u64), ProgressDrawTarget::hidden());
+            bar.set_style(
+                ProgressStyle::with_template(
+                    "{spinner} rendering [{bar:40}] {pos}/{len} frames, {eta} left",
+                )
+                .expect("valid template")
+                .progress_chars("=> "),
+            );
+            bar
+        } else {
+            progress_bar(rows)
+        };
+        Progress {
+            bar,
+            many,
+            show: !a.quiet && std::io::stderr().is_terminal(),
+            started: Instant::now(),
+            shown: std::sync::atomic::AtomicBool::new(false),
         }
-    };
-    let progress = |rows: u64, total: u64| {
-        if many {
+    }
+
+    fn reveal(&self) {
+        if self.show
+            && self.started.elapsed().as_secs_f64() > 1.0
+            && !self.shown.swap(true, std::sync::atomic::Ordering::Relaxed)
+        {
+            self.bar.set_draw_target(ProgressDrawTarget::stderr());
+        }
+    }
+
+    /// `rows` more rows of `total` done in the frame (counted for a single frame only).
+    fn rows(&self, rows: u64, total: u64) {
+        if self.many {
             return;
         }
-        if bar.length() != Some(total) {
-            bar.set_length(total);
+        if self.bar.length() != Some(total) {
+            self.bar.set_length(total);
         }
-        bar.inc(rows);
-        reveal();
-    };
-    let pyramid = Pyramid::new(Arc::new(input.volume));
-    let renderer = render::Renderer::new(&pyramid, &tf, &settings)?;
+        self.bar.inc(rows);
+        self.reveal();
+    }
+
+    /// One more frame done (counted for several frames only).
+    fn frame(&self) {
+        if self.many {
+            self.bar.inc(1);
+            self.reveal();
+        }
+    }
+
+    fn finish(&self) {
+        self.bar.finish_and_clear();
+    }
+}
+
+/// What the frames of a render measured.
+struct Frames {
+    first: RenderStats,
+    /// Every frame's stats, kept for `--stats`.
+    all: Vec<RenderStats>,
+    frame_seconds: Vec<f64>,
+    seconds_sum: f64,
+    write_seconds: f64,
+}
+
+/// Renders the `count` frames and stages their outputs, each written whole to a temporary file
+/// (an orbit's every frame; the last image of a repeat), to be put in place together.
+fn render_frames(
+    a: &RenderArgs,
+    renderer: &render::Renderer<'_>,
+    camera: &Camera,
+    count: usize,
+    image_format: ImageFormat,
+    progress: &Progress,
+    outputs: &mut Transaction,
+) -> Result<Frames, CliError> {
+    let orbit = a.orbit.is_some();
     let keep = a.stats.is_some();
-    let mut frame_seconds = Vec::new();
-    let (mut seconds_sum, mut frames) = (0.0, Vec::new());
+    let (mut frame_seconds, mut all) = (Vec::new(), Vec::new());
+    let (mut seconds_sum, mut write_seconds) = (0.0, 0.0);
     let mut first: Option<RenderStats> = None;
-    let mut write_seconds = 0.0;
     let mut last = None;
-    let mut outputs = Transaction::default();
     for n in 0..count {
-        let cam = frame_camera(a, &camera, n, count)?;
+        let cam = frame_camera(a, camera, n, count)?;
         renderer.prepare(&cam)?;
-        let (image, stats) = renderer.render(&cam, &progress)?;
+        let (image, stats) = renderer.render(&cam, &|rows, total| progress.rows(rows, total))?;
         seconds_sum += stats.render_seconds;
-        // Step 5: outputs, each written whole to a temporary file (an orbit's every frame),
-        // put in place together once all are written.
         if orbit {
             let write_start = Instant::now();
-            stage_frame(a, &image, Some(n), image_format, &mut outputs)?;
+            stage_frame(a, &image, Some(n), image_format, outputs)?;
             write_seconds += write_start.elapsed().as_secs_f64();
         } else {
             last = Some(image);
         }
-        if many {
-            bar.inc(1);
-            reveal();
-        }
+        progress.frame();
         if keep {
             frame_seconds.push(stats.render_seconds);
-            frames.push(stats.clone());
+            all.push(stats.clone());
         }
         first.get_or_insert(stats);
     }
-    bar.finish_and_clear();
     if let Some(image) = &last {
         let write_start = Instant::now();
-        stage_frame(a, image, None, image_format, &mut outputs)?;
+        stage_frame(a, image, None, image_format, outputs)?;
         write_seconds += write_start.elapsed().as_secs_f64();
     }
-    let first = first.expect("at least one frame");
-    let prepare_seconds = renderer.prepare_seconds();
-    if let Some(path) = &a.stats {
-        let context = StatsContext {
-            a,
-            pyramid: &pyramid,
-            camera: &camera,
-            settings: &settings,
-            tf: &tf,
-            scene: scene.is_some(),
-            estimate: &estimate,
-        };
-        let timings = stats_file::Timings {
-            load_seconds,
-            prepare_seconds,
-            render_seconds: seconds_sum,
-            write_seconds,
-        };
-        let text = stats_text(
-            &context,
-            &first,
-            frame_seconds,
-            timings,
-            many.then_some(&frames),
-        );
-        outputs.add(sampar_core::output::stage_bytes(path, text.as_bytes())?);
-    }
-    outputs.commit()?;
-    if !a.quiet {
-        summary(a, &camera, &first, count, seconds_sum, prepare_seconds);
-    }
-    Ok(())
+    Ok(Frames {
+        first: first.expect("at least one frame"),
+        all,
+        frame_seconds,
+        seconds_sum,
+        write_seconds,
+    })
 }
 
 /// What the stats file says of the run beside its frames.

@@ -277,10 +277,48 @@ pub fn read_nifti_with(
 ) -> Result<Volume> {
     let (file, file_len) = super::open_regular(path)?;
     let gz = is_gz(path);
-    let bad = |reason: String| Error::BadHeader {
+    let mut stream = open_stream(path, file, gz)?;
+    let header = read_header(path, &mut stream, gz)?;
+    let (count, t) = check_dims(path, &header, timepoint)?;
+    let ty = voxel_type(path, header.datatype)?;
+    let dims64 = [1, 2, 3].map(|a| header.dim[a] as u64);
+    let (_, expected) = checked_sizes(dims64, ty)?;
+    let scale = rescale_of(header.scale);
+    // The bytes read are held beside the voxels, and rescaled voxels are made anew as f32.
+    let final_ty = if scale.is_some() { VoxelType::F32 } else { ty };
+    crate::memory::check_plan(dims64.map(|d| d as usize), final_ty, expected)?;
+    let layout = Layout {
+        dims64,
+        ty,
+        expected,
+        count,
+        t,
+        offset: data_offset(path, &header)?,
+    };
+    if !gz {
+        layout.check_file_length(path, file_len)?;
+    }
+    let bytes = layout.read(path, &header, stream)?;
+    let volume = build_volume(path, &header, &layout, bytes, scale, non_finite)?;
+    match header.affine(volume.spacing()).filter(|_| orientation) {
+        Some((columns, origin, source)) => {
+            crate::orientation::orient(volume, columns, origin, true, &source)
+                .map_err(|reason| bad_header(path, format!("{source}: {reason}; {IGNORE}")))
+        }
+        None => Ok(volume),
+    }
+}
+
+fn bad_header(path: &Path, reason: String) -> Error {
+    Error::BadHeader {
         path: path.to_path_buf(),
         reason,
-    };
+    }
+}
+
+/// The file's bytes, decompressed for a `.nii.gz` (which must start with the gzip magic).
+fn open_stream(path: &Path, file: std::fs::File, gz: bool) -> Result<Box<dyn Read>> {
+    let bad = |reason: String| bad_header(path, reason);
     let mut file = BufReader::new(file);
     if gz {
         // A .nii.gz must start with the gzip magic bytes 1f 8b.
@@ -295,13 +333,19 @@ pub fn read_nifti_with(
         }
     }
     let file = std::io::Cursor::new(if gz { vec![0x1f, 0x8b] } else { Vec::new() }).chain(file);
-    let mut stream: Box<dyn Read> = if gz {
+    let stream: Box<dyn Read> = if gz {
         Box::new(MultiGzDecoder::new(file))
     } else {
         Box::new(file)
     };
 
-    // The header: 348 bytes (NIfTI-1) or 540 (NIfTI-2), read here so that a short file says so.
+    Ok(stream)
+}
+
+/// The header: 348 bytes (NIfTI-1) or 540 (NIfTI-2), told apart by `sizeof_hdr` in either
+/// byte order; read here so that a short file says so.
+fn read_header(path: &Path, stream: &mut Box<dyn Read>, gz: bool) -> Result<Header> {
+    let bad = |reason: String| bad_header(path, reason);
     let mut raw = [0u8; NIFTI2_HEADER_BYTES as usize];
     let truncated = |got: usize, need: u64, version: &str| {
         bad(format!(
@@ -315,7 +359,7 @@ pub fn read_nifti_with(
             crate::output::io_reason(&e)
         ))
     };
-    let got = read_up_to(&mut stream, &mut raw[..HEADER_BYTES as usize]).map_err(read_err)?;
+    let got = read_up_to(stream, &mut raw[..HEADER_BYTES as usize]).map_err(read_err)?;
     if got < HEADER_BYTES as usize {
         let size = (got >= 4).then(|| i32::from_le_bytes([raw[0], raw[1], raw[2], raw[3]]));
         return Err(match size {
@@ -326,9 +370,9 @@ pub fn read_nifti_with(
     }
     // sizeof_hdr first, to tell NIfTI-2 (540) from NIfTI-1 (348) in either byte order.
     let sizeof_hdr = i32::from_le_bytes([raw[0], raw[1], raw[2], raw[3]]);
-    let header = if sizeof_hdr == 540 || sizeof_hdr.swap_bytes() == 540 {
+    if sizeof_hdr == 540 || sizeof_hdr.swap_bytes() == 540 {
         let more = &mut raw[HEADER_BYTES as usize..];
-        let got = read_up_to(&mut stream, more).map_err(read_err)?;
+        let got = read_up_to(stream, more).map_err(read_err)?;
         if got < more.len() {
             return Err(truncated(
                 HEADER_BYTES as usize + got,
@@ -336,17 +380,22 @@ pub fn read_nifti_with(
                 "NIfTI-2",
             ));
         }
-        nifti2_header(path, &raw)?
+        nifti2_header(path, &raw)
     } else if sizeof_hdr == 348 || sizeof_hdr.swap_bytes() == 348 {
-        nifti1_header(path, &raw[..HEADER_BYTES as usize])?
+        nifti1_header(path, &raw[..HEADER_BYTES as usize])
     } else {
-        return Err(bad(format!(
+        Err(bad(format!(
             "not a NIfTI file: the header size field is {sizeof_hdr}, not 348 (NIfTI-1) or 540 \
              (NIfTI-2); check the file or its extension"
-        )));
-    };
+        )))
+    }
+}
 
-    // The dimensions before the type: a corrupt dim[] is the problem to name first.
+/// Checks the dimensions (before the type: a corrupt `dim[]` is the problem to name first):
+/// 3D, or 4D with the volume `timepoint` picked. Returns the volumes in the file and the one
+/// to read.
+fn check_dims(path: &Path, header: &Header, timepoint: Option<usize>) -> Result<(u64, usize)> {
+    let bad = |reason: String| bad_header(path, reason);
     let dim = header.dim;
     let rank = dim[0];
     if !(1..=7).contains(&rank) {
@@ -382,8 +431,12 @@ pub fn read_nifti_with(
     }
     let count = if rank >= 4 { dim[4] as u64 } else { 1 };
     let t = super::time_point(path, timepoint, count, "fourth (time) dimension")?;
+    Ok((count, t))
+}
 
-    let ty = match header.datatype {
+/// The voxel type of a NIfTI datatype code.
+fn voxel_type(path: &Path, code: i16) -> Result<VoxelType> {
+    Ok(match code {
         2 => VoxelType::U8,
         4 => VoxelType::I16,
         512 => VoxelType::U16,
@@ -398,26 +451,15 @@ pub fn read_nifti_with(
                 ),
             ))
         }
-    };
+    })
+}
 
-    let dims64 = [1, 2, 3].map(|a| dim[a] as u64);
-    let (_, expected) = checked_sizes(dims64, ty)?;
-    let dims = dims64.map(|d| d as usize);
-    let what = describe(dims, ty);
-    let scale = rescale_of(header.scale);
-    // The bytes read are held beside the voxels, and rescaled voxels are made anew as f32.
-    let final_ty = if scale.is_some() { VoxelType::F32 } else { ty };
-    crate::memory::check_plan(dims, final_ty, expected)?;
-    let all = expected.checked_mul(count).ok_or_else(|| {
-        bad(format!(
-            "{count} volumes of {expected} bytes overflow a 64-bit size; the header is corrupt"
-        ))
-    })?;
-
+/// Where the voxels start: `vox_offset`, checked to be a whole number of bytes past the header
+/// (at most 2^53: beyond it an f32 or f64 offset is no longer a whole number of bytes that any
+/// file holds).
+fn data_offset(path: &Path, header: &Header) -> Result<u64> {
     let offset = header.vox_offset;
     let least = header.len + 4;
-    // At most 2^53: beyond it an f32 or f64 offset is no longer a whole number of bytes that
-    // any file holds.
     if !offset.is_finite()
         || offset < header.len as f64
         || offset.fract() != 0.0
@@ -432,9 +474,42 @@ pub fn read_nifti_with(
             ),
         });
     }
-    let offset = offset as u64;
-    if !gz {
-        let actual = file_len.saturating_sub(offset);
+    Ok(offset as u64)
+}
+
+/// Where the volume asked for lies: `count` volumes of `expected` bytes from `offset`, the
+/// one at `t` to read.
+struct Layout {
+    dims64: [u64; 3],
+    ty: VoxelType,
+    expected: u64,
+    count: u64,
+    t: usize,
+    offset: u64,
+}
+
+impl Layout {
+    /// Every volume's bytes (`count x expected`; the header bounds both).
+    fn all(&self, path: &Path) -> Result<u64> {
+        self.expected.checked_mul(self.count).ok_or_else(|| {
+            bad_header(
+                path,
+                format!(
+                    "{} volumes of {} bytes overflow a 64-bit size; the header is corrupt",
+                    self.count, self.expected
+                ),
+            )
+        })
+    }
+
+    fn what(&self) -> String {
+        describe(self.dims64.map(|d| d as usize), self.ty)
+    }
+
+    /// A plain file holds exactly the volumes its header declares.
+    fn check_file_length(&self, path: &Path, file_len: u64) -> Result<()> {
+        let (all, count, what) = (self.all(path)?, self.count, self.what());
+        let actual = file_len.saturating_sub(self.offset);
         if actual != all {
             let what = if count > 1 {
                 format!("{count} volumes of {what}")
@@ -448,46 +523,68 @@ pub fn read_nifti_with(
                 what,
             });
         }
+        Ok(())
     }
-    // To the volume asked for: past the rest of the header and the volumes before it (at most
-    // `all` bytes past the offset, both bounded above).
-    let skip = (offset - header.len)
-        .checked_add(t as u64 * expected)
-        .ok_or_else(|| {
-            bad(format!(
-                "vox_offset {offset} and {count} volumes overflow a 64-bit size"
-            ))
-        })?;
-    let skipped = std::io::copy(&mut (&mut stream).take(skip), &mut std::io::sink())
-        .map_err(|e| Error::io(path, e))?;
-    if skipped != skip {
-        return Err(Error::SizeMismatch {
-            path: path.to_path_buf(),
-            expected: all,
-            actual: skipped.saturating_sub(offset - header.len),
-            what: format!("{what}; the file ends before volume {t} at vox_offset {offset}"),
-        });
-    }
-    // The volume, then (for one before the last) the rest of the volumes must be there too:
-    // a compressed stream has no length to check up front.
-    let bytes = if t as u64 + 1 >= count {
-        read_exactly(stream, expected, path, &what)?
-    } else {
-        let bytes = read_exactly((&mut stream).take(expected), expected, path, &what)?;
-        let rest = all - (t as u64 + 1) * expected;
-        let after = std::io::copy(&mut (&mut stream).take(rest + 1), &mut std::io::sink())
+
+    /// The bytes of volume `t`: past the rest of the header and the volumes before it, then
+    /// (for one before the last) the rest of the volumes must be there too, as a compressed
+    /// stream has no length to check up front.
+    fn read(&self, path: &Path, header: &Header, mut stream: Box<dyn Read>) -> Result<Vec<u8>> {
+        let bad = |reason: String| bad_header(path, reason);
+        let (expected, count, t, offset) = (self.expected, self.count, self.t, self.offset);
+        let all = self.all(path)?;
+        let what = self.what();
+        let skip = (offset - header.len)
+            .checked_add(t as u64 * expected)
+            .ok_or_else(|| {
+                bad(format!(
+                    "vox_offset {offset} and {count} volumes overflow a 64-bit size"
+                ))
+            })?;
+        let skipped = std::io::copy(&mut (&mut stream).take(skip), &mut std::io::sink())
             .map_err(|e| Error::io(path, e))?;
-        if after != rest {
+        if skipped != skip {
             return Err(Error::SizeMismatch {
                 path: path.to_path_buf(),
                 expected: all,
-                actual: (t as u64 + 1) * expected + after,
-                what: format!("{count} volumes of {what}"),
+                actual: skipped.saturating_sub(offset - header.len),
+                what: format!("{what}; the file ends before volume {t} at vox_offset {offset}"),
             });
         }
-        bytes
-    };
+        // The volume, then (for one before the last) the rest of the volumes must be there too:
+        // a compressed stream has no length to check up front.
+        Ok(if t as u64 + 1 >= count {
+            read_exactly(stream, expected, path, &what)?
+        } else {
+            let bytes = read_exactly((&mut stream).take(expected), expected, path, &what)?;
+            let rest = all - (t as u64 + 1) * expected;
+            let after = std::io::copy(&mut (&mut stream).take(rest + 1), &mut std::io::sink())
+                .map_err(|e| Error::io(path, e))?;
+            if after != rest {
+                return Err(Error::SizeMismatch {
+                    path: path.to_path_buf(),
+                    expected: all,
+                    actual: (t as u64 + 1) * expected + after,
+                    what: format!("{count} volumes of {what}"),
+                });
+            }
+            bytes
+        })
+    }
+}
 
+/// The volume of `bytes`: rescaled to physical units when the header says so (as `f32`, its
+/// size checked against the limit), non-finite voxels handled by `non_finite`.
+fn build_volume(
+    path: &Path,
+    header: &Header,
+    layout: &Layout,
+    bytes: Vec<u8>,
+    scale: Option<(f64, f64)>,
+    non_finite: NonFinite,
+) -> Result<Volume> {
+    let (dims64, ty) = (layout.dims64, layout.ty);
+    let dims = dims64.map(|d| d as usize);
     let spacing = [1, 2, 3].map(|a| {
         let s = header.pixdim[a].abs();
         if s.is_finite() && s > 0.0 {
@@ -501,7 +598,7 @@ pub fn read_nifti_with(
         checked_sizes(dims64, VoxelType::F32)?;
         let data = VoxelData::from_bytes(ty, &bytes, header.big_endian);
         drop(bytes);
-        check_rescale(&data, slope, inter).map_err(bad)?;
+        check_rescale(&data, slope, inter).map_err(|r| bad_header(path, r))?;
         let values = (0..data.len())
             .map(|n| (data.get_f32(n) as f64 * slope + inter) as f32)
             .collect();
@@ -509,14 +606,8 @@ pub fn read_nifti_with(
     } else {
         volume_from_bytes(dims, spacing, ty, bytes, header.big_endian, non_finite)?
     }
-    .with_time_point(t, count as usize);
-    match header.affine(spacing).filter(|_| orientation) {
-        Some((columns, origin, source)) => {
-            crate::orientation::orient(volume, columns, origin, true, &source)
-                .map_err(|reason| bad(format!("{source}: {reason}; {IGNORE}")))
-        }
-        None => Ok(volume),
-    }
+    .with_time_point(layout.t, layout.count as usize);
+    Ok(volume)
 }
 
 /// The file's rescale to physical units (CT in HU), as docs/conventions.md asks of every
