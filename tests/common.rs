@@ -12,6 +12,20 @@ use sampar::{Pyramid, Volume};
 
 /// PSNR in dB of `a` against reference `b` over all four channels, peak 1
 /// (`sampar::metrics::psnr`, which refuses images of different sizes).
+/// The tests' one seeded generator: proptest's ChaCha, the same numbers for the same seed on
+/// every machine (`next_u64` and the rest through `proptest::prelude::Rng`).
+pub fn seeded_rng(seed: u64) -> proptest::test_runner::TestRng {
+    let mut bytes = [0u8; 32];
+    bytes[..8].copy_from_slice(&seed.to_le_bytes());
+    proptest::test_runner::TestRng::from_seed(proptest::test_runner::RngAlgorithm::ChaCha, &bytes)
+}
+
+/// A number in `[0, 1)` from `rng` (53 random bits).
+pub fn unit_f64(rng: &mut proptest::test_runner::TestRng) -> f64 {
+    use proptest::prelude::Rng;
+    (rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64
+}
+
 pub fn psnr(a: &Image, b: &Image) -> f64 {
     sampar::metrics::psnr(a, b).expect("images of one size")
 }

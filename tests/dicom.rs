@@ -744,13 +744,10 @@ fn dicom_a_deflated_file_whose_header_outgrows_the_first_read() {
     write_series(&dir, &slices);
     let long = dir.path("IM0010");
     let mut obj = dicom_object::open_file(&long).unwrap().into_inner();
-    // An LCG's high bytes: deflate cannot shrink them much.
-    let mut x = 1u32;
+    // Random bytes: deflate cannot shrink them much.
+    let mut rng = crate::common::seeded_rng(1);
     let noise: Vec<u8> = (0..64 << 10)
-        .map(|_| {
-            x = x.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
-            (x >> 24) as u8
-        })
+        .map(|_| proptest::prelude::Rng::next_u64(&mut rng) as u8)
         .collect();
     obj.put(DataElement::new(
         dicom_core::Tag(0x0009, 0x1001),

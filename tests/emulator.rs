@@ -62,13 +62,8 @@ fn emulator_equals_shearwarp_on_the_smooth_scene() {
 /// A small random volume of type `ty` from a seed (values spread over the type's range).
 fn random_volume(dims: [usize; 3], ty: VoxelType, seed: u64, spacing: [f64; 3]) -> Volume {
     let n = dims.iter().product::<usize>();
-    let mut state = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
-    let mut next = || {
-        state ^= state << 13;
-        state ^= state >> 7;
-        state ^= state << 17;
-        (state >> 11) as f64 / (1u64 << 53) as f64
-    };
+    let mut rng = crate::common::seeded_rng(seed);
+    let mut next = || crate::common::unit_f64(&mut rng);
     // Smooth-ish: a random field plus a gradient, so every view has structure.
     let raw: Vec<f64> = (0..n)
         .map(|idx| {

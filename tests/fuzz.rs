@@ -17,7 +17,7 @@ use std::path::{Path, PathBuf};
 use proptest::prelude::*;
 use sampar::io::{self, RawOptions};
 
-use crate::common::{proptest_config, TempDir};
+use crate::common::{proptest_config, seeded_rng, TempDir};
 
 /// The seeds and the name each mutant is written under.
 const SEEDS: &[&str] = &[
@@ -49,14 +49,13 @@ fn seeds_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/seeds")
 }
 
-struct Rng(u64);
+/// The mutations' numbers: the tests' seeded generator ([`seeded_rng`]).
+struct Rng(proptest::test_runner::TestRng);
 
 impl Rng {
     fn next(&mut self) -> u64 {
-        self.0 ^= self.0 << 13;
-        self.0 ^= self.0 >> 7;
-        self.0 ^= self.0 << 17;
-        self.0
+        use proptest::prelude::Rng;
+        self.0.next_u64()
     }
     fn below(&mut self, n: usize) -> usize {
         (self.next() % n.max(1) as u64) as usize
@@ -100,7 +99,7 @@ const NASTY: &[&str] = &[
 
 /// One mutant of `seed` (its bytes), number `n`.
 fn mutate(name: &str, seed: &[u8], n: usize) -> Vec<u8> {
-    let mut rng = Rng(0x9E37_79B9_7F4A_7C15 ^ (n as u64 + 1).wrapping_mul(0x2545_F491_4F6C_DD1D));
+    let mut rng = Rng(seeded_rng(n as u64));
     for _ in 0..name.len() {
         rng.next();
     }

@@ -220,13 +220,8 @@ fn trilinear_reproduces_a_linear_field() {
         .generate_as([6, 5, 4], [0.5, 2.0, 1.25], sampar::VoxelType::F32)
         .unwrap();
     let field = Field::new(&volume);
-    let mut seed = 12345u64;
-    let mut next = || {
-        seed = seed
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        (seed >> 11) as f64 / (1u64 << 53) as f64
-    };
+    let mut rng = crate::common::seeded_rng(12345);
+    let mut next = || crate::common::unit_f64(&mut rng);
     for _ in 0..1000 {
         let idx = DVec3::new(next() * 5.0, next() * 4.0, next() * 3.0);
         let world = idx * DVec3::new(0.5, 2.0, 1.25);
