@@ -725,7 +725,7 @@ impl<A: Arithmetic> Compositing<A> {
                             let (p, pk) = prev[at];
                             if s.k > 0 && pk == s.k - 1 {
                                 arith.composite_between(
-                                    pixel, classifier, p, s.value, &steps, r_full,
+                                    pixel, classifier, p, s.value, steps, r_full,
                                 );
                             }
                             prev[at] = (s.value, s.k);
