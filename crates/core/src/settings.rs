@@ -95,6 +95,11 @@ macro_rules! value_enum {
             }
             fn to_possible_value(&self) -> Option<clap::builder::PossibleValue> {
                 let (name, aliases, help) = Choice::describe(*self);
+                // The aliases are accepted and, named in the help, found.
+                let help = match aliases {
+                    [] => help.to_string(),
+                    _ => format!("{help} (also {})", aliases.join(", ")),
+                };
                 Some(
                     clap::builder::PossibleValue::new(name)
                         .aliases(aliases.iter().copied())
