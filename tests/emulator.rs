@@ -62,13 +62,8 @@ fn emulator_equals_shearwarp_on_the_smooth_scene() {
 /// A small random volume of type `ty` from a seed (values spread over the type's range).
 fn random_volume(dims: [usize; 3], ty: VoxelType, seed: u64, spacing: [f64; 3]) -> Volume {
     let n = dims.iter().product::<usize>();
-    let mut state = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
-    let mut next = || {
-        state ^= state << 13;
-        state ^= state >> 7;
-        state ^= state << 17;
-        (state >> 11) as f64 / (1u64 << 53) as f64
-    };
+    let mut rng = crate::common::seeded_rng(seed);
+    let mut next = || crate::common::unit_f64(&mut rng);
     // Smooth-ish: a random field plus a gradient, so every view has structure.
     let raw: Vec<f64> = (0..n)
         .map(|idx| {
@@ -469,7 +464,7 @@ fn fifo_depths_follow_table_2_per_level() {
 #[test]
 fn emulator_counts_do_not_depend_on_threads() {
     // An opaque-ish transfer function, so that early opacity (which skips work) is exercised:
-    // the counters must still not depend on the thread count (review finding, issue 4).
+    // the counters must still not depend on the thread count (review finding).
     let p = pyramid(smooth_blobs([20, 20, 20], [1.0; 3]));
     let camera = view(p.base(), DVec3::new(0.3, 0.2, 1.0), false, 32);
     let tf = sampar::transfer::TransferFunction::new(
@@ -505,7 +500,7 @@ fn emulator_counts_do_not_depend_on_threads() {
 /// pipeline count or arithmetic gets its own, and every frame has the bits of a renderer
 /// that loaded nothing before.
 #[test]
-fn issue11_the_skewed_memory_is_loaded_once_and_kept_across_frames() {
+fn the_skewed_memory_is_loaded_once_and_kept_across_frames() {
     use sampar::render::Renderer;
     let p = pyramid(smooth_blobs([24, 20, 18], [1.0, 1.2, 0.9]));
     let tf = smooth_tf();
