@@ -346,12 +346,12 @@ pub fn slice_exponent(k: i64, nk: i64, full: f32, half: f32) -> f32 {
 /// The most sub-steps per slice step that `--preintegrate` takes.
 pub const MAX_PREINTEGRATE: u32 = 16;
 
-/// Sub-steps per slice step by default (`render`): the knee of the trade on the frame of
-/// issue 12 (`docs/tradeoff.md`: the 256^3 shell at 512^2, 43.7 dB with 1, 52.2 dB with 3, at
+/// Sub-steps per slice step by default (`render`): the knee of the trade on the benchmark
+/// frame (`docs/tradeoff.md`: the 256^3 shell at 512^2, 43.7 dB with 1, 52.2 dB with 3, at
 /// 1.7 times the frame time). `paper`, `timing`, `bits` and `trace` use 1.
 pub const DEFAULT_PREINTEGRATE: u32 = 3;
 
-/// The inter-slice sub-samples of `--preintegrate N` (issue 12, `docs/datapath.md` §5b).
+/// The inter-slice sub-samples of `--preintegrate N` (`docs/datapath.md` §5b).
 ///
 /// Between a ray's samples `p` at slice `k - 1` and `s` at slice `k` the value is taken linear
 /// along the ray, and the segment is integrated in `N` sub-steps of length `l / N` by the
@@ -462,7 +462,7 @@ pub fn between_f32(p: f32, s: f32, w: f32) -> f32 {
     v.max(p.min(s)).min(p.max(s))
 }
 
-/// What a ray's samples make of its pixel (`--mode`, issue 13): front-to-back compositing, or
+/// What a ray's samples make of its pixel (`--mode`): front-to-back compositing, or
 /// the maximum, minimum or mean of the sampled value, mapped through the transfer function's
 /// colour at the end with opacity 1 where the ray has a sample (`docs/conventions.md`).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
