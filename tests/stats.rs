@@ -74,7 +74,9 @@ fn stats_paths(extra: &[&str]) -> (BTreeSet<String>, serde_json::Value) {
     let out = out
         .into_iter()
         .filter(|p| {
-            !(p.starts_with("frames[].camera.") || p.starts_with("frames[].engine_counters."))
+            !(p.starts_with("frames[].camera.")
+                || p.starts_with("frames[].engine_counters.")
+                || p.starts_with("frames[].frame_phases."))
         })
         .collect();
     (out, value)
@@ -140,4 +142,25 @@ fn counters_reach_the_caller_typed() {
             (c, e) => panic!("{e:?} gave the counters {c:?}"),
         }
     }
+}
+
+#[test]
+fn a_shear_warp_frame_is_split_into_setup_compositing_and_warp() {
+    let (_, value) = stats_paths(&["--shade", "on"]);
+    let phases = &value["frame_phases"];
+    let part = |name: &str| phases[name].as_f64().unwrap_or_else(|| panic!("{name}: {value}"));
+    let (setup, composite, warp) = (
+        part("setup_seconds"),
+        part("composite_seconds"),
+        part("warp_seconds"),
+    );
+    let total = value["render_seconds"].as_f64().unwrap();
+    // Each phase is measured, not zero; together they are the frame but for the few
+    // microseconds of bookkeeping around them.
+    assert!(setup > 0.0 && composite > 0.0 && warp > 0.0, "{phases}");
+    let sum = setup + composite + warp;
+    assert!(sum <= total && sum >= 0.5 * total, "{sum} of {total}");
+    // The ray caster has no such phases.
+    let (_, raycast) = stats_paths(&["--engine", "raycast", "--step", "1"]);
+    assert!(raycast.get("frame_phases").is_none());
 }

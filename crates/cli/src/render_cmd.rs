@@ -570,6 +570,14 @@ fn summary(
         stats.samples_per_second / 1e6,
         stats.threads
     );
+    if let Some(p) = stats.frame_phases {
+        eprintln!(
+            "  the frame: {:.2} ms setup, {:.2} ms compositing, {:.2} ms warp",
+            p.setup_seconds * 1e3,
+            p.composite_seconds * 1e3,
+            p.warp_seconds * 1e3
+        );
+    }
     if count > 1 {
         let mean = seconds_sum / count as f64;
         eprintln!(

@@ -91,6 +91,8 @@ pub(crate) struct FrameStats<'a> {
     pub render_seconds: f64,
     pub samples: u64,
     pub engine_counters: &'a EngineCounters,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub frame_phases: Option<sampar_core::shearwarp::FramePhases>,
 }
 
 impl<'a> FrameStats<'a> {
@@ -100,6 +102,7 @@ impl<'a> FrameStats<'a> {
             render_seconds: s.render_seconds,
             samples: s.samples,
             engine_counters: &s.engine_counters,
+            frame_phases: s.frame_phases,
         }
     }
 }

@@ -119,6 +119,9 @@ pub struct RenderStats {
     pub camera: CameraStats,
     /// Engine-specific counters (kernel, levels, base plane, ...), typed by engine.
     pub engine_counters: EngineCounters,
+    /// Where the frame went (setup, compositing, warp): the shear-warp engine only.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub frame_phases: Option<shearwarp::FramePhases>,
 }
 
 /// The camera as the stats file records it.
@@ -422,6 +425,7 @@ impl<'a> Renderer<'a> {
         let volume: &Volume = pyramid.base();
         let tf = &self.tf;
         let start = Instant::now();
+        let mut phases = None;
         let (image, rays, samples, counters) = self.pool.install(|| match settings.engine {
             Engine::Raycast => raycast::render(pyramid, camera, tf, &settings.raycast, progress)
                 .map(|(image, c)| {
@@ -455,7 +459,8 @@ impl<'a> Renderer<'a> {
                 &settings.shearwarp,
                 progress,
             )
-            .map(|(image, c)| {
+            .map(|(image, c, p)| {
+                phases = Some(p);
                 let rays = c.base_size[0] as u64 * c.base_size[1] as u64;
                 let samples = c.samples;
                 let counters = ShearWarpCounters::new(&settings.shearwarp, c);
@@ -477,6 +482,7 @@ impl<'a> Renderer<'a> {
             voxel_type: volume.voxel_type().name(),
             camera: CameraStats::of(camera),
             engine_counters: counters,
+            frame_phases: phases,
         };
         Ok((image, stats))
     }

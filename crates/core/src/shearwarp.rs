@@ -30,6 +30,8 @@
 //! a portable scalar form for every arithmetic, and AVX-512 for `f32`, chosen at run time.
 
 use rayon::prelude::*;
+use serde::Serialize;
+use std::time::{Duration, Instant};
 
 use crate::arith::{with_arith, Arith, Arithmetic, FixedArith, FloatArith, WeightRow};
 use crate::camera::Camera;
@@ -223,18 +225,36 @@ pub fn render(
     camera: &Camera,
     settings: &ShearWarpSettings,
     progress: &(dyn Fn(u64, u64) + Sync),
-) -> Result<(Image, ShearWarpCounts)> {
+) -> Result<(Image, ShearWarpCounts, FramePhases)> {
+    let start = Instant::now();
     let volume = prepared.pyramid().base();
     let f = Factorization::for_view(volume.dims(), volume.spacing(), camera, settings.base_scale)?
         .cropped(settings.crop)?;
     let warp = Warp::new(&f, camera);
     let needed = warp.needed_columns(f.base_size[0], f.base_size[1]);
-    let (base, counts) =
+    let geometry = start.elapsed();
+    let (base, counts, setup) =
         composite_base_plane(prepared, classifier, &f, settings, &needed, progress);
-    Ok((
-        warp.warp_with(&base, settings.lanes != lanes::LaneChoice::Scalar),
-        counts,
-    ))
+    let composited = start.elapsed();
+    let image = warp.warp_with(&base, settings.lanes != lanes::LaneChoice::Scalar);
+    let phases = FramePhases {
+        setup_seconds: (geometry + setup).as_secs_f64(),
+        composite_seconds: (composited - geometry - setup).as_secs_f64(),
+        warp_seconds: (start.elapsed() - composited).as_secs_f64(),
+    };
+    Ok((image, counts, phases))
+}
+
+/// Where a shear-warp frame's time went, measured with the wall clock on the calling thread.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct FramePhases {
+    /// The factorization, the warp's setup, and the per-frame tables (sample slices, level
+    /// slices' taps and weights, occupancy looked up or made): everything before the bands.
+    pub setup_seconds: f64,
+    /// The bands: interpolation, classification, shading and compositing of the base plane.
+    pub composite_seconds: f64,
+    /// The 2D warp of the base plane into the image.
+    pub warp_seconds: f64,
 }
 
 /// The base-plane image of a view in the settings' arithmetic and inner loops.
@@ -245,7 +265,7 @@ pub fn composite_base_plane(
     settings: &ShearWarpSettings,
     needed: &[Option<(usize, usize)>],
     progress: &(dyn Fn(u64, u64) + Sync),
-) -> (BaseImage, ShearWarpCounts) {
+) -> (BaseImage, ShearWarpCounts, Duration) {
     match settings.arith {
         Arith::F32 => {
             let a = FloatArith;
@@ -424,7 +444,8 @@ fn composite<A: Arithmetic, L: Lanes<A>>(
     settings: &ShearWarpSettings,
     needed: &[Option<(usize, usize)>],
     progress: &(dyn Fn(u64, u64) + Sync),
-) -> (BaseImage, ShearWarpCounts) {
+) -> (BaseImage, ShearWarpCounts, Duration) {
+    let start = Instant::now();
     let pyramid = prepared.pyramid();
     let [bw, bh] = f.base_size;
     let table = WeightTable::new(settings.kernel, arith);
@@ -454,7 +475,7 @@ fn composite<A: Arithmetic, L: Lanes<A>>(
     if col_lo > col_hi {
         counts.levels_built = pyramid.levels_built();
         counts.pyramid_overhead_bytes = pyramid.overhead_bytes();
-        return (base, counts);
+        return (base, counts, start.elapsed());
     }
     let span = (col_hi - col_lo + 1).div_ceil(CHUNK) * CHUNK;
     let m = table.taps();
@@ -587,6 +608,8 @@ fn composite<A: Arithmetic, L: Lanes<A>>(
             .collect(),
     };
 
+    let setup = start.elapsed();
+
     // Steps 2-4: the bands.
     let results: Vec<BandCounts> = base
         .pixels
@@ -613,7 +636,7 @@ fn composite<A: Arithmetic, L: Lanes<A>>(
     counts.base_rows_composited = needed.iter().filter(|r| r.is_some()).count() as u64;
     counts.levels_built = pyramid.levels_built();
     counts.pyramid_overhead_bytes = pyramid.overhead_bytes();
-    (base, counts)
+    (base, counts, setup)
 }
 
 /// The largest overshoot of a sample beyond its taps' range, as a fraction of that range, for
