@@ -148,7 +148,11 @@ fn counters_reach_the_caller_typed() {
 fn a_shear_warp_frame_is_split_into_setup_compositing_and_warp() {
     let (_, value) = stats_paths(&["--shade", "on"]);
     let phases = &value["frame_phases"];
-    let part = |name: &str| phases[name].as_f64().unwrap_or_else(|| panic!("{name}: {value}"));
+    let part = |name: &str| {
+        phases[name]
+            .as_f64()
+            .unwrap_or_else(|| panic!("{name}: {value}"))
+    };
     let (setup, composite, warp) = (
         part("setup_seconds"),
         part("composite_seconds"),

@@ -49,6 +49,48 @@ struct Entry<V> {
     tmp: Vec<f32>,
 }
 
+impl<V: Copy + Default> Entry<V> {
+    /// An empty entry for `rows` band rows of `span` columns, `chunk_words` words of chunk
+    /// bits a row.
+    fn new(rows: usize, span: usize, chunk_words: usize) -> Entry<V> {
+        Entry {
+            key: None,
+            jlo: 0,
+            scratch: Vec::new(),
+            converted: Vec::new(),
+            b: vec![V::default(); rows * span],
+            done: vec![0; rows * chunk_words],
+            i_pass: Vec::new(),
+            i_done: Vec::new(),
+            tmp: Vec::new(),
+        }
+    }
+
+    /// The entry now holds level slice `key`, rows `jlo ..= jhi` (none converted yet) and no
+    /// partial sums.
+    fn load(
+        &mut self,
+        key: (u32, usize),
+        (jlo, jhi): (usize, usize),
+        row_len: usize,
+        (split, span, chunk_words): (bool, usize, usize),
+    ) {
+        self.key = Some(key);
+        self.jlo = jlo;
+        self.converted.clear();
+        self.converted.resize(jhi + 1 - jlo, false);
+        self.scratch
+            .resize(self.converted.len() * row_len, V::default());
+        self.done.fill(0);
+        if split {
+            self.i_pass
+                .resize(self.converted.len() * span, V::default());
+            self.i_done.clear();
+            self.i_done.resize(self.converted.len() * chunk_words, 0);
+        }
+    }
+}
+
 /// The chunks of `wanted` not in `done` into `new`, and marks them done; true if any.
 fn take_new(wanted: &[u64], done: &mut [u64], new: &mut [u64]) -> bool {
     let mut any = false;
@@ -80,175 +122,250 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
     rows: usize,
     out: &mut [[f32; 4]],
 ) -> BandCounts {
-    let f = frame.f;
-    let span = frame.span;
-    let chunks = span / CHUNK;
-    let words = span.div_ceil(64);
-    let chunk_words = chunks.div_ceil(64);
-    let m = frame.taps;
-    let nk = f.dims[2] as i64;
-    let [bw, _] = f.base_size;
-    let mut counts = BandCounts::default();
-    let skip = settings.skips();
-    let mode = settings.mode;
-    // The band's rows that the warp reads, in span columns.
-    let wanted: Vec<Option<(usize, usize)>> = (0..rows)
-        .map(|r| frame.needed[b0 + r].map(|(lo, hi)| (lo - frame.col_lo, hi - frame.col_lo)))
-        .collect();
-    if wanted.iter().all(Option::is_none) {
-        return counts;
-    }
-    // With `--preintegrate N` a step is N sub-steps (`classify::SubSteps`).
-    let steps = SubSteps::new(settings.preintegrate);
-    // Each voxel row's i pass kept for the band's base rows where several read it.
-    let split = L::SPLIT_PASSES && f.base_scale > 1;
-    let uses = RowUse {
-        // The shaded loops carry a pixel's last sample whether or not it is read.
-        segments: mode == ProjectionMode::Composite
-            && (steps.between_slices() || frame.shade.is_some()),
-        gradients: frame.shade.is_some(),
-        projection: mode != ProjectionMode::Composite,
+    let ctx = BandContext {
+        arith,
+        lanes,
+        frame,
+        table,
+        classifier,
+        settings,
     };
-    // Pixel state, opacity exponents and live bits (one per pixel not yet opaque).
-    let mut pixels: Vec<L::Row> = (0..rows)
-        .map(|_| lanes.new_row(arith, span, uses))
-        .collect();
-    let mut r_full = vec![0f32; rows * span];
-    let mut r_half = vec![0f32; rows * span];
-    for (r, want) in wanted.iter().enumerate() {
-        let Some((lo, hi)) = *want else { continue };
-        let y2 = frame.row_sq[b0 + r];
-        let z2 = f.spacing[2] * f.spacing[2];
-        steps.row_exponents(
-            classifier,
-            (&frame.col_sq[lo..=hi], y2, z2),
-            &mut r_full[r * span + lo..=r * span + hi],
-            &mut r_half[r * span + lo..=r * span + hi],
-        );
-    }
-    let mut neighbours = steps
-        .between_slices()
-        .then(|| VisibleCache::new(rows, chunk_words, frame.cores.max(1)));
-    let r_zero = if nk <= 1 {
-        vec![0f32; rows * span]
-    } else {
-        Vec::new()
+    let Some(mut band) = Band::new(&ctx, b0, rows) else {
+        return BandCounts::default();
     };
-    let mut live = vec![!0u64; rows * words];
-    let mut live_chunks = vec![!0u64; rows * chunk_words];
-    let mut opaque_at = vec![u32::MAX; rows * span];
-    let first_row = wanted
-        .iter()
-        .position(Option::is_some)
-        .expect("a wanted row");
-    let last_row = wanted
-        .iter()
-        .rposition(Option::is_some)
-        .expect("a wanted row");
-    // One ring per field: the value, and with shading the three gradient components, whose
-    // entries hold the same level slices (the keys live in the value's ring).
-    let fields = if frame.shade.is_some() { 4 } else { 1 };
-    let mut rings: Vec<Vec<Entry<A::V>>> = (0..fields)
-        .map(|_| {
-            (0..m)
-                .map(|_| Entry {
-                    key: None,
-                    jlo: 0,
-                    scratch: Vec::new(),
-                    converted: Vec::new(),
-                    b: vec![A::V::default(); rows * span],
-                    done: vec![0; rows * chunk_words],
-                    i_pass: Vec::new(),
-                    i_done: Vec::new(),
-                    tmp: Vec::new(),
-                })
-                .collect()
-        })
-        .collect();
-    // With shading, per band pixel the unit vector from its ray's samples to the eye.
-    let mut lights: [Vec<f32>; 3] = Default::default();
-    if frame.shade.is_some() {
-        for n in 0..rows * span {
-            let l = light(f, frame.col_lo + n % span, b0 + n / span);
-            for (c, x) in lights.iter_mut().zip(l) {
-                c.push(x);
-            }
-        }
-    }
-    let mut slot_of = [0usize; MAX_TAPS];
-    let mut work = vec![0u64; chunk_words];
-    let mut need = vec![0u64; chunk_words];
-    let mut todo = vec![0u64; chunk_words];
-    let mut visible = vec![0u64; chunk_words];
-    // Per transparent core, the chunks that may leave it (`visible` is what may leave each).
-    let cores = frame.cores.max(1);
-    let mut per_core = vec![0u64; cores * chunk_words];
-    // The band's wanted rows and columns, for the band's own empty-space test.
-    let band_cols = wanted
-        .iter()
-        .flatten()
-        .fold((usize::MAX, 0), |(lo, hi), &(a, b)| (lo.min(a), hi.max(b)));
-    let band_rows = (b0 + first_row, b0 + last_row);
-    for k in 0..nk {
-        let sl = &frame.slices[k as usize];
-        let (Some((clo, chi)), Some((rlo, rhi))) = (sl.cols, sl.rows) else {
+    for k in 0..frame.f.dims[2] as i64 {
+        let Some((r_lo, r_hi)) = band.slice_rows(&ctx, k) else {
             continue;
         };
-        let (r_lo, r_hi) = (rlo.max(b0), rhi.min(b0 + rows - 1));
+        // Step 3: the ring holds the level slices of this sample slice's k pass.
+        band.fill_ring(&ctx, k);
+        // Step 4: per row, the chunks to work on, their partial sums, their compositing.
+        for b in r_lo..=r_hi {
+            let Some(cols) = band.row_work(&ctx, k, b) else {
+                continue;
+            };
+            band.row_partials(&ctx, k, b);
+            band.composite_row(&ctx, k, b, cols);
+        }
+    }
+    band.finish(&ctx, out)
+}
+
+/// What every step of a band reads: the engine's frame and settings.
+struct BandContext<'c, 'f, 'p, A: Arithmetic, L> {
+    arith: &'c A,
+    lanes: &'c L,
+    frame: &'c Frame<'f, 'p, A::W>,
+    table: &'c WeightTable<A::W>,
+    classifier: &'c Classifier,
+    settings: &'c ShearWarpSettings,
+}
+
+/// A band's state across its walk of the sample slices (Step 2 of the engine).
+struct Band<A: Arithmetic, L: Lanes<A>> {
+    b0: usize,
+    rows: usize,
+    /// Span columns, and 64-bit words of a per-column and of a per-chunk bit row.
+    span: usize,
+    words: usize,
+    chunk_words: usize,
+    /// The band's rows that the warp reads, in span columns.
+    wanted: Vec<Option<(usize, usize)>>,
+    /// The first and last base rows that the warp reads, and the span columns of all of them.
+    band_rows: (usize, usize),
+    band_cols: (usize, usize),
+    /// With `--preintegrate N` a step is N sub-steps (`classify::SubSteps`).
+    steps: SubSteps,
+    /// Each voxel row's i pass kept for the band's base rows where several read it.
+    split: bool,
+    /// Pixel state, opacity exponents (whole steps, half steps at the ends, none for a
+    /// single slice), and live bits (one per pixel not yet opaque, one per chunk with one).
+    pixels: Vec<L::Row>,
+    r_full: Vec<f32>,
+    r_half: Vec<f32>,
+    r_zero: Vec<f32>,
+    live: Vec<u64>,
+    live_chunks: Vec<u64>,
+    opaque_at: Vec<u32>,
+    /// The visible chunks of the neighbouring slices, with segments between slices.
+    neighbours: Option<VisibleCache>,
+    /// One ring per field: the value, and with shading the three gradient components, whose
+    /// entries hold the same level slices (the keys live in the value's ring).
+    rings: Vec<Vec<Entry<A::V>>>,
+    /// The ring entry of each k tap of the current sample slice.
+    slot_of: [usize; MAX_TAPS],
+    /// With shading, per band pixel the unit vector from its ray's samples to the eye.
+    lights: [Vec<f32>; 3],
+    /// The current row's chunks to work on, and scratch masks.
+    work: Vec<u64>,
+    need: Vec<u64>,
+    todo: Vec<u64>,
+    visible: Vec<u64>,
+    /// Per transparent core, the chunks that may leave it (`visible` is what may leave each).
+    per_core: Vec<u64>,
+    counts: BandCounts,
+}
+
+impl<A: Arithmetic, L: Lanes<A>> Band<A, L> {
+    /// Step 2: the band's state, or `None` when the warp reads none of its rows.
+    fn new(ctx: &BandContext<'_, '_, '_, A, L>, b0: usize, rows: usize) -> Option<Self> {
+        let (frame, settings) = (ctx.frame, ctx.settings);
+        let f = frame.f;
+        let span = frame.span;
+        let chunk_words = (span / CHUNK).div_ceil(64);
+        let wanted: Vec<Option<(usize, usize)>> = (0..rows)
+            .map(|r| frame.needed[b0 + r].map(|(lo, hi)| (lo - frame.col_lo, hi - frame.col_lo)))
+            .collect();
+        let first_row = wanted.iter().position(Option::is_some)?;
+        let last_row = wanted.iter().rposition(Option::is_some)?;
+        let band_cols = wanted
+            .iter()
+            .flatten()
+            .fold((usize::MAX, 0), |(lo, hi), &(a, b)| (lo.min(a), hi.max(b)));
+        let steps = SubSteps::new(settings.preintegrate);
+        let mode = settings.mode;
+        let uses = RowUse {
+            // The shaded loops carry a pixel's last sample whether or not it is read.
+            segments: mode == ProjectionMode::Composite
+                && (steps.between_slices() || frame.shade.is_some()),
+            gradients: frame.shade.is_some(),
+            projection: mode != ProjectionMode::Composite,
+        };
+        let mut r_full = vec![0f32; rows * span];
+        let mut r_half = vec![0f32; rows * span];
+        for (r, want) in wanted.iter().enumerate() {
+            let Some((lo, hi)) = *want else { continue };
+            let y2 = frame.row_sq[b0 + r];
+            let z2 = f.spacing[2] * f.spacing[2];
+            steps.row_exponents(
+                ctx.classifier,
+                (&frame.col_sq[lo..=hi], y2, z2),
+                &mut r_full[r * span + lo..=r * span + hi],
+                &mut r_half[r * span + lo..=r * span + hi],
+            );
+        }
+        let fields = if frame.shade.is_some() { 4 } else { 1 };
+        let rings = (0..fields)
+            .map(|_| {
+                (0..frame.taps)
+                    .map(|_| Entry::new(rows, span, chunk_words))
+                    .collect()
+            })
+            .collect();
+        let mut lights: [Vec<f32>; 3] = Default::default();
+        if frame.shade.is_some() {
+            for n in 0..rows * span {
+                let l = light(f, frame.col_lo + n % span, b0 + n / span);
+                for (c, x) in lights.iter_mut().zip(l) {
+                    c.push(x);
+                }
+            }
+        }
+        let cores = frame.cores.max(1);
+        Some(Band {
+            b0,
+            rows,
+            span,
+            words: span.div_ceil(64),
+            chunk_words,
+            band_rows: (b0 + first_row, b0 + last_row),
+            band_cols,
+            split: L::SPLIT_PASSES && f.base_scale > 1,
+            pixels: (0..rows)
+                .map(|_| ctx.lanes.new_row(ctx.arith, span, uses))
+                .collect(),
+            r_full,
+            r_half,
+            r_zero: if f.dims[2] <= 1 {
+                vec![0f32; rows * span]
+            } else {
+                Vec::new()
+            },
+            live: vec![!0u64; rows * span.div_ceil(64)],
+            live_chunks: vec![!0u64; rows * chunk_words],
+            opaque_at: vec![u32::MAX; rows * span],
+            neighbours: steps
+                .between_slices()
+                .then(|| VisibleCache::new(rows, chunk_words, cores)),
+            steps,
+            wanted,
+            rings,
+            slot_of: [0; MAX_TAPS],
+            lights,
+            work: vec![0; chunk_words],
+            need: vec![0; chunk_words],
+            todo: vec![0; chunk_words],
+            visible: vec![0; chunk_words],
+            per_core: vec![0; cores * chunk_words],
+            counts: BandCounts::default(),
+        })
+    }
+
+    /// The band's base rows with samples in sample slice `k`, or `None` when there are none
+    /// or (skipping) the band's own empty-space test finds nothing to work on there: then no
+    /// row's test would find a chunk either.
+    fn slice_rows(&self, ctx: &BandContext<'_, '_, '_, A, L>, k: i64) -> Option<(usize, usize)> {
+        let frame = ctx.frame;
+        let sl = &frame.slices[k as usize];
+        let (_, (rlo, rhi)) = (sl.cols?, sl.rows?);
+        let (r_lo, r_hi) = (rlo.max(self.b0), rhi.min(self.b0 + self.rows - 1));
         if r_lo > r_hi {
-            continue;
+            return None;
         }
-        if skip && band_is_empty(frame, k, band_rows, band_cols, neighbours.is_some()) {
-            // No row of the band has a chunk to work on here (each row's test would find
-            // none): pass over the slice at once.
-            continue;
+        let neighbours = self.neighbours.is_some();
+        if ctx.settings.skips()
+            && band_is_empty(frame, k, self.band_rows, self.band_cols, neighbours)
+        {
+            return None;
         }
+        Some((r_lo, r_hi))
+    }
+
+    /// Step 3: the ring entries of sample slice `k`'s level slices, loading those it lacks
+    /// into entries that no k tap of the slice uses (their rows converted on demand).
+    fn fill_ring(&mut self, ctx: &BandContext<'_, '_, '_, A, L>, k: i64) {
+        let frame = ctx.frame;
+        let f = frame.f;
+        let m = frame.taps;
+        let sl = &frame.slices[k as usize];
         let level = sl.level as usize;
         let data = frame.levels[level].expect("level prepared");
-        let occupancy = &frame.occupancy[level];
         let nj = frame.geometries[level].dims[1];
         let row_len = data.dims[0] + 2 * ROW_PAD + ROW_SLACK;
-        // Step 3: the ring holds the level slices of this sample slice's k pass.
+        let (first, last) = (self.band_rows.0, self.band_rows.1);
         let kn = sl.kn;
         for n in 0..kn {
             let key = (sl.level, sl.taps[n]);
-            if let Some(e) = rings[0].iter().position(|e| e.key == Some(key)) {
-                slot_of[n] = e;
+            if let Some(e) = self.rings[0].iter().position(|e| e.key == Some(key)) {
+                self.slot_of[n] = e;
                 continue;
             }
             let free = (0..m)
                 .find(|&e| {
-                    rings[0][e]
+                    self.rings[0][e]
                         .key
                         .is_none_or(|(l, s)| l != sl.level || !sl.taps[..kn].contains(&s))
-                        && !slot_of[..n].contains(&e)
+                        && !self.slot_of[..n].contains(&e)
                 })
                 .expect("a free ring entry");
             let t = tables(frame, level, sl.taps[n]);
             // The rows this band's footprints read in this level slice. First tap rows are
             // monotone in the base row but may fall: a coarse level slice centred in front of
             // the base plane (`k_offset < 0`) and behind a near eye sees the rays mirrored.
-            let (first_lo, first_hi) = t.rows[b0 + first_row..=b0 + last_row]
+            let (first_lo, first_hi) = t.rows[first..=last]
                 .iter()
                 .fold((i64::MAX, i64::MIN), |(lo, hi), &(j, _)| {
                     (lo.min(j), hi.max(j))
                 });
             let jlo = first_lo.clamp(0, nj as i64 - 1) as usize;
             let jhi = (first_hi + m as i64 - 1).clamp(0, nj as i64 - 1) as usize;
-            for ring in rings.iter_mut() {
-                let e = &mut ring[free];
-                e.key = Some(key);
-                e.jlo = jlo;
-                e.converted.clear();
-                e.converted.resize(jhi + 1 - jlo, false);
-                e.scratch
-                    .resize(e.converted.len() * row_len, A::V::default());
-                e.done.fill(0);
-                if split {
-                    e.i_pass.resize(e.converted.len() * span, A::V::default());
-                    e.i_done.clear();
-                    e.i_done.resize(e.converted.len() * chunk_words, 0);
-                }
+            for ring in self.rings.iter_mut() {
+                ring[free].load(
+                    key,
+                    (jlo, jhi),
+                    row_len,
+                    (self.split, self.span, self.chunk_words),
+                );
             }
             // The next level slice along the walk comes soon: ask for its rows now.
             let next = if f.permutation.flip {
@@ -257,225 +374,266 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
                 Some(t.kk + 1)
             };
             if let Some(kk) = next.filter(|&kk| kk < data.dims[2]) {
-                for core in occupancy {
+                for core in &frame.occupancy[level] {
                     prefetch_rows(core, kk, jlo, jhi);
                 }
             }
-            slot_of[n] = free;
+            self.slot_of[n] = free;
         }
-        let wk = &sl.kw;
-        let r_plane = if nk <= 1 {
-            &r_zero
-        } else if k == 0 || k == nk - 1 {
-            &r_half
+    }
+
+    /// The chunks of base row `b` to work on at sample slice `k` into `work`: those the warp
+    /// reads in the slice, and with skipping those still live that may leave every
+    /// transparent core (with segments, here or at a neighbouring slice). Returns the row's
+    /// columns there, or `None` when there is no chunk.
+    fn row_work(
+        &mut self,
+        ctx: &BandContext<'_, '_, '_, A, L>,
+        k: i64,
+        b: usize,
+    ) -> Option<(usize, usize)> {
+        let frame = ctx.frame;
+        let r = b - self.b0;
+        let want = self.wanted[r]?;
+        let (clo, chi) = frame.slices[k as usize].cols?;
+        let (lo, hi) = (want.0.max(clo), want.1.min(chi));
+        if lo > hi {
+            return None;
+        }
+        set_range(&mut self.work, lo / CHUNK, hi / CHUNK);
+        if !ctx.settings.skips() {
+            return Some((lo, hi));
+        }
+        let cw = self.chunk_words;
+        if !and_any(&mut self.work, &self.live_chunks[r * cw..(r + 1) * cw]) {
+            return None;
+        }
+        let cores = frame.cores.max(1);
+        if let Some(cache) = self.neighbours.as_mut() {
+            // A sample slice composites the segments to its neighbours' samples: a chunk is
+            // empty when its samples there and here all lie in one core (a segment between
+            // two cores crosses what lies between them). With one core (the common case)
+            // straight into `visible`.
+            let acc = if cores == 1 {
+                &mut self.visible[..]
+            } else {
+                &mut self.per_core[..]
+            };
+            acc.fill(0);
+            for kk in [k - 1, k, k + 1] {
+                let v = cache.get(frame, want, kk, b, r);
+                for w in 0..acc.len() {
+                    acc[w] |= v[w];
+                }
+            }
+            if cores > 1 {
+                self.visible.fill(!0);
+                for core in self.per_core.chunks_exact(cw) {
+                    for w in 0..cw {
+                        self.visible[w] &= core[w];
+                    }
+                }
+            }
+        } else if !frame.occupancy[frame.slices[k as usize].level as usize].is_empty() {
+            // The chunks whose footprints, in some weighted level slice, may leave each core:
+            // the others are empty.
+            visible_chunks(frame, want, k, b, &mut self.visible, &mut self.per_core);
         } else {
-            &r_full
-        };
-        // Step 4: per row, the chunks to work on, their partial sums, their compositing.
-        for b in r_lo..=r_hi {
-            let r = b - b0;
-            let Some(want) = wanted[r] else { continue };
-            let (lo, hi) = (want.0.max(clo), want.1.min(chi));
-            if lo > hi {
-                continue;
-            }
-            let live_row = &mut live[r * words..(r + 1) * words];
-            let (c0, c1) = (lo / CHUNK, hi / CHUNK);
-            set_range(&mut work, c0, c1);
-            if skip {
-                let mut any = false;
-                for w in 0..chunk_words {
-                    work[w] &= live_chunks[r * chunk_words + w];
-                    any |= work[w] != 0;
-                }
-                if !any {
-                    continue;
-                }
-                if let Some(cache) = neighbours.as_mut() {
-                    // A sample slice composites the segments to its neighbours' samples: a
-                    // chunk is empty when its samples there and here all lie in one core (a
-                    // segment between two cores crosses what lies between them).
-                    // With one core (the common case) straight into `visible`.
-                    let acc = if cores == 1 {
-                        &mut visible[..]
-                    } else {
-                        &mut per_core[..]
-                    };
-                    acc.fill(0);
-                    for kk in [k - 1, k, k + 1] {
-                        let v = cache.get(frame, want, kk, b, r);
-                        for w in 0..acc.len() {
-                            acc[w] |= v[w];
-                        }
-                    }
-                    if cores > 1 {
-                        visible.fill(!0);
-                        for core in per_core.chunks_exact(chunk_words) {
-                            for w in 0..chunk_words {
-                                visible[w] &= core[w];
-                            }
-                        }
-                    }
-                    let mut any = false;
-                    for w in 0..chunk_words {
-                        work[w] &= visible[w];
-                        any |= work[w] != 0;
-                    }
-                    if !any {
-                        continue;
-                    }
-                } else if !occupancy.is_empty() {
-                    // The chunks whose footprints, in some weighted level slice, may leave
-                    // each core: the others are empty.
-                    visible_chunks(frame, want, k, b, &mut visible, &mut per_core);
-                    let mut any = false;
-                    for w in 0..chunk_words {
-                        work[w] &= visible[w];
-                        any |= work[w] != 0;
-                    }
-                    if !any {
-                        continue;
-                    }
-                }
-            }
-            // The partial sums of the worked chunks in each level slice read, computed once,
-            // of each field.
-            for n in 0..kn {
-                let t = tables(frame, level, sl.taps[n]);
-                for (n_field, ring) in rings.iter_mut().enumerate() {
-                    let field = match n_field {
-                        0 => Field::Value(data),
-                        g => Field::Gradient {
-                            level: data,
-                            axis: frame.gradient_axes[g - 1],
-                            steps: frame.gradient_steps[level][g - 1],
-                        },
-                    };
-                    let entry = &mut ring[slot_of[n]];
-                    let computed = row_partials(
-                        arith,
-                        lanes,
-                        table,
-                        entry,
-                        &field,
-                        t,
-                        (b, r),
-                        (span, chunk_words, m, nj, row_len),
-                        &work,
-                        (&mut need, &mut todo),
-                        split,
-                    );
-                    counts.partials += computed * CHUNK as u64;
-                }
-            }
-            let plane_of = |field: usize| {
-                let mut planes: [&[A::V]; MAX_TAPS] = [&[]; MAX_TAPS];
-                for n in 0..kn {
-                    planes[n] = &rings[field][slot_of[n]].b[r * span..(r + 1) * span];
-                }
-                planes
-            };
-            let planes = plane_of(0);
-            if mode != ProjectionMode::Composite {
-                // A projection mode: every sample, no classification until the end.
-                let computed = lanes.project_row(
-                    arith,
-                    &mut pixels[r],
-                    &planes[..kn],
-                    wk,
-                    mode,
-                    slice_weight(k, nk),
-                    (lo, hi),
-                    &work,
+            return Some((lo, hi));
+        }
+        and_any(&mut self.work, &self.visible).then_some((lo, hi))
+    }
+
+    /// The partial sums of the worked chunks of base row `b` in each level slice that sample
+    /// slice `k` reads, computed once, of each field.
+    fn row_partials(&mut self, ctx: &BandContext<'_, '_, '_, A, L>, k: i64, b: usize) {
+        let frame = ctx.frame;
+        let sl = &frame.slices[k as usize];
+        let level = sl.level as usize;
+        let data = frame.levels[level].expect("level prepared");
+        let nj = frame.geometries[level].dims[1];
+        let row_len = data.dims[0] + 2 * ROW_PAD + ROW_SLACK;
+        let shape = (self.span, self.chunk_words, frame.taps, nj, row_len);
+        for n in 0..sl.kn {
+            let t = tables(frame, level, sl.taps[n]);
+            for (n_field, ring) in self.rings.iter_mut().enumerate() {
+                let field = match n_field {
+                    0 => Field::Value(data),
+                    g => Field::Gradient {
+                        level: data,
+                        axis: frame.gradient_axes[g - 1],
+                        steps: frame.gradient_steps[level][g - 1],
+                    },
+                };
+                let computed = row_partials(
+                    ctx.arith,
+                    ctx.lanes,
+                    ctx.table,
+                    &mut ring[self.slot_of[n]],
+                    &field,
+                    t,
+                    (b, b - self.b0),
+                    shape,
+                    &self.work,
+                    (&mut self.need, &mut self.todo),
+                    self.split,
                 );
-                counts.composited += computed;
-                counts.computed += computed;
-                continue;
+                self.counts.partials += computed * CHUNK as u64;
             }
-            let segments = steps.between_slices().then(|| Segments {
-                steps: &steps,
-                r: &r_full[r * span..(r + 1) * span],
-            });
-            let liveness = Liveness {
-                live: live_row,
-                chunks: &mut live_chunks[r * chunk_words..(r + 1) * chunk_words],
-                opaque_at: &mut opaque_at[r * span..(r + 1) * span],
-                k: k as u32,
-            };
-            let r_row = &r_plane[r * span..(r + 1) * span];
-            let (composited, computed) = match &frame.shade {
-                Some((shading, flat)) => {
-                    let g = [plane_of(1), plane_of(2), plane_of(3)];
-                    lanes.composite_row_shaded(
-                        arith,
-                        &mut pixels[r],
-                        &planes[..kn],
-                        [&g[0][..kn], &g[1][..kn], &g[2][..kn]],
-                        wk,
-                        classifier,
-                        r_row,
-                        (lo, hi),
-                        &work,
-                        segments,
-                        liveness,
-                        ShadeRow {
-                            shading,
-                            flat: *flat,
-                            lights: lights.each_ref().map(|c| &c[r * span..(r + 1) * span]),
-                        },
-                    )
-                }
-                None => lanes.composite_row(
+        }
+    }
+
+    /// The k passes, classification, shading and compositing (or projection) of the worked
+    /// chunks of base row `b`, columns `(lo, hi)`, at sample slice `k`.
+    fn composite_row(
+        &mut self,
+        ctx: &BandContext<'_, '_, '_, A, L>,
+        k: i64,
+        b: usize,
+        (lo, hi): (usize, usize),
+    ) {
+        let (frame, arith, lanes) = (ctx.frame, ctx.arith, ctx.lanes);
+        let nk = frame.f.dims[2] as i64;
+        let sl = &frame.slices[k as usize];
+        let (kn, wk) = (sl.kn, &sl.kw);
+        let (r, span, cw) = (b - self.b0, self.span, self.chunk_words);
+        let rows = r * span..(r + 1) * span;
+        let plane_of = |field: usize| {
+            let mut planes: [&[A::V]; MAX_TAPS] = [&[]; MAX_TAPS];
+            for n in 0..kn {
+                planes[n] = &self.rings[field][self.slot_of[n]].b[rows.clone()];
+            }
+            planes
+        };
+        let planes = plane_of(0);
+        let mode = ctx.settings.mode;
+        if mode != ProjectionMode::Composite {
+            // A projection mode: every sample, no classification until the end.
+            let computed = lanes.project_row(
+                arith,
+                &mut self.pixels[r],
+                &planes[..kn],
+                wk,
+                mode,
+                slice_weight(k, nk),
+                (lo, hi),
+                &self.work,
+            );
+            self.counts.composited += computed;
+            self.counts.computed += computed;
+            return;
+        }
+        let segments = self.steps.between_slices().then(|| Segments {
+            steps: &self.steps,
+            r: &self.r_full[rows.clone()],
+        });
+        let words = self.words;
+        let liveness = Liveness {
+            live: &mut self.live[r * words..(r + 1) * words],
+            chunks: &mut self.live_chunks[r * cw..(r + 1) * cw],
+            opaque_at: &mut self.opaque_at[rows.clone()],
+            k: k as u32,
+        };
+        let r_plane = if nk <= 1 {
+            &self.r_zero
+        } else if k == 0 || k == nk - 1 {
+            &self.r_half
+        } else {
+            &self.r_full
+        };
+        let r_row = &r_plane[rows.clone()];
+        let (composited, computed) = match &frame.shade {
+            Some((shading, flat)) => {
+                let g = [plane_of(1), plane_of(2), plane_of(3)];
+                lanes.composite_row_shaded(
                     arith,
-                    &mut pixels[r],
+                    &mut self.pixels[r],
                     &planes[..kn],
+                    [&g[0][..kn], &g[1][..kn], &g[2][..kn]],
                     wk,
-                    classifier,
+                    ctx.classifier,
                     r_row,
                     (lo, hi),
-                    &work,
+                    &self.work,
                     segments,
                     liveness,
-                ),
-            };
-            counts.composited += composited;
-            counts.computed += computed;
-        }
-    }
-    // The datapath's samples of every pixel: the slices of its inside interval up to the one
-    // at which it turned opaque; with skipping on, those it did not composite were skipped
-    // (empty space), and the inside ones behind it too (opaque pixels).
-    for (r, want) in wanted.iter().enumerate() {
-        let Some((lo, hi)) = *want else { continue };
-        let (rk0, rk1) = frame.row_k[b0 + r];
-        for c in lo..=hi {
-            let (ck0, ck1) = frame.col_k[c];
-            let (k0, k1) = (rk0.max(ck0), rk1.min(ck1));
-            if k0 > k1 {
-                continue;
+                    ShadeRow {
+                        shading,
+                        flat: *flat,
+                        lights: self.lights.each_ref().map(|c| &c[rows.clone()]),
+                    },
+                )
             }
-            let stop = opaque_at[r * span + c].min(k1 as u32) as i64;
-            counts.samples += (stop - k0 + 1) as u64;
-            if skip {
-                counts.skipped_opaque += (k1 - stop) as u64;
+            None => lanes.composite_row(
+                arith,
+                &mut self.pixels[r],
+                &planes[..kn],
+                wk,
+                ctx.classifier,
+                r_row,
+                (lo, hi),
+                &self.work,
+                segments,
+                liveness,
+            ),
+        };
+        self.counts.composited += composited;
+        self.counts.computed += computed;
+    }
+
+    /// The datapath's samples of every pixel (the slices of its inside interval up to the
+    /// one at which it turned opaque; with skipping on, those it did not composite were
+    /// skipped: empty space, and the inside ones behind it too: opaque pixels), and the
+    /// band's pixels into the base plane.
+    fn finish(mut self, ctx: &BandContext<'_, '_, '_, A, L>, out: &mut [[f32; 4]]) -> BandCounts {
+        let (frame, span) = (ctx.frame, self.span);
+        let skip = ctx.settings.skips();
+        let counts = &mut self.counts;
+        for (r, want) in self.wanted.iter().enumerate() {
+            let Some((lo, hi)) = *want else { continue };
+            let (rk0, rk1) = frame.row_k[self.b0 + r];
+            for c in lo..=hi {
+                let (ck0, ck1) = frame.col_k[c];
+                let (k0, k1) = (rk0.max(ck0), rk1.min(ck1));
+                if k0 > k1 {
+                    continue;
+                }
+                let stop = self.opaque_at[r * span + c].min(k1 as u32) as i64;
+                counts.samples += (stop - k0 + 1) as u64;
+                if skip {
+                    counts.skipped_opaque += (k1 - stop) as u64;
+                }
             }
         }
-    }
-    if skip {
-        counts.skipped_empty = counts.samples - counts.composited;
-    }
-    // The band's pixels into the base plane.
-    for (r, want) in wanted.iter().enumerate() {
-        let Some((lo, hi)) = *want else { continue };
-        for c in lo..=hi {
-            out[r * bw + frame.col_lo + c] = if mode == ProjectionMode::Composite {
-                lanes.rgba(arith, &pixels[r], c)
-            } else {
-                lanes.projected(&pixels[r], c).rgba(mode, classifier)
-            };
+        if skip {
+            counts.skipped_empty = counts.samples - counts.composited;
         }
+        let [bw, _] = frame.f.base_size;
+        let mode = ctx.settings.mode;
+        for (r, want) in self.wanted.iter().enumerate() {
+            let Some((lo, hi)) = *want else { continue };
+            for c in lo..=hi {
+                out[r * bw + frame.col_lo + c] = if mode == ProjectionMode::Composite {
+                    ctx.lanes.rgba(ctx.arith, &self.pixels[r], c)
+                } else {
+                    ctx.lanes
+                        .projected(&self.pixels[r], c)
+                        .rgba(mode, ctx.classifier)
+                };
+            }
+        }
+        self.counts
     }
-    counts
+}
+
+/// `work &= mask` word by word; true if any bit is left.
+fn and_any(work: &mut [u64], mask: &[u64]) -> bool {
+    let mut any = false;
+    for (w, &m) in work.iter_mut().zip(mask) {
+        *w &= m;
+        any |= *w != 0;
+    }
+    any
 }
 
 /// Where a field's converted rows come from: the value's level slice, or one component of
