@@ -24,14 +24,14 @@ use std::time::Duration;
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
 use glam::DVec3;
-use sampar::camera::{Camera, Projection};
-use sampar::classify::DEFAULT_PREINTEGRATE;
-use sampar::procedural::Scene;
-use sampar::pyramid::Pyramid;
+use sampar::data::procedural::Scene;
+use sampar::data::pyramid::Pyramid;
+use sampar::datapath::classify::DEFAULT_PREINTEGRATE;
+use sampar::datapath::shade::Shading;
+use sampar::datapath::transfer::TransferFunction;
+use sampar::geometry::camera::{Camera, Projection};
+use sampar::geometry::shear::BaseScale;
 use sampar::render::{RenderSettings, Renderer};
-use sampar::shade::Shading;
-use sampar::shear::BaseScale;
-use sampar::transfer::TransferFunction;
 
 const N: usize = 256;
 const SIDE: usize = 512;

@@ -23,7 +23,7 @@ use std::hint::black_box;
 use std::time::Duration;
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
-use sampar::kernel::{convolve_direct, convolve_separable};
+use sampar::datapath::kernel::{convolve_direct, convolve_separable};
 use sampar::{Kernel, Weights, MAX_TAPS};
 
 /// A 64-bit linear congruential generator (Knuth's MMIX constants), for fixed test data.

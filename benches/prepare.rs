@@ -14,11 +14,11 @@ use std::time::Duration;
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 use glam::DVec3;
-use sampar::camera::Camera;
-use sampar::procedural::Scene;
-use sampar::pyramid::Pyramid;
+use sampar::data::procedural::Scene;
+use sampar::data::pyramid::Pyramid;
+use sampar::datapath::transfer::TransferFunction;
+use sampar::geometry::camera::Camera;
 use sampar::render::{RenderSettings, Renderer};
-use sampar::transfer::TransferFunction;
 
 fn prepare(c: &mut Criterion) {
     let volume = Arc::new(Scene::Shell.generate([256; 3]).expect("volume"));
@@ -35,7 +35,7 @@ fn prepare(c: &mut Criterion) {
         let camera = Camera::framing(&volume, Some(dir), false, 30.0, 512, 512).expect("camera");
         // The paper's base plane, as the README's figures were measured.
         let mut settings = RenderSettings::default();
-        settings.shearwarp.base_scale = sampar::shear::BaseScale::Fixed(1);
+        settings.shearwarp.base_scale = sampar::geometry::shear::BaseScale::Fixed(1);
         settings.shearwarp.preintegrate = 1;
         group.bench_function(BenchmarkId::new(axis, 1), |b| {
             b.iter_batched(

@@ -18,8 +18,8 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
-use sampar::procedural::Scene;
-use sampar::pyramid::Pyramid;
+use sampar::data::procedural::Scene;
+use sampar::data::pyramid::Pyramid;
 
 const SIZES: [usize; 2] = [128, 256];
 

@@ -10,12 +10,12 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
-use sampar::camera::Camera;
-use sampar::procedural::Scene;
-use sampar::pyramid::Pyramid;
-use sampar::raycast::RaycastSettings;
+use sampar::data::procedural::Scene;
+use sampar::data::pyramid::Pyramid;
+use sampar::datapath::transfer::TransferFunction;
+use sampar::engine::raycast::RaycastSettings;
+use sampar::geometry::camera::Camera;
 use sampar::render::{self, Engine, RenderSettings};
-use sampar::transfer::TransferFunction;
 
 const N: usize = 128;
 const SIDE: usize = 256;

@@ -17,13 +17,13 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
-use sampar::camera::Camera;
-use sampar::procedural::Scene;
-use sampar::pyramid::Pyramid;
+use sampar::data::procedural::Scene;
+use sampar::data::pyramid::Pyramid;
+use sampar::datapath::transfer::TransferFunction;
+use sampar::engine::shearwarp::ShearWarpSettings;
+use sampar::geometry::camera::Camera;
+use sampar::geometry::shear::BaseScale;
 use sampar::render::{Engine, RenderSettings, Renderer};
-use sampar::shear::BaseScale;
-use sampar::shearwarp::ShearWarpSettings;
-use sampar::transfer::TransferFunction;
 use sampar::Kernel;
 
 const SIDE: usize = 256;

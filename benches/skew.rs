@@ -10,7 +10,7 @@ use std::hint::black_box;
 use std::time::Duration;
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
-use sampar::skew::SkewedMemory;
+use sampar::engine::emulator::skew::SkewedMemory;
 
 const N: usize = 64;
 

@@ -1,7 +1,7 @@
 //! The fixed-point datapath: its rules, and its error against f32.
 
 use glam::DVec3;
-use sampar::arith::{Arith, Arithmetic, FixedArith, FixedFormat};
+use sampar::datapath::arith::{Arith, Arithmetic, FixedArith, FixedFormat};
 use sampar::render::{self, Engine, RenderSettings};
 use sampar::Kernel;
 

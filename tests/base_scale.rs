@@ -3,12 +3,12 @@
 //! same bits at every scale; `auto` follows its rule.
 
 use glam::DVec3;
-use sampar::camera::Projection;
-use sampar::output::Image;
-use sampar::render::{Engine, RenderSettings};
-use sampar::shear::{
+use sampar::geometry::camera::Projection;
+use sampar::geometry::shear::{
     auto_base_scale, BaseScale, Factorization, AUTO_BASE_PIXELS, AUTO_BASE_SCALE_CAP,
 };
+use sampar::output::Image;
+use sampar::render::{Engine, RenderSettings};
 use sampar::Kernel;
 
 use crate::common::*;
@@ -139,9 +139,12 @@ fn emulator_and_oracle_keep_the_bits_at_every_scale() {
                 );
                 assert_eq!(sa.samples, sb.samples);
                 assert_eq!(sb.engine_counters.base_scale(), Some(scale));
-                let classifier =
-                    sampar::datapath::classifier_for(&tf, p.base().value_range(), &sw.shearwarp);
-                let oracle = sampar::ray_order::render(&p, &classifier, camera, &sw.shearwarp)
+                let classifier = sampar::datapath::sample::classifier_for(
+                    &tf,
+                    p.base().value_range(),
+                    &sw.shearwarp,
+                );
+                let oracle = sampar::engine::oracle::render(&p, &classifier, camera, &sw.shearwarp)
                     .unwrap()
                     .0;
                 assert!(
@@ -262,7 +265,7 @@ fn auto_picks_the_smallest_scale_that_matches_the_image() {
         (200, 4),
         (1000, AUTO_BASE_SCALE_CAP),
     ] {
-        let camera = sampar::camera::Camera::new(
+        let camera = sampar::geometry::camera::Camera::new(
             DVec3::new(31.5, 31.5, 200.0),
             DVec3::new(31.5, 31.5, 31.5),
             DVec3::Y,
@@ -276,7 +279,7 @@ fn auto_picks_the_smallest_scale_that_matches_the_image() {
     // Perspective: the pixel at the centre's distance against M_c voxels.
     let eye = DVec3::new(31.5, 31.5, 31.5 + 160.0);
     for (px, picked) in [(64usize, 1), (128, 2), (160, 3), (256, 4), (512, 4)] {
-        let camera = sampar::camera::Camera::new(
+        let camera = sampar::geometry::camera::Camera::new(
             eye,
             DVec3::new(31.5, 31.5, 31.5),
             DVec3::Y,
@@ -321,9 +324,13 @@ fn bad_base_scales_are_refused_with_the_fix() {
 fn the_emulators_auto_takes_the_densest_scale_its_i_stage_holds() {
     // A near, very wide view of a small volume: auto asks for 4 rays per voxel, and the rays
     // that pile up in one window there pass the i-stage's 32.
-    let p = pyramid(sampar::procedural::Scene::Blobs.generate([32; 3]).unwrap());
-    let tf = sampar::transfer::TransferFunction::preset("blobs").unwrap();
-    let camera = sampar::camera::Camera::new(
+    let p = pyramid(
+        sampar::data::procedural::Scene::Blobs
+            .generate([32; 3])
+            .unwrap(),
+    );
+    let tf = sampar::datapath::transfer::TransferFunction::preset("blobs").unwrap();
+    let camera = sampar::geometry::camera::Camera::new(
         DVec3::new(-3.0, 31.5, 31.5),
         DVec3::new(15.5, 15.5, 15.5),
         DVec3::Y,
@@ -360,7 +367,7 @@ fn auto_keeps_the_base_plane_within_its_stated_size() {
     // less. (Only the factorization runs: no volume is allocated.)
     let dims = [1500, 1400, 8];
     let sp = [1.0; 3];
-    let camera = sampar::camera::Camera::new(
+    let camera = sampar::geometry::camera::Camera::new(
         DVec3::new(749.5, 699.5, 1300.0),
         DVec3::new(749.5, 699.5, 3.5),
         DVec3::Y,

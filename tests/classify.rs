@@ -1,10 +1,10 @@
 //! The classification table and the opacity polynomial (`docs/datapath.md` §5).
 
 use glam::DVec3;
-use sampar::classify::{one_minus_exp2, Classifier, LA_OPAQUE};
-use sampar::procedural::Scene;
+use sampar::data::procedural::Scene;
+use sampar::datapath::classify::{one_minus_exp2, Classifier, LA_OPAQUE};
+use sampar::datapath::transfer::TransferFunction;
 use sampar::render::{self, RenderSettings};
-use sampar::transfer::TransferFunction;
 
 use crate::common::*;
 
@@ -18,7 +18,7 @@ fn opacity_of_a_zero_exponent_is_exactly_zero_and_of_a_huge_one_exactly_one() {
     // An opaque entry is opaque for any positive exponent.
     for r in [1e-20f32, 1e-3, 0.5, 1.0, 1e10] {
         assert_eq!(
-            sampar::classify::corrected_opacity(LA_OPAQUE, r),
+            sampar::datapath::classify::corrected_opacity(LA_OPAQUE, r),
             1.0,
             "r {r}"
         );
@@ -92,7 +92,7 @@ fn integer_control_points_fall_on_entries_of_u8_data() {
     let c = Classifier::new(&tf, (0.0, 255.0), 0.0);
     let (t0, step) = c.domain();
     assert_eq!(step, 1.0 / 16.0, "u8 data: 16 entries per unit");
-    assert!(c.len() <= sampar::classify::TABLE_STEPS + 1);
+    assert!(c.len() <= sampar::datapath::classify::TABLE_STEPS + 1);
     assert!(t0 <= 10.0);
     for p in tf.points() {
         let (rgb, la) = c.lookup(p[0] as f32);

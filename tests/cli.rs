@@ -317,7 +317,7 @@ fn a_ct_like_nrrd_renders_with_defaults() {
     // A CT-like phantom in Hounsfield units, as a gzip NRRD with anisotropic spacing: the
     // default camera and the histogram transfer function must show it.
     let dir = TempDir::new("cli-nrrd");
-    let v = sampar::procedural::Scene::Phantom
+    let v = sampar::data::procedural::Scene::Phantom
         .generate_as([40, 36, 24], [0.96, 0.96, 1.5], sampar::VoxelType::I16)
         .unwrap();
     let nrrd = dir.path("ct.nrrd");
@@ -670,7 +670,7 @@ fn nan_marked_volumes_render_with_the_nan_flag() {
     let v = sampar::io::load(
         &raw,
         &sampar::io::RawOptions {
-            non_finite: sampar::volume::NonFinite::Min,
+            non_finite: sampar::data::volume::NonFinite::Min,
             ..Default::default()
         },
     )

@@ -4,10 +4,10 @@ use std::path::PathBuf;
 use std::sync::Arc;
 
 use glam::DVec3;
-use sampar::camera::{Camera, Projection};
+use sampar::datapath::transfer::TransferFunction;
+use sampar::geometry::camera::{Camera, Projection};
 use sampar::output::Image;
 use sampar::render::{self, Engine, RenderSettings};
-use sampar::transfer::TransferFunction;
 use sampar::{Pyramid, Volume};
 
 /// PSNR in dB of `a` against reference `b` over all four channels, peak 1
@@ -54,8 +54,8 @@ pub fn same_bits(a: &Image, b: &Image) -> bool {
 /// The vector lane types to compare with the scalar lanes: the portable sixteen lanes on every
 /// machine (the kernels of every vector type at AVX-512's width), and AVX2 and AVX-512 where
 /// the CPU has them; a lane type it lacks is named in the test output as skipped.
-pub fn vector_lanes() -> Vec<sampar::lanes::LaneChoice> {
-    use sampar::lanes::LaneChoice;
+pub fn vector_lanes() -> Vec<sampar::engine::shearwarp::lanes::LaneChoice> {
+    use sampar::engine::shearwarp::lanes::LaneChoice;
     let mut out = vec![LaneChoice::Portable];
     for (choice, name) in [(LaneChoice::Avx2, "AVX2"), (LaneChoice::Avx512, "AVX-512")] {
         if choice.available() {

@@ -1,7 +1,7 @@
 //! Delay FIFOs (§5.1, Table 2): exact delays, per-level depth, and the Table 2 lengths.
 
 use proptest::prelude::*;
-use sampar::delay::{delay_lengths, DelayLengths, DelayLine};
+use sampar::engine::emulator::delay::{delay_lengths, DelayLengths, DelayLine};
 
 /// The output stream of an ideal delay of `d`: `d` defaults, then the input.
 fn delayed(input: &[i32], d: usize) -> Vec<i32> {

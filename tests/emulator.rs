@@ -3,10 +3,10 @@
 
 use glam::DVec3;
 use proptest::prelude::*;
-use sampar::arith::{Arith, FixedFormat};
-use sampar::emulator::trace::{trace, TraceSettings};
+use sampar::datapath::arith::{Arith, FixedFormat};
+use sampar::engine::emulator::trace::{trace, TraceSettings};
+use sampar::geometry::shear::BaseScale;
 use sampar::render::{Engine, RenderSettings};
-use sampar::shear::BaseScale;
 use sampar::{Kernel, Volume, VoxelData, VoxelType};
 
 use crate::common::*;
@@ -83,7 +83,7 @@ fn random_volume(dims: [usize; 3], ty: VoxelType, seed: u64, spacing: [f64; 3]) 
 }
 
 /// A transfer function over the range of type `ty`.
-fn tf_for(ty: VoxelType) -> sampar::transfer::TransferFunction {
+fn tf_for(ty: VoxelType) -> sampar::datapath::transfer::TransferFunction {
     let (lo, hi) = match ty {
         VoxelType::U8 => (0.0, 255.0),
         VoxelType::U16 => (0.0, 65535.0),
@@ -91,7 +91,7 @@ fn tf_for(ty: VoxelType) -> sampar::transfer::TransferFunction {
         VoxelType::F32 => (0.0, 1.0),
     };
     let at = |t: f64| lo + (hi - lo) * t;
-    sampar::transfer::TransferFunction::new(
+    sampar::datapath::transfer::TransferFunction::new(
         vec![
             [at(0.2), 0.0, 0.0, 0.0, 0.0],
             [at(0.5), 0.2, 0.5, 0.9, 0.15],
@@ -179,7 +179,7 @@ proptest! {
             let centre = DVec3::from_array(p.base().centre());
             let half = 0.5 * p.base().extent()[axis % 3];
             let eye = centre + dir * (half + gap);
-            camera_at(eye, centre, sampar::camera::Projection::Perspective { fov_deg: 70.0 }, 24)
+            camera_at(eye, centre, sampar::geometry::camera::Projection::Perspective { fov_deg: 70.0 }, 24)
         };
         let mut s_sw = settings(Engine::ShearWarp, kernel, mip, pipelines, threads);
         s_sw.shearwarp.arith = arith;
@@ -192,7 +192,7 @@ proptest! {
         // A crop box overlapping the volume, as fractions of its extent.
         let crop = crop.map(|(lo, hi)| {
             let e = p.base().extent();
-            sampar::shear::Crop::new([lo[0] * e[0], hi[0] * e[0], lo[1] * e[1], hi[1] * e[1], lo[2] * e[2], hi[2] * e[2]]).unwrap()
+            sampar::geometry::shear::Crop::new([lo[0] * e[0], hi[0] * e[0], lo[1] * e[1], hi[1] * e[1], lo[2] * e[2], hi[2] * e[2]]).unwrap()
         });
         s_sw.shearwarp.crop = crop;
         s_em.shearwarp.crop = crop;
@@ -351,7 +351,7 @@ const TABLE_1: &[(usize, &str, [&str; 4])] = &[
 fn golden_trace_table_1_is_printed_by_the_cli_format() {
     // The first five cycles of `sampar-cli trace` contain Table 1's rows.
     let steps = trace(&TraceSettings::default()).unwrap();
-    let table = sampar::emulator::trace::format_table(&steps[..5]);
+    let table = sampar::engine::emulator::trace::format_table(&steps[..5]);
     assert!(
         table.contains("| 5 | W0-D | v001 | v101 | v201 | v301 |"),
         "{table}"
@@ -429,7 +429,7 @@ fn fifo_depths_follow_table_2_per_level() {
     let camera = camera_at(
         centre + DVec3::new(0.0, 0.0, -(v as f64) * 0.5 - 2.0),
         centre,
-        sampar::camera::Projection::Perspective { fov_deg: 60.0 },
+        sampar::geometry::camera::Projection::Perspective { fov_deg: 60.0 },
         32,
     );
     let (_, stats) = sampar::render::render(
@@ -467,7 +467,7 @@ fn emulator_counts_do_not_depend_on_threads() {
     // the counters must still not depend on the thread count (review finding).
     let p = pyramid(smooth_blobs([20, 20, 20], [1.0; 3]));
     let camera = view(p.base(), DVec3::new(0.3, 0.2, 1.0), false, 32);
-    let tf = sampar::transfer::TransferFunction::new(
+    let tf = sampar::datapath::transfer::TransferFunction::new(
         vec![[0.05, 0.0, 0.0, 0.0, 0.0], [0.3, 1.0, 0.5, 0.2, 0.95]],
         1.0,
     )

@@ -6,10 +6,10 @@
 //! (Table 1, Fig. 7, Table 2), not read back from the emulator.
 
 use glam::DVec3;
-use sampar::emulator::trace::{trace, TraceSettings};
-use sampar::emulator::{DelayKind, Faults};
+use sampar::datapath::transfer::TransferFunction;
+use sampar::engine::emulator::trace::{trace, TraceSettings};
+use sampar::engine::emulator::{DelayKind, Faults};
 use sampar::render::{Engine, RenderSettings};
-use sampar::transfer::TransferFunction;
 use sampar::Kernel;
 
 use crate::common::*;
@@ -40,8 +40,8 @@ fn faint_tf() -> TransferFunction {
 
 /// Renders with the emulator and returns the image and its counters.
 fn emulate(
-    p: &sampar::pyramid::Pyramid,
-    camera: &sampar::camera::Camera,
+    p: &sampar::data::pyramid::Pyramid,
+    camera: &sampar::geometry::camera::Camera,
     tf: &TransferFunction,
     kernel: Kernel,
     n_p: usize,

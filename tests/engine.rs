@@ -4,15 +4,15 @@
 
 use glam::DVec3;
 use proptest::prelude::*;
-use sampar::arith::{Arith, FixedFormat};
-use sampar::camera::{Camera, Projection};
-use sampar::datapath::classifier_for;
-use sampar::lanes::LaneChoice;
+use sampar::data::procedural::Scene;
+use sampar::datapath::arith::{Arith, FixedFormat};
+use sampar::datapath::sample::classifier_for;
+use sampar::datapath::transfer::TransferFunction;
+use sampar::engine::shearwarp::lanes::LaneChoice;
+use sampar::geometry::camera::{Camera, Projection};
+use sampar::geometry::shear::BaseScale;
 use sampar::output::Image;
-use sampar::procedural::Scene;
 use sampar::render::{self, Engine, RenderSettings, RenderStats};
-use sampar::shear::BaseScale;
-use sampar::transfer::TransferFunction;
 use sampar::{Kernel, Pyramid, Volume};
 
 use crate::common::*;
@@ -60,7 +60,7 @@ fn run(
 /// The ray-order oracle's image of the same view.
 fn oracle(p: &Pyramid, camera: &Camera, tf: &TransferFunction, s: &RenderSettings) -> Image {
     let classifier = classifier_for(tf, p.base().value_range(), &s.shearwarp);
-    sampar::ray_order::render(p, &classifier, camera, &s.shearwarp)
+    sampar::engine::oracle::render(p, &classifier, camera, &s.shearwarp)
         .unwrap()
         .0
 }
@@ -415,7 +415,7 @@ proptest! {
         // A crop box overlapping the volume, as fractions of its extent.
         s.shearwarp.crop = crop.map(|(lo, hi)| {
             let e = p.base().extent();
-            sampar::shear::Crop::new([lo[0] * e[0], hi[0] * e[0], lo[1] * e[1], hi[1] * e[1], lo[2] * e[2], hi[2] * e[2]]).unwrap()
+            sampar::geometry::shear::Crop::new([lo[0] * e[0], hi[0] * e[0], lo[1] * e[1], hi[1] * e[1], lo[2] * e[2], hi[2] * e[2]]).unwrap()
         });
         let image = match render::render(&p, &camera, &tf, &s, &|_, _| {}) {
             Ok((image, _)) => image,

@@ -3,11 +3,11 @@
 //! refusal.
 
 use glam::DVec3;
-use sampar::camera::{Camera, Projection};
+use sampar::data::procedural::Scene;
+use sampar::datapath::transfer::TransferFunction;
+use sampar::geometry::camera::{Camera, Projection};
 use sampar::output::Image;
-use sampar::procedural::Scene;
 use sampar::render::{self, Engine, RenderSettings};
-use sampar::transfer::TransferFunction;
 use sampar::{Pyramid, Volume, VoxelData};
 
 use crate::common::*;

@@ -339,7 +339,7 @@ fn raw_nan_rejected() {
 /// `--nan VALUE|min|max` maps NaN and infinities in every format.
 #[test]
 fn non_finite_voxels_are_mapped_by_nan_in_every_format() {
-    use sampar_core::volume::NonFinite;
+    use sampar_core::data::volume::NonFinite;
     let dir = TempDir::new("nan-map");
     let mut v: Vec<f32> = (0..60).map(|i| i as f32 - 10.0).collect();
     v[7] = f32::NAN;

@@ -1,7 +1,9 @@
 //! Separable resampling kernels (Eq. 3-5): weights, the tap rule and the order of sums.
 
 use proptest::prelude::*;
-use sampar::kernel::{convolve_direct, convolve_separable, dot1, Kernel, Weights, MAX_TAPS};
+use sampar::datapath::kernel::{
+    convolve_direct, convolve_separable, dot1, Kernel, Weights, MAX_TAPS,
+};
 
 /// Every kernel, the sinc at every size.
 fn all_kernels() -> Vec<Kernel> {

@@ -4,18 +4,18 @@
 //! emulator, and the ray caster close to them.
 
 use glam::DVec3;
-use sampar::arith::{Arith, FixedFormat};
-use sampar::camera::{Camera, Projection};
-use sampar::classify::ProjectionMode;
-use sampar::datapath::classifier_for;
+use sampar::data::procedural::Scene;
+use sampar::datapath::arith::{Arith, FixedFormat};
+use sampar::datapath::classify::ProjectionMode;
+use sampar::datapath::sample::classifier_for;
+use sampar::datapath::transfer::TransferFunction;
+use sampar::geometry::camera::{Camera, Projection};
 use sampar::output::Image;
-use sampar::procedural::Scene;
 use sampar::render::{self, Engine, RenderSettings};
-use sampar::transfer::TransferFunction;
 use sampar::{Pyramid, Volume};
 
 use crate::common::*;
-use sampar::lanes::LaneChoice;
+use sampar::engine::shearwarp::lanes::LaneChoice;
 
 const MODES: [ProjectionMode; 3] = [
     ProjectionMode::Mip,
@@ -200,7 +200,7 @@ fn modes_give_the_same_bits_in_every_lane_skip_thread_count_oracle_and_emulator(
                 s.shearwarp.arith = arith;
                 let image = run(&p, camera, &tf, &s);
                 let classifier = classifier_for(&tf, p.base().value_range(), &s.shearwarp);
-                let oracle = sampar::ray_order::render(&p, &classifier, camera, &s.shearwarp)
+                let oracle = sampar::engine::oracle::render(&p, &classifier, camera, &s.shearwarp)
                     .unwrap()
                     .0;
                 assert!(

@@ -3,8 +3,8 @@
 //! `--orientation ignore`.
 
 use glam::{DMat3, DVec3};
+use sampar::data::orientation::{orient, quaternion_rotation};
 use sampar::io::{self, RawOptions};
-use sampar::orientation::{orient, quaternion_rotation};
 use sampar::output::Image;
 use sampar::Volume;
 

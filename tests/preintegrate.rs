@@ -6,19 +6,19 @@
 
 use glam::DVec3;
 use proptest::prelude::*;
-use sampar::arith::{Arith, Arithmetic, FixedArith, FixedFormat, FloatArith};
-use sampar::camera::{Camera, Projection};
-use sampar::classify::{between_f32, SubSteps, MAX_PREINTEGRATE};
-use sampar::datapath::classifier_for;
+use sampar::data::procedural::Scene;
+use sampar::datapath::arith::{Arith, Arithmetic, FixedArith, FixedFormat, FloatArith};
+use sampar::datapath::classify::{between_f32, SubSteps, MAX_PREINTEGRATE};
+use sampar::datapath::sample::classifier_for;
+use sampar::datapath::transfer::TransferFunction;
+use sampar::geometry::camera::{Camera, Projection};
+use sampar::geometry::shear::BaseScale;
 use sampar::output::Image;
-use sampar::procedural::Scene;
 use sampar::render::{self, Engine, RenderSettings, RenderStats};
-use sampar::shear::BaseScale;
-use sampar::transfer::TransferFunction;
 use sampar::{Kernel, Pyramid, Volume};
 
 use crate::common::*;
-use sampar::lanes::LaneChoice;
+use sampar::engine::shearwarp::lanes::LaneChoice;
 
 fn settings(engine: Engine, n: u32, scale: u32) -> RenderSettings {
     let mut s = RenderSettings {
@@ -42,7 +42,7 @@ fn run(
 
 fn oracle(p: &Pyramid, camera: &Camera, tf: &TransferFunction, s: &RenderSettings) -> Image {
     let classifier = classifier_for(tf, p.base().value_range(), &s.shearwarp);
-    sampar::ray_order::render(p, &classifier, camera, &s.shearwarp)
+    sampar::engine::oracle::render(p, &classifier, camera, &s.shearwarp)
         .unwrap()
         .0
 }
@@ -354,8 +354,8 @@ fn the_emulator_composites_sub_steps_in_a_chain_of_n_units() {
         assert_eq!(f, f1 + n as u64 - 1, "n {n}: fill latency");
     }
     assert_eq!(
-        sampar::emulator::composite_cycles(1),
-        sampar::emulator::COMPOSITE_CYCLES
+        sampar::engine::emulator::composite_cycles(1),
+        sampar::engine::emulator::COMPOSITE_CYCLES
     );
 }
 

@@ -1,6 +1,6 @@
 //! The 3D mip pyramid (§4.5, Eq. 6): level sizes, the averaging rule, laziness, memory, threads.
 
-use sampar::pyramid::{level_for_area, level_position, Pyramid};
+use sampar::data::pyramid::{level_for_area, level_position, Pyramid};
 use sampar::{Volume, VoxelData, VoxelType};
 use std::sync::Arc;
 

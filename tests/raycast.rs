@@ -1,11 +1,11 @@
 //! The reference ray caster against closed forms.
 
 use glam::DVec3;
-use sampar::camera::{Camera, Projection};
-use sampar::procedural::Scene;
-use sampar::raycast::{self, Field, RaycastSettings};
+use sampar::data::procedural::Scene;
+use sampar::datapath::transfer::TransferFunction;
+use sampar::engine::raycast::{self, Field, RaycastSettings};
+use sampar::geometry::camera::{Camera, Projection};
 use sampar::render::{self, RenderSettings};
-use sampar::transfer::TransferFunction;
 use sampar::{Pyramid, Volume};
 
 fn pyr(v: &Volume) -> Pyramid {

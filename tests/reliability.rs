@@ -131,7 +131,7 @@ fn no_case_aborts_under_a_4_gib_address_space() {
 fn the_measured_peak_never_exceeds_the_estimate() {
     let dir = TempDir::new("reliability-peak");
     let nrrd = dir.path("ramp.nrrd");
-    let ramp = sampar::procedural::Scene::Phantom
+    let ramp = sampar::data::procedural::Scene::Phantom
         .generate([160, 150, 140])
         .unwrap();
     sampar::io::write_nrrd(&nrrd, &ramp, false, true).unwrap();
@@ -529,7 +529,7 @@ fn info_of_an_all_nan_volume_names_the_way_that_works() {
 fn a_nifti_scaling_beyond_f32_is_blamed_on_the_scaling() {
     let dir = TempDir::new("reliability-slope");
     let path = dir.path("slope.nii");
-    let v = sampar::procedural::Scene::Blobs
+    let v = sampar::data::procedural::Scene::Blobs
         .generate([4, 4, 4])
         .unwrap();
     sampar::io::write_nifti(&path, &v).unwrap();

@@ -2,14 +2,14 @@
 //! in the shear-warp engine (`f32` datapath) and the ray caster (`f64`).
 
 use glam::DVec3;
-use sampar::camera::{Camera, Projection};
+use sampar::datapath::shade::{gradient_component, lit, Shading};
+use sampar::datapath::transfer::TransferFunction;
+use sampar::geometry::camera::{Camera, Projection};
 use sampar::render::{Engine, RenderSettings};
-use sampar::shade::{gradient_component, lit, Shading};
-use sampar::transfer::TransferFunction;
 use sampar::Volume;
 
 use crate::common::*;
-use sampar::lanes::LaneChoice;
+use sampar::engine::shearwarp::lanes::LaneChoice;
 
 /// Shading on in both engines, the other settings as `engine`'s defaults.
 fn shaded(engine: Engine, shading: Shading) -> RenderSettings {
@@ -239,7 +239,7 @@ fn shaded_shear_warp_agrees_with_the_shaded_ray_caster() {
         assert!(off < floor, "the unshaded image passes: {off:.1} dB");
         // Fixed point shades through the same steps (its gradient in the voxel format).
         let mut fixed = shaded(Engine::ShearWarp, Shading::default());
-        fixed.shearwarp.arith = sampar::arith::Arith::parse("fixed").unwrap();
+        fixed.shearwarp.arith = sampar::datapath::arith::Arith::parse("fixed").unwrap();
         let fx = render_with(&pyramid, &camera, &tf, &fixed);
         let db = psnr(&fx, &sw);
         assert!(db > 60.0, "{direction}: fixed point {db:.1} dB against f32");

@@ -1,10 +1,10 @@
 //! The shear-warp engine against the ray caster, and the geometry checks of the factorisation (`docs/conventions.md`).
 
 use glam::DVec3;
-use sampar::camera::Projection;
+use sampar::geometry::camera::Projection;
+use sampar::geometry::shear::Factorization;
+use sampar::geometry::warp::Warp;
 use sampar::render::{Engine, RenderSettings};
-use sampar::shear::Factorization;
-use sampar::warp::Warp;
 use sampar::Kernel;
 
 use crate::common::*;
@@ -237,7 +237,7 @@ fn mip_levels_follow_the_depth_and_keep_the_image_close() {
     );
     // (The paper's base plane: with S rays per voxel the levels start S times deeper.)
     let mut settings = sw(Kernel::Lagrange2, true);
-    settings.shearwarp.base_scale = sampar::shear::BaseScale::Fixed(1);
+    settings.shearwarp.base_scale = sampar::geometry::shear::BaseScale::Fixed(1);
     let (image, stats) = sampar::render::render(&p, &camera, &tf, &settings, &|_, _| {}).unwrap();
     let used = &stats.engine_counters.shear_warp().unwrap().levels_used;
     assert!(used.len() >= 3 && used[0] == 0, "levels used: {used:?}");
@@ -270,8 +270,8 @@ fn mip_levels_follow_the_depth_and_keep_the_image_close() {
 fn scale_up_maps_level_voxel_centres_to_their_index() {
     // A level-L voxel i' averages level-0 voxels D i' .. D i' + D - 1: its centre is at
     // D i' + (D - 1)/2, and the scale-up of that position must be exactly i'.
-    use sampar::datapath::LevelGeometry;
-    use sampar::shear::POS_ONE;
+    use sampar::datapath::sample::LevelGeometry;
+    use sampar::geometry::shear::POS_ONE;
     let volume = smooth_blobs([33, 20, 17], [1.0; 3]);
     let camera = view(&volume, DVec3::new(0.2, 0.1, 1.0), false, 16);
     let f = Factorization::new(volume.dims(), volume.spacing(), &camera).unwrap();
@@ -299,7 +299,7 @@ fn needed_columns_cover_every_pixel_footprint() {
         for (n, d) in DIRECTIONS.iter().enumerate() {
             for size in [(17usize, 23usize), (64, 40)] {
                 let mut camera = view(&volume, DVec3::from_array(*d), parallel, 8);
-                camera = sampar::camera::Camera::new(
+                camera = sampar::geometry::camera::Camera::new(
                     camera.eye(),
                     camera.target() + DVec3::new(3.0, -2.0, 1.0),
                     camera.up(),
@@ -357,7 +357,7 @@ fn warp_vector_rows_equal_the_scalar_rows() {
         for parallel in [false, true] {
             for size in [(37usize, 29usize), (64, 48)] {
                 let framed = view(&volume, DVec3::from_array(*d), parallel, 8);
-                let camera = sampar::camera::Camera::new(
+                let camera = sampar::geometry::camera::Camera::new(
                     framed.eye() * 0.8,
                     framed.target() + DVec3::new(9.0, -6.0, 4.0),
                     framed.up(),
@@ -369,7 +369,7 @@ fn warp_vector_rows_equal_the_scalar_rows() {
                 let f = Factorization::new(volume.dims(), volume.spacing(), &camera).unwrap();
                 let warp = Warp::new(&f, &camera);
                 let [bw, bh] = f.base_size;
-                let mut base = sampar::warp::BaseImage::new(bw, bh);
+                let mut base = sampar::geometry::warp::BaseImage::new(bw, bh);
                 for p in &mut base.pixels {
                     *p = [next(), next(), next(), next()];
                 }

@@ -2,7 +2,7 @@
 //! conflict-free along every axis, Eq. 8 exactly for the paper's cubes, and coarse levels.
 
 use proptest::prelude::*;
-use sampar::skew::{module_of, padded_row, PhysicalAddress, SkewedMemory};
+use sampar::engine::emulator::skew::{module_of, padded_row, PhysicalAddress, SkewedMemory};
 
 fn dims() -> impl Strategy<Value = [usize; 3]> {
     [1usize..=40, 1usize..=40, 1usize..=40]

@@ -1,6 +1,6 @@
 //! Timing model (§5.2, Eq. 10-12, Table 3).
 
-use sampar::timing::{
+use sampar::engine::emulator::timing::{
     format_table3, frame_rate_feasible, frame_rate_from_cycles, frame_time_seconds,
     max_volume_edge, samples_per_pipeline_per_second, table3, T_M_SECONDS,
 };

@@ -3,11 +3,11 @@
 
 use std::sync::Arc;
 
-use sampar::camera::Camera;
+use sampar::data::procedural::Scene;
+use sampar::datapath::transfer::TransferFunction;
+use sampar::geometry::camera::Camera;
 use sampar::lab::tradeoff::{self, median, pareto_front, CSV_HEADER};
-use sampar::procedural::Scene;
 use sampar::render::Engine;
-use sampar::transfer::TransferFunction;
 use sampar::Pyramid;
 use sampar_cli::run;
 

@@ -1,6 +1,6 @@
 //! Transfer-function evaluation, presets, and refusal of bad functions.
 
-use sampar::transfer::{opacity_for_length, TransferFunction};
+use sampar::datapath::transfer::{opacity_for_length, TransferFunction};
 use sampar::Error;
 
 fn tf() -> TransferFunction {
@@ -79,7 +79,7 @@ fn bad_functions_are_refused() {
 
 #[test]
 fn histogram_default_hides_the_background() {
-    let volume = sampar::procedural::Scene::Phantom
+    let volume = sampar::data::procedural::Scene::Phantom
         .generate([32, 32, 32])
         .unwrap();
     let tf = TransferFunction::from_histogram(&volume);

@@ -2,7 +2,7 @@
 //! on that side framing the volume, explicit camera flags win; `--window W,L` builds the grey
 //! ramp of a radiology window. The anatomical views of oriented data: `orientation.rs`.
 
-use sampar::transfer::TransferFunction;
+use sampar::datapath::transfer::TransferFunction;
 
 use crate::common::*;
 
@@ -157,7 +157,7 @@ fn window_builds_the_grey_ramp_and_is_checked() {
 
 #[test]
 fn head_phantom_has_its_ellipsoids_in_hounsfield_units() {
-    use sampar::procedural::{head_value, Scene};
+    use sampar::data::procedural::{head_value, Scene};
     // Unit-cube positions: q = 2 p - 1.
     let at = |q: [f64; 3]| head_value(q.map(|x| 0.5 * (x + 1.0)));
     assert_eq!(at([0.0, 0.0, 0.0]), 40.0, "brain at the centre");
@@ -173,7 +173,7 @@ fn head_phantom_has_its_ellipsoids_in_hounsfield_units() {
     assert_eq!(at([0.9, 0.0, 0.0]), -1000.0);
     // The voxels record partial volume: far from every surface the value, across one a ramp
     // one voxel wide (no staircase for shading to light).
-    use sampar::procedural::head_value_partial;
+    use sampar::data::procedural::head_value_partial;
     let partial = |q: [f64; 3], voxel: f64| head_value_partial(q.map(|x| 0.5 * (x + 1.0)), voxel);
     assert_eq!(partial([0.0, 0.0, 0.0], 0.05), 40.0);
     assert_eq!(partial([0.95, 0.95, 0.95], 0.05), -1000.0);
@@ -236,13 +236,13 @@ fn render_scene(
 /// The crop box (`--crop`): samples only inside it, in every engine.
 mod crop {
     use glam::DVec3;
-    use sampar::camera::{Camera, Projection};
-    use sampar::datapath::classifier_for;
-    use sampar::lanes::LaneChoice;
-    use sampar::procedural::Scene;
+    use sampar::data::procedural::Scene;
+    use sampar::datapath::sample::classifier_for;
+    use sampar::datapath::transfer::TransferFunction;
+    use sampar::engine::shearwarp::lanes::LaneChoice;
+    use sampar::geometry::camera::{Camera, Projection};
+    use sampar::geometry::shear::{BaseScale, Crop};
     use sampar::render::{self, Engine, RenderSettings};
-    use sampar::shear::{BaseScale, Crop};
-    use sampar::transfer::TransferFunction;
     use sampar::{Pyramid, Volume};
 
     use crate::common::*;
@@ -296,7 +296,7 @@ mod crop {
                 };
                 assert!(!same_bits(&image, &whole), "the crop changes the image");
                 let classifier = classifier_for(&tf, p.base().value_range(), &s.shearwarp);
-                let oracle = sampar::ray_order::render(&p, &classifier, camera, &s.shearwarp)
+                let oracle = sampar::engine::oracle::render(&p, &classifier, camera, &s.shearwarp)
                     .unwrap()
                     .0;
                 assert!(

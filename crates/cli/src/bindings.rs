@@ -7,10 +7,10 @@ use std::path::Path;
 
 use clap::{CommandFactory, Parser};
 
-use sampar_core::camera::Camera;
-use sampar_core::procedural::Scene;
+use sampar_core::data::procedural::Scene;
+use sampar_core::datapath::transfer::TransferFunction;
+use sampar_core::geometry::camera::Camera;
 use sampar_core::render::RenderSettings;
-use sampar_core::transfer::TransferFunction;
 use sampar_core::Volume;
 
 use crate::{camera_for, load_input, settings_for, transfer_for_volume, CliError, RenderArgs};

@@ -22,13 +22,13 @@ use clap::{Args, CommandFactory, Parser, Subcommand};
 use glam::DVec3;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 
-use sampar_core::camera::Camera;
+use sampar_core::data::procedural::Scene;
+use sampar_core::datapath::transfer::TransferFunction;
 use sampar_core::framing::CameraOptions;
-use sampar_core::procedural::Scene;
+use sampar_core::geometry::camera::Camera;
 use sampar_core::render::RenderSettings;
 use sampar_core::settings::{parse_vec3, RenderOptions};
 use sampar_core::source::TransferOptions;
-use sampar_core::transfer::TransferFunction;
 use sampar_core::Volume;
 
 /// What can end a run early.
@@ -363,7 +363,7 @@ pub(crate) fn settings_for(
 pub(crate) fn shading_for(
     a: &RenderArgs,
     tf: &TransferFunction,
-) -> Result<Option<sampar_core::shade::Shading>, CliError> {
+) -> Result<Option<sampar_core::datapath::shade::Shading>, CliError> {
     Ok(a.options.shading(tf.shade())?)
 }
 

@@ -10,8 +10,8 @@ use std::time::Instant;
 
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 
-use sampar_core::camera::Camera;
 use sampar_core::estimate::{self, Shape, IMAGE_BYTES_PER_PIXEL};
+use sampar_core::geometry::camera::Camera;
 use sampar_core::memory::{Estimate, RUNTIME_BYTES};
 use sampar_core::render::{self, Engine, RenderStats};
 use sampar_core::Pyramid;
@@ -473,7 +473,7 @@ struct StatsContext<'a> {
     pyramid: &'a Pyramid,
     camera: &'a Camera,
     settings: &'a render::RenderSettings,
-    tf: &'a sampar_core::transfer::TransferFunction,
+    tf: &'a sampar_core::datapath::transfer::TransferFunction,
     scene: bool,
     estimate: &'a Estimate,
 }

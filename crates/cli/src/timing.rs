@@ -6,9 +6,11 @@ use std::sync::Arc;
 
 use clap::Args;
 
+use sampar_core::engine::emulator::timing::{
+    format_table3, frame_rate_from_cycles, frame_time_seconds,
+};
+use sampar_core::geometry::shear::BaseScale;
 use sampar_core::render::{self, Engine};
-use sampar_core::shear::BaseScale;
-use sampar_core::timing::{format_table3, frame_rate_from_cycles, frame_time_seconds};
 use sampar_core::Pyramid;
 
 use crate::{camera_for, load_input, stdout_error, transfer_for, CliError, RenderArgs};

@@ -2,7 +2,7 @@
 
 use clap::Args;
 
-use sampar_core::emulator::trace::{format_table, trace, TraceSettings};
+use sampar_core::engine::emulator::trace::{format_table, trace, TraceSettings};
 use sampar_core::Kernel;
 
 use crate::CliError;

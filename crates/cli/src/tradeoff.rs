@@ -9,7 +9,7 @@ use std::time::Instant;
 use clap::Args;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 
-use sampar_core::camera::Camera;
+use sampar_core::geometry::camera::Camera;
 use sampar_core::Pyramid;
 use sampar_lab::tradeoff;
 

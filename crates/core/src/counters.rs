@@ -6,7 +6,7 @@
 //!
 //! ```
 //! use std::sync::Arc;
-//! use sampar_core::{camera::Camera, procedural::Scene, render, transfer::TransferFunction};
+//! use sampar_core::{geometry::camera::Camera, data::procedural::Scene, render, datapath::transfer::TransferFunction};
 //! use sampar_core::Pyramid;
 //!
 //! let volume = Scene::Blobs.generate([24, 24, 24])?;
@@ -21,10 +21,10 @@
 
 use serde::Serialize;
 
-use crate::classify::{ProjectionMode, SubSteps};
-use crate::emulator::EmulatorCounts;
-use crate::raycast::RaycastSettings;
-use crate::shearwarp::{ShearWarpCounts, ShearWarpSettings};
+use crate::datapath::classify::{ProjectionMode, SubSteps};
+use crate::engine::emulator::EmulatorCounts;
+use crate::engine::raycast::RaycastSettings;
+use crate::engine::shearwarp::{ShearWarpCounts, ShearWarpSettings};
 
 /// The version of the `--stats` JSON layout described in `docs/stats.md`: raised when a field
 /// is renamed, removed or changes meaning (adding a field keeps it).
@@ -216,7 +216,7 @@ impl EmulatorCounters {
             mode: s.mode.name(),
             arith: s.arith.name(),
             preintegrate: sub_steps_done(s),
-            hardware_cycle_seconds: crate::timing::T_M_SECONDS,
+            hardware_cycle_seconds: crate::engine::emulator::timing::T_M_SECONDS,
             counts,
         }
     }

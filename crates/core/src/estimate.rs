@@ -13,11 +13,11 @@
 //! they are being replaced by gradients computed from the value rows, which need no memory per
 //! voxel. Until that change lands, `Renderer::check_memory` still counts them per view.
 
-use crate::arith::Arith;
-use crate::camera::Camera;
+use crate::data::volume::VoxelType;
+use crate::datapath::arith::Arith;
+use crate::geometry::camera::Camera;
 use crate::memory::{Estimate, RUNTIME_BYTES};
 use crate::render::{Engine, RenderSettings};
-use crate::volume::VoxelType;
 
 /// The size of a volume, all an estimate needs of it.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -111,7 +111,7 @@ pub fn render_estimate(
         if settings.engine == Engine::Raycast {
             continue;
         }
-        if let Ok(f) = crate::shear::Factorization::for_view(
+        if let Ok(f) = crate::geometry::shear::Factorization::for_view(
             shape.dims,
             shape.spacing,
             &camera,
@@ -162,7 +162,7 @@ pub fn render_estimate(
 /// and every core (`shearwarp::MAX_CORES`), rows rounded up to whole words and a summary word
 /// a row, as `prepare::Occupancy` stores them.
 fn occupancy_bytes(shape: &Shape, highest: u32, axes: &[bool; 3]) -> u64 {
-    let cores = crate::shearwarp::MAX_CORES as u64;
+    let cores = crate::engine::shearwarp::MAX_CORES as u64;
     (0..=highest)
         .flat_map(|l| {
             let d = shape.level_dims(l);

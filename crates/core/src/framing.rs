@@ -5,12 +5,12 @@
 
 use glam::DVec3;
 
-use crate::camera::{Camera, Projection};
+use crate::data::orientation::Orientation;
+use crate::data::volume::Volume;
 use crate::estimate::Shape;
-use crate::orientation::Orientation;
+use crate::geometry::camera::{Camera, Projection};
 #[cfg(feature = "clap")]
 use crate::settings::{parse_size, parse_vec3};
-use crate::volume::Volume;
 use crate::{Error, Result};
 
 /// The camera flags of `render` (each `None` when not given, the framing's default).
@@ -138,7 +138,8 @@ impl CameraOptions {
         let parallel = a.parallel || a.parallel_scale.is_some();
         let anatomical = orientation.is_some_and(|o| o.is_anatomical());
         // The volume in its world: the box's centre moves with the orientation, its radius stays.
-        let (native_centre, radius) = crate::camera::bounding_sphere_of(shape.dims, shape.spacing);
+        let (native_centre, radius) =
+            crate::geometry::camera::bounding_sphere_of(shape.dims, shape.spacing);
         let centre =
             orientation.map_or(native_centre, |o| o.world_from_native_point(native_centre));
         let target = a.target.unwrap_or(centre);
@@ -251,7 +252,7 @@ pub struct WorldCamera {
     pub parallel_scale: Option<f64>,
 }
 
-/// The world camera of a camera in `volume`'s native frame (what [`camera`] returns), moved
+/// The world camera of a camera in `volume`'s native frame (what [`CameraOptions::camera`] returns), moved
 /// back by the volume's orientation: what `--eye`, `--target` and `--up` would say.
 pub fn world_camera(volume: &Volume, native: &Camera) -> WorldCamera {
     let (eye, target, up) = match volume.orientation() {

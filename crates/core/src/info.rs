@@ -1,7 +1,7 @@
 //! What `sampar-cli info` (and the Python binding's `Volume.info()`) says of a volume: dims,
 //! type, spacing, extent, orientation, value range, quantiles and a histogram.
 
-use crate::volume::Volume;
+use crate::data::volume::Volume;
 
 /// The text `sampar-cli info` prints.
 pub fn describe(v: &Volume) -> String {
@@ -16,7 +16,7 @@ pub fn describe(v: &Volume) -> String {
     let _ = writeln!(s, "spacing   {sx} x {sy} x {sz}");
     match v.orientation() {
         Some(o) => {
-            let (centre, _) = crate::camera::bounding_sphere(v);
+            let (centre, _) = crate::geometry::camera::bounding_sphere(v);
             let world = |p: glam::DVec3| {
                 let p = o.world_from_native_point(p);
                 format!("({:.3}, {:.3}, {:.3})", p.x, p.y, p.z)

@@ -13,10 +13,10 @@
 //!
 //! ```
 //! use std::sync::Arc;
-//! use sampar_core::camera::Camera;
-//! use sampar_core::procedural::Scene;
+//! use sampar_core::geometry::camera::Camera;
+//! use sampar_core::data::procedural::Scene;
 //! use sampar_core::settings::{Engine, RenderSettings};
-//! use sampar_core::transfer::TransferFunction;
+//! use sampar_core::datapath::transfer::TransferFunction;
 //! use sampar_core::{Pyramid, Renderer};
 //!
 //! let volume = Scene::Blobs.generate([32, 32, 32])?;
@@ -42,16 +42,23 @@
 //! # Ok::<(), sampar_core::Error>(())
 //! ```
 //!
-//! The modules of the public API: [`volume`], [`io`] and [`procedural`] (volumes), [`camera`],
-//! [`transfer`], [`settings`] (every knob of every engine, typed once, and which engine takes
-//! which), [`source`] and [`framing`] (the volume, transfer-function and camera options),
-//! [`info`], [`render`] ([`Renderer`]),
-//! [`counters`], [`output`] (images and atomic writes), [`metrics`], [`orientation`],
-//! [`pyramid`], [`kernel`] and [`timing`] (the hardware's frame time, Eq. 10-12). The blocks of
-//! the paper (`pyramid`, `skew`, `shear`, `warp`, `kernel`, `delay`, `emulator`) and the
-//! engines' inner loops are internals: reachable, for the tests, benches and the CLI, but hidden
-//! from these docs and without a stability promise.
+//! The crate is layered, lowest first (`docs/architecture.md`): [`data`] (the volume, its
+//! orientation, the built-in scenes, the mip pyramid), [`io`] (raw, NRRD, NIfTI, DICOM),
+//! [`geometry`] (camera, shear-warp factorization, warp), [`datapath`] (kernels, arithmetic,
+//! transfer functions, classification, shading: the numbers of one sample) and [`engine`] (the
+//! shear-warp engine, the ray caster, the emulator of the hardware). A lower layer never uses a
+//! higher one; a test checks it.
 //!
+//! The modules of the public API: [`data::volume`], [`io`] and [`data::procedural`] (volumes),
+//! [`geometry::camera`], [`datapath::transfer`], [`settings`] (every knob of every engine,
+//! typed once, and which engine takes which), [`source`] and [`framing`] (the volume,
+//! transfer-function and camera options), [`info`], [`render`] ([`Renderer`]), [`counters`],
+//! [`output`] (images and atomic writes), [`metrics`], [`data::orientation`],
+//! [`data::pyramid`], [`datapath::kernel`] and [`engine::emulator::timing`] (the hardware's
+//! frame time, Eq. 10-12). The blocks of the paper (`prepare`, `skew`, `shear`, `warp`,
+//! `delay`, `emulator`) and the engines' inner loops are internals: reachable, for the tests,
+//! benches and the CLI, but hidden from these docs and without a stability promise.
+
 //! ## Conventions, stated once
 //!
 //! - A volume is `nx x ny x nz` scalars, `x` fastest; voxel `(i, j, k)` has its centre at world
@@ -66,7 +73,7 @@
 //!
 //! - A file with an orientation (NIfTI sform/qform, NRRD `space`) places the volume in the
 //!   patient's RAS+ world (mm); the engines render in its native frame, index × spacing, with
-//!   the camera moved there rigidly ([`orientation`]).
+//!   the camera moved there rigidly ([`data::orientation`]).
 //! - Shading (`shade`) is Phong with a headlight on the gradient of the data, lighting the
 //!   classified colour before compositing.
 //!
@@ -78,66 +85,33 @@
 // The public API: load, describe, render, measure, write.
 // ---------------------------------------------------------------------------------------------
 
-pub mod camera;
 pub mod counters;
 pub mod error;
 pub mod estimate;
 pub mod framing;
 pub mod info;
-pub mod io;
-pub mod kernel;
 pub mod metrics;
-pub mod orientation;
 pub mod output;
-pub mod procedural;
-pub mod pyramid;
 pub mod render;
 pub mod settings;
 pub mod source;
 pub mod text;
-pub mod timing;
-pub mod transfer;
-pub mod volume;
 
 // ---------------------------------------------------------------------------------------------
-// Internals: the blocks of the paper and the engines' inner loops. They stay reachable for the
-// integration tests, the benches and the CLI's `trace`, but are not API: hidden from the docs,
-// with no stability promise. What a user needs from them is re-exported by `settings`.
+// The layers, lowest first: data, io, geometry, datapath, engines (`docs/architecture.md`).
 // ---------------------------------------------------------------------------------------------
 
-#[doc(hidden)]
-pub mod arith;
-#[doc(hidden)]
-pub mod classify;
-#[doc(hidden)]
+pub mod data;
 pub mod datapath;
-#[doc(hidden)]
-pub mod delay;
-#[doc(hidden)]
-pub mod emulator;
-#[doc(hidden)]
-pub mod lanes;
+pub mod engine;
+pub mod geometry;
+pub mod io;
+
 #[doc(hidden)]
 pub mod memory;
-#[doc(hidden)]
-pub mod prepare;
-#[doc(hidden)]
-pub mod ray_order;
-#[doc(hidden)]
-pub mod raycast;
-#[doc(hidden)]
-pub mod shade;
-#[doc(hidden)]
-pub mod shear;
-#[doc(hidden)]
-pub mod shearwarp;
-#[doc(hidden)]
-pub mod skew;
-#[doc(hidden)]
-pub mod warp;
 
+pub use data::pyramid::Pyramid;
+pub use data::volume::{Volume, VoxelData, VoxelType};
+pub use datapath::kernel::{Kernel, Weights, MAX_TAPS};
 pub use error::{Error, Result};
-pub use kernel::{Kernel, Weights, MAX_TAPS};
-pub use pyramid::Pyramid;
 pub use render::{Engine, RenderSettings, RenderStats, Renderer};
-pub use volume::{Volume, VoxelData, VoxelType};

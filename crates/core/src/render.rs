@@ -5,21 +5,21 @@ use std::time::Instant;
 
 use serde::Serialize;
 
-use crate::arith::Arith;
-use crate::camera::{Camera, Projection};
-use crate::classify::{Classifier, ProjectionMode};
 use crate::counters::{
     EmulatorCounters, EngineCounters, RaycastCounters, ShearWarpCounters, STATS_SCHEMA,
 };
-use crate::datapath::classifier_for;
-use crate::emulator::{self, EmulatorSettings};
+use crate::data::prepare::Prepared;
+use crate::data::pyramid::Pyramid;
+use crate::data::volume::Volume;
+use crate::datapath::arith::Arith;
+use crate::datapath::classify::{Classifier, ProjectionMode};
+use crate::datapath::sample::classifier_for;
+use crate::datapath::transfer::TransferFunction;
+use crate::engine::emulator::{self, EmulatorSettings};
+use crate::engine::raycast::{self, RaycastSettings};
+use crate::engine::shearwarp::{self, ShearWarpSettings};
+use crate::geometry::camera::{Camera, Projection};
 use crate::output::Image;
-use crate::prepare::Prepared;
-use crate::pyramid::Pyramid;
-use crate::raycast::{self, RaycastSettings};
-use crate::shearwarp::{self, ShearWarpSettings};
-use crate::transfer::TransferFunction;
-use crate::volume::Volume;
 use crate::{Error, Result};
 
 /// Which renderer computes the image.
@@ -74,7 +74,7 @@ pub struct RenderSettings {
     pub threads: Option<usize>,
     /// The emulator's deliberate faults, for control tests only.
     #[doc(hidden)]
-    pub faults: crate::emulator::Faults,
+    pub faults: crate::engine::emulator::Faults,
 }
 
 impl Default for RenderSettings {
@@ -318,7 +318,7 @@ impl<'a> Renderer<'a> {
         let image = camera.width() as u64 * camera.height() as u64 * 16;
         let (mut base, mut copy) = (0u64, 0u64);
         if self.settings.engine != Engine::Raycast {
-            if let Ok(f) = crate::shear::Factorization::for_view(
+            if let Ok(f) = crate::geometry::shear::Factorization::for_view(
                 volume.dims(),
                 volume.spacing(),
                 camera,

@@ -26,17 +26,17 @@
 //! # Ok::<(), sampar_core::Error>(())
 //! ```
 
-pub use crate::arith::{Arith, FixedFormat};
-pub use crate::classify::ProjectionMode;
-pub use crate::kernel::Kernel;
-pub use crate::lanes::LaneChoice;
-pub use crate::raycast::RaycastSettings;
+pub use crate::datapath::arith::{Arith, FixedFormat};
+pub use crate::datapath::classify::ProjectionMode;
+pub use crate::datapath::kernel::Kernel;
+pub use crate::datapath::shade::Shading;
+pub use crate::engine::raycast::RaycastSettings;
+pub use crate::engine::shearwarp::lanes::LaneChoice;
+pub use crate::engine::shearwarp::ShearWarpSettings;
+pub use crate::geometry::shear::{BaseScale, Crop};
 pub use crate::render::{Engine, RenderSettings};
-pub use crate::shade::Shading;
-pub use crate::shear::{BaseScale, Crop};
-pub use crate::shearwarp::ShearWarpSettings;
 
-use crate::orientation::Orientation;
+use crate::data::orientation::Orientation;
 use crate::{Error, Result};
 
 // ---------------------------------------------------------------------------------------------
@@ -813,9 +813,9 @@ pub fn parse_base_scale(text: &str) -> std::result::Result<BaseScale, String> {
     BaseScale::parse(text).map_err(reason)
 }
 
-/// `--preintegrate N`: 1 to [`crate::classify::MAX_PREINTEGRATE`].
+/// `--preintegrate N`: 1 to [`crate::datapath::classify::MAX_PREINTEGRATE`].
 pub fn parse_preintegrate(text: &str) -> std::result::Result<u32, String> {
-    let max = crate::classify::MAX_PREINTEGRATE;
+    let max = crate::datapath::classify::MAX_PREINTEGRATE;
     match text.trim().parse::<u32>() {
         Ok(n) if (1..=max).contains(&n) => Ok(n),
         _ => Err(format!(

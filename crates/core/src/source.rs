@@ -8,13 +8,13 @@ use std::time::Instant;
 
 use glam::DVec3;
 
+use crate::data::procedural::Scene;
+use crate::data::volume::{NonFinite, Volume, VoxelType};
+use crate::datapath::transfer::TransferFunction;
 use crate::io::{self, RawOptions};
-use crate::procedural::Scene;
 use crate::settings::Choice;
 #[cfg(feature = "clap")]
 use crate::settings::{parse_dims, parse_vec3, parse_window};
-use crate::transfer::TransferFunction;
-use crate::volume::{NonFinite, Volume, VoxelType};
 use crate::{Error, Result};
 
 /// `--orientation`: where a file's volume lies.
@@ -243,7 +243,7 @@ impl VolumeOptions {
                 let scene = Scene::parse(a.scene.as_deref().unwrap_or("blobs"))?;
                 let n = a.scene_size;
                 let spacing = a.spacing.map_or([1.0; 3], |s| s.to_array());
-                crate::volume::checked_voxel_count([n as u64; 3], scene.voxel_type())?;
+                crate::data::volume::checked_voxel_count([n as u64; 3], scene.voxel_type())?;
                 if let Some(plan) = plan {
                     plan([n; 3], scene.voxel_type(), 0)?;
                 }

@@ -25,14 +25,14 @@ use pyo3::exceptions::{PyOSError, PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyTuple};
 
+use sampar_core::data::orientation::orient;
+use sampar_core::data::procedural::Scene;
+use sampar_core::data::volume::NonFinite;
 use sampar_core::framing::{world_camera, CameraOptions, WorldCamera};
-use sampar_core::orientation::orient;
 use sampar_core::output::Image;
-use sampar_core::procedural::Scene;
 use sampar_core::render::{self, RenderSettings, RenderStats};
 use sampar_core::settings::{Opt, RenderOptions};
 use sampar_core::source::{TransferOptions, VolumeOptions};
-use sampar_core::volume::NonFinite;
 use sampar_core::{Pyramid, VoxelData};
 
 // ---------------------------------------------------------------------------------------------
@@ -585,7 +585,7 @@ impl Camera {
 #[pyclass(module = "sampar", frozen)]
 #[derive(Clone)]
 pub struct TransferFunction {
-    inner: sampar_core::transfer::TransferFunction,
+    inner: sampar_core::datapath::transfer::TransferFunction,
 }
 
 #[pymethods]
@@ -597,28 +597,30 @@ impl TransferFunction {
             .into_iter()
             .map(|(v, r, g, b, a)| [v, r, g, b, a])
             .collect();
-        let inner = sampar_core::transfer::TransferFunction::new(points, unit).map_err(core_err)?;
+        let inner = sampar_core::datapath::transfer::TransferFunction::new(points, unit)
+            .map_err(core_err)?;
         Ok(TransferFunction { inner })
     }
 
     /// A built-in preset by name (`ct-bone`, `ct-bone-shaded`, `mri`, `blobs`, ...).
     #[staticmethod]
     fn preset(name: &str) -> PyResult<Self> {
-        let inner = sampar_core::transfer::TransferFunction::preset(name).map_err(core_err)?;
+        let inner =
+            sampar_core::datapath::transfer::TransferFunction::preset(name).map_err(core_err)?;
         Ok(TransferFunction { inner })
     }
 
     /// The names of the presets.
     #[staticmethod]
     fn presets() -> Vec<&'static str> {
-        sampar_core::transfer::TransferFunction::preset_names()
+        sampar_core::datapath::transfer::TransferFunction::preset_names()
     }
 
     /// A preset name or a JSON file, as `--tf` takes it.
     #[staticmethod]
     fn load(name_or_path: &str) -> PyResult<Self> {
-        let inner =
-            sampar_core::transfer::TransferFunction::load(name_or_path).map_err(core_err)?;
+        let inner = sampar_core::datapath::transfer::TransferFunction::load(name_or_path)
+            .map_err(core_err)?;
         Ok(TransferFunction { inner })
     }
 
@@ -626,8 +628,8 @@ impl TransferFunction {
     /// `level + width/2` (`--window W,L`).
     #[staticmethod]
     fn window(width: f64, level: f64) -> PyResult<Self> {
-        let inner =
-            sampar_core::transfer::TransferFunction::window(width, level).map_err(core_err)?;
+        let inner = sampar_core::datapath::transfer::TransferFunction::window(width, level)
+            .map_err(core_err)?;
         Ok(TransferFunction { inner })
     }
 
@@ -708,7 +710,10 @@ fn resolve(
     tf: Option<&TransferFunction>,
     engine: &str,
     options: Option<&Bound<'_, PyDict>>,
-) -> PyResult<(sampar_core::transfer::TransferFunction, RenderSettings)> {
+) -> PyResult<(
+    sampar_core::datapath::transfer::TransferFunction,
+    RenderSettings,
+)> {
     let options = render_options(engine, options)?;
     let tf = match tf {
         Some(t) => t.inner.clone(),
@@ -726,7 +731,7 @@ fn camera_of(
     volume: &Volume,
     camera: Option<&Camera>,
     size: (usize, usize),
-) -> PyResult<sampar_core::camera::Camera> {
+) -> PyResult<sampar_core::geometry::camera::Camera> {
     let options = match camera {
         Some(c) => c.options(size),
         None => CameraOptions {

@@ -28,12 +28,12 @@ use axum::Router;
 use clap::Args;
 use tokio::sync::{mpsc, watch, Semaphore};
 
-use sampar_core::camera::Camera;
 use sampar_core::counters::EngineCounters;
-use sampar_core::prepare::Prepared;
-use sampar_core::procedural::Scene;
+use sampar_core::data::prepare::Prepared;
+use sampar_core::data::procedural::Scene;
+use sampar_core::datapath::transfer::TransferFunction;
+use sampar_core::geometry::camera::Camera;
 use sampar_core::render::Renderer;
-use sampar_core::transfer::TransferFunction;
 use sampar_core::{Pyramid, Volume};
 
 use crate::{bindings, load_input, CliError, RenderArgs};

@@ -17,7 +17,7 @@
 //!   (sign-extended from HighBit). RescaleSlope/RescaleIntercept are applied (CT in HU): the
 //!   volume is then `f32`, `v slope + intercept` in `f64`, rounded once.
 //! - **Place.** The voxel-to-patient transform from position, orientation and spacing
-//!   (LPS, converted to RAS+: x and y negated) orients the volume ([`crate::orientation`]),
+//!   (LPS, converted to RAS+: x and y negated) orients the volume ([`crate::data::orientation`]),
 //!   unless `--orientation ignore`.
 //! - **Multi-frame** files (enhanced CT/MR, RT dose) are one volume: frame positions from the
 //!   per-frame functional groups (PlanePositionSequence), else from GridFrameOffsetVector; the
@@ -33,7 +33,7 @@ use dicom_pixeldata::PixelDecoder;
 use glam::DVec3;
 
 use super::{checked_sizes, dicom_check, IGNORE};
-use crate::volume::NonFinite;
+use crate::data::volume::NonFinite;
 use crate::{Error, Result, Volume, VoxelData, VoxelType};
 
 /// How far a slice step may differ from the median step, as a fraction of it (0.5%: scanners
@@ -838,7 +838,7 @@ pub fn read_dicom_with(
         ras(step),
     ];
     let origin = ras(slices[0].position);
-    crate::orientation::orient(volume, columns, origin, true, "DICOM (LPS)")
+    crate::data::orientation::orient(volume, columns, origin, true, "DICOM (LPS)")
         .map_err(|reason| bad(&dir, format!("DICOM orientation: {reason}; {IGNORE}")))
 }
 

@@ -16,7 +16,7 @@ use std::fs::File;
 use std::io::{Read, Write};
 use std::path::Path;
 
-use crate::volume::{checked_voxel_count, NonFinite};
+use crate::data::volume::{checked_voxel_count, NonFinite};
 use crate::{Error, Result, Volume, VoxelData, VoxelType};
 
 pub use self::nifti::{read_nifti, write_nifti};
@@ -109,7 +109,7 @@ fn kind_of(path: &Path) -> Option<Kind> {
 ///
 /// ```
 /// use sampar_core::io::{load, write_nrrd, RawOptions};
-/// use sampar_core::procedural::Scene;
+/// use sampar_core::data::procedural::Scene;
 ///
 /// let dir = std::env::temp_dir().join(format!("sampar-load-{}", std::process::id()));
 /// std::fs::create_dir_all(&dir).unwrap();

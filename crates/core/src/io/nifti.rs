@@ -1,7 +1,7 @@
 //! NIfTI-1 single files (`.nii`, `.nii.gz`). The header is parsed by the `nifti` crate; the voxel
 //! data are read here so that their size is checked before anything is allocated.
 
-use crate::volume::NonFinite;
+use crate::data::volume::NonFinite;
 use std::io::{BufReader, Read, Write};
 use std::path::Path;
 
@@ -9,7 +9,7 @@ use ::nifti::{Endianness, NiftiHeader};
 use flate2::read::MultiGzDecoder;
 
 use super::{checked_sizes, describe, read_exactly, volume_from_bytes, write_gzip, IGNORE};
-use crate::orientation::quaternion_rotation;
+use crate::data::orientation::quaternion_rotation;
 use crate::{Error, Result, Volume, VoxelData, VoxelType};
 use glam::DVec3;
 
@@ -78,7 +78,7 @@ fn unsupported(path: &Path, reason: impl Into<String>) -> Error {
 /// scl_inter` in `f64`, stored as `f32`) unless the slope is 0 or not finite, or they are 1 and
 /// 0: transfer functions see physical units (CT in HU), as `docs/conventions.md` says. The sform
 /// (when its code is set, else the qform) places the volume in the RAS+ world
-/// ([`crate::orientation`]): the spacing is then the affine's column lengths, and a reflection
+/// ([`crate::data::orientation`]): the spacing is then the affine's column lengths, and a reflection
 /// reverses the voxels along x. Without either, voxel `(i, j, k)` is at `(i*sx, j*sy, k*sz)`.
 pub fn read_nifti(path: &Path) -> Result<Volume> {
     read_nifti_with(path, NonFinite::Refuse, None, true)
@@ -268,7 +268,7 @@ fn nifti2_header(path: &Path, raw: &[u8]) -> Result<Header> {
 /// [`read_nifti`] with non-finite voxels refused or mapped by `non_finite` (`--nan`), and the
 /// volume at index `timepoint` of a 4D file (`--timepoint`; `None` refuses a file holding more
 /// than one, naming the flag), placed in the world by its sform or qform when `orientation` is
-/// true ([`crate::orientation`]; false is `--orientation ignore`: index × pixdim).
+/// true ([`crate::data::orientation`]; false is `--orientation ignore`: index × pixdim).
 pub fn read_nifti_with(
     path: &Path,
     non_finite: NonFinite,
@@ -302,7 +302,7 @@ pub fn read_nifti_with(
     let volume = build_volume(path, &header, &layout, bytes, scale, non_finite)?;
     match header.affine(volume.spacing()).filter(|_| orientation) {
         Some((columns, origin, source)) => {
-            crate::orientation::orient(volume, columns, origin, true, &source)
+            crate::data::orientation::orient(volume, columns, origin, true, &source)
                 .map_err(|reason| bad_header(path, format!("{source}: {reason}; {IGNORE}")))
         }
         None => Ok(volume),

@@ -1,7 +1,7 @@
 //! NRRD (`NRRD0001`..`NRRD0005`): attached (`.nrrd`) or detached (`.nhdr` + data file) headers,
 //! encodings raw, gzip and ascii. Parser written from the format's description.
 
-use crate::volume::NonFinite;
+use crate::data::volume::NonFinite;
 use std::fs::File;
 use std::io::{BufRead, BufReader, Read, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
@@ -45,7 +45,7 @@ struct Header {
     /// four sizes.
     fourth: Option<FourthAxis>,
     /// The voxel-to-world affine of a file with a `space` and `space directions`: the world
-    /// steps of the three spatial axes and the origin, in RAS+ ([`crate::orientation`]), the
+    /// steps of the three spatial axes and the origin, in RAS+ ([`crate::data::orientation`]), the
     /// `space` named, and whether that space is anatomical.
     affine: Option<([DVec3; 3], DVec3, String, bool)>,
 }
@@ -702,7 +702,7 @@ pub fn read_nrrd(path: &Path) -> Result<Volume> {
 /// [`read_nrrd`] with non-finite voxels refused or mapped by `non_finite` (`--nan`), and of a
 /// 4D file the volume at index `timepoint` along its non-spatial axis (`--timepoint`; `None`
 /// refuses a file holding more than one, naming the flag), placed in the world by its `space`,
-/// `space directions` and `space origin` when `orientation` is true ([`crate::orientation`];
+/// `space directions` and `space origin` when `orientation` is true ([`crate::data::orientation`];
 /// false is `--orientation ignore`: index × spacing).
 pub fn read_nrrd_with(
     path: &Path,
@@ -713,7 +713,7 @@ pub fn read_nrrd_with(
     let h = read_header(path)?;
     let volume = read_voxels(path, &h, non_finite, timepoint)?;
     match h.affine.filter(|_| orientation) {
-        Some((columns, origin, source, anatomical)) => crate::orientation::orient(
+        Some((columns, origin, source, anatomical)) => crate::data::orientation::orient(
             volume, columns, origin, anatomical, &source,
         )
         .map_err(|reason| Error::BadHeader {
