@@ -451,6 +451,12 @@ mod tests {
 
     /// A 64 x 64 file of explicit VR little endian, 8 KiB of pixel data, as bytes.
     fn file() -> Vec<u8> {
+        file_of("1.2.840.10008.1.2.1", 0)
+    }
+
+    /// [`file`] in transfer syntax `syntax`, with `padding` zero bytes of data set trailing
+    /// padding (FFFC,FFFC) after the pixel data.
+    fn file_of(syntax: &str, padding: usize) -> Vec<u8> {
         let mut obj = InMemDicomObject::new_empty();
         obj.put(DataElement::new(
             tags::ROWS,
@@ -467,8 +473,15 @@ mod tests {
             VR::OW,
             PrimitiveValue::U16(vec![7u16; 64 * 64].into()),
         ));
+        if padding > 0 {
+            obj.put(DataElement::new(
+                dicom_core::Tag(0xFFFC, 0xFFFC),
+                VR::OB,
+                PrimitiveValue::from(vec![0u8; padding]),
+            ));
+        }
         let meta = FileMetaTableBuilder::new()
-            .transfer_syntax("1.2.840.10008.1.2.1")
+            .transfer_syntax(syntax)
             .media_storage_sop_class_uid("1.2.840.10008.5.1.4.1.1.2")
             .media_storage_sop_instance_uid("1.2.3");
         let mut bytes = Vec::new();
@@ -503,5 +516,21 @@ mod tests {
                 "a header cut at byte {n} of {pixels} passed"
             );
         }
+    }
+
+    #[test]
+    fn a_deflated_header_is_inflated_only_up_to_pixel_data() {
+        // 8 KiB of pixels followed by 64 MiB of zeros, which deflate to about 64 KiB.
+        let bytes = file_of(DEFLATED_SYNTAX, 64 << 20);
+        assert!(bytes.len() < 1 << 20, "a small file: {}", bytes.len());
+        let syntax = DEFLATED_SYNTAX.to_string();
+        // The whole data set is refused below its size, and passes above it.
+        let whole = check_structure(&bytes, 1 << 20).unwrap_err();
+        assert!(whole.contains("inflates to more than"), "{whole}");
+        assert_eq!(check_structure(&bytes, 128 << 20), Ok(syntax.clone()));
+        // The header alone passes under a limit that inflating the padding would pass: the
+        // walk stopped at Pixel Data, so reading a folder's headers never inflates a bomb's
+        // body.
+        assert_eq!(check_header(&bytes, 1 << 20), Ok((syntax, true)));
     }
 }
