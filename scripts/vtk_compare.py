@@ -24,7 +24,10 @@ What it measures
    gradient encoding is not counted) and sampar's frame_render_seconds (`render --repeat N
    --stats`, the first frame left out for the same reason and reported apart), both on
    --threads threads, alternated --rounds times frame by frame. Printed per frame: medians,
-   the ratio VTK / sampar, and the PSNRs.
+   the ratio VTK / sampar, and the PSNRs; then per sampar variant its frames/s, the
+   thread-nanoseconds per computed sample (frame time x threads / samples_computed), the
+   share of the datapath's samples computed, the lanes that ran, and the median frame's
+   setup / compositing / warp (`--stats` frame_phases).
 
 How to run
 ----------
@@ -315,7 +318,13 @@ def time_sampar(cli, frame, flags, threads, repeat):
            "--stats", stats, "-q", "-o", "/dev/null"]
     subprocess.run(list(map(str, cmd)), check=True)
     s = json.loads(stats.read_text())
-    return s["frame_render_seconds"], s.get("prepare_seconds"), s["engine_counters"]
+    counters = {**s["engine_counters"], "samples": s["samples"]}
+    # Where each frame after the first went (setup, compositing, warp), as medians.
+    phases = [f.get("frame_phases") for f in (s.get("frames") or [])[1:]]
+    if phases and all(phases):
+        counters["phases_ms"] = {k: 1e3 * statistics.median(p[k] for p in phases)
+                                 for k in phases[0]}
+    return s["frame_render_seconds"], s.get("prepare_seconds"), counters
 
 
 def ms(xs):
@@ -414,6 +423,19 @@ def main():
                 f"{vt / ms(t['default']):5.2f}x {ms(t['paper']):7.1f}ms "
                 f"{vt / ms(t['paper']):5.2f}x  {p['vtk_raw']:.2f} / {p['sampar_default']:.2f}"
                 f" / {p['sampar_paper']:.2f} dB")
+        log(f"\n{'frame':12s} {'variant':8s} {'frames/s':>8s} {'ns/sample':>9s} "
+            f"{'computed':>8s} {'lanes':>7s}  setup / compositing / warp (ms)")
+        for frame in frames:
+            r = results["frames"][frame.name]
+            for name in VARIANTS:
+                c, t = r[f"counters_{name}"], r["timing_ms"][name]["median"]
+                # Thread-nanoseconds of the frame per sample computed (the k pass run).
+                per = t * 1e6 * args.threads / max(c.get("samples_computed", 0), 1)
+                share = c.get("samples_computed", 0) / max(c["samples"], 1)
+                ph = c.get("phases_ms", {})
+                log(f"{frame.name:12s} {name:8s} {1e3 / t:8.1f} {per:9.1f} {100 * share:7.1f}% "
+                    f"{c.get('lanes', '?'):>7s}  {ph.get('setup_seconds', 0):.2f} / "
+                    f"{ph.get('composite_seconds', 0):.2f} / {ph.get('warp_seconds', 0):.2f}")
     (work / "results.json").write_text(json.dumps(results, indent=2))
     log(f"wrote {work / 'results.json'}")
 
