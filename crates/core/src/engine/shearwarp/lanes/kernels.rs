@@ -7,6 +7,7 @@
 use super::simd::Simd;
 use super::{set_bits, Liveness, RowTaps, Segments, ShadeRow, SoaRow};
 use crate::datapath::arith::WeightRow;
+use crate::datapath::kernel::MAX_TAPS;
 use crate::datapath::classify::{Classifier, EXP2M1_COEFFS, OPAQUE_TRANSMITTANCE};
 use crate::datapath::shade::Shading;
 use crate::engine::shearwarp::CHUNK;
@@ -329,25 +330,75 @@ struct Pixels<F> {
     rgb: [F; 3],
 }
 
+/// The pointers of a row's arrays, read once per row: through `&mut SoaRow` the compiler
+/// reloads each `Vec`'s pointer after every store, as a store might have changed it.
+#[derive(Clone, Copy)]
+struct RowPtrs {
+    t: *mut f32,
+    rgb: [*mut f32; 3],
+    prev: *mut f32,
+    prev_at: *mut i32,
+    prev_gradient: [*mut f32; 3],
+}
+
+impl RowPtrs {
+    #[inline(always)]
+    fn of(row: &mut SoaRow) -> RowPtrs {
+        let [g0, g1, g2] = &mut row.prev_gradient;
+        RowPtrs {
+            t: row.t.as_mut_ptr(),
+            rgb: [
+                row.red.as_mut_ptr(),
+                row.green.as_mut_ptr(),
+                row.blue.as_mut_ptr(),
+            ],
+            prev: row.prev.as_mut_ptr(),
+            prev_at: row.prev_at.as_mut_ptr() as *mut i32,
+            prev_gradient: [g0.as_mut_ptr(), g1.as_mut_ptr(), g2.as_mut_ptr()],
+        }
+    }
+}
+
+/// The k taps' planes of a row as pointers, read once per row.
+#[derive(Clone, Copy)]
+struct Planes {
+    at: [*const f32; MAX_TAPS],
+    len: usize,
+}
+
+impl Planes {
+    #[inline(always)]
+    fn of(planes: &[&[f32]]) -> Planes {
+        let mut at = [std::ptr::null(); MAX_TAPS];
+        for (a, p) in at.iter_mut().zip(planes) {
+            *a = p.as_ptr();
+        }
+        Planes {
+            at,
+            len: planes.len(),
+        }
+    }
+}
+
 impl<F: Copy> Pixels<F> {
     #[inline(always)]
-    unsafe fn load<S: Simd<F = F>>(row: &SoaRow, at: usize) -> Pixels<F> {
+    unsafe fn load<S: Simd<F = F>>(row: &RowPtrs, at: usize) -> Pixels<F> {
         Pixels {
-            t: S::load(row.t.as_ptr().add(at)),
+            t: S::load(row.t.add(at)),
             rgb: [
-                S::load(row.red.as_ptr().add(at)),
-                S::load(row.green.as_ptr().add(at)),
-                S::load(row.blue.as_ptr().add(at)),
+                S::load(row.rgb[0].add(at)),
+                S::load(row.rgb[1].add(at)),
+                S::load(row.rgb[2].add(at)),
             ],
         }
     }
 
     #[inline(always)]
-    unsafe fn store<S: Simd<F = F>>(self, row: &mut SoaRow, at: usize) {
-        S::store(row.t.as_mut_ptr().add(at), self.t);
-        S::store(row.red.as_mut_ptr().add(at), self.rgb[0]);
-        S::store(row.green.as_mut_ptr().add(at), self.rgb[1]);
-        S::store(row.blue.as_mut_ptr().add(at), self.rgb[2]);
+    unsafe fn store<S: Simd<F = F>>(self, row: &RowPtrs, at: usize) {
+        S::store(row.t.add(at), self.t);
+        S::store(row.rgb[0].add(at), self.rgb[0]);
+        S::store(row.rgb[1].add(at), self.rgb[1]);
+        S::store(row.rgb[2].add(at), self.rgb[2]);
     }
 
     /// Compositing (`classify::Composite::add`) in the lanes of `mask`: `C += T a c` and
@@ -376,7 +427,7 @@ impl<F: Copy> Pixels<F> {
 /// read).
 #[inline(always)]
 unsafe fn previous_sample<S: Simd>(
-    row: &SoaRow,
+    row: &RowPtrs,
     at: usize,
     act: u32,
     k: u32,
@@ -386,29 +437,25 @@ unsafe fn previous_sample<S: Simd>(
     if !segments || k == 0 {
         return (0, s);
     }
-    let prev_at = S::load_i(row.prev_at.as_ptr().add(at) as *const i32);
+    let prev_at = S::load_i(row.prev_at.add(at));
     let valid = S::bits(S::eq_i(prev_at, S::splat_i(k as i32 - 1))) & act;
-    (valid, S::load(row.prev.as_ptr().add(at)))
+    (valid, S::load(row.prev.add(at)))
 }
 
 /// Records the samples `s` of slice `k` in the lanes `act` as their next segments' starts.
 #[inline(always)]
-unsafe fn store_sample<S: Simd>(row: &mut SoaRow, at: usize, act: u32, k: u32, s: S::F) {
+unsafe fn store_sample<S: Simd>(row: &RowPtrs, at: usize, act: u32, k: u32, s: S::F) {
     let mask = S::mask(act);
-    S::blend_store(row.prev.as_mut_ptr().add(at), s, mask);
-    S::blend_store_i(
-        row.prev_at.as_mut_ptr().add(at) as *mut i32,
-        S::splat_i(k as i32),
-        mask,
-    );
+    S::blend_store(row.prev.add(at), s, mask);
+    S::blend_store_i(row.prev_at.add(at), S::splat_i(k as i32), mask);
 }
 
 /// The k pass of the `LANES` columns at `at`: `dot(wk, [planes[n][c] for n])`.
 #[inline(always)]
-unsafe fn k_pass<S: Simd>(planes: &[&[f32]], wk: &WeightRow<f32>, at: usize) -> S::F {
+unsafe fn k_pass<S: Simd>(planes: &Planes, wk: &WeightRow<f32>, at: usize) -> S::F {
     let mut s = S::splat(0.0);
-    for (n, plane) in planes.iter().enumerate() {
-        let b = S::load(plane.as_ptr().add(at));
+    for n in 0..planes.len {
+        let b = S::load(planes.at[n].add(at));
         s = S::add(s, S::mul(S::splat(wk.w[n]), b));
     }
     s
@@ -455,6 +502,8 @@ unsafe fn composite_row_n<S: Simd, const STEPS: usize>(args: CompositeArgs<'_, '
         mut liveness,
     } = args;
     let span = row.t.len();
+    let row = RowPtrs::of(row);
+    let planes = Planes::of(planes);
     let k = liveness.k;
     let lane_bits = (1u32 << S::LANES) - 1;
     let (mut composited, mut computed) = (0, 0);
@@ -469,15 +518,15 @@ unsafe fn composite_row_n<S: Simd, const STEPS: usize>(args: CompositeArgs<'_, '
             if act == 0 {
                 continue;
             }
-            let s = k_pass::<S>(planes, wk, at);
+            let s = k_pass::<S>(&planes, wk, at);
             // The lanes with a sample at the previous slice, and that sample.
-            let (valid, p) = previous_sample::<S>(row, at, act, k, segments.is_some(), s);
+            let (valid, p) = previous_sample::<S>(&row, at, act, k, segments.is_some(), s);
             // Every value of the segments (or of the samples alone) lies in `lo ..= hi`
             // lane by lane: where all of them read transparent entries, nothing changes.
             let bounds = (S::min(p, s), S::max(p, s));
             if may_be_visible::<S>(bounds.0, bounds.1, classifier) {
                 // The pixels stay in registers through the slice's compositing steps.
-                let mut px = Pixels::load::<S>(row, at);
+                let mut px = Pixels::load::<S>(&row, at);
                 if let Some(seg) = segments.filter(|_| valid != 0) {
                     // The values between the previous slice's samples and these.
                     let d = S::sub(s, p);
@@ -496,12 +545,12 @@ unsafe fn composite_row_n<S: Simd, const STEPS: usize>(args: CompositeArgs<'_, '
                 }
                 let q = classify::<S>(s, classifier, r.as_ptr().add(at));
                 px.over::<S>(&q, S::mask(act));
-                px.store::<S>(row, at);
+                px.store::<S>(&row, at);
                 opaque |= (px.dark::<S>() & act) << (v * S::LANES);
             }
             if segments.is_some() {
                 // These samples are the next segments' starts.
-                store_sample::<S>(row, at, act, k, s);
+                store_sample::<S>(&row, at, act, k, s);
             }
         }
         liveness.turned_opaque(c, opaque);
@@ -590,6 +639,13 @@ pub(crate) unsafe fn composite_row_shaded<S: Simd>(
         mut liveness,
     } = args;
     let span = row.t.len();
+    let row = RowPtrs::of(row);
+    let planes = Planes::of(planes);
+    let gradient = [
+        Planes::of(gradient[0]),
+        Planes::of(gradient[1]),
+        Planes::of(gradient[2]),
+    ];
     let k = liveness.k;
     let lane_bits = (1u32 << S::LANES) - 1;
     let (mut composited, mut computed) = (0, 0);
@@ -605,11 +661,11 @@ pub(crate) unsafe fn composite_row_shaded<S: Simd>(
                 continue;
             }
             // The k passes of the value and of the gradient, and the light.
-            let s = k_pass::<S>(planes, wk, at);
+            let s = k_pass::<S>(&planes, wk, at);
             let g = [
-                k_pass::<S>(gradient[0], wk, at),
-                k_pass::<S>(gradient[1], wk, at),
-                k_pass::<S>(gradient[2], wk, at),
+                k_pass::<S>(&gradient[0], wk, at),
+                k_pass::<S>(&gradient[1], wk, at),
+                k_pass::<S>(&gradient[2], wk, at),
             ];
             let l = [
                 S::load(shade.lights[0].as_ptr().add(at)),
@@ -619,18 +675,18 @@ pub(crate) unsafe fn composite_row_shaded<S: Simd>(
             // The lanes with a sample at the previous slice, and that sample; whether
             // anything of the segments (or of the samples alone) may be visible (as in
             // `composite_row`: shading changes no opacity).
-            let (valid, p) = previous_sample::<S>(row, at, act, k, segments.is_some(), s);
+            let (valid, p) = previous_sample::<S>(&row, at, act, k, segments.is_some(), s);
             let bounds = (S::min(p, s), S::max(p, s));
             if may_be_visible::<S>(bounds.0, bounds.1, classifier) {
                 // The pixels stay in registers through the slice's compositing steps.
-                let mut px = Pixels::load::<S>(row, at);
+                let mut px = Pixels::load::<S>(&row, at);
                 if let Some(seg) = segments.filter(|_| valid != 0) {
                     // The values and gradients between the previous slice's samples and
                     // these.
                     let pg = [
-                        S::load(row.prev_gradient[0].as_ptr().add(at)),
-                        S::load(row.prev_gradient[1].as_ptr().add(at)),
-                        S::load(row.prev_gradient[2].as_ptr().add(at)),
+                        S::load(row.prev_gradient[0].add(at)),
+                        S::load(row.prev_gradient[1].add(at)),
+                        S::load(row.prev_gradient[2].add(at)),
                     ];
                     let d = S::sub(s, p);
                     let dg = [
@@ -659,15 +715,15 @@ pub(crate) unsafe fn composite_row_shaded<S: Simd>(
                 let q = classify::<S>(s, classifier, r.as_ptr().add(at));
                 let q = lighted::<S>(q, lit::<S>(g, l, shade.flat, shade.shading));
                 px.over::<S>(&q, S::mask(act));
-                px.store::<S>(row, at);
+                px.store::<S>(&row, at);
                 opaque |= (px.dark::<S>() & act) << (v * S::LANES);
             }
             if segments.is_some() {
                 // These samples and gradients are the next segments' starts.
-                store_sample::<S>(row, at, act, k, s);
+                store_sample::<S>(&row, at, act, k, s);
                 let mask = S::mask(act);
                 for (a, ga) in g.iter().enumerate() {
-                    S::blend_store(row.prev_gradient[a].as_mut_ptr().add(at), *ga, mask);
+                    S::blend_store(row.prev_gradient[a].add(at), *ga, mask);
                 }
             }
         }
