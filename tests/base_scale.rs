@@ -139,14 +139,15 @@ fn emulator_and_oracle_keep_the_bits_at_every_scale() {
                 );
                 assert_eq!(sa.samples, sb.samples);
                 assert_eq!(sb.engine_counters.base_scale(), Some(scale));
-                let classifier = sampar::datapath::sample::classifier_for(
-                    &tf,
-                    p.base().value_range(),
+                let classifier = sw.shearwarp.classifier(&tf, p.base().value_range());
+                let oracle = sampar::engine::shearwarp::oracle::render(
+                    &p,
+                    &classifier,
+                    camera,
                     &sw.shearwarp,
-                );
-                let oracle = sampar::engine::oracle::render(&p, &classifier, camera, &sw.shearwarp)
-                    .unwrap()
-                    .0;
+                )
+                .unwrap()
+                .0;
                 assert!(
                     same_bits(&a, &oracle),
                     "scale {scale} {kernel:?}: oracle differs"

@@ -6,7 +6,6 @@ use glam::DVec3;
 use proptest::prelude::*;
 use sampar::data::procedural::Scene;
 use sampar::datapath::arith::{Arith, FixedFormat};
-use sampar::datapath::sample::classifier_for;
 use sampar::datapath::transfer::TransferFunction;
 use sampar::engine::shearwarp::lanes::LaneChoice;
 use sampar::geometry::camera::{Camera, Projection};
@@ -59,8 +58,8 @@ fn run(
 
 /// The ray-order oracle's image of the same view.
 fn oracle(p: &Pyramid, camera: &Camera, tf: &TransferFunction, s: &RenderSettings) -> Image {
-    let classifier = classifier_for(tf, p.base().value_range(), &s.shearwarp);
-    sampar::engine::oracle::render(p, &classifier, camera, &s.shearwarp)
+    let classifier = s.shearwarp.classifier(tf, p.base().value_range());
+    sampar::engine::shearwarp::oracle::render(p, &classifier, camera, &s.shearwarp)
         .unwrap()
         .0
 }

@@ -7,7 +7,6 @@ use glam::DVec3;
 use sampar::data::procedural::Scene;
 use sampar::datapath::arith::{Arith, FixedFormat};
 use sampar::datapath::classify::ProjectionMode;
-use sampar::datapath::sample::classifier_for;
 use sampar::datapath::transfer::TransferFunction;
 use sampar::geometry::camera::{Camera, Projection};
 use sampar::output::Image;
@@ -199,10 +198,15 @@ fn modes_give_the_same_bits_in_every_lane_skip_thread_count_oracle_and_emulator(
                 let mut s = settings(Engine::ShearWarp, mode);
                 s.shearwarp.arith = arith;
                 let image = run(&p, camera, &tf, &s);
-                let classifier = classifier_for(&tf, p.base().value_range(), &s.shearwarp);
-                let oracle = sampar::engine::oracle::render(&p, &classifier, camera, &s.shearwarp)
-                    .unwrap()
-                    .0;
+                let classifier = s.shearwarp.classifier(&tf, p.base().value_range());
+                let oracle = sampar::engine::shearwarp::oracle::render(
+                    &p,
+                    &classifier,
+                    camera,
+                    &s.shearwarp,
+                )
+                .unwrap()
+                .0;
                 assert!(
                     same_bits(&image, &oracle),
                     "{mode:?} {arith:?}: oracle rmse {}",

@@ -3,7 +3,7 @@
 //! `--orientation ignore`.
 
 use glam::{DMat3, DVec3};
-use sampar::data::orientation::{orient, quaternion_rotation};
+use sampar::data::orientation::quaternion_rotation;
 use sampar::io::{self, RawOptions};
 use sampar::output::Image;
 use sampar::Volume;
@@ -474,7 +474,7 @@ fn anatomical_views_of_oriented_data() {
 fn orientation_round_trips_through_the_writers_and_info_prints_it() {
     let ras = ras_volume();
     let (stored, columns, origin) = las_storage(&ras);
-    let oriented = orient(stored, columns, origin, true, "test").unwrap();
+    let oriented = stored.oriented(columns, origin, true, "test").unwrap();
     let o = oriented.orientation().unwrap().clone();
     // The reflection is gone, and the voxels are RAS-ordered along x again.
     assert_eq!(o.axis_codes(), "RIA");

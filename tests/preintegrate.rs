@@ -9,8 +9,8 @@ use proptest::prelude::*;
 use sampar::data::procedural::Scene;
 use sampar::datapath::arith::{Arith, Arithmetic, FixedArith, FixedFormat, FloatArith};
 use sampar::datapath::classify::{between_f32, SubSteps, MAX_PREINTEGRATE};
-use sampar::datapath::sample::classifier_for;
 use sampar::datapath::transfer::TransferFunction;
+use sampar::engine::shearwarp::ShearWarpSettings;
 use sampar::geometry::camera::{Camera, Projection};
 use sampar::geometry::shear::BaseScale;
 use sampar::output::Image;
@@ -41,19 +41,16 @@ fn run(
 }
 
 fn oracle(p: &Pyramid, camera: &Camera, tf: &TransferFunction, s: &RenderSettings) -> Image {
-    let classifier = classifier_for(tf, p.base().value_range(), &s.shearwarp);
-    sampar::engine::oracle::render(p, &classifier, camera, &s.shearwarp)
+    let classifier = s.shearwarp.classifier(tf, p.base().value_range());
+    sampar::engine::shearwarp::oracle::render(p, &classifier, camera, &s.shearwarp)
         .unwrap()
         .0
 }
 
 #[test]
 fn sub_steps_are_j_over_n_and_their_exponents_add_up_to_the_step() {
-    let classifier = classifier_for(
-        &TransferFunction::preset("shell").unwrap(),
-        (0.0, 255.0),
-        &Default::default(),
-    );
+    let classifier = ShearWarpSettings::default()
+        .classifier(&TransferFunction::preset("shell").unwrap(), (0.0, 255.0));
     for n in 1..=MAX_PREINTEGRATE {
         let steps = SubSteps::new(n);
         assert_eq!(steps.n(), n);

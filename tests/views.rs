@@ -237,7 +237,6 @@ fn render_scene(
 mod crop {
     use glam::DVec3;
     use sampar::data::procedural::Scene;
-    use sampar::datapath::sample::classifier_for;
     use sampar::datapath::transfer::TransferFunction;
     use sampar::engine::shearwarp::lanes::LaneChoice;
     use sampar::geometry::camera::{Camera, Projection};
@@ -295,10 +294,15 @@ mod crop {
                     run(&p, camera, &tf, &w)
                 };
                 assert!(!same_bits(&image, &whole), "the crop changes the image");
-                let classifier = classifier_for(&tf, p.base().value_range(), &s.shearwarp);
-                let oracle = sampar::engine::oracle::render(&p, &classifier, camera, &s.shearwarp)
-                    .unwrap()
-                    .0;
+                let classifier = s.shearwarp.classifier(&tf, p.base().value_range());
+                let oracle = sampar::engine::shearwarp::oracle::render(
+                    &p,
+                    &classifier,
+                    camera,
+                    &s.shearwarp,
+                )
+                .unwrap()
+                .0;
                 assert!(
                     same_bits(&image, &oracle),
                     "oracle: rmse {}",

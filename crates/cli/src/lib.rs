@@ -301,11 +301,11 @@ pub(crate) fn load_input(a: &VolumeArgs) -> Result<Input, CliError> {
     Ok(a.load()?)
 }
 
-/// [`load_input`] that runs `plan` (what the whole command needs, [`sampar_core::memory::PlanCheck`])
+/// [`load_input`] that runs `plan` (what the whole command needs, [`sampar_core::io::plan::PlanCheck`])
 /// once the volume's size is known and before its voxels are read or made.
 pub(crate) fn load_input_planned(
     a: &VolumeArgs,
-    plan: Option<sampar_core::memory::PlanCheck>,
+    plan: Option<sampar_core::io::plan::PlanCheck>,
 ) -> Result<Input, CliError> {
     Ok(a.load_planned(plan)?)
 }

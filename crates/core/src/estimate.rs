@@ -159,10 +159,10 @@ pub fn render_estimate(
 }
 
 /// The occupancy bits one transfer function can use on `axes`: every level up to `highest`
-/// and every core (`shearwarp::MAX_CORES`), rows rounded up to whole words and a summary word
+/// and every core (`prepare::MAX_CORES`), rows rounded up to whole words and a summary word
 /// a row, as `prepare::Occupancy` stores them.
 fn occupancy_bytes(shape: &Shape, highest: u32, axes: &[bool; 3]) -> u64 {
-    let cores = crate::engine::shearwarp::MAX_CORES as u64;
+    let cores = crate::data::prepare::MAX_CORES as u64;
     (0..=highest)
         .flat_map(|l| {
             let d = shape.level_dims(l);

@@ -82,33 +82,42 @@
 #![deny(missing_docs)]
 
 // ---------------------------------------------------------------------------------------------
-// The public API: load, describe, render, measure, write.
+// The layers, lowest first (`docs/architecture.md`; `tests/layers.rs` checks that no module uses
+// a layer above its own), kept in that order here. The base: errors, text, images and atomic writes, the memory limit,
+// the CPU's features.
+// ---------------------------------------------------------------------------------------------
+
+#[doc(hidden)]
+pub mod cpu;
+pub mod error;
+#[doc(hidden)]
+pub mod memory;
+pub mod output;
+pub mod text;
+
+pub mod data;
+
+pub mod io;
+
+pub mod geometry;
+
+pub mod datapath;
+
+pub mod engine;
+
+// ---------------------------------------------------------------------------------------------
+// The facade on top: one renderer for every engine, its settings and options, what it counted,
+// and what is reported about a volume or a frame.
 // ---------------------------------------------------------------------------------------------
 
 pub mod counters;
-pub mod error;
 pub mod estimate;
 pub mod framing;
 pub mod info;
 pub mod metrics;
-pub mod output;
 pub mod render;
 pub mod settings;
 pub mod source;
-pub mod text;
-
-// ---------------------------------------------------------------------------------------------
-// The layers, lowest first: data, io, geometry, datapath, engines (`docs/architecture.md`).
-// ---------------------------------------------------------------------------------------------
-
-pub mod data;
-pub mod datapath;
-pub mod engine;
-pub mod geometry;
-pub mod io;
-
-#[doc(hidden)]
-pub mod memory;
 
 pub use data::pyramid::Pyramid;
 pub use data::volume::{Volume, VoxelData, VoxelType};

@@ -13,7 +13,6 @@ use crate::data::pyramid::Pyramid;
 use crate::data::volume::Volume;
 use crate::datapath::arith::Arith;
 use crate::datapath::classify::{Classifier, ProjectionMode};
-use crate::datapath::sample::classifier_for;
 use crate::datapath::transfer::TransferFunction;
 use crate::engine::emulator::{self, EmulatorSettings};
 use crate::engine::raycast::{self, RaycastSettings};
@@ -210,7 +209,7 @@ impl<'a> Renderer<'a> {
         pool: rayon::ThreadPool,
         prepare_seconds: f64,
     ) -> Renderer<'a> {
-        let classifier = classifier_for(tf, prepared.value_range(), &settings.shearwarp);
+        let classifier = settings.shearwarp.classifier(tf, prepared.value_range());
         Renderer {
             prepared,
             tf: tf.clone(),

@@ -193,9 +193,9 @@ impl VolumeOptions {
     }
 
     /// [`VolumeOptions::load`] that runs `plan` (what the whole command needs,
-    /// [`crate::memory::PlanCheck`]) once the volume's size is known and before its voxels
+    /// [`crate::io::plan::PlanCheck`]) once the volume's size is known and before its voxels
     /// are read or made.
-    pub fn load_planned(&self, plan: Option<crate::memory::PlanCheck>) -> Result<Loaded> {
+    pub fn load_planned(&self, plan: Option<crate::io::plan::PlanCheck>) -> Result<Loaded> {
         let a = self;
         let start = Instant::now();
         if a.max_voxels == Some(0) {
@@ -225,7 +225,7 @@ impl VolumeOptions {
                     series: a.series.clone(),
                 };
                 let mut volume = match plan {
-                    Some(plan) => crate::memory::with_plan(plan, || io::load(path, &raw))?,
+                    Some(plan) => crate::io::plan::with_plan(plan, || io::load(path, &raw))?,
                     None => io::load(path, &raw)?,
                 };
                 if let Some(s) = a.spacing {

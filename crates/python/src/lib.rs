@@ -25,7 +25,6 @@ use pyo3::exceptions::{PyOSError, PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyTuple};
 
-use sampar_core::data::orientation::orient;
 use sampar_core::data::procedural::Scene;
 use sampar_core::data::volume::NonFinite;
 use sampar_core::framing::{world_camera, CameraOptions, WorldCamera};
@@ -291,16 +290,13 @@ impl Volume {
                 }
                 let column = |c: usize| DVec3::new(m[0][c], m[1][c], m[2][c]);
                 let plain = sampar_core::Volume::new(dims, [1.0; 3], data).map_err(core_err)?;
-                orient(
-                    plain,
-                    [column(0), column(1), column(2)],
-                    column(3),
-                    true,
-                    "affine",
-                )
-                .map_err(|reason| {
-                    PyValueError::new_err(format!("the affine cannot place the volume: {reason}"))
-                })?
+                plain
+                    .oriented([column(0), column(1), column(2)], column(3), true, "affine")
+                    .map_err(|reason| {
+                        PyValueError::new_err(format!(
+                            "the affine cannot place the volume: {reason}"
+                        ))
+                    })?
             }
         };
         Ok(Volume {

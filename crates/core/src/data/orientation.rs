@@ -19,14 +19,14 @@
 //!
 //! ```
 //! use glam::DVec3;
-//! use sampar_core::data::orientation::{orient, Orientation};
+//! use sampar_core::data::orientation::Orientation;
 //! use sampar_core::Volume;
 //!
 //! // Storage left-to-right (x pointing to the patient's left): a reflection, so the voxels are
 //! // reversed along x and the rotation left is the identity.
 //! let volume = Volume::from_fn_f32([3, 1, 1], [1.0; 3], |i, _, _| i as f32)?;
 //! let columns = [DVec3::new(-2.0, 0.0, 0.0), DVec3::Y, DVec3::Z];
-//! let volume = orient(volume, columns, DVec3::ZERO, true, "sform").unwrap();
+//! let volume = volume.oriented(columns, DVec3::ZERO, true, "sform").unwrap();
 //! let o: &Orientation = volume.orientation().unwrap();
 //! assert_eq!(volume.spacing(), [2.0, 1.0, 1.0]);
 //! assert_eq!(volume.value(0, 0, 0), 2.0); // the voxel furthest to the patient's left
@@ -35,9 +35,6 @@
 //! ```
 
 use glam::{DMat3, DVec3};
-
-use crate::data::volume::{MAX_SPACING, MIN_SPACING};
-use crate::{Volume, VoxelData};
 
 /// How far from perpendicular (the cosine of the angle) two voxel axes of a file may be and
 /// still be taken as perpendicular: single-precision storage of an oblique affine leaves about
@@ -155,31 +152,19 @@ impl Orientation {
     }
 }
 
-/// Places `volume` in the world by a file's voxel-to-world affine: `columns[a]` is the world
-/// step of one voxel along index axis `a` and `origin` the world position of voxel `(0, 0, 0)`.
-///
-/// The spacing becomes the column lengths; a reflection is removed by reversing the voxels
-/// along x (module docs). The error says what is wrong with the affine; the reader adds the
-/// file's name and the way out (`--orientation ignore`).
-pub fn orient(
-    volume: Volume,
+/// The placement of a file's voxel-to-world affine: `columns[a]` is the world step of one voxel
+/// along index axis `a`, of length `spacing[a]` (checked by the caller), `origin` the world
+/// position of voxel `(0, 0, 0)` and `nx` the voxels along x. Returns the orientation and
+/// whether the voxels must be reversed along x to remove a reflection (module docs); the error
+/// says what is wrong with the affine.
+pub fn from_affine(
     columns: [DVec3; 3],
+    spacing: [f64; 3],
     origin: DVec3,
+    nx: usize,
     anatomical: bool,
     source: &str,
-) -> std::result::Result<Volume, String> {
-    // Step 1: the spacing, from the column lengths.
-    if !origin.is_finite() || columns.iter().any(|c| !c.is_finite()) {
-        return Err("its affine holds a non-finite number".into());
-    }
-    let spacing = columns.map(|c| c.length());
-    if let Some(a) = (0..3).find(|&a| !(MIN_SPACING..=MAX_SPACING).contains(&spacing[a])) {
-        return Err(format!(
-            "its voxel axis {a} has length {} in the world; a voxel's step must be between \
-             {MIN_SPACING:e} and {MAX_SPACING:e}",
-            spacing[a]
-        ));
-    }
+) -> std::result::Result<(Orientation, bool), String> {
     let mut axes = [0, 1, 2].map(|a| columns[a] / spacing[a]);
 
     // Step 2: the axes must be perpendicular (a rigid placement); tidy the f32 storage noise.
@@ -210,12 +195,10 @@ pub fn orient(
     let mut origin = origin;
 
     // Step 3: a reflection becomes a reversal of x: voxel i' = nx - 1 - i.
-    let dims = volume.dims();
-    let mut volume = volume;
-    if rotation.determinant() < 0.0 {
-        origin += columns[0] * (dims[0] - 1) as f64;
+    let reflected = rotation.determinant() < 0.0;
+    if reflected {
+        origin += columns[0] * (nx - 1) as f64;
         rotation = DMat3::from_cols(-axes[0], axes[1], axes[2]);
-        volume = reversed_x(volume);
     }
     let orientation = Orientation {
         rotation,
@@ -223,28 +206,7 @@ pub fn orient(
         anatomical,
         source: source.to_string(),
     };
-    volume
-        .respaced(spacing)
-        .map(|v| v.with_orientation(Some(orientation)))
-        .map_err(|e| e.to_string())
-}
-
-/// The same volume with each row of voxels reversed along x.
-fn reversed_x(volume: Volume) -> Volume {
-    let nx = volume.dims()[0];
-    let (dims, spacing) = (volume.dims(), volume.spacing());
-    let (mapped, (t, count)) = (volume.non_finite_mapped(), volume.time_point());
-    let mut data = volume.into_data();
-    match &mut data {
-        VoxelData::U8(v) => v.chunks_mut(nx).for_each(<[u8]>::reverse),
-        VoxelData::U16(v) => v.chunks_mut(nx).for_each(<[u16]>::reverse),
-        VoxelData::I16(v) => v.chunks_mut(nx).for_each(<[i16]>::reverse),
-        VoxelData::F32(v) => v.chunks_mut(nx).for_each(<[f32]>::reverse),
-    }
-    Volume::new(dims, spacing, data)
-        .expect("the same voxels, reordered")
-        .with_non_finite_mapped(mapped)
-        .with_time_point(t, count)
+    Ok((orientation, reflected))
 }
 
 /// The rotation of a NIfTI qform: its quaternion `(b, c, d)` (with `a = sqrt(1 - b² - c² - d²)`;

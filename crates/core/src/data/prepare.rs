@@ -42,9 +42,10 @@ pub struct Prepared<'a> {
 }
 
 /// One skewed memory of [`Prepared::skewed_modules`]: its key and its modules (`Vec<Vec<V>>`
-/// for the arithmetic's value type `V`).
+/// for the arithmetic's value type `V`). The key is the emulator's own (pipelines, level,
+/// arithmetic), held as `Any` so that the data layer need not know the datapath's types.
 struct SkewedModules {
-    key: (usize, u32, crate::datapath::arith::Arith),
+    key: Arc<dyn std::any::Any + Send + Sync>,
     modules: Arc<dyn std::any::Any + Send + Sync>,
     bytes: u64,
 }
@@ -57,7 +58,7 @@ pub struct SliceLevel<'a> {
 }
 
 /// Bytes of every occupancy one transfer function can use: each level, axis and core (at
-/// most [`crate::engine::shearwarp::MAX_CORES`]), rows rounded up to whole words as [`Occupancy`]
+/// most [`MAX_CORES`]), rows rounded up to whole words as [`Occupancy`]
 /// stores them. [`Prepared::occupancy`] keeps at least this much, so that one frame's own
 /// occupancies never push each other out (a thin volume's short rows round up far beyond
 /// [`OCCUPANCY_BITS_PER_VOXEL`]).
@@ -74,13 +75,17 @@ fn one_function_occupancy_bytes(pyramid: &Pyramid) -> u64 {
             })
         })
         .fold(0, u64::saturating_add);
-    per_core.saturating_mul(crate::engine::shearwarp::MAX_CORES as u64)
+    per_core.saturating_mul(MAX_CORES as u64)
 }
 
 enum SliceData<'a> {
     Borrowed(&'a VoxelData),
     Owned(VoxelData),
 }
+
+/// The most transparent cores that empty-space skipping tests (each costs an occupancy per
+/// level and a test per worked row). The occupancies are kept here, so the bound is too.
+pub const MAX_CORES: usize = 4;
 
 /// What [`Prepared::occupancy`] keeps, in bits per voxel of the volume: one bit per voxel is
 /// one core's occupancy of level 0 for one axis, so 16 hold every level (about 1.15 times
@@ -107,17 +112,21 @@ impl<'a> Prepared<'a> {
         }
     }
 
-    /// The skewed memory of `key` (pipelines, level, arithmetic), laid out by `build` on first
-    /// use and kept for every later frame.
-    pub(crate) fn skewed_modules<V: Send + Sync + 'static>(
+    /// The skewed memory of `key` (the emulator's: pipelines, level, arithmetic), laid out by
+    /// `build` on first use and kept for every later frame.
+    pub(crate) fn skewed_modules<K, V>(
         &self,
-        key: (usize, u32, crate::datapath::arith::Arith),
+        key: K,
         build: impl FnOnce() -> Vec<Vec<V>>,
-    ) -> Arc<Vec<Vec<V>>> {
+    ) -> Arc<Vec<Vec<V>>>
+    where
+        K: PartialEq + Send + Sync + 'static,
+        V: Send + Sync + 'static,
+    {
         let find = |cache: &[SkewedModules]| {
             cache
                 .iter()
-                .find(|e| e.key == key)
+                .find(|e| e.key.downcast_ref::<K>() == Some(&key))
                 .and_then(|e| e.modules.clone().downcast::<Vec<Vec<V>>>().ok())
         };
         if let Some(m) = find(&self.skewed.lock().expect("skewed memory cache")) {
@@ -132,7 +141,7 @@ impl<'a> Prepared<'a> {
         }
         let words: usize = built.iter().map(Vec::len).sum();
         cache.push(SkewedModules {
-            key,
+            key: Arc::new(key),
             modules: built.clone(),
             bytes: (words * std::mem::size_of::<V>()) as u64,
         });
@@ -573,7 +582,7 @@ mod tests {
                 .unwrap();
         let pyramid = Pyramid::new(Arc::new(v));
         let prepared = Prepared::new(&pyramid);
-        let cores = crate::engine::shearwarp::MAX_CORES as u32;
+        let cores = MAX_CORES as u32;
         let core = |n: u32| (0.0, 1.0 + n as f64);
         let keys: Vec<(usize, u32, u32)> = (0..3)
             .flat_map(|axis| {

@@ -32,6 +32,15 @@
 use crate::{Volume, VoxelData};
 use std::sync::{Arc, OnceLock};
 
+/// One level's voxels in an engine's normalized axes, as its datapath values:
+/// `values[i + n_i (j + n_j k)]`. The datapath reads a level through it, whoever filled it.
+pub struct LevelField<V> {
+    /// `(n_i, n_j, n_k)` in the normalized axes.
+    pub dims: [usize; 3],
+    /// The voxels, `i` fastest.
+    pub values: Vec<V>,
+}
+
 /// The level-`level` position of level-0 position `x0`: `(x0 - (D - 1)/2) / D`, `D = 2^level`
 /// (the scale-up coordinates of §4.2; `docs/datapath.md`, the level positions). It maps the centre of a
 /// level-`L` voxel, `D i' + (D - 1)/2`, to `i'`.

@@ -2,7 +2,9 @@
 //!
 //! Voxel `(i, j, k)` sits at world `(i*sx, j*sy, k*sz)` (`docs/conventions.md`).
 
-use crate::data::orientation::Orientation;
+use glam::DVec3;
+
+use crate::data::orientation::{self, Orientation};
 use crate::{Error, Result};
 
 /// The smallest and largest spacing a volume may have, in world units per voxel: beyond them
@@ -343,6 +345,59 @@ impl Volume {
     pub fn with_orientation(mut self, orientation: Option<Orientation>) -> Volume {
         self.orientation = orientation;
         self
+    }
+
+    /// This volume placed in the world by a file's voxel-to-world affine: `columns[a]` is the
+    /// world step of one voxel along index axis `a` and `origin` the world position of voxel
+    /// `(0, 0, 0)` ([`crate::data::orientation`]).
+    ///
+    /// The spacing becomes the column lengths; a reflection is removed by reversing the voxels
+    /// along x. The error says what is wrong with the affine; the reader adds the file's name
+    /// and the way out (`--orientation ignore`).
+    pub fn oriented(
+        self,
+        columns: [DVec3; 3],
+        origin: DVec3,
+        anatomical: bool,
+        source: &str,
+    ) -> std::result::Result<Volume, String> {
+        // Step 1: the spacing, from the column lengths (steps 2 and 3 are the orientation's).
+        if !origin.is_finite() || columns.iter().any(|c| !c.is_finite()) {
+            return Err("its affine holds a non-finite number".into());
+        }
+        let spacing = columns.map(|c| c.length());
+        if let Some(a) = (0..3).find(|&a| !(MIN_SPACING..=MAX_SPACING).contains(&spacing[a])) {
+            return Err(format!(
+                "its voxel axis {a} has length {} in the world; a voxel's step must be between \
+                 {MIN_SPACING:e} and {MAX_SPACING:e}",
+                spacing[a]
+            ));
+        }
+        let (orientation, reflected) =
+            orientation::from_affine(columns, spacing, origin, self.dims[0], anatomical, source)?;
+        let volume = if reflected { self.reversed_x() } else { self };
+        volume
+            .respaced(spacing)
+            .map(|v| v.with_orientation(Some(orientation)))
+            .map_err(|e| e.to_string())
+    }
+
+    /// The same volume with each row of voxels reversed along x.
+    fn reversed_x(self) -> Volume {
+        let nx = self.dims[0];
+        let (dims, spacing) = (self.dims, self.spacing);
+        let (mapped, (t, count)) = (self.non_finite_mapped, self.time_point);
+        let mut data = self.data;
+        match &mut data {
+            VoxelData::U8(v) => v.chunks_mut(nx).for_each(<[u8]>::reverse),
+            VoxelData::U16(v) => v.chunks_mut(nx).for_each(<[u16]>::reverse),
+            VoxelData::I16(v) => v.chunks_mut(nx).for_each(<[i16]>::reverse),
+            VoxelData::F32(v) => v.chunks_mut(nx).for_each(<[f32]>::reverse),
+        }
+        Volume::new(dims, spacing, data)
+            .expect("the same voxels, reordered")
+            .with_non_finite_mapped(mapped)
+            .with_time_point(t, count)
     }
 
     /// The same voxels with another spacing (checked as by [`Volume::new`]), keeping what the

@@ -4,11 +4,10 @@
 //! (`shearwarp`) for whole rows at a time, the emulator (`emulator`) cycle by cycle, and the
 //! ray-order oracle (`oracle`) one sample at a time.
 
+use crate::data::pyramid::LevelField;
 use crate::datapath::arith::{Arithmetic, WeightRow};
-use crate::datapath::classify::Classifier;
+use crate::datapath::classify::{Classifier, SubSteps};
 use crate::datapath::kernel::{Kernel, MAX_TAPS};
-use crate::datapath::transfer::TransferFunction;
-use crate::engine::shearwarp::ShearWarpSettings;
 use crate::geometry::shear::{Factorization, POS_FRAC_BITS, POS_ONE};
 
 /// Bits of the kernel phase that index the weight table: phases are rounded to the nearest
@@ -131,7 +130,7 @@ pub fn slice_partial<A: Arithmetic>(
     arith: &A,
     f: &Factorization,
     table: &WeightTable<A::W>,
-    field: &crate::engine::oracle::LevelField<A::V>,
+    field: &LevelField<A::V>,
     geometry: &LevelGeometry,
     u: i64,
     v: i64,
@@ -199,18 +198,15 @@ pub fn sample_at<A: Arithmetic>(
     Some(arith.dot(wk.as_slice(), &b[..wk.len]))
 }
 
-/// The classification table of a render of data in `value_range` with `settings`: the transfer
-/// function tabulated over that range widened by the kernel's overshoot. Both engines take
-/// their table from here.
-pub fn classifier_for(
-    tf: &TransferFunction,
-    value_range: (f64, f64),
-    settings: &ShearWarpSettings,
-) -> Classifier {
-    let c = Classifier::new(tf, value_range, settings.kernel.overshoot());
-    if settings.exact_classification {
-        c.into_exact()
-    } else {
-        c
-    }
+/// The opacity exponents `(full, half)` of the ray through `(u, v)` of `f`: its world step
+/// length per slice over the unit length, and half of it for the first and last slices. The
+/// emulator and the oracle take them from here, so that their opacities agree bit for bit.
+pub fn step_exponents(
+    f: &Factorization,
+    classifier: &Classifier,
+    steps: &SubSteps,
+    u: i64,
+    v: i64,
+) -> (f32, f32) {
+    steps.exponents(classifier, f.step_length(u as f64, v as f64))
 }

@@ -450,19 +450,6 @@ impl Factorization {
         inside(u, 0) && inside(v, 1)
     }
 
-    /// The opacity exponents `(full, half)` of the ray through `(u, v)`: its world step length
-    /// per slice over the unit length, and half of it for the first and last slices. Both
-    /// engines take them from here.
-    pub fn step_exponents(
-        &self,
-        classifier: &crate::datapath::classify::Classifier,
-        u: i64,
-        v: i64,
-        steps: &crate::datapath::classify::SubSteps,
-    ) -> (f32, f32) {
-        steps.exponents(classifier, self.step_length(u as f64, v as f64))
-    }
-
     /// The normalized (level-0) position, in position units, of the ray through base-plane
     /// position `(u, v)` at depth `depth2 / 2` slices: `i = u + (depth2 / 2) (delta u + g_i)`,
     /// floored to a position unit. Depths are given doubled so that the centre of a level-`L`

@@ -335,7 +335,7 @@ impl Warp {
         // The AVX2 rows on every CPU that has AVX2, AVX-512 ones included: a pixel's four
         // texels are two 32-byte loads, and 16-lane gathers and scatters of single channels
         // (tried before) are slower than that, most of all on AMD's cores.
-        let vector_avx2 = simd && crate::engine::shearwarp::lanes::avx2().is_some() && small;
+        let vector_avx2 = simd && crate::cpu::has_avx2() && small;
         #[cfg(not(target_arch = "x86_64"))]
         let _ = vector_avx2;
         let mut image = Image::new(w, self.height);
@@ -349,7 +349,7 @@ impl Warp {
                 let mut done = 0;
                 #[cfg(target_arch = "x86_64")]
                 if vector_avx2 {
-                    // SAFETY: `avx2()` found AVX2; texels are read only where the pixel's four
+                    // SAFETY: `has_avx2()` found AVX2; texels are read only where the pixel's four
                     // lie in the base plane (checked per pixel), and the row within its length.
                     done = unsafe { simd_warp_avx2::row(self, base, c0, row_part, row) };
                 }

@@ -772,7 +772,7 @@ pub fn read_dicom_with(
     // Beside the voxels: one file's bytes and its parsed object, and one frame's values.
     let largest_file = headers.iter().map(|h| h.file_len).max().unwrap_or(0);
     let frame = (nx * ny) as u64 * 8;
-    crate::memory::check_plan([nx, ny, nz], ty, 2 * largest_file + frame)?;
+    crate::io::plan::check_plan([nx, ny, nz], ty, 2 * largest_file + frame)?;
     let mut data = match ty {
         VoxelType::U8 => VoxelData::U8(Vec::with_capacity(count)),
         VoxelType::U16 => VoxelData::U16(Vec::with_capacity(count)),
@@ -838,7 +838,8 @@ pub fn read_dicom_with(
         ras(step),
     ];
     let origin = ras(slices[0].position);
-    crate::data::orientation::orient(volume, columns, origin, true, "DICOM (LPS)")
+    volume
+        .oriented(columns, origin, true, "DICOM (LPS)")
         .map_err(|reason| bad(&dir, format!("DICOM orientation: {reason}; {IGNORE}")))
 }
 

@@ -10,6 +10,7 @@ pub mod dicom;
 mod dicom_check;
 pub mod nifti;
 pub mod nrrd;
+pub mod plan;
 pub mod raw;
 
 use std::fs::File;

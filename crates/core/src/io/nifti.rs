@@ -286,7 +286,7 @@ pub fn read_nifti_with(
     let scale = rescale_of(header.scale);
     // The bytes read are held beside the voxels, and rescaled voxels are made anew as f32.
     let final_ty = if scale.is_some() { VoxelType::F32 } else { ty };
-    crate::memory::check_plan(dims64.map(|d| d as usize), final_ty, expected)?;
+    crate::io::plan::check_plan(dims64.map(|d| d as usize), final_ty, expected)?;
     let layout = Layout {
         dims64,
         ty,
@@ -301,10 +301,9 @@ pub fn read_nifti_with(
     let bytes = layout.read(path, &header, stream)?;
     let volume = build_volume(path, &header, &layout, bytes, scale, non_finite)?;
     match header.affine(volume.spacing()).filter(|_| orientation) {
-        Some((columns, origin, source)) => {
-            crate::data::orientation::orient(volume, columns, origin, true, &source)
-                .map_err(|reason| bad_header(path, format!("{source}: {reason}; {IGNORE}")))
-        }
+        Some((columns, origin, source)) => volume
+            .oriented(columns, origin, true, &source)
+            .map_err(|reason| bad_header(path, format!("{source}: {reason}; {IGNORE}"))),
         None => Ok(volume),
     }
 }

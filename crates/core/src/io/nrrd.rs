@@ -713,13 +713,12 @@ pub fn read_nrrd_with(
     let h = read_header(path)?;
     let volume = read_voxels(path, &h, non_finite, timepoint)?;
     match h.affine.filter(|_| orientation) {
-        Some((columns, origin, source, anatomical)) => crate::data::orientation::orient(
-            volume, columns, origin, anatomical, &source,
-        )
-        .map_err(|reason| Error::BadHeader {
-            path: path.to_path_buf(),
-            reason: format!("{source}: {reason}; {IGNORE}"),
-        }),
+        Some((columns, origin, source, anatomical)) => volume
+            .oriented(columns, origin, anatomical, &source)
+            .map_err(|reason| Error::BadHeader {
+                path: path.to_path_buf(),
+                reason: format!("{source}: {reason}; {IGNORE}"),
+            }),
         None => Ok(volume),
     }
 }
@@ -777,7 +776,7 @@ fn read_voxels(
     } else {
         expected
     };
-    crate::memory::check_plan(h.dims, h.ty, loading)?;
+    crate::io::plan::check_plan(h.dims, h.ty, loading)?;
     let what = if volumes > 1 {
         format!("{volumes} volumes of ")
     } else {

@@ -33,7 +33,7 @@ pub fn read_raw(path: &Path, opts: &RawOptions) -> Result<Volume> {
     let (_, expected) = checked_sizes(dims.map(|d| d as u64), ty)?;
     // The file's bytes are held beside the decoded voxels (u8 voxels are those bytes).
     let loading = if ty == VoxelType::U8 { 0 } else { expected };
-    crate::memory::check_plan(dims, ty, loading)?;
+    crate::io::plan::check_plan(dims, ty, loading)?;
     let what = describe(dims, ty);
     let (file, actual) = super::open_regular(path)?;
     if actual != expected {

@@ -54,7 +54,7 @@ use serde::Serialize;
 use crate::data::prepare::Prepared;
 use crate::datapath::arith::{with_arith, Arithmetic, WeightRow};
 use crate::datapath::classify::{slice_weight, Classifier, Projected, ProjectionMode, SubSteps};
-use crate::datapath::sample::{slice_footprint, WeightTable};
+use crate::datapath::sample::{slice_footprint, step_exponents, WeightTable};
 use crate::engine::emulator::delay::{delay_lengths, DelayLengths};
 use crate::engine::emulator::skew::{padded_row, SkewedMemory, MAX_PIPELINES};
 use crate::engine::emulator::timing::{frame_rate_from_cycles, frame_time_seconds, T_M_SECONDS};
@@ -663,7 +663,7 @@ impl<A: Arithmetic> Compositing<A> {
         let exponents = (0..bw * bh)
             .map(|idx| {
                 let (u, v) = f.base_position(idx % bw, idx / bw);
-                f.step_exponents(classifier, u, v, &steps)
+                step_exponents(f, classifier, &steps, u, v)
             })
             .collect();
         Compositing {

@@ -5,7 +5,8 @@
 // The loops index several parallel bit arrays (work, live, done, visible) by one word.
 #![allow(clippy::needless_range_loop)]
 
-use super::{Frame, SliceTables, CHUNK, ROW_PAD};
+use super::layout::{CHUNK, ROW_PAD};
+use super::{Frame, SliceTables};
 use crate::data::prepare::Occupancy;
 use crate::data::prepare::SliceLevel;
 use crate::datapath::arith::Arithmetic;

@@ -1,6 +1,6 @@
 //! The shear-warp engine (§3, §4.1-4.5) in object order: the datapath of `datapath/sample.rs`,
 //! computed for whole base-plane rows at a time. The emulator (`emulator`) and the ray-order
-//! oracle (`oracle`) compute the same numbers; the three base-plane images agree bit for bit.
+//! oracle ([`oracle`]) compute the same numbers; the three base-plane images agree bit for bit.
 //!
 //! Within one level slice the shear (and in perspective the scale `M_k`) is affine in the
 //! base-plane pixel, so a ray's column taps and phases depend on `u` alone and its row taps on
@@ -36,26 +36,27 @@ use crate::datapath::classify::{Classifier, ProjectionMode};
 use crate::datapath::kernel::{Kernel, MAX_TAPS};
 use crate::datapath::sample::{LevelGeometry, WeightTable};
 use crate::datapath::shade::Shading;
+use crate::datapath::transfer::TransferFunction;
 use crate::geometry::camera::Camera;
 use lanes::Lanes;
 
 mod band;
 pub mod lanes;
-use crate::data::prepare::{Occupancy, Prepared, SliceLevel};
+pub mod layout;
+#[doc(hidden)]
+pub mod oracle;
+use crate::data::prepare::{Occupancy, Prepared, SliceLevel, MAX_CORES};
 use crate::geometry::shear::{BaseScale, Crop, Factorization, POS_FRAC_BITS};
 use crate::geometry::warp::{BaseImage, Warp};
 use crate::output::Image;
 use crate::Result;
 use band::{composite_band, BandCounts};
+use layout::{CHUNK, ROW_PAD};
 
 pub use crate::datapath::sample::PHASE_BITS;
 
 /// Base rows per band (one rayon task).
 pub const BAND_ROWS: usize = 16;
-/// Base columns per chunk: the unit of skipping and of the vector loops.
-pub const CHUNK: usize = 16;
-/// Edge copies on each side of a converted row, so taps need no clamp (at least `M - 1`).
-pub const ROW_PAD: usize = MAX_TAPS;
 
 /// Settings of the shear-warp engine.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -91,6 +92,18 @@ impl ShearWarpSettings {
     /// every sample: a skipped sample could hold the maximum).
     pub fn skips(&self) -> bool {
         self.skip && self.mode == ProjectionMode::Composite
+    }
+
+    /// The classification table of a render of data in `value_range` with these settings: the
+    /// transfer function tabulated over that range widened by the kernel's overshoot. The
+    /// engine, the emulator and the oracle all take their table from here.
+    pub fn classifier(&self, tf: &TransferFunction, value_range: (f64, f64)) -> Classifier {
+        let c = Classifier::new(tf, value_range, self.kernel.overshoot());
+        if self.exact_classification {
+            c.into_exact()
+        } else {
+            c
+        }
     }
 }
 
@@ -326,10 +339,6 @@ pub fn transparent_cores(
 fn rounding_slack<A: Arithmetic>(arith: &A, taps: usize, max_abs: f64) -> f64 {
     max_abs.max(1.0) * (1.0 / 4096.0) + arith.rounding_bound(taps)
 }
-
-/// The most transparent cores that empty-space skipping tests (each costs an occupancy per
-/// level and a test per worked row).
-pub const MAX_CORES: usize = 4;
 
 /// The empty-space occupancy of level `level` for principal axis `axis` in the arithmetic and
 /// weights of a render, one per transparent core (`docs/datapath.md` §6): first the core that

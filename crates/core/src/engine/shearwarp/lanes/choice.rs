@@ -10,7 +10,7 @@ use super::{Lanes, Liveness, RowUse, Segments};
 use crate::datapath::arith::{FloatArith, WeightRow};
 use crate::datapath::classify::{Classifier, SubSteps};
 use crate::datapath::kernel::MAX_TAPS;
-use crate::engine::shearwarp::CHUNK;
+use crate::engine::shearwarp::layout::CHUNK;
 
 /// The inner loops of the `f32` datapath (`--simd`).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
@@ -152,7 +152,7 @@ fn workload<L: Lanes<FloatArith>>(lanes: &L) -> f32 {
     .expect("a transfer function");
     let classifier = Classifier::new(&tf, (0.0, 255.0), 0.0);
     let steps = SubSteps::new(3);
-    let row_len = SPAN / 2 + 2 * crate::engine::shearwarp::ROW_PAD + 32;
+    let row_len = SPAN / 2 + 2 * crate::engine::shearwarp::layout::ROW_PAD + 32;
     let rows: Vec<Vec<f32>> = (0..2)
         .map(|m| {
             (0..row_len)

@@ -9,7 +9,7 @@ use super::{set_bits, Liveness, RowTaps, Segments, ShadeRow, SoaRow};
 use crate::datapath::arith::WeightRow;
 use crate::datapath::classify::{Classifier, EXP2M1_COEFFS, OPAQUE_TRANSMITTANCE};
 use crate::datapath::shade::Shading;
-use crate::engine::shearwarp::CHUNK;
+use crate::engine::shearwarp::layout::CHUNK;
 
 /// The kernels' entry points for one instruction set, each compiled with its features (the
 /// generic kernels are inlined into them).

@@ -13,7 +13,7 @@ use crate::datapath::arith::{Arithmetic, FloatArith, WeightRow};
 use crate::datapath::classify::{Classifier, Projected, ProjectionMode, SubSteps};
 use crate::datapath::kernel::MAX_TAPS;
 use crate::datapath::shade::Shading;
-use crate::engine::shearwarp::CHUNK;
+use crate::engine::shearwarp::layout::CHUNK;
 
 /// `prev_at` of a pixel without a sample yet: never `k - 1` of a sample slice.
 const NO_SAMPLE: u32 = u32::MAX;
@@ -751,10 +751,7 @@ pub type Portable16 = Vector<simd::Portable<16>>;
 /// The AVX2 lanes, when this machine has them (with POPCNT and BMI1).
 #[cfg(target_arch = "x86_64")]
 pub fn avx2() -> Option<Avx2> {
-    (std::arch::is_x86_feature_detected!("avx2")
-        && std::arch::is_x86_feature_detected!("popcnt")
-        && std::arch::is_x86_feature_detected!("bmi1"))
-    .then_some(Vector {
+    crate::cpu::has_avx2().then_some(Vector {
         _private: std::marker::PhantomData,
     })
 }
@@ -762,10 +759,7 @@ pub fn avx2() -> Option<Avx2> {
 /// The AVX-512 lanes, when this machine has them (AVX-512F with AVX2, POPCNT and BMI1/2).
 #[cfg(target_arch = "x86_64")]
 pub fn avx512() -> Option<Avx512> {
-    (std::arch::is_x86_feature_detected!("avx512f")
-        && avx2().is_some()
-        && std::arch::is_x86_feature_detected!("bmi2"))
-    .then_some(Vector {
+    crate::cpu::has_avx512().then_some(Vector {
         _private: std::marker::PhantomData,
     })
 }
@@ -948,7 +942,7 @@ pub mod x86_avx512;
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::engine::shearwarp::ROW_PAD;
+    use crate::engine::shearwarp::layout::ROW_PAD;
 
     /// `set_bits` yields every set bit once, ascending: empty and all-zero words, bits 0 and
     /// 63, words after empty ones.

@@ -6,13 +6,15 @@ use std::sync::OnceLock;
 
 use rayon::prelude::*;
 
-use crate::data::pyramid::Pyramid;
+use crate::data::pyramid::{LevelField, Pyramid};
 use crate::datapath::arith::Arithmetic;
 use crate::datapath::classify::{
     slice_exponent, slice_weight, Classifier, Projected, ProjectionMode, SubSteps,
 };
 use crate::datapath::kernel::MAX_TAPS;
-use crate::datapath::sample::{sample_at, slice_partial, LevelGeometry, WeightTable};
+use crate::datapath::sample::{
+    sample_at, slice_partial, step_exponents, LevelGeometry, WeightTable,
+};
 use crate::engine::shearwarp::{ShearWarpCounts, ShearWarpSettings};
 use crate::geometry::shear::Factorization;
 use crate::geometry::warp::BaseImage;
@@ -22,12 +24,6 @@ pub struct LevelFields<'a, A: Arithmetic> {
     pyramid: &'a Pyramid,
     arith: &'a A,
     fields: Vec<OnceLock<LevelField<A::V>>>,
-}
-
-/// One level's voxels in normalized order: `values[i + n_i (j + n_j k)]`.
-pub struct LevelField<V> {
-    pub dims: [usize; 3],
-    pub values: Vec<V>,
 }
 
 impl<'a, A: Arithmetic> LevelFields<'a, A> {
@@ -143,7 +139,7 @@ pub fn composite_base_plane<A: Arithmetic>(
             let (mut samples, mut partials) = (0u64, 0u64);
             for (a, out) in row.iter_mut().enumerate().take(hi + 1).skip(lo) {
                 let (u, v) = f.base_position(a, b);
-                let (r_full, r_half) = f.step_exponents(classifier, u, v, &steps);
+                let (r_full, r_half) = step_exponents(f, classifier, &steps, u, v);
                 let mut pixel = arith.new_pixel();
                 let mut cache = PartialCache::new();
                 // The ray's last sample and its slice, for the values between slices.
