@@ -18,6 +18,7 @@ mod fuzz;
 mod hardening;
 mod io;
 mod kernel;
+mod layers;
 mod modes;
 mod orientation;
 mod preintegrate;
