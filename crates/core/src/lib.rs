@@ -87,8 +87,7 @@
 // the CPU's features.
 // ---------------------------------------------------------------------------------------------
 
-#[doc(hidden)]
-pub mod cpu;
+pub(crate) mod cpu;
 pub mod error;
 #[doc(hidden)]
 pub mod memory;

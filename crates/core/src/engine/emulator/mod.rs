@@ -6,11 +6,11 @@
 //! One emulated clock cycle runs every block once, in the order of the paper's figures; each
 //! block is a module, so a reader of the paper finds each part of Fig. 5-8 in one place:
 //!
-//! 1. [`memory_read`]: every lane reads one voxel from its skewed module (conflicts counted).
-//! 2. [`shear_block`]: per level slice, the DDA of the ray positions: windows, taps, weights.
-//! 3. [`i_stage`]: the sideways ring, folding and left-folding delays, selectors, `W_l-c`.
-//! 4. [`j_stage`]: the j-delays (one row of cycles) and the j-stage.
-//! 5. [`k_stage`]: the k-delays (one slice of cycles), the ray join and the k-stage.
+//! 1. `memory_read`: every lane reads one voxel from its skewed module (conflicts counted).
+//! 2. `shear_block`: per level slice, the DDA of the ray positions: windows, taps, weights.
+//! 3. `i_stage`: the sideways ring, folding and left-folding delays, selectors, `W_l-c`.
+//! 4. `j_stage`: the j-delays (one row of cycles) and the j-stage.
+//! 5. `k_stage`: the k-delays (one slice of cycles), the ray join and the k-stage.
 //! 6. Classification and compositing into the base-plane pixel memory (a two-stage block after
 //!    the k-stage, applied in sample order; see below), then the shear-warp engine's warp.
 //!
@@ -36,11 +36,11 @@
 
 #[doc(hidden)]
 pub mod delay;
-pub mod i_stage;
-pub mod j_stage;
-pub mod k_stage;
-pub mod memory_read;
-pub mod shear_block;
+mod i_stage;
+mod j_stage;
+mod k_stage;
+mod memory_read;
+mod shear_block;
 #[doc(hidden)]
 pub mod skew;
 pub mod timing;

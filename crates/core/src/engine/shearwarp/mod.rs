@@ -15,7 +15,7 @@
 //! 3. keeps, per band, a ring of the `M` level slices the current sample slice reads (the
 //!    software twin of the k-delay): each holds the level slice's rows converted from the
 //!    voxels' stored type as they are first read, and the in-slice partial sums `b` of the
-//!    band's rays, computed per chunk of [`CHUNK`] columns when a sample first needs them and
+//!    band's rays, computed per chunk of `CHUNK` columns when a sample first needs them and
 //!    kept for every later sample slice that reads them. At base scales above 1, lanes that
 //!    split the sums ([`Lanes::SPLIT_PASSES`], AVX2) also keep each converted row's i pass, so
 //!    that the base rows reading one voxel row (about `2 S` of them with `S` rays per voxel)
@@ -42,7 +42,7 @@ use lanes::Lanes;
 
 mod band;
 pub mod lanes;
-pub mod layout;
+pub(crate) mod layout;
 #[doc(hidden)]
 pub mod oracle;
 use crate::data::prepare::{Occupancy, Prepared, SliceLevel, MAX_CORES};

@@ -1,4 +1,4 @@
-//! The engine's inner loops, for one base row at a time over a bitmask of chunks of [`CHUNK`]
+//! The engine's inner loops, for one base row at a time over a bitmask of chunks of `CHUNK`
 //! columns (`shearwarp/mod.rs`, Step 4): the in-slice partial sums of the chunks, and their k pass,
 //! classification and compositing. [`Scalar`] runs them lane by lane through the
 //! [`Arithmetic`] trait, for every arithmetic; [`Avx512`] runs the `f32` datapath sixteen lanes
