@@ -159,11 +159,14 @@ fn a_shear_warp_frame_is_split_into_setup_compositing_and_warp() {
         part("warp_seconds"),
     );
     let total = value["render_seconds"].as_f64().unwrap();
-    // Each phase is measured, not zero; together they are the frame but for the few
-    // microseconds of bookkeeping around them.
+    // Each phase is measured, not zero, and together they are the frame (setup takes what
+    // lies outside the engine's own timing).
     assert!(setup > 0.0 && composite > 0.0 && warp > 0.0, "{phases}");
     let sum = setup + composite + warp;
-    assert!(sum <= total && sum >= 0.5 * total, "{sum} of {total}");
+    assert!(
+        (sum - total).abs() <= 1e-9 * total.max(1.0),
+        "{sum} of {total}"
+    );
     // The ray caster has no such phases.
     let (_, raycast) = stats_paths(&["--engine", "raycast", "--step", "1"]);
     assert!(raycast.get("frame_phases").is_none());

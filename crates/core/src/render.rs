@@ -467,6 +467,12 @@ impl<'a> Renderer<'a> {
             }),
         })?;
         let seconds = start.elapsed().as_secs_f64();
+        // What the engine did not time (handing the frame to the pool and back, the
+        // counters) is setup too, so that the phases add up to the frame.
+        if let Some(p) = phases.as_mut() {
+            let timed = p.setup_seconds + p.composite_seconds + p.warp_seconds;
+            p.setup_seconds += (seconds - timed).max(0.0);
+        }
         let stats = RenderStats {
             schema: STATS_SCHEMA,
             engine: settings.engine.name(),

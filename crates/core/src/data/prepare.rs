@@ -278,32 +278,13 @@ impl SliceLevel<'_> {
     }
 }
 
-/// `out[t] = conv(src[t])`: compiled for AVX2 where the CPU has it, eight lanes per
-/// instruction instead of SSE2's four (the same conversions, so the same values).
-#[inline]
+/// `out[t] = conv(src[t])`: with a clone compiled for AVX2 where the CPU has it, eight lanes
+/// per instruction instead of SSE2's four (the same conversions, so the same values).
+#[multiversion::multiversion(targets("x86_64+avx2"))]
 fn convert_row<S: Copy, V>(src: &[S], out: &mut [V], conv: impl Fn(S) -> V) {
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU has AVX2.
-        unsafe { convert_row_avx2(src, out, conv) };
-        return;
-    }
-    convert_row_portable(src, out, conv);
-}
-
-#[inline]
-fn convert_row_portable<S: Copy, V>(src: &[S], out: &mut [V], conv: impl Fn(S) -> V) {
     for (o, &x) in out.iter_mut().zip(src) {
         *o = conv(x);
     }
-}
-
-/// [`convert_row_portable`] inlined into a function compiled for AVX2, which the compiler
-/// vectorises eight lanes wide.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-unsafe fn convert_row_avx2<S: Copy, V>(src: &[S], out: &mut [V], conv: impl Fn(S) -> V) {
-    convert_row_portable(src, out, conv);
 }
 
 /// `src` (object order, `dims`) in slice order for principal axis `axis` (0 or 1).
@@ -609,7 +590,7 @@ mod tests {
         }
     }
 
-    /// The AVX2-compiled conversion gives the portable loop's values for every stored type,
+    /// The conversion (its AVX2 clone on a CPU with AVX2) gives the portable loop's values for every stored type,
     /// the extremes included, with the identity of `f32` data and a conversion that rounds.
     #[test]
     fn row_conversions_agree_with_the_portable_loop() {
@@ -617,7 +598,10 @@ mod tests {
             let mut fast = vec![f32::NAN; src.len()];
             let mut portable = vec![f32::NAN; src.len()];
             convert_row(src, &mut fast, conv);
-            convert_row_portable(src, &mut portable, conv);
+            // The same loop, compiled for the baseline target here.
+            for (o, &x) in portable.iter_mut().zip(src) {
+                *o = conv(x);
+            }
             let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
             assert_eq!(bits(&fast), bits(&portable));
         }

@@ -416,20 +416,15 @@ impl SubSteps {
         half: &mut [f32],
     ) {
         let (n, inv) = (self.n as f64, classifier.inv_unit);
-        #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: the CPU has AVX2.
-            unsafe { row_exponents_avx2(x2, (y2, z2, n, inv), full, half) };
-            return;
-        }
-        row_exponents_portable(x2, (y2, z2, n, inv), full, half);
+        row_exponents_lanes(x2, (y2, z2, n, inv), full, half);
     }
 }
 
 /// [`SubSteps::row_exponents`]: per ray `ell = sqrt((x2 + y2) + z2)`, `h = ell / n`, then
-/// `h / unit` and `(0.5 h) / unit` rounded to `f32` (`Classifier::exponent`).
-#[inline(always)]
-fn row_exponents_portable(
+/// `h / unit` and `(0.5 h) / unit` rounded to `f32` (`Classifier::exponent`); with a clone
+/// compiled for AVX2 (four rays per `f64` vector) where the CPU has it.
+#[multiversion::multiversion(targets("x86_64+avx2"))]
+fn row_exponents_lanes(
     x2: &[f64],
     (y2, z2, n, inv): (f64, f64, f64, f64),
     full: &mut [f32],
@@ -441,18 +436,6 @@ fn row_exponents_portable(
         *f = (step * inv) as f32;
         *h = ((0.5 * step) * inv) as f32;
     }
-}
-
-/// [`row_exponents_portable`] compiled for AVX2: four rays per `f64` vector.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-unsafe fn row_exponents_avx2(
-    x2: &[f64],
-    consts: (f64, f64, f64, f64),
-    full: &mut [f32],
-    half: &mut [f32],
-) {
-    row_exponents_portable(x2, consts, full, half)
 }
 
 /// `v_j` of [`SubSteps`] in `f32`: `min(max(p + (s - p) w, min(p, s)), max(p, s))`.

@@ -264,6 +264,8 @@ pub fn render(
 pub struct FramePhases {
     /// The factorization, the warp's setup, and the per-frame tables (sample slices, level
     /// slices' taps and weights, occupancy looked up or made): everything before the bands.
+    /// The `Renderer` adds what lies outside the engine (handing the frame to its thread pool
+    /// and back), so that the three phases add up to `render_seconds`.
     pub setup_seconds: f64,
     /// The bands: interpolation, classification, shading and compositing of the base plane.
     pub composite_seconds: f64,

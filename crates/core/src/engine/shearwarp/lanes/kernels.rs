@@ -7,8 +7,8 @@
 use super::simd::Simd;
 use super::{set_bits, Liveness, RowTaps, Segments, ShadeRow, SoaRow};
 use crate::datapath::arith::WeightRow;
-use crate::datapath::kernel::MAX_TAPS;
 use crate::datapath::classify::{Classifier, EXP2M1_COEFFS, OPAQUE_TRANSMITTANCE};
+use crate::datapath::kernel::MAX_TAPS;
 use crate::datapath::shade::Shading;
 use crate::engine::shearwarp::layout::CHUNK;
 
