@@ -40,7 +40,7 @@ How to run
 Without a display VTK renders offscreen through EGL. Outputs go to --workdir (default
 /tmp/vtk): per frame the reference, VTK's images and results.json with every number printed.
 The shell scene's raw volume is made by a throwaway crate in the work folder that calls
-sampar_core::procedural::Scene::Shell.generate, checked to render like --scene shell.
+sampar_core::data::procedural::Scene::Shell.generate, checked to render like --scene shell.
 """
 
 import argparse
@@ -86,7 +86,7 @@ sampar-core = {{ path = "{core}" }}
 
 [workspace]
 """
-DUMP_MAIN = """use sampar_core::procedural::Scene;
+DUMP_MAIN = """use sampar_core::data::procedural::Scene;
 fn main() {
     let path = std::env::args().nth(1).expect("output path");
     let v = Scene::Shell.generate([256, 256, 256]).expect("generate");
