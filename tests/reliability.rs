@@ -615,3 +615,28 @@ fn wait_measured(mut child: std::process::Child) -> (Option<i32>, u64) {
         std::thread::sleep(Duration::from_millis(1));
     }
 }
+
+/// A preset's name names the preset even where the working directory holds a folder of that
+/// name (a folder is never a transfer function); a folder that is no preset is refused.
+#[test]
+fn a_preset_name_beside_a_folder_of_that_name_is_the_preset() {
+    let dir = TempDir::new("tf-preset-folder");
+    std::fs::create_dir(dir.path("mri")).unwrap();
+    std::fs::create_dir(dir.path("bone")).unwrap();
+    let base = [
+        "render",
+        "--scene-size",
+        "8",
+        "--size",
+        "16,16",
+        "-q",
+        "-o",
+        "out.exr",
+    ];
+    let out = run_in(&dir.0, &[&base[..], &["--tf", "mri"]].concat(), 60);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(dir.path("out.exr").exists());
+    let out = run_in(&dir.0, &[&base[..], &["--tf", "bone"]].concat(), 60);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(stderr(&out).contains("is a directory"), "{}", stderr(&out));
+}

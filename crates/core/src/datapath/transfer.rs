@@ -130,6 +130,11 @@ impl TransferFunction {
     pub fn load(name_or_path: &str) -> Result<TransferFunction> {
         let path = Path::new(name_or_path);
         if path.exists() {
+            // A folder is never a transfer function: a preset's name that a folder of the
+            // working directory happens to share still names the preset.
+            if path.is_dir() && PRESETS.iter().any(|(n, _)| *n == name_or_path) {
+                return TransferFunction::preset(name_or_path);
+            }
             if path.is_dir() {
                 return Err(Error::TransferFunction(format!(
                     "{}: is a directory, not a transfer function JSON file; give the file or a \
