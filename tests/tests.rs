@@ -8,6 +8,7 @@ mod cli;
 mod common;
 mod delay;
 mod dicom;
+mod distributed;
 mod emulator;
 mod emulator_controls;
 mod engine;

@@ -8,6 +8,7 @@ use std::path::PathBuf;
 
 pub mod bindings;
 mod bits;
+pub mod distributed;
 mod outputs;
 mod paper;
 mod render_cmd;
@@ -38,6 +39,11 @@ pub enum CliError {
     Usage(clap::Error),
     /// A library error: bad input, bad settings, a failed write.
     Core(sampar_core::Error),
+    /// Ranks of a distributed render that failed, each named with its message (rank 0 says
+    /// this).
+    Ranks(String),
+    /// Another rank failed, and rank 0 says so: nothing more to print here.
+    Reported,
 }
 
 impl From<sampar_core::Error> for CliError {
@@ -52,6 +58,8 @@ impl std::fmt::Display for CliError {
             CliError::Usage(e) if e.exit_code() == 0 => write!(f, "{e}"),
             CliError::Usage(e) => f.write_str(&usage_line(e, None)),
             CliError::Core(e) => write!(f, "error: {e}"),
+            CliError::Ranks(text) => f.write_str(text),
+            CliError::Reported => Ok(()),
         }
     }
 }
@@ -198,6 +206,14 @@ where
         Err(CliError::Usage(e)) => {
             // Two lines of our own making, each with what the user typed escaped.
             for line in usage_line(&e, command).lines() {
+                eprintln!("{}", sampar_core::text::escape_controls(line));
+            }
+            2
+        }
+        Err(CliError::Reported) => 2,
+        Err(CliError::Ranks(text)) => {
+            // A line per failing rank, each escaped.
+            for line in text.lines() {
                 eprintln!("{}", sampar_core::text::escape_controls(line));
             }
             2

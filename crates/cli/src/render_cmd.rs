@@ -24,7 +24,7 @@ use crate::{
 
 /// The format of an image output.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-enum ImageFormat {
+pub(crate) enum ImageFormat {
     Exr,
     Png,
 }
@@ -73,7 +73,7 @@ pub fn numbered(path: &Path, n: usize) -> PathBuf {
 }
 
 /// The frames the flags ask for: one, `--repeat N` or `--orbit N`.
-fn frame_count(a: &RenderArgs) -> Result<usize, CliError> {
+pub(crate) fn frame_count(a: &RenderArgs) -> Result<usize, CliError> {
     for (flag, n) in [("--repeat", a.repeat), ("--orbit", a.orbit)] {
         if n == Some(0) {
             return Err(CliError::Core(sampar_core::Error::InvalidSetting(format!(
@@ -87,7 +87,7 @@ fn frame_count(a: &RenderArgs) -> Result<usize, CliError> {
 /// The camera of frame `n` of `count`: the given one, or for `--orbit` the turntable about the
 /// target around the up vector, `360 n / count` degrees on. Made one at a time: an orbit of a
 /// million frames keeps no million cameras.
-fn frame_camera(
+pub(crate) fn frame_camera(
     a: &RenderArgs,
     camera: &Camera,
     n: usize,
@@ -127,13 +127,14 @@ fn per_frame_bytes(a: &RenderArgs) -> u64 {
 }
 
 /// What the command can change when its estimate is refused.
-const HINT: &str = "render a smaller --size or fewer --orbit or --repeat frames, use a smaller \
+pub(crate) const HINT: &str =
+    "render a smaller --size or fewer --orbit or --repeat frames, use a smaller \
                     volume (--scene-size, or crop and downsample the data), or give the process \
                     more memory";
 
 /// Checks every output name of the command before any work: formats, places, no two alike,
 /// none an input. Returns the main image's format.
-fn check_outputs(a: &RenderArgs, count: usize) -> Result<ImageFormat, CliError> {
+pub(crate) fn check_outputs(a: &RenderArgs, count: usize) -> Result<ImageFormat, CliError> {
     let orbit = a.orbit.is_some();
     if orbit {
         for p in std::iter::once(&a.output).chain(&a.png) {
@@ -181,7 +182,7 @@ fn check_outputs(a: &RenderArgs, count: usize) -> Result<ImageFormat, CliError> 
 }
 
 /// Stages the outputs of one frame (`n` of an orbit, or the one image) into `outputs`.
-fn stage_frame(
+pub(crate) fn stage_frame(
     a: &RenderArgs,
     image: &sampar_core::output::Image,
     n: Option<usize>,
@@ -201,10 +202,22 @@ fn stage_frame(
     Ok(())
 }
 
-/// `sampar-cli render`: check every output and the memory the flags, then the volume, then
-/// the whole render need, before the work; render the frames; put every output in place
-/// together.
+/// `sampar-cli render`: in one process ([`render_local`]), or, started by an MPI launcher with
+/// several ranks, over them (`distributed`).
 pub(crate) fn render_command(a: &RenderArgs) -> Result<(), CliError> {
+    match crate::distributed::launched() {
+        #[cfg(feature = "mpi")]
+        Some(_) => crate::distributed::render_command(a),
+        #[cfg(not(feature = "mpi"))]
+        Some((_, size)) if size > 1 => Err(crate::distributed::without_mpi(size).into()),
+        _ => render_local(a),
+    }
+}
+
+/// `sampar-cli render` in one process: check every output and the memory the flags, then the
+/// volume, then the whole render need, before the work; render the frames; put every output in
+/// place together.
+pub(crate) fn render_local(a: &RenderArgs) -> Result<(), CliError> {
     // Step 1: what the flags alone ask for, then every output name, before any work.
     let count = frame_count(a)?;
     let flags_only = flags_estimate(a, count)?;
@@ -260,6 +273,7 @@ pub(crate) fn render_command(a: &RenderArgs) -> Result<(), CliError> {
             frames.frame_seconds,
             timings,
             (count > 1).then_some(&frames.all),
+            None,
         );
         outputs.add(sampar_core::output::stage_bytes(path, text.as_bytes())?);
     }
@@ -278,7 +292,7 @@ pub(crate) fn render_command(a: &RenderArgs) -> Result<(), CliError> {
 }
 
 /// What the flags alone ask for: the runtime, the frames' records and names, the image.
-fn flags_estimate(a: &RenderArgs, count: usize) -> Result<Estimate, CliError> {
+pub(crate) fn flags_estimate(a: &RenderArgs, count: usize) -> Result<Estimate, CliError> {
     let [w, h] = a.camera.size;
     let flags_only = Estimate {
         runtime_bytes: RUNTIME_BYTES,
@@ -294,7 +308,10 @@ fn flags_estimate(a: &RenderArgs, count: usize) -> Result<Estimate, CliError> {
 
 /// The volume, with the estimate checked once its header is read (or its scene's size known)
 /// and before its voxels are read or made; also the bytes that reading it takes.
-fn load_checked(a: &RenderArgs, flags_only: &Estimate) -> Result<(crate::Input, u64), CliError> {
+pub(crate) fn load_checked(
+    a: &RenderArgs,
+    flags_only: &Estimate,
+) -> Result<(crate::Input, u64), CliError> {
     let loading = Rc::new(Cell::new(0u64));
     let plan = {
         let (loading, flags_only) = (loading.clone(), flags_only.clone());
@@ -317,7 +334,7 @@ fn load_checked(a: &RenderArgs, flags_only: &Estimate) -> Result<(crate::Input, 
 
 /// The render's estimate, every view of an orbit included: its views change smoothly with the
 /// angle, so at most 3600 of them (every 0.1 degree) tell the axes and the largest base plane.
-fn render_estimate(
+pub(crate) fn render_estimate(
     a: &RenderArgs,
     volume: &sampar_core::Volume,
     settings: &render::RenderSettings,
@@ -468,23 +485,24 @@ fn render_frames(
 }
 
 /// What the stats file says of the run beside its frames.
-struct StatsContext<'a> {
-    a: &'a RenderArgs,
-    pyramid: &'a Pyramid,
-    camera: &'a Camera,
-    settings: &'a render::RenderSettings,
-    tf: &'a sampar_core::datapath::transfer::TransferFunction,
-    scene: bool,
-    estimate: &'a Estimate,
+pub(crate) struct StatsContext<'a> {
+    pub(crate) a: &'a RenderArgs,
+    pub(crate) pyramid: &'a Pyramid,
+    pub(crate) camera: &'a Camera,
+    pub(crate) settings: &'a render::RenderSettings,
+    pub(crate) tf: &'a sampar_core::datapath::transfer::TransferFunction,
+    pub(crate) scene: bool,
+    pub(crate) estimate: &'a Estimate,
 }
 
 /// The `--stats` JSON (`docs/stats.md`).
-fn stats_text(
+pub(crate) fn stats_text(
     c: &StatsContext,
     first: &RenderStats,
     frame_seconds: Vec<f64>,
     timings: stats_file::Timings,
     frames: Option<&Vec<RenderStats>>,
+    distributed: Option<&crate::distributed::RunStats>,
 ) -> String {
     let (settings, camera) = (c.settings, c.camera);
     let mut frame = first.clone();
@@ -540,12 +558,13 @@ fn stats_text(
             peak_resident_bytes: sampar_core::memory::peak_resident_bytes(),
         },
         frames: frames.map(|f| f.iter().map(stats_file::FrameStats::of).collect()),
+        distributed,
     };
     serde_json::to_string_pretty(&file).expect("the stats serialise")
 }
 
 /// The summary lines on stderr.
-fn summary(
+pub(crate) fn summary(
     a: &RenderArgs,
     camera: &Camera,
     stats: &RenderStats,

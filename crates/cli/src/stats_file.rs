@@ -22,6 +22,9 @@ pub(crate) struct StatsFile<'a> {
     /// Each frame of an orbit or a repeat.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub frames: Option<Vec<FrameStats<'a>>>,
+    /// A render over several MPI ranks: the bricks and what each rank did.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub distributed: Option<&'a crate::distributed::RunStats>,
 }
 
 /// The memory estimate checked before the work, beside what the run took (`docs/stats.md`).

@@ -18,6 +18,7 @@ use crate::engine::emulator::{self, EmulatorSettings};
 use crate::engine::raycast::{self, RaycastSettings};
 use crate::engine::shearwarp::{self, ShearWarpSettings};
 use crate::geometry::camera::{Camera, Projection};
+use crate::geometry::warp::{BaseImage, Warp};
 use crate::output::Image;
 use crate::{Error, Result};
 
@@ -421,7 +422,6 @@ impl<'a> Renderer<'a> {
         self.check_memory(camera)?;
         let settings = &self.settings;
         let pyramid = self.prepared.pyramid();
-        let volume: &Volume = pyramid.base();
         let tf = &self.tf;
         let start = Instant::now();
         let mut phases = None;
@@ -467,15 +467,72 @@ impl<'a> Renderer<'a> {
             }),
         })?;
         let seconds = start.elapsed().as_secs_f64();
+        let stats = self.frame_stats(camera, seconds, (rays, samples), counters, phases);
+        Ok((image, stats))
+    }
+
+    /// The base plane of a view before its warp, and the frame's stats (its `render_seconds`
+    /// and phases without the warp): the shear-warp engine only. A sort-last renderer
+    /// composites the base planes of the bricks of a volume, each rendered with a crop box of
+    /// its own, and finishes with [`Renderer::warp`].
+    pub fn render_base_plane(
+        &self,
+        camera: &Camera,
+        progress: &(dyn Fn(u64, u64) + Sync),
+    ) -> Result<(BaseImage, Warp, RenderStats)> {
+        if self.settings.engine != Engine::ShearWarp {
+            return Err(Error::InvalidSetting(format!(
+                "--engine {}: only the shear-warp engine renders a base plane to composite \
+                 with others; use --engine shearwarp",
+                self.settings.engine.name()
+            )));
+        }
+        self.check_memory(camera)?;
+        let settings = &self.settings.shearwarp;
+        let start = Instant::now();
+        let (base, c, p, warp) = self.pool.install(|| {
+            shearwarp::render_base_plane(
+                &self.prepared,
+                &self.classifier,
+                camera,
+                settings,
+                progress,
+            )
+        })?;
+        let seconds = start.elapsed().as_secs_f64();
+        let (rays, samples) = (c.base_size[0] as u64 * c.base_size[1] as u64, c.samples);
+        let counters = EngineCounters::ShearWarp(ShearWarpCounters::new(settings, c));
+        let stats = self.frame_stats(camera, seconds, (rays, samples), counters, Some(p));
+        Ok((base, warp, stats))
+    }
+
+    /// The image of a base plane from [`Renderer::render_base_plane`], on this renderer's
+    /// threads and lanes.
+    pub fn warp(&self, warp: &Warp, base: &BaseImage) -> Image {
+        let simd =
+            self.settings.shearwarp.lanes != crate::engine::shearwarp::lanes::LaneChoice::Scalar;
+        self.pool.install(|| warp.warp_with(base, simd))
+    }
+
+    /// The stats of a frame that took `seconds`.
+    fn frame_stats(
+        &self,
+        camera: &Camera,
+        seconds: f64,
+        (rays, samples): (u64, u64),
+        engine_counters: EngineCounters,
+        mut phases: Option<shearwarp::FramePhases>,
+    ) -> RenderStats {
+        let volume: &Volume = self.prepared.pyramid().base();
         // What the engine did not time (handing the frame to the pool and back, the
         // counters) is setup too, so that the phases add up to the frame.
         if let Some(p) = phases.as_mut() {
             let timed = p.setup_seconds + p.composite_seconds + p.warp_seconds;
             p.setup_seconds += (seconds - timed).max(0.0);
         }
-        let stats = RenderStats {
+        RenderStats {
             schema: STATS_SCHEMA,
-            engine: settings.engine.name(),
+            engine: self.settings.engine.name(),
             threads: self.pool.current_num_threads(),
             render_seconds: seconds,
             prepare_seconds: self.prepare_seconds(),
@@ -486,10 +543,9 @@ impl<'a> Renderer<'a> {
             spacing: volume.spacing(),
             voxel_type: volume.voxel_type().name(),
             camera: CameraStats::of(camera),
-            engine_counters: counters,
+            engine_counters,
             frame_phases: phases,
-        };
-        Ok((image, stats))
+        }
     }
 }
 

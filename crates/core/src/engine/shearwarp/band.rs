@@ -141,15 +141,39 @@ pub(super) fn composite_band<A: Arithmetic, L: Lanes<A>>(
         // Step 3: the ring holds the level slices of this sample slice's k pass.
         band.fill_ring(&ctx, k);
         // Step 4: per row, the chunks to work on, their partial sums, their compositing.
+        let sl = &frame.slices[k as usize];
         for b in r_lo..=r_hi {
-            let Some(cols) = band.row_work(&ctx, k, b) else {
+            let on = |rows: Option<(usize, usize)>| rows.is_some_and(|(a, z)| (a..=z).contains(&b));
+            let cols = sl.cols.filter(|_| on(sl.rows));
+            if let Some(cols) = band.row_work(&ctx, k, b, cols) {
+                band.row_partials(&ctx, k, b);
+                band.composite_row(&ctx, k, b, cols, false);
+            }
+            // A brick's samples that start its next slice's segments: computed, not composited.
+            let Some((feed, _)) = sl.feed.filter(|&(_, rows)| on(Some(rows))) else {
                 continue;
             };
-            band.row_partials(&ctx, k, b);
-            band.composite_row(&ctx, k, b, cols);
+            for part in outside(feed, cols) {
+                if let Some(part) = band.row_work(&ctx, k, b, Some(part)) {
+                    band.row_partials(&ctx, k, b);
+                    band.composite_row(&ctx, k, b, part, true);
+                }
+            }
         }
     }
     band.finish(&ctx, out)
+}
+
+/// The parts of interval `a` outside interval `b`: none, one or two.
+fn outside(a: (usize, usize), b: Option<(usize, usize)>) -> impl Iterator<Item = (usize, usize)> {
+    let (below, above) = match b {
+        None => (Some(a), None),
+        Some((lo, hi)) => (
+            (a.0 < lo).then(|| (a.0, a.1.min(lo - 1))),
+            (a.1 > hi).then(|| (a.0.max(hi + 1), a.1)),
+        ),
+    };
+    below.into_iter().chain(above)
 }
 
 /// What every step of a band reads: the engine's frame and settings.
@@ -277,7 +301,7 @@ impl<A: Arithmetic, L: Lanes<A>> Band<A, L> {
                 .collect(),
             r_full,
             r_half,
-            r_zero: if f.dims[2] <= 1 {
+            r_zero: if f.dims[2] <= 1 || frame.slices.iter().any(|s| s.feed.is_some()) {
                 vec![0f32; rows * span]
             } else {
                 Vec::new()
@@ -308,7 +332,11 @@ impl<A: Arithmetic, L: Lanes<A>> Band<A, L> {
     fn slice_rows(&self, ctx: &BandContext<'_, '_, '_, A, L>, k: i64) -> Option<(usize, usize)> {
         let frame = ctx.frame;
         let sl = &frame.slices[k as usize];
-        let (_, (rlo, rhi)) = (sl.cols?, sl.rows?);
+        // A brick's rows that start segments hold those that composite.
+        let (rlo, rhi) = match sl.feed {
+            Some((_, rows)) => rows,
+            None => sl.cols.and(sl.rows)?,
+        };
         let (r_lo, r_hi) = (rlo.max(self.b0), rhi.min(self.b0 + self.rows - 1));
         if r_lo > r_hi {
             return None;
@@ -392,11 +420,12 @@ impl<A: Arithmetic, L: Lanes<A>> Band<A, L> {
         ctx: &BandContext<'_, '_, '_, A, L>,
         k: i64,
         b: usize,
+        cols: Option<(usize, usize)>,
     ) -> Option<(usize, usize)> {
         let frame = ctx.frame;
         let r = b - self.b0;
         let want = self.wanted[r]?;
-        let (clo, chi) = frame.slices[k as usize].cols?;
+        let (clo, chi) = cols?;
         let (lo, hi) = (want.0.max(clo), want.1.min(chi));
         if lo > hi {
             return None;
@@ -492,6 +521,7 @@ impl<A: Arithmetic, L: Lanes<A>> Band<A, L> {
         k: i64,
         b: usize,
         (lo, hi): (usize, usize),
+        feed: bool,
     ) {
         let (frame, arith, lanes) = (ctx.frame, ctx.arith, ctx.lanes);
         let nk = frame.f.dims[2] as i64;
@@ -508,6 +538,10 @@ impl<A: Arithmetic, L: Lanes<A>> Band<A, L> {
         };
         let planes = plane_of(0);
         let mode = ctx.settings.mode;
+        if feed && mode != ProjectionMode::Composite {
+            // A projection has no segments to start.
+            return;
+        }
         if mode != ProjectionMode::Composite {
             // A projection mode: every sample, no classification until the end.
             let computed = lanes.project_row(
@@ -524,9 +558,12 @@ impl<A: Arithmetic, L: Lanes<A>> Band<A, L> {
             self.counts.computed += computed;
             return;
         }
+        // A sample that only starts a segment composites with exponent 0: opacity 0, which
+        // leaves the pixel's every bit as it was, and it is kept as the segment's start.
+        let r_steps = if feed { &self.r_zero } else { &self.r_full };
         let segments = self.steps.between_slices().then(|| Segments {
             steps: &self.steps,
-            r: &self.r_full[rows.clone()],
+            r: &r_steps[rows.clone()],
         });
         let words = self.words;
         let liveness = Liveness {
@@ -535,7 +572,7 @@ impl<A: Arithmetic, L: Lanes<A>> Band<A, L> {
             opaque_at: &mut self.opaque_at[rows.clone()],
             k: k as u32,
         };
-        let r_plane = if nk <= 1 {
+        let r_plane = if nk <= 1 || feed {
             &self.r_zero
         } else if k == 0 || k == nk - 1 {
             &self.r_half
@@ -578,8 +615,10 @@ impl<A: Arithmetic, L: Lanes<A>> Band<A, L> {
                 liveness,
             ),
         };
-        self.counts.composited += composited;
-        self.counts.computed += computed;
+        if !feed {
+            self.counts.composited += composited;
+            self.counts.computed += computed;
+        }
     }
 
     /// The datapath's samples of every pixel (the slices of its inside interval up to the

@@ -87,6 +87,12 @@ pub struct ShearWarpSettings {
     pub crop: Option<Crop>,
     /// Gradient shading (`--shade`, `shade.rs`); `None` composites the classified colour.
     pub shading: Option<Shading>,
+    /// A brick of a sort-last render: only the samples inside this box (in the frame of
+    /// `crop`) are composited, but unlike `crop` its faces cut no segment between slices: a
+    /// sample whose previous slice's sample lies outside the box still composites the
+    /// sub-steps between them (that sample is computed, not composited). The bricks of a
+    /// volume thus composite, front to back, to the image of the whole.
+    pub owned: Option<Crop>,
 }
 
 impl ShearWarpSettings {
@@ -123,6 +129,7 @@ impl Default for ShearWarpSettings {
             mode: ProjectionMode::Composite,
             crop: None,
             shading: None,
+            owned: None,
         }
     }
 }
@@ -195,6 +202,25 @@ struct SampleSlice<W> {
     /// Span columns and base rows whose rays lie on the box of voxel centres.
     cols: Option<(usize, usize)>,
     rows: Option<(usize, usize)>,
+    /// Of a brick (`ShearWarpSettings::owned`): the span columns and base rows, around
+    /// `cols` and `rows`, of the pixels whose samples here are computed but not composited,
+    /// because they start the segments to the brick's samples in the next slice.
+    feed: Option<((usize, usize), (usize, usize))>,
+}
+
+/// The smallest interval holding both.
+fn hull(a: Option<(usize, usize)>, b: Option<(usize, usize)>) -> Option<(usize, usize)> {
+    match (a, b) {
+        (Some(x), Some(y)) => Some((x.0.min(y.0), x.1.max(y.1))),
+        (x, None) | (None, x) => x,
+    }
+}
+
+/// `a` within `b`.
+fn within(a: Option<(usize, usize)>, b: Option<(usize, usize)>) -> Option<(usize, usize)> {
+    let (a, b) = (a?, b?);
+    let (lo, hi) = (a.0.max(b.0), a.1.min(b.1));
+    (lo <= hi).then_some((lo, hi))
 }
 
 /// Everything one frame's bands share.
@@ -241,22 +267,66 @@ pub fn render(
     progress: &(dyn Fn(u64, u64) + Sync),
 ) -> Result<(Image, ShearWarpCounts, FramePhases)> {
     let start = Instant::now();
-    let volume = prepared.pyramid().base();
-    let f = Factorization::for_view(volume.dims(), volume.spacing(), camera, settings.base_scale)?
-        .cropped(settings.crop)?;
-    let warp = Warp::new(&f, camera);
-    let needed = warp.needed_columns(f.base_size[0], f.base_size[1]);
-    let geometry = start.elapsed();
-    let (base, counts, setup) =
-        composite_base_plane(prepared, classifier, &f, settings, &needed, progress);
-    let composited = start.elapsed();
+    let (base, counts, mut phases, warp) =
+        render_base_plane(prepared, classifier, camera, settings, progress)?;
+    let warped = Instant::now();
     let image = warp.warp_with(&base, settings.lanes != lanes::LaneChoice::Scalar);
+    phases.warp_seconds = warped.elapsed().as_secs_f64();
+    // Whatever lay between the phases (handing the base plane over) counts as setup.
+    let timed = phases.setup_seconds + phases.composite_seconds + phases.warp_seconds;
+    phases.setup_seconds += (start.elapsed().as_secs_f64() - timed).max(0.0);
+    Ok((image, counts, phases))
+}
+
+/// The first two steps of [`render`]: the view factored and its base plane composited, not yet
+/// warped; with the warp that would finish it. A sort-last renderer composites the base planes
+/// of several bricks of one volume (each rendered with a crop box of its own, so that every
+/// sample belongs to one brick) front to back, then warps once.
+pub fn render_base_plane(
+    prepared: &Prepared<'_>,
+    classifier: &Classifier,
+    camera: &Camera,
+    settings: &ShearWarpSettings,
+    progress: &(dyn Fn(u64, u64) + Sync),
+) -> Result<(BaseImage, ShearWarpCounts, FramePhases, Warp)> {
+    let start = Instant::now();
+    let volume = prepared.pyramid().base();
+    let seg =
+        Factorization::for_view(volume.dims(), volume.spacing(), camera, settings.base_scale)?
+            .cropped(settings.crop)?;
+    let warp = Warp::new(&seg, camera);
+    let needed = warp.needed_columns(seg.base_size[0], seg.base_size[1]);
+    let geometry = start.elapsed();
+    let (base, counts, setup) = match settings.owned {
+        None => composite_base_plane(prepared, classifier, &seg, settings, &needed, progress),
+        Some(owned) => match seg.clone().cropped(Some(owned)) {
+            Ok(f) => composite_brick(
+                prepared,
+                classifier,
+                (&f, &seg),
+                settings,
+                &needed,
+                progress,
+            ),
+            // The brick holds no sample: a transparent base plane.
+            Err(_) => {
+                let [w, h] = seg.base_size;
+                let counts = ShearWarpCounts {
+                    base_size: seg.base_size,
+                    base_scale: seg.base_scale as u32,
+                    lanes: "none",
+                    ..Default::default()
+                };
+                (BaseImage::new(w, h), counts, Duration::ZERO)
+            }
+        },
+    };
     let phases = FramePhases {
         setup_seconds: (geometry + setup).as_secs_f64(),
-        composite_seconds: (composited - geometry - setup).as_secs_f64(),
-        warp_seconds: (start.elapsed() - composited).as_secs_f64(),
+        composite_seconds: (start.elapsed() - geometry - setup).as_secs_f64(),
+        warp_seconds: 0.0,
     };
-    Ok((image, counts, phases))
+    Ok((base, counts, phases, warp))
 }
 
 /// Where a shear-warp frame's time went, measured with the wall clock on the calling thread.
@@ -282,6 +352,21 @@ pub fn composite_base_plane(
     needed: &[Option<(usize, usize)>],
     progress: &(dyn Fn(u64, u64) + Sync),
 ) -> (BaseImage, ShearWarpCounts, Duration) {
+    composite_brick(prepared, classifier, (f, f), settings, needed, progress)
+}
+
+/// [`composite_base_plane`] of the samples inside `f` (a brick: `ShearWarpSettings::owned`),
+/// with the segments that reach them from samples inside `seg` (the view's box or crop,
+/// which holds `f`'s): where `seg` is `f`, the view itself.
+fn composite_brick(
+    prepared: &Prepared<'_>,
+    classifier: &Classifier,
+    (f, seg): (&Factorization, &Factorization),
+    settings: &ShearWarpSettings,
+    needed: &[Option<(usize, usize)>],
+    progress: &(dyn Fn(u64, u64) + Sync),
+) -> (BaseImage, ShearWarpCounts, Duration) {
+    let feed = (f.inside != seg.inside).then_some(seg);
     match settings.arith {
         Arith::F32 => {
             let a = FloatArith;
@@ -293,7 +378,14 @@ pub fn composite_base_plane(
             macro_rules! run {
                 ($lanes:expr) => {
                     composite(
-                        &a, &$lanes, prepared, classifier, f, settings, needed, progress,
+                        &a,
+                        &$lanes,
+                        prepared,
+                        classifier,
+                        (f, feed),
+                        settings,
+                        needed,
+                        progress,
                     )
                 };
             }
@@ -317,7 +409,7 @@ pub fn composite_base_plane(
             &lanes::Scalar,
             prepared,
             classifier,
-            f,
+            (f, feed),
             settings,
             needed,
             progress,
@@ -452,7 +544,7 @@ fn composite<A: Arithmetic, L: Lanes<A>>(
     lanes: &L,
     prepared: &Prepared<'_>,
     classifier: &Classifier,
-    f: &Factorization,
+    (f, feed): (&Factorization, Option<&Factorization>),
     settings: &ShearWarpSettings,
     needed: &[Option<(usize, usize)>],
     progress: &(dyn Fn(u64, u64) + Sync),
@@ -512,11 +604,21 @@ fn composite<A: Arithmetic, L: Lanes<A>>(
                     kw.len += 1;
                 }
             }
-            let cols = inside_range(f, 0, k, f.base_origin[0], bw).and_then(|(a, b)| {
-                let (a, b) = (a.max(col_lo), b.min(col_lo + span - 1));
-                (a <= b).then(|| (a - col_lo, b - col_lo))
+            let cols_of = |g: &Factorization, k: i64| {
+                inside_range(g, 0, k, g.base_origin[0], bw).and_then(|(a, b)| {
+                    let (a, b) = (a.max(col_lo), b.min(col_lo + span - 1));
+                    (a <= b).then(|| (a - col_lo, b - col_lo))
+                })
+            };
+            let rows_of = |g: &Factorization, k: i64| inside_range(g, 1, k, g.base_origin[1], bh);
+            let (cols, rows) = (cols_of(f, k), rows_of(f, k));
+            // A brick's pixels whose next sample it composites: their samples here start
+            // those segments (within the hull of this slice's and the next one's rectangles).
+            let feed = feed.and_then(|seg| {
+                let c = within(hull(cols, cols_of(f, k + 1)), cols_of(seg, k))?;
+                let r = within(hull(rows, rows_of(f, k + 1)), rows_of(seg, k))?;
+                Some((c, r))
             });
-            let rows = inside_range(f, 1, k, f.base_origin[1], bh);
             SampleSlice {
                 level,
                 taps,
@@ -524,6 +626,7 @@ fn composite<A: Arithmetic, L: Lanes<A>>(
                 kw,
                 cols,
                 rows,
+                feed,
             }
         })
         .collect();
@@ -549,7 +652,7 @@ fn composite<A: Arithmetic, L: Lanes<A>>(
     let mut wanted: Vec<Vec<bool>> = geometries.iter().map(|g| vec![false; g.dims[2]]).collect();
     for sl in slices
         .iter()
-        .filter(|s| s.cols.is_some() && s.rows.is_some())
+        .filter(|s| (s.cols.is_some() && s.rows.is_some()) || s.feed.is_some())
     {
         for &t in &sl.taps[..sl.kn] {
             wanted[sl.level as usize][t] = true;
