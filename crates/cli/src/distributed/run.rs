@@ -39,7 +39,19 @@ pub(crate) fn render_command(a: &RenderArgs) -> Result<(), CliError> {
         size: world.size() as usize,
         world,
     };
-    run(a, &ranks)
+    let result = run(a, &ranks);
+    if let Err(e) = &result {
+        // Every error here was agreed on by all ranks (`Ranks::agree`): rank 0 says it, and
+        // the others wait until it has, for a launcher ends the job when a rank exits non-zero.
+        if !matches!(e, CliError::Reported) {
+            for line in e.to_string().lines() {
+                eprintln!("{}", sampar_core::text::escape_controls(line));
+            }
+        }
+        ranks.world.barrier();
+        return Err(CliError::Reported);
+    }
+    result
 }
 
 fn core(message: String) -> CliError {
