@@ -25,10 +25,10 @@ use criterion::{
 use sampar::data::procedural::Scene;
 use sampar::data::pyramid::Pyramid;
 use sampar::datapath::transfer::TransferFunction;
-use sampar::engine::shearwarp::ShearWarpSettings;
 use sampar::geometry::camera::Camera;
-use sampar::geometry::shear::BaseScale;
 use sampar::render::{self, Engine, RenderSettings, Renderer};
+use sampar::settings::BaseScale;
+use sampar::settings::ShearWarpSettings;
 use sampar::Kernel;
 
 const PIPELINES: usize = 4;

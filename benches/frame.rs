@@ -26,12 +26,12 @@ use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Through
 use glam::DVec3;
 use sampar::data::procedural::Scene;
 use sampar::data::pyramid::Pyramid;
-use sampar::datapath::classify::DEFAULT_PREINTEGRATE;
-use sampar::datapath::shade::Shading;
 use sampar::datapath::transfer::TransferFunction;
 use sampar::geometry::camera::{Camera, Projection};
-use sampar::geometry::shear::BaseScale;
 use sampar::render::{RenderSettings, Renderer};
+use sampar::settings::BaseScale;
+use sampar::settings::Shading;
+use sampar::settings::DEFAULT_PREINTEGRATE;
 
 const N: usize = 256;
 const SIDE: usize = 512;

@@ -35,7 +35,7 @@ fn prepare(c: &mut Criterion) {
         let camera = Camera::framing(&volume, Some(dir), false, 30.0, 512, 512).expect("camera");
         // The paper's base plane, as the README's figures were measured.
         let mut settings = RenderSettings::default();
-        settings.shearwarp.base_scale = sampar::geometry::shear::BaseScale::Fixed(1);
+        settings.shearwarp.base_scale = sampar::settings::BaseScale::Fixed(1);
         settings.shearwarp.preintegrate = 1;
         group.bench_function(BenchmarkId::new(axis, 1), |b| {
             b.iter_batched(

@@ -13,9 +13,9 @@ use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Through
 use sampar::data::procedural::Scene;
 use sampar::data::pyramid::Pyramid;
 use sampar::datapath::transfer::TransferFunction;
-use sampar::engine::raycast::RaycastSettings;
 use sampar::geometry::camera::Camera;
 use sampar::render::{self, Engine, RenderSettings};
+use sampar::settings::RaycastSettings;
 
 const N: usize = 128;
 const SIDE: usize = 256;

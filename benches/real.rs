@@ -19,12 +19,12 @@ use std::time::Duration;
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
 use glam::DVec3;
 use sampar::data::pyramid::Pyramid;
-use sampar::datapath::shade::Shading;
 use sampar::datapath::transfer::TransferFunction;
 use sampar::geometry::camera::{Camera, Projection};
-use sampar::geometry::shear::BaseScale;
 use sampar::io::RawOptions;
 use sampar::render::{RenderSettings, Renderer};
+use sampar::settings::BaseScale;
+use sampar::settings::Shading;
 
 /// The cache folder of `scripts/fetch-data.sh`.
 fn data_dir() -> PathBuf {

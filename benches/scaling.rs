@@ -20,10 +20,10 @@ use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Through
 use sampar::data::procedural::Scene;
 use sampar::data::pyramid::Pyramid;
 use sampar::datapath::transfer::TransferFunction;
-use sampar::engine::shearwarp::ShearWarpSettings;
 use sampar::geometry::camera::Camera;
-use sampar::geometry::shear::BaseScale;
 use sampar::render::{Engine, RenderSettings, Renderer};
+use sampar::settings::BaseScale;
+use sampar::settings::ShearWarpSettings;
 use sampar::Kernel;
 
 const SIDE: usize = 256;

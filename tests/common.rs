@@ -54,8 +54,8 @@ pub fn same_bits(a: &Image, b: &Image) -> bool {
 /// The vector lane types to compare with the scalar lanes: the portable sixteen lanes on every
 /// machine (the kernels of every vector type at AVX-512's width), and AVX2 and AVX-512 where
 /// the CPU has them; a lane type it lacks is named in the test output as skipped.
-pub fn vector_lanes() -> Vec<sampar::engine::shearwarp::lanes::LaneChoice> {
-    use sampar::engine::shearwarp::lanes::LaneChoice;
+pub fn vector_lanes() -> Vec<sampar::settings::LaneChoice> {
+    use sampar::settings::LaneChoice;
     let mut out = vec![LaneChoice::Portable];
     for (choice, name) in [(LaneChoice::Avx2, "AVX2"), (LaneChoice::Avx512, "AVX-512")] {
         if choice.available() {

@@ -3,10 +3,10 @@
 
 use glam::DVec3;
 use proptest::prelude::*;
-use sampar::datapath::arith::{Arith, FixedFormat};
 use sampar::engine::emulator::trace::{trace, TraceSettings};
-use sampar::geometry::shear::BaseScale;
 use sampar::render::{Engine, RenderSettings};
+use sampar::settings::BaseScale;
+use sampar::settings::{Arith, FixedFormat};
 use sampar::{Kernel, Volume, VoxelData, VoxelType};
 
 use crate::common::*;
@@ -192,7 +192,7 @@ proptest! {
         // A crop box overlapping the volume, as fractions of its extent.
         let crop = crop.map(|(lo, hi)| {
             let e = p.base().extent();
-            sampar::geometry::shear::Crop::new([lo[0] * e[0], hi[0] * e[0], lo[1] * e[1], hi[1] * e[1], lo[2] * e[2], hi[2] * e[2]]).unwrap()
+            sampar::settings::Crop::new([lo[0] * e[0], hi[0] * e[0], lo[1] * e[1], hi[1] * e[1], lo[2] * e[2], hi[2] * e[2]]).unwrap()
         });
         s_sw.shearwarp.crop = crop;
         s_em.shearwarp.crop = crop;

@@ -4,17 +4,14 @@
 //! emulator, and the ray caster close to them.
 
 use glam::DVec3;
-use sampar::data::procedural::Scene;
-use sampar::datapath::arith::{Arith, FixedFormat};
-use sampar::datapath::classify::ProjectionMode;
 use sampar::datapath::transfer::TransferFunction;
 use sampar::geometry::camera::{Camera, Projection};
 use sampar::output::Image;
 use sampar::render::{self, Engine, RenderSettings};
+use sampar::settings::ProjectionMode;
 use sampar::{Pyramid, Volume};
 
 use crate::common::*;
-use sampar::engine::shearwarp::lanes::LaneChoice;
 
 const MODES: [ProjectionMode; 3] = [
     ProjectionMode::Mip,
@@ -174,70 +171,6 @@ fn rays_that_miss_the_volume_stay_transparent_in_every_mode() {
                 other < hit / 2,
                 "{engine:?} {mode:?}: {other} partial pixels"
             );
-        }
-    }
-}
-
-#[test]
-fn modes_give_the_same_bits_in_every_lane_skip_thread_count_oracle_and_emulator() {
-    let p = pyramid(Scene::Shell.generate([24, 27, 25]).unwrap());
-    let tf = TransferFunction::preset("shell").unwrap();
-    let centre = DVec3::from_array(p.base().centre());
-    let cameras = [
-        camera_at(
-            centre + DVec3::new(4.0, 3.0, 18.0),
-            centre,
-            Projection::Perspective { fov_deg: 70.0 },
-            30,
-        ),
-        view(p.base(), DVec3::new(-0.35, 1.0, 0.25), true, 30),
-    ];
-    for camera in &cameras {
-        for mode in MODES {
-            for arith in [Arith::F32, Arith::Fixed(FixedFormat::default())] {
-                let mut s = settings(Engine::ShearWarp, mode);
-                s.shearwarp.arith = arith;
-                let image = run(&p, camera, &tf, &s);
-                let classifier = s.shearwarp.classifier(&tf, p.base().value_range());
-                let oracle = sampar::engine::shearwarp::oracle::render(
-                    &p,
-                    &classifier,
-                    camera,
-                    &s.shearwarp,
-                )
-                .unwrap()
-                .0;
-                assert!(
-                    same_bits(&image, &oracle),
-                    "{mode:?} {arith:?}: oracle rmse {}",
-                    rmse(&image, &oracle)
-                );
-                for (lanes, skip, threads) in [
-                    (LaneChoice::Scalar, true, 1),
-                    (LaneChoice::Auto, false, 3),
-                    (LaneChoice::Portable, true, 2),
-                    (LaneChoice::Avx2, true, 2),
-                ] {
-                    if !lanes.available() {
-                        continue;
-                    }
-                    let mut t = s;
-                    (t.shearwarp.lanes, t.shearwarp.skip, t.threads) = (lanes, skip, Some(threads));
-                    let other = run(&p, camera, &tf, &t);
-                    assert!(
-                        same_bits(&image, &other),
-                        "{mode:?} {arith:?} {lanes:?} lanes skip {skip}"
-                    );
-                }
-                let mut e = s;
-                e.engine = Engine::Emulator;
-                let emulated = run(&p, camera, &tf, &e);
-                assert!(
-                    same_bits(&image, &emulated),
-                    "{mode:?} {arith:?}: emulator rmse {}",
-                    rmse(&image, &emulated)
-                );
-            }
         }
     }
 }

@@ -2,14 +2,14 @@
 //! in the shear-warp engine (`f32` datapath) and the ray caster (`f64`).
 
 use glam::DVec3;
-use sampar::datapath::shade::{gradient_component, lit, Shading};
 use sampar::datapath::transfer::TransferFunction;
 use sampar::geometry::camera::{Camera, Projection};
 use sampar::render::{Engine, RenderSettings};
+use sampar::settings::Shading;
 use sampar::Volume;
 
 use crate::common::*;
-use sampar::engine::shearwarp::lanes::LaneChoice;
+use sampar::settings::LaneChoice;
 
 /// Shading on in both engines, the other settings as `engine`'s defaults.
 fn shaded(engine: Engine, shading: Shading) -> RenderSettings {
@@ -27,43 +27,6 @@ fn shaded(engine: Engine, shading: Shading) -> RenderSettings {
 /// `RGB / A` is the shaded colour itself.
 fn flat_tf(lo: f64, hi: f64, c: f64) -> TransferFunction {
     TransferFunction::new(vec![[lo, c, c, c, 0.02], [hi, c, c, c, 0.02]], 1.0).unwrap()
-}
-
-#[test]
-fn gradients_are_central_differences_in_world_units() {
-    // v = i^2 along x with spacing 0.5: interior (v[i+1] - v[i-1]) / (2 s) = 4 i, faces
-    // one-sided; y and z constant: 0; an axis of one voxel: 0.
-    let v = Volume::from_fn_f32([5, 3, 1], [0.5, 2.0, 1.0], |i, _, _| (i * i) as f32).unwrap();
-    let gx = gradient_component(&v, 0);
-    let row: Vec<f32> = gx[..5].to_vec();
-    assert_eq!(row, [2.0, 4.0, 8.0, 12.0, 14.0]);
-    assert!(gradient_component(&v, 1).iter().all(|&g| g == 0.0));
-    assert!(gradient_component(&v, 2).iter().all(|&g| g == 0.0));
-    // The light model: facing (d = 1), edge-on (d = 0), two-sided, flat.
-    let s = Shading::default();
-    let face = lit([0.0, 0.0, -3.0], [0.0, 0.0, 1.0], 0.0, &s);
-    assert_eq!((face.a, face.s), (0.1 + 0.7, 0.2));
-    let edge = lit([3.0, 0.0, 0.0], [0.0, 0.0, 1.0], 0.0, &s);
-    assert_eq!((edge.a, edge.s), (0.1, 0.0));
-    let flat = lit([1e-7, 0.0, 0.0], [0.0, 0.0, 1.0], 1e-6, &s);
-    assert_eq!((flat.a, flat.s), (1.0, 0.0));
-    let zero = lit([0.0; 3], [0.0, 0.0, 1.0], 0.0, &s);
-    assert_eq!((zero.a, zero.s), (1.0, 0.0));
-    // At the extremes: no square overflows (1e30) or underflows (1e-30); not finite: unlit.
-    for scale in [1e30f32, 1e-30] {
-        let big = lit([0.0, 0.0, -3.0 * scale], [0.0, 0.0, 1.0], 0.0, &s);
-        assert_eq!((big.a, big.s), (0.1 + 0.7, 0.2), "|g| ~ {scale}");
-    }
-    let inf = lit([f32::INFINITY, 0.0, 1.0], [0.0, 0.0, 1.0], 0.0, &s);
-    assert_eq!((inf.a, inf.s), (1.0, 0.0));
-    // d^p by squaring: p = 3 at d = 0.5 is 0.125.
-    let half = lit(
-        [1.0, 0.0, 3f32.sqrt()],
-        [1.0, 0.0, 0.0],
-        0.0,
-        &Shading { power: 3, ..s },
-    );
-    assert!((half.s - 0.2 * 0.125).abs() < 1e-7, "{}", half.s);
 }
 
 #[test]
@@ -239,7 +202,7 @@ fn shaded_shear_warp_agrees_with_the_shaded_ray_caster() {
         assert!(off < floor, "the unshaded image passes: {off:.1} dB");
         // Fixed point shades through the same steps (its gradient in the voxel format).
         let mut fixed = shaded(Engine::ShearWarp, Shading::default());
-        fixed.shearwarp.arith = sampar::datapath::arith::Arith::parse("fixed").unwrap();
+        fixed.shearwarp.arith = sampar::settings::Arith::parse("fixed").unwrap();
         let fx = render_with(&pyramid, &camera, &tf, &fixed);
         let db = psnr(&fx, &sw);
         assert!(db > 60.0, "{direction}: fixed point {db:.1} dB against f32");

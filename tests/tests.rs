@@ -6,7 +6,6 @@ mod browser;
 mod classify;
 mod cli;
 mod common;
-mod delay;
 mod dicom;
 mod emulator;
 mod emulator_controls;

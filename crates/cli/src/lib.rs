@@ -363,7 +363,7 @@ pub(crate) fn settings_for(
 pub(crate) fn shading_for(
     a: &RenderArgs,
     tf: &TransferFunction,
-) -> Result<Option<sampar_core::datapath::shade::Shading>, CliError> {
+) -> Result<Option<sampar_core::settings::Shading>, CliError> {
     Ok(a.options.shading(tf.shade())?)
 }
 

@@ -92,7 +92,7 @@ pub(crate) struct FrameStats<'a> {
     pub samples: u64,
     pub engine_counters: &'a EngineCounters,
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub frame_phases: Option<sampar_core::engine::shearwarp::FramePhases>,
+    pub frame_phases: Option<sampar_core::render::FramePhases>,
 }
 
 impl<'a> FrameStats<'a> {

@@ -9,8 +9,8 @@ use clap::Args;
 use sampar_core::engine::emulator::timing::{
     format_table3, frame_rate_from_cycles, frame_time_seconds,
 };
-use sampar_core::geometry::shear::BaseScale;
 use sampar_core::render::{self, Engine};
+use sampar_core::settings::BaseScale;
 use sampar_core::Pyramid;
 
 use crate::{camera_for, load_input, stdout_error, transfer_for, CliError, RenderArgs};

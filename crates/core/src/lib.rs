@@ -51,13 +51,15 @@
 //!
 //! The modules of the public API: [`data::volume`], [`io`] and [`data::procedural`] (volumes),
 //! [`geometry::camera`], [`datapath::transfer`], [`settings`] (every knob of every engine,
-//! typed once, and which engine takes which), [`source`] and [`framing`] (the volume,
-//! transfer-function and camera options), [`info`], [`render`] ([`Renderer`]), [`counters`],
-//! [`output`] (images and atomic writes), [`metrics`], [`data::orientation`],
-//! [`data::pyramid`], [`datapath::kernel`] and [`engine::emulator::timing`] (the hardware's
-//! frame time, Eq. 10-12). The blocks of the paper (`prepare`, `skew`, `shear`, `warp`,
-//! `delay`, `emulator`) and the engines' inner loops are internals: reachable, for the tests,
-//! benches and the CLI, but hidden from these docs and without a stability promise.
+//! typed once, and which engine takes which; the engines' settings types are public from
+//! here), [`source`] and [`framing`] (the volume, transfer-function and camera options),
+//! [`info`], [`render`] ([`Renderer`], and the [`render::Prepared`] data renderers share),
+//! [`counters`], [`output`] (images and atomic writes), [`metrics`], [`estimate`] and
+//! [`memory`] (what a render will take, and the memory limit), [`data::orientation`],
+//! [`data::pyramid`], [`datapath::kernel`] and [`engine::emulator`] (the hardware's counters,
+//! its register trace, its skewed memory and its frame time, Eq. 10-12). The other blocks of
+//! the paper (`prepare`, `shear`, `warp`, `delay`) and the engines' inner loops are private to
+//! the crate.
 
 //! ## Conventions, stated once
 //!
@@ -89,7 +91,6 @@
 
 pub(crate) mod cpu;
 pub mod error;
-#[doc(hidden)]
 pub mod memory;
 pub mod output;
 pub mod text;

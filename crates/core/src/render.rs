@@ -8,18 +8,20 @@ use serde::Serialize;
 use crate::counters::{
     EmulatorCounters, EngineCounters, RaycastCounters, ShearWarpCounters, STATS_SCHEMA,
 };
-use crate::data::prepare::Prepared;
 use crate::data::pyramid::Pyramid;
 use crate::data::volume::Volume;
 use crate::datapath::arith::Arith;
 use crate::datapath::classify::{Classifier, ProjectionMode};
 use crate::datapath::transfer::TransferFunction;
-use crate::engine::emulator::{self, EmulatorSettings};
+use crate::engine::emulator::{self, EmulatorSettings, Faults};
 use crate::engine::raycast::{self, RaycastSettings};
 use crate::engine::shearwarp::{self, ShearWarpSettings};
 use crate::geometry::camera::{Camera, Projection};
 use crate::output::Image;
 use crate::{Error, Result};
+
+pub use crate::data::prepare::Prepared;
+pub use crate::engine::shearwarp::FramePhases;
 
 /// Which renderer computes the image.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -71,9 +73,6 @@ pub struct RenderSettings {
     pub pipelines: usize,
     /// Worker threads; `None` uses rayon's default (one per core).
     pub threads: Option<usize>,
-    /// The emulator's deliberate faults, for control tests only.
-    #[doc(hidden)]
-    pub faults: crate::engine::emulator::Faults,
 }
 
 impl Default for RenderSettings {
@@ -84,7 +83,6 @@ impl Default for RenderSettings {
             shearwarp: ShearWarpSettings::default(),
             pipelines: 4,
             threads: None,
-            faults: Default::default(),
         }
     }
 }
@@ -174,6 +172,8 @@ pub struct Renderer<'a> {
     settings: RenderSettings,
     classifier: Classifier,
     pool: rayon::ThreadPool,
+    /// The emulator's deliberate faults: none, but in the control tests ([`Faults`]).
+    faults: Faults,
     /// Seconds of one-time work so far (as `f64` bits): the value range, and what
     /// [`Renderer::prepare`] built.
     prepare_seconds: std::sync::atomic::AtomicU64,
@@ -220,7 +220,16 @@ impl<'a> Renderer<'a> {
             classifier,
             pool,
             prepare_seconds: std::sync::atomic::AtomicU64::new(prepare_seconds.to_bits()),
+            faults: Faults::default(),
         }
+    }
+
+    /// This renderer with the emulator's deliberate `faults`, for the control tests that show
+    /// that a mis-sized or bypassed delay is caught.
+    #[cfg(test)]
+    pub(crate) fn with_faults(mut self, faults: Faults) -> Self {
+        self.faults = faults;
+        self
     }
 
     /// Checks the settings and starts the thread pool.
@@ -435,7 +444,7 @@ impl<'a> Renderer<'a> {
                 let emulator = EmulatorSettings {
                     datapath: settings.shearwarp,
                     pipelines: settings.pipelines,
-                    faults: settings.faults,
+                    faults: self.faults,
                 };
                 emulator::render(
                     &self.prepared,
@@ -507,3 +516,6 @@ pub fn render(
     renderer.prepare(camera)?;
     renderer.render(camera, progress)
 }
+
+#[cfg(test)]
+mod tests;

@@ -27,7 +27,7 @@
 //! ```
 
 pub use crate::datapath::arith::{Arith, FixedFormat};
-pub use crate::datapath::classify::ProjectionMode;
+pub use crate::datapath::classify::{ProjectionMode, DEFAULT_PREINTEGRATE};
 pub use crate::datapath::kernel::Kernel;
 pub use crate::datapath::shade::Shading;
 pub use crate::engine::raycast::RaycastSettings;
@@ -758,7 +758,6 @@ impl RenderOptions {
             },
             pipelines: self.pipelines.unwrap_or(4),
             threads: self.threads,
-            ..Default::default()
         })
     }
 }
@@ -813,7 +812,7 @@ pub fn parse_base_scale(text: &str) -> std::result::Result<BaseScale, String> {
     BaseScale::parse(text).map_err(reason)
 }
 
-/// `--preintegrate N`: 1 to [`crate::datapath::classify::MAX_PREINTEGRATE`].
+/// `--preintegrate N`: 1 to `MAX_PREINTEGRATE`.
 pub fn parse_preintegrate(text: &str) -> std::result::Result<u32, String> {
     let max = crate::datapath::classify::MAX_PREINTEGRATE;
     match text.trim().parse::<u32>() {

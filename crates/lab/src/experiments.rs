@@ -26,9 +26,9 @@ use crate::on_off;
 use sampar_core::data::procedural::Scene;
 use sampar_core::data::pyramid::Pyramid;
 use sampar_core::datapath::transfer::TransferFunction;
-use sampar_core::engine::raycast::RaycastSettings;
-use sampar_core::engine::shearwarp::ShearWarpSettings;
 use sampar_core::render::{self, Engine, RenderSettings};
+use sampar_core::settings::RaycastSettings;
+use sampar_core::settings::ShearWarpSettings;
 use sampar_core::{Error, Result};
 
 /// Step of the reference ray caster, in voxels.
@@ -450,7 +450,7 @@ fn image_settings(
                 kernel,
                 mip,
                 // The paper's base plane: one ray per voxel of slice 0, and its slices alone.
-                base_scale: sampar_core::geometry::shear::BaseScale::Fixed(1),
+                base_scale: sampar_core::settings::BaseScale::Fixed(1),
                 preintegrate: 1,
                 ..Default::default()
             },

@@ -13,12 +13,12 @@ use std::sync::Arc;
 use glam::DVec3;
 
 use sampar_core::data::procedural::Scene;
-use sampar_core::datapath::arith::{Arith, FixedFormat};
 use sampar_core::datapath::transfer::TransferFunction;
 use sampar_core::geometry::camera::Camera;
 use sampar_core::metrics::psnr;
 use sampar_core::output::Image;
 use sampar_core::render::{self, Engine, RenderSettings};
+use sampar_core::settings::{Arith, FixedFormat};
 use sampar_core::{Pyramid, Result, Volume};
 
 /// The widths that are not being swept: wide enough not to limit the result.
@@ -83,7 +83,7 @@ pub fn sweep(
         };
         s.shearwarp.arith = arith;
         // The arithmetic on the paper's base plane, as the README's figures were measured.
-        s.shearwarp.base_scale = sampar_core::geometry::shear::BaseScale::Fixed(1);
+        s.shearwarp.base_scale = sampar_core::settings::BaseScale::Fixed(1);
         s.shearwarp.preintegrate = 1;
         Ok(render::render(pyramid, camera, tf, &s, &|_, _| {})?.0)
     };

@@ -21,17 +21,17 @@ use crate::experiments::{self, PaperConfig};
 use crate::on_off;
 use crate::plot::{self, Point, ScatterPlot, Series};
 use sampar_core::data::pyramid::Pyramid;
-use sampar_core::datapath::arith::{Arith, FixedFormat};
 use sampar_core::datapath::kernel::Kernel;
-use sampar_core::datapath::shade::Shading;
 use sampar_core::datapath::transfer::TransferFunction;
-use sampar_core::engine::raycast::RaycastSettings;
-use sampar_core::engine::shearwarp::ShearWarpSettings;
 use sampar_core::geometry::camera::Camera;
-use sampar_core::geometry::shear::BaseScale;
 use sampar_core::metrics::{max_abs_error, psnr, rmse};
 use sampar_core::output::{write_bytes_atomically, write_png_rgb8, Image};
 use sampar_core::render::{self, Engine, RenderSettings};
+use sampar_core::settings::BaseScale;
+use sampar_core::settings::RaycastSettings;
+use sampar_core::settings::Shading;
+use sampar_core::settings::ShearWarpSettings;
+use sampar_core::settings::{Arith, FixedFormat};
 use sampar_core::{Error, Result};
 
 /// The emulator's pipelines in the grid (the paper's `N_p = 4` for 256^3 at 30 Hz).

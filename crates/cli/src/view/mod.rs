@@ -29,10 +29,10 @@ use clap::Args;
 use tokio::sync::{mpsc, watch, Semaphore};
 
 use sampar_core::counters::EngineCounters;
-use sampar_core::data::prepare::Prepared;
 use sampar_core::data::procedural::Scene;
 use sampar_core::datapath::transfer::TransferFunction;
 use sampar_core::geometry::camera::Camera;
+use sampar_core::render::Prepared;
 use sampar_core::render::Renderer;
 use sampar_core::{Pyramid, Volume};
 

@@ -1,13 +1,12 @@
 //! The data layer: the volume and everything derived from it before a camera exists.
 //!
 //! [`volume`] (the scalars and their spacing), [`orientation`] (where they lie in the patient's
-//! world), [`procedural`] (built-in scenes), [`pyramid`] (the mip levels) and [`prepare`] (the
-//! slice-ordered, per-view-axis copies the engines stream from). Nothing here knows a camera, a
-//! datapath or an engine.
+//! world), [`procedural`] (built-in scenes), [`pyramid`] (the mip levels) and `prepare` (the
+//! slice-ordered, per-view-axis copies the engines stream from, kept in
+//! [`crate::render::Prepared`]). Nothing here knows a camera, a datapath or an engine.
 
 pub mod orientation;
-#[doc(hidden)]
-pub mod prepare;
+pub(crate) mod prepare;
 pub mod procedural;
 pub mod pyramid;
 pub mod volume;

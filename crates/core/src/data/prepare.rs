@@ -165,7 +165,7 @@ impl<'a> Prepared<'a> {
     }
 
     /// Level `level` in slice order for principal axis `axis`, made on first use.
-    pub fn slice_level(&self, axis: usize, level: u32) -> &SliceLevel<'a> {
+    pub(crate) fn slice_level(&self, axis: usize, level: u32) -> &SliceLevel<'a> {
         self.slices[axis][level as usize].get_or_init(|| {
             let volume: &'a crate::Volume = self.pyramid.level(level);
             let dims = volume.dims();
@@ -206,7 +206,7 @@ impl<'a> Prepared<'a> {
     /// [`OCCUPANCY_MIN_BYTES`] and [`one_function_occupancy_bytes`]: every level, axis and
     /// core of one function), and drops the least recently used beyond that (a render in
     /// flight keeps its own).
-    pub fn occupancy(
+    pub(crate) fn occupancy(
         &self,
         axis: usize,
         level: u32,

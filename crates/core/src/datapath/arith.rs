@@ -44,8 +44,10 @@ pub(crate) use with_arith;
 /// The arithmetic the user asks for (`--arith`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
 pub enum Arith {
+    /// `f32` throughout (the default).
     #[default]
     F32,
+    /// Fixed point of these widths, rounded as the hardware rounds.
     Fixed(FixedFormat),
 }
 
@@ -190,6 +192,7 @@ pub trait Arithmetic: Sync + Send {
     /// A kernel's weights (computed in `f64`, rounded to `f32`) in this arithmetic.
     fn weight_row(&self, w: &Weights) -> WeightRow<Self::W>;
     /// The single weight 1.
+    #[allow(dead_code)] // no caller in the crate or its tests
     fn unit_row(&self) -> WeightRow<Self::W>;
     /// A voxel as it enters the datapath.
     fn voxel(&self, v: f32) -> Self::V;

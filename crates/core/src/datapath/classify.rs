@@ -223,16 +223,19 @@ impl Classifier {
     }
 
     /// Entries in the table.
+    #[cfg(test)]
     pub fn len(&self) -> usize {
         self.la.len()
     }
 
     /// Never empty (one entry at least); for clippy's sake.
+    #[allow(dead_code)] // no caller in the crate or its tests
     pub fn is_empty(&self) -> bool {
         self.la.is_empty()
     }
 
     /// The value of entry 0 and the step between entries.
+    #[cfg(test)]
     pub fn domain(&self) -> (f64, f64) {
         (self.t0 as f64, self.step)
     }
@@ -267,6 +270,7 @@ impl Classifier {
     }
 
     /// True when some sample value in `[lo, hi]` reads an entry of non-zero opacity.
+    #[cfg(test)]
     #[inline]
     pub fn any_visible(&self, lo: f32, hi: f32) -> bool {
         self.any_visible_entry(self.entry(lo), self.entry(hi))
@@ -323,6 +327,7 @@ impl Classifier {
     }
 
     /// `1 / unit`, by which [`Classifier::exponent`] scales a length.
+    #[allow(dead_code)] // no caller in the crate or its tests
     pub fn inv_unit(&self) -> f64 {
         self.inv_unit
     }
@@ -450,6 +455,7 @@ pub fn between_f32(p: f32, s: f32, w: f32) -> f32 {
 /// colour at the end with opacity 1 where the ray has a sample (`docs/conventions.md`).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum ProjectionMode {
+    /// Front-to-back emission-absorption compositing (the default).
     #[default]
     Composite,
     /// Maximum intensity projection.

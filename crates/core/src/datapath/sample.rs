@@ -4,10 +4,13 @@
 //! (`shearwarp`) for whole rows at a time, the emulator (`emulator`) cycle by cycle, and the
 //! ray-order oracle (`oracle`) one sample at a time.
 
+#[cfg(test)]
 use crate::data::pyramid::LevelField;
 use crate::datapath::arith::{Arithmetic, WeightRow};
 use crate::datapath::classify::{Classifier, SubSteps};
-use crate::datapath::kernel::{Kernel, MAX_TAPS};
+use crate::datapath::kernel::Kernel;
+#[cfg(test)]
+use crate::datapath::kernel::MAX_TAPS;
 use crate::geometry::shear::{Factorization, POS_FRAC_BITS, POS_ONE};
 
 /// Bits of the kernel phase that index the weight table: phases are rounded to the nearest
@@ -124,6 +127,7 @@ impl LevelGeometry {
 /// The in-slice part of the convolution (Eq. 4, the i and j passes) for the ray through
 /// base-plane position `(u, v)` in level slice `s`: `b = sum_m w_m sum_l w_l v(fi+l, fj+m, s)`
 /// with the weights of the ray's own position in that slice.
+#[cfg(test)]
 #[inline]
 #[allow(clippy::too_many_arguments)]
 pub fn slice_partial<A: Arithmetic>(
@@ -172,6 +176,7 @@ pub fn slice_footprint<'t, W: Copy>(
 /// when the ray lies outside the box of voxel centres there: Steps 1-4 of the module's
 /// algorithm. `partial(s)` supplies [`slice_partial`] for level slice `s` (so callers can
 /// reuse it across sample slices: it is a pure function of `(u, v, level, s)`).
+#[cfg(test)]
 #[inline]
 #[allow(clippy::too_many_arguments)]
 pub fn sample_at<A: Arithmetic>(

@@ -17,19 +17,9 @@
 //!
 //! The datapath ([`lit`]) is `f32` with correctly rounded `+ - * / sqrt` in the order written,
 //! `d^p` by squaring ([`power`]); no libm call, so any engine that follows the order gets the
-//! same bits. [`lit_f64`] is the same model in `f64` for the ray caster.
-//!
-//! ```
-//! use sampar_core::datapath::shade::{lit, Shading};
-//!
-//! // A normal facing the light: d = 1, so c' = c (0.1 + 0.7) + 0.2.
-//! let shading = Shading::default();
-//! let l = lit([0.0, 0.0, 2.0], [0.0, 0.0, 1.0], 0.0, &shading);
-//! assert_eq!((l.a, l.s), (0.1 + 0.7, 0.2));
-//! assert!((l.apply([0.5; 3])[0] - 0.6).abs() < 1e-6);
-//! // No gradient: unshaded.
-//! assert_eq!(lit([0.0; 3], [0.0, 0.0, 1.0], 1e-12, &shading).apply([0.5; 3]), [0.5; 3]);
-//! ```
+//! same bits. [`lit_f64`] is the same model in `f64` for the ray caster. A normal facing the
+//! light has `d = 1`, so with the default coefficients `c' = c (0.1 + 0.7) + 0.2`; no gradient
+//! leaves the colour unshaded (the unit test `lit_of_a_facing_normal_and_of_no_gradient`).
 
 use crate::{Error, Result, Volume};
 
@@ -43,9 +33,13 @@ pub const FLAT_FRACTION: f64 = 1e-6;
 /// The Phong coefficients: `c' = c (ambient + diffuse d) + specular d^power`.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Shading {
+    /// The ambient coefficient (`--ambient`).
     pub ambient: f32,
+    /// The diffuse coefficient (`--diffuse`).
     pub diffuse: f32,
+    /// The specular coefficient (`--specular`).
     pub specular: f32,
+    /// The specular power (`--specular-power`, at most `MAX_SPECULAR_POWER`).
     pub power: u32,
 }
 
@@ -198,6 +192,7 @@ pub fn flat_threshold(range: (f64, f64)) -> f64 {
 /// `f32`: `(v[i+1] - v[i-1]) / (2 s)` inside, `(v[1] - v[0]) / s` and `(v[n-1] - v[n-2]) / s`
 /// at the faces, 0 along an axis of one voxel. The divisors are `2 s` and `s` rounded to `f32`
 /// once; each difference is one `f32` subtraction of the voxels as `f32`.
+#[cfg(test)]
 pub fn gradient_component(volume: &Volume, axis: usize) -> Vec<f32> {
     let dims = volume.dims();
     let n = dims[axis];
@@ -238,6 +233,7 @@ pub fn gradient_component(volume: &Volume, axis: usize) -> Vec<f32> {
 }
 
 /// The gradient at voxel `(i, j, k)` in `f64` (the ray caster's), by the same differences.
+#[allow(dead_code)] // no caller in the crate or its tests
 pub fn gradient_f64(volume: &Volume, i: usize, j: usize, k: usize) -> [f64; 3] {
     let dims = volume.dims();
     let s = volume.spacing();
@@ -266,6 +262,21 @@ pub fn gradient_f64(volume: &Volume, i: usize, j: usize, k: usize) -> [f64; 3] {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The example of the module's documentation, as a unit test (the module is private).
+    #[test]
+    fn lit_of_a_facing_normal_and_of_no_gradient() {
+        // A normal facing the light: d = 1, so c' = c (0.1 + 0.7) + 0.2.
+        let shading = Shading::default();
+        let l = lit([0.0, 0.0, 2.0], [0.0, 0.0, 1.0], 0.0, &shading);
+        assert_eq!((l.a, l.s), (0.1 + 0.7, 0.2));
+        assert!((l.apply([0.5; 3])[0] - 0.6).abs() < 1e-6);
+        // No gradient: unshaded.
+        assert_eq!(
+            lit([0.0; 3], [0.0, 0.0, 1.0], 1e-12, &shading).apply([0.5; 3]),
+            [0.5; 3]
+        );
+    }
 
     /// `unit_scale` is a power of two that brings every finite `x >= 0` of normal size into
     /// `[1, 4)` exactly (the product is `x` scaled, no rounding), at both ends of the range.

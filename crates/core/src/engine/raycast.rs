@@ -235,6 +235,7 @@ impl Fields<'_> {
 
 /// The bytes of the `f32` fields [`render`] makes of `pyramid`'s levels (`mip`: every level;
 /// else level 0 alone), without making them.
+#[allow(dead_code)] // no caller in the crate or its tests
 pub fn field_bytes(pyramid: &Pyramid, mip: bool) -> u64 {
     let top = if mip { pyramid.top_level() } else { 0 };
     (0..=top)
@@ -250,6 +251,7 @@ pub fn field_bytes(pyramid: &Pyramid, mip: bool) -> u64 {
 }
 
 /// Composites one ray front to back; returns premultiplied RGBA and the number of samples.
+#[allow(dead_code)] // no caller in the crate or its tests
 pub fn cast_ray(field: &Field, tf: &TransferFunction, ray: &Ray, step: f64) -> ([f64; 4], u64) {
     cast_ray_in(&Fields::Single(field), field.bounds(), tf, ray, step, None)
 }

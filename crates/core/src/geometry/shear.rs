@@ -95,6 +95,7 @@ impl Permutation {
     }
 
     /// A point: object from normalized.
+    #[allow(dead_code)] // no caller in the crate or its tests
     pub fn object_from_normalized(&self, q: DVec3) -> DVec3 {
         let mut p = DVec3::ZERO;
         p[self.axes[0]] = q.x;
@@ -144,7 +145,9 @@ pub struct Factorization {
 /// rendered, in every engine.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Crop {
+    /// The box's lowest corner.
     pub lo: [f64; 3],
+    /// The box's highest corner.
     pub hi: [f64; 3],
 }
 
@@ -455,6 +458,7 @@ impl Factorization {
     /// floored to a position unit. Depths are given doubled so that the centre of a level-`L`
     /// slice `s`, at level-0 depth `D s + (D - 1)/2`, is an integer `depth2 = 2 D s + D - 1`.
     /// For whole depths it equals [`Factorization::sample_position`] exactly.
+    #[cfg(test)]
     #[inline]
     pub fn ray_position(&self, u: i64, v: i64, depth2: i64) -> [i64; 2] {
         [
@@ -467,6 +471,7 @@ impl Factorization {
     /// `u`, 1 for `v`) at depth `depth2 / 2`.
     /// With `S` rays per voxel, `floor((p (2^25 + depth2 delta) + depth2 S g) / 2S)`: see
     /// [`Factorization::ray_numerator`].
+    #[cfg(test)]
     #[inline]
     pub fn ray_axis_position(&self, p: i64, axis: usize, depth2: i64) -> i64 {
         self.ray_from_numerator(self.ray_numerator(p, axis, depth2))
@@ -589,6 +594,7 @@ impl Factorization {
     }
 
     /// The world-space point of normalized point `q`.
+    #[allow(dead_code)] // no caller in the crate or its tests
     pub fn world_from_normalized(&self, q: DVec3) -> DVec3 {
         self.permutation.object_from_normalized(q)
             * DVec3::from_array(self.permutation.inverse_permute(self.spacing))
@@ -625,7 +631,7 @@ fn round_position(x: f64) -> i64 {
 /// How many base-plane rays per voxel a render casts (`--base-scale S|auto`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum BaseScale {
-    /// [`auto_base_scale`]: the base plane matched to the image.
+    /// `auto_base_scale`: the base plane matched to the image.
     Auto,
     /// `S` rays per voxel along each in-slice axis at slice 0 (1 is the paper's base plane).
     Fixed(u32),

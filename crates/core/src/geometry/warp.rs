@@ -175,6 +175,7 @@ impl Warp {
     }
 
     /// The same map, by intersecting the pixel's ray with the base plane (for tests).
+    #[cfg(test)]
     pub fn base_from_image_by_ray(
         f: &Factorization,
         camera: &Camera,

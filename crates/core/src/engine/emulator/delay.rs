@@ -30,6 +30,7 @@ use crate::engine::emulator::skew::padded_row;
 ///
 /// Each [`DelayLine::step`] reads the word under the pointer, writes the input there and advances
 /// the pointer modulo `depth`: the word comes back round after exactly `depth` steps.
+#[cfg(test)]
 #[derive(Clone, Debug)]
 pub struct DelayLine<T> {
     /// Storage; the first `depth` words are in use (the rest is the unused capacity of a longer
@@ -41,6 +42,7 @@ pub struct DelayLine<T> {
     ptr: usize,
 }
 
+#[cfg(test)]
 impl<T: Copy + Default> DelayLine<T> {
     /// A delay line of `depth` cycles. Depth 0 passes the value through in the same cycle.
     pub fn new(depth: usize) -> Self {

@@ -36,6 +36,7 @@ pub fn lane_position_rotated(p: usize, c: usize, rotation: usize, n_p: usize) ->
 }
 
 /// The lane that holds position `i` of row `r`: the inverse of [`lane_position`].
+#[allow(dead_code)] // no caller in the crate or its tests
 #[inline]
 pub fn lane_of(i: usize, r: usize, n_p: usize) -> usize {
     (i + r) % n_p

@@ -14,13 +14,13 @@
 //! 6. Classification and compositing into the base-plane pixel memory (a two-stage block after
 //!    the k-stage, applied in sample order; see below), then the shear-warp engine's warp.
 //!
-//! Every delay is a FIFO of its own ([`crate::engine::emulator::delay`]), sized from [`delay_lengths`] (Table 2,
+//! Every delay is a FIFO of its own (`delay`), sized from `delay_lengths` (Table 2,
 //! generalised, with the erratum) and re-sized with the level. Every sum is taken in the order of
-//! `docs/datapath.md` (the i-stage adds one tap per cycle, [`Datapath::mac`]), so the base-plane
+//! `docs/datapath.md` (the i-stage adds one tap per cycle, `Datapath::mac`), so the base-plane
 //! image equals the shear-warp engine's bit for bit. [`trace`] records the registers for Table 1.
 //!
 //! **Threads.** Lanes that trade values every cycle live on one thread. A level's slices are cut
-//! into slabs of [`SLAB_SLICES`]; a rayon task emulates one slab on its own `N_p` lanes with
+//! into slabs of `SLAB_SLICES`; a rayon task emulates one slab on its own `N_p` lanes with
 //! their FIFOs, after a warm-up of the `M - 1` slices before it (so its k-delays hold what the
 //! continuous stream would), and counts only its own slices' cycles. The samples of a group of
 //! slabs are then composited in slab order: each pixel sees its samples in slice order, as the
@@ -32,16 +32,14 @@
 //! **Cycles.** The clock counts every emulated cycle: a level's slices take `(px/N_p) ny'`
 //! cycles each (the reads), and the last slice's results drain through the stages before the
 //! FIFOs can be re-sized for the next level (counted as they run). The frame's last composite
-//! comes [`composite_cycles`] after its last sample.
+//! comes `composite_cycles` after its last sample.
 
-#[doc(hidden)]
-pub mod delay;
+pub(crate) mod delay;
 mod i_stage;
 mod j_stage;
 mod k_stage;
 mod memory_read;
 mod shear_block;
-#[doc(hidden)]
 pub mod skew;
 pub mod timing;
 pub mod trace;
@@ -65,8 +63,8 @@ use crate::geometry::warp::{BaseImage, Warp};
 use crate::output::Image;
 use crate::{Error, Result};
 
-pub use i_stage::DelayKind;
-pub use memory_read::{lane_of, lane_position, lane_position_rotated, row_rotation};
+pub(crate) use i_stage::DelayKind;
+pub(crate) use memory_read::{lane_position, row_rotation};
 
 use i_stage::IStage;
 use j_stage::{JContext, JStage};
@@ -78,12 +76,12 @@ use shear_block::{Ring, ShearInputs, SliceBlock};
 /// their positions clamp to the level's edge (rays that leave the volume within a kernel's
 /// reach of this slice), or where rays lie closer than a voxel of a coarse level. A lane's
 /// i-stage has this many multiply-add chains.
-pub const MAX_WINDOW_COLUMNS: usize = 32;
+pub(crate) const MAX_WINDOW_COLUMNS: usize = 32;
 /// The words of the refusal of a view with more than [`MAX_WINDOW_COLUMNS`] rays in a window.
 const WINDOW_LIMIT: &str = "rays per window";
 
 /// Level slices one rayon task emulates on its own lanes (after its warm-up).
-pub const SLAB_SLICES: usize = 16;
+pub(crate) const SLAB_SLICES: usize = 16;
 
 /// Slabs emulated between two read-backs of the pixels' opacity: a task per slab, their
 /// samples buffered until the group is composited. Four tasks on two threads balance when one
@@ -92,13 +90,13 @@ pub const SLAB_SLICES: usize = 16;
 const GROUP_SLABS: usize = 4;
 
 /// Cycles from a sample leaving the k-stage to its composite: classification, compositing.
-pub const COMPOSITE_CYCLES: u64 = 2;
+pub(crate) const COMPOSITE_CYCLES: u64 = 2;
 
 /// Cycles from a sample leaving the k-stage to its composite with `n` sub-steps per slice
 /// step (`--preintegrate`): the compositing block is a chain of `n` classify-and-composite
 /// units, the `n - 1` values between the previous sample and this one first, one cycle each
 /// after the first, pipelined so that it still takes a sample per cycle.
-pub fn composite_cycles(n: u32) -> u64 {
+pub(crate) fn composite_cycles(n: u32) -> u64 {
     COMPOSITE_CYCLES + n.max(1) as u64 - 1
 }
 
@@ -107,7 +105,7 @@ pub fn composite_cycles(n: u32) -> u64 {
 const BANDS: usize = 32;
 
 /// The arithmetic of the lanes: a value, a weight and the multiply-add of the datapath.
-pub trait Datapath: Sync {
+pub(crate) trait Datapath: Sync {
     type V: Copy + Default + Send + Sync + PartialEq + std::fmt::Debug;
     type W: Copy + Default + Send + Sync + std::fmt::Debug;
     /// `acc + w v`, rounded as the datapath rounds.
@@ -134,9 +132,8 @@ impl<A: Arithmetic> Datapath for A {
 }
 
 /// Deliberate faults, for the control tests that show a faked delay is caught. Not for users.
-#[doc(hidden)]
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct Faults {
+pub(crate) struct Faults {
     /// Cycles added to the configured length of the j-, k-, folding and left-folding delays.
     pub length_error: [i64; 4],
     /// Feed this i-stage delay's consumers from memory directly instead of through the FIFO.
@@ -150,12 +147,12 @@ pub struct Faults {
 /// hardware has no skipping, and no gradient stages, so `skip` and `simd` change nothing and
 /// shading is refused by the renderer), and its hardware.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct EmulatorSettings {
+pub(crate) struct EmulatorSettings {
     /// What is computed, as the shear-warp engine computes it.
     pub datapath: ShearWarpSettings,
     /// `N_p`, the hardware pipelines (1 to 64).
     pub pipelines: usize,
-    #[doc(hidden)]
+    /// Deliberate faults (none by default), for the control tests.
     pub faults: Faults,
 }
 
@@ -173,9 +170,13 @@ impl Default for EmulatorSettings {
 /// FIFO of each kind: the fullest of the lanes').
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
 pub struct FifoOccupancy {
+    /// The j-delay's (one row of cycles).
     pub j_delay: usize,
+    /// The k-delay's (one slice of cycles).
     pub k_delay: usize,
+    /// The folding delay's.
     pub folding_delay: usize,
+    /// The left-folding delay's.
     pub left_folding_delay: usize,
 }
 
@@ -193,6 +194,7 @@ impl FifoOccupancy {
 /// What the emulated hardware did for one mip level.
 #[derive(Clone, Debug, Default, PartialEq, Serialize)]
 pub struct LevelCounters {
+    /// The mip level (0 is the volume itself).
     pub level: u32,
     /// Level dims in normalized order.
     pub dims: [usize; 3],
@@ -204,12 +206,15 @@ pub struct LevelCounters {
     pub cycles: u64,
     /// Of those, the cycles after the level's last read until its last sample left the k-stage.
     pub drain_cycles: u64,
-    /// Delay lengths in cycles of the FIFOs as built for this level (from [`delay_lengths`]; 0
+    /// Delay lengths in cycles of the FIFOs as built for this level (from `delay_lengths`; 0
     /// where the level needs no such delay: one-tap kernels have no j- or k-delay, one fold per
-    /// row no folding delay).
+    /// row no folding delay). This one is the j-delay's.
     pub j_delay: usize,
+    /// The k-delay's length, likewise.
     pub k_delay: usize,
+    /// The left-folding delay's length, likewise.
     pub left_folding_delay: usize,
+    /// The folding delay's length, likewise.
     pub folding_delay: usize,
     /// The most valid words each delay held at once, measured.
     pub fifo_max_occupancy: FifoOccupancy,
@@ -227,6 +232,7 @@ pub struct LevelCounters {
 /// What the emulated hardware did for one frame.
 #[derive(Clone, Debug, Default, PartialEq, Serialize)]
 pub struct EmulatorCounts {
+    /// `N_p`, the hardware pipelines emulated.
     pub pipelines: usize,
     /// Cycles per frame, counted per emulated cycle: every level's, then the last composite.
     pub cycles: u64,
@@ -234,8 +240,9 @@ pub struct EmulatorCounts {
     pub lane_cycles: u64,
     /// Cycles from the last voxel read to the last sample composited, observed.
     pub fill_latency: u64,
-    /// The cycle of the frame's last read and of its last composite.
+    /// The cycle of the frame's last read.
     pub last_read_cycle: u64,
+    /// The cycle of the frame's last composite.
     pub last_composite_cycle: u64,
     /// Cycles in which two lanes addressed one module (must be 0).
     pub conflicts: u64,
@@ -249,16 +256,20 @@ pub struct EmulatorCounts {
     pub samples_composited: u64,
     /// The most columns one window served in one cycle.
     pub max_columns_per_window: usize,
+    /// What each mip level the view read took, one entry per level in the order streamed.
     pub levels: Vec<LevelCounters>,
     /// The skewed memory's footprint, every level of the pyramid the view may read (object
     /// order dims; words of one voxel each).
     pub memory: Vec<crate::engine::emulator::skew::LevelFootprint>,
-    /// Frame time and rate at `T_m = 8 ns` per cycle (Eq. 10-12).
+    /// Frame time at `T_m = 8 ns` per cycle (Eq. 10-12).
     pub frame_seconds: f64,
+    /// Frame rate at `T_m = 8 ns` per cycle (Eq. 10-12).
     pub frame_rate_hz: f64,
+    /// The base plane's width and height in pixels.
     pub base_size: [usize; 2],
     /// Base-plane rays per voxel (`--base-scale`, resolved).
     pub base_scale: u32,
+    /// The principal axis of the view (0, 1, 2 for `x`, `y`, `z`).
     pub principal_axis: usize,
 }
 
@@ -613,7 +624,7 @@ pub(crate) fn run_slab<D: Datapath>(
 }
 
 /// The emulated frame: the base-plane image and the counters, in `settings.datapath.arith`.
-pub fn composite_base_plane(
+pub(crate) fn composite_base_plane(
     f: &Factorization,
     prepared: &Prepared<'_>,
     classifier: &Classifier,
@@ -1042,7 +1053,7 @@ fn emulate<A: Arithmetic>(
 /// Loads levels `levels` of the pyramid into the skewed memory of `n_p` modules, in the
 /// datapath's arithmetic `arith`, kept in `prepared` for every later frame
 /// (`Renderer::prepare`; a frame loads what is missing itself).
-pub fn load_memory(
+pub(crate) fn load_memory(
     prepared: &Prepared<'_>,
     levels: &[u32],
     n_p: usize,
@@ -1061,7 +1072,7 @@ pub fn load_memory(
 }
 
 /// Renders with the emulator: factor, emulate the base plane, warp (as the shear-warp engine).
-pub fn render(
+pub(crate) fn render(
     prepared: &Prepared<'_>,
     camera: &Camera,
     classifier: &Classifier,

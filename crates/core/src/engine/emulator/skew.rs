@@ -39,8 +39,11 @@ pub const MAX_PIPELINES: usize = 64;
 /// level's region of that module (the paper's physical address `(n_p, L, i_p)`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub struct PhysicalAddress {
+    /// The memory module `n_p`.
     pub module: usize,
+    /// The resolution level `L`.
     pub level: u32,
+    /// The word `i_p` within the level's region of the module.
     pub index: usize,
 }
 

@@ -41,6 +41,7 @@ pub struct TraceSettings {
     pub pipelines: usize,
     /// `V`: the volume is `V^3`.
     pub size: usize,
+    /// The convolution kernel (its taps are the `M` of the windows).
     pub kernel: Kernel,
     /// Level slices streamed.
     pub slices: usize,
@@ -82,7 +83,9 @@ impl LaneRegisters {
 /// Every lane's registers at time `time` (1-based, as the paper counts).
 #[derive(Clone, Debug, PartialEq)]
 pub struct TraceStep {
+    /// The time, 1-based.
     pub time: usize,
+    /// The registers of lane 0, 1, ...
     pub lanes: Vec<LaneRegisters>,
 }
 

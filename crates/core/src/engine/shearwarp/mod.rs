@@ -45,8 +45,8 @@ use lanes::Lanes;
 mod band;
 pub mod lanes;
 pub(crate) mod layout;
-#[doc(hidden)]
-pub mod oracle;
+#[cfg(test)]
+pub(crate) mod oracle;
 use crate::data::prepare::{Occupancy, Prepared, SliceLevel, MAX_CORES};
 use crate::geometry::shear::{BaseScale, Crop, Factorization, POS_FRAC_BITS};
 use crate::geometry::warp::{BaseImage, Warp};
@@ -55,14 +55,13 @@ use crate::Result;
 use band::{composite_band, BandCounts};
 use layout::{CHUNK, ROW_PAD};
 
-pub use crate::datapath::sample::PHASE_BITS;
-
 /// Base rows per band (one rayon task).
 pub const BAND_ROWS: usize = 16;
 
 /// Settings of the shear-warp engine.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ShearWarpSettings {
+    /// The separable convolution kernel (`--kernel`).
     pub kernel: Kernel,
     /// Sample deep slices from coarser mip levels (Eq. 2, 6).
     pub mip: bool,
@@ -99,7 +98,7 @@ impl ShearWarpSettings {
     /// The classification table of a render of data in `value_range` with these settings: the
     /// transfer function tabulated over that range widened by the kernel's overshoot. The
     /// engine, the emulator and the oracle all take their table from here.
-    pub fn classifier(&self, tf: &TransferFunction, value_range: (f64, f64)) -> Classifier {
+    pub(crate) fn classifier(&self, tf: &TransferFunction, value_range: (f64, f64)) -> Classifier {
         let c = Classifier::new(tf, value_range, self.kernel.overshoot());
         if self.exact_classification {
             c.into_exact()

@@ -15,7 +15,7 @@ use crate::engine::shearwarp::layout::CHUNK;
 /// The inner loops of the `f32` datapath (`--simd`).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
 pub enum LaneChoice {
-    /// The fastest vector lanes this CPU has, measured once per process ([`fastest`]).
+    /// The fastest vector lanes this CPU has, measured once per process (`fastest`).
     #[default]
     Auto,
     /// The portable scalar loops, lane by lane through the arithmetic (`off`).
@@ -63,7 +63,7 @@ impl LaneChoice {
         }
     }
 
-    /// The lanes to run: `Auto` resolved ([`fastest`]), the others as they are.
+    /// The lanes to run: `Auto` resolved (`fastest`), the others as they are.
     pub fn resolve(self) -> LaneChoice {
         match self {
             LaneChoice::Auto => fastest(),

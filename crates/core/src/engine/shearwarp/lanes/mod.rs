@@ -931,7 +931,7 @@ mod choice;
 mod kernels;
 pub mod simd;
 
-pub use choice::{fastest, LaneChoice};
+pub use choice::LaneChoice;
 
 #[cfg(target_arch = "x86_64")]
 pub mod x86_avx2;

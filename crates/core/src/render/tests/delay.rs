@@ -1,7 +1,7 @@
 //! Delay FIFOs (§5.1, Table 2): exact delays, per-level depth, and the Table 2 lengths.
 
+use crate::engine::emulator::delay::{delay_lengths, DelayLengths, DelayLine};
 use proptest::prelude::*;
-use sampar::engine::emulator::delay::{delay_lengths, DelayLengths, DelayLine};
 
 /// The output stream of an ideal delay of `d`: `d` defaults, then the input.
 fn delayed(input: &[i32], d: usize) -> Vec<i32> {
@@ -11,7 +11,7 @@ fn delayed(input: &[i32], d: usize) -> Vec<i32> {
 }
 
 proptest! {
-    #![proptest_config(crate::common::proptest_config(64))]
+    #![proptest_config(super::common::proptest_config(64))]
 
     #[test]
     fn fifo_delays_by_exactly_its_depth(
