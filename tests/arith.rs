@@ -1,4 +1,7 @@
 //! The fixed-point datapath: its rules, and its error against f32.
+//!
+//! The tests of this part that need the core's internals are unit tests of the core:
+//! `crates/core/src/render/tests/arith.rs`.
 
 use glam::DVec3;
 use sampar::render::{self, Engine, RenderSettings};

@@ -1,6 +1,9 @@
 //! The base plane matched to the image (`--base-scale S|auto`). More rays per voxel
 //! buy accuracy against the ray caster; scale 1 is the image from before; both engines keep the
 //! same bits at every scale; `auto` follows its rule.
+//!
+//! The tests of this part that need the core's internals are unit tests of the core:
+//! `crates/core/src/render/tests/base_scale.rs`.
 
 use glam::DVec3;
 use sampar::geometry::camera::Projection;

@@ -1,4 +1,7 @@
 //! The classification table and the opacity polynomial (`docs/datapath.md` §5).
+//!
+//! The tests of this part that need the core's internals are unit tests of the core:
+//! `crates/core/src/render/tests/classify.rs`.
 
 use glam::DVec3;
 use sampar::data::procedural::Scene;

@@ -4,6 +4,9 @@
 //! reads past its neighbour), and the fill latency, cycle counts, FIFO occupancy and the
 //! i-stage's registers checked against derivations made here from the paper's read schedule
 //! (Table 1, Fig. 7, Table 2), not read back from the emulator.
+//!
+//! The tests of this part that need the core's internals are unit tests of the core:
+//! `crates/core/src/render/tests/emulator_controls.rs`.
 
 use sampar::engine::emulator::trace::{trace, TraceSettings};
 use sampar::Kernel;

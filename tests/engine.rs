@@ -1,6 +1,9 @@
 //! The object-order engine. Same bits as the ray-order oracle and the emulator, with
 //! skipping on or off, SIMD or scalar lanes, on any thread count; skipping that saves work on
 //! empty data and changes nothing where a skip would have mattered.
+//!
+//! The tests of this part that need the core's internals are unit tests of the core:
+//! `crates/core/src/render/tests/engine.rs`.
 
 use glam::DVec3;
 use sampar::data::procedural::Scene;

@@ -2,6 +2,9 @@
 //! and the mip-map option renamed `--pyramid`. Closed forms on volumes whose answer is known,
 //! the same bits in every shear-warp lane, skip setting and thread count, the oracle and the
 //! emulator, and the ray caster close to them.
+//!
+//! The tests of this part that need the core's internals are unit tests of the core:
+//! `crates/core/src/render/tests/modes.rs`.
 
 use glam::DVec3;
 use sampar::datapath::transfer::TransferFunction;

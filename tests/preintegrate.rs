@@ -3,6 +3,9 @@
 //! lane type and thread count gives the same bits; skipping stays exact where a segment crosses
 //! a visible range between two transparent samples; sub-steps buy accuracy where the slices are
 //! the error; `N = 1` is the plain slice sampling.
+//!
+//! The tests of this part that need the core's internals are unit tests of the core:
+//! `crates/core/src/render/tests/preintegrate.rs`.
 
 use glam::DVec3;
 use sampar::data::procedural::Scene;

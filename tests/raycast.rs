@@ -1,4 +1,7 @@
 //! The reference ray caster against closed forms.
+//!
+//! The tests of this part that need the core's internals are unit tests of the core:
+//! `crates/core/src/render/tests/raycast.rs`.
 
 use glam::DVec3;
 use sampar::data::procedural::Scene;

@@ -1,5 +1,8 @@
 //! Gradient shading (`--shade`), post-classification Phong with a headlight,
 //! in the shear-warp engine (`f32` datapath) and the ray caster (`f64`).
+//!
+//! The tests of this part that need the core's internals are unit tests of the core:
+//! `crates/core/src/render/tests/shading.rs`.
 
 use glam::DVec3;
 use sampar::datapath::transfer::TransferFunction;

@@ -1,4 +1,7 @@
 //! The shear-warp engine against the ray caster, and the geometry checks of the factorisation (`docs/conventions.md`).
+//!
+//! The tests of this part that need the core's internals are unit tests of the core:
+//! `crates/core/src/render/tests/shearwarp.rs`.
 
 use glam::DVec3;
 use sampar::geometry::camera::Projection;

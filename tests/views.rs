@@ -1,6 +1,9 @@
 //! For any data: `--view +x|-x|+y|-y|+z|-z` puts the eye
 //! on that side framing the volume, explicit camera flags win; `--window W,L` builds the grey
 //! ramp of a radiology window. The anatomical views of oriented data: `orientation.rs`.
+//!
+//! The tests of this part that need the core's internals are unit tests of the core:
+//! `crates/core/src/render/tests/views.rs`.
 
 use sampar::datapath::transfer::TransferFunction;
 
