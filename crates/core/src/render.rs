@@ -122,6 +122,18 @@ pub struct RenderStats {
     pub frame_phases: Option<shearwarp::FramePhases>,
 }
 
+/// The base plane of a view before its warp ([`Renderer::render_base_plane`]): premultiplied
+/// RGBA, `width` pixels a row, and the warp that maps it onto the image.
+pub struct BasePlane {
+    /// Pixels a row.
+    pub width: usize,
+    /// Rows.
+    pub height: usize,
+    /// Premultiplied RGBA, row after row; transparent black where nothing was composited.
+    pub pixels: Vec<[f32; 4]>,
+    warp: Warp,
+}
+
 /// The camera as the stats file records it.
 #[derive(Clone, Debug, Serialize)]
 pub struct CameraStats {
@@ -488,7 +500,7 @@ impl<'a> Renderer<'a> {
         &self,
         camera: &Camera,
         progress: &(dyn Fn(u64, u64) + Sync),
-    ) -> Result<(BaseImage, Warp, RenderStats)> {
+    ) -> Result<(BasePlane, RenderStats)> {
         if self.settings.engine != Engine::ShearWarp {
             return Err(Error::InvalidSetting(format!(
                 "--engine {}: only the shear-warp engine renders a base plane to composite \
@@ -512,15 +524,53 @@ impl<'a> Renderer<'a> {
         let (rays, samples) = (c.base_size[0] as u64 * c.base_size[1] as u64, c.samples);
         let counters = EngineCounters::ShearWarp(ShearWarpCounters::new(settings, c));
         let stats = self.frame_stats(camera, seconds, (rays, samples), counters, Some(p));
-        Ok((base, warp, stats))
+        let plane = BasePlane {
+            width: base.width,
+            height: base.height,
+            pixels: base.pixels,
+            warp,
+        };
+        Ok((plane, stats))
     }
 
-    /// The image of a base plane from [`Renderer::render_base_plane`], on this renderer's
-    /// threads and lanes.
-    pub fn warp(&self, warp: &Warp, base: &BaseImage) -> Image {
+    /// The image of a base plane from [`Renderer::render_base_plane`] (its pixels perhaps
+    /// composited with other bricks'), on this renderer's threads and lanes.
+    pub fn warp(&self, plane: BasePlane) -> Image {
         let simd =
             self.settings.shearwarp.lanes != crate::engine::shearwarp::lanes::LaneChoice::Scalar;
-        self.pool.install(|| warp.warp_with(base, simd))
+        let BasePlane {
+            width,
+            height,
+            pixels,
+            warp,
+        } = plane;
+        let base = BaseImage {
+            width,
+            height,
+            pixels,
+        };
+        self.pool.install(|| warp.warp_with(&base, simd))
+    }
+
+    /// The coarsest mip level that the slices of the view of `camera` read (0 without the
+    /// pyramid): a sort-last renderer cuts its bricks on multiples of `2^level` voxels, so
+    /// that each brick's levels are the whole volume's.
+    pub fn coarsest_level(&self, camera: &Camera) -> Result<u32> {
+        let settings = &self.settings.shearwarp;
+        if !settings.mip {
+            return Ok(0);
+        }
+        let pyramid = self.prepared.pyramid();
+        let (top, v) = (pyramid.top_level(), pyramid.base());
+        let f = crate::geometry::shear::Factorization::for_view(
+            v.dims(),
+            v.spacing(),
+            camera,
+            settings.base_scale,
+        )?;
+        let nk = f.dims[2] as i64;
+        // Levels grow with the depth of the slice, whichever end of the stack it is.
+        Ok(f.level_of_slice(0, top).max(f.level_of_slice(nk - 1, top)))
     }
 
     /// The stats of a frame that took `seconds`.

@@ -13,13 +13,12 @@ use mpi::traits::*;
 use mpi::Count;
 
 use sampar_core::geometry::camera::Camera;
-use sampar_core::geometry::shear::{Crop, Factorization};
-use sampar_core::geometry::warp::{BaseImage, Warp};
-use sampar_core::render::{Engine, RenderSettings, RenderStats, Renderer};
+use sampar_core::render::{BasePlane, Engine, RenderSettings, RenderStats, Renderer};
+use sampar_core::settings::{Crop, ProjectionMode};
 use sampar_core::Pyramid;
 
 use super::composite::{cut, drawn_rect, over_behind, strip, Rect};
-use super::split::{Brick, Decomposition};
+use super::split::Decomposition;
 use super::{RankStats, RunStats};
 use crate::outputs::Transaction;
 use crate::render_cmd as cmd;
@@ -154,19 +153,6 @@ fn displacements(counts: &[Count]) -> Vec<Count> {
         .collect()
 }
 
-/// The brick as a box in the engines' frame (index x spacing) that holds exactly the samples
-/// of indices `[lo, hi)`: each face half a position unit below the index, so that the
-/// engine's rounding of the box (up at the low face, down at the high one, in position units
-/// of `2^-24` voxel along the slice's axes and in whole slices across them) lands on the
-/// brick's first and last sample.
-fn brick_box(brick: &Brick, spacing: [f64; 3]) -> Crop {
-    let below = 0.5 / (1u64 << sampar_core::geometry::shear::POS_FRAC_BITS) as f64;
-    Crop {
-        lo: [0, 1, 2].map(|a| (brick.lo[a] as f64 - below) * spacing[a]),
-        hi: [0, 1, 2].map(|a| (brick.hi[a] as f64 - below) * spacing[a]),
-    }
-}
-
 /// The options a distributed render refuses: other engines, and the projection modes, whose
 /// pixels are not composited with `over`.
 fn check_distributable(settings: &RenderSettings) -> Result<(), CliError> {
@@ -179,7 +165,7 @@ fn check_distributable(settings: &RenderSettings) -> Result<(), CliError> {
         )));
     }
     let mode = settings.shearwarp.mode;
-    if mode != sampar_core::datapath::classify::ProjectionMode::Composite {
+    if mode != ProjectionMode::Composite {
         return Err(core(format!(
             "--mode {}: the ranks' partial images are composited with over, which a {} \
              projection's pixels do not follow; use --mode composite, or run on one rank",
@@ -194,31 +180,21 @@ fn check_distributable(settings: &RenderSettings) -> Result<(), CliError> {
 /// brick's levels those of the whole volume.
 fn coarsest_level(
     a: &RenderArgs,
-    pyramid: &Pyramid,
+    renderer: &Renderer<'_>,
     camera: &Camera,
     count: usize,
-    settings: &RenderSettings,
 ) -> Result<u32, CliError> {
-    if !settings.shearwarp.mip {
-        return Ok(0);
-    }
-    let top = pyramid.top_level();
-    let v = pyramid.base();
     let mut level = 0;
     for n in 0..count {
         let cam = cmd::frame_camera(a, camera, n, count)?;
-        let f =
-            Factorization::for_view(v.dims(), v.spacing(), &cam, settings.shearwarp.base_scale)?;
-        let nk = f.dims[2] as i64;
-        level = level.max(f.level_of_slice(0, top).max(f.level_of_slice(nk - 1, top)));
+        level = level.max(renderer.coarsest_level(&cam)?);
     }
     Ok(level)
 }
 
 /// What one frame's brick gave.
 struct Partial {
-    base: BaseImage,
-    warp: Warp,
+    base: BasePlane,
     stats: RenderStats,
 }
 
@@ -226,14 +202,14 @@ struct Partial {
 /// transparent where the brick holds none.
 fn render_partial(renderer: &Renderer<'_>, camera: &Camera) -> Result<Partial, CliError> {
     renderer.prepare(camera)?;
-    let (base, warp, stats) = renderer.render_base_plane(camera, &|_, _| {})?;
-    Ok(Partial { base, warp, stats })
+    let (base, stats) = renderer.render_base_plane(camera, &|_, _| {})?;
+    Ok(Partial { base, stats })
 }
 
 /// Direct-send: each rank's part of every strip to the strip's owner, composited there in
 /// `order` (front to back), the strips gathered to rank 0. Returns the whole base plane on
 /// rank 0, and the bytes this rank sent to others.
-fn exchange(r: &Ranks, base: &BaseImage, order: &[usize]) -> (Option<BaseImage>, u64) {
+fn exchange(r: &Ranks, base: &BasePlane, order: &[usize]) -> (Option<Vec<[f32; 4]>>, u64) {
     let (w, h, n) = (base.width, base.height, r.size);
     let rect = drawn_rect(&base.pixels, w);
     let mut flat = vec![0u64; 4 * n];
@@ -300,14 +276,7 @@ fn exchange(r: &Ranks, base: &BaseImage, order: &[usize]) -> (Option<BaseImage>,
         .chunks_exact(4)
         .map(|c| [c[0], c[1], c[2], c[3]])
         .collect();
-    (
-        Some(BaseImage {
-            width: w,
-            height: h,
-            pixels,
-        }),
-        sent,
-    )
+    (Some(pixels), sent)
 }
 
 /// What the frames of a distributed run measured, on rank 0 (the image's frames) and on every
@@ -349,10 +318,11 @@ fn run(a: &RenderArgs, r: &Ranks) -> Result<(), CliError> {
     let (scene, load_seconds) = (input.scene, input.load_seconds);
     let volume = Arc::new(input.volume);
     let pyramid = Pyramid::new(volume.clone());
-    // Step 3: the bricks; this rank's as a crop box.
+    // Step 3: the bricks, cut for the coarsest mip level any frame reads; this rank's as the
+    // engine's owned box.
+    let whole = r.agree(r.local(|| Ok(Renderer::new(&pyramid, &tf, &settings)?)))?;
     let (decomposition, align) = r.agree(r.local(|| {
-        let level = coarsest_level(a, &pyramid, &camera, count, &settings)?;
-        let align = 1usize << level;
+        let align = 1usize << coarsest_level(a, &whole, &camera, count)?;
         let d = Decomposition::new(volume.dims(), r.size, align).map_err(|e| {
             core(format!(
                 "{e}: {} ranks are too many for a volume of {:?} voxels; use fewer",
@@ -363,8 +333,8 @@ fn run(a: &RenderArgs, r: &Ranks) -> Result<(), CliError> {
         Ok((d, align))
     }))?;
     let brick = decomposition.bricks[r.rank];
-    settings.shearwarp.owned = Some(brick_box(&brick, volume.spacing()));
-    // Step 4: the estimate, then the renderer.
+    settings.shearwarp.owned = Some(Crop::of_voxels(brick.lo, brick.hi, volume.spacing()));
+    // Step 4: the estimate, then the brick's renderer (sharing what the first one prepared).
     let estimate = r.agree(r.local(|| {
         let estimate = cmd::render_estimate(a, &volume, &settings, &camera, count, loading)?;
         let estimate = sampar_core::memory::Estimate {
@@ -374,7 +344,14 @@ fn run(a: &RenderArgs, r: &Ranks) -> Result<(), CliError> {
         estimate.check(cmd::HINT)?;
         Ok(estimate)
     }))?;
-    let renderer = r.agree(r.local(|| Ok(Renderer::new(&pyramid, &tf, &settings)?)))?;
+    let renderer = r.agree(r.local(|| {
+        Ok(Renderer::with_prepared(
+            whole.prepared().clone(),
+            &tf,
+            &settings,
+        )?)
+    }))?;
+    drop(whole);
     // Step 5: the frames.
     let mut outputs = Transaction::default();
     let m = frames(
@@ -499,9 +476,11 @@ fn frames(
         m.bytes_sent += sent;
         m.samples += samples_here;
         let staged = r.local(|| {
-            let Some(base) = base else { return Ok(()) };
+            let Some(pixels) = base else { return Ok(()) };
             let warp_start = Instant::now();
-            let image = renderer.warp(&partial.warp, &base);
+            let mut plane = partial.base;
+            plane.pixels = pixels;
+            let image = renderer.warp(plane);
             let warped = warp_start.elapsed().as_secs_f64();
             let seconds = start.elapsed().as_secs_f64();
             let mut stats = partial.stats.clone();

@@ -152,6 +152,20 @@ pub struct Crop {
 }
 
 impl Crop {
+    /// The box, in the engines' frame (index x `spacing`), that holds exactly the samples of
+    /// voxel indices `lo ..= hi - 1` along each axis (a sort-last brick,
+    /// `ShearWarpSettings::owned`): each face half a position unit below its index, so that
+    /// the rounding of [`Factorization::cropped`] (up at the low face, down at the high one, in
+    /// position units of `2^-24` voxel along a slice and in whole slices across them) lands on
+    /// the first and last sample. Bricks that share faces thus share no sample.
+    pub fn of_voxels(lo: [usize; 3], hi: [usize; 3], spacing: [f64; 3]) -> Crop {
+        let below = 0.5 / POS_ONE as f64;
+        Crop {
+            lo: [0, 1, 2].map(|a| (lo[a] as f64 - below) * spacing[a]),
+            hi: [0, 1, 2].map(|a| (hi[a] as f64 - below) * spacing[a]),
+        }
+    }
+
     /// `X0,X1,Y0,Y1,Z0,Z1`, each pair ordered, all finite.
     pub fn new(v: [f64; 6]) -> Result<Crop> {
         let crop = Crop {
