@@ -32,7 +32,8 @@ use dicom_object::{DefaultDicomObject, InMemDicomObject, OpenFileOptions};
 use dicom_pixeldata::PixelDecoder;
 use glam::DVec3;
 
-use super::{checked_sizes, dicom_check, IGNORE};
+use super::region::{Access, Placement, Source};
+use super::{checked_sizes, dicom_check};
 use crate::data::volume::NonFinite;
 use crate::{Error, Result, Volume, VoxelData, VoxelType};
 
@@ -732,6 +733,80 @@ pub fn read_dicom_with(
     orientation: bool,
 ) -> Result<Volume> {
     let _ = non_finite; // DICOM pixels are integers: nothing is non-finite.
+    let plan = series_plan(path, series)?;
+    let SeriesPlan {
+        headers,
+        slices,
+        dims: [nx, ny, nz],
+        ty,
+        count,
+        ..
+    } = &plan;
+    let (nx, ny, nz, ty, count) = (*nx, *ny, *nz, *ty, *count);
+    // Beside the voxels: one file's bytes and its parsed object, and one frame's values.
+    let largest_file = headers.iter().map(|h| h.file_len).max().unwrap_or(0);
+    let frame = (nx * ny) as u64 * 8;
+    crate::io::plan::check_plan([nx, ny, nz], ty, 2 * largest_file + frame)?;
+    let mut data = match ty {
+        VoxelType::U8 => VoxelData::U8(Vec::with_capacity(count)),
+        VoxelType::U16 => VoxelData::U16(Vec::with_capacity(count)),
+        VoxelType::I16 => VoxelData::I16(Vec::with_capacity(count)),
+        VoxelType::F32 => VoxelData::F32(Vec::with_capacity(count)),
+    };
+    let mut values: Vec<f64> = Vec::new();
+    let mut open: Option<(usize, DefaultDicomObject)> = None;
+    for s in slices {
+        if open.as_ref().is_none_or(|(f, _)| *f != s.file) {
+            let p = &headers[s.file].path;
+            let bytes = read_checked(p, headers[s.file].inflate_limit())?;
+            let obj = OpenFileOptions::new()
+                .from_reader(&bytes[128..])
+                .map_err(|e| bad(p, format!("not a readable DICOM file ({e})")))?;
+            open = Some((s.file, obj));
+        }
+        let (_, obj) = open.as_ref().expect("opened above");
+        values.clear();
+        frame_values(&headers[s.file], obj, s.frame, &mut values)?;
+        if values.len() != nx * ny {
+            return Err(bad(
+                &headers[s.file].path,
+                format!(
+                    "frame {} holds {} pixels, not {nx} x {ny}",
+                    s.frame,
+                    values.len()
+                ),
+            ));
+        }
+        let (slope, inter) = s.rescale;
+        // The stored values fit their type (8 bits unsigned, 16 bits either way).
+        match &mut data {
+            VoxelData::U8(v) => v.extend(values.iter().map(|&x| x as u8)),
+            VoxelData::U16(v) => v.extend(values.iter().map(|&x| x as u16)),
+            VoxelData::I16(v) => v.extend(values.iter().map(|&x| x as i16)),
+            VoxelData::F32(v) => v.extend(values.iter().map(|&x| (x * slope + inter) as f32)),
+        }
+    }
+    let volume = Volume::new([nx, ny, nz], plan.spacing, data)?;
+    match plan.placement.filter(|_| orientation) {
+        Some(p) => p.apply(volume),
+        None => Ok(volume),
+    }
+}
+
+/// A series as its headers describe it: the files, the slices in order, the volume's dims,
+/// type, voxel count and spacing, and its placement (when the files have an orientation).
+struct SeriesPlan {
+    headers: Vec<Header>,
+    slices: Vec<Slice>,
+    dims: [usize; 3],
+    ty: VoxelType,
+    count: usize,
+    spacing: [f64; 3],
+    placement: Option<Placement>,
+}
+
+/// The series of `path` (`series` picks one of several), from its files' headers.
+fn series_plan(path: &Path, series: Option<&str>) -> Result<SeriesPlan> {
     let headers = series_of(path, series)?;
     let dir = headers[0]
         .path
@@ -769,49 +844,6 @@ pub fn read_dicom_with(
         (false, _, true) => VoxelType::I16,
     };
     let (count, _) = checked_sizes([nx as u64, ny as u64, nz as u64], ty)?;
-    // Beside the voxels: one file's bytes and its parsed object, and one frame's values.
-    let largest_file = headers.iter().map(|h| h.file_len).max().unwrap_or(0);
-    let frame = (nx * ny) as u64 * 8;
-    crate::io::plan::check_plan([nx, ny, nz], ty, 2 * largest_file + frame)?;
-    let mut data = match ty {
-        VoxelType::U8 => VoxelData::U8(Vec::with_capacity(count)),
-        VoxelType::U16 => VoxelData::U16(Vec::with_capacity(count)),
-        VoxelType::I16 => VoxelData::I16(Vec::with_capacity(count)),
-        VoxelType::F32 => VoxelData::F32(Vec::with_capacity(count)),
-    };
-    let mut values: Vec<f64> = Vec::new();
-    let mut open: Option<(usize, DefaultDicomObject)> = None;
-    for s in &slices {
-        if open.as_ref().is_none_or(|(f, _)| *f != s.file) {
-            let p = &headers[s.file].path;
-            let bytes = read_checked(p, headers[s.file].inflate_limit())?;
-            let obj = OpenFileOptions::new()
-                .from_reader(&bytes[128..])
-                .map_err(|e| bad(p, format!("not a readable DICOM file ({e})")))?;
-            open = Some((s.file, obj));
-        }
-        let (_, obj) = open.as_ref().expect("opened above");
-        values.clear();
-        frame_values(&headers[s.file], obj, s.frame, &mut values)?;
-        if values.len() != nx * ny {
-            return Err(bad(
-                &headers[s.file].path,
-                format!(
-                    "frame {} holds {} pixels, not {nx} x {ny}",
-                    s.frame,
-                    values.len()
-                ),
-            ));
-        }
-        let (slope, inter) = s.rescale;
-        // The stored values fit their type (8 bits unsigned, 16 bits either way).
-        match &mut data {
-            VoxelData::U8(v) => v.extend(values.iter().map(|&x| x as u8)),
-            VoxelData::U16(v) => v.extend(values.iter().map(|&x| x as u16)),
-            VoxelData::I16(v) => v.extend(values.iter().map(|&x| x as i16)),
-            VoxelData::F32(v) => v.extend(values.iter().map(|&x| (x * slope + inter) as f32)),
-        }
-    }
     let spacing = [column_spacing, row_spacing, slice_spacing].map(|s| {
         if s.is_finite() && s > 0.0 {
             s
@@ -819,28 +851,54 @@ pub fn read_dicom_with(
             1.0
         }
     });
-    let volume = Volume::new([nx, ny, nz], spacing, data)?;
-    if !orientation || first.orientation.is_none() {
-        return Ok(volume);
-    }
-    // LPS to RAS+: x and y negated.
-    let ras = |v: DVec3| DVec3::new(-v.x, -v.y, v.z);
-    // The slice step from the positions themselves, not the normal: a tilted gantry's slices
-    // drift sideways, which `orient` then refuses as a sheared grid.
-    let normal = axes[0].cross(axes[1]);
-    let step = match slices.len() {
-        0 | 1 => normal * spacing[2],
-        n => (slices[n - 1].position - slices[0].position) / (n - 1) as f64,
-    };
-    let columns = [
-        ras(axes[0] * spacing[0]),
-        ras(axes[1] * spacing[1]),
-        ras(step),
-    ];
-    let origin = ras(slices[0].position);
-    volume
-        .oriented(columns, origin, true, "DICOM (LPS)")
-        .map_err(|reason| bad(&dir, format!("DICOM orientation: {reason}; {IGNORE}")))
+    let placement = first.orientation.map(|_| {
+        // LPS to RAS+: x and y negated.
+        let ras = |v: DVec3| DVec3::new(-v.x, -v.y, v.z);
+        // The slice step from the positions themselves, not the normal: a tilted gantry's
+        // slices drift sideways, which `orient` then refuses as a sheared grid.
+        let normal = axes[0].cross(axes[1]);
+        let step = match slices.len() {
+            0 | 1 => normal * spacing[2],
+            n => (slices[n - 1].position - slices[0].position) / (n - 1) as f64,
+        };
+        Placement {
+            columns: [
+                ras(axes[0] * spacing[0]),
+                ras(axes[1] * spacing[1]),
+                ras(step),
+            ],
+            origin: ras(slices[0].position),
+            anatomical: true,
+            source: "DICOM (LPS)".into(),
+            path: dir.clone(),
+            prefix: "DICOM orientation".into(),
+        }
+    });
+    Ok(SeriesPlan {
+        headers,
+        slices,
+        dims: [nx, ny, nz],
+        ty,
+        count,
+        spacing,
+        placement,
+    })
+}
+
+/// What [`super::region`] reads of a DICOM series: the headers only; its voxels are read
+/// whole.
+pub(crate) fn source(path: &Path, series: Option<&str>, orientation: bool) -> Result<Source> {
+    let plan = series_plan(path, series)?;
+    Ok(Source {
+        dims: plan.dims,
+        ty: plan.ty,
+        spacing: plan.spacing,
+        placement: plan.placement.filter(|_| orientation),
+        time_point: (0, 1),
+        access: Access::Whole {
+            bytes: plan.headers.iter().map(|h| h.file_len).sum(),
+        },
+    })
 }
 
 /// One line per series in the folder of `path`, for `info`.

@@ -12,6 +12,7 @@ pub mod nifti;
 pub mod nrrd;
 pub mod plan;
 pub mod raw;
+pub mod region;
 
 use std::fs::File;
 use std::io::{Read, Write};
@@ -23,6 +24,7 @@ use crate::{Error, Result, Volume, VoxelData, VoxelType};
 pub use self::nifti::{read_nifti, write_nifti};
 pub use self::nrrd::{read_nrrd, write_nrrd};
 pub use self::raw::{read_raw, write_raw};
+pub use self::region::{load_box, load_box_counted, read_info, LoadedBox, VolumeInfo, VoxelBox};
 
 /// Options for raw files (and overrides). All optional; dims/dtype can come from the file name.
 ///
@@ -122,29 +124,19 @@ fn kind_of(path: &Path) -> Option<Kind> {
 /// # Ok::<(), sampar_core::Error>(())
 /// ```
 pub fn load(path: &Path, raw: &RawOptions) -> Result<Volume> {
-    // The file itself first: a missing file is "no such file", not an unknown shape.
-    if kind_of(path).is_some_and(|k| k != Kind::Dicom || !path.is_dir()) {
-        open_regular(path)?;
-    }
-    let named = |e: Error| match e {
-        Error::NonFinite { .. } => Error::BadHeader {
-            path: path.to_path_buf(),
-            reason: e.to_string(),
-        },
-        other => other,
-    };
-    let vol = match kind_of(path) {
-        Some(Kind::Raw) => {
+    let named = named(path);
+    let vol = match checked_kind(path)? {
+        Kind::Raw => {
             // A raw file is one 3D volume: --timepoint may only name it.
             time_point(path, raw.timepoint, 1, "")?;
             return read_raw(path, raw).map_err(named);
         }
-        Some(Kind::Nrrd) => {
+        Kind::Nrrd => {
             let use_orientation = !raw.ignore_orientation;
             nrrd::read_nrrd_with(path, raw.non_finite, raw.timepoint, use_orientation)
                 .map_err(named)?
         }
-        Some(Kind::Dicom) => {
+        Kind::Dicom => {
             time_point(path, raw.timepoint, 1, "")?;
             dicom::read_dicom_with(
                 path,
@@ -154,24 +146,41 @@ pub fn load(path: &Path, raw: &RawOptions) -> Result<Volume> {
             )
             .map_err(named)?
         }
-        Some(Kind::Nifti) => {
+        Kind::Nifti => {
             let use_orientation = !raw.ignore_orientation;
             nifti::read_nifti_with(path, raw.non_finite, raw.timepoint, use_orientation)
                 .map_err(named)?
-        }
-        None => {
-            return Err(Error::Unsupported {
-                path: path.to_path_buf(),
-                reason: format!(
-                    "unknown volume file extension; supported are {SUPPORTED} \
-                     (rename the file or convert it to one of these)"
-                ),
-            })
         }
     };
     match raw.spacing {
         Some(spacing) => vol.respaced(spacing),
         None => Ok(vol),
+    }
+}
+
+/// The kind of `path` for [`load`]: the file itself checked first (a missing file is "no such
+/// file", not an unknown shape), an unknown extension refused naming the supported ones.
+fn checked_kind(path: &Path) -> Result<Kind> {
+    if kind_of(path).is_some_and(|k| k != Kind::Dicom || !path.is_dir()) {
+        open_regular(path)?;
+    }
+    kind_of(path).ok_or_else(|| Error::Unsupported {
+        path: path.to_path_buf(),
+        reason: format!(
+            "unknown volume file extension; supported are {SUPPORTED} \
+             (rename the file or convert it to one of these)"
+        ),
+    })
+}
+
+/// A reader's error as [`load`] gives it: a non-finite voxel names the file.
+fn named(path: &Path) -> impl Fn(Error) -> Error + '_ {
+    move |e: Error| match e {
+        Error::NonFinite { .. } => Error::BadHeader {
+            path: path.to_path_buf(),
+            reason: e.to_string(),
+        },
+        other => other,
     }
 }
 

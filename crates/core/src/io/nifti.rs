@@ -8,7 +8,8 @@ use std::path::Path;
 use ::nifti::{Endianness, NiftiHeader};
 use flate2::read::MultiGzDecoder;
 
-use super::{checked_sizes, describe, read_exactly, volume_from_bytes, write_gzip, IGNORE};
+use super::region::{Access, Placement, Source, Stored};
+use super::{checked_sizes, describe, read_exactly, volume_from_bytes, write_gzip};
 use crate::data::orientation::quaternion_rotation;
 use crate::{Error, Result, Volume, VoxelData, VoxelType};
 use glam::DVec3;
@@ -275,6 +276,43 @@ pub fn read_nifti_with(
     timepoint: Option<usize>,
     orientation: bool,
 ) -> Result<Volume> {
+    let parsed = parse(path, timepoint)?;
+    // The bytes read are held beside the voxels, and rescaled voxels are made anew as f32.
+    let dims = parsed.dims64.map(|d| d as usize);
+    crate::io::plan::check_plan(dims, parsed.final_ty(), parsed.expected)?;
+    let layout = parsed.layout(path)?;
+    let Parsed {
+        header,
+        stream,
+        scale,
+        ..
+    } = parsed;
+    let bytes = layout.read(path, &header, stream)?;
+    let volume = build_volume(path, &header, &layout, bytes, scale, non_finite)?;
+    match placement_of(path, &header, volume.spacing(), orientation) {
+        Some(p) => p.apply(volume),
+        None => Ok(volume),
+    }
+}
+
+/// A NIfTI file's header read and checked, the stream standing after it.
+struct Parsed {
+    header: Header,
+    stream: Box<dyn Read>,
+    gz: bool,
+    file_len: u64,
+    /// The volumes the file holds and the one read.
+    count: u64,
+    t: usize,
+    /// The stored type, one volume's dims and bytes.
+    ty: VoxelType,
+    dims64: [u64; 3],
+    expected: u64,
+    scale: Option<(f64, f64)>,
+}
+
+/// Reads and checks the header of `path` (the dims, the volume `timepoint`, the type).
+fn parse(path: &Path, timepoint: Option<usize>) -> Result<Parsed> {
     let (file, file_len) = super::open_regular(path)?;
     let gz = is_gz(path);
     let mut stream = open_stream(path, file, gz)?;
@@ -284,28 +322,110 @@ pub fn read_nifti_with(
     let dims64 = [1, 2, 3].map(|a| header.dim[a] as u64);
     let (_, expected) = checked_sizes(dims64, ty)?;
     let scale = rescale_of(header.scale);
-    // The bytes read are held beside the voxels, and rescaled voxels are made anew as f32.
-    let final_ty = if scale.is_some() { VoxelType::F32 } else { ty };
-    crate::io::plan::check_plan(dims64.map(|d| d as usize), final_ty, expected)?;
-    let layout = Layout {
-        dims64,
-        ty,
-        expected,
+    Ok(Parsed {
+        header,
+        stream,
+        gz,
+        file_len,
         count,
         t,
-        offset: data_offset(path, &header)?,
-    };
-    if !gz {
-        layout.check_file_length(path, file_len)?;
+        ty,
+        dims64,
+        expected,
+        scale,
+    })
+}
+
+impl Parsed {
+    /// The volume's type: `f32` when the values are rescaled.
+    fn final_ty(&self) -> VoxelType {
+        if self.scale.is_some() {
+            VoxelType::F32
+        } else {
+            self.ty
+        }
     }
-    let bytes = layout.read(path, &header, stream)?;
-    let volume = build_volume(path, &header, &layout, bytes, scale, non_finite)?;
-    match header.affine(volume.spacing()).filter(|_| orientation) {
-        Some((columns, origin, source)) => volume
-            .oriented(columns, origin, true, &source)
-            .map_err(|reason| bad_header(path, format!("{source}: {reason}; {IGNORE}"))),
-        None => Ok(volume),
+
+    /// Where the volumes lie, checked against the length of a plain file.
+    fn layout(&self, path: &Path) -> Result<Layout> {
+        let layout = Layout {
+            dims64: self.dims64,
+            ty: self.ty,
+            expected: self.expected,
+            count: self.count,
+            t: self.t,
+            offset: data_offset(path, &self.header)?,
+        };
+        if !self.gz {
+            layout.check_file_length(path, self.file_len)?;
+        }
+        Ok(layout)
     }
+}
+
+/// The placement by the file's sform or qform (for a volume of `spacing`), unless
+/// `orientation` is false or it has neither.
+fn placement_of(
+    path: &Path,
+    header: &Header,
+    spacing: [f64; 3],
+    orientation: bool,
+) -> Option<Placement> {
+    let (columns, origin, source) = header.affine(spacing).filter(|_| orientation)?;
+    Some(Placement {
+        columns,
+        origin,
+        anatomical: true,
+        prefix: source.clone(),
+        source,
+        path: path.to_path_buf(),
+    })
+}
+
+/// What [`super::region`] reads of a NIfTI file: its header and the data's place checked as
+/// [`read_nifti_with`] checks them.
+pub(crate) fn source(path: &Path, timepoint: Option<usize>, orientation: bool) -> Result<Source> {
+    let parsed = parse(path, timepoint)?;
+    let layout = parsed.layout(path)?;
+    let spacing = spacing_of(&parsed.header);
+    let d = parsed.dims64;
+    Ok(Source {
+        dims: d.map(|d| d as usize),
+        ty: parsed.final_ty(),
+        spacing,
+        placement: placement_of(path, &parsed.header, spacing, orientation),
+        time_point: (parsed.t, parsed.count as usize),
+        access: Access::Stored(Stored {
+            path: path.to_path_buf(),
+            start: if parsed.gz { 0 } else { layout.offset },
+            gzip: parsed.gz.then_some(layout.offset),
+            sizes: [d[0], d[1], d[2], parsed.count],
+            fourth: 3,
+            t: parsed.t as u64,
+            ty: parsed.ty,
+            big_endian: parsed.header.big_endian,
+            rescale: parsed.scale,
+            what: layout.what(),
+            expected: layout.all(path)?,
+        }),
+    })
+}
+
+/// The spacing of a volume: `|pixdim[1..4]|`, 0 or non-finite values replaced by 1.
+fn spacing_of(header: &Header) -> [f64; 3] {
+    [1, 2, 3].map(|a| {
+        let s = header.pixdim[a].abs();
+        if s.is_finite() && s > 0.0 {
+            s
+        } else {
+            1.0
+        }
+    })
+}
+
+/// A stored value rescaled (`v slope + inter` in `f64`, rounded once to `f32`).
+pub(crate) fn rescaled(v: f32, (slope, inter): (f64, f64)) -> f32 {
+    (v as f64 * slope + inter) as f32
 }
 
 fn bad_header(path: &Path, reason: String) -> Error {
@@ -584,14 +704,7 @@ fn build_volume(
 ) -> Result<Volume> {
     let (dims64, ty) = (layout.dims64, layout.ty);
     let dims = dims64.map(|d| d as usize);
-    let spacing = [1, 2, 3].map(|a| {
-        let s = header.pixdim[a].abs();
-        if s.is_finite() && s > 0.0 {
-            s
-        } else {
-            1.0
-        }
-    });
+    let spacing = spacing_of(header);
     let volume = if let Some((slope, inter)) = scale {
         // Rescaled voxels are f32 (in f64, rounded once): check that size against the limit.
         checked_sizes(dims64, VoxelType::F32)?;
@@ -599,7 +712,7 @@ fn build_volume(
         drop(bytes);
         check_rescale(&data, slope, inter).map_err(|r| bad_header(path, r))?;
         let values = (0..data.len())
-            .map(|n| (data.get_f32(n) as f64 * slope + inter) as f32)
+            .map(|n| rescaled(data.get_f32(n), (slope, inter)))
             .collect();
         super::volume_mapping(dims, spacing, VoxelData::F32(values), non_finite)?
     } else {
@@ -618,7 +731,7 @@ fn rescale_of((slope, inter): (f64, f64)) -> Option<(f64, f64)> {
 
 /// Refuses a rescale that takes a stored value beyond `f32` (the map is linear, so the extremes
 /// of the stored values tell), naming the header fields rather than the data.
-fn check_rescale(data: &VoxelData, slope: f64, inter: f64) -> std::result::Result<(), String> {
+pub(crate) fn check_rescale(data: &VoxelData, slope: f64, inter: f64) -> std::result::Result<(), String> {
     let (lo, hi) = (0..data.len())
         .map(|n| data.get_f32(n) as f64)
         .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {

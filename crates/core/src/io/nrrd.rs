@@ -8,7 +8,8 @@ use std::path::{Path, PathBuf};
 
 use flate2::read::MultiGzDecoder;
 
-use super::{checked_sizes, describe, read_exactly, volume_from_bytes, write_gzip, IGNORE};
+use super::region::{Access, Placement, Source, Stored};
+use super::{checked_sizes, describe, read_exactly, volume_from_bytes, write_gzip};
 use crate::{Error, Result, Volume, VoxelData, VoxelType};
 use glam::{DMat3, DVec3};
 
@@ -712,15 +713,69 @@ pub fn read_nrrd_with(
 ) -> Result<Volume> {
     let h = read_header(path)?;
     let volume = read_voxels(path, &h, non_finite, timepoint)?;
-    match h.affine.filter(|_| orientation) {
-        Some((columns, origin, source, anatomical)) => volume
-            .oriented(columns, origin, anatomical, &source)
-            .map_err(|reason| Error::BadHeader {
-                path: path.to_path_buf(),
-                reason: format!("{source}: {reason}; {IGNORE}"),
-            }),
+    match placement_of(path, &h, orientation) {
+        Some(p) => p.apply(volume),
         None => Ok(volume),
     }
+}
+
+/// The placement of the file whose header is `h` (its `space`, `space directions` and `space
+/// origin`), unless `orientation` is false or it has none.
+fn placement_of(path: &Path, h: &Header, orientation: bool) -> Option<Placement> {
+    let (columns, origin, source, anatomical) = h.affine.clone().filter(|_| orientation)?;
+    Some(Placement {
+        columns,
+        origin,
+        anatomical,
+        prefix: source.clone(),
+        source,
+        path: path.to_path_buf(),
+    })
+}
+
+/// What [`super::region`] reads of a NRRD file: its header, the sizes and the data's place
+/// checked as [`read_nrrd_with`] checks them; raw and gzip data are read in place, ascii data
+/// whole.
+pub(crate) fn source(path: &Path, timepoint: Option<usize>, orientation: bool) -> Result<Source> {
+    let h = read_header(path)?;
+    let sizes = sizes_of(path, &h, timepoint)?;
+    let what = what_of(&h, sizes.volumes);
+    let at = locate(path, &h)?;
+    let (start, gzip) = match h.encoding {
+        Encoding::Raw => (raw_begin(&h, &at, sizes.expected, &what)?, None),
+        Encoding::Gzip => (at.pos, Some(h.byte_skip as u64)),
+        Encoding::Ascii => (0, None),
+    };
+    let (stored_sizes, fourth) = match &h.fourth {
+        Some((a, _, _, all)) => (*all, *a),
+        None => ([h.dims[0], h.dims[1], h.dims[2], 1].map(|d| d as u64), 3),
+    };
+    let access = match h.encoding {
+        Encoding::Ascii => Access::Whole {
+            bytes: at.file_len,
+        },
+        _ => Access::Stored(Stored {
+            path: at.data_path,
+            start,
+            gzip,
+            sizes: stored_sizes,
+            fourth,
+            t: sizes.t as u64,
+            ty: h.ty,
+            big_endian: h.big_endian,
+            rescale: None,
+            what,
+            expected: sizes.expected,
+        }),
+    };
+    Ok(Source {
+        dims: h.dims,
+        ty: h.ty,
+        spacing: h.spacing,
+        placement: placement_of(path, &h, orientation),
+        time_point: (sizes.t, sizes.volumes as usize),
+        access,
+    })
 }
 
 /// True when the gzip stream from `pos` to the end of the file (`len` bytes) ends in a
@@ -738,13 +793,18 @@ fn gzip_trailer_agrees(reader: &mut BufReader<File>, pos: u64, len: u64, total: 
     read.is_ok() && back.is_ok() && u32::from_le_bytes(trailer) as u64 == total & 0xFFFF_FFFF
 }
 
-/// The voxels of the file whose header is `h`.
-fn read_voxels(
-    path: &Path,
-    h: &Header,
-    non_finite: NonFinite,
-    timepoint: Option<usize>,
-) -> Result<Volume> {
+/// The sizes of the file whose header is `h` as `--timepoint` reads it: one volume's voxels
+/// and bytes, how many volumes the file holds, the one read, and every volume's voxels and
+/// bytes (all checked against the volume limit: a 4D file is read whole).
+pub(crate) struct Sizes {
+    pub(crate) volumes: u64,
+    pub(crate) t: usize,
+    pub(crate) count: usize,
+    pub(crate) expected: u64,
+    pub(crate) expected3: u64,
+}
+
+fn sizes_of(path: &Path, h: &Header, timepoint: Option<usize>) -> Result<Sizes> {
     let (count3, expected3) = checked_sizes(h.dims.map(|d| d as u64), h.ty)?;
     // A 4D file is read whole, then its volume picked out (its axis may be any of the four).
     let volumes = h.fourth.as_ref().map_or(1, |f| f.1);
@@ -769,30 +829,42 @@ fn read_voxels(
     } else {
         (count3, expected3)
     };
-    // The file's bytes (every volume of a 4D file, and the one picked out of them) are held
-    // beside the decoded voxels.
-    let loading = if volumes > 1 {
-        expected + expected3
-    } else {
-        expected
-    };
-    crate::io::plan::check_plan(h.dims, h.ty, loading)?;
+    Ok(Sizes {
+        volumes,
+        t,
+        count,
+        expected,
+        expected3,
+    })
+}
+
+/// The data described in messages: `2 volumes of 4x3x2 uint16 voxels of 2 byte(s), raw encoding`.
+fn what_of(h: &Header, volumes: u64) -> String {
     let what = if volumes > 1 {
         format!("{volumes} volumes of ")
     } else {
         String::new()
     };
-    let what = format!(
+    format!(
         "{what}{}, {:?} encoding",
         describe(h.dims, h.ty),
         h.encoding
     )
-    .to_lowercase();
-    let pick = |bytes: Vec<u8>| match &h.fourth {
-        Some((a, _, _, sizes)) if volumes > 1 => pick_volume(&bytes, *sizes, *a, t, h.ty.size()),
-        _ => bytes,
-    };
+    .to_lowercase()
+}
 
+/// The data of a file, opened: the file holding them, a reader past the header (of an
+/// attached file) and the `line skip`, where that reader stands and the file's length.
+struct Located {
+    data_path: PathBuf,
+    reader: BufReader<File>,
+    pos: u64,
+    file_len: u64,
+}
+
+/// Opens the data of the file whose header is `h` (attached, or the detached data file, which
+/// must be a regular file) and skips the header's `line skip`.
+fn locate(path: &Path, h: &Header) -> Result<Located> {
     // Where the data lives.
     let (data_path, start) = match &h.data_file {
         Some(f) => {
@@ -837,32 +909,85 @@ fn read_voxels(
         .map_err(|e| Error::io(&data_path, e))?;
     let mut reader = BufReader::new(file);
     let skipped = skip_lines(&mut reader, h.line_skip, &data_path)?;
-    let pos = start + skipped;
+    Ok(Located {
+        data_path,
+        reader,
+        pos: start + skipped,
+        file_len,
+    })
+}
 
+/// Where the `expected` bytes of raw-encoded data begin (`byte skip` past the line skip, or
+/// for `-1` the last bytes of the file), checked to be exactly the rest of the file.
+fn raw_begin(h: &Header, at: &Located, expected: u64, what: &str) -> Result<u64> {
+    let (pos, file_len) = (at.pos, at.file_len);
+    let begin = if h.byte_skip == -1 {
+        // The data are the last `expected` bytes of the file.
+        file_len.checked_sub(expected).filter(|&b| b >= pos)
+    } else {
+        pos.checked_add(h.byte_skip as u64)
+    };
+    let available = file_len.saturating_sub(begin.unwrap_or(file_len));
+    match begin.filter(|_| available == expected) {
+        Some(begin) => Ok(begin),
+        None => {
+            let actual = if h.byte_skip == -1 {
+                file_len.saturating_sub(pos)
+            } else {
+                available
+            };
+            Err(Error::SizeMismatch {
+                path: at.data_path.clone(),
+                expected,
+                actual,
+                what: what.to_string(),
+            })
+        }
+    }
+}
+
+/// The voxels of the file whose header is `h`.
+fn read_voxels(
+    path: &Path,
+    h: &Header,
+    non_finite: NonFinite,
+    timepoint: Option<usize>,
+) -> Result<Volume> {
+    let Sizes {
+        volumes,
+        t,
+        count,
+        expected,
+        expected3,
+    } = sizes_of(path, h, timepoint)?;
+    // The file's bytes (every volume of a 4D file, and the one picked out of them) are held
+    // beside the decoded voxels.
+    let loading = if volumes > 1 {
+        expected + expected3
+    } else {
+        expected
+    };
+    crate::io::plan::check_plan(h.dims, h.ty, loading)?;
+    let what = what_of(h, volumes);
+    let pick = |bytes: Vec<u8>| match &h.fourth {
+        Some((a, _, _, sizes)) if volumes > 1 => pick_volume(&bytes, *sizes, *a, t, h.ty.size()),
+        _ => bytes,
+    };
+    let at = locate(path, h)?;
+    let raw_start = match h.encoding {
+        Encoding::Raw => raw_begin(h, &at, expected, &what)?,
+        _ => 0,
+    };
+    let Located {
+        data_path,
+        mut reader,
+        pos,
+        file_len,
+    } = at;
     let bytes = match h.encoding {
         Encoding::Raw => {
-            let begin = if h.byte_skip == -1 {
-                // The data are the last `expected` bytes of the file.
-                file_len.checked_sub(expected).filter(|&b| b >= pos)
-            } else {
-                pos.checked_add(h.byte_skip as u64)
-            };
-            let available = file_len.saturating_sub(begin.unwrap_or(file_len));
-            let Some(begin) = begin.filter(|_| available == expected) else {
-                let actual = if h.byte_skip == -1 {
-                    file_len.saturating_sub(pos)
-                } else {
-                    available
-                };
-                return Err(Error::SizeMismatch {
-                    path: data_path,
-                    expected,
-                    actual,
-                    what,
-                });
-            };
             let mut file = reader.into_inner();
-            file.seek(SeekFrom::Start(begin))
+            file.seek(SeekFrom::Start(raw_start))
                 .map_err(|e| Error::io(&data_path, e))?;
             read_exactly(BufReader::new(file), expected, &data_path, &what)?
         }
