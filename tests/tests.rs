@@ -17,6 +17,7 @@ mod formats4d;
 mod fuzz;
 mod hardening;
 mod io;
+mod io_box;
 mod kernel;
 mod layers;
 mod modes;

@@ -731,7 +731,11 @@ fn rescale_of((slope, inter): (f64, f64)) -> Option<(f64, f64)> {
 
 /// Refuses a rescale that takes a stored value beyond `f32` (the map is linear, so the extremes
 /// of the stored values tell), naming the header fields rather than the data.
-pub(crate) fn check_rescale(data: &VoxelData, slope: f64, inter: f64) -> std::result::Result<(), String> {
+pub(crate) fn check_rescale(
+    data: &VoxelData,
+    slope: f64,
+    inter: f64,
+) -> std::result::Result<(), String> {
     let (lo, hi) = (0..data.len())
         .map(|n| data.get_f32(n) as f64)
         .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {

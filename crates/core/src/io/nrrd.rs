@@ -751,9 +751,7 @@ pub(crate) fn source(path: &Path, timepoint: Option<usize>, orientation: bool) -
         None => ([h.dims[0], h.dims[1], h.dims[2], 1].map(|d| d as u64), 3),
     };
     let access = match h.encoding {
-        Encoding::Ascii => Access::Whole {
-            bytes: at.file_len,
-        },
+        Encoding::Ascii => Access::Whole { bytes: at.file_len },
         _ => Access::Stored(Stored {
             path: at.data_path,
             start,

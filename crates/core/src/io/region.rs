@@ -406,12 +406,7 @@ impl Runs<'_> {
 
     /// Reads `len` bytes from `at` (an offset into the data), handing them to `sink` in pieces
     /// of whole elements.
-    fn run(
-        &mut self,
-        at: u64,
-        len: u64,
-        sink: &mut dyn FnMut(&[u8]) -> Result<()>,
-    ) -> Result<()> {
+    fn run(&mut self, at: u64, len: u64, sink: &mut dyn FnMut(&[u8]) -> Result<()>) -> Result<()> {
         let path = self.stored.path.clone();
         let io = |e: std::io::Error| Error::io(&path, e);
         let eof = |e: &std::io::Error| e.kind() == std::io::ErrorKind::UnexpectedEof;
@@ -485,7 +480,12 @@ fn read_elements(
             spatial += 1;
         }
     }
-    let stride = [1, sizes[0], sizes[0] * sizes[1], sizes[0] * sizes[1] * sizes[2]];
+    let stride = [
+        1,
+        sizes[0],
+        sizes[0] * sizes[1],
+        sizes[0] * sizes[1] * sizes[2],
+    ];
     // A run: the box's elements along axis 0, and along the next axes while the box spans
     // every axis before them whole.
     let mut last = 0;
