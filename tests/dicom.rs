@@ -809,3 +809,47 @@ fn a_dicom_deflate_bomb_is_bounded_by_its_image() {
     assert_eq!(load(&other).unwrap().dims(), [5, 4, 3]);
     println!("the other series read in {:?}", start.elapsed());
 }
+
+#[test]
+fn a_box_of_a_series_is_the_crop_of_the_whole_and_its_info_is_the_headers() {
+    use proptest::prelude::Rng;
+    let dir = TempDir::new("dicom-box");
+    let mut slices = axial(7, -40.0, 2.5);
+    for s in &mut slices {
+        s.rescale = Some((2.0, -1024.0));
+    }
+    write_series(&dir, &slices);
+    let mut rng = seeded_rng(700);
+    for ignore in [false, true] {
+        let opts = RawOptions {
+            ignore_orientation: ignore,
+            ..Default::default()
+        };
+        let whole = io::load(&dir.0, &opts).unwrap();
+        let info = io::read_info(&dir.0, &opts).unwrap();
+        assert_eq!(info.dims, whole.dims());
+        assert_eq!(info.voxel_type, whole.voxel_type());
+        assert_eq!(info.spacing, whole.spacing());
+        assert_eq!(info.orientation.as_ref(), whole.orientation());
+        let dims = whole.dims();
+        for _ in 0..20 {
+            let lo: [usize; 3] = std::array::from_fn(|a| rng.next_u32() as usize % dims[a]);
+            let hi: [usize; 3] =
+                std::array::from_fn(|a| lo[a] + 1 + rng.next_u32() as usize % (dims[a] - lo[a]));
+            let part = io::load_box(&dir.0, &opts, io::VoxelBox { lo, hi }).unwrap();
+            assert_eq!(part.dims(), [0, 1, 2].map(|a| hi[a] - lo[a]));
+            assert_eq!(part.spacing(), whole.spacing());
+            assert_eq!(part.orientation(), whole.orientation());
+            for k in 0..hi[2] - lo[2] {
+                for j in 0..hi[1] - lo[1] {
+                    for i in 0..hi[0] - lo[0] {
+                        assert_eq!(
+                            part.value(i, j, k),
+                            whole.value(lo[0] + i, lo[1] + j, lo[2] + k)
+                        );
+                    }
+                }
+            }
+        }
+    }
+}

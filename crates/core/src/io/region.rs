@@ -118,6 +118,7 @@ pub fn load_box_counted(path: &Path, raw: &RawOptions, b: VoxelBox) -> Result<Lo
     match &source.access {
         Access::Whole { bytes } => {
             let whole = super::load(path, raw)?;
+            check_box(b, whole.dims())?;
             Ok(LoadedBox {
                 volume: crop(&whole, b)?,
                 bytes_read: *bytes,
