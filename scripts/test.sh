@@ -6,12 +6,17 @@
 #   - Debian's chromium and chromium-driver, for the viewer's browser test (apt-get, as root or
 #     through sudo). Where they cannot be installed, the browser test says "skipped: ..." and
 #     passes, and the list at the end names it.
+#   - Debian's openmpi-bin, libopenmpi-dev and libclang-dev, for the MPI tests (the binary built
+#     with the `mpi` feature under mpirun). Where they cannot be installed, those tests say
+#     "skipped: ..." and the list at the end names them.
 #   - a Python virtual environment in target/venv (ignored by git, beside the build), with
 #     maturin, numpy and pytest from PyPI; never the system interpreter's site-packages.
 #
 # Environment:
 #   SAMPAR_NO_BROWSER=1   behave as on a machine without chromium: install nothing, hide
 #                         /usr/bin/chromium and /usr/bin/chromedriver from the tests
+#   SAMPAR_NO_MPI=1       behave as on a machine without Open MPI: install nothing, skip the
+#                         MPI tests
 #   SAMPAR_VENV=DIR       the virtual environment to make or reuse (default target/venv)
 #   PROPTEST_CASES=N      more (or fewer) cases for every property test
 set -euo pipefail
@@ -71,6 +76,36 @@ fi
 awk '/^---- .* stdout ----$/ { test = $2 } /^skipped: / { print test ": " substr($0, 10) }' \
   "$log_dir/cargo-test.log" >>"$skipped"
 cargo build --workspace --bins --benches --profile ci
+
+# --- MPI ----------------------------------------------------------------------------------------
+# The sort-last tests (tests/distributed.rs) need the binary built with the `mpi` feature, which
+# needs Open MPI and libclang; without them they say "skipped: MPI ..." above.
+mpi_ready() {
+  command -v mpirun >/dev/null && dpkg -s libopenmpi-dev libclang-dev >/dev/null 2>&1
+}
+if [ "${SAMPAR_NO_MPI:-}" = 1 ]; then
+  echo "SAMPAR_NO_MPI=1: the MPI tests are skipped as on a machine without Open MPI"
+elif ! mpi_ready; then
+  echo "installing Debian's openmpi-bin, libopenmpi-dev and libclang-dev for the MPI tests ..."
+  apt_install openmpi-bin libopenmpi-dev libclang-dev \
+    || echo "could not install Open MPI (not root, no sudo, or no apt-get): the MPI tests will be skipped"
+fi
+if [ "${SAMPAR_NO_MPI:-}" != 1 ] && mpi_ready; then
+  set +e
+  cargo test --profile ci --features mpi --test tests distributed -- --show-output 2>&1 \
+    | tee "$log_dir/cargo-test-mpi.log" | awk '/^successes:$/ { hide = 1 } /^test result:/ { hide = 0 } !hide'
+  status=${PIPESTATUS[0]}
+  set -e
+  if [ "$status" != 0 ]; then
+    echo "the MPI tests failed (exit $status); the whole log is $log_dir/cargo-test-mpi.log" >&2
+    exit "$status"
+  fi
+  # They ran: the first run's "built without --features mpi" skips are not skips.
+  grep -v 'built without --features mpi' "$skipped" >"$skipped.tmp" || true
+  mv "$skipped.tmp" "$skipped"
+  awk '/^---- .* stdout ----$/ { test = $2 } /^skipped: / { print test ": " substr($0, 10) }' \
+    "$log_dir/cargo-test-mpi.log" >>"$skipped"
+fi
 
 # --- Python -------------------------------------------------------------------------------------
 venv=${SAMPAR_VENV:-target/venv}

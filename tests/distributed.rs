@@ -262,6 +262,19 @@ fn the_stats_of_a_distributed_orbit_hold_every_rank() {
             })
             .sum();
         assert_eq!(voxels, 64 * 48 * 40, "the bricks tile the volume");
+        // Every `distributed` field is documented in docs/stats.md, and every one documented
+        // is written.
+        let mut written = std::collections::BTreeSet::new();
+        crate::stats::paths(&json, "", &mut written);
+        let written: Vec<String> = written
+            .into_iter()
+            .filter(|p| p.starts_with("distributed"))
+            .collect();
+        let documented: Vec<String> = crate::stats::documented()
+            .into_iter()
+            .filter(|p| p.starts_with("distributed"))
+            .collect();
+        assert_eq!(written, documented);
         let samples: u64 = ranks.iter().map(|r| r["samples"].as_u64().unwrap()).sum();
         assert!(samples > 0);
         assert!(ranks.iter().all(|r| r["bytes_sent"].as_u64().unwrap() > 0));

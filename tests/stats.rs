@@ -9,7 +9,7 @@ use sampar_cli::run;
 use crate::common::{args, TempDir};
 
 /// Every field path of `value`: `a.b`, and `a[].b` for the fields of an array's objects.
-fn paths(value: &serde_json::Value, prefix: &str, out: &mut BTreeSet<String>) {
+pub(crate) fn paths(value: &serde_json::Value, prefix: &str, out: &mut BTreeSet<String>) {
     match value {
         serde_json::Value::Object(map) => {
             for (key, v) in map {
@@ -34,7 +34,7 @@ fn paths(value: &serde_json::Value, prefix: &str, out: &mut BTreeSet<String>) {
 /// The field paths `docs/stats.md` documents: the first cell of each table row, in backticks.
 /// `frames[].camera` and `frames[].engine_counters` stand for every field below `camera` and
 /// `engine_counters` too.
-fn documented() -> BTreeSet<String> {
+pub(crate) fn documented() -> BTreeSet<String> {
     let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/docs/stats.md"))
         .expect("docs/stats.md");
     let mut out = BTreeSet::new();
@@ -103,7 +103,12 @@ fn stats_fields_are_documented_both_ways_and_carry_the_schema() {
         );
         seen.extend(fields);
     }
-    let unwritten: Vec<&String> = docs.difference(&seen).collect();
+    // The `distributed` fields are written over several MPI ranks alone: tests/distributed.rs
+    // checks them both ways.
+    let unwritten: Vec<&String> = docs
+        .difference(&seen)
+        .filter(|p| !p.starts_with("distributed"))
+        .collect();
     assert!(
         unwritten.is_empty(),
         "docs/stats.md lists fields no run wrote: {unwritten:?}"

@@ -60,9 +60,9 @@ pub fn drawn_rect(pixels: &[[f32; 4]], width: usize) -> Rect {
         y1: 0,
     };
     for (y, row) in pixels.chunks(width.max(1)).enumerate() {
-        let mut drawn = row.iter().enumerate().filter(|(_, p)| **p != [0.0; 4]);
-        if let Some((first, _)) = drawn.next() {
-            let last = drawn.last().map_or(first, |(x, _)| x);
+        let drawn = |p: &[f32; 4]| *p != [0.0; 4];
+        if let Some(first) = row.iter().position(drawn) {
+            let last = row.iter().rposition(drawn).unwrap_or(first);
             r.x0 = r.x0.min(first);
             r.x1 = r.x1.max(last + 1);
             r.y0 = r.y0.min(y);
