@@ -326,3 +326,25 @@ fn the_emulator_and_the_projection_modes_are_refused_over_several_ranks() {
         }
     });
 }
+
+#[test]
+fn the_histograms_of_bricks_add_up_to_the_volumes() {
+    // What the ranks of a distributed render add up to make the default transfer function.
+    let volume = Scene::Phantom.generate([30, 22, 17]).unwrap();
+    let whole = volume.histogram(256);
+    let range = (whole.lo, whole.hi);
+    let mut sum = vec![0u64; 256];
+    for (lo, hi) in [
+        ([0, 0, 0], [13, 22, 17]),
+        ([13, 0, 0], [30, 9, 17]),
+        ([13, 9, 0], [30, 22, 17]),
+    ] {
+        for (s, c) in sum
+            .iter_mut()
+            .zip(volume.histogram_of_box(256, range, lo, hi).counts)
+        {
+            *s += c;
+        }
+    }
+    assert_eq!(sum, whole.counts);
+}

@@ -559,18 +559,38 @@ impl Volume {
 
     /// A histogram of `bins` equal bins over the value range.
     pub fn histogram(&self, bins: usize) -> Histogram {
-        let (lo, hi) = self.value_range();
+        let dims = self.dims();
+        self.histogram_of_box(bins, self.value_range(), [0; 3], dims)
+    }
+
+    /// The histogram of the voxels of the box `[lo, hi)` in `bins` equal bins over `range`
+    /// (a value outside it counts in the nearest end bin). The histograms of boxes that tile
+    /// a volume, each over the volume's range, add up to the volume's [`Volume::histogram`]
+    /// bin by bin: a sort-last render's ranks make the whole volume's default transfer
+    /// function from their bricks.
+    pub fn histogram_of_box(
+        &self,
+        bins: usize,
+        (lo, hi): (f64, f64),
+        box_lo: [usize; 3],
+        box_hi: [usize; 3],
+    ) -> Histogram {
         let bins = bins.max(1);
         let mut counts = vec![0u64; bins];
         let width = (hi - lo) / bins as f64;
-        for idx in 0..self.len() {
-            let v = self.data.get_f32(idx) as f64;
-            let b = if width > 0.0 {
-                (((v - lo) / width) as usize).min(bins - 1)
-            } else {
-                0
-            };
-            counts[b] += 1;
+        let [nx, ny, _] = self.dims();
+        for z in box_lo[2]..box_hi[2] {
+            for y in box_lo[1]..box_hi[1] {
+                for x in box_lo[0]..box_hi[0] {
+                    let v = self.data.get_f32(x + nx * (y + ny * z)) as f64;
+                    let b = if width > 0.0 {
+                        (((v - lo) / width).max(0.0) as usize).min(bins - 1)
+                    } else {
+                        0
+                    };
+                    counts[b] += 1;
+                }
+            }
         }
         Histogram { lo, hi, counts }
     }

@@ -245,7 +245,16 @@ impl TransferFunction {
     /// transparent; above it the opacity rises to 0.6 at the 99.5th percentile, and the colour
     /// runs from a dim blue through orange to near-white.
     pub fn from_histogram(volume: &Volume) -> TransferFunction {
-        let hist = volume.histogram(256);
+        Self::from_histogram_of(&volume.histogram(256), volume.spacing())
+    }
+
+    /// [`TransferFunction::from_histogram`] of a histogram of 256 bins over the data's range
+    /// (`Volume::histogram`, or the sum of a volume's bricks' `Volume::histogram_of_box`) and
+    /// the voxel spacing.
+    pub fn from_histogram_of(
+        hist: &crate::data::volume::Histogram,
+        spacing: [f64; 3],
+    ) -> TransferFunction {
         let (lo, hi) = (hist.lo, hist.hi);
         if hi <= lo {
             // A constant volume: make it a uniform grey fog.
@@ -259,11 +268,7 @@ impl TransferFunction {
             .min(hi);
         let mid = threshold + 0.5 * (top - threshold);
         // Opacity per unit length scaled by the voxel size, so thin and thick data look alike.
-        let unit = volume
-            .spacing()
-            .iter()
-            .cloned()
-            .fold(f64::INFINITY, f64::min);
+        let unit = spacing.iter().cloned().fold(f64::INFINITY, f64::min);
         let mut points = vec![
             [lo, 0.0, 0.0, 0.0, 0.0],
             [threshold, 0.2, 0.3, 0.8, 0.0],
