@@ -1,10 +1,11 @@
 //! The data layer: the volume and everything derived from it before a camera exists.
 //!
 //! [`volume`] (the scalars and their spacing), [`orientation`] (where they lie in the patient's
-//! world), [`procedural`] (built-in scenes), [`pyramid`] (the mip levels) and [`prepare`] (the
-//! slice-ordered, per-view-axis copies the engines stream from). Nothing here knows a camera, a
-//! datapath or an engine.
+//! world), [`procedural`] (built-in scenes), [`pyramid`] (the mip levels), [`prepare`] (the
+//! slice-ordered, per-view-axis copies the engines stream from) and [`brick`] (boxes of voxels
+//! and the windows cut for them). Nothing here knows a camera, a datapath or an engine.
 
+pub mod brick;
 pub mod orientation;
 #[doc(hidden)]
 pub mod prepare;
