@@ -2,6 +2,7 @@
 
 mod arith;
 mod base_scale;
+mod bricks;
 mod browser;
 mod classify;
 mod cli;

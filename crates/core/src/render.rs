@@ -202,6 +202,13 @@ impl<'a> Renderer<'a> {
         settings: &RenderSettings,
     ) -> Result<Renderer<'a>> {
         let pool = Self::pool(settings)?;
+        if prepared.window().is_some() && settings.engine != Engine::ShearWarp {
+            return Err(Error::InvalidSetting(format!(
+                "a window of the volume (sort-last rendering) renders with the shear-warp \
+                 engine only, not --engine {}",
+                settings.engine.name()
+            )));
+        }
         Ok(Self::with_pool(prepared, tf, settings, pool, 0.0))
     }
 
@@ -243,6 +250,12 @@ impl<'a> Renderer<'a> {
         }
         if settings.engine == Engine::ShearWarp {
             settings.shearwarp.lanes.check()?;
+        } else if settings.shearwarp.owned.is_some() {
+            return Err(Error::InvalidSetting(format!(
+                "an owned brick (sort-last rendering) renders with --engine shearwarp only; \
+                 --engine {} renders whole volumes",
+                settings.engine.name()
+            )));
         }
         for shading in [settings.shearwarp.shading, settings.raycast.shading]
             .into_iter()
@@ -321,8 +334,8 @@ impl<'a> Renderer<'a> {
         let (mut base, mut copy) = (0u64, 0u64);
         if self.settings.engine != Engine::Raycast {
             if let Ok(f) = crate::geometry::shear::Factorization::for_view(
-                volume.dims(),
-                volume.spacing(),
+                self.prepared.dims(),
+                self.prepared.spacing(),
                 camera,
                 self.settings.shearwarp.base_scale,
             ) {
@@ -482,7 +495,7 @@ impl<'a> Renderer<'a> {
             rays,
             samples,
             samples_per_second: samples as f64 / seconds.max(1e-9),
-            dims: volume.dims(),
+            dims: self.prepared.dims(),
             spacing: volume.spacing(),
             voxel_type: volume.voxel_type().name(),
             camera: CameraStats::of(camera),

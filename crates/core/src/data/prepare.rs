@@ -19,15 +19,40 @@
 //! level) lies in the core. The core is an interval, so a sample whose footprints, in every level slice it
 //! weights, have clear bits takes all its taps from the core, and its value lies in it: it is
 //! transparent. The bits are the per-voxel test "outside the core", dilated by the footprint.
+//!
+//! **Windows** (sort-last rendering, `docs/bricks.md`). [`Prepared::windowed`] prepares a
+//! *window* of a larger volume: its pyramid holds only the voxels of the box
+//! `[offset, offset + window)`, and the `Prepared` answers for the whole volume (its dims, its
+//! top level, its level dims, the value range the caller gives) while everything it stores (the
+//! levels, the slice-ordered copies, the occupancy) covers the window alone. A [`SliceLevel`]
+//! then says where its voxels lie in the whole level ([`SliceLevel::offset`]); the engine
+//! offsets its per-frame tables by it, so that a sample reads the same voxels at the same
+//! whole-volume indices as it would from the whole volume, as long as they lie in the window.
 
 use std::sync::{Arc, Mutex, OnceLock};
 
-use crate::data::pyramid::Pyramid;
+use crate::data::brick::{aligned_levels, VoxelBox};
+use crate::data::pyramid::{level_dims_of, top_level_for, Pyramid};
 use crate::data::volume::VoxelData;
+use crate::{Error, Result};
+
+/// Where a windowed [`Prepared`]'s volume lies in the whole volume.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Window {
+    /// The window's first voxel in the whole volume, per object axis.
+    pub offset: [usize; 3],
+    /// The whole volume's voxels per object axis.
+    pub dims: [usize; 3],
+    /// The highest mip level whose voxels in the window the window's own pyramid holds
+    /// exactly ([`aligned_levels`]); a view that reads a higher one is refused.
+    pub levels: u32,
+}
 
 /// The volume, its levels and what the engine derives from them, kept across frames.
 pub struct Prepared<'a> {
     pyramid: &'a Pyramid,
+    /// `None` for a whole volume; for a window, where it lies ([`Prepared::windowed`]).
+    window: Option<Window>,
     value_range: (f64, f64),
     /// `slices[c][l]`: level `l` in slice order for principal axis `c`.
     slices: [Vec<OnceLock<SliceLevel<'a>>>; 3],
@@ -52,8 +77,11 @@ struct SkewedModules {
 
 /// One mip level in slice order for one principal axis.
 pub struct SliceLevel<'a> {
-    /// `(n_i, n_j, n_k)`.
+    /// `(n_i, n_j, n_k)` of the voxels held (a window's, for a windowed [`Prepared`]).
     pub dims: [usize; 3],
+    /// Where voxel `(0, 0, 0)` of these lies in the whole level, in slice order and level
+    /// voxels (stored slices along `k`): zero unless the `Prepared` is a window's.
+    pub offset: [usize; 3],
     data: SliceData<'a>,
 }
 
@@ -98,10 +126,56 @@ pub const OCCUPANCY_MIN_BYTES: u64 = 16 << 20;
 impl<'a> Prepared<'a> {
     /// Prepares nothing yet but the value range (one pass over the volume).
     pub fn new(pyramid: &'a Pyramid) -> Prepared<'a> {
-        let top = pyramid.top_level() as usize;
+        let range = pyramid.base().value_range();
+        Self::with_window(pyramid, None, range)
+    }
+
+    /// Prepares a window of a larger volume (the module documentation): `pyramid` holds the
+    /// voxels of the box `[offset, offset + its dims)` of a volume of `dims` voxels, and
+    /// `value_range` is the whole volume's (the classification table is tabulated over it,
+    /// so every window of one volume must be given the same). Levels `0 ..=`
+    /// [`Prepared::levels`] are exact: the window's own, as the volume's levels restricted to
+    /// it, which needs the window aligned to `2^level` (`shearwarp::window_for` aligns it).
+    /// Refused when the window reaches beyond the volume or holds values outside the range.
+    pub fn windowed(
+        pyramid: &'a Pyramid,
+        offset: [usize; 3],
+        dims: [usize; 3],
+        value_range: (f64, f64),
+    ) -> Result<Prepared<'a>> {
+        let window = pyramid.base().dims();
+        let hi = [0, 1, 2].map(|a| offset[a].saturating_add(window[a]));
+        VoxelBox::new(offset, hi).check(dims, "window")?;
+        let (lo, top) = value_range;
+        let (wlo, whi) = pyramid.base().value_range();
+        if !(lo.is_finite() && top.is_finite() && lo <= wlo && whi <= top) {
+            return Err(Error::InvalidSetting(format!(
+                "the value range {value_range:?} given for a window must be the whole volume's:                  finite, and holding the window's own {:?}",
+                (wlo, whi)
+            )));
+        }
+        let levels = aligned_levels(offset, window, dims, top_level_for(dims));
+        Ok(Self::with_window(
+            pyramid,
+            Some(Window {
+                offset,
+                dims,
+                levels,
+            }),
+            value_range,
+        ))
+    }
+
+    fn with_window(
+        pyramid: &'a Pyramid,
+        window: Option<Window>,
+        value_range: (f64, f64),
+    ) -> Prepared<'a> {
+        let top = window.map_or(pyramid.top_level(), |w| w.levels) as usize;
         Prepared {
             pyramid,
-            value_range: pyramid.base().value_range(),
+            window,
+            value_range,
             slices: std::array::from_fn(|_| (0..=top).map(|_| OnceLock::new()).collect()),
             occupancy: Mutex::new(Vec::new()),
             occupancy_budget: (pyramid.base().len() as u64)
@@ -154,9 +228,58 @@ impl<'a> Prepared<'a> {
         cache.iter().map(|e| e.bytes).sum()
     }
 
-    /// The pyramid (object order).
+    /// The pyramid (object order): the whole volume's, or a window's ([`Prepared::window`]).
     pub fn pyramid(&self) -> &'a Pyramid {
         self.pyramid
+    }
+
+    /// Where the pyramid's volume lies in the whole volume, for a windowed `Prepared`.
+    pub fn window(&self) -> Option<&Window> {
+        self.window.as_ref()
+    }
+
+    /// The whole volume's voxels per axis (the window's volume's are the pyramid's).
+    pub fn dims(&self) -> [usize; 3] {
+        self.window.map_or(self.pyramid.base().dims(), |w| w.dims)
+    }
+
+    /// The voxel spacing (a window's is the volume's).
+    pub fn spacing(&self) -> [f64; 3] {
+        self.pyramid.base().spacing()
+    }
+
+    /// The whole volume's top mip level, where every axis is 1 voxel: the cap of the level
+    /// selection.
+    pub fn top_level(&self) -> u32 {
+        self.window
+            .map_or(self.pyramid.top_level(), |w| top_level_for(w.dims))
+    }
+
+    /// The highest level this holds exactly: the top level for a whole volume, the window's
+    /// aligned levels ([`Window::levels`]) for a window.
+    pub fn levels(&self) -> u32 {
+        self.window.map_or(self.pyramid.top_level(), |w| w.levels)
+    }
+
+    /// The whole volume's level `l` dims, `ceil(n / 2^l)` per axis.
+    pub fn level_dims(&self, l: u32) -> [usize; 3] {
+        level_dims_of(self.dims(), l)
+    }
+
+    /// The spacing of level `l`.
+    pub fn level_spacing(&self, l: u32) -> [f64; 3] {
+        self.pyramid.level_spacing(l)
+    }
+
+    /// Bytes held: the volume, the mip levels built, the slice-ordered copies, the occupancy
+    /// and the emulator's memories. A window's scale with the window.
+    pub fn bytes(&self) -> u64 {
+        let base = self.pyramid.base();
+        (base.len() * base.voxel_type().size()) as u64
+            + self.pyramid.overhead_bytes()
+            + self.copy_bytes()
+            + self.occupancy_bytes()
+            + self.skewed_bytes()
     }
 
     /// Smallest and largest voxel value.
@@ -165,9 +288,20 @@ impl<'a> Prepared<'a> {
     }
 
     /// Level `level` in slice order for principal axis `axis`, made on first use.
+    ///
+    /// Panics when `level` exceeds [`Prepared::levels`] (a window holds no other level).
     pub fn slice_level(&self, axis: usize, level: u32) -> &SliceLevel<'a> {
+        assert!(
+            level <= self.levels(),
+            "mip level {level} asked of a Prepared that holds levels up to {}",
+            self.levels()
+        );
         self.slices[axis][level as usize].get_or_init(|| {
-            let volume: &'a crate::Volume = self.pyramid.level(level);
+            // A window smaller than 2^level along every axis has a top level of one voxel,
+            // which every higher level repeats exactly (the mean of eight equal voxels).
+            let volume: &'a crate::Volume = self.pyramid.level(level.min(self.pyramid.top_level()));
+            let offset = self.window.map_or([0; 3], |w| w.offset.map(|o| o >> level));
+            let offset = [offset[(axis + 1) % 3], offset[(axis + 2) % 3], offset[axis]];
             let dims = volume.dims();
             let ndims = [dims[(axis + 1) % 3], dims[(axis + 2) % 3], dims[axis]];
             let data = if axis == 2 {
@@ -180,7 +314,11 @@ impl<'a> Prepared<'a> {
                     VoxelData::F32(v) => VoxelData::F32(permute(v, dims, axis)),
                 })
             };
-            SliceLevel { dims: ndims, data }
+            SliceLevel {
+                dims: ndims,
+                offset,
+                data,
+            }
         })
     }
 

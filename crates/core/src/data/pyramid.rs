@@ -70,6 +70,16 @@ pub struct Pyramid {
     levels: Vec<OnceLock<Volume>>,
 }
 
+/// The dimensions of level `level` of a volume of `dims` voxels, `ceil(n / 2^level)` per axis.
+pub fn level_dims_of(dims: [usize; 3], level: u32) -> [usize; 3] {
+    dims_at(dims, level)
+}
+
+/// The top level of a pyramid over a volume of `dims` voxels ([`Pyramid::top_level`]).
+pub fn top_level_for(dims: [usize; 3]) -> u32 {
+    top_level_of(dims)
+}
+
 /// `ceil(n / 2^level)` per axis.
 fn dims_at(dims: [usize; 3], level: u32) -> [usize; 3] {
     dims.map(|n| {

@@ -28,6 +28,7 @@
 
 use glam::DVec3;
 
+use crate::data::brick::VoxelBox;
 use crate::geometry::camera::{Camera, Projection};
 use crate::{Error, Result};
 
@@ -426,6 +427,44 @@ impl Factorization {
                 )
             )));
         }
+        Ok(self)
+    }
+
+    /// The same view with samples only where `owned` says (a brick of the volume, in voxel
+    /// indices of the object axes, `docs/bricks.md`): along `i` and `j` the positions
+    /// `[lo 2^24, hi 2^24 - 1]`, along `k` the stored slices `lo ..= hi - 1` in sample order,
+    /// each intersected with what is inside already (the box of voxel centres, or a crop).
+    /// Bricks that tile the volume so partition its samples: every position lies in exactly
+    /// one brick's half-open box. A brick may own nothing of a cropped view: its base plane is
+    /// then empty. Refused when the box is empty or reaches beyond the volume.
+    pub fn owned(mut self, owned: Option<VoxelBox>) -> Result<Factorization> {
+        let Some(owned) = owned else {
+            return Ok(self);
+        };
+        owned.check(
+            self.permutation.inverse_permute(self.dims),
+            "owned box (ShearWarpSettings::owned)",
+        )?;
+        let (lo, hi) = (
+            self.permutation.permute(owned.lo).map(|x| x as i64),
+            self.permutation.permute(owned.hi).map(|x| x as i64),
+        );
+        for a in 0..2 {
+            let [l, h] = self.inside[a];
+            self.inside[a] = [
+                l.max(lo[a] << POS_FRAC_BITS),
+                h.min((hi[a] << POS_FRAC_BITS) - 1),
+            ];
+        }
+        let n = self.dims[2] as i64;
+        let (a, b) = (lo[2], hi[2] - 1);
+        let [l, h] = self.inside[2];
+        let (a, b) = if self.permutation.flip {
+            (n - 1 - b, n - 1 - a)
+        } else {
+            (a, b)
+        };
+        self.inside[2] = [l.max(a), h.min(b)];
         Ok(self)
     }
 

@@ -1068,6 +1068,13 @@ pub fn render(
     settings: &EmulatorSettings,
     progress: &(dyn Fn(u64, u64) + Sync),
 ) -> Result<(Image, EmulatorCounts)> {
+    if settings.datapath.owned.is_some() || prepared.window().is_some() {
+        return Err(Error::InvalidSetting(
+            "the emulator renders whole volumes only: a brick or a window of the volume \
+             (sort-last rendering) renders with --engine shearwarp"
+                .into(),
+        ));
+    }
     let volume: &Arc<crate::Volume> = prepared.pyramid().base();
     let (dims, spacing) = (volume.dims(), volume.spacing());
     let mut scale = settings

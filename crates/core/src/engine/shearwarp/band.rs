@@ -331,7 +331,8 @@ impl<A: Arithmetic, L: Lanes<A>> Band<A, L> {
         let sl = &frame.slices[k as usize];
         let level = sl.level as usize;
         let data = frame.levels[level].expect("level prepared");
-        let nj = frame.geometries[level].dims[1];
+        // The rows the level's data holds (a window's, with the tables' taps offset to it).
+        let nj = data.dims[1];
         let row_len = data.dims[0] + 2 * ROW_PAD + ROW_SLACK;
         let (first, last) = (self.band_rows.0, self.band_rows.1);
         let kn = sl.kn;
@@ -452,7 +453,8 @@ impl<A: Arithmetic, L: Lanes<A>> Band<A, L> {
         let sl = &frame.slices[k as usize];
         let level = sl.level as usize;
         let data = frame.levels[level].expect("level prepared");
-        let nj = frame.geometries[level].dims[1];
+        // The rows the level's data holds (a window's, with the tables' taps offset to it).
+        let nj = data.dims[1];
         let row_len = data.dims[0] + 2 * ROW_PAD + ROW_SLACK;
         let shape = (self.span, self.chunk_words, frame.taps, nj, row_len);
         for n in 0..sl.kn {
@@ -872,7 +874,7 @@ fn visible_chunks_of<W>(
         set_bits(out, c0, c1);
         return;
     };
-    let nj = frame.geometries[level].dims[1];
+    let nj = occupancy.dims[1];
     for n in 0..sl.kn {
         let t = tables(frame, level, sl.taps[n]);
         let j = t.rows[b].0.clamp(0, nj as i64 - 1) as usize;
@@ -917,7 +919,7 @@ fn band_is_empty<W>(
             let Some(occupancy) = frame.occupancy[level].get(core) else {
                 return false;
             };
-            let nj = frame.geometries[level].dims[1] as i64;
+            let nj = occupancy.dims[1] as i64;
             let (c0, c1) = (lo / CHUNK, hi / CHUNK);
             sl.taps[..sl.kn].iter().all(|&s| {
                 let t = tables(frame, level, s);

@@ -43,10 +43,12 @@ use crate::geometry::camera::Camera;
 use lanes::Lanes;
 
 mod band;
+pub mod bricks;
 pub mod lanes;
 pub(crate) mod layout;
 #[doc(hidden)]
 pub mod oracle;
+use crate::data::brick::VoxelBox;
 use crate::data::prepare::{Occupancy, Prepared, SliceLevel, MAX_CORES};
 use crate::geometry::shear::{BaseScale, Crop, Factorization, POS_FRAC_BITS};
 use crate::geometry::warp::{BaseImage, Warp};
@@ -56,6 +58,7 @@ use band::{composite_band, BandCounts};
 use layout::{CHUNK, ROW_PAD};
 
 pub use crate::datapath::sample::PHASE_BITS;
+pub use bricks::{max_level_of_views, reach_of_views, window_for, ViewReach};
 
 /// Base rows per band (one rayon task).
 pub const BAND_ROWS: usize = 16;
@@ -87,6 +90,11 @@ pub struct ShearWarpSettings {
     pub crop: Option<Crop>,
     /// Gradient shading (`--shade`, `shade.rs`); `None` composites the classified colour.
     pub shading: Option<Shading>,
+    /// Composite only the samples this brick of the volume owns (sort-last rendering,
+    /// `docs/bricks.md`; [`Factorization::owned`]): the same factorization and base plane as
+    /// the whole volume's, transparent where the brick has no sample. `None` renders every
+    /// sample.
+    pub owned: Option<VoxelBox>,
 }
 
 impl ShearWarpSettings {
@@ -123,6 +131,7 @@ impl Default for ShearWarpSettings {
             mode: ProjectionMode::Composite,
             crop: None,
             shading: None,
+            owned: None,
         }
     }
 }
@@ -205,7 +214,6 @@ struct Frame<'a, 'p, W> {
     col_lo: usize,
     span: usize,
     taps: usize,
-    geometries: Vec<LevelGeometry>,
     levels: Vec<Option<&'p SliceLevel<'p>>>,
     /// With shading: the slice-order axis of each gradient component (object axes x, y, z),
     /// and per level the divisors of its differences along each (`band::Field`).
@@ -241,9 +249,8 @@ pub fn render(
     progress: &(dyn Fn(u64, u64) + Sync),
 ) -> Result<(Image, ShearWarpCounts, FramePhases)> {
     let start = Instant::now();
-    let volume = prepared.pyramid().base();
-    let f = Factorization::for_view(volume.dims(), volume.spacing(), camera, settings.base_scale)?
-        .cropped(settings.crop)?;
+    let f = factorization(prepared, camera, settings)?;
+    check_levels(prepared, &f, settings)?;
     let warp = Warp::new(&f, camera);
     let needed = warp.needed_columns(f.base_size[0], f.base_size[1]);
     let geometry = start.elapsed();
@@ -411,16 +418,93 @@ pub fn levels_of_view(
 ) -> Result<(Factorization, Vec<u32>)> {
     let volume = pyramid.base();
     let f = Factorization::for_view(volume.dims(), volume.spacing(), camera, settings.base_scale)?
-        .cropped(settings.crop)?;
-    let top = if settings.mip { pyramid.top_level() } else { 0 };
-    let mut used: Vec<u32> = (0..f.dims[2] as i64)
-        .map(|k| f.level_of_slice(k, top))
-        .collect();
-    used.dedup();
+        .cropped(settings.crop)?
+        .owned(settings.owned)?;
+    let used = slice_levels(&f, if settings.mip { pyramid.top_level() } else { 0 });
     for &l in &used {
         pyramid.level(l);
     }
     Ok((f, used))
+}
+
+/// The levels the sample slices of `f` read with levels capped at `top`, ascending, each once
+/// (the level of a slice does not fall with its depth).
+fn slice_levels(f: &Factorization, top: u32) -> Vec<u32> {
+    let mut used: Vec<u32> = (0..f.dims[2] as i64)
+        .map(|k| f.level_of_slice(k, top))
+        .collect();
+    used.dedup();
+    used
+}
+
+/// The factorization of a render of `prepared` from `camera`: the whole volume's view (for a
+/// window too: the same shear, base plane and warp as the whole volume's), with the crop and
+/// the owned box of the settings. Refuses a window without an owned box in it, and an owned
+/// box with settings whose bricks would not composite into the whole image (`docs/bricks.md`).
+pub fn factorization(
+    prepared: &Prepared<'_>,
+    camera: &Camera,
+    settings: &ShearWarpSettings,
+) -> Result<Factorization> {
+    if let Some(w) = prepared.window() {
+        let hi = [0, 1, 2].map(|a| w.offset[a] + prepared.pyramid().base().dims()[a]);
+        let window = VoxelBox::new(w.offset, hi);
+        if !settings.owned.is_some_and(|b| window.contains(&b)) {
+            return Err(crate::Error::InvalidSetting(format!(
+                "a window of the volume ({:?} .. {hi:?}) renders only a brick inside it: set \
+                 ShearWarpSettings::owned to the brick the window was cut for (got {:?})",
+                w.offset, settings.owned
+            )));
+        }
+    }
+    if settings.owned.is_some() {
+        if settings.mode != ProjectionMode::Composite {
+            return Err(crate::Error::InvalidSetting(
+                "an owned brick (sort-last rendering) composites with over; the projection \
+                 modes (--mode mip, minip, average) do not: use --mode composite"
+                    .into(),
+            ));
+        }
+        if settings.preintegrate > 1 {
+            return Err(crate::Error::InvalidSetting(format!(
+                "an owned brick (sort-last rendering) needs --preintegrate 1: with {} sub-steps \
+                 the segment between two samples on either side of a brick's face belongs to \
+                 neither brick",
+                settings.preintegrate
+            )));
+        }
+    }
+    Factorization::for_view(
+        prepared.dims(),
+        prepared.spacing(),
+        camera,
+        settings.base_scale,
+    )?
+    .cropped(settings.crop)?
+    .owned(settings.owned)
+}
+
+/// Refuses a view of `f` that reads a mip level `prepared` does not hold (a window holds the
+/// levels it is aligned for: `window_for`).
+fn check_levels(
+    prepared: &Prepared<'_>,
+    f: &Factorization,
+    settings: &ShearWarpSettings,
+) -> Result<()> {
+    let top = if settings.mip {
+        prepared.top_level()
+    } else {
+        0
+    };
+    let highest = slice_levels(f, top).last().copied().unwrap_or(0);
+    if highest > prepared.levels() {
+        return Err(crate::Error::InvalidSetting(format!(
+            "this view reads mip level {highest}, but the window was aligned for levels up to \
+             {}: cut the window with window_for for the views' highest level (max_level_of_views)",
+            prepared.levels()
+        )));
+    }
+    Ok(())
 }
 
 /// Builds what a view needs that no camera changes: its mip levels, each in slice order for its
@@ -431,7 +515,16 @@ pub fn prepare_view(
     camera: &Camera,
     settings: &ShearWarpSettings,
 ) -> Result<()> {
-    let (f, used) = levels_of_view(prepared.pyramid(), camera, settings)?;
+    let f = factorization(prepared, camera, settings)?;
+    check_levels(prepared, &f, settings)?;
+    let used = slice_levels(
+        &f,
+        if settings.mip {
+            prepared.top_level()
+        } else {
+            0
+        },
+    );
     let axis = f.permutation.axes[2];
     for &l in &used {
         prepared.slice_level(axis, l);
@@ -461,14 +554,19 @@ fn composite<A: Arithmetic, L: Lanes<A>>(
     let pyramid = prepared.pyramid();
     let [bw, bh] = f.base_size;
     let table = WeightTable::new(settings.kernel, arith);
-    let top = if settings.mip { pyramid.top_level() } else { 0 };
+    // The whole volume's levels (for a window too: its factorization is the whole volume's).
+    let top = if settings.mip {
+        prepared.top_level()
+    } else {
+        0
+    };
     let nk = f.dims[2] as i64;
     let axis = f.permutation.axes[2];
     let levels: Vec<u32> = (0..nk).map(|k| f.level_of_slice(k, top)).collect();
     let mut levels_used = levels.clone();
     levels_used.dedup();
     let geometries: Vec<LevelGeometry> = (0..=top)
-        .map(|l| LevelGeometry::new(f, l, f.permutation.permute(pyramid.level_dims(l))))
+        .map(|l| LevelGeometry::new(f, l, f.permutation.permute(prepared.level_dims(l))))
         .collect();
     // The span of base columns any row needs, padded to whole chunks.
     let (col_lo, col_hi) = needed
@@ -567,6 +665,7 @@ fn composite<A: Arithmetic, L: Lanes<A>>(
                             f,
                             &table,
                             &geometries[l],
+                            data_levels[l].expect("a level a sample reads"),
                             s,
                             col_lo,
                             span,
@@ -586,7 +685,7 @@ fn composite<A: Arithmetic, L: Lanes<A>>(
     let gradient_axes = [0, 1, 2].map(|g| (g + 2 - axis) % 3);
     let gradient_steps = (0..=top)
         .map(|l| {
-            let s = pyramid.level_spacing(l);
+            let s = prepared.level_spacing(l);
             [0, 1, 2].map(|g| (s[g] as f32, (2.0 * s[g]) as f32))
         })
         .collect();
@@ -597,7 +696,6 @@ fn composite<A: Arithmetic, L: Lanes<A>>(
         col_lo,
         span,
         taps: m,
-        geometries,
         levels: data_levels,
         gradient_axes,
         gradient_steps,
@@ -752,23 +850,39 @@ fn inside_slices(f: &Factorization, axis: usize, p: i64) -> (i64, i64) {
     (lo as i64, hi as i64)
 }
 
-/// Step 1 for level slice `s` of the level of `g`.
+/// Step 1 for level slice `s` of the level of `g`, whose voxels `data` holds: the taps are
+/// the whole level's, offset once here to the voxels held (a window's: `data.offset`), so that
+/// the band reads a window's rows at the same whole-volume indices, with no offset per sample.
+/// Taps beyond the voxels held clamp to them, as taps beyond the level clamp to its edge: the
+/// same rule where the window ends with the volume, and elsewhere only for samples the window
+/// was not cut for (`window_for`).
 #[allow(clippy::too_many_arguments)]
 fn slice_tables<W: Copy + Default>(
     f: &Factorization,
     table: &WeightTable<W>,
     g: &LevelGeometry,
+    data: &SliceLevel<'_>,
     s: usize,
     col_lo: usize,
     span: usize,
     base_rows: usize,
     with_occupancy: bool,
 ) -> SliceTables<W> {
-    let [ni, _, nkl] = g.dims;
+    let nkl = g.dims[2];
+    let [ni, _, nk_held] = data.dims;
+    let [oi, oj, ok] = data.offset.map(|o| o as i64);
     let m = table.taps();
     let depth2 = g.slice_depth2(s as i64);
+    let kk = if f.permutation.flip { nkl - 1 - s } else { s };
+    assert!(
+        (ok..ok + nk_held as i64).contains(&(kk as i64)),
+        "level {} slice {kk} is read but the window holds slices {ok} .. {}: cut the window \
+         with window_for",
+        g.level,
+        ok + nk_held as i64
+    );
     let mut t = SliceTables {
-        kk: if f.permutation.flip { nkl - 1 - s } else { s },
+        kk: kk - ok as usize,
         idx: vec![0; span],
         w: vec![W::default(); m * span],
         chunk_idx: Vec::new(),
@@ -781,7 +895,7 @@ fn slice_tables<W: Copy + Default>(
     let (u0, v0) = f.base_position(col_lo, 0);
     for (c, x) in (0..span).zip(f.ray_axis_positions(u0, 0, depth2)) {
         let (first, row) = table.footprint_index(g.scale_up(x, 0));
-        t.idx[c] = (first.clamp(-(ROW_PAD as i64), ni as i64 - 1) + ROW_PAD as i64) as i32;
+        t.idx[c] = ((first - oi).clamp(-(ROW_PAD as i64), ni as i64 - 1) + ROW_PAD as i64) as i32;
         for l in 0..m {
             t.w[l * span + c] = table.rows()[row].w[l];
         }
@@ -820,7 +934,7 @@ fn slice_tables<W: Copy + Default>(
     }
     for y in f.ray_axis_positions(v0, 1, depth2).take(base_rows) {
         let (first, row) = table.footprint_index(g.scale_up(y, 1));
-        t.rows.push((first, row as u32));
+        t.rows.push((first - oj, row as u32));
     }
     t
 }

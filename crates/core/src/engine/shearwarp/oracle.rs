@@ -218,7 +218,8 @@ pub fn render(
     }
     let volume = pyramid.base();
     let f = Factorization::for_view(volume.dims(), volume.spacing(), camera, settings.base_scale)?
-        .cropped(settings.crop)?;
+        .cropped(settings.crop)?
+        .owned(settings.owned)?;
     let warp = crate::geometry::warp::Warp::new(&f, camera);
     let needed = warp.needed_columns(f.base_size[0], f.base_size[1]);
     let (base, counts) = crate::datapath::arith::with_arith!(settings.arith, |arith| {
