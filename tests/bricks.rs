@@ -318,6 +318,57 @@ fn the_windows_of_steep_rays_hold_the_drift_of_their_partial_sums() {
     );
 }
 
+/// The ghost widths `docs/bricks.md` quotes: lagrange2, slopes up to 1, level 0 alone.
+#[test]
+fn the_ghost_widths_of_the_default_kernel_are_three_and_four_voxels_with_shading() {
+    let dims = [64, 64, 64];
+    let brick = VoxelBox::new([16, 20, 24], [40, 44, 48]);
+    let reach = sampar::engine::shearwarp::ViewReach {
+        max_level: 0,
+        slope: [1.0; 3],
+    };
+    for (shade, below, above) in [(true, 3, 4), (false, 2, 3)] {
+        let settings = brick_settings(shade, true, BaseScale::Fixed(1));
+        let w = window_for(brick, dims, &settings, &reach);
+        for a in 0..3 {
+            assert_eq!(
+                brick.lo[a] - w.lo[a],
+                below,
+                "shade {shade}, axis {a}: {w:?}"
+            );
+            assert_eq!(
+                w.hi[a] - brick.hi[a],
+                above,
+                "shade {shade}, axis {a}: {w:?}"
+            );
+        }
+    }
+    // Aligned for level 2, clamped to the volume.
+    let reach = sampar::engine::shearwarp::ViewReach {
+        max_level: 2,
+        ..reach
+    };
+    let w = window_for(
+        brick,
+        dims,
+        &brick_settings(true, true, BaseScale::Auto),
+        &reach,
+    );
+    assert!(w.lo.iter().chain(&w.hi).all(|x| x % 4 == 0), "{w:?}");
+    let edge = VoxelBox::new([0, 0, 50], [10, 64, 64]);
+    let w = window_for(
+        edge,
+        dims,
+        &brick_settings(true, true, BaseScale::Auto),
+        &reach,
+    );
+    assert_eq!(
+        (w.lo[0], w.lo[1], w.hi[1], w.hi[2]),
+        (0, 0, 64, 64),
+        "{w:?}"
+    );
+}
+
 /// A quarter of a 128^3 volume, prepared from its window for views along the three axes with
 /// shading and skipping, holds well under half of what the whole volume's preparation does.
 #[test]

@@ -24,13 +24,15 @@
 //!   from the far side when `k` is flipped, and its floors then fall one level voxel apart
 //!   from the stored order's: one more level voxel on each side.
 //!
-//! In level-0 voxels, at level `L`, that is below the brick
-//! `drift + D (M/2 + e) + (D - 1)/2` and above it `drift + D (M/2 + 1 + e) - (D - 1)/2`
-//! (`e = 1` with shading, else 0; `drift = ceil(slope M / 2) + 1` along an in-slice axis, 0
-//! along the principal axis, which adds `D` instead), rounded out to whole level voxels:
-//! [`window_for`] computes them exactly, in the datapath's integer arithmetic, and takes the
-//! widest over the levels and the two roles of each axis. For the default kernel (`lagrange2`,
-//! `M = 2`) with shading and a parallel view that is 4 voxels below and 4 above at level 0.
+//! In level-0 voxels, at level `L`, that is below the brick at most
+//! `drift + D (M/2 + e) + (D - 1)/2` and above it at most
+//! `drift + D (M/2 + 1 + e) - (D - 1)/2` (`e = 1` with shading, else 0;
+//! `drift = ceil(slope M / 2) + 1` along an in-slice axis, 0 along the principal axis, which
+//! adds `D` instead), rounded out to whole level voxels: [`window_for`] computes them exactly,
+//! in the datapath's integer arithmetic, and takes the widest over the levels and the two roles
+//! of each axis. For the default kernel (`lagrange2`, `M = 2`), views with slopes up to 1 (any
+//! parallel view) and level 0 alone, that is 3 voxels below the brick and 4 above with
+//! shading, 2 and 3 without (`tests/bricks.rs` pins these).
 //! Then the window is aligned to `2^Lmax` (its offset a multiple of it, its end too or the
 //! volume's end), so that its own mip levels `0 ..= Lmax` are the volume's restricted to it
 //! (`data::brick::aligned_levels`), and clamped to the volume.
