@@ -22,6 +22,8 @@ use crate::{Error, Result};
 
 pub use crate::data::prepare::Prepared;
 pub use crate::engine::shearwarp::FramePhases;
+/// Sort-last rendering: the reach of a run's views and the window of voxels a brick needs.
+pub use crate::engine::shearwarp::{max_level_of_views, reach_of_views, window_for, ViewReach};
 
 /// Which renderer computes the image.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -202,6 +204,13 @@ impl<'a> Renderer<'a> {
         settings: &RenderSettings,
     ) -> Result<Renderer<'a>> {
         let pool = Self::pool(settings)?;
+        if prepared.window().is_some() && settings.engine != Engine::ShearWarp {
+            return Err(Error::InvalidSetting(format!(
+                "a window of the volume (sort-last rendering) renders with the shear-warp \
+                 engine only, not --engine {}",
+                settings.engine.name()
+            )));
+        }
         Ok(Self::with_pool(prepared, tf, settings, pool, 0.0))
     }
 
@@ -252,6 +261,12 @@ impl<'a> Renderer<'a> {
         }
         if settings.engine == Engine::ShearWarp {
             settings.shearwarp.lanes.check()?;
+        } else if settings.shearwarp.owned.is_some() {
+            return Err(Error::InvalidSetting(format!(
+                "an owned brick (sort-last rendering) renders with --engine shearwarp only; \
+                 --engine {} renders whole volumes",
+                settings.engine.name()
+            )));
         }
         for shading in [settings.shearwarp.shading, settings.raycast.shading]
             .into_iter()
@@ -330,8 +345,8 @@ impl<'a> Renderer<'a> {
         let (mut base, mut copy) = (0u64, 0u64);
         if self.settings.engine != Engine::Raycast {
             if let Ok(f) = crate::geometry::shear::Factorization::for_view(
-                volume.dims(),
-                volume.spacing(),
+                self.prepared.dims(),
+                self.prepared.spacing(),
                 camera,
                 self.settings.shearwarp.base_scale,
             ) {
@@ -491,7 +506,7 @@ impl<'a> Renderer<'a> {
             rays,
             samples,
             samples_per_second: samples as f64 / seconds.max(1e-9),
-            dims: volume.dims(),
+            dims: self.prepared.dims(),
             spacing: volume.spacing(),
             voxel_type: volume.voxel_type().name(),
             camera: CameraStats::of(camera),

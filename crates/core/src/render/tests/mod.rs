@@ -5,6 +5,7 @@
 
 mod arith;
 mod base_scale;
+mod bricks;
 mod classify;
 mod common;
 mod delay;
