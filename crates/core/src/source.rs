@@ -192,6 +192,63 @@ impl VolumeOptions {
         self.load_planned(None)
     }
 
+    /// The reader's options these flags give (`--dims`, `--dtype`, `--nan`, ...).
+    pub fn raw_options(&self) -> Result<RawOptions> {
+        let a = self;
+        let dtype = a
+            .dtype
+            .as_deref()
+            .map(str::parse::<VoxelType>)
+            .transpose()?;
+        Ok(RawOptions {
+            dims: a.dims,
+            dtype,
+            spacing: a.spacing.map(|s| s.to_array()),
+            big_endian: a.big_endian,
+            non_finite: match &a.nan {
+                Some(s) => NonFinite::parse(s)?,
+                None => NonFinite::Refuse,
+            },
+            timepoint: a.timepoint,
+            ignore_orientation: a.orientation == Some(OrientationChoice::Ignore),
+            series: a.series.clone(),
+        })
+    }
+
+    /// Of a volume file (not a built-in scene), what its header says, the voxels unread
+    /// (`io::read_info`); `None` for a scene.
+    pub fn info(&self) -> Result<Option<crate::io::VolumeInfo>> {
+        crate::memory::set_max_voxels(self.max_voxels);
+        match &self.volume {
+            Some(path) => Ok(Some(io::read_info(path, &self.raw_options()?)?)),
+            None => Ok(None),
+        }
+    }
+
+    /// Of a volume file, the voxels of `part` alone (`io::load_box_counted`), with `plan`
+    /// checked for them before they are read, and the bytes read for them.
+    pub fn load_part(
+        &self,
+        part: crate::data::brick::VoxelBox,
+        plan: Option<crate::io::plan::PlanCheck>,
+    ) -> Result<(Volume, u64)> {
+        let path = self.volume.as_ref().ok_or_else(|| {
+            Error::InvalidSetting("a built-in scene has no file to read a part of".into())
+        })?;
+        let raw = self.raw_options()?;
+        let read = match plan {
+            Some(plan) => {
+                crate::io::plan::with_plan(plan, || io::load_box_counted(path, &raw, part))?
+            }
+            None => io::load_box_counted(path, &raw, part)?,
+        };
+        let volume = match self.spacing {
+            Some(s) => read.volume.respaced(s.to_array())?,
+            None => read.volume,
+        };
+        Ok((volume, read.bytes_read))
+    }
+
     /// [`VolumeOptions::load`] that runs `plan` (what the whole command needs,
     /// [`crate::io::plan::PlanCheck`]) once the volume's size is known and before its voxels
     /// are read or made.
@@ -206,24 +263,7 @@ impl VolumeOptions {
         crate::memory::set_max_voxels(a.max_voxels);
         let (volume, scene) = match &a.volume {
             Some(path) => {
-                let dtype = a
-                    .dtype
-                    .as_deref()
-                    .map(str::parse::<VoxelType>)
-                    .transpose()?;
-                let raw = RawOptions {
-                    dims: a.dims,
-                    dtype,
-                    spacing: a.spacing.map(|s| s.to_array()),
-                    big_endian: a.big_endian,
-                    non_finite: match &a.nan {
-                        Some(s) => NonFinite::parse(s)?,
-                        None => NonFinite::Refuse,
-                    },
-                    timepoint: a.timepoint,
-                    ignore_orientation: a.orientation == Some(OrientationChoice::Ignore),
-                    series: a.series.clone(),
-                };
+                let raw = a.raw_options()?;
                 let mut volume = match plan {
                     Some(plan) => crate::io::plan::with_plan(plan, || io::load(path, &raw))?,
                     None => io::load(path, &raw)?,

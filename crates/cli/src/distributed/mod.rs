@@ -1,5 +1,5 @@
 //! Sort-last rendering over MPI (`mpirun -n N sampar-cli render ...`, built with the cargo
-//! feature `mpi`): the volume cut into bricks ([`split`]), each rank rendering its brick into
+//! feature `mpi`): the volume cut into bricks (`sampar_core::data::brick`), each rank rendering its brick into
 //! the view's base plane, the partial base planes composited front to back ([`composite`]),
 //! one warp on rank 0. `docs/distributed.md` describes the method and its measurements.
 //!
@@ -9,7 +9,6 @@
 pub mod composite;
 #[cfg(feature = "mpi")]
 mod run;
-pub mod split;
 
 use serde::{Deserialize, Serialize};
 
@@ -70,7 +69,7 @@ pub struct RunStats {
     pub ranks: usize,
     /// How the partial base planes are composited.
     pub compositing: &'static str,
-    /// The alignment of the cuts, in voxels (`2^L`, `L` the coarsest mip level the views read).
-    pub align: usize,
+    /// The coarsest mip level any frame reads: the windows are aligned to `2^max_level`.
+    pub max_level: u32,
     pub per_rank: Vec<RankStats>,
 }

@@ -14,15 +14,20 @@ use mpi::Count;
 
 use sampar_core::geometry::camera::Camera;
 use sampar_core::render::{BasePlane, Engine, RenderSettings, RenderStats, Renderer};
-use sampar_core::settings::{Crop, ProjectionMode};
+use sampar_core::settings::ProjectionMode;
 use sampar_core::Pyramid;
 
 use super::composite::{cut, drawn_rect, over_behind, strip, Rect};
-use super::split::Decomposition;
 use super::{RankStats, RunStats};
 use crate::outputs::Transaction;
 use crate::render_cmd as cmd;
-use crate::{camera_for, settings_for, transfer_for, CliError, RenderArgs};
+use crate::{CliError, RenderArgs};
+use sampar_core::data::brick::VoxelBox;
+use sampar_core::data::procedural::Scene;
+use sampar_core::datapath::transfer::TransferFunction;
+use sampar_core::estimate::Shape;
+use sampar_core::geometry::camera::Projection;
+use sampar_core::render::{reach_of_views, window_for, Prepared};
 
 /// `render` under an MPI launcher: one rank is today's render; more render their bricks.
 pub(crate) fn render_command(a: &RenderArgs) -> Result<(), CliError> {
@@ -176,22 +181,6 @@ fn check_distributable(settings: &RenderSettings) -> Result<(), CliError> {
     Ok(())
 }
 
-/// The coarsest mip level any frame's slices read: cuts on multiples of its size keep every
-/// brick's levels those of the whole volume.
-fn coarsest_level(
-    a: &RenderArgs,
-    renderer: &Renderer<'_>,
-    camera: &Camera,
-    count: usize,
-) -> Result<u32, CliError> {
-    let mut level = 0;
-    for n in 0..count {
-        let cam = cmd::frame_camera(a, camera, n, count)?;
-        level = level.max(renderer.coarsest_level(&cam)?);
-    }
-    Ok(level)
-}
-
 /// What one frame's brick gave.
 struct Partial {
     base: BasePlane,
@@ -293,6 +282,18 @@ struct Measured {
     samples: u64,
 }
 
+/// What a rank holds of the volume: its window's voxels, and what the whole volume is.
+struct Part {
+    /// The window's voxels (the whole volume's when the window is all of it).
+    volume: sampar_core::Volume,
+    window: VoxelBox,
+    brick: VoxelBox,
+    /// The whole volume's voxels per axis, and the value range of all of it.
+    dims: [usize; 3],
+    range: (f64, f64),
+    bytes_read: u64,
+}
+
 /// The steps of [`cmd::render_local`], on every rank, with the bricks between them.
 fn run(a: &RenderArgs, r: &Ranks) -> Result<(), CliError> {
     // Step 1: the flags, and on rank 0 every output name, before any work.
@@ -303,39 +304,51 @@ fn run(a: &RenderArgs, r: &Ranks) -> Result<(), CliError> {
     } else {
         Ok(None)
     })?;
-    // Step 2: the volume.
+    // Step 2: what the volume is (a file's header, or the built-in scene made whole), the
+    // camera, the settings and the bricks; then this rank's window of it alone.
     let read_start = Instant::now();
-    let (input, loading) = r.agree(r.local(|| cmd::load_checked(a, &flags_only)))?;
-    let read_seconds = read_start.elapsed().as_secs_f64();
-    let (camera, tf, mut settings) = r.agree(r.local(|| {
-        let camera = camera_for(a, &input.volume)?;
-        let tf = transfer_for(a, &input)?;
-        let settings = settings_for(a, &input.volume, &tf)?;
+    let (shape, scene) = r.agree(r.local(|| volume_shape(a)))?;
+    let (camera, mut settings) = r.agree(r.local(|| {
+        let camera = a.camera.camera_for_shape(&shape.0, shape.1.as_ref())?;
+        let shade = given_transfer_function(a, scene)?.and_then(|tf| tf.shade());
+        let settings = a.options.settings(shape.1.as_ref(), shade)?;
         check_distributable(&settings)?;
-        Ok((camera, tf, settings))
+        Ok((camera, settings))
     }))?;
-    let (scene, load_seconds) = (input.scene, input.load_seconds);
-    let volume = Arc::new(input.volume);
-    let pyramid = Pyramid::new(volume.clone());
-    // Step 3: the bricks, cut for the coarsest mip level any frame reads; this rank's as the
-    // engine's owned box.
-    let whole = r.agree(r.local(|| Ok(Renderer::new(&pyramid, &tf, &settings)?)))?;
-    let (decomposition, align) = r.agree(r.local(|| {
-        let align = 1usize << coarsest_level(a, &whole, &camera, count)?;
-        let d = Decomposition::new(volume.dims(), r.size, align).map_err(|e| {
+    let dims = shape.0.dims;
+    let (bricks, reach) = r.agree(r.local(|| {
+        let cameras = (0..count)
+            .map(|n| cmd::frame_camera(a, &camera, n, count))
+            .collect::<Result<Vec<_>, _>>()?;
+        let bricks = VoxelBox::whole(dims).kd_split(r.size).map_err(|e| {
             core(format!(
-                "{e}: {} ranks are too many for a volume of {:?} voxels; use fewer",
-                r.size,
-                volume.dims()
+                "{e}: {} ranks are too many for this volume; use fewer",
+                r.size
             ))
         })?;
-        Ok((d, align))
+        let reach = reach_of_views(dims, shape.0.spacing, &cameras, &settings.shearwarp)?;
+        Ok((bricks, reach))
     }))?;
-    let brick = decomposition.bricks[r.rank];
-    settings.shearwarp.owned = Some(Crop::of_voxels(brick.lo, brick.hi, volume.spacing()));
-    // Step 4: the estimate, then the brick's renderer (sharing what the first one prepared).
+    let brick = bricks[r.rank];
+    settings.shearwarp.owned = Some(brick);
+    let window = window_for(brick, dims, &settings.shearwarp, &reach);
+    let part = r.agree(r.local(|| read_part(a, &flags_only, scene, brick, window, dims)))?;
+    let part = Part {
+        range: r.value_range(part.range),
+        ..part
+    };
+    let read_seconds = read_start.elapsed().as_secs_f64();
+    let given = r.agree(r.local(|| given_transfer_function(a, scene)))?;
+    let tf = match given {
+        Some(tf) => tf,
+        // Made from the whole volume's histogram: the sum of the bricks'.
+        None => TransferFunction::from_histogram_of(&r.histogram(&part), shape.0.spacing),
+    };
+    let load_seconds = read_seconds;
+    // Step 3: the estimate of this rank's part, then its renderer.
+    let pyramid = Pyramid::new(Arc::new(part.volume));
     let estimate = r.agree(r.local(|| {
-        let estimate = cmd::render_estimate(a, &volume, &settings, &camera, count, loading)?;
+        let estimate = cmd::render_estimate(a, pyramid.base(), &settings, &camera, count, 0)?;
         let estimate = sampar_core::memory::Estimate {
             frames_bytes: flags_only.frames_bytes,
             ..estimate
@@ -344,33 +357,28 @@ fn run(a: &RenderArgs, r: &Ranks) -> Result<(), CliError> {
         Ok(estimate)
     }))?;
     let renderer = r.agree(r.local(|| {
-        Ok(Renderer::with_prepared(
-            whole.prepared().clone(),
-            &tf,
-            &settings,
-        )?)
+        let prepared = Prepared::windowed(&pyramid, part.window.lo, part.dims, part.range)?;
+        Ok(Renderer::with_prepared(Arc::new(prepared), &tf, &settings)?)
     }))?;
-    drop(whole);
     // Step 5: the frames.
     let mut outputs = Transaction::default();
+    let spacing = shape.0.spacing;
     let m = frames(
         a,
         r,
         &renderer,
-        &camera,
-        count,
+        (&camera, count),
         image_format,
-        &volume,
-        &decomposition,
+        (VoxelBox::whole(dims), spacing),
         &mut outputs,
     )?;
     // Step 6: every rank's account, the stats and the outputs on rank 0.
     let mine = RankStats {
         rank: r.rank,
         brick: [brick.lo, brick.hi],
-        window: [[0; 3], volume.dims()],
+        window: [window.lo, window.hi],
         read_seconds,
-        bytes_read: (volume.len() * volume.voxel_type().size()) as u64,
+        bytes_read: part.bytes_read,
         render_seconds: m.render_seconds,
         composite_seconds: m.composite_seconds,
         bytes_sent: m.bytes_sent,
@@ -390,7 +398,7 @@ fn run(a: &RenderArgs, r: &Ranks) -> Result<(), CliError> {
     let run_stats = RunStats {
         ranks: r.size,
         compositing: "direct-send",
-        align,
+        max_level: reach.max_level,
         per_rank,
     };
     let written = r.local(|| {
@@ -448,11 +456,9 @@ fn frames(
     a: &RenderArgs,
     r: &Ranks,
     renderer: &Renderer<'_>,
-    camera: &Camera,
-    count: usize,
+    (camera, count): (&Camera, usize),
     image_format: Option<cmd::ImageFormat>,
-    volume: &sampar_core::Volume,
-    decomposition: &Decomposition,
+    (whole, spacing): (VoxelBox, [f64; 3]),
     outputs: &mut Transaction,
 ) -> Result<Measured, CliError> {
     let mut m = Measured::default();
@@ -465,7 +471,7 @@ fn frames(
         let partial = r.agree(r.local(|| render_partial(renderer, &cam)))?;
         let rendered = start.elapsed().as_secs_f64();
         m.render_seconds += rendered;
-        let order = decomposition.front_to_back(&cam, volume.spacing());
+        let order = r.agree(front_to_back(whole, r.size, &cam, spacing))?;
         let exchange_start = Instant::now();
         let (base, sent) = exchange(r, &partial.base, &order);
         let samples_here = partial.stats.samples;
@@ -524,4 +530,126 @@ fn frames(
         r.agree(Ok(()))?;
     }
     Ok(m)
+}
+
+/// The ranks' bricks front to back for `camera` (in the volume's index x `spacing` frame): at
+/// each cut of the k-d split, the side holding the eye first in perspective, the side the
+/// rays leave first in parallel projection.
+fn front_to_back(
+    whole: VoxelBox,
+    n: usize,
+    camera: &Camera,
+    spacing: [f64; 3],
+) -> Result<Vec<usize>, CliError> {
+    let parallel = matches!(camera.projection(), Projection::Parallel { .. });
+    let (eye, forward) = (camera.eye(), camera.forward());
+    Ok(whole.kd_front_to_back(n, &mut |axis, plane| {
+        if parallel {
+            forward[axis] > 0.0
+        } else {
+            eye[axis] < plane as f64 * spacing[axis]
+        }
+    })?)
+}
+
+/// The volume's shape and orientation without its voxels (a file's header), or for a
+/// built-in scene nothing yet: every rank makes the scene whole and keeps its window.
+type VolumeShape = (Shape, Option<sampar_core::data::orientation::Orientation>);
+
+fn volume_shape(a: &RenderArgs) -> Result<(VolumeShape, Option<Scene>), CliError> {
+    if let Some(info) = a.input.info()? {
+        let shape = Shape {
+            dims: info.dims,
+            spacing: a.input.spacing.map_or(info.spacing, |s| s.to_array()),
+            voxel_type: info.voxel_type,
+        };
+        return Ok(((shape, info.orientation), None));
+    }
+    let loaded = a.input.load()?;
+    let shape = Shape::of(&loaded.volume);
+    let orientation = loaded.volume.orientation().cloned();
+    Ok(((shape, orientation), loaded.scene))
+}
+
+/// The transfer function the flags (or the scene) give, or `None` when it is to be made from
+/// the volume's histogram.
+fn given_transfer_function(
+    a: &RenderArgs,
+    scene: Option<Scene>,
+) -> Result<Option<TransferFunction>, CliError> {
+    let needs_data = a.look.tf.is_none() && a.look.window.is_none() && scene.is_none();
+    if needs_data {
+        return Ok(None);
+    }
+    // No voxel is read for these: a stand-in of one voxel.
+    let stand_in = sampar_core::Volume::new([1; 3], [1.0; 3], sampar_core::VoxelData::U8(vec![0]))?;
+    Ok(Some(a.look.transfer_function(&stand_in, scene)?))
+}
+
+/// This rank's window: read from the file alone (`io::load_box_counted`), or cut from the
+/// built-in scene made whole.
+fn read_part(
+    a: &RenderArgs,
+    flags_only: &sampar_core::memory::Estimate,
+    scene: Option<Scene>,
+    brick: VoxelBox,
+    window: VoxelBox,
+    dims: [usize; 3],
+) -> Result<Part, CliError> {
+    let (volume, bytes_read) = if scene.is_some() || a.input.volume.is_none() {
+        let loaded = a.input.load()?;
+        let bytes = 0;
+        (
+            sampar_core::data::brick::cut(&loaded.volume, window)?,
+            bytes,
+        )
+    } else {
+        let flags_only = flags_only.clone();
+        let plan = std::rc::Rc::new(
+            move |dims: [usize; 3], ty: sampar_core::VoxelType, reading: u64| {
+                let voxels = dims.iter().map(|&n| n as u64).fold(1, u64::saturating_mul);
+                sampar_core::memory::Estimate {
+                    volume_bytes: voxels.saturating_mul(ty.size() as u64),
+                    loading_bytes: reading,
+                    ..flags_only.clone()
+                }
+                .check(cmd::HINT)
+            },
+        );
+        a.input.load_part(window, Some(plan))?
+    };
+    let range = volume.value_range();
+    Ok(Part {
+        volume,
+        window,
+        brick,
+        dims,
+        range,
+        bytes_read,
+    })
+}
+
+impl Ranks {
+    /// The whole volume's value range from every rank's window's.
+    fn value_range(&self, (lo, hi): (f64, f64)) -> (f64, f64) {
+        let (mut min, mut max) = (0f64, 0f64);
+        self.world
+            .all_reduce_into(&lo, &mut min, SystemOperation::min());
+        self.world
+            .all_reduce_into(&hi, &mut max, SystemOperation::max());
+        (min, max)
+    }
+
+    /// The whole volume's histogram (256 bins over its range) from every rank's brick's.
+    fn histogram(&self, part: &Part) -> sampar_core::data::volume::Histogram {
+        let (lo, hi) = (
+            [0, 1, 2].map(|a| part.brick.lo[a] - part.window.lo[a]),
+            [0, 1, 2].map(|a| part.brick.hi[a] - part.window.lo[a]),
+        );
+        let mine = part.volume.histogram_of_box(256, part.range, lo, hi);
+        let mut counts = vec![0u64; 256];
+        self.world
+            .all_reduce_into(&mine.counts[..], &mut counts[..], SystemOperation::sum());
+        sampar_core::data::volume::Histogram { counts, ..mine }
+    }
 }

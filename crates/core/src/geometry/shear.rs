@@ -28,6 +28,7 @@
 
 use glam::DVec3;
 
+use crate::data::brick::VoxelBox;
 use crate::geometry::camera::{Camera, Projection};
 use crate::{Error, Result};
 
@@ -139,6 +140,10 @@ pub struct Factorization {
     /// position units along `i` and `j`, and sample slices `[lo, hi]` along `k`. The box of
     /// voxel centres, or its part inside a crop box ([`Factorization::cropped`]).
     pub inside: [[i64; 2]; 3],
+    /// Where samples that start a segment to a sample `inside` exist: `inside`, but for an
+    /// owned brick ([`Factorization::owned`]), whose faces cut no segment, the box or crop
+    /// around it.
+    pub segments: [[i64; 2]; 3],
 }
 
 /// A crop box in world units (`--crop`, VTK's cropping region): only what lies inside it is
@@ -152,20 +157,6 @@ pub struct Crop {
 }
 
 impl Crop {
-    /// The box, in the engines' frame (index x `spacing`), that holds exactly the samples of
-    /// voxel indices `lo ..= hi - 1` along each axis (a sort-last brick,
-    /// `ShearWarpSettings::owned`): each face half a position unit below its index, so that
-    /// the rounding of [`Factorization::cropped`] (up at the low face, down at the high one, in
-    /// position units of `2^-24` voxel along a slice and in whole slices across them) lands on
-    /// the first and last sample. Bricks that share faces thus share no sample.
-    pub fn of_voxels(lo: [usize; 3], hi: [usize; 3], spacing: [f64; 3]) -> Crop {
-        let below = 0.5 / POS_ONE as f64;
-        Crop {
-            lo: [0, 1, 2].map(|a| (lo[a] as f64 - below) * spacing[a]),
-            hi: [0, 1, 2].map(|a| (hi[a] as f64 - below) * spacing[a]),
-        }
-    }
-
     /// `X0,X1,Y0,Y1,Z0,Z1`, each pair ordered, all finite.
     pub fn new(v: [f64; 6]) -> Result<Crop> {
         let crop = Crop {
@@ -291,7 +282,9 @@ impl Factorization {
                 [0, (ndims[1] as i64 - 1) << POS_FRAC_BITS],
                 [0, ndims[2] as i64 - 1],
             ],
+            segments: [[0; 2]; 3],
         };
+        f.segments = f.inside;
         // Step 3: the base plane: the union of the projected first and last slices, rounded
         // out to whole pixels with one pixel of margin.
         let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
@@ -432,6 +425,7 @@ impl Factorization {
         } else {
             [a, b]
         };
+        self.segments = self.inside;
         if self.inside.iter().any(|r| r[0] > r[1]) {
             return Err(Error::InvalidSetting(format!(
                 "the crop box {:?} .. {:?} leaves nothing of the volume, whose voxel centres \
@@ -444,6 +438,58 @@ impl Factorization {
             )));
         }
         Ok(self)
+    }
+
+    /// The same view with samples only where `owned` says (a brick of the volume, in voxel
+    /// indices of the object axes, `docs/bricks.md`): along `i` and `j` the positions
+    /// `[lo 2^24, hi 2^24 - 1]`, along `k` the stored slices `lo ..= hi - 1` in sample order,
+    /// each intersected with what is inside already (the box of voxel centres, or a crop).
+    /// Bricks that tile the volume so partition its samples: every position lies in exactly
+    /// one brick's half-open box. A brick may own nothing of a cropped view: its base plane is
+    /// then empty. Refused when the box is empty or reaches beyond the volume.
+    pub fn owned(mut self, owned: Option<VoxelBox>) -> Result<Factorization> {
+        let Some(owned) = owned else {
+            return Ok(self);
+        };
+        owned.check(
+            self.permutation.inverse_permute(self.dims),
+            "owned box (ShearWarpSettings::owned)",
+        )?;
+        let (lo, hi) = (
+            self.permutation.permute(owned.lo).map(|x| x as i64),
+            self.permutation.permute(owned.hi).map(|x| x as i64),
+        );
+        for a in 0..2 {
+            let [l, h] = self.inside[a];
+            self.inside[a] = [
+                l.max(lo[a] << POS_FRAC_BITS),
+                h.min((hi[a] << POS_FRAC_BITS) - 1),
+            ];
+        }
+        let n = self.dims[2] as i64;
+        let (a, b) = (lo[2], hi[2] - 1);
+        let [l, h] = self.inside[2];
+        let (a, b) = if self.permutation.flip {
+            (n - 1 - b, n - 1 - a)
+        } else {
+            (a, b)
+        };
+        self.inside[2] = [l.max(a), h.min(b)];
+        Ok(self)
+    }
+
+    /// True when samples outside `inside` start segments to samples in it: an owned brick.
+    pub fn segments_reach_out(&self) -> bool {
+        self.segments != self.inside
+    }
+
+    /// This factorization with `inside` widened to [`Factorization::segments`]: where the
+    /// samples that start segments exist.
+    pub fn segments_factorization(&self) -> Factorization {
+        Factorization {
+            inside: self.segments,
+            ..self.clone()
+        }
     }
 
     /// The edge rule (`docs/datapath.md` §5): the sample of `(u, v)` at slice `k` exists only on

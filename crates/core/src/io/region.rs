@@ -26,15 +26,9 @@ use crate::data::orientation::{self, Orientation};
 use crate::data::volume::NonFinite;
 use crate::{Error, Result, Volume, VoxelData, VoxelType};
 
-/// A box of voxel indices of a volume: `lo` to `hi` along x, y and z, half-open (`hi`
-/// excluded), in the axes [`super::load`] gives the volume.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct VoxelBox {
-    /// The first voxel of the box along x, y, z.
-    pub lo: [usize; 3],
-    /// One past the last voxel of the box along x, y, z.
-    pub hi: [usize; 3],
-}
+/// A box of voxel indices of a volume, half-open, in the axes [`super::load`] gives it (the
+/// bricks' type).
+pub use crate::data::brick::VoxelBox;
 
 /// What a file's header says of the volume [`super::load`] would read from it, the voxels
 /// unread ([`read_info`]).

@@ -359,7 +359,8 @@ impl<A: Arithmetic, L: Lanes<A>> Band<A, L> {
         let sl = &frame.slices[k as usize];
         let level = sl.level as usize;
         let data = frame.levels[level].expect("level prepared");
-        let nj = frame.geometries[level].dims[1];
+        // The rows the level's data holds (a window's, with the tables' taps offset to it).
+        let nj = data.dims[1];
         let row_len = data.dims[0] + 2 * ROW_PAD + ROW_SLACK;
         let (first, last) = (self.band_rows.0, self.band_rows.1);
         let kn = sl.kn;
@@ -481,7 +482,8 @@ impl<A: Arithmetic, L: Lanes<A>> Band<A, L> {
         let sl = &frame.slices[k as usize];
         let level = sl.level as usize;
         let data = frame.levels[level].expect("level prepared");
-        let nj = frame.geometries[level].dims[1];
+        // The rows the level's data holds (a window's, with the tables' taps offset to it).
+        let nj = data.dims[1];
         let row_len = data.dims[0] + 2 * ROW_PAD + ROW_SLACK;
         let shape = (self.span, self.chunk_words, frame.taps, nj, row_len);
         for n in 0..sl.kn {
@@ -898,7 +900,9 @@ fn visible_chunks_of<W>(
         return;
     }
     let sl = &frame.slices[k as usize];
-    let (Some((clo, chi)), Some((rlo, rhi))) = (sl.cols, sl.rows) else {
+    // A brick's samples that start segments count as the samples it composites: a visible
+    // one makes its segment visible.
+    let Some(((clo, chi), (rlo, rhi))) = sl.feed.or(sl.cols.zip(sl.rows)) else {
         return;
     };
     let (lo, hi) = (want.0.max(clo), want.1.min(chi));
@@ -911,7 +915,7 @@ fn visible_chunks_of<W>(
         set_bits(out, c0, c1);
         return;
     };
-    let nj = frame.geometries[level].dims[1];
+    let nj = occupancy.dims[1];
     for n in 0..sl.kn {
         let t = tables(frame, level, sl.taps[n]);
         let j = t.rows[b].0.clamp(0, nj as i64 - 1) as usize;
@@ -944,7 +948,8 @@ fn band_is_empty<W>(
                 return true;
             }
             let sl = &frame.slices[kk as usize];
-            let (Some((clo, chi)), Some((rlo, rhi))) = (sl.cols, sl.rows) else {
+            // A brick's samples that start segments are tested with those it composites.
+            let Some(((clo, chi), (rlo, rhi))) = sl.feed.or(sl.cols.zip(sl.rows)) else {
                 return true;
             };
             let (b0, b1) = (b_first.max(rlo), b_last.min(rhi));
@@ -956,7 +961,7 @@ fn band_is_empty<W>(
             let Some(occupancy) = frame.occupancy[level].get(core) else {
                 return false;
             };
-            let nj = frame.geometries[level].dims[1] as i64;
+            let nj = occupancy.dims[1] as i64;
             let (c0, c1) = (lo / CHUNK, hi / CHUNK);
             sl.taps[..sl.kn].iter().all(|&s| {
                 let t = tables(frame, level, s);
