@@ -256,7 +256,7 @@ impl<'a> Prepared<'a> {
     }
 
     /// The highest level this holds exactly: the top level for a whole volume, the window's
-    /// aligned levels ([`Window::levels`]) for a window.
+    /// aligned levels (`Window::levels`) for a window.
     pub fn levels(&self) -> u32 {
         self.window.map_or(self.pyramid.top_level(), |w| w.levels)
     }

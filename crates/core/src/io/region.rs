@@ -3,7 +3,7 @@
 //!
 //! Both share the readers' header code with [`super::load`] (the same checks, the same errors
 //! for a bad header): each reader says what the file holds and where its voxels lie (a
-//! [`Source`]), and this module reads the box from there.
+//! `Source`), and this module reads the box from there.
 //!
 //! - **Uncompressed data** (raw files, NRRD `encoding: raw`, `.nii`): each row of the box
 //!   (`hi[0] - lo[0]` voxels) is sought and read alone; a box spanning whole rows (or whole

@@ -91,7 +91,7 @@ pub struct ShearWarpSettings {
     /// Gradient shading (`--shade`, `shade.rs`); `None` composites the classified colour.
     pub shading: Option<Shading>,
     /// Composite only the samples this brick of the volume owns (sort-last rendering,
-    /// `docs/bricks.md`; [`Factorization::owned`]): the same factorization and base plane as
+    /// `docs/bricks.md`; `Factorization::owned`): the same factorization and base plane as
     /// the whole volume's, transparent where the brick has no sample. Unlike `crop`, the box's
     /// faces cut no segment between slices (`--preintegrate`): where a brick's sample starts a
     /// segment to its next slice's sample, it is computed but not composited, so that the
