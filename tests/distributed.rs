@@ -86,16 +86,27 @@ fn render_args(input: &Path, output: &Path, view: &[&str]) -> Vec<String> {
     args
 }
 
-/// The image of `view` in one process and over `ranks` ranks, and their PSNR.
-fn compare(mpirun: &Path, dir: &TempDir, input: &Path, ranks: usize, view: &[&str]) -> f64 {
+/// The images of `view` in one process and over `ranks` ranks.
+fn images(
+    mpirun: &Path,
+    dir: &TempDir,
+    input: &Path,
+    ranks: usize,
+    view: &[&str],
+) -> (Image, Image) {
     let (one, many) = (dir.path("one.exr"), dir.path("many.exr"));
     ok(&run(Path::new(BINARY), &render_args(input, &one, view)));
     ok(&run_ranks(mpirun, ranks, &render_args(input, &many, view)));
-    let (a, b) = (
+    (
         Image::read_exr(&one).unwrap(),
         Image::read_exr(&many).unwrap(),
-    );
-    psnr(&b, &a)
+    )
+}
+
+/// The PSNR of the image of `view` over `ranks` ranks against the one-process image.
+fn compare(mpirun: &Path, dir: &TempDir, input: &Path, ranks: usize, view: &[&str]) -> f64 {
+    let (one, many) = images(mpirun, dir, input, ranks, view);
+    psnr(&many, &one)
 }
 
 /// Views along each principal axis, from either side, perspective and parallel.
@@ -222,14 +233,8 @@ fn one_rank_under_mpirun_gives_the_same_bits_as_no_mpirun() {
             "--up",
             "0,0,1",
         ];
-        let (one, many) = (dir.path("one.exr"), dir.path("many.exr"));
-        ok(&run(Path::new(BINARY), &render_args(&input, &one, &view)));
-        ok(&run_ranks(mpirun, 1, &render_args(&input, &many, &view)));
-        let (a, b) = (
-            Image::read_exr(&one).unwrap(),
-            Image::read_exr(&many).unwrap(),
-        );
-        assert!(same_bits(&a, &b));
+        let (one, many) = images(mpirun, &dir, &input, 1, &view);
+        assert!(same_bits(&one, &many));
     });
 }
 

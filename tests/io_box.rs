@@ -279,6 +279,24 @@ fn nifti_4d(dir: &TempDir, name: &str, frames: &[Volume]) -> PathBuf {
     p
 }
 
+/// Of the 4D file `p` holding `frames`: `boxes` random boxes of each timepoint are its crops
+/// (seeds from `seed`), and the whole box is that timepoint's volume.
+fn check_timepoints(p: &Path, frames: &[Volume], boxes: usize, seed: u64, what: &str) {
+    for (t, frame) in frames.iter().enumerate() {
+        let opts = RawOptions {
+            timepoint: Some(t),
+            ..Default::default()
+        };
+        check_boxes(p, &opts, boxes, seed + t as u64);
+        let whole = VoxelBox {
+            lo: [0; 3],
+            hi: DIMS,
+        };
+        let part = load_box(p, &opts, whole).unwrap();
+        assert_eq!(part.data(), frame.data(), "{what} t {t}");
+    }
+}
+
 #[test]
 fn a_box_of_a_4d_file_is_the_crop_of_the_timepoint_asked_for() {
     let dir = TempDir::new("box-4d");
@@ -287,23 +305,7 @@ fn a_box_of_a_4d_file_is_the_crop_of_the_timepoint_asked_for() {
         .collect();
     for name in ["t.nii", "t.nii.gz"] {
         let p = nifti_4d(&dir, name, &frames);
-        for (t, frame) in frames.iter().enumerate() {
-            let opts = RawOptions {
-                timepoint: Some(t),
-                ..Default::default()
-            };
-            check_boxes(&p, &opts, 20, 110 + t as u64);
-            let part = load_box(
-                &p,
-                &opts,
-                VoxelBox {
-                    lo: [0; 3],
-                    hi: DIMS,
-                },
-            )
-            .unwrap();
-            assert_eq!(part.data(), frame.data());
-        }
+        check_timepoints(&p, &frames, 20, 110, name);
         // Without --timepoint: refused as `load` refuses it.
         let e = load_box(
             &p,
@@ -371,23 +373,7 @@ fn a_box_of_a_4d_file_is_the_crop_of_the_timepoint_asked_for() {
                 ],
                 &bytes,
             );
-            for (t, frame) in frames.iter().enumerate() {
-                let opts = RawOptions {
-                    timepoint: Some(t),
-                    ..Default::default()
-                };
-                check_boxes(&p, &opts, 15, 120 + t as u64);
-                let part = load_box(
-                    &p,
-                    &opts,
-                    VoxelBox {
-                        lo: [0; 3],
-                        hi: DIMS,
-                    },
-                )
-                .unwrap();
-                assert_eq!(part.data(), frame.data(), "axis {axis} t {t}");
-            }
+            check_timepoints(&p, &frames, 15, 120, &format!("axis {axis}"));
         }
     }
 }

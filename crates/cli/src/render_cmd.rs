@@ -209,7 +209,7 @@ pub(crate) fn render_command(a: &RenderArgs) -> Result<(), CliError> {
         #[cfg(feature = "mpi")]
         Some(_) => crate::distributed::render_command(a),
         #[cfg(not(feature = "mpi"))]
-        Some((_, size)) if size > 1 => Err(crate::distributed::without_mpi(size).into()),
+        Some(size) if size > 1 => Err(crate::distributed::without_mpi(size).into()),
         _ => render_local(a),
     }
 }
@@ -313,23 +313,31 @@ pub(crate) fn load_checked(
     flags_only: &Estimate,
 ) -> Result<(crate::Input, u64), CliError> {
     let loading = Rc::new(Cell::new(0u64));
-    let plan = {
-        let (loading, flags_only) = (loading.clone(), flags_only.clone());
-        Rc::new(
-            move |dims: [usize; 3], ty: sampar_core::VoxelType, reading: u64| {
-                loading.set(reading);
-                let voxels = dims.iter().map(|&n| n as u64).fold(1, u64::saturating_mul);
-                Estimate {
-                    volume_bytes: voxels.saturating_mul(ty.size() as u64),
-                    loading_bytes: reading,
-                    ..flags_only.clone()
-                }
-                .check(HINT)
-            },
-        )
-    };
+    let plan = volume_plan(flags_only, loading.clone());
     let input = load_input_planned(&a.input, Some(plan))?;
     Ok((input, loading.get()))
+}
+
+/// The check a reader runs once the size of what it reads is known and before it reads the
+/// voxels: those voxels and the reader's own bytes beside what the flags ask for; it keeps the
+/// reader's bytes in `loading`.
+pub(crate) fn volume_plan(
+    flags_only: &Estimate,
+    loading: Rc<Cell<u64>>,
+) -> sampar_core::io::plan::PlanCheck {
+    let flags_only = flags_only.clone();
+    Rc::new(
+        move |dims: [usize; 3], ty: sampar_core::VoxelType, reading: u64| {
+            loading.set(reading);
+            let voxels = dims.iter().map(|&n| n as u64).fold(1, u64::saturating_mul);
+            Estimate {
+                volume_bytes: voxels.saturating_mul(ty.size() as u64),
+                loading_bytes: reading,
+                ..flags_only.clone()
+            }
+            .check(HINT)
+        },
+    )
 }
 
 /// The render's estimate, every view of an orbit included: its views change smoothly with the

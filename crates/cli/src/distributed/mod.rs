@@ -15,18 +15,13 @@ use serde::{Deserialize, Serialize};
 #[cfg(feature = "mpi")]
 pub(crate) use run::render_command;
 
-/// The rank and the rank count an MPI launcher gave this process, from its environment (Open
-/// MPI's `OMPI_COMM_WORLD_*`, PMI's and PMIx's `PMI_*`/`PMIX_*`), or `None` when no launcher
+/// The rank count an MPI launcher gave this process, from its environment (Open MPI's
+/// `OMPI_COMM_WORLD_SIZE`, PMI's `PMI_SIZE`, PMIx's `PMIX_SIZE`), or `None` when no launcher
 /// started it.
-pub fn launched() -> Option<(usize, usize)> {
-    let var = |names: &[&str]| {
-        names
-            .iter()
-            .find_map(|n| std::env::var(n).ok()?.trim().parse::<usize>().ok())
-    };
-    let size = var(&["OMPI_COMM_WORLD_SIZE", "PMI_SIZE", "PMIX_SIZE"])?;
-    let rank = var(&["OMPI_COMM_WORLD_RANK", "PMI_RANK", "PMIX_RANK"]).unwrap_or(0);
-    Some((rank, size))
+pub fn launched() -> Option<usize> {
+    ["OMPI_COMM_WORLD_SIZE", "PMI_SIZE", "PMIX_SIZE"]
+        .iter()
+        .find_map(|n| std::env::var(n).ok()?.trim().parse::<usize>().ok())
 }
 
 /// The error of a build without MPI started by an MPI launcher with several ranks.

@@ -307,10 +307,12 @@ fn run(a: &RenderArgs, r: &Ranks) -> Result<(), CliError> {
     // Step 2: what the volume is (a file's header, or the built-in scene made whole), the
     // camera, the settings and the bricks; then this rank's window of it alone.
     let read_start = Instant::now();
-    let (shape, scene) = r.agree(r.local(|| volume_shape(a)))?;
+    let (shape, made) = r.agree(r.local(|| volume_shape(a)))?;
+    let scene = made.as_ref().map(|(_, scene)| *scene);
+    let given = r.agree(r.local(|| given_transfer_function(a, scene)))?;
     let (camera, mut settings) = r.agree(r.local(|| {
         let camera = a.camera.camera_for_shape(&shape.0, shape.1.as_ref())?;
-        let shade = given_transfer_function(a, scene)?.and_then(|tf| tf.shade());
+        let shade = given.as_ref().and_then(|tf| tf.shade());
         let settings = a.options.settings(shape.1.as_ref(), shade)?;
         check_distributable(&settings)?;
         Ok((camera, settings))
@@ -332,19 +334,18 @@ fn run(a: &RenderArgs, r: &Ranks) -> Result<(), CliError> {
     let brick = bricks[r.rank];
     settings.shearwarp.owned = Some(brick);
     let window = window_for(brick, dims, &settings.shearwarp, &reach);
-    let part = r.agree(r.local(|| read_part(a, &flags_only, scene, brick, window, dims)))?;
+    let made = made.map(|(volume, _)| volume);
+    let part = r.agree(r.local(|| read_part(a, &flags_only, made, brick, window, dims)))?;
     let part = Part {
         range: r.value_range(part.range),
         ..part
     };
     let read_seconds = read_start.elapsed().as_secs_f64();
-    let given = r.agree(r.local(|| given_transfer_function(a, scene)))?;
     let tf = match given {
         Some(tf) => tf,
         // Made from the whole volume's histogram: the sum of the bricks'.
         None => TransferFunction::from_histogram_of(&r.histogram(&part), shape.0.spacing),
     };
-    let load_seconds = read_seconds;
     // Step 3: the estimate of this rank's part, then its renderer.
     let pyramid = Pyramid::new(Arc::new(part.volume));
     let estimate = r.agree(r.local(|| {
@@ -414,7 +415,7 @@ fn run(a: &RenderArgs, r: &Ranks) -> Result<(), CliError> {
                 estimate: &estimate,
             };
             let timings = crate::stats_file::Timings {
-                load_seconds,
+                load_seconds: read_seconds,
                 prepare_seconds: renderer.prepare_seconds(),
                 render_seconds: m.seconds_sum,
                 write_seconds: m.write_seconds,
@@ -552,11 +553,14 @@ fn front_to_back(
     })?)
 }
 
-/// The volume's shape and orientation without its voxels (a file's header), or for a
-/// built-in scene nothing yet: every rank makes the scene whole and keeps its window.
+/// The volume's shape and orientation.
 type VolumeShape = (Shape, Option<sampar_core::data::orientation::Orientation>);
 
-fn volume_shape(a: &RenderArgs) -> Result<(VolumeShape, Option<Scene>), CliError> {
+/// The shape of a file's volume from its header, its voxels unread; or a built-in scene, made
+/// whole (every rank makes it and keeps its window), with its shape.
+fn volume_shape(
+    a: &RenderArgs,
+) -> Result<(VolumeShape, Option<(sampar_core::Volume, Scene)>), CliError> {
     if let Some(info) = a.input.info()? {
         let shape = Shape {
             dims: info.dims,
@@ -568,7 +572,8 @@ fn volume_shape(a: &RenderArgs) -> Result<(VolumeShape, Option<Scene>), CliError
     let loaded = a.input.load()?;
     let shape = Shape::of(&loaded.volume);
     let orientation = loaded.volume.orientation().cloned();
-    Ok(((shape, orientation), loaded.scene))
+    let scene = loaded.scene.expect("a volume without a file is a scene");
+    Ok(((shape, orientation), Some((loaded.volume, scene))))
 }
 
 /// The transfer function the flags (or the scene) give, or `None` when it is to be made from
@@ -587,36 +592,21 @@ fn given_transfer_function(
 }
 
 /// This rank's window: read from the file alone (`io::load_box_counted`), or cut from the
-/// built-in scene made whole.
+/// built-in scene `made` whole.
 fn read_part(
     a: &RenderArgs,
     flags_only: &sampar_core::memory::Estimate,
-    scene: Option<Scene>,
+    made: Option<sampar_core::Volume>,
     brick: VoxelBox,
     window: VoxelBox,
     dims: [usize; 3],
 ) -> Result<Part, CliError> {
-    let (volume, bytes_read) = if scene.is_some() || a.input.volume.is_none() {
-        let loaded = a.input.load()?;
-        let bytes = 0;
-        (
-            sampar_core::data::brick::cut(&loaded.volume, window)?,
-            bytes,
-        )
-    } else {
-        let flags_only = flags_only.clone();
-        let plan = std::rc::Rc::new(
-            move |dims: [usize; 3], ty: sampar_core::VoxelType, reading: u64| {
-                let voxels = dims.iter().map(|&n| n as u64).fold(1, u64::saturating_mul);
-                sampar_core::memory::Estimate {
-                    volume_bytes: voxels.saturating_mul(ty.size() as u64),
-                    loading_bytes: reading,
-                    ..flags_only.clone()
-                }
-                .check(cmd::HINT)
-            },
-        );
-        a.input.load_part(window, Some(plan))?
+    let (volume, bytes_read) = match made {
+        Some(scene) => (sampar_core::data::brick::cut(&scene, window)?, 0),
+        None => {
+            let plan = cmd::volume_plan(flags_only, Default::default());
+            a.input.load_part(window, Some(plan))?
+        }
     };
     let range = volume.value_range();
     Ok(Part {

@@ -301,7 +301,7 @@ impl<A: Arithmetic, L: Lanes<A>> Band<A, L> {
                 .collect(),
             r_full,
             r_half,
-            r_zero: if f.dims[2] <= 1 || frame.slices.iter().any(|s| s.feed.is_some()) {
+            r_zero: if f.dims[2] <= 1 || f.segments_reach_out() {
                 vec![0f32; rows * span]
             } else {
                 Vec::new()
