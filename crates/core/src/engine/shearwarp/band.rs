@@ -416,6 +416,8 @@ impl<A: Arithmetic, L: Lanes<A>> Band<A, L> {
     /// reads in the slice, and with skipping those still live that may leave every
     /// transparent core (with segments, here or at a neighbouring slice). Returns the row's
     /// columns there, or `None` when there is no chunk.
+    // Inlined into the band walk as when it had one call site: a brick's rows call it twice.
+    #[inline(always)]
     fn row_work(
         &mut self,
         ctx: &BandContext<'_, '_, '_, A, L>,
@@ -477,6 +479,8 @@ impl<A: Arithmetic, L: Lanes<A>> Band<A, L> {
 
     /// The partial sums of the worked chunks of base row `b` in each level slice that sample
     /// slice `k` reads, computed once, of each field.
+    // Inlined into the band walk as when it had one call site: a brick's rows call it twice.
+    #[inline(always)]
     fn row_partials(&mut self, ctx: &BandContext<'_, '_, '_, A, L>, k: i64, b: usize) {
         let frame = ctx.frame;
         let sl = &frame.slices[k as usize];
@@ -517,6 +521,8 @@ impl<A: Arithmetic, L: Lanes<A>> Band<A, L> {
 
     /// The k passes, classification, shading and compositing (or projection) of the worked
     /// chunks of base row `b`, columns `(lo, hi)`, at sample slice `k`.
+    // Inlined into the band walk as when it had one call site: a brick's rows call it twice.
+    #[inline(always)]
     fn composite_row(
         &mut self,
         ctx: &BandContext<'_, '_, '_, A, L>,
@@ -1001,7 +1007,8 @@ impl VisibleCache {
     }
 
     #[allow(clippy::too_many_arguments)]
-    #[inline]
+    // Inlined into the band walk as when it had one call site: a brick's rows call it twice.
+    #[inline(always)]
     fn get<W>(
         &mut self,
         frame: &Frame<'_, '_, W>,
